@@ -1,0 +1,273 @@
+"""Metrics of the paper's experiment, their statistics over seeds, and atomic writers.
+
+Per closed-loop log (keys of ``closed_loop``) and a set of steps (all, or the burst
+windows), :func:`run_metrics` gives
+
+* ``rms_pos_mm`` / ``max_pos_mm`` — RMS / max Euclidean xy error of the **true** pose
+  ``‖x_k[:2] − w_k[:2]‖`` in mm;
+* ``rms_psi_mrad`` / ``max_psi_mrad`` — RMS / max ``|ψ_k − ψ_ref,k|`` in mrad;
+* ``max_abs_u`` — ``max_{k,i} |u_k,i|`` [N];
+* ``rms_u`` — RMS over steps and drives of ``u_k,i`` [N];
+* ``rms_du`` — RMS over steps ``k ≥ 1`` and drives of ``Δu_k = u_k − u_{k−1}`` [N].
+
+:func:`compare` adds the ratios tuned/untuned for one seed; :func:`summarize` gives
+mean, sd and median of every value over seeds; :func:`format_table`, :func:`write_csv`
+and :func:`write_json` present them. Every write is atomic (:func:`atomic_write`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import json
+import math
+import os
+import tempfile
+from collections.abc import Iterator, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "METRICS",
+    "SCOPES",
+    "atomic_write",
+    "compare",
+    "format_table",
+    "run_metrics",
+    "summarize",
+    "summary_rows",
+    "write_csv",
+    "write_json",
+]
+
+#: Metric names, in table order, with their units.
+METRICS: dict[str, str] = {
+    "rms_pos_mm": "mm",
+    "max_pos_mm": "mm",
+    "rms_psi_mrad": "mrad",
+    "max_psi_mrad": "mrad",
+    "max_abs_u": "N",
+    "rms_u": "N",
+    "rms_du": "N",
+}
+#: Step sets the metrics are computed over.
+SCOPES = ("overall", "burst")
+SETTINGS = ("untuned", "tuned", "ratio")
+
+
+def _rms(a: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.square(a)))) if a.size else math.nan
+
+
+def _max(a: np.ndarray) -> float:
+    return float(np.max(a)) if a.size else math.nan
+
+
+def run_metrics(log: Mapping[str, np.ndarray], mask: np.ndarray | None = None) -> dict[str, float]:
+    """Metrics of one closed-loop log over the steps selected by ``mask``.
+
+    Parameters
+    ----------
+    log : mapping
+        Needs ``"x"`` (T+1 or T, nx) true states, ``"w"`` (T, ny) pose reference and
+        ``"u"`` (T, nu) applied inputs. Step ``k`` pairs ``x[k]`` with ``w[k]``.
+    mask : ndarray of bool (T,), optional
+        Steps to include (default all). ``Δu_k`` is included for selected ``k ≥ 1``.
+
+    Returns
+    -------
+    dict
+        The :data:`METRICS` keys; NaN when no step is selected.
+    """
+    w = np.asarray(log["w"], dtype=float)
+    t_len = w.shape[0]
+    x = np.asarray(log["x"], dtype=float)[:t_len]
+    u = np.asarray(log["u"], dtype=float)[:t_len]
+    if mask is None:
+        mask = np.ones(t_len, dtype=bool)
+    mask = np.asarray(mask, dtype=bool)
+    if mask.shape != (t_len,):
+        raise ValueError(f"mask: expected shape ({t_len},) but found {mask.shape}")
+    err = x[:, :3] - w[:, :3]
+    pos = 1e3 * np.hypot(err[:, 0], err[:, 1])[mask]
+    psi = 1e3 * np.abs(err[:, 2])[mask]
+    du = np.diff(u, axis=0)[mask[1:]]
+    um = u[mask]
+    return {
+        "rms_pos_mm": _rms(pos),
+        "max_pos_mm": _max(pos),
+        "rms_psi_mrad": _rms(psi),
+        "max_psi_mrad": _max(psi),
+        "max_abs_u": _max(np.abs(um)),
+        "rms_u": _rms(um),
+        "rms_du": _rms(du),
+    }
+
+
+def compare(
+    untuned: Mapping[str, np.ndarray],
+    tuned: Mapping[str, np.ndarray],
+    burst: np.ndarray,
+) -> dict[str, dict[str, dict[str, float]]]:
+    """Metrics of one seed: ``{scope: {"untuned"|"tuned"|"ratio": {metric: value}}}``.
+
+    ``ratio`` is tuned / untuned (NaN if the untuned value is 0).
+    """
+    out: dict[str, dict[str, dict[str, float]]] = {}
+    for scope, mask in (("overall", None), ("burst", burst)):
+        mu = run_metrics(untuned, mask)
+        mt = run_metrics(tuned, mask)
+        ratio = {k: (mt[k] / mu[k] if mu[k] != 0 else math.nan) for k in METRICS}
+        out[scope] = {"untuned": mu, "tuned": mt, "ratio": ratio}
+    return out
+
+
+def summarize(per_seed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Mean, sd (ddof=1; 0 for one seed), median, min and max over seeds.
+
+    Parameters
+    ----------
+    per_seed : sequence of dict
+        Outputs of :func:`compare`.
+
+    Returns
+    -------
+    dict
+        ``{scope: {setting: {metric: {"mean", "sd", "median", "min", "max"}}}}``.
+    """
+    if not per_seed:
+        raise ValueError("per_seed: needs at least one seed")
+    out: dict[str, Any] = {}
+    for scope in SCOPES:
+        out[scope] = {}
+        for setting in SETTINGS:
+            out[scope][setting] = {}
+            for m in METRICS:
+                v = np.array([float(r[scope][setting][m]) for r in per_seed])
+                out[scope][setting][m] = {
+                    "mean": float(np.mean(v)),
+                    "sd": float(np.std(v, ddof=1)) if v.size > 1 else 0.0,
+                    "median": float(np.median(v)),
+                    "min": float(np.min(v)),
+                    "max": float(np.max(v)),
+                }
+    return out
+
+
+def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Flat rows (scope, metric, unit, then mean/sd of each setting, ratio median)."""
+    rows = []
+    for scope in SCOPES:
+        for m, unit in METRICS.items():
+            row: dict[str, Any] = {"scope": scope, "metric": m, "unit": unit}
+            for setting in SETTINGS:
+                st = summary[scope][setting][m]
+                row[f"{setting}_mean"] = st["mean"]
+                row[f"{setting}_sd"] = st["sd"]
+            row["ratio_median"] = summary[scope]["ratio"][m]["median"]
+            rows.append(row)
+    return rows
+
+
+def _num(v: float) -> str:
+    if not math.isfinite(v):
+        return "nan"
+    a = abs(v)
+    if a != 0 and (a >= 1e5 or a < 1e-3):
+        return f"{v:.3e}"
+    return f"{v:.4g}"
+
+
+def format_table(summary: Mapping[str, Any], *, n_seeds: int | None = None) -> str:
+    """Plain-text table: untuned, tuned (mean ± sd) and ratio (mean ± sd, median)."""
+    head = ["scope", "metric", "unit", "untuned", "tuned", "tuned/untuned", "median ratio"]
+    body = []
+    for r in summary_rows(summary):
+        body.append(
+            [
+                r["scope"],
+                r["metric"],
+                r["unit"],
+                f"{_num(r['untuned_mean'])} ± {_num(r['untuned_sd'])}",
+                f"{_num(r['tuned_mean'])} ± {_num(r['tuned_sd'])}",
+                f"{_num(r['ratio_mean'])} ± {_num(r['ratio_sd'])}",
+                _num(r["ratio_median"]),
+            ]
+        )
+    widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
+    lines = []
+    if n_seeds is not None:
+        lines.append(f"mean ± sd over {n_seeds} seed(s)")
+    lines.append("  ".join(h.ljust(wd) for h, wd in zip(head, widths)))
+    lines.append("  ".join("-" * wd for wd in widths))
+    for b in body:
+        lines.append("  ".join(c.ljust(wd) for c, wd in zip(b, widths)))
+    return "\n".join(lines) + "\n"
+
+
+# --------------------------------------------------------------------------- writers
+@contextlib.contextmanager
+def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[Any]:
+    """Open a temporary file next to ``path``; on success fsync and ``os.replace`` it.
+
+    On any exception (including KeyboardInterrupt) the temporary file is removed and
+    ``path`` is left as it was, so no half-written result survives.
+
+    Parameters
+    ----------
+    path : path-like
+    mode : {"w", "wb"}
+    """
+    path = os.fspath(path)
+    d = os.path.dirname(os.path.abspath(path))
+    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
+        kw = {} if "b" in mode else {"encoding": "utf-8", "newline": ""}
+        with os.fdopen(fd, mode, **kw) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_csv(path: str | os.PathLike, summary: Mapping[str, Any]) -> None:
+    """Write :func:`summary_rows` as CSV, atomically."""
+    rows = summary_rows(summary)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+    writer.writeheader()
+    for r in rows:
+        writer.writerow({k: (f"{v:.10g}" if isinstance(v, float) else v) for k, v in r.items()})
+    with atomic_write(path) as f:
+        f.write(buf.getvalue())
+
+
+def _clean(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+def write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> None:
+    """Write ``data`` as JSON (NaN/inf as null), atomically."""
+    text = json.dumps(_clean(data), indent=2, allow_nan=False) + "\n"
+    with atomic_write(path) as f:
+        f.write(text)

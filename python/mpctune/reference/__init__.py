@@ -1,0 +1,41 @@
+"""Plain NumPy/SciPy reference twin of the ``mpctune`` Rust core.
+
+Written for clarity, to be checked line by line against DESIGN §2, and independent of
+the compiled extension (only NumPy and SciPy are used). The names and signatures
+mirror the public ``mpctune`` API, so the tests can hold the Rust core against it.
+
+Modules, in data-flow order:
+
+* :mod:`.model` — :class:`LinearModel` (``x⁺ = A x + B u``, ``y = C x``);
+* :mod:`.robot` — :class:`MovingSlide`, the state-dependent robot model (DESIGN §3);
+* :mod:`.predict` — :func:`prediction_matrices` ``Φ, G`` (and ``terminal_matrices``);
+* :mod:`.solve` — :func:`solve_qr` (stacked least squares, §2.4) and
+  :func:`solve_riccati` (dynamic programming, §2.5);
+* :mod:`.tuning` — :class:`CovarianceTuning`, :func:`calibrate_phi`, covariance
+  filter and ``Qy`` laws (§2.6);
+* :mod:`.controller` — :class:`Controller`, the receding-horizon loop;
+* :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
+"""
+
+from .controller import Controller
+from .model import LinearModel
+from .predict import prediction_matrices, terminal_matrices
+from .robot import MovingSlide
+from .simulate import closed_loop
+from .solve import solve_qr, solve_riccati
+from .tuning import CovarianceTuning, calibrate_phi, filter_covariance, penalisation
+
+__all__ = [
+    "Controller",
+    "CovarianceTuning",
+    "LinearModel",
+    "MovingSlide",
+    "calibrate_phi",
+    "closed_loop",
+    "filter_covariance",
+    "penalisation",
+    "prediction_matrices",
+    "solve_qr",
+    "solve_riccati",
+    "terminal_matrices",
+]

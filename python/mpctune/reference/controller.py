@@ -1,0 +1,331 @@
+"""Receding-horizon controller with optional on-line ``Qy`` tuning (DESIGN §2, §5).
+
+Order within step ``k`` (DESIGN §2.6):
+
+1. ``A_k, B_k = model.linearize(x_k, ts)`` (or the caller's ``a=``, ``b=``);
+2. if tuned and a previous step exists:
+   ``e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1})`` and
+   ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ``;
+3. ``Qy = penalisation(C̃_k)`` if tuned (the first step uses ``C̃_0 = d₀ I``), else ``qy``;
+4. minimise the criterion of §2.3 (+ ``x_{k+N}ᵀ Qf x_{k+N}``) by QR or Riccati,
+   ``u_k`` = first block clipped to ``[u_min, u_max]``;
+5. remember ``x_k, u_k, A_k, B_k``.
+
+All arguments are validated before anything changes, so a rejected call leaves the
+controller exactly as it was.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from ._validate import (
+    ArgumentTypeError,
+    check_array,
+    check_positive_int,
+    check_real,
+    check_symmetric,
+)
+from .solve import solve_qr, solve_riccati
+from .tuning import CovarianceTuning, filter_covariance, penalisation
+
+SOLVERS = ("qr", "riccati")
+ON_INVALID = ("raise", "hold")
+
+
+def _model_size(model, attr):
+    try:
+        value = getattr(model, attr)
+    except AttributeError:
+        raise ValueError(f"model: has no attribute {attr!r}") from None
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ValueError(f"model: {attr} must be a positive integer but found {value!r}")
+    return int(value)
+
+
+def _bound(name, value, nu, default):
+    if value is None:
+        return np.full(nu, default)
+    arr = np.array(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(nu, float(arr))
+    arr = check_array(name, arr, (nu,), finite=False)
+    if np.any(np.isnan(arr)):
+        raise ValueError(f"{name}: contains NaN")
+    return arr
+
+
+def _as_tuning(tuning):
+    if tuning is None or isinstance(tuning, CovarianceTuning):
+        return tuning
+    try:  # duck-typed (e.g. the compiled mpctune.CovarianceTuning): copy and re-validate
+        return CovarianceTuning(
+            tuning.forgetting,
+            phi=tuning.phi,
+            initial_dispersion=tuning.initial_dispersion,
+            law=tuning.law,
+            min_dispersion=tuning.min_dispersion,
+        )
+    except AttributeError:
+        raise ValueError(
+            f"tuning: expected CovarianceTuning or None but found {type(tuning).__name__}"
+        ) from None
+
+
+class Controller:
+    """MPC controller of DESIGN §5 (NumPy reference twin).
+
+    Parameters
+    ----------
+    model : object
+        Any model with properties ``nx``, ``nu``, ``ny``, ``c`` (ny, nx) and a method
+        ``linearize(x, ts) -> (A, B)`` returning the discrete ``A_k``, ``B_k``.
+    horizon : int
+        Prediction horizon ``N >= 1``.
+    ts : float
+        Sampling period ``> 0`` (passed to ``model.linearize``).
+    qy : array_like, shape (ny, ny)
+        Quadratic output weight, symmetric PSD (the untuned value).
+    qu : array_like, shape (nu, nu)
+        Quadratic input weight, symmetric PD.
+    tuning : CovarianceTuning, optional
+        Enables on-line tuning of ``Qy`` (DESIGN §2.6). A duck-typed object with the
+        same attributes is copied into a reference :class:`CovarianceTuning`.
+    solver : {"qr", "riccati"}
+        Stacked least squares (§2.4) or Riccati recursion (§2.5).
+    qf : array_like, shape (nx, nx), optional
+        Quadratic terminal-state weight, symmetric PSD (default none).
+    u_min, u_max : float or array_like (nu,), optional
+        Bounds the applied ``u_k`` is clipped to (±inf allowed); ``u_min <= u_max``.
+    on_invalid : {"raise", "hold"}
+        What :meth:`step` does with a non-finite ``x`` or ``w``: raise ``ValueError``,
+        or return the last input (zeros before any step) unchanged, with
+        ``status == "held"`` and every other state untouched.
+
+    Raises
+    ------
+    ValueError
+        Naming the offending argument.
+    """
+
+    def __init__(
+        self,
+        model,
+        horizon,
+        ts,
+        qy,
+        qu,
+        *,
+        tuning=None,
+        solver="qr",
+        qf=None,
+        u_min=None,
+        u_max=None,
+        on_invalid="raise",
+    ):
+        nx, nu, ny = (_model_size(model, s) for s in ("nx", "nu", "ny"))
+        if not callable(getattr(model, "linearize", None)):
+            raise ArgumentTypeError("model: has no method 'linearize'")
+        try:
+            c = model.c
+        except AttributeError:
+            raise ValueError("model: has no attribute 'c'") from None
+        self._c = check_array("model.c", c, (ny, nx))
+        self._model = model
+        self._nx, self._nu, self._ny = nx, nu, ny
+        self._n = check_positive_int("horizon", horizon)
+        self._ts = check_real("ts", ts)
+        if self._ts <= 0.0:
+            raise ValueError(f"ts: must be > 0 but found {self._ts}")
+        self._qy0 = check_symmetric("qy", qy, ny)
+        self._qu = check_symmetric("qu", qu, nu, definite=True)
+        self._qf = None if qf is None else check_symmetric("qf", qf, nx)
+        self._tuning = _as_tuning(tuning)
+        if not isinstance(solver, str) or solver not in SOLVERS:
+            raise ValueError(f"solver: must be one of {SOLVERS} but found {solver!r}")
+        self._solver = solver
+        self._u_min = _bound("u_min", u_min, nu, -np.inf)
+        self._u_max = _bound("u_max", u_max, nu, np.inf)
+        if np.any(self._u_min > self._u_max):
+            raise ValueError("u_min: must be <= u_max element-wise")
+        if not isinstance(on_invalid, str) or on_invalid not in ON_INVALID:
+            raise ValueError(f"on_invalid: must be one of {ON_INVALID} but found {on_invalid!r}")
+        self._on_invalid = on_invalid
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self):
+        """Return to the state right after construction (no previous step, ``C̃ = d₀ I``)."""
+        self._prev = None  # (x_{k-1}, u_{k-1}, A_{k-1}, B_{k-1})
+        self._u_last = np.zeros(self._nu)
+        self._qy = self._qy0.copy()
+        self._cov = (
+            None if self._tuning is None else self._tuning.initial_dispersion * np.eye(self._ny)
+        )
+        self._prediction = np.zeros((self._n, self._ny))
+        self._pred_err = np.zeros(self._ny)
+        self._status = "ok"
+
+    # ------------------------------------------------------------------- step
+    def step(self, x, w, *, a=None, b=None, u_prev=None):
+        """Compute the input ``u_k`` for the measured state ``x_k``.
+
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Measured state ``x_k``.
+        w : array_like, shape (N, ny) or (ny,)
+            Reference ``w_{k+1}..w_{k+N}``; a single row is held over the horizon.
+        a, b : array_like, shapes (nx, nx), (nx, nu), optional
+            Model for this step (both or neither); default ``model.linearize(x, ts)``.
+        u_prev : array_like, shape (nu,), optional
+            Input actually applied at step ``k−1``, used in ``e_k``; default the last
+            ``u`` this controller returned (after clipping).
+
+        Returns
+        -------
+        ndarray, shape (nu,)
+            ``u_k``, the first block of the optimal sequence, clipped to the bounds.
+        """
+        nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
+        # ---- validation (no state is touched until the commit at the end)
+        x = check_array("x", x, (nx,), finite=False)
+        try:
+            w = np.array(w, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"w: cannot convert to a float array ({exc})") from None
+        if w.ndim == 1:
+            w = check_array("w", w, (ny,), finite=False)
+            w = np.tile(w, (n, 1))
+        else:
+            w = check_array("w", w, (n, ny), finite=False)
+        if (a is None) != (b is None):
+            raise ValueError(f"{'b' if b is None else 'a'}: a and b must be given together")
+        if a is not None:
+            a = check_array("a", a, (nx, nx))
+            b = check_array("b", b, (nx, nu))
+        if u_prev is not None:
+            u_prev = check_array("u_prev", u_prev, (nu,))
+        bad = [name for name, v in (("x", x), ("w", w)) if not np.all(np.isfinite(v))]
+        if bad:
+            if self._on_invalid == "hold":
+                self._status = "held"
+                return self._u_last.copy()
+            raise ValueError(f"{bad[0]}: contains NaN or Inf")
+
+        # (1) model of this step
+        if a is None:
+            a, b = self._model.linearize(x.copy(), self._ts)
+            a = check_array("model.linearize", a, (nx, nx))
+            b = check_array("model.linearize", b, (nx, nu))
+
+        # (2) prediction error and covariance filter
+        cov = None if self._cov is None else self._cov.copy()
+        if self._prev is None:
+            e = np.zeros(ny)
+        else:
+            x_p, u_p, a_p, b_p = self._prev
+            u_used = u_p if u_prev is None else u_prev
+            e = self._c @ x - self._c @ (a_p @ x_p + b_p @ u_used)
+            if self._tuning is not None:
+                cov = filter_covariance(cov, e, self._tuning.forgetting, self._tuning.phi)
+
+        # (3) penalisation
+        if self._tuning is None:
+            qy = self._qy0.copy()
+        else:
+            qy = penalisation(cov, self._tuning.law, self._tuning.min_dispersion)
+            if not np.all(np.isfinite(qy)):
+                raise ValueError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
+
+        # (4) solve and clip
+        solve = solve_qr if self._solver == "qr" else solve_riccati
+        u_seq = solve(a, b, self._c, x, w, qy, self._qu, self._qf)
+        u_k = np.clip(u_seq[0], self._u_min, self._u_max)
+        prediction = np.zeros((n, ny))  # ŷ = f + G u, by rolling the frozen model forward
+        xi = x.copy()
+        for i in range(n):
+            xi = a @ xi + b @ u_seq[i]
+            prediction[i] = self._c @ xi
+
+        # (5) commit
+        self._prev = (x.copy(), u_k.copy(), a.copy(), b.copy())
+        self._u_last = u_k.copy()
+        self._cov = cov
+        self._qy = qy
+        self._prediction = prediction
+        self._pred_err = e
+        self._status = "ok"
+        return u_k
+
+    # ------------------------------------------------------------- properties
+    @property
+    def qy(self):
+        """ndarray (ny, ny): quadratic ``Qy`` of the last solve (``qy`` before the first)."""
+        return self._qy.copy()
+
+    @property
+    def covariance(self):
+        """ndarray (ny, ny) or None: filtered ``C̃`` (``d₀ I`` before any error).
+
+        ``None`` for an untuned controller.
+        """
+        return None if self._cov is None else self._cov.copy()
+
+    @property
+    def prediction(self):
+        """ndarray (N, ny): last predicted outputs ``ŷ = f + G u`` (zeros before any step)."""
+        return self._prediction.copy()
+
+    @property
+    def prediction_error(self):
+        """ndarray (ny,): last prediction error ``e_k`` (zeros before the second step)."""
+        return self._pred_err.copy()
+
+    @property
+    def horizon(self):
+        """int: prediction horizon ``N``."""
+        return self._n
+
+    @property
+    def ts(self):
+        """float: sampling period."""
+        return self._ts
+
+    @property
+    def nx(self):
+        """int: number of states."""
+        return self._nx
+
+    @property
+    def nu(self):
+        """int: number of inputs."""
+        return self._nu
+
+    @property
+    def ny(self):
+        """int: number of outputs."""
+        return self._ny
+
+    @property
+    def solver(self):
+        """str: ``"qr"`` or ``"riccati"``."""
+        return self._solver
+
+    @property
+    def tuning(self):
+        """CovarianceTuning or None: the tuning parameters."""
+        return self._tuning
+
+    @property
+    def status(self):
+        """str: ``"ok"`` after a solved step, ``"held"`` after a held one."""
+        return self._status
+
+    def __repr__(self):
+        return (
+            f"Controller(nx={self._nx}, nu={self._nu}, ny={self._ny}, horizon={self._n}, "
+            f"solver={self._solver!r}, tuned={self._tuning is not None})"
+        )

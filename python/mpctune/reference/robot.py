@@ -1,0 +1,642 @@
+"""Plain NumPy/SciPy reference model of the Moving-Slide parallel robot.
+
+This module is the *reference twin* of the Rust robot in ``mpctune._core``: it is
+written for clarity, not speed, and the test-suite holds the Rust core against it.
+It depends only on NumPy and SciPy.
+
+The robot (DESIGN §3)
+---------------------
+A platform moves in the horizontal plane (no gravity).  Its pose is
+:math:`\\mathbf{y} = [x, y, \\psi]^T` (centre position and heading).  Four sliders run on
+two rails parallel to the x axis, sliders 1, 2 on :math:`Y = +Y_r`, sliders 3, 4 on
+:math:`Y = -Y_r`.  Slider :math:`i` is joined to platform joint :math:`i` (position
+:math:`\\mathbf{r}_i` in the platform frame) by a rigid massless link of length
+:math:`L`, revolute at both ends.
+
+Inverse kinematics, with :math:`\\mathbf{p} = [x, y]^T` and :math:`R(\\psi)` the
+rotation by :math:`\\psi`:
+
+.. math::
+
+    \\mathbf{P}_i = \\mathbf{p} + R(\\psi)\\,\\mathbf{r}_i, \\qquad
+    s_i = P_{ix} + \\sigma_i \\sqrt{L^2 - (P_{iy} - Y_i)^2},
+
+with the branch :math:`\\sigma = (-1, +1, -1, +1)` (sliders 1, 3 outboard to the left,
+sliders 2, 4 to the right).
+
+Dynamics from the principle of virtual power with :math:`\\dot{\\mathbf{s}} = J\\dot{\\mathbf{y}}`,
+:math:`J = \\partial \\mathbf{s} / \\partial \\mathbf{y}` (4×3):
+
+.. math::
+
+    M(\\mathbf{y})\\,\\ddot{\\mathbf{y}} = J^T\\mathbf{u}
+        - J^T\\left(b J + m_s \\dot J\\right)\\dot{\\mathbf{y}}, \\qquad
+    M = \\operatorname{diag}(m, m, I) + m_s J^T J,
+
+where :math:`\\mathbf{u}` are the four slider drive forces, :math:`m, I` the platform
+mass and inertia, :math:`m_s` the slider mass and :math:`b` the viscous slider friction.
+State :math:`\\mathbf{x} = [\\mathbf{y}; \\dot{\\mathbf{y}}]` (6), output
+:math:`\\mathbf{y} = C\\mathbf{x}` with :math:`C = [I_3\\;0]`.
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ["MovingSlide"]
+
+#: Branch signs sigma_i of the four sliders (1, 3 to the left, 2, 4 to the right).
+_SIGMA = np.array([-1.0, 1.0, -1.0, 1.0])
+
+#: Workspace half-widths (DESIGN §3): |x| <= 0.20 m, |y| <= 0.15 m, |psi| <= 10 deg.
+_WORKSPACE = (0.20, 0.15, np.deg2rad(10.0))
+
+#: A link whose remaining "horizontal reach" sqrt(L^2 - dy^2) is below this fraction
+#: of L is treated as unreachable (fully stretched: J and M blow up there).
+_STRETCH_TOL = 1e-6
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _real_scalar(name, value):
+    """Return ``value`` as a finite float; raise ``TypeError``/``ValueError`` naming it."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
+        raise TypeError(f"{name}: expected a real number but found {value!r}")
+    arr = np.asarray(value)
+    if arr.ndim != 0 or arr.dtype.kind not in "iuf":
+        raise ValueError(f"{name}: expected a real scalar but found {value!r}")
+    out = float(arr)
+    if not np.isfinite(out):
+        raise ValueError(f"{name}: must be finite but found {out!r}")
+    return out
+
+
+def _real_array(name, value, n, batch):
+    """Validate a real, finite array of shape ``(n,)`` (or ``(M, n)`` if ``batch``).
+
+    Returns ``(array2d, batched)`` where ``array2d`` has shape ``(M, n)`` (``M = 1`` for
+    a single vector) and ``batched`` says whether the input was 2-D.
+    """
+    expected = f"({n},) or (M, {n})" if batch else f"({n},)"
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # pragma: no cover - exotic inputs
+        raise ValueError(f"{name}: expected an array of shape {expected}") from exc
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(
+            f"{name}: expected real numbers of shape {expected} but found dtype {arr.dtype}"
+        )
+    ok = arr.shape == (n,) or (batch and arr.ndim == 2 and arr.shape[1] == n)
+    if not ok:
+        raise ValueError(f"{name}: expected {expected} but found {arr.shape}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name}: contains non-finite values (NaN or inf)")
+    if arr.ndim == 1:
+        return arr[None, :], False
+    return arr, True
+
+
+def _solve(m, rhs):
+    """Batched solve ``m @ z = rhs`` for ``m`` (K, 3, 3) and ``rhs`` (K, 3) or (K, 3, p)."""
+    if rhs.ndim == 2:
+        return np.linalg.solve(m, rhs[..., None])[..., 0]
+    return np.linalg.solve(m, rhs)
+
+
+# --------------------------------------------------------------------------- model
+
+
+class MovingSlide:
+    """Moving-Slide redundantly actuated planar parallel robot (4 drives, 3 outputs).
+
+    Parameters
+    ----------
+    rail_y : float, default 0.45
+        Half distance :math:`Y_r` [m] between the two rails; sliders 1, 2 run on
+        :math:`Y = +Y_r`, sliders 3, 4 on :math:`Y = -Y_r`.  Positive.
+    joints : array_like, shape (4, 2)
+        Platform joints :math:`\\mathbf{r}_i` in the platform frame [m].
+    link_length : float, default 0.60
+        Link length :math:`L` [m].  Must be long enough for every link to reach its rail
+        over the whole workspace :math:`|x| \\le 0.20` m, :math:`|y| \\le 0.15` m,
+        :math:`|\\psi| \\le 10°`.
+    platform_mass : float, default 6.0
+        Platform mass :math:`m` [kg], positive.
+    platform_inertia : float, default 0.06
+        Platform moment of inertia :math:`I` about its centre [kg m²], positive.
+    slider_mass : float, default 2.0
+        Mass :math:`m_s` of each slider [kg], positive.
+    slider_friction : float, default 20.0
+        Viscous friction :math:`b` of each slider [N s/m], non-negative.
+    force_limit : float, default 300.0
+        Drive force limit [N] (for saturation and constraints of a controller; the
+        plant model itself does not clip the inputs).  Positive.
+
+    Attributes
+    ----------
+    nx, nu, ny : int
+        6 states :math:`[x, y, \\psi, \\dot x, \\dot y, \\dot\\psi]`, 4 inputs (slider
+        forces), 3 outputs (the pose).
+    c : ndarray, shape (3, 6)
+        Output matrix :math:`C = [I_3\\; 0]`.
+
+    Raises
+    ------
+    ValueError
+        If a parameter is not a finite real number of the right sign or shape, or if
+        the links cannot reach their rails everywhere in the workspace.  The message
+        names the argument.
+
+    Notes
+    -----
+    Every pose-taking method raises ``ValueError`` naming the link ("link 3 cannot
+    reach its rail ...") when :math:`|P_{iy} - Y_i| \\ge L` for some link; NaN is never
+    returned.
+    """
+
+    nx = 6
+    nu = 4
+    ny = 3
+
+    def __init__(
+        self,
+        rail_y=0.45,
+        joints=((-0.15, 0.05), (0.15, 0.05), (-0.15, -0.05), (0.15, -0.05)),
+        link_length=0.60,
+        platform_mass=6.0,
+        platform_inertia=0.06,
+        slider_mass=2.0,
+        slider_friction=20.0,
+        force_limit=300.0,
+    ):
+        positive = {
+            "rail_y": rail_y,
+            "link_length": link_length,
+            "platform_mass": platform_mass,
+            "platform_inertia": platform_inertia,
+            "slider_mass": slider_mass,
+            "force_limit": force_limit,
+        }
+        values = {}
+        for name, value in positive.items():
+            v = _real_scalar(name, value)
+            if v <= 0.0:
+                raise ValueError(f"{name}: must be positive but found {v!r}")
+            values[name] = v
+        b = _real_scalar("slider_friction", slider_friction)
+        if b < 0.0:
+            raise ValueError(f"slider_friction: must be non-negative but found {b!r}")
+
+        try:
+            jarr = np.asarray(joints)
+        except Exception as exc:  # pragma: no cover - ragged sequences etc.
+            raise ValueError("joints: expected a (4, 2) array of real numbers") from exc
+        if jarr.dtype.kind not in "iuf":
+            raise ValueError(f"joints: expected real numbers but found dtype {jarr.dtype}")
+        if jarr.shape != (4, 2):
+            raise ValueError(f"joints: expected (4, 2) but found {jarr.shape}")
+        jarr = jarr.astype(float)
+        if not np.all(np.isfinite(jarr)):
+            raise ValueError("joints: contains non-finite values (NaN or inf)")
+
+        self._rail_y = values["rail_y"]
+        self._joints = jarr
+        self._joints.setflags(write=False)
+        self._link_length = values["link_length"]
+        self._platform_mass = values["platform_mass"]
+        self._platform_inertia = values["platform_inertia"]
+        self._slider_mass = values["slider_mass"]
+        self._slider_friction = b
+        self._force_limit = values["force_limit"]
+        self._rails = np.array([1.0, 1.0, -1.0, -1.0]) * self._rail_y
+        self._mp = np.diag([self._platform_mass, self._platform_mass, self._platform_inertia])
+        self._check_workspace_reach()
+
+    # ------------------------------------------------------------------ parameters
+
+    @property
+    def rail_y(self):
+        """float: rail offset :math:`Y_r` [m] (rails at :math:`Y = \\pm Y_r`)."""
+        return self._rail_y
+
+    @property
+    def joints(self):
+        """ndarray (4, 2): platform joints :math:`\\mathbf{r}_i` in the platform frame [m]."""
+        return self._joints.copy()
+
+    @property
+    def link_length(self):
+        """float: link length :math:`L` [m]."""
+        return self._link_length
+
+    @property
+    def platform_mass(self):
+        """float: platform mass :math:`m` [kg]."""
+        return self._platform_mass
+
+    @property
+    def platform_inertia(self):
+        """float: platform inertia :math:`I` about its centre [kg m²]."""
+        return self._platform_inertia
+
+    @property
+    def slider_mass(self):
+        """float: mass :math:`m_s` of each slider [kg]."""
+        return self._slider_mass
+
+    @property
+    def slider_friction(self):
+        """float: viscous slider friction :math:`b` [N s/m]."""
+        return self._slider_friction
+
+    @property
+    def force_limit(self):
+        """float: drive force limit [N] (symmetric, :math:`\\pm`)."""
+        return self._force_limit
+
+    @property
+    def c(self):
+        """ndarray (3, 6): output matrix :math:`C = [I_3\\; 0]`."""
+        return np.hstack([np.eye(3), np.zeros((3, 3))])
+
+    def __repr__(self):
+        j = tuple(tuple(float(v) for v in row) for row in self._joints)
+        return (
+            f"MovingSlide(rail_y={self._rail_y!r}, joints={j!r}, "
+            f"link_length={self._link_length!r}, platform_mass={self._platform_mass!r}, "
+            f"platform_inertia={self._platform_inertia!r}, slider_mass={self._slider_mass!r}, "
+            f"slider_friction={self._slider_friction!r}, force_limit={self._force_limit!r})"
+        )
+
+    def _check_workspace_reach(self):
+        """Check :math:`\\max |P_{iy} - Y_i| < L` over the workspace, per link.
+
+        :math:`P_{iy} - Y_i = y + a_i\\sin\\psi + b_i\\cos\\psi - Y_i` is affine in
+        :math:`y` and a sinusoid in :math:`\\psi`, so its extremes over the box lie at
+        :math:`y = \\pm 0.15` and at :math:`\\psi = \\pm 10°` or at a stationary point
+        :math:`\\tan\\psi = a_i / b_i` inside the range.
+        """
+        _, y_max, psi_max = _WORKSPACE
+        lim = self._link_length * np.sqrt(1.0 - _STRETCH_TOL**2)
+        for i, (a, bb) in enumerate(self._joints):
+            psis = [-psi_max, psi_max]
+            base = np.arctan2(a, bb)
+            for k in (-1, 0, 1):
+                cand = base + k * np.pi
+                if -psi_max < cand < psi_max:
+                    psis.append(cand)
+            psis = np.array(psis)
+            ry = a * np.sin(psis) + bb * np.cos(psis)
+            worst = max(
+                np.max(np.abs(y_max + ry - self._rails[i])),
+                np.max(np.abs(-y_max + ry - self._rails[i])),
+            )
+            if worst >= lim:
+                raise ValueError(
+                    f"link_length: link {i + 1} of length {self._link_length:g} m cannot "
+                    f"reach its rail (Y = {self._rails[i]:+g} m, rail_y) everywhere in the "
+                    f"workspace |x|<=0.20 m, |y|<=0.15 m, |psi|<=10 deg: needs more than "
+                    f"{worst:.6g} m"
+                )
+
+    # ------------------------------------------------------------------ kinematics
+
+    def _geometry(self, pose, name):
+        """Rotated joint vectors, vertical link offsets and reaches for poses (K, 3).
+
+        Returns ``rx, ry, px, d, h`` each of shape (K, 4) with
+        :math:`[r_x, r_y]^T = R(\\psi)\\mathbf{r}_i`, :math:`P_{ix} = x + r_x`,
+        :math:`d_i = P_{iy} - Y_i` and :math:`h_i = \\sqrt{L^2 - d_i^2} > 0`.
+        """
+        a = self._joints[:, 0][None, :]
+        bb = self._joints[:, 1][None, :]
+        cpsi = np.cos(pose[:, 2:3])
+        spsi = np.sin(pose[:, 2:3])
+        rx = a * cpsi - bb * spsi
+        ry = a * spsi + bb * cpsi
+        px = pose[:, 0:1] + rx
+        d = pose[:, 1:2] + ry - self._rails[None, :]
+        length = self._link_length
+        h2 = length**2 - d**2
+        bad = h2 <= (_STRETCH_TOL * length) ** 2
+        if np.any(bad):
+            row, link = (int(v) for v in np.argwhere(bad)[0])
+            where = f" (row {row})" if pose.shape[0] > 1 else ""
+            raise ValueError(
+                f"{name}: link {link + 1} cannot reach its rail{where}: "
+                f"|P_y - Y| = {abs(d[row, link]):.6g} m >= L = {length:g} m "
+                f"at pose {pose[row].tolist()}"
+            )
+        return rx, ry, px, d, np.sqrt(h2)
+
+    def _jacobian2d(self, pose, name):
+        rx, ry, _, d, h = self._geometry(pose, name)
+        k = -_SIGMA * d / h  # ds_i/dy
+        jac = np.empty(pose.shape[:1] + (4, 3))
+        jac[:, :, 0] = 1.0
+        jac[:, :, 1] = k
+        jac[:, :, 2] = -ry + k * rx
+        return jac
+
+    def _jacobian_dot2d(self, pose, vel, name):
+        rx, ry, _, d, h = self._geometry(pose, name)
+        k = -_SIGMA * d / h
+        omega = vel[:, 2:3]
+        d_dot = vel[:, 1:2] + rx * omega  # d/dt (P_iy - Y_i)
+        k_dot = -_SIGMA * d_dot * self._link_length**2 / h**3
+        jd = np.empty(pose.shape[:1] + (4, 3))
+        jd[:, :, 0] = 0.0
+        jd[:, :, 1] = k_dot
+        jd[:, :, 2] = -rx * omega + k_dot * rx - k * ry * omega
+        return jd
+
+    def inverse_kinematics(self, pose):
+        """Slider positions for a platform pose.
+
+        .. math::
+
+            s_i = P_{ix} + \\sigma_i\\sqrt{L^2 - (P_{iy} - Y_i)^2}, \\qquad
+            \\mathbf{P}_i = \\mathbf{p} + R(\\psi)\\mathbf{r}_i .
+
+        Parameters
+        ----------
+        pose : array_like, shape (3,) or (M, 3)
+            Platform pose(s) :math:`[x, y, \\psi]` [m, m, rad].
+
+        Returns
+        -------
+        ndarray, shape (4,) or (M, 4)
+            Slider positions :math:`\\mathbf{s}` along the rails [m].
+
+        Raises
+        ------
+        ValueError
+            On a bad shape / non-finite value ("pose: ..."), or if a link cannot reach
+            its rail ("pose: link 3 cannot reach its rail ...").
+        """
+        p, batched = _real_array("pose", pose, 3, batch=True)
+        _, _, px, _, h = self._geometry(p, "pose")
+        s = px + _SIGMA[None, :] * h
+        return s if batched else s[0]
+
+    def jacobian(self, pose):
+        """Analytic Jacobian :math:`J = \\partial\\mathbf{s}/\\partial\\mathbf{y}`.
+
+        With :math:`[r_x, r_y]^T = R(\\psi)\\mathbf{r}_i`, :math:`d_i = P_{iy} - Y_i`,
+        :math:`h_i = \\sqrt{L^2 - d_i^2}` and :math:`k_i = -\\sigma_i d_i / h_i`, row
+        :math:`i` of :math:`J` is
+
+        .. math::
+
+            J_i = \\left[\\,1,\\; k_i,\\; -r_{y,i} + k_i r_{x,i}\\,\\right].
+
+        Parameters
+        ----------
+        pose : array_like, shape (3,) or (M, 3)
+
+        Returns
+        -------
+        ndarray, shape (4, 3) or (M, 4, 3)
+
+        Raises
+        ------
+        ValueError
+            Bad shape / non-finite input, or an unreachable pose (names the link).
+        """
+        p, batched = _real_array("pose", pose, 3, batch=True)
+        jac = self._jacobian2d(p, "pose")
+        return jac if batched else jac[0]
+
+    def jacobian_dot(self, pose, velocity):
+        """Analytic time derivative :math:`\\dot J` along the velocity :math:`\\dot{\\mathbf{y}}`.
+
+        With :math:`\\dot d_i = \\dot y + r_{x,i}\\dot\\psi` and
+        :math:`\\dot k_i = -\\sigma_i L^2 \\dot d_i / h_i^3`,
+
+        .. math::
+
+            \\dot J_i = \\left[\\,0,\\; \\dot k_i,\\;
+                -r_{x,i}\\dot\\psi + \\dot k_i r_{x,i} - k_i r_{y,i}\\dot\\psi\\,\\right].
+
+        Parameters
+        ----------
+        pose : array_like, shape (3,) or (M, 3)
+        velocity : array_like, shape (3,) or (M, 3)
+            Pose rate :math:`[\\dot x, \\dot y, \\dot\\psi]`; same leading shape as ``pose``.
+
+        Returns
+        -------
+        ndarray, shape (4, 3) or (M, 4, 3)
+
+        Raises
+        ------
+        ValueError
+            Bad shapes / non-finite input, mismatched batch sizes, or an unreachable pose.
+        """
+        p, pb = _real_array("pose", pose, 3, batch=True)
+        v, vb = _real_array("velocity", velocity, 3, batch=True)
+        if pb != vb or p.shape != v.shape:
+            raise ValueError(
+                f"velocity: expected the shape of pose {np.shape(pose)} but found "
+                f"{np.shape(velocity)}"
+            )
+        jd = self._jacobian_dot2d(p, v, "pose")
+        return jd if pb else jd[0]
+
+    # ------------------------------------------------------------------ dynamics
+
+    def _mass2d(self, jac):
+        return self._mp[None, :, :] + self._slider_mass * np.einsum("kij,kil->kjl", jac, jac)
+
+    def mass_matrix(self, pose):
+        """Generalised mass matrix :math:`M = \\operatorname{diag}(m, m, I) + m_s J^T J`.
+
+        Parameters
+        ----------
+        pose : array_like, shape (3,) or (M, 3)
+
+        Returns
+        -------
+        ndarray, shape (3, 3) or (M, 3, 3)
+            Symmetric positive definite.
+        """
+        p, batched = _real_array("pose", pose, 3, batch=True)
+        m = self._mass2d(self._jacobian2d(p, "pose"))
+        return m if batched else m[0]
+
+    def _acceleration2d(self, x, u, name):
+        pose, vel = x[:, :3], x[:, 3:]
+        jac = self._jacobian2d(pose, name)
+        jd = self._jacobian_dot2d(pose, vel, name)
+        sdot = np.einsum("kij,kj->ki", jac, vel)
+        jd_v = np.einsum("kij,kj->ki", jd, vel)
+        forces = u - self._slider_friction * sdot - self._slider_mass * jd_v
+        rhs = np.einsum("kij,ki->kj", jac, forces)  # J^T (u - b s_dot - m_s Jdot y_dot)
+        return _solve(self._mass2d(jac), rhs)
+
+    def acceleration(self, x, u):
+        """Platform acceleration of the nonlinear model.
+
+        .. math::
+
+            \\ddot{\\mathbf{y}} = M^{-1}\\left(J^T\\mathbf{u}
+                - J^T\\left(bJ + m_s\\dot J\\right)\\dot{\\mathbf{y}}\\right)
+                = \\mathbf{f}(\\mathbf{y}, \\dot{\\mathbf{y}}) + g(\\mathbf{y})\\,\\mathbf{u}.
+
+        Parameters
+        ----------
+        x : array_like, shape (6,) or (M, 6)
+            State(s) :math:`[\\mathbf{y}; \\dot{\\mathbf{y}}]`.
+        u : array_like, shape (4,) or (M, 4)
+            Slider drive forces [N]; same leading shape as ``x``.  Not clipped.
+
+        Returns
+        -------
+        ndarray, shape (3,) or (M, 3)
+        """
+        xs, xb = _real_array("x", x, 6, batch=True)
+        us, ub = _real_array("u", u, 4, batch=True)
+        if xb != ub or xs.shape[0] != us.shape[0]:
+            expected = f"({xs.shape[0]}, 4)" if xb else "(4,)"
+            raise ValueError(f"u: expected {expected} to match x but found {np.shape(u)}")
+        acc = self._acceleration2d(xs, us, "x")
+        return acc if xb else acc[0]
+
+    def continuous(self, x):
+        """State-dependent factorisation :math:`(A_c(\\mathbf{x}), B_c(\\mathbf{x}))`.
+
+        :math:`\\dot{\\mathbf{x}} = A_c(\\mathbf{x})\\mathbf{x} + B_c(\\mathbf{x})\\mathbf{u}`:
+
+        .. math::
+
+            A_c = \\begin{bmatrix} 0 & I_3 \\\\ 0 & F \\end{bmatrix}, \\quad
+            F = -M^{-1}J^T\\left(bJ + m_s\\dot J\\right), \\qquad
+            B_c = \\begin{bmatrix} 0 \\\\ M^{-1}J^T \\end{bmatrix},
+
+        with :math:`J, \\dot J, M` evaluated at :math:`\\mathbf{x}`.  It is exact at the
+        point: :math:`A_c\\mathbf{x} + B_c\\mathbf{u} = [\\dot{\\mathbf{y}};
+        \\ddot{\\mathbf{y}}]` (it is not the Jacobian linearisation).
+
+        Parameters
+        ----------
+        x : array_like, shape (6,)
+
+        Returns
+        -------
+        a_c : ndarray, shape (6, 6)
+        b_c : ndarray, shape (6, 4)
+        """
+        xs, _ = _real_array("x", x, 6, batch=False)
+        pose, vel = xs[:, :3], xs[:, 3:]
+        jac = self._jacobian2d(pose, "x")[0]
+        jd = self._jacobian_dot2d(pose, vel, "x")[0]
+        m = self._mass2d(jac[None])[0]
+        g = np.linalg.solve(m, jac.T)  # M^-1 J^T, (3, 4)
+        f = -g @ (self._slider_friction * jac + self._slider_mass * jd)
+        a_c = np.zeros((6, 6))
+        a_c[:3, 3:] = np.eye(3)
+        a_c[3:, 3:] = f
+        b_c = np.zeros((6, 4))
+        b_c[3:, :] = g
+        return a_c, b_c
+
+    def linearize(self, x, ts):
+        """Discrete model :math:`(A_k, B_k)` by exact zero-order hold of :meth:`continuous`.
+
+        .. math::
+
+            \\exp\\left(\\begin{bmatrix} A_c & B_c \\\\ 0 & 0 \\end{bmatrix} T_s\\right)
+            = \\begin{bmatrix} A_k & B_k \\\\ 0 & I \\end{bmatrix}, \\qquad
+            A_k = e^{A_c T_s},\\;
+            B_k = \\int_0^{T_s} e^{A_c\\tau}\\,d\\tau\\, B_c .
+
+        Parameters
+        ----------
+        x : array_like, shape (6,)
+            State at which the factorisation is frozen.
+        ts : float
+            Sampling period [s], positive.
+
+        Returns
+        -------
+        a : ndarray, shape (6, 6)
+        b : ndarray, shape (6, 4)
+        """
+        ts = _real_scalar("ts", ts)
+        if ts <= 0.0:
+            raise ValueError(f"ts: must be positive but found {ts!r}")
+        a_c, b_c = self.continuous(x)
+        aug = np.zeros((10, 10))
+        aug[:6, :6] = a_c
+        aug[:6, 6:] = b_c
+        e = scipy.linalg.expm(aug * ts)
+        a, b = e[:6, :6].copy(), e[:6, 6:].copy()
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            raise ValueError("ts: the discretisation overflowed (ts too large?)")
+        return a, b
+
+    def simulate_step(self, x, u, ts, substeps=10):
+        """Advance the nonlinear plant by one sampling period (classic RK4, input held).
+
+        With :math:`h = T_s / n` and :math:`\\phi(\\mathbf{x}) = [\\dot{\\mathbf{y}};
+        \\ddot{\\mathbf{y}}(\\mathbf{x}, \\mathbf{u})]`, each of the :math:`n` sub-steps is
+
+        .. math::
+
+            \\mathbf{k}_1 = \\phi(\\mathbf{x}),\\;
+            \\mathbf{k}_2 = \\phi(\\mathbf{x} + \\tfrac h2\\mathbf{k}_1),\\;
+            \\mathbf{k}_3 = \\phi(\\mathbf{x} + \\tfrac h2\\mathbf{k}_2),\\;
+            \\mathbf{k}_4 = \\phi(\\mathbf{x} + h\\mathbf{k}_3),\\;
+            \\mathbf{x} \\leftarrow \\mathbf{x}
+                + \\tfrac h6(\\mathbf{k}_1 + 2\\mathbf{k}_2 + 2\\mathbf{k}_3 + \\mathbf{k}_4).
+
+        Parameters
+        ----------
+        x : array_like, shape (6,)
+        u : array_like, shape (4,)
+            Slider forces held over the period (zero-order hold, not clipped).
+        ts : float
+            Sampling period [s], positive.
+        substeps : int, default 10
+            Number of RK4 sub-steps, at least 1.
+
+        Returns
+        -------
+        ndarray, shape (6,)
+
+        Raises
+        ------
+        ValueError
+            Bad arguments, or if the trajectory leaves the reachable set (names the link).
+        """
+        xs, _ = _real_array("x", x, 6, batch=False)
+        us, _ = _real_array("u", u, 4, batch=False)
+        ts = _real_scalar("ts", ts)
+        if ts <= 0.0:
+            raise ValueError(f"ts: must be positive but found {ts!r}")
+        if isinstance(substeps, (bool, np.bool_)) or not isinstance(substeps, numbers.Integral):
+            raise TypeError(f"substeps: expected a positive integer but found {substeps!r}")
+        n = int(substeps)
+        if n < 1:
+            raise ValueError(f"substeps: expected a positive integer but found {n}")
+        h = ts / n
+        name = "x (during simulate_step)"
+
+        def rhs(z):
+            return np.hstack([z[:, 3:], self._acceleration2d(z, us, name)])
+
+        z = xs
+        for _ in range(n):
+            k1 = rhs(z)
+            k2 = rhs(z + 0.5 * h * k1)
+            k3 = rhs(z + 0.5 * h * k2)
+            k4 = rhs(z + h * k3)
+            z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        if not np.all(np.isfinite(z)):
+            raise ValueError("x: the simulation diverged to non-finite values")
+        return z[0]

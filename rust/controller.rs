@@ -1,0 +1,522 @@
+//! The receding-horizon controller: model → prediction → tuning → solve → `u_k` (DESIGN §2).
+//! It owns the model, the weights, the tuning state and every workspace, so that a step
+//! allocates nothing, and a rejected step changes nothing.
+
+use faer::{Mat, MatRef};
+
+use crate::error::{check_finite, Error, Result};
+use crate::model::{check_finite_mat, check_shape, Model};
+use crate::predict::Prediction;
+use crate::solve_qr::QrWorkspace;
+use crate::solve_riccati::RiccatiWorkspace;
+use crate::tuning::{initial_covariance, CovarianceTuning, Penalisation};
+use crate::weights::{sqrt_factor, Definiteness};
+
+/// Which solver minimises the criterion.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Solver {
+    /// Stacked least squares by Householder QR (§2.4).
+    Qr,
+    /// Backward Riccati recursion (§2.5).
+    Riccati,
+}
+
+impl Solver {
+    /// Parses `"qr"` or `"riccati"`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "qr" => Ok(Solver::Qr),
+            "riccati" => Ok(Solver::Riccati),
+            other => Err(Error::Invalid {
+                name: "solver",
+                reason: format!("expected \"qr\" or \"riccati\" but found {other:?}"),
+            }),
+        }
+    }
+    /// The name accepted by [`Solver::parse`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Solver::Qr => "qr",
+            Solver::Riccati => "riccati",
+        }
+    }
+}
+
+/// What a step does with a measurement or reference that holds NaN/Inf.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OnInvalid {
+    /// Reject the call with an error.
+    Raise,
+    /// Return the last input and leave the tuning state untouched.
+    Hold,
+}
+
+impl OnInvalid {
+    /// Parses `"raise"` or `"hold"`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "raise" => Ok(OnInvalid::Raise),
+            "hold" => Ok(OnInvalid::Hold),
+            other => Err(Error::Invalid {
+                name: "on_invalid",
+                reason: format!("expected \"raise\" or \"hold\" but found {other:?}"),
+            }),
+        }
+    }
+    /// The name accepted by [`OnInvalid::parse`].
+    pub fn name(self) -> &'static str {
+        match self {
+            OnInvalid::Raise => "raise",
+            OnInvalid::Hold => "hold",
+        }
+    }
+}
+
+/// Outcome of the last step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    /// The last step solved the criterion.
+    Ok,
+    /// The last step met an invalid measurement and held the previous input.
+    Held,
+}
+
+impl Status {
+    /// `"ok"` or `"held"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Status::Ok => "ok",
+            Status::Held => "held",
+        }
+    }
+}
+
+/// Everything that configures a [`Controller`]; validated by [`Controller::new`].
+#[derive(Clone, Debug)]
+pub struct ControllerConfig {
+    /// Horizon `N ≥ 1`.
+    pub horizon: usize,
+    /// Sample time `Ts > 0` [s].
+    pub ts: f64,
+    /// Untuned quadratic output weight `Qy` (ny × ny, symmetric PSD).
+    pub qy: Mat<f64>,
+    /// Quadratic input weight `Qu` (nu × nu, symmetric PD).
+    pub qu: Mat<f64>,
+    /// Optional terminal state weight `Qf` on `x_{k+N}` (nx × nx, symmetric PSD); `None` = zero loss.
+    pub qf: Option<Mat<f64>>,
+    /// On-line tuning of `Qy`; `None` keeps `Qy` fixed.
+    pub tuning: Option<CovarianceTuning>,
+    /// Solver.
+    pub solver: Solver,
+    /// Lower input limits (nu), may be `-∞`.
+    pub u_min: Option<Vec<f64>>,
+    /// Upper input limits (nu), may be `+∞`.
+    pub u_max: Option<Vec<f64>>,
+    /// Policy for NaN/Inf measurements.
+    pub on_invalid: OnInvalid,
+}
+
+/// The evolving part of a controller: what the next step remembers of the last one.
+#[derive(Clone, Debug)]
+struct State {
+    has_prev: bool,
+    x_prev: Vec<f64>,
+    u_last: Vec<f64>,
+    a_prev: Mat<f64>,
+    b_prev: Mat<f64>,
+    cov: Mat<f64>,
+    qy: Mat<f64>,
+    prediction: Vec<f64>,
+    prediction_error: Vec<f64>,
+    status: Status,
+    steps: u64,
+}
+
+/// Scratch buffers of one step; their content never outlives the step.
+#[derive(Clone, Debug)]
+struct Workspace {
+    a: Mat<f64>,
+    b: Mat<f64>,
+    pred: Prediction,
+    qr: QrWorkspace,
+    riccati: RiccatiWorkspace,
+    pen: Penalisation,
+    f: Vec<f64>,
+    w: Vec<f64>,
+    e: Vec<f64>,
+    cov: Mat<f64>,
+    qy: Mat<f64>,
+    sy: Mat<f64>,
+    useq: Vec<f64>,
+    xa: Vec<f64>,
+    xb: Vec<f64>,
+    yhat: Vec<f64>,
+    u0: Vec<f64>,
+}
+
+/// MPC with on-line tuning of `Qy` (DESIGN §2): `step(x, w)` returns `u_k`.
+#[derive(Clone, Debug)]
+pub struct Controller<M: Model> {
+    model: M,
+    cfg: ControllerConfig,
+    c: Mat<f64>,
+    sy_fixed: Mat<f64>,
+    su: Mat<f64>,
+    sf: Option<Mat<f64>>,
+    state: State,
+    ws: Workspace,
+}
+
+fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize) -> Result<()> {
+    if let Some(v) = v {
+        crate::error::check_len(name, v.len(), nu)?;
+        if v.iter().any(|x| x.is_nan()) {
+            return Err(Error::NonFinite { name });
+        }
+    }
+    Ok(())
+}
+
+impl<M: Model> Controller<M> {
+    /// Validates the configuration against the model and allocates all workspaces.
+    pub fn new(model: M, cfg: ControllerConfig) -> Result<Self> {
+        let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
+        let n = cfg.horizon;
+        if n == 0 {
+            return Err(Error::Invalid {
+                name: "horizon",
+                reason: "must be >= 1 but found 0".into(),
+            });
+        }
+        if !(cfg.ts.is_finite() && cfg.ts > 0.0) {
+            return Err(Error::Invalid {
+                name: "ts",
+                reason: format!("must be a finite number > 0 but found {}", cfg.ts),
+            });
+        }
+        let sy_fixed = sqrt_factor("qy", cfg.qy.as_ref(), ny, Definiteness::SemiPositive)?;
+        let su = sqrt_factor("qu", cfg.qu.as_ref(), nu, Definiteness::Positive)?;
+        let sf = match &cfg.qf {
+            Some(qf) => Some(sqrt_factor(
+                "qf",
+                qf.as_ref(),
+                nx,
+                Definiteness::SemiPositive,
+            )?),
+            None => None,
+        };
+        check_limits("u_min", &cfg.u_min, nu)?;
+        check_limits("u_max", &cfg.u_max, nu)?;
+        if let (Some(lo), Some(hi)) = (&cfg.u_min, &cfg.u_max) {
+            if let Some(i) = (0..nu).find(|&i| lo[i] > hi[i]) {
+                return Err(Error::Invalid {
+                    name: "u_min",
+                    reason: format!("u_min[{i}] = {} exceeds u_max[{i}] = {}", lo[i], hi[i]),
+                });
+            }
+        }
+        let c = model.c();
+        check_shape("c", c.as_ref(), ny, nx)?;
+        let terminal = cfg.qf.is_some();
+        let ws = Workspace {
+            a: Mat::zeros(nx, nx),
+            b: Mat::zeros(nx, nu),
+            pred: Prediction::new(nx, nu, ny, n, terminal),
+            qr: QrWorkspace::new(nx, nu, ny, n, terminal),
+            riccati: RiccatiWorkspace::new(nx, nu, ny, n),
+            pen: Penalisation::new(ny),
+            f: vec![0.0; n * ny],
+            w: vec![0.0; n * ny],
+            e: vec![0.0; ny],
+            cov: Mat::zeros(ny, ny),
+            qy: Mat::zeros(ny, ny),
+            sy: Mat::zeros(ny, ny),
+            useq: vec![0.0; n * nu],
+            xa: vec![0.0; nx],
+            xb: vec![0.0; nx],
+            yhat: vec![0.0; n * ny],
+            u0: vec![0.0; nu],
+        };
+        let state = Self::initial_state(&cfg, nx, nu, ny);
+        Ok(Self {
+            model,
+            cfg,
+            c,
+            sy_fixed,
+            su,
+            sf,
+            state,
+            ws,
+        })
+    }
+
+    fn initial_state(cfg: &ControllerConfig, nx: usize, nu: usize, ny: usize) -> State {
+        let n = cfg.horizon;
+        let mut st = State {
+            has_prev: false,
+            x_prev: vec![0.0; nx],
+            u_last: vec![0.0; nu],
+            a_prev: Mat::zeros(nx, nx),
+            b_prev: Mat::zeros(nx, nu),
+            cov: Mat::zeros(ny, ny),
+            qy: cfg.qy.clone(),
+            prediction: vec![0.0; n * ny],
+            prediction_error: vec![0.0; ny],
+            status: Status::Ok,
+            steps: 0,
+        };
+        if let Some(t) = &cfg.tuning {
+            st.cov = initial_covariance(t, ny);
+        }
+        st
+    }
+
+    /// Back to the state right after construction (tuning restarts from `C̃_0 = d₀ I`).
+    pub fn reset(&mut self) {
+        let (nx, nu, ny) = (self.nx(), self.nu(), self.ny());
+        self.state = Self::initial_state(&self.cfg, nx, nu, ny);
+    }
+
+    /// The model.
+    pub fn model(&self) -> &M {
+        &self.model
+    }
+    /// The configuration.
+    pub fn config(&self) -> &ControllerConfig {
+        &self.cfg
+    }
+    /// `nx`.
+    pub fn nx(&self) -> usize {
+        self.c.ncols()
+    }
+    /// `nu`.
+    pub fn nu(&self) -> usize {
+        self.su.nrows()
+    }
+    /// `ny`.
+    pub fn ny(&self) -> usize {
+        self.c.nrows()
+    }
+    /// Horizon `N`.
+    pub fn horizon(&self) -> usize {
+        self.cfg.horizon
+    }
+    /// Output matrix `C`.
+    pub fn c(&self) -> MatRef<'_, f64> {
+        self.c.as_ref()
+    }
+    /// Quadratic `Qy` used by the last solve (the untuned `qy` before the first step).
+    pub fn qy(&self) -> MatRef<'_, f64> {
+        self.state.qy.as_ref()
+    }
+    /// Filtered covariance `C̃` (tuned controllers only).
+    pub fn covariance(&self) -> Option<MatRef<'_, f64>> {
+        self.cfg.tuning.as_ref().map(|_| self.state.cov.as_ref())
+    }
+    /// Last prediction `ŷ_{k+1..k+N}` (N·ny, step-major).
+    pub fn prediction(&self) -> &[f64] {
+        &self.state.prediction
+    }
+    /// Last prediction error `e_k` (zeros before the second step).
+    pub fn prediction_error(&self) -> &[f64] {
+        &self.state.prediction_error
+    }
+    /// The input returned by the last step (zeros before the first).
+    pub fn last_input(&self) -> &[f64] {
+        &self.state.u_last
+    }
+    /// Outcome of the last step.
+    pub fn status(&self) -> Status {
+        self.state.status
+    }
+    /// Number of steps taken since construction or `reset`.
+    pub fn steps(&self) -> u64 {
+        self.state.steps
+    }
+
+    /// One control step at state `x` (nx) with reference `w` (N·ny step-major, or ny held over
+    /// the horizon). `ab` overrides the model for this step; `u_prev` is the input actually
+    /// applied at the previous step (default: the last returned one). Returns `u_k`.
+    pub fn step(
+        &mut self,
+        x: &[f64],
+        w: &[f64],
+        ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+        u_prev: Option<&[f64]>,
+    ) -> Result<&[f64]> {
+        let (nx, nu, ny, n) = (self.nx(), self.nu(), self.ny(), self.horizon());
+        // 1. Validate everything before touching any state.
+        crate::error::check_len("x", x.len(), nx)?;
+        if w.len() != n * ny && w.len() != ny {
+            return Err(Error::Shape {
+                name: "w",
+                expected: format!("({n}, {ny}) or ({ny},)"),
+                found: format!("{} elements", w.len()),
+            });
+        }
+        if let Some((a, b)) = ab {
+            check_shape("a", a, nx, nx)?;
+            check_shape("b", b, nx, nu)?;
+            check_finite_mat("a", a)?;
+            check_finite_mat("b", b)?;
+        }
+        if let Some(up) = u_prev {
+            crate::error::check_len("u_prev", up.len(), nu)?;
+            check_finite("u_prev", up)?;
+        }
+        let measurement_ok = check_finite("x", x).and_then(|_| check_finite("w", w));
+        if let Err(err) = measurement_ok {
+            return match self.cfg.on_invalid {
+                OnInvalid::Raise => Err(err),
+                OnInvalid::Hold => {
+                    // The stored previous sample is now stale: the next valid step restarts the
+                    // prediction error instead of comparing across the gap. C̃ and Qy stay as they are.
+                    self.state.has_prev = false;
+                    self.state.status = Status::Held;
+                    self.state.steps += 1;
+                    Ok(&self.state.u_last)
+                }
+            };
+        }
+        // 2. Model for this step, into workspace.
+        let ws = &mut self.ws;
+        match ab {
+            Some((a, b)) => {
+                ws.a.copy_from(a);
+                ws.b.copy_from(b);
+            }
+            None => {
+                self.model
+                    .discretize(x, self.cfg.ts, ws.a.as_mut(), ws.b.as_mut())?;
+                check_finite_mat("a", ws.a.as_ref())
+                    .map_err(|_| Error::Numerical("model returned a non-finite A_k"))?;
+                check_finite_mat("b", ws.b.as_ref())
+                    .map_err(|_| Error::Numerical("model returned a non-finite B_k"))?;
+            }
+        }
+        // 3. Prediction error e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1}).
+        let st = &self.state;
+        if st.has_prev {
+            let up = u_prev.unwrap_or(&st.u_last);
+            for r in 0..nx {
+                let mut acc = 0.0;
+                for j in 0..nx {
+                    acc += st.a_prev[(r, j)] * st.x_prev[j];
+                }
+                for j in 0..nu {
+                    acc += st.b_prev[(r, j)] * up[j];
+                }
+                ws.xa[r] = x[r] - acc;
+            }
+            for r in 0..ny {
+                let mut acc = 0.0;
+                for j in 0..nx {
+                    acc += self.c[(r, j)] * ws.xa[j];
+                }
+                ws.e[r] = acc;
+            }
+        } else {
+            ws.e.fill(0.0);
+        }
+        // 4. Penalisation: filter first, then Qy from the new C̃ (§2.6 order).
+        match &self.cfg.tuning {
+            Some(t) => {
+                if st.has_prev {
+                    t.filter(st.cov.as_ref(), &ws.e, ws.cov.as_mut());
+                } else {
+                    ws.cov.copy_from(&st.cov);
+                }
+                ws.pen
+                    .apply(t, ws.cov.as_ref(), ws.qy.as_mut(), ws.sy.as_mut())?;
+            }
+            None => {
+                ws.qy.copy_from(&self.cfg.qy);
+                ws.sy.copy_from(&self.sy_fixed);
+            }
+        }
+        // 5. Reference over the horizon.
+        if w.len() == ny {
+            for i in 0..n {
+                ws.w[i * ny..(i + 1) * ny].copy_from_slice(w);
+            }
+        } else {
+            ws.w.copy_from_slice(w);
+        }
+        // 6. Solve.
+        match self.cfg.solver {
+            Solver::Qr => {
+                ws.pred.build(ws.a.as_ref(), ws.b.as_ref(), self.c.as_ref());
+                ws.pred.free_response(x, &mut ws.f);
+                let terminal = self.sf.as_ref().map(|sf| (sf.as_ref(), x));
+                ws.qr.solve(
+                    &ws.pred,
+                    &ws.f,
+                    &ws.w,
+                    ws.sy.as_ref(),
+                    self.su.as_ref(),
+                    terminal,
+                    &mut ws.useq,
+                )?;
+            }
+            Solver::Riccati => {
+                ws.riccati.solve(
+                    ws.a.as_ref(),
+                    ws.b.as_ref(),
+                    self.c.as_ref(),
+                    ws.qy.as_ref(),
+                    self.cfg.qu.as_ref(),
+                    self.cfg.qf.as_ref().map(|q| q.as_ref()),
+                    &ws.w,
+                    x,
+                    &mut ws.useq,
+                )?;
+            }
+        }
+        // 7. Prediction ŷ by roll-out of the frozen model, and the clipped first input.
+        ws.xa.copy_from_slice(x);
+        for i in 0..n {
+            for r in 0..nx {
+                let mut acc = 0.0;
+                for j in 0..nx {
+                    acc += ws.a[(r, j)] * ws.xa[j];
+                }
+                for j in 0..nu {
+                    acc += ws.b[(r, j)] * ws.useq[i * nu + j];
+                }
+                ws.xb[r] = acc;
+            }
+            std::mem::swap(&mut ws.xa, &mut ws.xb);
+            for r in 0..ny {
+                let mut acc = 0.0;
+                for j in 0..nx {
+                    acc += self.c[(r, j)] * ws.xa[j];
+                }
+                ws.yhat[i * ny + r] = acc;
+            }
+        }
+        for j in 0..nu {
+            let mut v = ws.useq[j];
+            if let Some(lo) = &self.cfg.u_min {
+                v = v.max(lo[j]);
+            }
+            if let Some(hi) = &self.cfg.u_max {
+                v = v.min(hi[j]);
+            }
+            ws.u0[j] = v;
+        }
+        // 8. Commit: nothing above touched the state, everything below cannot fail.
+        let st = &mut self.state;
+        std::mem::swap(&mut st.cov, &mut ws.cov);
+        std::mem::swap(&mut st.qy, &mut ws.qy);
+        std::mem::swap(&mut st.a_prev, &mut ws.a);
+        std::mem::swap(&mut st.b_prev, &mut ws.b);
+        std::mem::swap(&mut st.prediction, &mut ws.yhat);
+        st.prediction_error.copy_from_slice(&ws.e);
+        st.x_prev.copy_from_slice(x);
+        st.u_last.copy_from_slice(&ws.u0);
+        st.has_prev = true;
+        st.status = Status::Ok;
+        st.steps += 1;
+        Ok(&self.state.u_last)
+    }
+}

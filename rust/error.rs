@@ -1,0 +1,68 @@
+//! The one error type of the core; the binding maps every variant to `ValueError`.
+
+use thiserror::Error;
+
+/// Everything that can go wrong in the core. A call that returns an error changes nothing.
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum Error {
+    /// An array argument has the wrong shape.
+    #[error("{name}: expected shape {expected} but found {found}")]
+    Shape {
+        /// Argument name, as the caller spells it.
+        name: &'static str,
+        /// The shape that was expected, e.g. `(6, 6)`.
+        expected: String,
+        /// The shape that was passed.
+        found: String,
+    },
+    /// An array argument holds NaN or ±Inf.
+    #[error("{name}: contains NaN or Inf")]
+    NonFinite {
+        /// Argument name.
+        name: &'static str,
+    },
+    /// A scalar or matrix argument is out of its valid range.
+    #[error("{name}: {reason}")]
+    Invalid {
+        /// Argument name.
+        name: &'static str,
+        /// What was expected and what was found.
+        reason: String,
+    },
+    /// A robot pose the links cannot reach (or that lies off the assembly branch).
+    #[error("pose: link {link} cannot reach its rail ({reason})")]
+    Unreachable {
+        /// 1-based link number, as in DESIGN §3.
+        link: usize,
+        /// Why, with numbers.
+        reason: String,
+    },
+    /// A numerical failure (singular or non-finite intermediate result).
+    #[error("numerical failure: {0}")]
+    Numerical(&'static str),
+}
+
+/// Result alias of the core.
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Fails with [`Error::NonFinite`] if any element of `values` is NaN or ±Inf.
+pub fn check_finite(name: &'static str, values: &[f64]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::NonFinite { name })
+    }
+}
+
+/// Fails with [`Error::Shape`] unless `found == expected`.
+pub fn check_len(name: &'static str, found: usize, expected: usize) -> Result<()> {
+    if found == expected {
+        Ok(())
+    } else {
+        Err(Error::Shape {
+            name,
+            expected: format!("({expected},)"),
+            found: format!("({found},)"),
+        })
+    }
+}

@@ -1,0 +1,275 @@
+//! The model abstraction of DESIGN §2.1: any model yields the discrete `(A_k, B_k)` for the
+//! current state, with a fixed output map `y = C x`.
+
+use faer::{Mat, MatMut, MatRef};
+
+use crate::error::{check_finite, Error, Result};
+use crate::robot::MovingSlide;
+
+/// A (possibly state-dependent) discrete model `x_{k+1} = A_k x_k + B_k u_k`, `y_k = C x_k`.
+pub trait Model {
+    /// Number of states `nx`.
+    fn nx(&self) -> usize;
+    /// Number of inputs `nu`.
+    fn nu(&self) -> usize;
+    /// Number of outputs `ny`.
+    fn ny(&self) -> usize;
+    /// The output matrix `C` (ny × nx).
+    fn c(&self) -> Mat<f64>;
+    /// Writes `A_k` (nx × nx) and `B_k` (nx × nu) for the state `x` and sample time `ts`.
+    /// On error the outputs may be partly written; callers pass workspace, never state.
+    fn discretize(&self, x: &[f64], ts: f64, a: MatMut<'_, f64>, b: MatMut<'_, f64>) -> Result<()>;
+}
+
+/// Formats a shape as `(r, c)` for error messages.
+pub(crate) fn shape_str(rows: usize, cols: usize) -> String {
+    format!("({rows}, {cols})")
+}
+
+/// Fails with [`Error::Shape`] unless `m` is `rows × cols`.
+pub(crate) fn check_shape(
+    name: &'static str,
+    m: MatRef<'_, f64>,
+    rows: usize,
+    cols: usize,
+) -> Result<()> {
+    if m.nrows() == rows && m.ncols() == cols {
+        Ok(())
+    } else {
+        Err(Error::Shape {
+            name,
+            expected: shape_str(rows, cols),
+            found: shape_str(m.nrows(), m.ncols()),
+        })
+    }
+}
+
+/// Fails with [`Error::NonFinite`] if `m` holds NaN or ±Inf.
+pub(crate) fn check_finite_mat(name: &'static str, m: MatRef<'_, f64>) -> Result<()> {
+    for j in 0..m.ncols() {
+        for i in 0..m.nrows() {
+            if !m[(i, j)].is_finite() {
+                return Err(Error::NonFinite { name });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A fixed linear time-invariant model `(A, B, C)`.
+#[derive(Clone, Debug)]
+pub struct LinearModel {
+    a: Mat<f64>,
+    b: Mat<f64>,
+    c: Mat<f64>,
+}
+
+impl LinearModel {
+    /// Builds the model after checking that `A` is square, `B` has `nx` rows, `C` has `nx`
+    /// columns, and that all are finite.
+    pub fn new(a: Mat<f64>, b: Mat<f64>, c: Mat<f64>) -> Result<Self> {
+        let nx = a.nrows();
+        if nx == 0 {
+            return Err(Error::Invalid {
+                name: "a",
+                reason: "must have at least one state".into(),
+            });
+        }
+        check_shape("a", a.as_ref(), nx, nx)?;
+        if b.ncols() == 0 {
+            return Err(Error::Invalid {
+                name: "b",
+                reason: "must have at least one input column".into(),
+            });
+        }
+        check_shape("b", b.as_ref(), nx, b.ncols())?;
+        if c.nrows() == 0 {
+            return Err(Error::Invalid {
+                name: "c",
+                reason: "must have at least one output row".into(),
+            });
+        }
+        check_shape("c", c.as_ref(), c.nrows(), nx)?;
+        check_finite_mat("a", a.as_ref())?;
+        check_finite_mat("b", b.as_ref())?;
+        check_finite_mat("c", c.as_ref())?;
+        Ok(Self { a, b, c })
+    }
+
+    /// The state matrix `A`.
+    pub fn a(&self) -> MatRef<'_, f64> {
+        self.a.as_ref()
+    }
+
+    /// The input matrix `B`.
+    pub fn b(&self) -> MatRef<'_, f64> {
+        self.b.as_ref()
+    }
+}
+
+impl Model for LinearModel {
+    fn nx(&self) -> usize {
+        self.a.nrows()
+    }
+    fn nu(&self) -> usize {
+        self.b.ncols()
+    }
+    fn ny(&self) -> usize {
+        self.c.nrows()
+    }
+    fn c(&self) -> Mat<f64> {
+        self.c.clone()
+    }
+    fn discretize(
+        &self,
+        x: &[f64],
+        ts: f64,
+        mut a: MatMut<'_, f64>,
+        mut b: MatMut<'_, f64>,
+    ) -> Result<()> {
+        let _ = (x, ts);
+        a.copy_from(&self.a);
+        b.copy_from(&self.b);
+        Ok(())
+    }
+}
+
+impl Model for MovingSlide {
+    fn nx(&self) -> usize {
+        6
+    }
+    fn nu(&self) -> usize {
+        4
+    }
+    fn ny(&self) -> usize {
+        3
+    }
+    fn c(&self) -> Mat<f64> {
+        Mat::from_fn(3, 6, |i, j| if i == j { 1.0 } else { 0.0 })
+    }
+    fn discretize(
+        &self,
+        x: &[f64],
+        ts: f64,
+        mut a: MatMut<'_, f64>,
+        mut b: MatMut<'_, f64>,
+    ) -> Result<()> {
+        crate::error::check_len("x", x.len(), 6)?;
+        check_finite("x", x)?;
+        let xs = nalgebra::Vector6::from_column_slice(x);
+        let (ad, bd) = MovingSlide::discretize(self, &xs, ts)?;
+        for j in 0..6 {
+            for i in 0..6 {
+                a[(i, j)] = ad[(i, j)];
+            }
+        }
+        for j in 0..4 {
+            for i in 0..6 {
+                b[(i, j)] = bd[(i, j)];
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A model of either kind, so that controllers stay `Clone + Send` without trait objects.
+#[derive(Clone, Debug)]
+pub enum AnyModel {
+    /// A fixed linear model.
+    Linear(LinearModel),
+    /// The Moving-Slide robot, re-linearised every step.
+    MovingSlide(MovingSlide),
+    /// A model whose `(A_k, B_k)` the caller supplies at every step (e.g. a Python object).
+    External(ExternalModel),
+}
+
+/// Sizes and `C` of a model that lives outside the core; `discretize` asks for `a=`/`b=`.
+#[derive(Clone, Debug)]
+pub struct ExternalModel {
+    nx: usize,
+    nu: usize,
+    c: Mat<f64>,
+}
+
+impl ExternalModel {
+    /// A model with `nx` states, `nu` inputs and output matrix `c` (ny × nx).
+    pub fn new(nx: usize, nu: usize, c: Mat<f64>) -> Result<Self> {
+        if nx == 0 || nu == 0 || c.nrows() == 0 {
+            return Err(Error::Invalid {
+                name: "model",
+                reason: format!(
+                    "needs nx, nu, ny >= 1 but found ({nx}, {nu}, {})",
+                    c.nrows()
+                ),
+            });
+        }
+        check_shape("model.c", c.as_ref(), c.nrows(), nx)?;
+        check_finite_mat("model.c", c.as_ref())?;
+        Ok(Self { nx, nu, c })
+    }
+}
+
+impl Model for ExternalModel {
+    fn nx(&self) -> usize {
+        self.nx
+    }
+    fn nu(&self) -> usize {
+        self.nu
+    }
+    fn ny(&self) -> usize {
+        self.c.nrows()
+    }
+    fn c(&self) -> Mat<f64> {
+        self.c.clone()
+    }
+    fn discretize(
+        &self,
+        _x: &[f64],
+        _ts: f64,
+        _a: MatMut<'_, f64>,
+        _b: MatMut<'_, f64>,
+    ) -> Result<()> {
+        Err(Error::Invalid {
+            name: "a",
+            reason: "this model is external: pass a= and b= to every step".into(),
+        })
+    }
+}
+
+impl Model for AnyModel {
+    fn nx(&self) -> usize {
+        match self {
+            AnyModel::Linear(m) => m.nx(),
+            AnyModel::MovingSlide(m) => Model::nx(m),
+            AnyModel::External(m) => m.nx(),
+        }
+    }
+    fn nu(&self) -> usize {
+        match self {
+            AnyModel::Linear(m) => m.nu(),
+            AnyModel::MovingSlide(m) => Model::nu(m),
+            AnyModel::External(m) => m.nu(),
+        }
+    }
+    fn ny(&self) -> usize {
+        match self {
+            AnyModel::Linear(m) => m.ny(),
+            AnyModel::MovingSlide(m) => Model::ny(m),
+            AnyModel::External(m) => m.ny(),
+        }
+    }
+    fn c(&self) -> Mat<f64> {
+        match self {
+            AnyModel::Linear(m) => m.c(),
+            AnyModel::MovingSlide(m) => Model::c(m),
+            AnyModel::External(m) => m.c(),
+        }
+    }
+    fn discretize(&self, x: &[f64], ts: f64, a: MatMut<'_, f64>, b: MatMut<'_, f64>) -> Result<()> {
+        match self {
+            AnyModel::Linear(m) => m.discretize(x, ts, a, b),
+            AnyModel::MovingSlide(m) => Model::discretize(m, x, ts, a, b),
+            AnyModel::External(m) => m.discretize(x, ts, a, b),
+        }
+    }
+}

@@ -1,0 +1,173 @@
+//! NumPy ⇄ core conversion at the boundary: float64 arrays in any memory order, shapes checked,
+//! errors naming the argument.
+
+use faer::{Mat, MatMut};
+use numpy::{PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn};
+use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::sync::PyOnceLock;
+
+use crate::error::Error;
+
+/// Maps a core error to `ValueError` with the core's message.
+pub(crate) fn to_py(err: Error) -> PyErr {
+    PyValueError::new_err(err.to_string())
+}
+
+/// `(3, 4)` / `(3,)` formatting of a shape.
+pub(crate) fn fmt_shape(shape: &[usize]) -> String {
+    match shape {
+        [n] => format!("({n},)"),
+        _ => format!(
+            "({})",
+            shape
+                .iter()
+                .map(|d| d.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    }
+}
+
+fn shape_error(name: &str, expected: &str, found: &[usize]) -> PyErr {
+    PyValueError::new_err(format!(
+        "{name}: expected {expected} but found {}",
+        fmt_shape(found)
+    ))
+}
+
+static ASARRAY: PyOnceLock<Py<PyAny>> = PyOnceLock::new();
+
+/// Any real array-like as a read-only float64 NumPy array; other input is a `TypeError`.
+pub(crate) fn as_f64<'py>(
+    obj: &Bound<'py, PyAny>,
+    name: &str,
+) -> PyResult<PyReadonlyArrayDyn<'py, f64>> {
+    if let Ok(a) = obj.cast::<PyArrayDyn<f64>>() {
+        return Ok(a.readonly());
+    }
+    let py = obj.py();
+    let asarray = ASARRAY.get_or_try_init(py, || -> PyResult<Py<PyAny>> {
+        Ok(py.import("numpy")?.getattr("asarray")?.unbind())
+    })?;
+    let arr = asarray.bind(py).call1((obj,)).map_err(|_| {
+        PyTypeError::new_err(format!(
+            "{name}: expected a real array, found {}",
+            type_name(obj)
+        ))
+    })?;
+    let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    if !matches!(kind.as_str(), "b" | "i" | "u" | "f") {
+        let dt = arr.getattr("dtype")?.str()?.to_string();
+        return Err(PyTypeError::new_err(format!(
+            "{name}: expected a real (float64) array, found dtype {dt}"
+        )));
+    }
+    let arr = arr.call_method1("astype", ("float64",))?;
+    Ok(arr.cast_into::<PyArrayDyn<f64>>()?.readonly())
+}
+
+fn type_name(obj: &Bound<'_, PyAny>) -> String {
+    obj.get_type()
+        .name()
+        .map(|n| n.to_string())
+        .unwrap_or_else(|_| "?".into())
+}
+
+/// Copies a `(n,)` array into `out`.
+pub(crate) fn read_vec(obj: &Bound<'_, PyAny>, name: &str, out: &mut [f64]) -> PyResult<()> {
+    let arr = as_f64(obj, name)?;
+    let view = arr.as_array();
+    if view.shape() != [out.len()] {
+        return Err(shape_error(name, &fmt_shape(&[out.len()]), view.shape()));
+    }
+    for (o, v) in out.iter_mut().zip(view.iter()) {
+        *o = *v;
+    }
+    Ok(())
+}
+
+/// A `(n,)` array as a `Vec`.
+pub(crate) fn vec_of(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
+    let mut v = vec![0.0; n];
+    read_vec(obj, name, &mut v)?;
+    Ok(v)
+}
+
+/// Copies an `(r, c)` array into `out`.
+pub(crate) fn read_mat(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    mut out: MatMut<'_, f64>,
+) -> PyResult<()> {
+    let arr = as_f64(obj, name)?;
+    let view = arr.as_array();
+    let (r, c) = (out.nrows(), out.ncols());
+    if view.shape() != [r, c] {
+        return Err(shape_error(name, &fmt_shape(&[r, c]), view.shape()));
+    }
+    for i in 0..r {
+        for j in 0..c {
+            out[(i, j)] = view[[i, j]];
+        }
+    }
+    Ok(())
+}
+
+/// Any 2-D array as a `Mat`.
+pub(crate) fn mat_any(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Mat<f64>> {
+    let arr = as_f64(obj, name)?;
+    let view = arr.as_array();
+    if view.ndim() != 2 {
+        return Err(shape_error(name, "a 2-D array", view.shape()));
+    }
+    let (r, c) = (view.shape()[0], view.shape()[1]);
+    Ok(Mat::from_fn(r, c, |i, j| view[[i, j]]))
+}
+
+/// A core matrix as a new `(r, c)` NumPy array.
+pub(crate) fn mat_to_py<'py>(
+    py: Python<'py>,
+    m: faer::MatRef<'_, f64>,
+) -> Bound<'py, numpy::PyArray2<f64>> {
+    let (r, c) = (m.nrows(), m.ncols());
+    let arr = numpy::ndarray::Array2::from_shape_fn((r, c), |(i, j)| m[(i, j)]);
+    numpy::PyArray2::from_owned_array(py, arr)
+}
+
+/// A flat step-major buffer as a new `(rows, cols)` NumPy array.
+pub(crate) fn flat_to_py<'py>(
+    py: Python<'py>,
+    v: &[f64],
+    rows: usize,
+    cols: usize,
+) -> Bound<'py, numpy::PyArray2<f64>> {
+    let arr = numpy::ndarray::Array2::from_shape_fn((rows, cols), |(i, j)| v[i * cols + j]);
+    numpy::PyArray2::from_owned_array(py, arr)
+}
+
+/// Reads an optional limit: `None`, a scalar (broadcast) or an `(n,)` array.
+pub(crate) fn limit_of(
+    obj: Option<&Bound<'_, PyAny>>,
+    name: &str,
+    n: usize,
+) -> PyResult<Option<Vec<f64>>> {
+    let Some(obj) = obj else { return Ok(None) };
+    if obj.is_none() {
+        return Ok(None);
+    }
+    let arr = as_f64(obj, name)?;
+    let view = arr.as_array();
+    if view.ndim() == 0 {
+        let v = *view.iter().next().unwrap_or(&f64::NAN);
+        return Ok(Some(vec![v; n]));
+    }
+    if view.shape() != [n] {
+        return Err(shape_error(
+            name,
+            &format!("a scalar or {}", fmt_shape(&[n])),
+            view.shape(),
+        ));
+    }
+    Ok(Some(view.iter().copied().collect()))
+}

@@ -1,0 +1,25 @@
+//! The pyo3 skin (feature `python`): `mpctune._core`. Every core error becomes `ValueError`;
+//! wrong argument types become `TypeError`.
+
+mod controller;
+mod convert;
+mod model;
+mod simulate;
+mod tuning;
+
+use pyo3::prelude::*;
+
+/// The compiled core of mpctune.
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_class::<controller::PyController>()?;
+    m.add_class::<model::PyLinearModel>()?;
+    m.add_class::<model::PyMovingSlide>()?;
+    m.add_class::<tuning::PyCovarianceTuning>()?;
+    m.add_function(wrap_pyfunction!(tuning::calibrate_phi, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::closed_loop, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::closed_loop_many, m)?)?;
+    m.add_function(wrap_pyfunction!(simulate::measurement_noise, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

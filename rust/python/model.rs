@@ -1,0 +1,436 @@
+//! `mpctune.LinearModel` and `mpctune.MovingSlide`: the models a `Controller` uses natively.
+
+use nalgebra::{Vector3, Vector4, Vector6};
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{PyArray1, PyArray2};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyTuple;
+
+use super::convert::{as_f64, fmt_shape, mat_any, mat_to_py, to_py, vec_of};
+use crate::model::{LinearModel, Model};
+use crate::robot::{MovingSlide, MovingSlideParams};
+
+/// A fixed discrete model `x_{k+1} = A x_k + B u_k`, `y_k = C x_k`.
+#[pyclass(name = "LinearModel", module = "mpctune", frozen, from_py_object)]
+#[derive(Clone)]
+pub struct PyLinearModel {
+    pub(crate) inner: LinearModel,
+}
+
+#[pymethods]
+impl PyLinearModel {
+    #[new]
+    fn new(a: &Bound<'_, PyAny>, b: &Bound<'_, PyAny>, c: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let inner = LinearModel::new(mat_any(a, "a")?, mat_any(b, "b")?, mat_any(c, "c")?)
+            .map_err(to_py)?;
+        Ok(Self { inner })
+    }
+    /// `A` (nx × nx).
+    #[getter]
+    fn a<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.a())
+    }
+    /// `B` (nx × nu).
+    #[getter]
+    fn b<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.b())
+    }
+    /// `C` (ny × nx).
+    #[getter]
+    fn c<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.c().as_ref())
+    }
+    /// Number of states.
+    #[getter]
+    fn nx(&self) -> usize {
+        self.inner.nx()
+    }
+    /// Number of inputs.
+    #[getter]
+    fn nu(&self) -> usize {
+        self.inner.nu()
+    }
+    /// Number of outputs.
+    #[getter]
+    fn ny(&self) -> usize {
+        self.inner.ny()
+    }
+    /// `(A, B)`; `x` and `ts` are accepted for the model protocol and ignored.
+    #[pyo3(signature = (x=None, ts=None))]
+    fn linearize<'py>(
+        &self,
+        py: Python<'py>,
+        x: Option<&Bound<'py, PyAny>>,
+        ts: Option<f64>,
+    ) -> (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>) {
+        let _ = (x, ts);
+        (mat_to_py(py, self.inner.a()), mat_to_py(py, self.inner.b()))
+    }
+    fn __repr__(&self) -> String {
+        format!(
+            "LinearModel(nx={}, nu={}, ny={})",
+            self.inner.nx(),
+            self.inner.nu(),
+            self.inner.ny()
+        )
+    }
+}
+
+/// The Moving-Slide planar parallel robot of DESIGN §3 (4 drives, 3 DOF).
+#[pyclass(name = "MovingSlide", module = "mpctune", frozen, from_py_object)]
+#[derive(Clone)]
+pub struct PyMovingSlide {
+    pub(crate) inner: MovingSlide,
+}
+
+/// Rows of a `(d,)` or `(M, d)` argument, with `M = None` for a single point.
+fn rows_of(obj: &Bound<'_, PyAny>, name: &str, d: usize) -> PyResult<(Option<usize>, Vec<f64>)> {
+    let arr = as_f64(obj, name)?;
+    let v = arr.as_array();
+    match v.shape() {
+        [n] if *n == d => Ok((None, v.iter().copied().collect())),
+        [m, n] if *n == d => Ok((Some(*m), v.iter().copied().collect())),
+        s => Err(PyValueError::new_err(format!(
+            "{name}: expected ({d},) or (M, {d}) but found {}",
+            fmt_shape(s)
+        ))),
+    }
+}
+
+/// Adds the row of a batch to an error message.
+fn at_row(m: Option<usize>, i: usize, e: crate::Error) -> PyErr {
+    match m {
+        Some(_) => PyValueError::new_err(format!("{e} (row {i})")),
+        None => to_py(e),
+    }
+}
+
+#[pymethods]
+impl PyMovingSlide {
+    #[new]
+    #[pyo3(signature = (rail_y=0.45, joints=None, link_length=0.60, platform_mass=6.0, platform_inertia=0.06, slider_mass=2.0, slider_friction=20.0, force_limit=300.0))]
+    fn new(
+        rail_y: f64,
+        joints: Option<&Bound<'_, PyAny>>,
+        link_length: f64,
+        platform_mass: f64,
+        platform_inertia: f64,
+        slider_mass: f64,
+        slider_friction: f64,
+        force_limit: f64,
+    ) -> PyResult<Self> {
+        let mut p = MovingSlideParams {
+            rail_y,
+            link_length,
+            platform_mass,
+            platform_inertia,
+            slider_mass,
+            slider_friction,
+            force_limit,
+            ..MovingSlideParams::default()
+        };
+        if let Some(j) = joints {
+            let m = mat_any(j, "joints")?;
+            if m.nrows() != 4 || m.ncols() != 2 {
+                return Err(PyValueError::new_err(format!(
+                    "joints: expected (4, 2) but found ({}, {})",
+                    m.nrows(),
+                    m.ncols()
+                )));
+            }
+            for i in 0..4 {
+                p.joints[i] = [m[(i, 0)], m[(i, 1)]];
+            }
+        }
+        Ok(Self {
+            inner: MovingSlide::new(p).map_err(to_py)?,
+        })
+    }
+
+    /// Rail ordinate `Y` [m] (sliders 1, 2 at +Y, sliders 3, 4 at −Y).
+    #[getter]
+    fn rail_y(&self) -> f64 {
+        self.inner.params().rail_y
+    }
+    /// Platform joints `r_i` in the platform frame (4 × 2) [m].
+    #[getter]
+    fn joints<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        let j = self.inner.params().joints;
+        PyArray2::from_owned_array(py, Array2::from_shape_fn((4, 2), |(i, k)| j[i][k]))
+    }
+    /// Link length `L` [m].
+    #[getter]
+    fn link_length(&self) -> f64 {
+        self.inner.params().link_length
+    }
+    /// Platform mass [kg].
+    #[getter]
+    fn platform_mass(&self) -> f64 {
+        self.inner.params().platform_mass
+    }
+    /// Platform inertia about its centre [kg m²].
+    #[getter]
+    fn platform_inertia(&self) -> f64 {
+        self.inner.params().platform_inertia
+    }
+    /// Slider mass `m_s` [kg].
+    #[getter]
+    fn slider_mass(&self) -> f64 {
+        self.inner.params().slider_mass
+    }
+    /// Slider viscous friction `b` [N s/m].
+    #[getter]
+    fn slider_friction(&self) -> f64 {
+        self.inner.params().slider_friction
+    }
+    /// Drive force limit [N].
+    #[getter]
+    fn force_limit(&self) -> f64 {
+        self.inner.params().force_limit
+    }
+    /// Number of states (6).
+    #[getter]
+    fn nx(&self) -> usize {
+        6
+    }
+    /// Number of inputs (4).
+    #[getter]
+    fn nu(&self) -> usize {
+        4
+    }
+    /// Number of outputs (3).
+    #[getter]
+    fn ny(&self) -> usize {
+        3
+    }
+    /// `C = [I₃ 0]`.
+    #[getter]
+    fn c<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, Model::c(&self.inner).as_ref())
+    }
+
+    /// Slider positions `s` (4,) for a pose `(x, y, ψ)` (3,), or (M, 4) for (M, 3).
+    fn inverse_kinematics<'py>(
+        &self,
+        py: Python<'py>,
+        pose: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (m, v) = rows_of(pose, "pose", 3)?;
+        let rows = m.unwrap_or(1);
+        let mut out = Array2::<f64>::zeros((rows, 4));
+        for i in 0..rows {
+            let s = self
+                .inner
+                .inverse_kinematics(&Vector3::from_column_slice(&v[3 * i..3 * i + 3]))
+                .map_err(|e| at_row(m, i, e))?;
+            for k in 0..4 {
+                out[[i, k]] = s[k];
+            }
+        }
+        Ok(squeeze2(py, out, m))
+    }
+
+    /// Jacobian `J = ∂s/∂y` (4, 3) for a pose (3,), or (M, 4, 3) for (M, 3).
+    fn jacobian<'py>(
+        &self,
+        py: Python<'py>,
+        pose: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (m, v) = rows_of(pose, "pose", 3)?;
+        let rows = m.unwrap_or(1);
+        let mut out = Array3::<f64>::zeros((rows, 4, 3));
+        for i in 0..rows {
+            let j = self
+                .inner
+                .jacobian(&Vector3::from_column_slice(&v[3 * i..3 * i + 3]))
+                .map_err(|e| at_row(m, i, e))?;
+            for r in 0..4 {
+                for c in 0..3 {
+                    out[[i, r, c]] = j[(r, c)];
+                }
+            }
+        }
+        Ok(squeeze3(py, out, m))
+    }
+
+    /// Time derivative `J̇` along `velocity` (4, 3), or (M, 4, 3) for (M, 3) inputs.
+    fn jacobian_dot<'py>(
+        &self,
+        py: Python<'py>,
+        pose: &Bound<'py, PyAny>,
+        velocity: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (m, p) = rows_of(pose, "pose", 3)?;
+        let (mv, v) = rows_of(velocity, "velocity", 3)?;
+        if m != mv {
+            return Err(PyValueError::new_err(
+                "velocity: must have the same shape as pose",
+            ));
+        }
+        let rows = m.unwrap_or(1);
+        let mut out = Array3::<f64>::zeros((rows, 4, 3));
+        for i in 0..rows {
+            let j = self
+                .inner
+                .jacobian_dot(
+                    &Vector3::from_column_slice(&p[3 * i..3 * i + 3]),
+                    &Vector3::from_column_slice(&v[3 * i..3 * i + 3]),
+                )
+                .map_err(|e| at_row(m, i, e))?;
+            for r in 0..4 {
+                for c in 0..3 {
+                    out[[i, r, c]] = j[(r, c)];
+                }
+            }
+        }
+        Ok(squeeze3(py, out, m))
+    }
+
+    /// Mass matrix `M(y) = M_p + m_s JᵀJ` (3, 3), or (M, 3, 3) for (M, 3) poses.
+    fn mass_matrix<'py>(
+        &self,
+        py: Python<'py>,
+        pose: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (m, v) = rows_of(pose, "pose", 3)?;
+        let rows = m.unwrap_or(1);
+        let mut out = Array3::<f64>::zeros((rows, 3, 3));
+        for i in 0..rows {
+            let mm = self
+                .inner
+                .mass_matrix(&Vector3::from_column_slice(&v[3 * i..3 * i + 3]))
+                .map_err(|e| at_row(m, i, e))?;
+            for r in 0..3 {
+                for c in 0..3 {
+                    out[[i, r, c]] = mm[(r, c)];
+                }
+            }
+        }
+        Ok(squeeze3(py, out, m))
+    }
+
+    /// Acceleration `ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4).
+    fn acceleration<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        u: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (m, xs) = rows_of(x, "x", 6)?;
+        let (mu, us) = rows_of(u, "u", 4)?;
+        if m != mu {
+            return Err(PyValueError::new_err("u: must have as many rows as x"));
+        }
+        let rows = m.unwrap_or(1);
+        let mut out = Array2::<f64>::zeros((rows, 3));
+        for i in 0..rows {
+            let a = self
+                .inner
+                .acceleration(
+                    &Vector6::from_column_slice(&xs[6 * i..6 * i + 6]),
+                    &Vector4::from_column_slice(&us[4 * i..4 * i + 4]),
+                )
+                .map_err(|e| at_row(m, i, e))?;
+            for k in 0..3 {
+                out[[i, k]] = a[k];
+            }
+        }
+        Ok(squeeze2(py, out, m))
+    }
+
+    /// Continuous state-dependent factorisation `(A_c(x), B_c(x))`, (6, 6) and (6, 4).
+    fn continuous<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
+        let (a, b) = self.inner.continuous(&xs).map_err(to_py)?;
+        pair(py, a.as_slice(), 6, b.as_slice(), 4)
+    }
+
+    /// Discrete `(A_k, B_k)` by exact zero-order hold of `(A_c(x), B_c(x))` at `ts`.
+    fn linearize<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        ts: f64,
+    ) -> PyResult<Bound<'py, PyTuple>> {
+        let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
+        let (a, b) = self.inner.discretize(&xs, ts).map_err(to_py)?;
+        pair(py, a.as_slice(), 6, b.as_slice(), 4)
+    }
+
+    /// The nonlinear plant over one `ts`: RK4 with `substeps` sub-steps, input held (ZOH).
+    #[pyo3(signature = (x, u, ts, substeps=10))]
+    fn simulate_step<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        u: &Bound<'py, PyAny>,
+        ts: f64,
+        substeps: i64,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
+        let us = Vector4::from_column_slice(&vec_of(u, "u", 4)?);
+        if substeps < 1 {
+            return Err(PyValueError::new_err(format!(
+                "substeps: must be >= 1 but found {substeps}"
+            )));
+        }
+        let next = self
+            .inner
+            .simulate_step(&xs, &us, ts, substeps as usize)
+            .map_err(to_py)?;
+        Ok(PyArray1::from_slice(py, next.as_slice()))
+    }
+
+    fn __repr__(&self) -> String {
+        let p = self.inner.params();
+        format!(
+            "MovingSlide(rail_y={}, joints={:?}, link_length={}, platform_mass={}, platform_inertia={}, slider_mass={}, slider_friction={}, force_limit={})",
+            p.rail_y, p.joints, p.link_length, p.platform_mass, p.platform_inertia, p.slider_mass, p.slider_friction, p.force_limit
+        )
+    }
+}
+
+/// A column-major nalgebra buffer pair as two NumPy matrices.
+fn pair<'py>(
+    py: Python<'py>,
+    a: &[f64],
+    acols: usize,
+    b: &[f64],
+    bcols: usize,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let rows = a.len() / acols;
+    let am = Array2::from_shape_fn((rows, acols), |(i, j)| a[j * rows + i]);
+    let bm = Array2::from_shape_fn((rows, bcols), |(i, j)| b[j * rows + i]);
+    PyTuple::new(
+        py,
+        [
+            PyArray2::from_owned_array(py, am).into_any(),
+            PyArray2::from_owned_array(py, bm).into_any(),
+        ],
+    )
+}
+
+fn squeeze2<'py>(py: Python<'py>, out: Array2<f64>, m: Option<usize>) -> Bound<'py, PyAny> {
+    match m {
+        Some(_) => PyArray2::from_owned_array(py, out).into_any(),
+        None => {
+            let row: Array1<f64> = out.row(0).to_owned();
+            PyArray1::from_owned_array(py, row).into_any()
+        }
+    }
+}
+
+fn squeeze3<'py>(py: Python<'py>, out: Array3<f64>, m: Option<usize>) -> Bound<'py, PyAny> {
+    match m {
+        Some(_) => numpy::PyArray3::from_owned_array(py, out).into_any(),
+        None => {
+            let first = out.index_axis(numpy::ndarray::Axis(0), 0).to_owned();
+            PyArray2::from_owned_array(py, first).into_any()
+        }
+    }
+}

@@ -1,0 +1,241 @@
+//! `mpctune.closed_loop`, `mpctune.closed_loop_many` and `mpctune.measurement_noise`.
+
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{PyArray1, PyArray2, PyArray3, PyUntypedArrayMethods};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use super::controller::PyController;
+use super::convert::{as_f64, fmt_shape, to_py};
+use super::model::PyMovingSlide;
+use crate::simulate::{
+    closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
+    LoopSpec,
+};
+
+/// A `(rows, cols)` float64 argument as a flat row-major `Vec`.
+fn table(obj: &Bound<'_, PyAny>, name: &str, cols: usize) -> PyResult<(usize, Vec<f64>)> {
+    let arr = as_f64(obj, name)?;
+    let v = arr.as_array();
+    match v.shape() {
+        [r, c] if *c == cols => Ok((*r, v.iter().copied().collect())),
+        s => Err(PyValueError::new_err(format!(
+            "{name}: expected (T, {cols}) but found {}",
+            fmt_shape(s)
+        ))),
+    }
+}
+
+fn log_to_dict<'py>(
+    py: Python<'py>,
+    log: Log,
+    nx: usize,
+    nu: usize,
+    ny: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let t = log.steps;
+    let d = PyDict::new(py);
+    let a2 = |v: Vec<f64>, r: usize, c: usize| -> PyResult<Bound<'py, PyArray2<f64>>> {
+        Ok(PyArray2::from_owned_array(
+            py,
+            Array2::from_shape_vec((r, c), v).map_err(|e| PyValueError::new_err(e.to_string()))?,
+        ))
+    };
+    let a3 = |v: Vec<f64>| -> PyResult<Bound<'py, PyArray3<f64>>> {
+        Ok(PyArray3::from_owned_array(
+            py,
+            Array3::from_shape_vec((t, ny, ny), v)
+                .map_err(|e| PyValueError::new_err(e.to_string()))?,
+        ))
+    };
+    d.set_item("t", PyArray1::from_owned_array(py, Array1::from(log.t)))?;
+    d.set_item("x", a2(log.x, t + 1, nx)?)?;
+    d.set_item("x_meas", a2(log.x_meas, t, nx)?)?;
+    d.set_item("w", a2(log.w, t, ny)?)?;
+    d.set_item("u", a2(log.u, t, nu)?)?;
+    d.set_item("qy", a3(log.qy)?)?;
+    d.set_item("covariance", a3(log.covariance)?)?;
+    d.set_item("prediction_error", a2(log.prediction_error, t, ny)?)?;
+    Ok(d)
+}
+
+struct Prepared {
+    reference: Vec<f64>,
+    x0: Vec<f64>,
+    steps: usize,
+}
+
+fn prepare(
+    ctrl: &PyController,
+    reference: &Bound<'_, PyAny>,
+    x0: Option<&Bound<'_, PyAny>>,
+    steps: Option<usize>,
+) -> PyResult<Prepared> {
+    let ny = ctrl.inner.ny();
+    let n = ctrl.inner.horizon();
+    let (rows, reference) = table(reference, "reference", ny)?;
+    let steps = match steps {
+        Some(s) => s,
+        None => rows.checked_sub(n + 1).ok_or_else(|| {
+            PyValueError::new_err(format!(
+                "reference: needs at least N + 1 = {} rows but found {rows}",
+                n + 1
+            ))
+        })?,
+    };
+    let nx = ctrl.inner.nx();
+    let x0 = match x0.filter(|o| !o.is_none()) {
+        Some(x) => super::convert::vec_of(x, "x0", nx)?,
+        None => {
+            let mut v = vec![0.0; nx];
+            v[..ny.min(nx)].copy_from_slice(&reference[..ny.min(nx)]);
+            v
+        }
+    };
+    Ok(Prepared {
+        reference,
+        x0,
+        steps,
+    })
+}
+
+/// One closed-loop run on `plant`; noise given as `noise` (T, nx) or drawn from `noise_std` and `seed`.
+#[pyfunction]
+#[pyo3(signature = (plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=10))]
+pub fn closed_loop<'py>(
+    py: Python<'py>,
+    plant: &Bound<'py, PyMovingSlide>,
+    controller: &Bound<'py, PyController>,
+    reference: &Bound<'py, PyAny>,
+    noise: Option<&Bound<'py, PyAny>>,
+    noise_std: Option<&Bound<'py, PyAny>>,
+    seed: Option<u64>,
+    x0: Option<&Bound<'py, PyAny>>,
+    substeps: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let mut ctrl = controller.borrow().inner.clone();
+    let p = prepare(&controller.borrow(), reference, x0, None)?;
+    let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
+    let noise = match (
+        noise.filter(|o| !o.is_none()),
+        noise_std.filter(|o| !o.is_none()),
+        seed,
+    ) {
+        (Some(n), None, None) => {
+            let (r, v) = table(n, "noise", nx)?;
+            if r != p.steps {
+                return Err(PyValueError::new_err(format!(
+                    "noise: expected ({}, {nx}) but found ({r}, {nx})",
+                    p.steps
+                )));
+            }
+            v
+        }
+        (None, Some(s), Some(seed)) => {
+            let (r, v) = table(s, "noise_std", nx)?;
+            if r != p.steps {
+                return Err(PyValueError::new_err(format!(
+                    "noise_std: expected ({}, {nx}) but found ({r}, {nx})",
+                    p.steps
+                )));
+            }
+            core_noise(&v, seed).map_err(to_py)?
+        }
+        _ => {
+            return Err(PyValueError::new_err(
+                "noise: give either noise, or noise_std and seed",
+            ))
+        }
+    };
+    let plant = plant.get().inner.clone();
+    let log = py
+        .detach(|| {
+            let spec = LoopSpec {
+                plant: &plant,
+                reference: &p.reference,
+                steps: p.steps,
+                x0: &p.x0,
+                substeps,
+            };
+            core_loop(&spec, &mut ctrl, &noise)
+        })
+        .map_err(to_py)?;
+    log_to_dict(py, log, nx, nu, ny)
+}
+
+/// One closed-loop run per seed, in parallel with the GIL released; result `i` equals
+/// `closed_loop(..., noise_std=noise_std, seed=seeds[i])` bit for bit, whatever `threads` is.
+#[pyfunction]
+#[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, x0=None, substeps=10, threads=None))]
+pub fn closed_loop_many<'py>(
+    py: Python<'py>,
+    plant: &Bound<'py, PyMovingSlide>,
+    controller: &Bound<'py, PyController>,
+    reference: &Bound<'py, PyAny>,
+    noise_std: &Bound<'py, PyAny>,
+    seeds: Vec<u64>,
+    x0: Option<&Bound<'py, PyAny>>,
+    substeps: usize,
+    threads: Option<usize>,
+) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let ctrl = controller.borrow().inner.clone();
+    let p = prepare(&controller.borrow(), reference, x0, None)?;
+    let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
+    let (r, std) = table(noise_std, "noise_std", nx)?;
+    if r != p.steps {
+        return Err(PyValueError::new_err(format!(
+            "noise_std: expected ({}, {nx}) but found ({r}, {nx})",
+            p.steps
+        )));
+    }
+    if threads == Some(0) {
+        return Err(PyValueError::new_err("threads: must be >= 1"));
+    }
+    let plant = plant.get().inner.clone();
+    let logs = py
+        .detach(|| {
+            let spec = LoopSpec {
+                plant: &plant,
+                reference: &p.reference,
+                steps: p.steps,
+                x0: &p.x0,
+                substeps,
+            };
+            match threads {
+                None => core_many(&spec, &ctrl, &std, &seeds),
+                Some(k) => match rayon::ThreadPoolBuilder::new().num_threads(k).build() {
+                    Ok(pool) => pool.install(|| core_many(&spec, &ctrl, &std, &seeds)),
+                    Err(_) => Err(crate::Error::Numerical("could not start the thread pool")),
+                },
+            }
+        })
+        .map_err(to_py)?;
+    logs.into_iter()
+        .map(|l| log_to_dict(py, l, nx, nu, ny))
+        .collect()
+}
+
+/// The exact measurement noise (T, nx) that `closed_loop` draws for `noise_std` (T, nx) and `seed`.
+#[pyfunction]
+pub fn measurement_noise<'py>(
+    py: Python<'py>,
+    noise_std: &Bound<'py, PyAny>,
+    seed: u64,
+) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let arr = as_f64(noise_std, "noise_std")?;
+    let shape = arr.shape().to_vec();
+    if shape.len() != 2 {
+        return Err(PyValueError::new_err(format!(
+            "noise_std: expected (T, nx) but found {}",
+            fmt_shape(&shape)
+        )));
+    }
+    let v: Vec<f64> = arr.as_array().iter().copied().collect();
+    let out = core_noise(&v, seed).map_err(to_py)?;
+    Ok(PyArray2::from_owned_array(
+        py,
+        Array2::from_shape_vec((shape[0], shape[1]), out)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?,
+    ))
+}

@@ -1,0 +1,218 @@
+//! On-line covariance tuning of DESIGN §2.6 (paper §4): the filtered output covariance
+//! `C̃_k = λ C̃_{k-1} + (1−λ) φ e_k e_kᵀ`, `C̃_0 = d₀ I`, and the penalisation derived from it.
+
+use faer::{Mat, MatMut, MatRef};
+
+use crate::error::{Error, Result};
+use crate::weights::SymEigen;
+
+/// How the tuned penalisation follows from `C̃` (eigenvalues floored at `min_dispersion`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Law {
+    /// `Qy = C̃⁻¹` (paper eq. 17), square-root factor `Sy` with `SyᵀSy = C̃⁻¹`.
+    Precision,
+    /// `C̃⁻¹` used as the square-root penalisation `Sy` of eq. (4): quadratic `Qy = C̃⁻²`.
+    Factor,
+}
+
+impl Law {
+    /// Parses `"precision"` or `"factor"`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "precision" => Ok(Law::Precision),
+            "factor" => Ok(Law::Factor),
+            other => Err(Error::Invalid {
+                name: "law",
+                reason: format!("expected \"precision\" or \"factor\" but found {other:?}"),
+            }),
+        }
+    }
+
+    /// The name accepted by [`Law::parse`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Law::Precision => "precision",
+            Law::Factor => "factor",
+        }
+    }
+}
+
+/// Parameters of the on-line tuning: forgetting `λ`, map `φ`, initial dispersion `d₀`, law, floor.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CovarianceTuning {
+    /// Exponential forgetting `λ ∈ (0, 1)`.
+    pub forgetting: f64,
+    /// Scale `φ > 0` of the raw estimate `e eᵀ`.
+    pub phi: f64,
+    /// `d₀ > 0` of `C̃_0 = d₀ I`.
+    pub initial_dispersion: f64,
+    /// Penalisation law.
+    pub law: Law,
+    /// Floor `≥ 0` on the eigenvalues of `C̃` when `Qy` is formed.
+    pub min_dispersion: f64,
+}
+
+impl Default for CovarianceTuning {
+    fn default() -> Self {
+        Self {
+            forgetting: 0.93,
+            phi: 1.0,
+            initial_dispersion: 100.0,
+            law: Law::Precision,
+            min_dispersion: 1e-9,
+        }
+    }
+}
+
+/// `λ = 2^{-1/ℓ½}` (paper eq. 23).
+pub fn forgetting_from_half_time(half_time: f64) -> Result<f64> {
+    if !(half_time.is_finite() && half_time > 0.0) {
+        return Err(Error::Invalid {
+            name: "half_time",
+            reason: format!("must be a finite number > 0 but found {half_time}"),
+        });
+    }
+    Ok((-std::f64::consts::LN_2 / half_time).exp())
+}
+
+impl CovarianceTuning {
+    /// Validated parameters.
+    pub fn new(
+        forgetting: f64,
+        phi: f64,
+        initial_dispersion: f64,
+        law: Law,
+        min_dispersion: f64,
+    ) -> Result<Self> {
+        if !(forgetting.is_finite() && forgetting > 0.0 && forgetting < 1.0) {
+            return Err(Error::Invalid {
+                name: "forgetting",
+                reason: format!("must lie in (0, 1) but found {forgetting}"),
+            });
+        }
+        if !(phi.is_finite() && phi > 0.0) {
+            return Err(Error::Invalid {
+                name: "phi",
+                reason: format!("must be a finite number > 0 but found {phi}"),
+            });
+        }
+        if !(initial_dispersion.is_finite() && initial_dispersion > 0.0) {
+            return Err(Error::Invalid {
+                name: "initial_dispersion",
+                reason: format!("must be a finite number > 0 but found {initial_dispersion}"),
+            });
+        }
+        if !(min_dispersion.is_finite() && min_dispersion >= 0.0) {
+            return Err(Error::Invalid {
+                name: "min_dispersion",
+                reason: format!("must be a finite number >= 0 but found {min_dispersion}"),
+            });
+        }
+        Ok(Self {
+            forgetting,
+            phi,
+            initial_dispersion,
+            law,
+            min_dispersion,
+        })
+    }
+
+    /// Half-time `ℓ½ = −ln 2 / ln λ` in steps.
+    pub fn half_time(&self) -> f64 {
+        -std::f64::consts::LN_2 / self.forgetting.ln()
+    }
+
+    /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22).
+    pub fn filter(&self, cov: MatRef<'_, f64>, e: &[f64], mut out: MatMut<'_, f64>) {
+        let lam = self.forgetting;
+        let g = (1.0 - lam) * self.phi;
+        for j in 0..e.len() {
+            for i in 0..e.len() {
+                out[(i, j)] = lam * cov[(i, j)] + g * e[i] * e[j];
+            }
+        }
+    }
+}
+
+/// `φ = ny / mean_k(e_kᵀ e_k)` over a record of nominal prediction errors (rows of `errors`).
+pub fn calibrate_phi(errors: MatRef<'_, f64>) -> Result<f64> {
+    let (m, ny) = (errors.nrows(), errors.ncols());
+    if m == 0 || ny == 0 {
+        return Err(Error::Invalid {
+            name: "errors",
+            reason: format!("needs at least one row and one column but found ({m}, {ny})"),
+        });
+    }
+    crate::model::check_finite_mat("errors", errors)?;
+    let mut sum = 0.0;
+    for i in 0..m {
+        for j in 0..ny {
+            sum += errors[(i, j)] * errors[(i, j)];
+        }
+    }
+    let mean = sum / m as f64;
+    if mean.is_nan() || mean <= 0.0 || !mean.is_finite() {
+        return Err(Error::Invalid {
+            name: "errors",
+            reason: format!("mean squared norm must be finite and > 0 but found {mean:e}"),
+        });
+    }
+    Ok(ny as f64 / mean)
+}
+
+/// Forms the tuned penalisation from `C̃`: the quadratic `Qy` and a square-root factor `Sy`.
+#[derive(Clone, Debug)]
+pub struct Penalisation {
+    eig: SymEigen,
+}
+
+impl Penalisation {
+    /// Workspace for `ny × ny` covariances.
+    pub fn new(ny: usize) -> Self {
+        Self {
+            eig: SymEigen::new(ny),
+        }
+    }
+
+    /// Writes `Qy` and `Sy` (`SyᵀSy = Qy`) from `C̃ = V Λ Vᵀ` with `Λ` floored at `min_dispersion`:
+    /// `Precision`: `Qy = V Λ⁻¹ Vᵀ`, `Sy = Λ^{-1/2} Vᵀ`; `Factor`: `Qy = V Λ⁻² Vᵀ`, `Sy = Λ⁻¹ Vᵀ`.
+    pub fn apply(
+        &mut self,
+        tuning: &CovarianceTuning,
+        cov: MatRef<'_, f64>,
+        qy: MatMut<'_, f64>,
+        sy: MatMut<'_, f64>,
+    ) -> Result<()> {
+        self.eig.decompose(cov)?;
+        let floor = tuning.min_dispersion;
+        let (lo, _) = self.eig.extremes();
+        if lo.is_nan() || lo.max(floor) <= 0.0 {
+            return Err(Error::Numerical(
+                "covariance is singular and min_dispersion is 0; set min_dispersion > 0",
+            ));
+        }
+        let fl = move |l: f64| l.max(floor);
+        match tuning.law {
+            Law::Precision => {
+                self.eig.reconstruct(|l| 1.0 / fl(l), qy);
+                self.eig.factor(|l| 1.0 / fl(l).sqrt(), sy);
+            }
+            Law::Factor => {
+                self.eig.reconstruct(|l| 1.0 / (fl(l) * fl(l)), qy);
+                self.eig.factor(|l| 1.0 / fl(l), sy);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `d₀ I` of size `ny`.
+pub fn initial_covariance(tuning: &CovarianceTuning, ny: usize) -> Mat<f64> {
+    Mat::from_fn(ny, ny, |i, j| {
+        if i == j {
+            tuning.initial_dispersion
+        } else {
+            0.0
+        }
+    })
+}

@@ -1,0 +1,159 @@
+//! Square-root weighting of DESIGN §2.4: factors `S` with `SᵀS = Q`, built from the symmetric
+//! eigendecomposition `Q = V Λ Vᵀ` as `S = Λ^{1/2} Vᵀ` (valid for semidefinite `Q` too).
+
+use crate::scratch::Scratch;
+use faer::diag::Diag;
+use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
+use faer::{Mat, MatMut, MatRef, Par};
+
+use crate::error::{Error, Result};
+use crate::model::{check_finite_mat, check_shape};
+
+/// Workspace for the eigendecomposition `A = V Λ Vᵀ` of a small symmetric matrix.
+#[derive(Clone, Debug)]
+pub struct SymEigen {
+    vectors: Mat<f64>,
+    values: Diag<f64>,
+    sym: Mat<f64>,
+    mem: Scratch,
+}
+
+impl SymEigen {
+    /// Allocates the workspace for `n × n` matrices.
+    pub fn new(n: usize) -> Self {
+        let req = self_adjoint_evd_scratch::<f64>(
+            n,
+            ComputeEigenvectors::Yes,
+            Par::Seq,
+            Default::default(),
+        );
+        Self {
+            vectors: Mat::zeros(n, n),
+            values: Diag::zeros(n),
+            sym: Mat::zeros(n, n),
+            mem: Scratch::new(req),
+        }
+    }
+
+    /// Decomposes the symmetric part `(A + Aᵀ)/2` of `a`; eigenvalues ascending.
+    pub fn decompose(&mut self, a: MatRef<'_, f64>) -> Result<()> {
+        let n = a.nrows();
+        for j in 0..n {
+            for i in 0..n {
+                self.sym[(i, j)] = 0.5 * (a[(i, j)] + a[(j, i)]);
+            }
+        }
+        let stack = self.mem.stack();
+        self_adjoint_evd(
+            self.sym.as_ref(),
+            self.values.as_mut(),
+            Some(self.vectors.as_mut()),
+            Par::Seq,
+            stack,
+            Default::default(),
+        )
+        .map_err(|_| Error::Numerical("symmetric eigendecomposition did not converge"))
+    }
+
+    /// Eigenvalue `i` (ascending order) of the last decomposition.
+    pub fn value(&self, i: usize) -> f64 {
+        self.values.column_vector()[i]
+    }
+
+    /// Smallest and largest eigenvalue of the last decomposition.
+    pub fn extremes(&self) -> (f64, f64) {
+        let n = self.vectors.nrows();
+        (self.value(0), self.value(n - 1))
+    }
+
+    /// Writes `S = diag(σ(λ_i)) Vᵀ`, a square-root factor of `V diag(σ²) Vᵀ`.
+    pub fn factor(&self, sigma: impl Fn(f64) -> f64, mut out: MatMut<'_, f64>) {
+        let n = self.vectors.nrows();
+        for i in 0..n {
+            let s = sigma(self.value(i));
+            for j in 0..n {
+                out[(i, j)] = s * self.vectors[(j, i)];
+            }
+        }
+    }
+
+    /// Writes `V diag(h(λ_i)) Vᵀ`, exactly symmetric.
+    pub fn reconstruct(&self, h: impl Fn(f64) -> f64, mut out: MatMut<'_, f64>) {
+        let n = self.vectors.nrows();
+        for j in 0..n {
+            for i in 0..=j {
+                let mut acc = 0.0;
+                for k in 0..n {
+                    acc += self.vectors[(i, k)] * h(self.value(k)) * self.vectors[(j, k)];
+                }
+                out[(i, j)] = acc;
+                out[(j, i)] = acc;
+            }
+        }
+    }
+}
+
+/// Whether a weight must be definite or may be semidefinite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Definiteness {
+    /// `Q ≻ 0`.
+    Positive,
+    /// `Q ⪰ 0`.
+    SemiPositive,
+}
+
+/// Checks that `q` is an `n × n` finite symmetric (semi)definite weight and returns a square-root
+/// factor `S` with `SᵀS = Q`.
+pub fn sqrt_factor(
+    name: &'static str,
+    q: MatRef<'_, f64>,
+    n: usize,
+    kind: Definiteness,
+) -> Result<Mat<f64>> {
+    check_shape(name, q, n, n)?;
+    check_finite_mat(name, q)?;
+    let mut scale = 0.0f64;
+    for j in 0..n {
+        for i in 0..n {
+            scale = scale.max(q[(i, j)].abs());
+        }
+    }
+    for j in 0..n {
+        for i in 0..j {
+            if (q[(i, j)] - q[(j, i)]).abs() > 1e-12 * scale {
+                return Err(Error::Invalid {
+                    name,
+                    reason: format!(
+                        "must be symmetric, but [{i}, {j}] = {} and [{j}, {i}] = {}",
+                        q[(i, j)],
+                        q[(j, i)]
+                    ),
+                });
+            }
+        }
+    }
+    let mut eig = SymEigen::new(n);
+    eig.decompose(q)?;
+    let (lo, hi) = eig.extremes();
+    let tol = 1e-12 * hi.abs().max(f64::MIN_POSITIVE);
+    match kind {
+        Definiteness::Positive if lo <= 0.0 || lo < tol => {
+            return Err(Error::Invalid {
+                name,
+                reason: format!("must be positive definite, but its smallest eigenvalue is {lo:e}"),
+            })
+        }
+        Definiteness::SemiPositive if lo < -tol => {
+            return Err(Error::Invalid {
+                name,
+                reason: format!(
+                    "must be positive semidefinite, but its smallest eigenvalue is {lo:e}"
+                ),
+            })
+        }
+        _ => {}
+    }
+    let mut s = Mat::zeros(n, n);
+    eig.factor(|l| l.max(0.0).sqrt(), s.as_mut());
+    Ok(s)
+}

@@ -1,0 +1,169 @@
+"""The paper's experiment end to end: run_paper, the CLI, the figures and the claim's direction."""
+
+import importlib
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from mpctune import cli, metrics, paper, plots
+from mpctune import scenario as sc
+
+
+def _rust():
+    try:
+        mod = importlib.import_module("mpctune")
+    except ImportError:  # pragma: no cover - extension not built
+        return None
+    return mod if hasattr(mod, "closed_loop_many") else None
+
+
+RUST = _rust()
+BACKEND = "rust" if RUST is not None else "reference"
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def short_result():
+    """4.6 s covering the first burst (t = 4..4.4 s), two seeds."""
+    s = sc.PaperScenario(duration=4.6)
+    return paper.run_paper(s, seeds=[0, 1], backend=BACKEND)
+
+
+def test_run_paper_structure(short_result):
+    r = short_result
+    assert r.seeds == [0, 1] and r.phi > 0 and r.scenario.phi == r.phi
+    assert len(r.per_seed) == 2 and set(r.logs) == {"untuned", "tuned"}
+    assert r.burst.sum() == 20
+    for scope in metrics.SCOPES:
+        for setting in ("untuned", "tuned", "ratio"):
+            for m in metrics.METRICS:
+                st = r.summary[scope][setting][m]
+                assert np.isfinite(st["mean"]) and st["sd"] >= 0
+    # the same noise per seed for both settings
+    lu, lt = r.logs["untuned"], r.logs["tuned"]
+    np.testing.assert_allclose(lu["x_meas"] - lu["x"][:-1], lt["x_meas"] - lt["x"][:-1],
+                               atol=1e-15)
+    # tuned Qy drops in the burst, untuned stays at I
+    np.testing.assert_array_equal(lu["qy"][-1], np.eye(3))
+    tr = np.trace(lt["qy"], axis1=1, axis2=2)
+    assert tr[219] < 0.2 * tr[195]
+    data = r.to_dict()
+    json.dumps(metrics._clean(data))
+    assert data["per_seed"][1]["seed"] == 1
+    assert "rms_du" in r.table()
+
+
+def test_run_paper_given_phi_and_law():
+    s = sc.PaperScenario(duration=0.3)
+    r = paper.run_paper(s, seeds=[5], law="factor", phi=2.5e7, backend=BACKEND)
+    assert r.phi == 2.5e7 and r.scenario.law == "factor"
+    assert r.timing["calibration"] < 0.5
+    calls = []
+    r2 = paper.run_paper(s, seeds=[5, 6, 7], phi=2.5e7, progress=calls.append, backend=BACKEND)
+    assert sum(calls) == 6 and len(r2.per_seed) == 3
+    with pytest.raises(ValueError, match="seeds"):
+        paper.run_paper(s, seeds=[], backend=BACKEND)
+
+
+def test_plots_smoke(short_result, tmp_path):
+    paths = plots.plot_all(short_result.logs, short_result.burst, tmp_path / "figs")
+    assert [p.name for p in paths] == list(plots.FIGURES)
+    for p in paths:
+        head = p.read_bytes()[:8]
+        assert head == PNG and p.stat().st_size > 10_000
+    assert sorted(os.listdir(tmp_path / "figs")) == sorted(plots.FIGURES)
+
+
+def test_plot_write_is_atomic(short_result, tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    target = tmp_path / "f.png"
+    target.write_bytes(b"OLD")
+
+    def boom(src, dst):
+        raise OSError("no space")
+
+    monkeypatch.setattr(os, "replace", boom)
+    fig = plt.figure()
+    with pytest.raises(OSError, match="no space"):
+        plots.save_figure(fig, target)
+    assert target.read_bytes() == b"OLD" and os.listdir(tmp_path) == ["f.png"]
+
+
+# ------------------------------------------------------------------ CLI
+def test_cli_no_plots_writes_csv_json_and_prints_table(tmp_path, capsys):
+    out = tmp_path / "res"
+    rc = cli.main(["paper", "--out", str(out), "--no-plots", "--duration", "0.5", "--seeds", "2",
+                   "--seed0", "3", "--backend", BACKEND])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "tuned/untuned" in text and "max_abs_u" in text and "seeds=3..4" in text
+    assert sorted(os.listdir(out)) == ["metrics.csv", "metrics.json"]
+    data = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+    assert data["seeds"] == [3, 4] and data["scenario"]["duration"] == 0.5
+    assert data["scenario"]["law"] == "precision"
+    assert (out / "metrics.csv").read_text(encoding="utf-8").startswith("scope,metric,unit")
+
+
+def test_cli_with_plots(tmp_path, capsys):
+    rc = cli.main(["paper", "--out", str(tmp_path), "--duration", "0.3", "--law", "factor",
+                   "--backend", BACKEND])
+    assert rc == 0
+    assert "law=factor" in capsys.readouterr().out
+    for name in plots.FIGURES:
+        assert (tmp_path / name).read_bytes()[:8] == PNG
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["paper"], ["paper", "--out", "x", "--seeds", "0"], ["paper", "--out", "x", "--law", "lq"],
+     ["paper", "--out", "x", "--duration", "-1"], ["frobnicate"], []],
+)
+def test_cli_bad_args_exit_2(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(argv)
+    assert exc.value.code == 2
+    assert "usage" in capsys.readouterr().err
+
+
+def test_cli_help_mentions_options(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["paper", "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    for opt in ("--out", "--seeds", "--law", "--no-plots", "--seed0", "--duration"):
+        assert opt in text
+
+
+@pytest.mark.skipif(RUST is None, reason="needs the installed package (compiled core)")
+def test_python_dash_m(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "mpctune", "paper", "--out", str(tmp_path), "--no-plots",
+         "--duration", "0.5"],
+        capture_output=True, text=True, timeout=120, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "rms_pos_mm" in proc.stdout and (tmp_path / "metrics.json").exists()
+
+
+# ------------------------------------------------------------------ the claim's direction
+def test_claim_direction_tuned_smaller_and_smoother_at_comparable_error():
+    """Real closed-loop runs of DESIGN §4, loose bounds (the README reports the numbers)."""
+    if RUST is not None:
+        s, seeds = sc.PaperScenario(), [0, 1, 2, 3]
+    else:  # NumPy twin only: shorter run covering the bursts at 4 and 6 s
+        s, seeds = sc.PaperScenario(duration=6.6), [0]
+    r = paper.run_paper(s, seeds=seeds, backend=BACKEND)
+    for res in r.per_seed:
+        ov = res["overall"]
+        assert ov["tuned"]["max_abs_u"] < ov["untuned"]["max_abs_u"]
+        assert ov["tuned"]["rms_du"] < ov["untuned"]["rms_du"]
+        assert ov["ratio"]["rms_pos_mm"] < 2.0
+        assert res["burst"]["ratio"]["rms_du"] < 1.0
+    med = r.summary["overall"]["ratio"]
+    assert med["max_abs_u"]["median"] < 0.9 and med["rms_du"]["median"] < 0.9
+    assert med["rms_pos_mm"]["median"] < 2.0

@@ -179,7 +179,7 @@ fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize) -> Result<(
 
 impl<M: Model> Controller<M> {
     /// Validates the configuration against the model and allocates all workspaces.
-    pub fn new(model: M, cfg: ControllerConfig) -> Result<Self> {
+    pub fn new(model: M, mut cfg: ControllerConfig) -> Result<Self> {
         let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
         let n = cfg.horizon;
         if n == 0 {
@@ -194,16 +194,14 @@ impl<M: Model> Controller<M> {
                 reason: format!("must be a finite number > 0 but found {}", cfg.ts),
             });
         }
-        let sy_fixed = sqrt_factor("qy", cfg.qy.as_ref(), ny, Definiteness::SemiPositive)?;
-        let su = sqrt_factor("qu", cfg.qu.as_ref(), nu, Definiteness::Positive)?;
-        let sf = match &cfg.qf {
-            Some(qf) => Some(sqrt_factor(
-                "qf",
-                qf.as_ref(),
-                nx,
-                Definiteness::SemiPositive,
-            )?),
-            None => None,
+        let (qy, sy_fixed) = sqrt_factor("qy", cfg.qy.as_ref(), ny, Definiteness::SemiPositive)?;
+        let (qu, su) = sqrt_factor("qu", cfg.qu.as_ref(), nu, Definiteness::Positive)?;
+        let (qf, sf) = match &cfg.qf {
+            Some(qf) => {
+                let (q, s) = sqrt_factor("qf", qf.as_ref(), nx, Definiteness::SemiPositive)?;
+                (Some(q), Some(s))
+            }
+            None => (None, None),
         };
         check_limits("u_min", &cfg.u_min, nu)?;
         check_limits("u_max", &cfg.u_max, nu)?;
@@ -217,6 +215,7 @@ impl<M: Model> Controller<M> {
         }
         let c = model.c();
         check_shape("c", c.as_ref(), ny, nx)?;
+        (cfg.qy, cfg.qu, cfg.qf) = (qy, qu, qf);
         let terminal = cfg.qf.is_some();
         let ws = Workspace {
             a: Mat::zeros(nx, nx),

@@ -5,13 +5,14 @@ use faer::linalg::matmul::matmul;
 use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Accum, Mat, MatMut, MatRef, Par};
 
-/// `dst = lhs · rhs`, sequential (the controller never spawns threads).
+/// `dst = lhs · rhs` for the small matrices of one step (plain loops: faer's dispatch costs more
+/// than the arithmetic at these sizes).
 #[inline]
 pub(crate) fn mul(dst: MatMut<'_, f64>, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>) {
-    matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
+    gemm(dst, lhs, rhs, 1.0, false);
 }
 
-/// `dst += alpha · lhs · rhs`, sequential.
+/// `dst += alpha · lhs · rhs` for small matrices.
 #[inline]
 pub(crate) fn mul_add(
     dst: MatMut<'_, f64>,
@@ -19,7 +20,37 @@ pub(crate) fn mul_add(
     rhs: MatRef<'_, f64>,
     alpha: f64,
 ) {
-    matmul(dst, Accum::Add, lhs, rhs, alpha, Par::Seq);
+    gemm(dst, lhs, rhs, alpha, true);
+}
+
+/// `dst = [dst +] alpha · lhs · rhs`, column-major loop order; faer's `matmul` above 32³.
+fn gemm(
+    mut dst: MatMut<'_, f64>,
+    lhs: MatRef<'_, f64>,
+    rhs: MatRef<'_, f64>,
+    alpha: f64,
+    add: bool,
+) {
+    let (m, k, n) = (lhs.nrows(), lhs.ncols(), rhs.ncols());
+    assert!(dst.nrows() == m && dst.ncols() == n && rhs.nrows() == k);
+    if m * k * n > 32 * 32 * 32 {
+        let acc = if add { Accum::Add } else { Accum::Replace };
+        matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
+        return;
+    }
+    for j in 0..n {
+        if !add {
+            for i in 0..m {
+                dst[(i, j)] = 0.0;
+            }
+        }
+        for p in 0..k {
+            let b = alpha * rhs[(p, j)];
+            for i in 0..m {
+                dst[(i, j)] += lhs[(i, p)] * b;
+            }
+        }
+    }
 }
 
 /// Owned buffers for `Φ`, `G` and, with a terminal weight, `A^N` and `Γ = [A^{N-1}B, …, B]`.

@@ -102,17 +102,20 @@ pub enum Definiteness {
     SemiPositive,
 }
 
-/// Checks that `q` is an `n × n` finite symmetric (semi)definite weight and returns a square-root
-/// factor `S` with `SᵀS = Q`.
+/// Relative tolerance of the symmetry and semidefiniteness checks, scaled by `max(1, max|Q|)`.
+pub const SYM_TOL: f64 = 1e-9;
+
+/// Checks that `q` is an `n × n` finite symmetric (semi)definite weight (to [`SYM_TOL`]) and
+/// returns its exact symmetric part `(Q + Qᵀ)/2` with a square-root factor `S`, `SᵀS = Q`.
 pub fn sqrt_factor(
     name: &'static str,
     q: MatRef<'_, f64>,
     n: usize,
     kind: Definiteness,
-) -> Result<Mat<f64>> {
+) -> Result<(Mat<f64>, Mat<f64>)> {
     check_shape(name, q, n, n)?;
     check_finite_mat(name, q)?;
-    let mut scale = 0.0f64;
+    let mut scale = 1.0f64;
     for j in 0..n {
         for i in 0..n {
             scale = scale.max(q[(i, j)].abs());
@@ -120,7 +123,7 @@ pub fn sqrt_factor(
     }
     for j in 0..n {
         for i in 0..j {
-            if (q[(i, j)] - q[(j, i)]).abs() > 1e-12 * scale {
+            if (q[(i, j)] - q[(j, i)]).abs() > SYM_TOL * scale {
                 return Err(Error::Invalid {
                     name,
                     reason: format!(
@@ -132,18 +135,18 @@ pub fn sqrt_factor(
             }
         }
     }
+    let sym = Mat::from_fn(n, n, |i, j| 0.5 * (q[(i, j)] + q[(j, i)]));
     let mut eig = SymEigen::new(n);
-    eig.decompose(q)?;
-    let (lo, hi) = eig.extremes();
-    let tol = 1e-12 * hi.abs().max(f64::MIN_POSITIVE);
+    eig.decompose(sym.as_ref())?;
+    let (lo, _) = eig.extremes();
     match kind {
-        Definiteness::Positive if lo <= 0.0 || lo < tol => {
+        Definiteness::Positive if lo.is_nan() || lo <= 0.0 => {
             return Err(Error::Invalid {
                 name,
                 reason: format!("must be positive definite, but its smallest eigenvalue is {lo:e}"),
             })
         }
-        Definiteness::SemiPositive if lo < -tol => {
+        Definiteness::SemiPositive if lo.is_nan() || lo < -SYM_TOL * scale => {
             return Err(Error::Invalid {
                 name,
                 reason: format!(
@@ -155,5 +158,5 @@ pub fn sqrt_factor(
     }
     let mut s = Mat::zeros(n, n);
     eig.factor(|l| l.max(0.0).sqrt(), s.as_mut());
-    Ok(s)
+    Ok((sym, s))
 }

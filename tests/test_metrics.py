@@ -8,7 +8,6 @@ import os
 
 import numpy as np
 import pytest
-
 from mpctune import metrics as mx
 
 
@@ -61,8 +60,10 @@ def test_compare_ratios():
 
 
 def test_summarize_mean_sd_median():
-    per = [mx.compare(synthetic_log(), synthetic_log(scale=s), np.ones(4, bool))
-           for s in (0.2, 0.4, 0.9)]
+    per = [
+        mx.compare(synthetic_log(), synthetic_log(scale=s), np.ones(4, bool))
+        for s in (0.2, 0.4, 0.9)
+    ]
     st = mx.summarize(per)["overall"]["ratio"]["max_abs_u"]
     assert st["mean"] == pytest.approx(0.5)
     assert st["sd"] == pytest.approx(np.std([0.2, 0.4, 0.9], ddof=1))
@@ -75,8 +76,9 @@ def test_summarize_mean_sd_median():
 
 
 def summary():
-    per = [mx.compare(synthetic_log(), synthetic_log(scale=s), np.ones(4, bool))
-           for s in (0.5, 0.7)]
+    per = [
+        mx.compare(synthetic_log(), synthetic_log(scale=s), np.ones(4, bool)) for s in (0.5, 0.7)
+    ]
     return mx.summarize(per)
 
 

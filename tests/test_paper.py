@@ -8,7 +8,6 @@ import sys
 
 import numpy as np
 import pytest
-
 from mpctune import cli, metrics, paper, plots
 from mpctune import scenario as sc
 
@@ -45,8 +44,7 @@ def test_run_paper_structure(short_result):
                 assert np.isfinite(st["mean"]) and st["sd"] >= 0
     # the same noise per seed for both settings
     lu, lt = r.logs["untuned"], r.logs["tuned"]
-    np.testing.assert_allclose(lu["x_meas"] - lu["x"][:-1], lt["x_meas"] - lt["x"][:-1],
-                               atol=1e-15)
+    np.testing.assert_allclose(lu["x_meas"] - lu["x"][:-1], lt["x_meas"] - lt["x"][:-1], atol=1e-15)
     # tuned Qy drops in the burst, untuned stays at I
     np.testing.assert_array_equal(lu["qy"][-1], np.eye(3))
     tr = np.trace(lt["qy"], axis1=1, axis2=2)
@@ -97,8 +95,22 @@ def test_plot_write_is_atomic(short_result, tmp_path, monkeypatch):
 # ------------------------------------------------------------------ CLI
 def test_cli_no_plots_writes_csv_json_and_prints_table(tmp_path, capsys):
     out = tmp_path / "res"
-    rc = cli.main(["paper", "--out", str(out), "--no-plots", "--duration", "0.5", "--seeds", "2",
-                   "--seed0", "3", "--backend", BACKEND])
+    rc = cli.main(
+        [
+            "paper",
+            "--out",
+            str(out),
+            "--no-plots",
+            "--duration",
+            "0.5",
+            "--seeds",
+            "2",
+            "--seed0",
+            "3",
+            "--backend",
+            BACKEND,
+        ]
+    )
     assert rc == 0
     text = capsys.readouterr().out
     assert "tuned/untuned" in text and "max_abs_u" in text and "seeds=3..4" in text
@@ -110,8 +122,19 @@ def test_cli_no_plots_writes_csv_json_and_prints_table(tmp_path, capsys):
 
 
 def test_cli_with_plots(tmp_path, capsys):
-    rc = cli.main(["paper", "--out", str(tmp_path), "--duration", "0.3", "--law", "factor",
-                   "--backend", BACKEND])
+    rc = cli.main(
+        [
+            "paper",
+            "--out",
+            str(tmp_path),
+            "--duration",
+            "0.3",
+            "--law",
+            "factor",
+            "--backend",
+            BACKEND,
+        ]
+    )
     assert rc == 0
     assert "law=factor" in capsys.readouterr().out
     for name in plots.FIGURES:
@@ -120,8 +143,14 @@ def test_cli_with_plots(tmp_path, capsys):
 
 @pytest.mark.parametrize(
     "argv",
-    [["paper"], ["paper", "--out", "x", "--seeds", "0"], ["paper", "--out", "x", "--law", "lq"],
-     ["paper", "--out", "x", "--duration", "-1"], ["frobnicate"], []],
+    [
+        ["paper"],
+        ["paper", "--out", "x", "--seeds", "0"],
+        ["paper", "--out", "x", "--law", "lq"],
+        ["paper", "--out", "x", "--duration", "-1"],
+        ["frobnicate"],
+        [],
+    ],
 )
 def test_cli_bad_args_exit_2(argv, capsys):
     with pytest.raises(SystemExit) as exc:
@@ -142,9 +171,21 @@ def test_cli_help_mentions_options(capsys):
 @pytest.mark.skipif(RUST is None, reason="needs the installed package (compiled core)")
 def test_python_dash_m(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "mpctune", "paper", "--out", str(tmp_path), "--no-plots",
-         "--duration", "0.5"],
-        capture_output=True, text=True, timeout=120, check=False,
+        [
+            sys.executable,
+            "-m",
+            "mpctune",
+            "paper",
+            "--out",
+            str(tmp_path),
+            "--no-plots",
+            "--duration",
+            "0.5",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
     )
     assert proc.returncode == 0, proc.stderr
     assert "rms_pos_mm" in proc.stdout and (tmp_path / "metrics.json").exists()

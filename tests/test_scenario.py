@@ -5,7 +5,6 @@ import importlib
 
 import numpy as np
 import pytest
-
 from mpctune import scenario as sc
 
 
@@ -46,8 +45,14 @@ def test_every_field_overridable_and_frozen():
 
 @pytest.mark.parametrize(
     "kw, name",
-    [({"ts": 0.0}, "ts"), ({"law": "nope"}, "law"), ({"noise_sigma": (1.0,)}, "noise_sigma"),
-     ({"horizon": 0}, "horizon"), ({"phi": -1.0}, "phi"), ({"peak_speed": 0.0}, "peak_speed")],
+    [
+        ({"ts": 0.0}, "ts"),
+        ({"law": "nope"}, "law"),
+        ({"noise_sigma": (1.0,)}, "noise_sigma"),
+        ({"horizon": 0}, "horizon"),
+        ({"phi": -1.0}, "phi"),
+        ({"peak_speed": 0.0}, "peak_speed"),
+    ],
 )
 def test_bad_parameters_name_the_field(kw, name):
     with pytest.raises(ValueError, match=name):
@@ -96,7 +101,7 @@ def test_path_c2_smooth_and_at_rest_at_ends():
     assert np.max(np.abs(np.diff(acc, axis=0))) < 5e-4
     # zero velocity and acceleration at the cycle ends (start, cycle change, end)
     for t in (0.0, 10.0, 20.0):
-        k = int(round(t / h))
+        k = round(t / h)
         lo, hi = max(k - 1, 1), min(k + 2, len(r) - 2)
         assert np.max(np.abs(vel[lo:hi])) < 1e-8
         assert np.max(np.abs(acc[lo:hi])) < 1e-5
@@ -160,8 +165,9 @@ def test_calibrate_phi_is_ny_over_mean_squared_nominal_error():
     phi = sc.calibrate_phi(s, backend=be)
     # same record by hand: untuned, nominal noise only, skip row 0 and the start-up
     ctrl = sc.make_controller(s, tuned=False, backend=be)
-    (log,) = sc.simulate(s, ctrl, [s.calibration_seed], std=sc.noise_std(s, bursts=False),
-                         backend=be)
+    (log,) = sc.simulate(
+        s, ctrl, [s.calibration_seed], std=sc.noise_std(s, bursts=False), backend=be
+    )
     e = log["prediction_error"][25:]
     assert phi == pytest.approx(3.0 / np.mean(np.sum(e * e, axis=1)), rel=1e-12)
     # order of magnitude: e ≈ noise of y_k minus the model-propagated noise of x_{k-1}
@@ -183,8 +189,10 @@ def test_calibrated_tuned_qy_sits_near_identity_on_nominal_noise():
 def test_simulate_same_seed_same_noise_for_both_settings():
     be = fast_backend()
     s = S.replace(duration=0.4)
-    logs = [sc.simulate(s, sc.make_controller(s, tuned=t, phi=1e7, backend=be), [3], backend=be)[0]
-            for t in (False, True)]
+    logs = [
+        sc.simulate(s, sc.make_controller(s, tuned=t, phi=1e7, backend=be), [3], backend=be)[0]
+        for t in (False, True)
+    ]
     n0 = logs[0]["x_meas"] - logs[0]["x"][:-1]
     n1 = logs[1]["x_meas"] - logs[1]["x"][:-1]
     np.testing.assert_allclose(n0, n1, atol=1e-15)

@@ -68,24 +68,59 @@ def build_parser() -> argparse.ArgumentParser:
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", required=True, type=Path, metavar="DIR",
-                   help="output directory (created if missing)")
-    p.add_argument("--seeds", type=_positive_int, default=1, metavar="K",
-                   help="Monte Carlo: number of noise seeds (mean ± sd of every metric)")
-    p.add_argument("--seed0", type=_nonneg_int, default=0, metavar="S",
-                   help="first seed; seeds S .. S+K-1 are run")
-    p.add_argument("--law", choices=("precision", "factor"), default="precision",
-                   help="tuning law: Qy = C^-1 ('precision') or C^-1 as square-root "
-                        "weight ('factor')")
+    p.add_argument(
+        "--out",
+        required=True,
+        type=Path,
+        metavar="DIR",
+        help="output directory (created if missing)",
+    )
+    p.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=1,
+        metavar="K",
+        help="Monte Carlo: number of noise seeds (mean ± sd of every metric)",
+    )
+    p.add_argument(
+        "--seed0",
+        type=_nonneg_int,
+        default=0,
+        metavar="S",
+        help="first seed; seeds S .. S+K-1 are run",
+    )
+    p.add_argument(
+        "--law",
+        choices=("precision", "factor"),
+        default="precision",
+        help="tuning law: Qy = C^-1 ('precision') or C^-1 as square-root weight ('factor')",
+    )
     p.add_argument("--no-plots", action="store_true", help="do not write the figures")
-    p.add_argument("--duration", type=_positive_float, default=None, metavar="SECONDS",
-                   help="shorten the simulated time (smoke tests); default the full 20 s")
-    p.add_argument("--phi", type=_positive_float, default=None,
-                   help="fixed phi instead of the automatic calibration on nominal noise")
-    p.add_argument("--backend", choices=("rust", "reference"), default="rust",
-                   help="compiled core, or the slow NumPy reference twin (for checking)")
-    p.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
-                   help=f"progress bar: 'auto' shows it for K >= {_PROGRESS_MIN_SEEDS} on a TTY")
+    p.add_argument(
+        "--duration",
+        type=_positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="shorten the simulated time (smoke tests); default the full 20 s",
+    )
+    p.add_argument(
+        "--phi",
+        type=_positive_float,
+        default=None,
+        help="fixed phi instead of the automatic calibration on nominal noise",
+    )
+    p.add_argument(
+        "--backend",
+        choices=("rust", "reference"),
+        default="rust",
+        help="compiled core, or the slow NumPy reference twin (for checking)",
+    )
+    p.add_argument(
+        "--progress",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help=f"progress bar: 'auto' shows it for K >= {_PROGRESS_MIN_SEEDS} on a TTY",
+    )
     return parser
 
 

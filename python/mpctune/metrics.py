@@ -200,10 +200,10 @@ def format_table(summary: Mapping[str, Any], *, n_seeds: int | None = None) -> s
     lines = []
     if n_seeds is not None:
         lines.append(f"mean ± sd over {n_seeds} seed(s)")
-    lines.append("  ".join(h.ljust(wd) for h, wd in zip(head, widths)))
+    lines.append("  ".join(h.ljust(wd) for h, wd in zip(head, widths, strict=False)))
     lines.append("  ".join("-" * wd for wd in widths))
     for b in body:
-        lines.append("  ".join(c.ljust(wd) for c, wd in zip(b, widths)))
+        lines.append("  ".join(c.ljust(wd) for c, wd in zip(b, widths, strict=False)))
     return "\n".join(lines) + "\n"
 
 

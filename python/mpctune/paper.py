@@ -65,7 +65,7 @@ class PaperResult:
             "phi": self.phi,
             "timing_s": dict(self.timing),
             "summary": self.summary,
-            "per_seed": [dict(r, seed=s) for s, r in zip(self.seeds, self.per_seed)],
+            "per_seed": [dict(r, seed=s) for s, r in zip(self.seeds, self.per_seed, strict=False)],
         }
 
     def table(self) -> str:
@@ -127,7 +127,8 @@ def run_paper(
         :func:`mpctune.scenario.calibrate_phi`.
     progress : callable, optional
         Called with the number of seed runs just finished (``2 * len(seeds)`` in total,
-        e.g. ``tqdm.update``). With it the seeds are run in chunks of ``os.cpu_count()``
+        e.g. ``tqdm.update``). With it the seeds are run in chunks of at least
+        ``os.cpu_count()`` seeds (at most about 50 calls per setting)
         so progress can be reported; without it each setting is one
         ``closed_loop_many`` call.
     backend : module or str, optional
@@ -156,7 +157,8 @@ def run_paper(
     std = _sc.noise_std(s)
     ref = _sc.reference_path(s)
     burst = _sc.burst_mask(s)
-    chunk = len(seeds) if progress is None else max(1, os.cpu_count() or 1)
+    # with progress: chunks of >= cpu_count seeds, at most ~50 calls per setting
+    chunk = len(seeds) if progress is None else max(os.cpu_count() or 1, -(-len(seeds) // 50))
     logs: dict[str, list[Any]] = {"untuned": [None] * len(seeds), "tuned": [None] * len(seeds)}
     first: dict[str, dict[str, np.ndarray]] = {}
     per: dict[str, list[dict[str, Any]]] = {"untuned": [], "tuned": []}
@@ -176,7 +178,7 @@ def run_paper(
         per[setting] = logs[setting]
 
     per_seed = [
-        _metrics.compare(u, t, burst) for u, t in zip(per["untuned"], per["tuned"])
+        _metrics.compare(u, t, burst) for u, t in zip(per["untuned"], per["tuned"], strict=False)
     ]
     timing["total"] = time.perf_counter() - t_start
     return PaperResult(

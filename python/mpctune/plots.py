@@ -22,8 +22,8 @@ import matplotlib
 
 matplotlib.use("Agg")
 
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
 __all__ = ["FIGURES", "plot_all", "save_figure"]
 
@@ -86,7 +86,7 @@ def _shade(ax: Any, windows: list[tuple[float, float]]) -> None:
 
 def _fig_xy(logs: Mapping[str, Mapping[str, np.ndarray]]) -> Any:
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.6), sharex=True, sharey=True)
-    for ax, (key, title) in zip(axes, _SETTINGS):
+    for ax, (key, title) in zip(axes, _SETTINGS, strict=False):
         log = logs[key]
         w = np.asarray(log["w"])
         x = np.asarray(log["x"])[: len(w)]
@@ -210,7 +210,7 @@ def plot_all(
     win = _windows(np.asarray(logs["untuned"]["t"]), np.asarray(burst, dtype=bool))
     figs = [_fig_xy(logs), _fig_kinematics(logs, win), _fig_errors(logs, win), _fig_qy(logs, win)]
     paths = []
-    for name, fig in zip(FIGURES, figs):
+    for name, fig in zip(FIGURES, figs, strict=False):
         p = out / name
         save_figure(fig, p)
         paths.append(p)

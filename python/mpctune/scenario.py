@@ -217,7 +217,7 @@ def resolve_backend(backend: ModuleType | str | None = None) -> ModuleType:
 # --------------------------------------------------------------------------- reference
 def steps(s: PaperScenario) -> int:
     """Number of closed-loop steps ``T = round(duration / ts)``."""
-    return int(round(s.duration / s.ts))
+    return round(s.duration / s.ts)
 
 
 def time_law(tau: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -307,9 +307,9 @@ def burst_mask(s: PaperScenario) -> np.ndarray:
     """
     t_len = steps(s)
     mask = np.zeros(t_len, dtype=bool)
-    n_len = int(round(s.burst_length / s.ts))
+    n_len = round(s.burst_length / s.ts)
     for t0 in s.burst_starts:
-        k0 = int(round(t0 / s.ts))
+        k0 = round(t0 / s.ts)
         mask[max(k0, 0) : max(min(k0 + n_len, t_len), 0)] = True
     return mask
 
@@ -436,9 +436,7 @@ def simulate(
     plant = make_plant(s, be)
     seeds = [int(k) for k in seeds]
     if hasattr(be, "closed_loop_many"):
-        logs = be.closed_loop_many(
-            plant, controller, reference, std, seeds, substeps=s.substeps
-        )
+        logs = be.closed_loop_many(plant, controller, reference, std, seeds, substeps=s.substeps)
         return [dict(log) for log in logs]
     out = []
     for seed in seeds:

@@ -102,7 +102,8 @@ class Controller:
     on_invalid : {"raise", "hold"}
         What :meth:`step` does with a non-finite ``x`` or ``w``: raise ``ValueError``,
         or return the last input (zeros before any step) unchanged, with
-        ``status == "held"`` and every other state untouched.
+        ``status == "held"``, ``C̃`` and ``Qy`` untouched; the next valid step takes no
+        prediction error (the previous sample is stale).
 
     Raises
     ------
@@ -211,7 +212,10 @@ class Controller:
         bad = [name for name, v in (("x", x), ("w", w)) if not np.all(np.isfinite(v))]
         if bad:
             if self._on_invalid == "hold":
+                # The stored previous sample is stale now: the next valid step restarts the
+                # prediction error rather than comparing across the gap. C̃ and Qy stay as they are.
                 self._status = "held"
+                self._prev = None
                 return self._u_last.copy()
             raise ValueError(f"{bad[0]}: contains NaN or Inf")
 

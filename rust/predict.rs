@@ -23,7 +23,8 @@ pub(crate) fn mul_add(
     gemm(dst, lhs, rhs, alpha, true);
 }
 
-/// `dst = [dst +] alpha · lhs · rhs`, column-major loop order; faer's `matmul` above 32³.
+/// `dst = [dst +] alpha · lhs · rhs` with column-slice kernels when `lhs` or `lhsᵀ` is
+/// column-major (every matrix of a step is); faer's `matmul` for large or strided operands.
 fn gemm(
     mut dst: MatMut<'_, f64>,
     lhs: MatRef<'_, f64>,
@@ -33,24 +34,46 @@ fn gemm(
 ) {
     let (m, k, n) = (lhs.nrows(), lhs.ncols(), rhs.ncols());
     assert!(dst.nrows() == m && dst.ncols() == n && rhs.nrows() == k);
-    if m * k * n > 32 * 32 * 32 {
-        let acc = if add { Accum::Add } else { Accum::Replace };
-        matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
-        return;
-    }
-    for j in 0..n {
-        if !add {
-            for i in 0..m {
-                dst[(i, j)] = 0.0;
+    let small = m * k * n <= 32 * 32 * 32;
+    if let (true, Some(rhs), Some(mut dst)) = (
+        small,
+        rhs.try_as_col_major(),
+        dst.rb_mut().try_as_col_major_mut(),
+    ) {
+        if let Some(lhs) = lhs.try_as_col_major() {
+            // dst[:, j] (+)= Σ_p lhs[:, p] · alpha rhs[p, j]
+            for j in 0..n {
+                let r = rhs.col(j).as_slice();
+                let d = dst.rb_mut().col_mut(j).as_slice_mut();
+                if !add {
+                    d.fill(0.0);
+                }
+                for (p, &rp) in r.iter().enumerate() {
+                    let b = alpha * rp;
+                    let l = lhs.col(p).as_slice();
+                    for (di, li) in d.iter_mut().zip(l) {
+                        *di += li * b;
+                    }
+                }
             }
+            return;
         }
-        for p in 0..k {
-            let b = alpha * rhs[(p, j)];
-            for i in 0..m {
-                dst[(i, j)] += lhs[(i, p)] * b;
+        if let Some(lt) = lhs.transpose().try_as_col_major() {
+            // dst[i, j] (+)= alpha · lhsᵀ[:, i] · rhs[:, j]
+            for j in 0..n {
+                let r = rhs.col(j).as_slice();
+                let d = dst.rb_mut().col_mut(j).as_slice_mut();
+                for (i, di) in d.iter_mut().enumerate() {
+                    let l = lt.col(i).as_slice();
+                    let dot: f64 = l.iter().zip(r).map(|(a, b)| a * b).sum();
+                    *di = if add { *di + alpha * dot } else { alpha * dot };
+                }
             }
+            return;
         }
     }
+    let acc = if add { Accum::Add } else { Accum::Replace };
+    matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
 }
 
 /// Owned buffers for `Φ`, `G` and, with a terminal weight, `A^N` and `Γ = [A^{N-1}B, …, B]`.
@@ -95,10 +118,10 @@ impl Prediction {
         }
     }
 
-    /// Fills `Φ`, the Markov parameters and `G` (and the terminal maps) from `A`, `B`, `C`.
+    /// Fills `Φ` and the Markov parameters (and the terminal maps) from `A`, `B`, `C`;
+    /// `G` itself only on request ([`Prediction::fill_g`]).
     pub fn build(&mut self, a: MatRef<'_, f64>, b: MatRef<'_, f64>, c: MatRef<'_, f64>) {
         let ny = c.nrows();
-        let nu = b.ncols();
         let n = self.horizon();
         // Φ block i = C A^{i+1}; Markov block j = C A^j B.
         mul(self.phi.as_mut().subrows_mut(0, ny), c, a);
@@ -110,7 +133,17 @@ impl Prediction {
             let prev_phi = self.phi.as_ref().subrows((i - 1) * ny, ny);
             mul(self.markov.as_mut().subrows_mut(i * ny, ny), prev_phi, b);
         }
-        // G block (i, j) = Markov block (i - j) for i ≥ j, zero above.
+        if self.terminal {
+            self.build_terminal(a, b);
+        }
+    }
+
+    /// Fills the dense `G` from the Markov parameters: block `(i, j) = C A^{i-j} B` for `i ≥ j`.
+    /// The solvers read the Markov parameters directly, so the hot step never calls this.
+    pub fn fill_g(&mut self) {
+        let ny = self.phi.nrows() / self.horizon().max(1);
+        let nu = self.markov.ncols();
+        let n = self.horizon();
         let mut g = self.g.as_mut();
         for j in 0..n {
             for i in 0..n {
@@ -121,9 +154,6 @@ impl Prediction {
                     blk.fill(0.0);
                 }
             }
-        }
-        if self.terminal {
-            self.build_terminal(a, b);
         }
     }
 

@@ -1,52 +1,193 @@
 //! One-shot solve of DESIGN §2.4: minimise
 //! `‖[(I_N⊗Sy) G; I_N⊗Su; Sf Γ] u − [(I_N⊗Sy)(w − f); 0; −Sf A^N x]‖²`
-//! by an in-place Householder QR (faer) and a triangular back-substitution.
+//! by Householder QR and a triangular back-substitution.
+//!
+//! The stacked matrix is sparse in a way a dense QR cannot see: `G` is block lower-triangular
+//! and `I⊗Su` block-diagonal. Ordering the columns backwards in time (`u_{N-1}` first) and the
+//! rows as `[Su; Sy G]` per step, from the last step to the first, gives a staircase profile
+//! whose last non-zero row never decreases from one column to the next. Householder reflectors
+//! restricted to that profile (plus the dense terminal rows) are therefore exact and cost about
+//! a fifth of a dense QR at N = 10. The layout is kept in one column-major faer matrix owned by
+//! the workspace; nothing is allocated per step.
 
-use faer::dyn_stack::StackReq;
-use faer::linalg::qr::no_pivoting::{factor, solve};
 use faer::prelude::ReborrowMut;
-use faer::{Mat, MatRef, Par};
+use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result};
 use crate::predict::{mul, Prediction};
-use crate::scratch::Scratch;
 
 /// Workspace of the stacked least-squares problem; sized once, reused every step.
 #[derive(Clone, Debug)]
 pub struct QrWorkspace {
+    /// The stacked matrix with the right-hand side as its last column (rows × (N·nu + 1)).
     stacked: Mat<f64>,
-    rhs: Mat<f64>,
-    q_coeff: Mat<f64>,
     sy_markov: Mat<f64>,
     sf_gamma: Mat<f64>,
-    mem: Scratch,
+    /// Last non-zero row (exclusive) of each column's staircase.
+    profile: Vec<usize>,
     dims: (usize, usize, usize, usize, bool),
 }
 
 impl QrWorkspace {
     /// Allocates the workspace for `nx`, `nu`, `ny`, horizon `n`, with or without terminal rows.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool) -> Self {
-        let rows = n * ny + n * nu + if terminal { nx } else { 0 };
+        let stair = n * (nu + ny);
+        let rows = stair + if terminal { nx } else { 0 };
         let cols = n * nu;
-        let bs = factor::recommended_block_size::<f64>(rows, cols);
-        let req = StackReq::any_of(&[
-            factor::qr_in_place_scratch::<f64>(rows, cols, bs, Par::Seq, Default::default()),
-            solve::solve_lstsq_in_place_scratch::<f64>(rows, cols, bs, 1, Par::Seq),
-        ]);
+        // Column block m (u_{N-1-m}) reaches down to the end of row group m.
+        let profile = (0..cols).map(|c| (c / nu + 1) * (nu + ny)).collect();
         Self {
-            stacked: Mat::zeros(rows, cols),
-            rhs: Mat::zeros(rows, 1),
-            q_coeff: Mat::zeros(bs, cols),
+            stacked: Mat::zeros(rows, cols + 1),
             sy_markov: Mat::zeros(n * ny, nu),
             sf_gamma: Mat::zeros(if terminal { nx } else { 0 }, cols),
-            mem: Scratch::new(req),
+            profile,
             dims: (nx, nu, ny, n, terminal),
         }
     }
 
-    /// Solves for the whole input sequence `u` (N·nu) from the built prediction, the free
-    /// response `f`, the reference `w` (both N·ny, step-major), the factors `Sy`, `Su` and,
-    /// with a terminal weight, `Sf` and the current state `x`.
+    /// Fills the permuted stacked system from the prediction and the weights.
+    fn assemble(
+        &mut self,
+        pred: &Prediction,
+        f: &[f64],
+        w: &[f64],
+        sy: MatRef<'_, f64>,
+        su: MatRef<'_, f64>,
+        terminal: Option<(MatRef<'_, f64>, &[f64])>,
+    ) -> Result<()> {
+        let (nx, nu, ny, n, has_terminal) = self.dims;
+        let group = nu + ny;
+        let cols = n * nu;
+        // Sy · C A^j B, j = 0..N-1.
+        for i in 0..n {
+            mul(
+                self.sy_markov.as_mut().subrows_mut(i * ny, ny),
+                sy,
+                pred.markov.as_ref().subrows(i * ny, ny),
+            );
+        }
+        let m = &mut self.stacked;
+        for c in 0..=cols {
+            m.col_mut(c).fill(0.0);
+        }
+        for g in 0..n {
+            // Row group g holds step jb = N-1-g: Su rows for u_jb, then Sy G rows of ŷ_{jb+1}.
+            let jb = n - 1 - g;
+            let r0 = g * group;
+            for q in 0..nu {
+                for p in 0..nu {
+                    m[(r0 + p, g * nu + q)] = su[(p, q)];
+                }
+            }
+            // G block (jb, j) = C A^{jb-j} B for j ≤ jb, placed at column block N-1-j.
+            for j in 0..=jb {
+                let cb = n - 1 - j;
+                let src = (jb - j) * ny;
+                for q in 0..nu {
+                    for p in 0..ny {
+                        m[(r0 + nu + p, cb * nu + q)] = self.sy_markov[(src + p, q)];
+                    }
+                }
+            }
+            for p in 0..ny {
+                let mut acc = 0.0;
+                for c in 0..ny {
+                    acc += sy[(p, c)] * (w[jb * ny + c] - f[jb * ny + c]);
+                }
+                m[(r0 + nu + p, cols)] = acc;
+            }
+        }
+        if has_terminal {
+            let (sf, x) = terminal.ok_or(Error::Numerical("terminal weight missing"))?;
+            let t0 = n * group;
+            mul(self.sf_gamma.as_mut(), sf, pred.gamma.as_ref());
+            for j in 0..n {
+                let cb = n - 1 - j;
+                for q in 0..nu {
+                    for p in 0..nx {
+                        m[(t0 + p, cb * nu + q)] = self.sf_gamma[(p, j * nu + q)];
+                    }
+                }
+            }
+            for r in 0..nx {
+                let mut acc = 0.0;
+                for c in 0..nx {
+                    let mut anx = 0.0;
+                    for k in 0..nx {
+                        anx += pred.a_pow_n[(c, k)] * x[k];
+                    }
+                    acc += sf[(r, c)] * anx;
+                }
+                m[(t0 + r, cols)] = -acc;
+            }
+        }
+        Ok(())
+    }
+
+    /// Householder QR restricted to the staircase (and terminal rows), applied to the
+    /// right-hand side column too; leaves `R` in the upper triangle.
+    fn factor(&mut self) -> Result<()> {
+        let (_, nu, ny, n, _) = self.dims;
+        let rows = self.stacked.nrows();
+        let cols = self.stacked.ncols() - 1;
+        let stair = n * (nu + ny);
+        let mut rmax = 0.0f64;
+        for j in 0..cols {
+            let end = self.profile[j];
+            let (head, tail) = self.stacked.as_mut().split_at_col_mut(j + 1);
+            let v = head
+                .col_mut(j)
+                .try_as_col_major_mut()
+                .unwrap()
+                .as_slice_mut();
+            // Reflector H = I − τ [1; v] [1; v]ᵀ zeroing rows j+1..end and the terminal rows.
+            let alpha = v[j];
+            let sq = dot(&v[j + 1..end], &v[j + 1..end]) + dot(&v[stair..rows], &v[stair..rows]);
+            if sq == 0.0 {
+                rmax = rmax.max(alpha.abs());
+                continue;
+            }
+            let norm = (alpha * alpha + sq).sqrt();
+            let beta = if alpha > 0.0 { -norm } else { norm };
+            let tau = (beta - alpha) / beta;
+            let scale = 1.0 / (alpha - beta);
+            v[j + 1..end].iter_mut().for_each(|x| *x *= scale);
+            v[stair..rows].iter_mut().for_each(|x| *x *= scale);
+            v[j] = beta;
+            rmax = rmax.max(norm);
+            let v: &[f64] = v;
+            let mut tail = tail;
+            for k in 0..tail.ncols() {
+                let ck = tail
+                    .rb_mut()
+                    .col_mut(k)
+                    .try_as_col_major_mut()
+                    .unwrap()
+                    .as_slice_mut();
+                let t = tau
+                    * (ck[j]
+                        + dot(&v[j + 1..end], &ck[j + 1..end])
+                        + dot(&v[stair..rows], &ck[stair..rows]));
+                ck[j] -= t;
+                axpy(-t, &v[j + 1..end], &mut ck[j + 1..end]);
+                axpy(-t, &v[stair..rows], &mut ck[stair..rows]);
+            }
+        }
+        let mut rmin = f64::INFINITY;
+        for j in 0..cols {
+            rmin = rmin.min(self.stacked[(j, j)].abs());
+        }
+        if rmin.is_nan() || rmin <= 1e-14 * rmax || !rmax.is_finite() {
+            return Err(Error::Numerical(
+                "stacked least-squares matrix is rank deficient; check qu",
+            ));
+        }
+        Ok(())
+    }
+
+    /// Solves for the whole input sequence `u` (N·nu, time order) from the built prediction, the
+    /// free response `f`, the reference `w` (both N·ny, step-major), the factors `Sy`, `Su`
+    /// and, with a terminal weight, `Sf` and the current state `x`.
     pub fn solve(
         &mut self,
         pred: &Prediction,
@@ -57,97 +198,44 @@ impl QrWorkspace {
         terminal: Option<(MatRef<'_, f64>, &[f64])>,
         u: &mut [f64],
     ) -> Result<()> {
-        let (nx, nu, ny, n, has_terminal) = self.dims;
-        let top = n * ny;
-        let mid = n * nu;
-        // (I⊗Sy) G: block (i, j) = Sy · C A^{i-j} B.
-        for i in 0..n {
-            mul(
-                self.sy_markov.as_mut().subrows_mut(i * ny, ny),
-                sy,
-                pred.markov.as_ref().subrows(i * ny, ny),
-            );
-        }
-        let mut m = self.stacked.as_mut();
-        m.fill(0.0);
-        for j in 0..n {
-            for i in j..n {
-                m.rb_mut()
-                    .submatrix_mut(i * ny, j * nu, ny, nu)
-                    .copy_from(self.sy_markov.as_ref().subrows((i - j) * ny, ny));
+        let (_, nu, _, n, _) = self.dims;
+        let cols = n * nu;
+        self.assemble(pred, f, w, sy, su, terminal)?;
+        self.factor()?;
+        // Back-substitution R z = (Qᵀ rhs)[..cols], z in reversed time order.
+        let r = &self.stacked;
+        for i in (0..cols).rev() {
+            let mut acc = r[(i, cols)];
+            for k in i + 1..cols {
+                acc -= r[(i, k)] * u[k];
             }
-            m.rb_mut()
-                .submatrix_mut(top + j * nu, j * nu, nu, nu)
-                .copy_from(su);
+            u[i] = acc / r[(i, i)];
         }
-        // rhs: (I⊗Sy)(w − f), then zeros.
-        let mut rhs = self.rhs.as_mut();
-        rhs.fill(0.0);
-        for i in 0..n {
-            for r in 0..ny {
-                let mut acc = 0.0;
-                for c in 0..ny {
-                    acc += sy[(r, c)] * (w[i * ny + c] - f[i * ny + c]);
-                }
-                rhs[(i * ny + r, 0)] = acc;
+        // Undo the column permutation in place: block m ↔ block N-1-m.
+        for m in 0..n / 2 {
+            let (a, b) = (m * nu, (n - 1 - m) * nu);
+            for q in 0..nu {
+                u.swap(a + q, b + q);
             }
-        }
-        if has_terminal {
-            let (sf, x) = terminal.ok_or(Error::Numerical("terminal weight missing"))?;
-            mul(self.sf_gamma.as_mut(), sf, pred.gamma.as_ref());
-            m.rb_mut()
-                .submatrix_mut(top + mid, 0, nx, mid)
-                .copy_from(self.sf_gamma.as_ref());
-            // −Sf A^N x
-            for r in 0..nx {
-                let mut acc = 0.0;
-                for c in 0..nx {
-                    let mut anx = 0.0;
-                    for k in 0..nx {
-                        anx += pred.a_pow_n[(c, k)] * x[k];
-                    }
-                    acc += sf[(r, c)] * anx;
-                }
-                rhs[(top + mid + r, 0)] = -acc;
-            }
-        }
-        let stack = self.mem.stack();
-        factor::qr_in_place(
-            self.stacked.as_mut(),
-            self.q_coeff.as_mut(),
-            Par::Seq,
-            stack,
-            Default::default(),
-        );
-        let r = self.stacked.as_ref();
-        let mut rmax = 0.0f64;
-        let mut rmin = f64::INFINITY;
-        for i in 0..mid {
-            let d = r[(i, i)].abs();
-            rmax = rmax.max(d);
-            rmin = rmin.min(d);
-        }
-        if rmin.is_nan() || rmin <= 1e-14 * rmax || !rmax.is_finite() {
-            return Err(Error::Numerical(
-                "stacked least-squares matrix is rank deficient; check qu",
-            ));
-        }
-        let stack = self.mem.stack();
-        solve::solve_lstsq_in_place(
-            r,
-            self.q_coeff.as_ref(),
-            r,
-            self.rhs.as_mut(),
-            Par::Seq,
-            stack,
-        );
-        for (i, ui) in u.iter_mut().enumerate() {
-            *ui = self.rhs[(i, 0)];
         }
         if u.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
             Err(Error::Numerical("QR solve produced a non-finite input"))
         }
+    }
+}
+
+/// `Σ a_i b_i`.
+#[inline]
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// `y += alpha x`.
+#[inline]
+fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += alpha * xi;
     }
 }

@@ -44,7 +44,7 @@ def test_run_metrics_masked():
     assert m["rms_du"] == pytest.approx(math.sqrt((4 * 4 + 0) / 8))  # Δu_1, Δu_2
     empty = mx.run_metrics(synthetic_log(), np.zeros(4, bool))
     assert all(math.isnan(v) for v in empty.values())
-    with pytest.raises(ValueError, match="mask"):
+    with pytest.raises(ValueError, match=r"mask"):
         mx.run_metrics(synthetic_log(), np.ones(3, bool))
 
 
@@ -115,7 +115,7 @@ def test_writes_are_atomic(tmp_path, monkeypatch, writer):
         raise OSError("disk gone")
 
     monkeypatch.setattr(os, "replace", boom)
-    with pytest.raises(OSError, match="disk gone"):
+    with pytest.raises(OSError, match=r"disk gone"):
         if writer == "csv":
             mx.write_csv(target, summary())
         else:

@@ -63,7 +63,7 @@ def test_run_paper_given_phi_and_law():
     calls = []
     r2 = paper.run_paper(s, seeds=[5, 6, 7], phi=2.5e7, progress=calls.append, backend=BACKEND)
     assert sum(calls) == 6 and len(r2.per_seed) == 3
-    with pytest.raises(ValueError, match="seeds"):
+    with pytest.raises(ValueError, match=r"seeds"):
         paper.run_paper(s, seeds=[], backend=BACKEND)
 
 
@@ -87,7 +87,7 @@ def test_plot_write_is_atomic(short_result, tmp_path, monkeypatch):
 
     monkeypatch.setattr(os, "replace", boom)
     fig = plt.figure()
-    with pytest.raises(OSError, match="no space"):
+    with pytest.raises(OSError, match=r"no space"):
         plots.save_figure(fig, target)
     assert target.read_bytes() == b"OLD" and os.listdir(tmp_path) == ["f.png"]
 

@@ -211,10 +211,14 @@ def test_hold_mode():
     for key, value in before.items():  # everything but status untouched
         if key != "_status" and isinstance(value, np.ndarray):
             assert np.array_equal(value, vars(ctrl)[key])
+    # The held step broke the chain x_{k-1}, u_{k-1} -> x_k: the next step forms no
+    # prediction error, so it equals a twin whose previous step is forgotten.
+    twin._prev = None
     assert np.array_equal(
         ctrl.step(np.zeros(NX), np.ones(NY)), twin.step(np.zeros(NX), np.ones(NY))
     )
-    with pytest.raises(ValueError, match="^x:"):  # shape errors still raise
+    assert np.array_equal(ctrl.covariance, before["_cov"])
+    with pytest.raises(ValueError, match=r"^x:"):  # shape errors still raise
         ctrl.step(np.ones(NX + 1), np.ones(NY))
 
 
@@ -358,7 +362,7 @@ def test_closed_loop_with_linear_plant():
 
 
 def test_closed_loop_rejects_short_reference():
-    with pytest.raises(ValueError, match="^reference:"):
+    with pytest.raises(ValueError, match=r"^reference:"):
         ref.closed_loop(
             LinearPlant(make_model()), make_ctrl(), np.zeros((10, NY)), np.zeros((8, NX))
         )

@@ -114,7 +114,7 @@ def test_positive_parameters_validated(name, bad):
 
 @pytest.mark.parametrize("bad", [-0.1, np.nan, np.inf])
 def test_friction_validated(bad):
-    with pytest.raises(ValueError, match="slider_friction"):
+    with pytest.raises(ValueError, match=r"slider_friction"):
         MovingSlide(slider_friction=bad)
 
 
@@ -138,20 +138,20 @@ def test_non_numeric_parameters_rejected(name):
     ],
 )
 def test_joints_validated(bad):
-    with pytest.raises((ValueError, TypeError), match="joints"):
+    with pytest.raises((ValueError, TypeError), match=r"joints"):
         MovingSlide(joints=bad)
 
 
 def test_links_must_reach_the_whole_workspace():
     # At y = -0.15, psi = +10 deg joint 1 is 0.5768 m below its rail: L = 0.57 fails ...
-    with pytest.raises(ValueError, match="link_length"):
+    with pytest.raises(ValueError, match=r"link_length"):
         MovingSlide(link_length=0.57)
     # ... L = 0.58 reaches everywhere
     MovingSlide(link_length=0.58)
-    with pytest.raises(ValueError, match="link_length"):
+    with pytest.raises(ValueError, match=r"link_length"):
         MovingSlide(rail_y=0.6)
     # links far too short for the rails at all
-    with pytest.raises(ValueError, match="link_length"):
+    with pytest.raises(ValueError, match=r"link_length"):
         MovingSlide(link_length=0.3)
 
 
@@ -289,7 +289,7 @@ def test_unreachable_row_in_batch(robot):
 
 def test_fully_stretched_link_is_an_error_not_inf(robot):
     # joint 3 exactly L away from its rail: y - 0.05 + 0.45 = 0.6
-    with pytest.raises(ValueError, match="link 3"):
+    with pytest.raises(ValueError, match=r"link 3"):
         robot.jacobian([0.0, 0.2, 0.0])
     # just inside: finite
     assert np.all(np.isfinite(robot.jacobian([0.0, 0.199, 0.0])))
@@ -297,7 +297,7 @@ def test_fully_stretched_link_is_an_error_not_inf(robot):
 
 def test_simulation_leaving_reach_raises(robot):
     x = np.array([0.0, 0.1, 0.0, 0.0, 5.0, 0.0])  # fast upwards
-    with pytest.raises(ValueError, match="link [34] cannot reach"):
+    with pytest.raises(ValueError, match=r"link [34] cannot reach"):
         robot.simulate_step(x, np.zeros(4), 0.1)
 
 
@@ -548,46 +548,46 @@ def test_non_finite_arguments(robot, bad):
     p = np.array([0.0, bad, 0.0])
     x = np.array([0.0, 0.0, 0.0, bad, 0.0, 0.0])
     u = np.array([0.0, 0.0, bad, 0.0])
-    with pytest.raises(ValueError, match="^pose: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^pose: .*non-finite"):
         robot.inverse_kinematics(p)
-    with pytest.raises(ValueError, match="^pose: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^pose: .*non-finite"):
         robot.jacobian(p)
-    with pytest.raises(ValueError, match="^velocity: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^velocity: .*non-finite"):
         robot.jacobian_dot(np.zeros(3), p)
-    with pytest.raises(ValueError, match="^x: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^x: .*non-finite"):
         robot.acceleration(x, np.zeros(4))
-    with pytest.raises(ValueError, match="^u: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^u: .*non-finite"):
         robot.acceleration(np.zeros(6), u)
-    with pytest.raises(ValueError, match="^x: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^x: .*non-finite"):
         robot.continuous(x)
-    with pytest.raises(ValueError, match="^u: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^u: .*non-finite"):
         robot.simulate_step(np.zeros(6), u, 0.02)
-    with pytest.raises(ValueError, match="^ts: "):
+    with pytest.raises(ValueError, match=r"^ts: "):
         robot.linearize(np.zeros(6), bad)
-    with pytest.raises(ValueError, match="^ts: "):
+    with pytest.raises(ValueError, match=r"^ts: "):
         robot.simulate_step(np.zeros(6), np.zeros(4), bad)
 
 
 def test_non_numeric_arguments(robot):
-    with pytest.raises((ValueError, TypeError), match="^pose: "):
+    with pytest.raises((ValueError, TypeError), match=r"^pose: "):
         robot.jacobian(["a", "b", "c"])
-    with pytest.raises((ValueError, TypeError), match="^x: "):
+    with pytest.raises((ValueError, TypeError), match=r"^x: "):
         robot.acceleration(np.zeros(6, dtype=complex), np.zeros(4))
-    with pytest.raises((ValueError, TypeError), match="^ts: "):
+    with pytest.raises((ValueError, TypeError), match=r"^ts: "):
         robot.linearize(np.zeros(6), "0.02")
 
 
 @pytest.mark.parametrize("ts", [0.0, -0.02])
 def test_ts_must_be_positive(robot, ts):
-    with pytest.raises(ValueError, match="^ts: "):
+    with pytest.raises(ValueError, match=r"^ts: "):
         robot.linearize(np.zeros(6), ts)
-    with pytest.raises(ValueError, match="^ts: "):
+    with pytest.raises(ValueError, match=r"^ts: "):
         robot.simulate_step(np.zeros(6), np.zeros(4), ts)
 
 
 @pytest.mark.parametrize("substeps", [0, -3, 2.5, True, "10"])
 def test_substeps_validated(robot, substeps):
-    with pytest.raises((ValueError, TypeError), match="^substeps: "):
+    with pytest.raises((ValueError, TypeError), match=r"^substeps: "):
         robot.simulate_step(np.zeros(6), np.zeros(4), 0.02, substeps=substeps)
 
 

@@ -202,5 +202,5 @@ def test_simulate_same_seed_same_noise_for_both_settings():
 def test_resolve_backend():
     ref = sc.resolve_backend("reference")
     assert ref is sc.resolve_backend(ref) and hasattr(ref, "closed_loop")
-    with pytest.raises(ValueError, match="backend"):
+    with pytest.raises(ValueError, match=r"backend"):
         sc.resolve_backend("fortran")

@@ -8,6 +8,7 @@ The compiled core (Rust, faer, nalgebra) is re-exported here; :mod:`mpctune.refe
 plain NumPy/SciPy twin with the same names and signatures.
 """
 
+from mpctune import reference
 from mpctune._core import (
     Controller,
     CovarianceTuning,
@@ -19,7 +20,6 @@ from mpctune._core import (
     closed_loop_many,
     measurement_noise,
 )
-from mpctune import reference
 
 __all__ = [
     "Controller",

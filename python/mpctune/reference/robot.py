@@ -337,7 +337,7 @@ class MovingSlide:
     def _jacobian2d(self, pose, name):
         rx, ry, _, d, h = self._geometry(pose, name)
         k = -_SIGMA * d / h  # ds_i/dy
-        jac = np.empty(pose.shape[:1] + (4, 3))
+        jac = np.empty((*pose.shape[:1], 4, 3))
         jac[:, :, 0] = 1.0
         jac[:, :, 1] = k
         jac[:, :, 2] = -ry + k * rx
@@ -349,7 +349,7 @@ class MovingSlide:
         omega = vel[:, 2:3]
         d_dot = vel[:, 1:2] + rx * omega  # d/dt (P_iy - Y_i)
         k_dot = -_SIGMA * d_dot * self._link_length**2 / h**3
-        jd = np.empty(pose.shape[:1] + (4, 3))
+        jd = np.empty((*pose.shape[:1], 4, 3))
         jd[:, :, 0] = 0.0
         jd[:, :, 1] = k_dot
         jd[:, :, 2] = -rx * omega + k_dot * rx - k * ry * omega

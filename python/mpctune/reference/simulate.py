@@ -43,7 +43,8 @@ def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
         ``"t"`` (T,) ``k·ts``; ``"x"`` (T+1, nx) true states; ``"x_meas"`` (T, nx);
         ``"w"`` (T, ny) ``= reference[:T]``; ``"u"`` (T, nu); ``"qy"`` (T, ny, ny) the
         ``Qy`` used at step ``k``; ``"covariance"`` (T, ny, ny) ``C̃`` after step ``k``'s
-        update (NaN for an untuned controller); ``"prediction_error"`` (T, ny), row 0 zeros.
+        update (zeros for an untuned controller, as ``mpctune.closed_loop``);
+        ``"prediction_error"`` (T, ny), row 0 zeros.
     """
     nx, ny, nu = controller.nx, controller.ny, controller.nu
     n, ts = controller.horizon, controller.ts
@@ -69,7 +70,7 @@ def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
         "w": reference[:t_len].copy(),
         "u": np.zeros((t_len, nu)),
         "qy": np.zeros((t_len, ny, ny)),
-        "covariance": np.full((t_len, ny, ny), np.nan),
+        "covariance": np.zeros((t_len, ny, ny)),
         "prediction_error": np.zeros((t_len, ny)),
     }
     out["x"][0] = x0

@@ -97,8 +97,12 @@ CONTROLLER_CASES = [
     ("model-none", dict(model=None), TypeError, "model"),
     ("linear-qy-shape", dict(model=_lin(), qy=I3, qu=np.eye(1)), ValueError, "qy"),
     ("linear-qu-shape", dict(model=_lin(), qy=np.eye(1), qu=QU), ValueError, "qu"),
-    ("linear-qf-shape", dict(model=_lin(), qy=np.eye(1), qu=np.eye(1), qf=np.eye(3)),
-     ValueError, "qf"),
+    (
+        "linear-qf-shape",
+        dict(model=_lin(), qy=np.eye(1), qu=np.eye(1), qf=np.eye(3)),
+        ValueError,
+        "qf",
+    ),
 ]
 
 
@@ -218,8 +222,9 @@ def test_robot_rejects(kw, fragment):
     check_raises(ValueError, fragment, mt.MovingSlide, **kw)
 
 
-@pytest.mark.parametrize("kw", [dict(platform_mass="6"), dict(joints="abc"),
-                                dict(joints=np.zeros((4, 2), complex))])
+@pytest.mark.parametrize(
+    "kw", [dict(platform_mass="6"), dict(joints="abc"), dict(joints=np.zeros((4, 2), complex))]
+)
 def test_robot_rejects_types(kw):
     check_raises(TypeError, next(iter(kw)), mt.MovingSlide, **kw)
 
@@ -238,8 +243,9 @@ UNREACHABLE = [
 
 
 @pytest.mark.parametrize("method", ["inverse_kinematics", "jacobian", "mass_matrix"])
-@pytest.mark.parametrize("pose, fragment", [c[1:] for c in UNREACHABLE],
-                         ids=[c[0] for c in UNREACHABLE])
+@pytest.mark.parametrize(
+    "pose, fragment", [c[1:] for c in UNREACHABLE], ids=[c[0] for c in UNREACHABLE]
+)
 def test_unreachable_pose_names_link(method, pose, fragment):
     check_raises(ValueError, fragment, getattr(mt.MovingSlide(), method), np.array(pose))
 
@@ -270,18 +276,27 @@ ROBOT_METHOD_CASES = [
     ("acc-x-shape", "acceleration", (np.zeros(5), np.zeros(4)), ValueError, "x"),
     ("acc-u-shape", "acceleration", (np.zeros(6), np.zeros(3)), ValueError, "u"),
     ("acc-u-inf", "acceleration", (np.zeros(6), np.full(4, np.inf)), ValueError, "u"),
-    ("acc-batch-mismatch", "acceleration", (np.zeros((2, 6)), np.zeros((3, 4))),
-     ValueError, "u"),
+    ("acc-batch-mismatch", "acceleration", (np.zeros((2, 6)), np.zeros((3, 4))), ValueError, "u"),
     ("cont-shape", "continuous", (np.zeros(7),), ValueError, "x"),
     ("lin-x-shape", "linearize", (np.zeros(5), 0.02), ValueError, "x"),
     ("lin-ts-0", "linearize", (np.zeros(6), 0.0), ValueError, "ts"),
     ("lin-ts-nan", "linearize", (np.zeros(6), np.nan), ValueError, "ts"),
     ("sim-ts-0", "simulate_step", (np.zeros(6), np.zeros(4), 0.0), ValueError, "ts"),
     ("sim-ts-neg", "simulate_step", (np.zeros(6), np.zeros(4), -0.02), ValueError, "ts"),
-    ("sim-substeps-0", "simulate_step", (np.zeros(6), np.zeros(4), 0.02, 0), ValueError,
-     "substeps"),
-    ("sim-substeps-neg", "simulate_step", (np.zeros(6), np.zeros(4), 0.02, -1), ValueError,
-     "substeps"),
+    (
+        "sim-substeps-0",
+        "simulate_step",
+        (np.zeros(6), np.zeros(4), 0.02, 0),
+        ValueError,
+        "substeps",
+    ),
+    (
+        "sim-substeps-neg",
+        "simulate_step",
+        (np.zeros(6), np.zeros(4), 0.02, -1),
+        ValueError,
+        "substeps",
+    ),
     ("sim-x-nan", "simulate_step", (np.full(6, np.nan), np.zeros(4), 0.02), ValueError, "x"),
     ("sim-u-shape", "simulate_step", (np.zeros(6), np.zeros(5), 0.02), ValueError, "u"),
 ]
@@ -348,28 +363,35 @@ def _loop_setup(steps=5, horizon=3):
 LOOP_CASES = [
     ("ref-short", lambda r, c, ref: ((r, c, ref[:3], np.zeros((5, 6))), {}), "reference"),
     ("ref-nan", lambda r, c, ref: ((r, c, ref * np.nan, np.zeros((5, 6))), {}), "reference"),
-    ("ref-cols", lambda r, c, ref: ((r, c, np.zeros((9, 2)), np.zeros((5, 6))), {}),
-     "reference"),
+    ("ref-cols", lambda r, c, ref: ((r, c, np.zeros((9, 2)), np.zeros((5, 6))), {}), "reference"),
     ("noise-nan", lambda r, c, ref: ((r, c, ref, np.full((5, 6), np.nan)), {}), "noise"),
     ("noise-cols", lambda r, c, ref: ((r, c, ref, np.zeros((5, 5))), {}), "noise"),
-    ("noise-and-std", lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))),
-                                         dict(noise_std=np.zeros((5, 6)), seed=1)), "noise"),
+    (
+        "noise-and-std",
+        lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))), dict(noise_std=np.zeros((5, 6)), seed=1)),
+        "noise",
+    ),
     ("std-no-seed", lambda r, c, ref: ((r, c, ref), dict(noise_std=np.zeros((5, 6)))), "noise"),
-    ("std-neg", lambda r, c, ref: ((r, c, ref), dict(noise_std=-np.ones((5, 6)), seed=1)),
-     "noise_std"),
+    (
+        "std-neg",
+        lambda r, c, ref: ((r, c, ref), dict(noise_std=-np.ones((5, 6)), seed=1)),
+        "noise_std",
+    ),
     ("x0-shape", lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))), dict(x0=np.zeros(5))), "x0"),
-    ("x0-nan", lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))), dict(x0=np.full(6, np.nan))),
-     "x0"),
-    ("substeps-0", lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))), dict(substeps=0)),
-     "substeps"),
+    (
+        "x0-nan",
+        lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))), dict(x0=np.full(6, np.nan))),
+        "x0",
+    ),
+    ("substeps-0", lambda r, c, ref: ((r, c, ref, np.zeros((5, 6))), dict(substeps=0)), "substeps"),
     ("plant-type", lambda r, c, ref: (("plant", c, ref, np.zeros((5, 6))), {}), "plant"),
-    ("controller-type", lambda r, c, ref: ((r, "ctrl", ref, np.zeros((5, 6))), {}),
-     "controller"),
+    ("controller-type", lambda r, c, ref: ((r, "ctrl", ref, np.zeros((5, 6))), {}), "controller"),
 ]
 
 
-@pytest.mark.parametrize("make, fragment", [c[1:] for c in LOOP_CASES],
-                         ids=[c[0] for c in LOOP_CASES])
+@pytest.mark.parametrize(
+    "make, fragment", [c[1:] for c in LOOP_CASES], ids=[c[0] for c in LOOP_CASES]
+)
 def test_closed_loop_rejects(make, fragment):
     args, kw = make(*_loop_setup())
     try:
@@ -383,17 +405,24 @@ def test_closed_loop_rejects(make, fragment):
 def test_closed_loop_controller_wrong_size():
     lin = mt.LinearModel(np.eye(2), np.ones((2, 1)), np.ones((1, 2)))
     ctrl = mt.Controller(lin, 3, 0.02, np.eye(1), np.eye(1))
-    check_raises(ValueError, "controller", mt.closed_loop, mt.MovingSlide(), ctrl,
-                 np.zeros((9, 1)), np.zeros((5, 2)))
+    check_raises(
+        ValueError,
+        "controller",
+        mt.closed_loop,
+        mt.MovingSlide(),
+        ctrl,
+        np.zeros((9, 1)),
+        np.zeros((5, 2)),
+    )
 
 
 def test_closed_loop_many_rejects():
     r, c, ref = _loop_setup()
     check_raises(ValueError, "noise_std", mt.closed_loop_many, r, c, ref, np.zeros((4, 6)), [1])
-    check_raises(ValueError, "noise_std", mt.closed_loop_many, r, c, ref,
-                 np.full((5, 6), np.nan), [1])
-    check_raises(ValueError, "reference", mt.closed_loop_many, r, c, ref[:2],
-                 np.zeros((5, 6)), [1])
+    check_raises(
+        ValueError, "noise_std", mt.closed_loop_many, r, c, ref, np.full((5, 6), np.nan), [1]
+    )
+    check_raises(ValueError, "reference", mt.closed_loop_many, r, c, ref[:2], np.zeros((5, 6)), [1])
 
 
 def test_measurement_noise_rejects():
@@ -418,8 +447,19 @@ def test_negative_seed_is_value_error(fn):
 # --------------------------------------------------------------------------- step
 def _ctrl(solver="qr", on_invalid="raise", tuned=True, **kw):
     tuning = mt.CovarianceTuning(0.93, phi=2e5, initial_dispersion=100.0) if tuned else None
-    return mt.Controller(mt.MovingSlide(), 6, 0.02, I3, QU, tuning=tuning, solver=solver,
-                         on_invalid=on_invalid, u_min=-300.0, u_max=300.0, **kw)
+    return mt.Controller(
+        mt.MovingSlide(),
+        6,
+        0.02,
+        I3,
+        QU,
+        tuning=tuning,
+        solver=solver,
+        on_invalid=on_invalid,
+        u_min=-300.0,
+        u_max=300.0,
+        **kw,
+    )
 
 
 X_OK = np.array([0.01, -0.005, 0.002, 0.0, 0.0, 0.0])
@@ -464,8 +504,9 @@ def _bad_call(ctrl, kw):
     return ctrl.step(x, w, **kw)
 
 
-@pytest.mark.parametrize("kw, exc, fragment", [c[1:] for c in STEP_CASES],
-                         ids=[c[0] for c in STEP_CASES])
+@pytest.mark.parametrize(
+    "kw, exc, fragment", [c[1:] for c in STEP_CASES], ids=[c[0] for c in STEP_CASES]
+)
 def test_step_rejects(kw, exc, fragment):
     ctrl = _ctrl()
     ctrl.step(X_OK, W_OK)
@@ -473,12 +514,12 @@ def test_step_rejects(kw, exc, fragment):
     check_raises(exc, fragment, _bad_call, ctrl, kw)
 
 
-HOLD_STILL_RAISES = [c for c in STEP_CASES if c[0] not in
-                     ("x-nan", "x-inf", "w-nan", "w-inf")]
+HOLD_STILL_RAISES = [c for c in STEP_CASES if c[0] not in ("x-nan", "x-inf", "w-nan", "w-inf")]
 
 
-@pytest.mark.parametrize("kw, exc, fragment", [c[1:] for c in HOLD_STILL_RAISES],
-                         ids=[c[0] for c in HOLD_STILL_RAISES])
+@pytest.mark.parametrize(
+    "kw, exc, fragment", [c[1:] for c in HOLD_STILL_RAISES], ids=[c[0] for c in HOLD_STILL_RAISES]
+)
 def test_hold_mode_still_rejects_non_measurement_errors(kw, exc, fragment):
     ctrl = _ctrl(on_invalid="hold")
     ctrl.step(X_OK, W_OK)
@@ -500,9 +541,13 @@ def _trajectory(k):
 
 def _snapshot(ctrl):
     return dict(
-        qy=ctrl.qy, covariance=ctrl.covariance, prediction=ctrl.prediction,
-        prediction_error=ctrl.prediction_error, last_input=ctrl.last_input,
-        status=ctrl.status, steps=ctrl.steps,
+        qy=ctrl.qy,
+        covariance=ctrl.covariance,
+        prediction=ctrl.prediction,
+        prediction_error=ctrl.prediction_error,
+        last_input=ctrl.last_input,
+        status=ctrl.status,
+        steps=ctrl.steps,
     )
 
 
@@ -516,8 +561,9 @@ def _assert_same(s1, s2, where):
 
 
 @pytest.mark.parametrize("solver", ["qr", "riccati"])
-@pytest.mark.parametrize("kw, exc, fragment", [c[1:] for c in STEP_CASES],
-                         ids=[c[0] for c in STEP_CASES])
+@pytest.mark.parametrize(
+    "kw, exc, fragment", [c[1:] for c in STEP_CASES], ids=[c[0] for c in STEP_CASES]
+)
 def test_rejected_step_changes_nothing(solver, kw, exc, fragment):
     xs = _trajectory(8)
     victim, twin = _ctrl(solver), _ctrl(solver)
@@ -576,8 +622,9 @@ def test_clipped_input_enters_next_prediction_error():
     """e_{k+1} uses the clipped u_k: equal to a controller told u_prev=clipped explicitly."""
     xs = _trajectory(4)
     lim = 1.0
-    c1 = mt.Controller(mt.MovingSlide(), 6, 0.02, I3, QU, tuning=mt.CovarianceTuning(),
-                       u_min=-lim, u_max=lim)
+    c1 = mt.Controller(
+        mt.MovingSlide(), 6, 0.02, I3, QU, tuning=mt.CovarianceTuning(), u_min=-lim, u_max=lim
+    )
     c2 = mt.Controller(mt.MovingSlide(), 6, 0.02, I3, QU, tuning=mt.CovarianceTuning())
     for x in xs:
         u1 = c1.step(x, W_OK)

@@ -1,1 +1,408 @@
-fn main() {}
+//! Criterion benchmarks of one control step (issue 5), release build, on the robot of DESIGN §3
+//! in the paper setup of DESIGN §4 (`Ts = 0.02 s`, `Qy = I₃`, `Qu = 1e-8 I₄`, tuned with
+//! `λ = 0.93`, `d₀ = 100`, `φ` = the Rust calibration of `PaperScenario()`).
+//!
+//! Groups:
+//! * `stage/*` — each stage of a step at N = 10 on one sample of the paper run (t = 2.5 s):
+//!   linearisation + ZOH discretisation, prediction build (Φ, Markov parameters, `f = Φx`),
+//!   weighting + staircase QR solve, Riccati solve, tuning update (filter + `Qy`, `Sy`);
+//! * `step/*` — the full tuned `Controller::step` at N = 10 for both solvers, replaying the
+//!   measured states and reference windows of a 20 s closed-loop run (1000 steps, cycled);
+//! * `scaling/{qr,riccati}/N` — the same full step for N ∈ {5, 10, 20, 50, 100, 200};
+//! * `riccati_solve/N` — the Riccati solve alone for the same N (the O(N) claim);
+//! * `peak/*` — independent multiply-add chains to measure this CPU's attainable FLOP rate
+//!   (portable SSE2 code, and AVX2+FMA / AVX-512F when the CPU has them, detected at run time).
+//!
+//! `cargo bench --bench step`; a filter such as `cargo bench --bench step -- stage/` runs a subset.
+
+use std::hint::black_box;
+use std::time::Duration;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput};
+use faer::Mat;
+use mpctune::predict::Prediction;
+use mpctune::simulate::{closed_loop, measurement_noise, LoopSpec};
+use mpctune::solve_qr::QrWorkspace;
+use mpctune::solve_riccati::RiccatiWorkspace;
+use mpctune::tuning::Penalisation;
+use mpctune::{
+    AnyModel, Controller, ControllerConfig, CovarianceTuning, Law, Model, MovingSlide,
+    MovingSlideParams, OnInvalid, Solver,
+};
+use nalgebra::Vector6;
+
+/// Sample time [s].
+const TS: f64 = 0.02;
+/// `mpctune.scenario.calibrate_phi(PaperScenario())` with the Rust backend.
+const PHI: f64 = 11_604_356.314_703_478;
+/// Steps of the 20 s paper run.
+const STEPS: usize = 1000;
+/// Longest horizon benchmarked (the reference is generated long enough for it).
+const N_MAX: usize = 200;
+/// Horizons of the scaling groups.
+const HORIZONS: [usize; 6] = [5, 10, 20, 50, 100, 200];
+/// Step of the paper run whose state the stage benches use (t = 2.5 s, moving).
+const SAMPLE: usize = 125;
+
+/// Septic smoothstep of `mpctune.scenario.time_law`.
+fn time_law(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    t.powi(4) * (35.0 + t * (-84.0 + t * (70.0 - 20.0 * t)))
+}
+
+/// `mpctune.scenario.reference_path(PaperScenario())` extended to `rows` rows (row-major, ny = 3):
+/// the figure-eight of half-width `A` (peak speed 0.06 m/s), driven twice, then held at the centre.
+fn reference(rows: usize) -> Vec<f64> {
+    const AMPLITUDE: f64 = 0.030_867_987_982_529_356; // scenario.path_amplitude(PaperScenario())
+    const CYCLE: f64 = 10.0;
+    const CYCLES: f64 = 2.0;
+    let tau2 = std::f64::consts::TAU;
+    let mut out = Vec::with_capacity(rows * 3);
+    for k in 0..rows {
+        let tc = (k as f64 * TS).clamp(0.0, CYCLES * CYCLE);
+        let n_cyc = (tc / CYCLE).floor().min(CYCLES - 1.0);
+        let theta = n_cyc + time_law(tc / CYCLE - n_cyc);
+        out.push(AMPLITUDE * (tau2 * theta).sin());
+        out.push(0.5 * AMPLITUDE * (2.0 * tau2 * theta).sin());
+        out.push(0.0);
+    }
+    out
+}
+
+/// `mpctune.scenario.noise_std(PaperScenario())`: nominal σ, ×10 for 0.4 s from 4, 6, 14, 16 s.
+fn noise_std() -> Vec<f64> {
+    const SIGMA: [f64; 6] = [2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3];
+    let bursts = [200usize, 300, 700, 800];
+    let mut out = Vec::with_capacity(STEPS * 6);
+    for k in 0..STEPS {
+        let gain = if bursts.iter().any(|&b| (b..b + 20).contains(&k)) {
+            10.0
+        } else {
+            1.0
+        };
+        out.extend(SIGMA.iter().map(|s| s * gain));
+    }
+    out
+}
+
+fn robot() -> MovingSlide {
+    MovingSlide::new(MovingSlideParams::default()).unwrap()
+}
+
+fn tuning() -> CovarianceTuning {
+    CovarianceTuning::new(0.93, PHI, 100.0, Law::Precision, 1e-9).unwrap()
+}
+
+fn diag(n: usize, v: f64) -> Mat<f64> {
+    Mat::from_fn(n, n, |i, j| if i == j { v } else { 0.0 })
+}
+
+/// The tuned paper controller with horizon `n`.
+fn controller(n: usize, solver: Solver) -> Controller<AnyModel> {
+    let cfg = ControllerConfig {
+        horizon: n,
+        ts: TS,
+        qy: diag(3, 1.0),
+        qu: diag(4, 1e-8),
+        qf: None,
+        tuning: Some(tuning()),
+        solver,
+        u_min: None,
+        u_max: None,
+        on_invalid: OnInvalid::Raise,
+    };
+    Controller::new(AnyModel::MovingSlide(robot()), cfg).unwrap()
+}
+
+/// One 20 s closed-loop run of the tuned QR controller (seed 0): what the controller measured,
+/// the reference it saw, the filtered covariance and prediction error after every step.
+struct Run {
+    x_meas: Vec<f64>,
+    reference: Vec<f64>,
+    covariance: Vec<f64>,
+    prediction_error: Vec<f64>,
+}
+
+fn paper_run() -> Run {
+    let plant = robot();
+    let reference = reference(STEPS + N_MAX + 1);
+    let noise = measurement_noise(&noise_std(), 0).unwrap();
+    let spec = LoopSpec {
+        plant: &plant,
+        reference: &reference,
+        steps: STEPS,
+        x0: &[0.0; 6],
+        substeps: 10,
+    };
+    let mut ctrl = controller(10, Solver::Qr);
+    let log = closed_loop(&spec, &mut ctrl, &noise).unwrap();
+    Run {
+        x_meas: log.x_meas,
+        reference,
+        covariance: log.covariance,
+        prediction_error: log.prediction_error,
+    }
+}
+
+/// Replays the run through `ctrl`, one step per call, cycling after `STEPS`.
+struct Replay<'a> {
+    run: &'a Run,
+    k: usize,
+}
+
+impl Replay<'_> {
+    fn step(&mut self, ctrl: &mut Controller<AnyModel>) -> f64 {
+        let (k, n) = (self.k, ctrl.horizon());
+        let x = &self.run.x_meas[k * 6..(k + 1) * 6];
+        let w = &self.run.reference[(k + 1) * 3..(k + 1 + n) * 3];
+        self.k = (k + 1) % STEPS;
+        ctrl.step(black_box(x), black_box(w), None, None).unwrap()[0]
+    }
+}
+
+/// Fresh controller, replayed for one cycle so that the tuning state is in operation.
+fn warm(run: &Run, n: usize, solver: Solver) -> (Controller<AnyModel>, Replay<'_>) {
+    let mut ctrl = controller(n, solver);
+    let mut rp = Replay { run, k: 0 };
+    for _ in 0..STEPS {
+        rp.step(&mut ctrl);
+    }
+    (ctrl, rp)
+}
+
+fn stages(c: &mut Criterion, run: &Run) {
+    let robot = robot();
+    let k = SAMPLE;
+    let xs = Vector6::from_column_slice(&run.x_meas[k * 6..(k + 1) * 6]);
+    let x = xs.as_slice().to_vec();
+    let n = 10;
+    let w = run.reference[(k + 1) * 3..(k + 1 + n) * 3].to_vec();
+    let (ad, bd) = robot.discretize(&xs, TS).unwrap();
+    let a = Mat::from_fn(6, 6, |i, j| ad[(i, j)]);
+    let b = Mat::from_fn(6, 4, |i, j| bd[(i, j)]);
+    let cm = Model::c(&robot);
+    let tun = tuning();
+    // Tuning state of the run: C̃ after step k−1 and the prediction error of step k.
+    let cov_prev = Mat::from_fn(3, 3, |i, j| run.covariance[(k - 1) * 9 + i * 3 + j]);
+    let e = run.prediction_error[k * 3..(k + 1) * 3].to_vec();
+    let mut cov = Mat::zeros(3, 3);
+    let mut qy = Mat::zeros(3, 3);
+    let mut sy = Mat::zeros(3, 3);
+    let mut pen = Penalisation::new(3);
+    tun.filter(cov_prev.as_ref(), &e, cov.as_mut());
+    pen.apply(&tun, cov.as_ref(), qy.as_mut(), sy.as_mut())
+        .unwrap();
+    let su = diag(4, 1e-4);
+    let qu = diag(4, 1e-8);
+    let mut pred = Prediction::new(6, 4, 3, n, false);
+    let mut f = vec![0.0; n * 3];
+    pred.build(a.as_ref(), b.as_ref(), cm.as_ref());
+    pred.free_response(&x, &mut f);
+    let mut qr = QrWorkspace::new(6, 4, 3, n, false);
+    let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+    let mut u = vec![0.0; n * 4];
+
+    let mut g = c.benchmark_group("stage");
+    g.bench_function("discretize", |bch| {
+        bch.iter(|| robot.discretize(black_box(&xs), black_box(TS)).unwrap())
+    });
+    g.bench_function("prediction", |bch| {
+        bch.iter(|| {
+            pred.build(black_box(a.as_ref()), b.as_ref(), cm.as_ref());
+            pred.free_response(black_box(&x), &mut f);
+            f[0]
+        })
+    });
+    // `build` once more so that the QR bench sees the prediction of the sample.
+    pred.build(a.as_ref(), b.as_ref(), cm.as_ref());
+    pred.free_response(&x, &mut f);
+    g.bench_function("qr_solve", |bch| {
+        bch.iter(|| {
+            qr.solve(
+                &pred,
+                black_box(&f),
+                black_box(&w),
+                sy.as_ref(),
+                su.as_ref(),
+                None,
+                &mut u,
+            )
+            .unwrap();
+            u[0]
+        })
+    });
+    g.bench_function("riccati_solve", |bch| {
+        bch.iter(|| {
+            ric.solve(
+                black_box(a.as_ref()),
+                b.as_ref(),
+                cm.as_ref(),
+                qy.as_ref(),
+                qu.as_ref(),
+                None,
+                black_box(&w),
+                black_box(&x),
+                &mut u,
+            )
+            .unwrap();
+            u[0]
+        })
+    });
+    g.bench_function("tuning_update", |bch| {
+        bch.iter(|| {
+            tun.filter(black_box(cov_prev.as_ref()), black_box(&e), cov.as_mut());
+            pen.apply(&tun, cov.as_ref(), qy.as_mut(), sy.as_mut())
+                .unwrap();
+            qy[(0, 0)]
+        })
+    });
+    g.finish();
+}
+
+fn full_step(c: &mut Criterion, run: &Run) {
+    let mut g = c.benchmark_group("step");
+    for solver in [Solver::Qr, Solver::Riccati] {
+        let (mut ctrl, mut rp) = warm(run, 10, solver);
+        g.bench_function(solver.name(), |bch| bch.iter(|| rp.step(&mut ctrl)));
+    }
+    g.finish();
+}
+
+fn scaling(c: &mut Criterion, run: &Run) {
+    let mut g = c.benchmark_group("scaling");
+    g.sampling_mode(SamplingMode::Flat);
+    for solver in [Solver::Qr, Solver::Riccati] {
+        for n in HORIZONS {
+            // Long QR steps (N = 200 takes milliseconds) get fewer samples, not more time.
+            g.sample_size(if solver == Solver::Qr && n >= 100 {
+                10
+            } else {
+                30
+            });
+            let (mut ctrl, mut rp) = warm(run, n, solver);
+            g.bench_with_input(BenchmarkId::new(solver.name(), n), &n, |bch, _| {
+                bch.iter(|| rp.step(&mut ctrl))
+            });
+        }
+    }
+    g.finish();
+
+    let mut g = c.benchmark_group("riccati_solve");
+    g.sampling_mode(SamplingMode::Flat);
+    g.sample_size(30);
+    let k = SAMPLE;
+    let robot = robot();
+    let xs = Vector6::from_column_slice(&run.x_meas[k * 6..(k + 1) * 6]);
+    let (ad, bd) = robot.discretize(&xs, TS).unwrap();
+    let a = Mat::from_fn(6, 6, |i, j| ad[(i, j)]);
+    let b = Mat::from_fn(6, 4, |i, j| bd[(i, j)]);
+    let cm = Model::c(&robot);
+    let qy = diag(3, 1.0);
+    let qu = diag(4, 1e-8);
+    for n in HORIZONS {
+        let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+        let w = run.reference[(k + 1) * 3..(k + 1 + n) * 3].to_vec();
+        let mut u = vec![0.0; n * 4];
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
+            bch.iter(|| {
+                ric.solve(
+                    black_box(a.as_ref()),
+                    b.as_ref(),
+                    cm.as_ref(),
+                    qy.as_ref(),
+                    qu.as_ref(),
+                    None,
+                    black_box(&w),
+                    xs.as_slice(),
+                    &mut u,
+                )
+                .unwrap();
+                u[0]
+            })
+        });
+    }
+    g.finish();
+}
+
+/// Multiply-add chains `acc ← acc·a + b` over `L` independent lanes, `REPS` times: 2·L·REPS FLOP.
+/// Portable code: the compiler may use SSE2 `mulpd` + `addpd` only (no FMA contraction).
+const REPS: usize = 1000;
+
+#[inline(always)]
+fn mul_add_chains<const L: usize>(a: f64, b: f64) -> f64 {
+    let mut acc = [1.0f64; L];
+    for _ in 0..REPS {
+        for v in acc.iter_mut() {
+            *v = *v * a + b;
+        }
+    }
+    acc.iter().sum()
+}
+
+#[inline(always)]
+fn fma_chains<const L: usize>(a: f64, b: f64) -> f64 {
+    let mut acc = [1.0f64; L];
+    for _ in 0..REPS {
+        for v in acc.iter_mut() {
+            *v = v.mul_add(a, b);
+        }
+    }
+    acc.iter().sum()
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn fma_avx2(a: f64, b: f64) -> f64 {
+    fma_chains::<48>(a, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn fma_avx512(a: f64, b: f64) -> f64 {
+    fma_chains::<128>(a, b)
+}
+
+fn peak(c: &mut Criterion) {
+    let mut g = c.benchmark_group("peak");
+    let (a, b) = (0.999_999_9, 1e-7);
+    g.throughput(Throughput::Elements((2 * 24 * REPS) as u64));
+    g.bench_function("sse2_mul_add", |bch| {
+        bch.iter(|| mul_add_chains::<24>(black_box(a), black_box(b)))
+    });
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            g.throughput(Throughput::Elements((2 * 48 * REPS) as u64));
+            // SAFETY: the features were detected at run time.
+            g.bench_function("avx2_fma", |bch| {
+                bch.iter(|| unsafe { fma_avx2(black_box(a), black_box(b)) })
+            });
+        }
+        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
+            g.throughput(Throughput::Elements((2 * 128 * REPS) as u64));
+            // SAFETY: the features were detected at run time.
+            g.bench_function("avx512_fma", |bch| {
+                bch.iter(|| unsafe { fma_avx512(black_box(a), black_box(b)) })
+            });
+        }
+    }
+    g.finish();
+}
+
+fn benches(c: &mut Criterion) {
+    let run = paper_run();
+    stages(c, &run);
+    full_step(c, &run);
+    scaling(c, &run);
+    peak(c);
+}
+
+criterion_group! {
+    name = step;
+    config = Criterion::default()
+        .warm_up_time(Duration::from_millis(500))
+        .measurement_time(Duration::from_millis(1500))
+        .sample_size(50);
+    targets = benches
+}
+criterion_main!(step);

@@ -167,6 +167,36 @@ pub struct Controller<M: Model> {
     ws: Workspace,
 }
 
+/// The most `f64` elements a controller may allocate for its workspaces (1 GiB); a larger
+/// horizon is an [`Error::Invalid`] naming `horizon`, not an allocation failure.
+pub const MAX_WORKSPACE_ELEMENTS: usize = 1 << 27;
+
+/// Elements of the dominant workspaces for the given sizes, `None` on overflow.
+fn workspace_elements(
+    nx: usize,
+    nu: usize,
+    ny: usize,
+    n: usize,
+    solver: Solver,
+    terminal: bool,
+) -> Option<usize> {
+    // Vectors over the horizon: f, w, ŷ (twice), u sequence.
+    let vectors = n.checked_mul(4 * ny + nu)?;
+    let solver = match solver {
+        Solver::Qr => {
+            // Stacked system, Φ, Markov parameters (twice), terminal Γ.
+            let rows = n
+                .checked_mul(nu + ny)?
+                .checked_add(if terminal { nx } else { 0 })?;
+            let stacked = rows.checked_mul(n.checked_mul(nu)?.checked_add(1)?)?;
+            let pred = n.checked_mul(ny * (nx + 2 * nu) + if terminal { nx * nu } else { 0 })?;
+            stacked.checked_add(pred)?
+        }
+        Solver::Riccati => n.checked_mul(nu * (nx + 1))?,
+    };
+    vectors.checked_add(solver)
+}
+
 fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize) -> Result<()> {
     if let Some(v) = v {
         crate::error::check_len(name, v.len(), nu)?;
@@ -187,6 +217,20 @@ impl<M: Model> Controller<M> {
                 name: "horizon",
                 reason: "must be >= 1 but found 0".into(),
             });
+        }
+        let terminal = cfg.qf.is_some();
+        match workspace_elements(nx, nu, ny, n, cfg.solver, terminal) {
+            Some(e) if e <= MAX_WORKSPACE_ELEMENTS => {}
+            _ => {
+                return Err(Error::Invalid {
+                    name: "horizon",
+                    reason: format!(
+                        "{n} needs more than {MAX_WORKSPACE_ELEMENTS} workspace elements with the \
+                         {} solver (nx={nx}, nu={nu}, ny={ny})",
+                        cfg.solver.name()
+                    ),
+                })
+            }
         }
         if !(cfg.ts.is_finite() && cfg.ts > 0.0) {
             return Err(Error::Invalid {
@@ -216,13 +260,17 @@ impl<M: Model> Controller<M> {
         let c = model.c();
         check_shape("c", c.as_ref(), ny, nx)?;
         (cfg.qy, cfg.qu, cfg.qf) = (qy, qu, qf);
-        let terminal = cfg.qf.is_some();
+        // Only the chosen solver's buffers get their full size.
+        let (n_qr, n_ric) = match cfg.solver {
+            Solver::Qr => (n, 0),
+            Solver::Riccati => (0, n),
+        };
         let ws = Workspace {
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),
-            pred: Prediction::new(nx, nu, ny, n, terminal),
-            qr: QrWorkspace::new(nx, nu, ny, n, terminal),
-            riccati: RiccatiWorkspace::new(nx, nu, ny, n),
+            pred: Prediction::new(nx, nu, ny, n_qr, terminal),
+            qr: QrWorkspace::new(nx, nu, ny, n_qr, terminal),
+            riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric),
             pen: Penalisation::new(ny),
             f: vec![0.0; n * ny],
             w: vec![0.0; n * ny],

@@ -81,8 +81,6 @@ fn gemm(
 pub struct Prediction {
     /// `Φ` (N·ny × nx), so that `f = Φ x_k`.
     pub phi: Mat<f64>,
-    /// `G` (N·ny × N·nu).
-    pub g: Mat<f64>,
     /// Markov parameters `C A^j B`, j = 0..N-1, stacked (N·ny × nu).
     pub markov: Mat<f64>,
     /// `A^N` (nx × nx); built only when `terminal` is set.
@@ -91,6 +89,7 @@ pub struct Prediction {
     pub gamma: Mat<f64>,
     /// Whether the terminal maps are built.
     pub terminal: bool,
+    horizon: usize,
     tmp: Mat<f64>,
 }
 
@@ -100,26 +99,22 @@ impl Prediction {
         let (tn, tnu) = if terminal { (nx, horizon * nu) } else { (0, 0) };
         Self {
             phi: Mat::zeros(horizon * ny, nx),
-            g: Mat::zeros(horizon * ny, horizon * nu),
             markov: Mat::zeros(horizon * ny, nu),
             a_pow_n: Mat::zeros(tn, tn),
             gamma: Mat::zeros(tn, tnu),
             terminal,
+            horizon,
             tmp: Mat::zeros(tn, tn.max(nu)),
         }
     }
 
     /// Horizon `N` these buffers were sized for.
     pub fn horizon(&self) -> usize {
-        if self.markov.ncols() == 0 {
-            0
-        } else {
-            self.g.ncols() / self.markov.ncols()
-        }
+        self.horizon
     }
 
     /// Fills `Φ` and the Markov parameters (and the terminal maps) from `A`, `B`, `C`;
-    /// `G` itself only on request ([`Prediction::fill_g`]).
+    /// `G` itself only on request ([`Prediction::dense_g`]).
     pub fn build(&mut self, a: MatRef<'_, f64>, b: MatRef<'_, f64>, c: MatRef<'_, f64>) {
         let ny = c.nrows();
         let n = self.horizon();
@@ -138,23 +133,21 @@ impl Prediction {
         }
     }
 
-    /// Fills the dense `G` from the Markov parameters: block `(i, j) = C A^{i-j} B` for `i ≥ j`.
-    /// The solvers read the Markov parameters directly, so the hot step never calls this.
-    pub fn fill_g(&mut self) {
-        let ny = self.phi.nrows() / self.horizon().max(1);
+    /// The dense `G` (N·ny × N·nu) from the Markov parameters: block `(i, j) = C A^{i-j} B`
+    /// for `i ≥ j`, zero above. The solvers read the Markov parameters directly, so the hot
+    /// step never forms `G`; this allocates and is meant for inspection and tests.
+    pub fn dense_g(&self) -> Mat<f64> {
+        let n = self.horizon;
         let nu = self.markov.ncols();
-        let n = self.horizon();
-        let mut g = self.g.as_mut();
-        for j in 0..n {
-            for i in 0..n {
-                let mut blk = g.rb_mut().submatrix_mut(i * ny, j * nu, ny, nu);
-                if i >= j {
-                    blk.copy_from(self.markov.as_ref().subrows((i - j) * ny, ny));
-                } else {
-                    blk.fill(0.0);
-                }
+        let ny = self.markov.nrows().checked_div(n).unwrap_or(0);
+        Mat::from_fn(n * ny, n * nu, |r, c| {
+            let (i, j) = (r / ny, c / nu);
+            if i >= j {
+                self.markov[((i - j) * ny + r % ny, c % nu)]
+            } else {
+                0.0
             }
-        }
+        })
     }
 
     fn build_terminal(&mut self, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {

@@ -126,13 +126,11 @@ def test_controller_accepts_boundaries():
     assert np.array_equal(c.step(np.zeros(6), [0.01, 0, 0]), np.full(4, 5.0))
 
 
-@pytest.mark.xfail(strict=True, reason="bug: horizon too large to allocate panics (PanicException)")
 def test_huge_horizon_is_value_error_not_panic():
     # 2**62 makes faer's Mat::from_fn overflow its capacity computation without allocating.
     check_raises(ValueError, "horizon", mt.Controller, mt.MovingSlide(), 2**62, 0.02, I3, QU)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: horizon beyond i64 raises OverflowError")
 def test_horizon_beyond_i64_is_value_error():
     check_raises(ValueError, "horizon", mt.Controller, mt.MovingSlide(), 2**70, 0.02, I3, QU)
 
@@ -431,7 +429,6 @@ def test_measurement_noise_rejects():
     check_raises(TypeError, "noise_std", mt.measurement_noise, np.ones((3, 6), complex), 1)
 
 
-@pytest.mark.xfail(strict=True, reason="bug: negative seed raises OverflowError, not ValueError")
 @pytest.mark.parametrize("fn", ["closed_loop", "closed_loop_many", "measurement_noise"])
 def test_negative_seed_is_value_error(fn):
     r, c, ref = _loop_setup()

@@ -7,7 +7,7 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 use super::convert::{
-    as_f64, flat_to_py, fmt_shape, limit_of, mat_any, mat_to_py, read_mat, read_vec, to_py,
+    as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec, to_py,
 };
 use super::model::{PyLinearModel, PyMovingSlide};
 use super::tuning::PyCovarianceTuning;
@@ -60,7 +60,7 @@ impl PyController {
     #[pyo3(signature = (model, horizon, ts, qy, qu, *, tuning=None, solver="qr", qf=None, u_min=None, u_max=None, on_invalid="raise"))]
     fn new(
         model: &Bound<'_, PyAny>,
-        horizon: i64,
+        horizon: &Bound<'_, PyAny>,
         ts: f64,
         qy: &Bound<'_, PyAny>,
         qu: &Bound<'_, PyAny>,
@@ -74,11 +74,7 @@ impl PyController {
         let (m, external) = model_of(model)?;
         use crate::model::Model;
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
-        if horizon < 1 {
-            return Err(PyValueError::new_err(format!(
-                "horizon: must be >= 1 but found {horizon}"
-            )));
-        }
+        let horizon = int_arg(horizon, "horizon", 1, usize::MAX as u64)? as usize;
         let tuning = match tuning {
             None => None,
             Some(t) if t.is_none() => None,
@@ -96,7 +92,7 @@ impl PyController {
             _ => None,
         };
         let cfg = ControllerConfig {
-            horizon: horizon as usize,
+            horizon,
             ts,
             qy: mat_any(qy, "qy")?,
             qu: mat_any(qu, "qu")?,
@@ -114,7 +110,7 @@ impl PyController {
             external,
             tuning,
             x: vec![0.0; nx],
-            w: vec![0.0; horizon as usize * ny],
+            w: vec![0.0; horizon * ny],
             up: vec![0.0; nu],
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),

@@ -171,3 +171,51 @@ pub(crate) fn limit_of(
     }
     Ok(Some(view.iter().copied().collect()))
 }
+
+/// Largest `substeps` accepted for one RK4 sample.
+pub(crate) const MAX_SUBSTEPS: u64 = 1 << 20;
+/// Largest thread count accepted by `closed_loop_many`.
+pub(crate) const MAX_THREADS: u64 = 1024;
+
+/// A Python integer (anything with `__index__`, not `bool`) in `min..=max`: `TypeError` for
+/// other types, `ValueError` naming `name` when out of range, however large the integer.
+pub(crate) fn int_arg(obj: &Bound<'_, PyAny>, name: &str, min: u64, max: u64) -> PyResult<u64> {
+    use pyo3::types::{PyBool, PyInt};
+    let not_int = || {
+        PyTypeError::new_err(format!(
+            "{name}: expected an integer, found {}",
+            type_name(obj)
+        ))
+    };
+    if obj.is_instance_of::<PyBool>() {
+        return Err(not_int());
+    }
+    let index = if obj.is_instance_of::<PyInt>() {
+        obj.clone()
+    } else {
+        obj.call_method0("__index__").map_err(|_| not_int())?
+    };
+    let out_of_range = || {
+        PyValueError::new_err(format!(
+            "{name}: must be an integer in [{min}, {max}] but found {index}"
+        ))
+    };
+    let v: i128 = index.extract().map_err(|_| out_of_range())?;
+    if v < i128::from(min) || v > i128::from(max) {
+        return Err(out_of_range());
+    }
+    Ok(v as u64)
+}
+
+/// [`int_arg`] for an optional argument: `None` stays `None`.
+pub(crate) fn opt_int_arg(
+    obj: Option<&Bound<'_, PyAny>>,
+    name: &str,
+    min: u64,
+    max: u64,
+) -> PyResult<Option<u64>> {
+    match obj {
+        Some(o) if !o.is_none() => int_arg(o, name, min, max).map(Some),
+        _ => Ok(None),
+    }
+}

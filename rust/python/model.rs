@@ -7,7 +7,9 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyTuple;
 
-use super::convert::{as_f64, fmt_shape, mat_any, mat_to_py, to_py, vec_of};
+use super::convert::{
+    as_f64, fmt_shape, mat_any, mat_to_py, opt_int_arg, to_py, vec_of, MAX_SUBSTEPS,
+};
 use crate::model::{LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
@@ -362,26 +364,23 @@ impl PyMovingSlide {
         pair(py, a.as_slice(), 6, b.as_slice(), 4)
     }
 
-    /// The nonlinear plant over one `ts`: RK4 with `substeps` sub-steps, input held (ZOH).
-    #[pyo3(signature = (x, u, ts, substeps=10))]
+    /// The nonlinear plant over one `ts`: RK4 with `substeps` sub-steps (default 10), input held
+    /// (ZOH).
+    #[pyo3(signature = (x, u, ts, substeps=None))]
     fn simulate_step<'py>(
         &self,
         py: Python<'py>,
         x: &Bound<'py, PyAny>,
         u: &Bound<'py, PyAny>,
         ts: f64,
-        substeps: i64,
+        substeps: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
         let us = Vector4::from_column_slice(&vec_of(u, "u", 4)?);
-        if substeps < 1 {
-            return Err(PyValueError::new_err(format!(
-                "substeps: must be >= 1 but found {substeps}"
-            )));
-        }
+        let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
         let next = self
             .inner
-            .simulate_step(&xs, &us, ts, substeps as usize)
+            .simulate_step(&xs, &us, ts, substeps)
             .map_err(to_py)?;
         Ok(PyArray1::from_slice(py, next.as_slice()))
     }

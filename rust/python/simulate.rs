@@ -2,12 +2,12 @@
 
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2, PyArray3, PyUntypedArrayMethods};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::controller::PyController;
-use super::convert::{as_f64, fmt_shape, to_py};
+use super::convert::{as_f64, fmt_shape, int_arg, opt_int_arg, to_py, MAX_SUBSTEPS, MAX_THREADS};
 use super::model::PyMovingSlide;
 use crate::simulate::{
     closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
@@ -102,7 +102,7 @@ fn prepare(
 
 /// One closed-loop run on `plant`; noise given as `noise` (T, nx) or drawn from `noise_std` and `seed`.
 #[pyfunction]
-#[pyo3(signature = (plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=10))]
+#[pyo3(signature = (plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=None))]
 pub fn closed_loop<'py>(
     py: Python<'py>,
     plant: &Bound<'py, PyMovingSlide>,
@@ -110,10 +110,12 @@ pub fn closed_loop<'py>(
     reference: &Bound<'py, PyAny>,
     noise: Option<&Bound<'py, PyAny>>,
     noise_std: Option<&Bound<'py, PyAny>>,
-    seed: Option<u64>,
+    seed: Option<&Bound<'py, PyAny>>,
     x0: Option<&Bound<'py, PyAny>>,
-    substeps: usize,
+    substeps: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let seed = opt_int_arg(seed, "seed", 0, u64::MAX)?;
+    let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
     let mut ctrl = controller.borrow().inner.clone();
     let p = prepare(&controller.borrow(), reference, x0, None)?;
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
@@ -167,18 +169,25 @@ pub fn closed_loop<'py>(
 /// One closed-loop run per seed, in parallel with the GIL released; result `i` equals
 /// `closed_loop(..., noise_std=noise_std, seed=seeds[i])` bit for bit, whatever `threads` is.
 #[pyfunction]
-#[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, x0=None, substeps=10, threads=None))]
+#[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, x0=None, substeps=None, threads=None))]
 pub fn closed_loop_many<'py>(
     py: Python<'py>,
     plant: &Bound<'py, PyMovingSlide>,
     controller: &Bound<'py, PyController>,
     reference: &Bound<'py, PyAny>,
     noise_std: &Bound<'py, PyAny>,
-    seeds: Vec<u64>,
+    seeds: &Bound<'py, PyAny>,
     x0: Option<&Bound<'py, PyAny>>,
-    substeps: usize,
-    threads: Option<usize>,
+    substeps: Option<&Bound<'py, PyAny>>,
+    threads: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Vec<Bound<'py, PyDict>>> {
+    let seeds = seeds
+        .try_iter()
+        .map_err(|_| PyTypeError::new_err("seeds: expected an iterable of integers"))?
+        .map(|s| int_arg(&s?, "seeds", 0, u64::MAX))
+        .collect::<PyResult<Vec<u64>>>()?;
+    let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
+    let threads = opt_int_arg(threads, "threads", 1, MAX_THREADS)?.map(|t| t as usize);
     let ctrl = controller.borrow().inner.clone();
     let p = prepare(&controller.borrow(), reference, x0, None)?;
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
@@ -188,9 +197,6 @@ pub fn closed_loop_many<'py>(
             "noise_std: expected ({}, {nx}) but found ({r}, {nx})",
             p.steps
         )));
-    }
-    if threads == Some(0) {
-        return Err(PyValueError::new_err("threads: must be >= 1"));
     }
     let plant = plant.get().inner.clone();
     let logs = py
@@ -221,8 +227,9 @@ pub fn closed_loop_many<'py>(
 pub fn measurement_noise<'py>(
     py: Python<'py>,
     noise_std: &Bound<'py, PyAny>,
-    seed: u64,
+    seed: &Bound<'py, PyAny>,
 ) -> PyResult<Bound<'py, PyArray2<f64>>> {
+    let seed = int_arg(seed, "seed", 0, u64::MAX)?;
     let arr = as_f64(noise_std, "noise_std")?;
     let shape = arr.shape().to_vec();
     if shape.len() != 2 {

@@ -60,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
         "paper",
         help="run the paper's experiment: tuned vs untuned MPC on the Moving-Slide robot",
         description=(
-            "Reproduce the paper's experiment (DESIGN §4): 20 s of a figure-eight path on the "
+            "Reproduce the paper's experiment (DESIGN §4): 20 s of a closed S-shaped "
+            "(figure-eight) path on the "
             "Moving-Slide robot, Ts = 0.02 s, N = 10, with measurement-noise bursts (x10 for "
             "0.4 s from t = 4, 6, 14, 16 s); untuned Qy = I vs on-line tuned Qy (phi "
             "calibrated on nominal noise). Prints the metrics table and writes metrics.csv, "

@@ -25,7 +25,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["FIGURES", "plot_all", "save_figure"]
+__all__ = ["FIGURES", "errors_figure", "plot_all", "save_figure"]
 
 FIGURES = (
     "fig2_xy_path.png",
@@ -215,3 +215,9 @@ def plot_all(
         save_figure(fig, p)
         paths.append(p)
     return paths
+
+
+def errors_figure(logs: Mapping[str, Mapping[str, np.ndarray]], burst: np.ndarray) -> Any:
+    """Figs. 4/7 alone (errors and control actions, tuned next to untuned), unsaved."""
+    win = _windows(np.asarray(logs["untuned"]["t"]), np.asarray(burst, dtype=bool))
+    return _fig_errors(logs, win)

@@ -7,6 +7,7 @@
 
 pub mod controller;
 pub mod error;
+pub mod kernels;
 pub mod model;
 pub mod predict;
 pub mod robot;

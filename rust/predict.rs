@@ -12,17 +12,6 @@ pub(crate) fn mul(dst: MatMut<'_, f64>, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f6
     gemm(dst, lhs, rhs, 1.0, false);
 }
 
-/// `dst += alpha · lhs · rhs` for small matrices.
-#[inline]
-pub(crate) fn mul_add(
-    dst: MatMut<'_, f64>,
-    lhs: MatRef<'_, f64>,
-    rhs: MatRef<'_, f64>,
-    alpha: f64,
-) {
-    gemm(dst, lhs, rhs, alpha, true);
-}
-
 /// `dst = [dst +] alpha · lhs · rhs` with column-slice kernels when `lhs` or `lhsᵀ` is
 /// column-major (every matrix of a step is); faer's `matmul` for large or strided operands.
 fn gemm(
@@ -65,7 +54,7 @@ fn gemm(
                 let d = dst.rb_mut().col_mut(j).as_slice_mut();
                 for (i, di) in d.iter_mut().enumerate() {
                     let l = lt.col(i).as_slice();
-                    let dot: f64 = l.iter().zip(r).map(|(a, b)| a * b).sum();
+                    let dot = crate::kernels::dot(l, r);
                     *di = if add { *di + alpha * dot } else { alpha * dot };
                 }
             }

@@ -14,6 +14,7 @@ use faer::prelude::ReborrowMut;
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result};
+use crate::kernels::{axpy, dot};
 use crate::predict::{mul, Prediction};
 
 /// Workspace of the stacked least-squares problem; sized once, reused every step.
@@ -223,19 +224,5 @@ impl QrWorkspace {
         } else {
             Err(Error::Numerical("QR solve produced a non-finite input"))
         }
-    }
-}
-
-/// `Σ a_i b_i`.
-#[inline]
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
-
-/// `y += alpha x`.
-#[inline]
-fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
-    for (yi, xi) in y.iter_mut().zip(x) {
-        *yi += alpha * xi;
     }
 }

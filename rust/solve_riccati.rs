@@ -5,64 +5,80 @@
 //! `u_i = −K_i x_i + k_i`, `K_i = H⁻¹BᵀPA`, `k_i = H⁻¹Bᵀp`,
 //! `S_i = AᵀPA − (BᵀPA)ᵀK_i`, `s_i = Aᵀp − (BᵀPA)ᵀk_i`. Cost O(N).
 
-use faer::dyn_stack::StackReq;
-use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::linalg::cholesky::llt::{factor as llt_factor, solve as llt_solve};
-use faer::prelude::ReborrowMut;
-use faer::{Mat, MatRef, Par};
+use faer::MatRef;
+use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::error::{Error, Result};
-use crate::predict::{mul, mul_add};
-use crate::scratch::Scratch;
+use crate::kernels::{cholesky, cholesky_solve, dot, gemm_nn, gemm_tn};
 
-/// Workspace of the backward recursion and the forward roll-out; sized once.
+/// Workspace of the backward recursion and the forward roll-out; sized once. Every buffer is a
+/// contiguous column-major matrix for the kernels of [`crate::kernels`].
 #[derive(Clone, Debug)]
 pub struct RiccatiWorkspace {
-    qcc: Mat<f64>,
-    cq: Mat<f64>,
-    s: Mat<f64>,
-    sv: Mat<f64>,
-    p: Mat<f64>,
-    pv: Mat<f64>,
-    pa: Mat<f64>,
-    pb: Mat<f64>,
-    h: Mat<f64>,
-    rhs: Mat<f64>,
-    gains: Mat<f64>,
-    xi: Mat<f64>,
-    xn: Mat<f64>,
-    mem: Scratch,
+    /// Copies of `A` (nx × nx), `B` (nx × nu), `C` (ny × nx) for this solve.
+    a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+    /// `Qy` (ny × ny), `CᵀQy` (nx × ny) and `CᵀQyC` (nx × nx).
+    qy: Vec<f64>,
+    cq: Vec<f64>,
+    qcc: Vec<f64>,
+    /// Cost-to-go `S_{i+1}` (nx × nx) and its linear term `s_{i+1}` (nx).
+    s: Vec<f64>,
+    sv: Vec<f64>,
+    /// `P`, `p`, `PA`, `PB`.
+    p: Vec<f64>,
+    pv: Vec<f64>,
+    pa: Vec<f64>,
+    pb: Vec<f64>,
+    /// `H = Qu + BᵀPB` (nu × nu), factored in place.
+    h: Vec<f64>,
+    /// `[BᵀPA, Bᵀp]` (nu × (nx + 1)).
+    rhs: Vec<f64>,
+    /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)`.
+    gains: Vec<f64>,
+    xi: Vec<f64>,
     dims: (usize, usize, usize, usize),
+}
+
+/// Copies `m` into the column-major slice `out`.
+fn copy_cm(m: MatRef<'_, f64>, out: &mut [f64]) {
+    let r = m.nrows();
+    for j in 0..m.ncols() {
+        for i in 0..r {
+            out[j * r + i] = m[(i, j)];
+        }
+    }
 }
 
 impl RiccatiWorkspace {
     /// Allocates the workspace for `nx`, `nu`, `ny` and horizon `n`.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize) -> Self {
-        let req = StackReq::any_of(&[
-            llt_factor::cholesky_in_place_scratch::<f64>(nu, Par::Seq, Default::default()),
-            llt_solve::solve_in_place_scratch::<f64>(nu, nx + 1, Par::Seq),
-        ]);
         Self {
-            qcc: Mat::zeros(nx, nx),
-            cq: Mat::zeros(nx, ny),
-            s: Mat::zeros(nx, nx),
-            sv: Mat::zeros(nx, 1),
-            p: Mat::zeros(nx, nx),
-            pv: Mat::zeros(nx, 1),
-            pa: Mat::zeros(nx, nx),
-            pb: Mat::zeros(nx, nu),
-            h: Mat::zeros(nu, nu),
-            rhs: Mat::zeros(nu, nx + 1),
-            gains: Mat::zeros(n * nu, nx + 1),
-            xi: Mat::zeros(nx, 1),
-            xn: Mat::zeros(nx, 1),
-            mem: Scratch::new(req),
+            a: vec![0.0; nx * nx],
+            b: vec![0.0; nx * nu],
+            c: vec![0.0; ny * nx],
+            qy: vec![0.0; ny * ny],
+            cq: vec![0.0; nx * ny],
+            qcc: vec![0.0; nx * nx],
+            s: vec![0.0; nx * nx],
+            sv: vec![0.0; nx],
+            p: vec![0.0; nx * nx],
+            pv: vec![0.0; nx],
+            pa: vec![0.0; nx * nx],
+            pb: vec![0.0; nx * nu],
+            h: vec![0.0; nu * nu],
+            rhs: vec![0.0; nu * (nx + 1)],
+            gains: vec![0.0; n * nu * (nx + 1)],
+            xi: vec![0.0; 2 * nx],
             dims: (nx, nu, ny, n),
         }
     }
 
     /// Solves for the whole input sequence `u` (N·nu) given the frozen model, quadratic weights,
-    /// reference `w` (N·ny, step-major) and current state `x`.
+    /// reference `w` (N·ny, step-major) and current state `x`. The robot's sizes
+    /// (nx, nu, ny) = (6, 4, 3) take a fixed-size (stack-allocated, unrolled) path; every other
+    /// size the general one. Both follow the same recursion.
     pub fn solve(
         &mut self,
         a: MatRef<'_, f64>,
@@ -75,114 +91,267 @@ impl RiccatiWorkspace {
         x: &[f64],
         u: &mut [f64],
     ) -> Result<()> {
+        let (nx, nu, ny, _) = self.dims;
+        if (nx, nu, ny) == (6, 4, 3) {
+            self.solve_fixed::<6, 4, 3>(a, b, c, qy, qu, qf, w, x, u)
+        } else {
+            self.solve_general(a, b, c, qy, qu, qf, w, x, u)
+        }
+    }
+
+    /// The recursion with nalgebra's fixed-size matrices; the gains go to the workspace.
+    fn solve_fixed<const NX: usize, const NU: usize, const NY: usize>(
+        &mut self,
+        a: MatRef<'_, f64>,
+        b: MatRef<'_, f64>,
+        c: MatRef<'_, f64>,
+        qy: MatRef<'_, f64>,
+        qu: MatRef<'_, f64>,
+        qf: Option<MatRef<'_, f64>>,
+        w: &[f64],
+        x: &[f64],
+        u: &mut [f64],
+    ) -> Result<()> {
+        let n = self.dims.3;
+        let g = NU * (NX + 1);
+        let am = SMatrix::<f64, NX, NX>::from_fn(|i, j| a[(i, j)]);
+        let bm = SMatrix::<f64, NX, NU>::from_fn(|i, j| b[(i, j)]);
+        let cm = SMatrix::<f64, NY, NX>::from_fn(|i, j| c[(i, j)]);
+        let qym = SMatrix::<f64, NY, NY>::from_fn(|i, j| qy[(i, j)]);
+        let qum = SMatrix::<f64, NU, NU>::from_fn(|i, j| qu[(i, j)]);
+        let cq = cm.tr_mul(&qym);
+        let qcc = cq * cm;
+        let mut s = match qf {
+            Some(qf) => SMatrix::<f64, NX, NX>::from_fn(|i, j| qf[(i, j)]),
+            None => SMatrix::<f64, NX, NX>::zeros(),
+        };
+        let mut sv = SVector::<f64, NX>::zeros();
+        for i in (0..n).rev() {
+            let wi = SVector::<f64, NY>::from_column_slice(&w[i * NY..(i + 1) * NY]);
+            let p = qcc + s;
+            let pv = cq * wi + sv;
+            let pa = p * am;
+            let pb = p * bm;
+            let h = qum + bm.tr_mul(&pb);
+            let r1 = bm.tr_mul(&pa);
+            let r2 = bm.tr_mul(&pv);
+            let chol = Cholesky::new(h).ok_or(Error::Numerical(
+                "Riccati: Qu + BᵀPB is not positive definite",
+            ))?;
+            let k = chol.solve(&r1);
+            let kv = chol.solve(&r2);
+            s = am.tr_mul(&pa) - r1.tr_mul(&k);
+            s = (s + s.transpose()) * 0.5;
+            sv = am.tr_mul(&pv) - r1.tr_mul(&kv);
+            let gi = &mut self.gains[i * g..(i + 1) * g];
+            gi[..NU * NX].copy_from_slice(k.as_slice());
+            gi[NU * NX..].copy_from_slice(kv.as_slice());
+        }
+        let mut xi = SVector::<f64, NX>::from_column_slice(x);
+        for i in 0..n {
+            let gi = &self.gains[i * g..(i + 1) * g];
+            let k = SMatrix::<f64, NU, NX>::from_column_slice(&gi[..NU * NX]);
+            let kv = SVector::<f64, NU>::from_column_slice(&gi[NU * NX..]);
+            let ui = kv - k * xi;
+            u[i * NU..(i + 1) * NU].copy_from_slice(ui.as_slice());
+            xi = am * xi + bm * ui;
+        }
+        finite(u)
+    }
+
+    /// The recursion on run-time sizes with the kernels of [`crate::kernels`].
+    fn solve_general(
+        &mut self,
+        a: MatRef<'_, f64>,
+        b: MatRef<'_, f64>,
+        c: MatRef<'_, f64>,
+        qy: MatRef<'_, f64>,
+        qu: MatRef<'_, f64>,
+        qf: Option<MatRef<'_, f64>>,
+        w: &[f64],
+        x: &[f64],
+        u: &mut [f64],
+    ) -> Result<()> {
         let (nx, nu, ny, n) = self.dims;
-        // CᵀQy and CᵀQyC, once per solve.
-        mul(self.cq.as_mut(), c.transpose(), qy);
-        mul(self.qcc.as_mut(), self.cq.as_ref(), c);
+        let g = nu * (nx + 1);
+        copy_cm(a, &mut self.a);
+        copy_cm(b, &mut self.b);
+        copy_cm(c, &mut self.c);
+        // CᵀQy (nx × ny) and CᵀQyC, once per solve.
+        copy_cm(qy, &mut self.qy);
+        gemm_tn(nx, ny, ny, 1.0, &self.c, &self.qy, &mut self.cq, false);
+        // CᵀQyC = (CᵀQy) C: column j is CᵀQy · C[:, j].
+        gemm_nn(nx, ny, nx, &self.cq, &self.c, &mut self.qcc, false);
         match qf {
-            Some(qf) => self.s.copy_from(qf),
+            Some(qf) => copy_cm(qf, &mut self.s),
             None => self.s.fill(0.0),
         }
         self.sv.fill(0.0);
         for i in (0..n).rev() {
             // P = CᵀQyC + S, p = CᵀQy w_{i+1} + s
-            for jj in 0..nx {
-                for ii in 0..nx {
-                    self.p[(ii, jj)] = self.qcc[(ii, jj)] + self.s[(ii, jj)];
-                }
+            for (pij, (q, s)) in self.p.iter_mut().zip(self.qcc.iter().zip(&self.s)) {
+                *pij = q + s;
             }
-            for ii in 0..nx {
-                let mut acc = self.sv[(ii, 0)];
-                for r in 0..ny {
-                    acc += self.cq[(ii, r)] * w[i * ny + r];
-                }
-                self.pv[(ii, 0)] = acc;
-            }
-            mul(self.pa.as_mut(), self.p.as_ref(), a);
-            mul(self.pb.as_mut(), self.p.as_ref(), b);
-            // H = Qu + BᵀPB
-            self.h.copy_from(qu);
-            mul_add(self.h.as_mut(), b.transpose(), self.pb.as_ref(), 1.0);
+            self.pv.copy_from_slice(&self.sv);
+            gemm_nn(
+                nx,
+                ny,
+                1,
+                &self.cq,
+                &w[i * ny..(i + 1) * ny],
+                &mut self.pv,
+                true,
+            );
+            gemm_nn(nx, nx, nx, &self.p, &self.a, &mut self.pa, false);
+            gemm_nn(nx, nx, nu, &self.p, &self.b, &mut self.pb, false);
+            // H = Qu + BᵀPB (lower triangle is what the Cholesky reads).
+            copy_cm(qu, &mut self.h);
+            gemm_tn(nu, nx, nu, 1.0, &self.b, &self.pb, &mut self.h, true);
             // rhs = [BᵀPA, Bᵀp]
-            mul(
-                self.rhs.as_mut().subcols_mut(0, nx),
-                b.transpose(),
-                self.pa.as_ref(),
+            gemm_tn(
+                nu,
+                nx,
+                nx,
+                1.0,
+                &self.b,
+                &self.pa,
+                &mut self.rhs[..nu * nx],
+                false,
             );
-            mul(
-                self.rhs.as_mut().subcols_mut(nx, 1),
-                b.transpose(),
-                self.pv.as_ref(),
+            gemm_tn(
+                nu,
+                nx,
+                1,
+                1.0,
+                &self.b,
+                &self.pv,
+                &mut self.rhs[nu * nx..],
+                false,
             );
-            // S_i and s_i need BᵀPA before it is overwritten by K: Aᵀ(PA) first.
-            mul(self.s.as_mut(), a.transpose(), self.pa.as_ref());
-            mul(self.sv.as_mut(), a.transpose(), self.pv.as_ref());
-            let mut gi = self.gains.as_mut().subrows_mut(i * nu, nu);
-            gi.copy_from(self.rhs.as_ref());
-            let stack = self.mem.stack();
-            llt_factor::cholesky_in_place(
-                self.h.as_mut(),
-                LltRegularization::default(),
-                Par::Seq,
-                stack,
-                Default::default(),
-            )
-            .map_err(|_| Error::Numerical("Riccati: Qu + BᵀPB is not positive definite"))?;
-            let stack = self.mem.stack();
-            llt_solve::solve_in_place(self.h.as_ref(), gi.rb_mut(), Par::Seq, stack);
-            // S -= (BᵀPA)ᵀ K, s -= (BᵀPA)ᵀ k
-            let gi = self.gains.as_ref().subrows(i * nu, nu);
-            mul_add(
-                self.s.as_mut(),
-                self.rhs.as_ref().subcols(0, nx).transpose(),
-                gi.subcols(0, nx),
-                -1.0,
-            );
-            mul_add(
-                self.sv.as_mut(),
-                self.rhs.as_ref().subcols(0, nx).transpose(),
-                gi.subcols(nx, 1),
-                -1.0,
-            );
-            // keep S exactly symmetric
+            if !cholesky(nu, &mut self.h) {
+                return Err(Error::Numerical(
+                    "Riccati: Qu + BᵀPB is not positive definite",
+                ));
+            }
+            let gi = &mut self.gains[i * g..(i + 1) * g];
+            gi.copy_from_slice(&self.rhs);
+            cholesky_solve(nu, &self.h, nx + 1, gi);
+            // S_i = Aᵀ(PA) − (BᵀPA)ᵀK (upper triangle, mirrored: S is symmetric),
+            // s_i = Aᵀp − (BᵀPA)ᵀk.
+            let (r1, k) = (&self.rhs[..nu * nx], &*gi);
             for jj in 0..nx {
-                for ii in 0..jj {
-                    let v = 0.5 * (self.s[(ii, jj)] + self.s[(jj, ii)]);
-                    self.s[(ii, jj)] = v;
-                    self.s[(jj, ii)] = v;
+                let (paj, kj) = (&self.pa[jj * nx..(jj + 1) * nx], &k[jj * nu..(jj + 1) * nu]);
+                for ii in 0..=jj {
+                    let v = dot(&self.a[ii * nx..(ii + 1) * nx], paj)
+                        - dot(&r1[ii * nu..(ii + 1) * nu], kj);
+                    self.s[jj * nx + ii] = v;
+                    self.s[ii * nx + jj] = v;
                 }
+            }
+            let kv = &k[nx * nu..];
+            for ii in 0..nx {
+                self.sv[ii] = dot(&self.a[ii * nx..(ii + 1) * nx], &self.pv)
+                    - dot(&r1[ii * nu..(ii + 1) * nu], kv);
             }
         }
         // Roll forward: u_i = −K_i x_i + k_i, x_{i+1} = A x_i + B u_i.
-        for r in 0..nx {
-            self.xi[(r, 0)] = x[r];
-        }
+        let (xi, xn) = self.xi.split_at_mut(nx);
+        xi.copy_from_slice(x);
         for i in 0..n {
-            for q in 0..nu {
-                let row = i * nu + q;
-                let mut acc = self.gains[(row, nx)];
-                for r in 0..nx {
-                    acc -= self.gains[(row, r)] * self.xi[(r, 0)];
+            let gi = &self.gains[i * g..(i + 1) * g];
+            let ui = &mut u[i * nu..(i + 1) * nu];
+            ui.copy_from_slice(&gi[nx * nu..]);
+            for (r, &xr) in xi.iter().enumerate() {
+                for q in 0..nu {
+                    ui[q] -= gi[r * nu + q] * xr;
                 }
-                u[row] = acc;
             }
             if i + 1 < n {
-                mul(self.xn.as_mut(), a, self.xi.as_ref());
-                for r in 0..nx {
-                    let mut acc = self.xn[(r, 0)];
-                    for q in 0..nu {
-                        acc += b[(r, q)] * u[i * nu + q];
-                    }
-                    self.xi[(r, 0)] = acc;
-                }
+                gemm_nn(nx, nx, 1, &self.a, xi, xn, false);
+                gemm_nn(nx, nu, 1, &self.b, ui, xn, true);
+                xi.copy_from_slice(xn);
             }
         }
-        if u.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            Err(Error::Numerical(
-                "Riccati solve produced a non-finite input",
-            ))
+        finite(u)
+    }
+}
+
+fn finite(u: &[f64]) -> Result<()> {
+    if u.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::Numerical(
+            "Riccati solve produced a non-finite input",
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+
+    fn rnd(state: &mut u64) -> f64 {
+        *state = state
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((*state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    fn spd(n: usize, st: &mut u64, shift: f64) -> Mat<f64> {
+        let g = Mat::from_fn(n, n, |_, _| rnd(st));
+        let mut m = &g * g.transpose();
+        for i in 0..n {
+            m[(i, i)] += shift;
         }
+        m
+    }
+
+    /// The fixed-size path and the general path solve the same recursion.
+    #[test]
+    fn fixed_and_general_paths_agree() {
+        let mut st = 7u64;
+        for (trial, n) in [1usize, 2, 10, 30].into_iter().enumerate() {
+            let a = Mat::from_fn(6, 6, |i, j| {
+                0.3 * rnd(&mut st) + if i == j { 1.0 } else { 0.0 }
+            });
+            let b = Mat::from_fn(6, 4, |_, _| rnd(&mut st));
+            let c = Mat::from_fn(3, 6, |_, _| rnd(&mut st));
+            let (qy, qu) = (spd(3, &mut st, 0.1), spd(4, &mut st, 0.01));
+            let qf = spd(6, &mut st, 0.0);
+            let w: Vec<f64> = (0..n * 3).map(|_| rnd(&mut st)).collect();
+            let x: Vec<f64> = (0..6).map(|_| rnd(&mut st)).collect();
+            let qf = (trial % 2 == 1).then_some(qf.as_ref());
+            let mut ws = RiccatiWorkspace::new(6, 4, 3, n);
+            let (mut u1, mut u2) = (vec![0.0; 4 * n], vec![0.0; 4 * n]);
+            let args = (a.as_ref(), b.as_ref(), c.as_ref(), qy.as_ref(), qu.as_ref());
+            ws.solve_fixed::<6, 4, 3>(args.0, args.1, args.2, args.3, args.4, qf, &w, &x, &mut u1)
+                .unwrap();
+            ws.solve_general(args.0, args.1, args.2, args.3, args.4, qf, &w, &x, &mut u2)
+                .unwrap();
+            let scale = u2.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let err = u1
+                .iter()
+                .zip(&u2)
+                .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+            assert!(err <= 1e-11 * scale, "n = {n}: {err:e} vs scale {scale:e}");
+        }
+    }
+
+    #[test]
+    fn indefinite_h_is_an_error_in_both_paths() {
+        let n = 3;
+        let (a, b) = (Mat::<f64>::identity(6, 6), Mat::<f64>::zeros(6, 4));
+        let c = Mat::<f64>::zeros(3, 6);
+        let (qy, qu) = (Mat::<f64>::identity(3, 3), -Mat::<f64>::identity(4, 4));
+        let (w, x, mut u) = (vec![0.0; 9], vec![0.0; 6], vec![0.0; 12]);
+        let mut ws = RiccatiWorkspace::new(6, 4, 3, n);
+        let r = (a.as_ref(), b.as_ref(), c.as_ref(), qy.as_ref(), qu.as_ref());
+        assert!(ws
+            .solve_fixed::<6, 4, 3>(r.0, r.1, r.2, r.3, r.4, None, &w, &x, &mut u)
+            .is_err());
+        assert!(ws
+            .solve_general(r.0, r.1, r.2, r.3, r.4, None, &w, &x, &mut u)
+            .is_err());
     }
 }

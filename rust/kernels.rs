@@ -1,0 +1,201 @@
+//! Dense kernels on contiguous column-major slices, for the small matrices of one control step
+//! (a few to a few hundred rows). Plain loops the compiler vectorises; no dispatch, no
+//! allocation. A matrix `m × n` is a slice of `m·n` values, column `j` at `j·m..(j+1)·m`.
+
+/// `Σ a_i b_i` with four independent accumulators, so that the sum is not one serial chain.
+#[inline]
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail += x * y;
+    }
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
+}
+
+/// `y += alpha x`.
+#[inline]
+pub fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi += alpha * xi;
+    }
+}
+
+/// `C = A B` (`add = false`) or `C += A B`, with `A` m × k, `B` k × n, `C` m × n.
+#[inline]
+pub fn gemm_nn(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], c: &mut [f64], add: bool) {
+    debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    for j in 0..n {
+        let cj = &mut c[j * m..(j + 1) * m];
+        if !add {
+            cj.fill(0.0);
+        }
+        for p in 0..k {
+            axpy(b[j * k + p], &a[p * m..(p + 1) * m], cj);
+        }
+    }
+}
+
+/// `C = alpha Aᵀ B` (`add = false`) or `C += alpha Aᵀ B`, with `A` k × m, `B` k × n, `C` m × n.
+#[inline]
+pub fn gemm_tn(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    c: &mut [f64],
+    add: bool,
+) {
+    debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
+    for j in 0..n {
+        let bj = &b[j * k..(j + 1) * k];
+        for i in 0..m {
+            let v = alpha * dot(&a[i * k..(i + 1) * k], bj);
+            let cij = &mut c[j * m + i];
+            *cij = if add { *cij + v } else { v };
+        }
+    }
+}
+
+/// In-place Cholesky `A = L Lᵀ` of the symmetric n × n `a` (lower triangle read and written,
+/// upper left as is). `false` when `A` is not numerically positive definite.
+pub fn cholesky(n: usize, a: &mut [f64]) -> bool {
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for p in 0..j {
+            d -= a[p * n + j] * a[p * n + j];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return false;
+        }
+        let d = d.sqrt();
+        a[j * n + j] = d;
+        for i in j + 1..n {
+            let mut v = a[j * n + i];
+            for p in 0..j {
+                v -= a[p * n + i] * a[p * n + j];
+            }
+            a[j * n + i] = v / d;
+        }
+    }
+    true
+}
+
+/// Solves `L Lᵀ X = B` in place for the n × nrhs `b`, with `l` from [`cholesky`].
+pub fn cholesky_solve(n: usize, l: &[f64], nrhs: usize, b: &mut [f64]) {
+    for r in 0..nrhs {
+        let x = &mut b[r * n..(r + 1) * n];
+        for i in 0..n {
+            let mut v = x[i];
+            for p in 0..i {
+                v -= l[p * n + i] * x[p];
+            }
+            x[i] = v / l[i * n + i];
+        }
+        for i in (0..n).rev() {
+            let mut v = x[i];
+            for p in i + 1..n {
+                v -= l[i * n + p] * x[p];
+            }
+            x[i] = v / l[i * n + i];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn naive(m: usize, k: usize, n: usize, a: &[f64], b: &[f64]) -> Vec<f64> {
+        let mut c = vec![0.0; m * n];
+        for j in 0..n {
+            for i in 0..m {
+                c[j * m + i] = (0..k).map(|p| a[p * m + i] * b[j * k + p]).sum();
+            }
+        }
+        c
+    }
+
+    fn seq(len: usize, s: f64) -> Vec<f64> {
+        (0..len).map(|i| ((i as f64 + s) * 0.7).sin()).collect()
+    }
+
+    #[test]
+    fn dot_matches_serial_sum() {
+        for n in 0..13 {
+            let (a, b) = (seq(n, 0.1), seq(n, 0.5));
+            let serial: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            assert!((dot(&a, &b) - serial).abs() <= 1e-14 * (1.0 + serial.abs()));
+        }
+    }
+
+    #[test]
+    fn products_match_naive() {
+        let (m, k, n) = (5, 3, 4);
+        let (a, b) = (seq(m * k, 0.0), seq(k * n, 1.0));
+        let want = naive(m, k, n, &a, &b);
+        let mut c = vec![1.0; m * n];
+        gemm_nn(m, k, n, &a, &b, &mut c, false);
+        assert!(c.iter().zip(&want).all(|(x, y)| (x - y).abs() < 1e-14));
+        gemm_nn(m, k, n, &a, &b, &mut c, true);
+        assert!(c
+            .iter()
+            .zip(&want)
+            .all(|(x, y)| (x - 2.0 * y).abs() < 1e-14));
+        // Aᵀ B with A stored k × m: transpose a into at (k × m).
+        let mut at = vec![0.0; k * m];
+        for i in 0..m {
+            for p in 0..k {
+                at[i * k + p] = a[p * m + i];
+            }
+        }
+        let mut c = vec![0.0; m * n];
+        gemm_tn(m, k, n, -0.5, &at, &b, &mut c, false);
+        assert!(c
+            .iter()
+            .zip(&want)
+            .all(|(x, y)| (x + 0.5 * y).abs() < 1e-14));
+    }
+
+    #[test]
+    fn cholesky_solves_spd_and_rejects_indefinite() {
+        let n = 4;
+        let g = seq(n * n, 0.3);
+        let mut a = naive(n, n, n, &g, &{
+            let mut t = vec![0.0; n * n];
+            for i in 0..n {
+                for j in 0..n {
+                    t[j * n + i] = g[i * n + j];
+                }
+            }
+            t
+        });
+        for i in 0..n {
+            a[i * n + i] += 0.5;
+        }
+        let x_true = seq(n * 2, 2.0);
+        let b = naive(n, n, 2, &a, &x_true);
+        let mut l = a.clone();
+        assert!(cholesky(n, &mut l));
+        let mut x = b.clone();
+        cholesky_solve(n, &l, 2, &mut x);
+        assert!(x.iter().zip(&x_true).all(|(p, q)| (p - q).abs() < 1e-12));
+        let mut bad = a.clone();
+        bad[0] = -1.0;
+        assert!(!cholesky(n, &mut bad));
+        let mut nan = a;
+        nan[5] = f64::NAN;
+        assert!(!cholesky(n, &mut nan));
+    }
+}

@@ -11,14 +11,17 @@
 //! * `scaling/{qr,riccati}/N` — the same full step for N ∈ {5, 10, 20, 50, 100, 200};
 //! * `riccati_solve/N` — the Riccati solve alone for the same N (the O(N) claim);
 //! * `peak/*` — independent multiply-add chains to measure this CPU's attainable FLOP rate
-//!   (portable SSE2 code, and AVX2+FMA / AVX-512F when the CPU has them, detected at run time).
+//!   with the portable baseline (x86-64: SSE2, no FMA) and with AVX2+FMA when the CPU has it
+//!   (detected at run time). AVX-512 intrinsics need Rust 1.89, above this crate's MSRV 1.85.
 //!
 //! `cargo bench --bench step`; a filter such as `cargo bench --bench step -- stage/` runs a subset.
 
 use std::hint::black_box;
 use std::time::Duration;
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput};
+use criterion::{
+    criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
+};
 use faer::Mat;
 use mpctune::predict::Prediction;
 use mpctune::simulate::{closed_loop, measurement_noise, LoopSpec};
@@ -189,7 +192,7 @@ fn stages(c: &mut Criterion, run: &Run) {
     let mut qy = Mat::zeros(3, 3);
     let mut sy = Mat::zeros(3, 3);
     let mut pen = Penalisation::new(3);
-    tun.filter(cov_prev.as_ref(), &e, cov.as_mut());
+    tun.filter(cov_prev.as_ref(), &e, cov.as_mut()).unwrap();
     pen.apply(&tun, cov.as_ref(), qy.as_mut(), sy.as_mut())
         .unwrap();
     let su = diag(4, 1e-4);
@@ -250,7 +253,8 @@ fn stages(c: &mut Criterion, run: &Run) {
     });
     g.bench_function("tuning_update", |bch| {
         bch.iter(|| {
-            tun.filter(black_box(cov_prev.as_ref()), black_box(&e), cov.as_mut());
+            tun.filter(black_box(cov_prev.as_ref()), black_box(&e), cov.as_mut())
+                .unwrap();
             pen.apply(&tun, cov.as_ref(), qy.as_mut(), sy.as_mut())
                 .unwrap();
             qy[(0, 0)]
@@ -324,13 +328,60 @@ fn scaling(c: &mut Criterion, run: &Run) {
     g.finish();
 }
 
-/// Multiply-add chains `acc ← acc·a + b` over `L` independent lanes, `REPS` times: 2·L·REPS FLOP.
-/// Portable code: the compiler may use SSE2 `mulpd` + `addpd` only (no FMA contraction).
+/// Iterations of the peak kernels: each does `acc ← acc·a + b` on every lane of every register.
 const REPS: usize = 1000;
 
-#[inline(always)]
-fn mul_add_chains<const L: usize>(a: f64, b: f64) -> f64 {
-    let mut acc = [1.0f64; L];
+/// Portable baseline (x86-64 = SSE2, what a wheel built without `target-cpu` may use): 12
+/// independent `mulpd` + `addpd` chains of 2 lanes, 2·2·12 FLOP per iteration.
+#[cfg(target_arch = "x86_64")]
+fn peak_sse2(a: f64, b: f64) -> f64 {
+    use std::arch::x86_64::*;
+    // SAFETY: SSE2 is part of the x86-64 baseline, so these intrinsics are always available.
+    unsafe {
+        let (va, vb) = (_mm_set1_pd(a), _mm_set1_pd(b));
+        let mut acc = [_mm_set1_pd(1.0); 12];
+        for _ in 0..REPS {
+            for v in acc.iter_mut() {
+                *v = _mm_add_pd(_mm_mul_pd(*v, va), vb);
+            }
+        }
+        let mut s = _mm_setzero_pd();
+        for v in acc {
+            s = _mm_add_pd(s, v);
+        }
+        _mm_cvtsd_f64(_mm_add_pd(s, _mm_unpackhi_pd(s, s)))
+    }
+}
+
+/// AVX2 + FMA: 12 independent `vfmadd` chains of 4 lanes, 2·4·12 FLOP per iteration.
+///
+/// # Safety
+/// The CPU must support AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn peak_avx2(a: f64, b: f64) -> f64 {
+    use std::arch::x86_64::*;
+    let (va, vb) = (_mm256_set1_pd(a), _mm256_set1_pd(b));
+    let mut acc = [_mm256_set1_pd(1.0); 12];
+    for _ in 0..REPS {
+        for v in acc.iter_mut() {
+            *v = _mm256_fmadd_pd(*v, va, vb);
+        }
+    }
+    let mut s = _mm256_setzero_pd();
+    for v in acc {
+        s = _mm256_add_pd(s, v);
+    }
+    let mut out = [0.0; 4];
+    // SAFETY: `out` holds 4 f64.
+    unsafe { _mm256_storeu_pd(out.as_mut_ptr(), s) };
+    out.iter().sum()
+}
+
+/// Scalar fallback on other architectures: 16 independent chains.
+#[cfg(not(target_arch = "x86_64"))]
+fn peak_scalar(a: f64, b: f64) -> f64 {
+    let mut acc = [1.0f64; 16];
     for _ in 0..REPS {
         for v in acc.iter_mut() {
             *v = *v * a + b;
@@ -339,52 +390,29 @@ fn mul_add_chains<const L: usize>(a: f64, b: f64) -> f64 {
     acc.iter().sum()
 }
 
-#[inline(always)]
-fn fma_chains<const L: usize>(a: f64, b: f64) -> f64 {
-    let mut acc = [1.0f64; L];
-    for _ in 0..REPS {
-        for v in acc.iter_mut() {
-            *v = v.mul_add(a, b);
-        }
-    }
-    acc.iter().sum()
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn fma_avx2(a: f64, b: f64) -> f64 {
-    fma_chains::<48>(a, b)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f,fma")]
-fn fma_avx512(a: f64, b: f64) -> f64 {
-    fma_chains::<128>(a, b)
-}
-
 fn peak(c: &mut Criterion) {
     let mut g = c.benchmark_group("peak");
     let (a, b) = (0.999_999_9, 1e-7);
-    g.throughput(Throughput::Elements((2 * 24 * REPS) as u64));
-    g.bench_function("sse2_mul_add", |bch| {
-        bch.iter(|| mul_add_chains::<24>(black_box(a), black_box(b)))
-    });
     #[cfg(target_arch = "x86_64")]
     {
+        g.throughput(Throughput::Elements((2 * 2 * 12 * REPS) as u64));
+        g.bench_function("sse2_mul_add", |bch| {
+            bch.iter(|| peak_sse2(black_box(a), black_box(b)))
+        });
         if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
-            g.throughput(Throughput::Elements((2 * 48 * REPS) as u64));
-            // SAFETY: the features were detected at run time.
+            g.throughput(Throughput::Elements((2 * 4 * 12 * REPS) as u64));
+            // SAFETY: AVX2 and FMA were detected at run time.
             g.bench_function("avx2_fma", |bch| {
-                bch.iter(|| unsafe { fma_avx2(black_box(a), black_box(b)) })
+                bch.iter(|| unsafe { peak_avx2(black_box(a), black_box(b)) })
             });
         }
-        if is_x86_feature_detected!("avx512f") && is_x86_feature_detected!("fma") {
-            g.throughput(Throughput::Elements((2 * 128 * REPS) as u64));
-            // SAFETY: the features were detected at run time.
-            g.bench_function("avx512_fma", |bch| {
-                bch.iter(|| unsafe { fma_avx512(black_box(a), black_box(b)) })
-            });
-        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        g.throughput(Throughput::Elements((2 * 16 * REPS) as u64));
+        g.bench_function("scalar_mul_add", |bch| {
+            bch.iter(|| peak_scalar(black_box(a), black_box(b)))
+        });
     }
     g.finish();
 }

@@ -194,7 +194,23 @@ fn workspace_elements(
         }
         Solver::Riccati => n.checked_mul(nu * (nx + 1))?,
     };
-    vectors.checked_add(solver)
+    // Model-sized matrices (A, B, C and their copies in state, workspaces and solvers).
+    let model = nx
+        .checked_mul(nx.checked_add(nu)?.checked_add(ny)?)?
+        .checked_mul(12)?;
+    vectors.checked_add(solver)?.checked_add(model)
+}
+
+/// Input `j` of value `v` clipped into `[u_min_j, u_max_j]`.
+#[inline]
+fn clip(cfg: &ControllerConfig, j: usize, mut v: f64) -> f64 {
+    if let Some(lo) = &cfg.u_min {
+        v = v.max(lo[j]);
+    }
+    if let Some(hi) = &cfg.u_max {
+        v = v.min(hi[j]);
+    }
+    v
 }
 
 fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize) -> Result<()> {
@@ -202,6 +218,19 @@ fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize) -> Result<(
         crate::error::check_len(name, v.len(), nu)?;
         if v.iter().any(|x| x.is_nan()) {
             return Err(Error::NonFinite { name });
+        }
+        // -inf as a lower or +inf as an upper limit means "no limit"; the other way round
+        // would leave no admissible input.
+        let wrong = if name == "u_max" {
+            f64::NEG_INFINITY
+        } else {
+            f64::INFINITY
+        };
+        if let Some(i) = v.iter().position(|&x| x == wrong) {
+            return Err(Error::Invalid {
+                name,
+                reason: format!("{name}[{i}] = {wrong} admits no input"),
+            });
         }
     }
     Ok(())
@@ -302,7 +331,8 @@ impl<M: Model> Controller<M> {
         let mut st = State {
             has_prev: false,
             x_prev: vec![0.0; nx],
-            u_last: vec![0.0; nu],
+            // What a hold before the first step returns: zero, clipped into the limits.
+            u_last: (0..nu).map(|j| clip(cfg, j, 0.0)).collect(),
             a_prev: Mat::zeros(nx, nx),
             b_prev: Mat::zeros(nx, nu),
             cov: Mat::zeros(ny, ny),
@@ -381,6 +411,21 @@ impl<M: Model> Controller<M> {
         self.state.steps
     }
 
+    /// `on_invalid` for a step whose measurement is unusable: raise `err`, or hold the last
+    /// input. The stored previous sample is then stale: the next valid step restarts the
+    /// prediction error instead of comparing across the gap. `C̃` and `Qy` stay as they are.
+    fn invalid_measurement(&mut self, err: Error) -> Result<&[f64]> {
+        match self.cfg.on_invalid {
+            OnInvalid::Raise => Err(err),
+            OnInvalid::Hold => {
+                self.state.has_prev = false;
+                self.state.status = Status::Held;
+                self.state.steps += 1;
+                Ok(&self.state.u_last)
+            }
+        }
+    }
+
     /// One control step at state `x` (nx) with reference `w` (N·ny step-major, or ny held over
     /// the horizon). `ab` overrides the model for this step; `u_prev` is the input actually
     /// applied at the previous step (default: the last returned one). Returns `u_k`.
@@ -413,17 +458,7 @@ impl<M: Model> Controller<M> {
         }
         let measurement_ok = check_finite("x", x).and_then(|_| check_finite("w", w));
         if let Err(err) = measurement_ok {
-            return match self.cfg.on_invalid {
-                OnInvalid::Raise => Err(err),
-                OnInvalid::Hold => {
-                    // The stored previous sample is now stale: the next valid step restarts the
-                    // prediction error instead of comparing across the gap. C̃ and Qy stay as they are.
-                    self.state.has_prev = false;
-                    self.state.status = Status::Held;
-                    self.state.steps += 1;
-                    Ok(&self.state.u_last)
-                }
-            };
+            return self.invalid_measurement(err);
         }
         // 2. Model for this step, into workspace.
         let ws = &mut self.ws;
@@ -465,11 +500,24 @@ impl<M: Model> Controller<M> {
         } else {
             ws.e.fill(0.0);
         }
+        // A finite measurement far out of range can still overflow e_k or e_k e_kᵀ: that is an
+        // invalid measurement too (this one or the stored previous one).
+        let overflow = || Error::Invalid {
+            name: "x",
+            reason: "the prediction error overflows: this or the previous measurement is out of \
+                     range (reset() restarts the tuning; on_invalid=\"hold\" skips the sample)"
+                .into(),
+        };
+        if ws.e.iter().any(|v| !v.is_finite()) {
+            return self.invalid_measurement(overflow());
+        }
         // 4. Penalisation: filter first, then Qy from the new C̃ (§2.6 order).
         match &self.cfg.tuning {
             Some(t) => {
                 if st.has_prev {
-                    t.filter(st.cov.as_ref(), &ws.e, ws.cov.as_mut());
+                    if t.filter(st.cov.as_ref(), &ws.e, ws.cov.as_mut()).is_err() {
+                        return self.invalid_measurement(overflow());
+                    }
                 } else {
                     ws.cov.copy_from(&st.cov);
                 }
@@ -542,14 +590,12 @@ impl<M: Model> Controller<M> {
             }
         }
         for j in 0..nu {
-            let mut v = ws.useq[j];
-            if let Some(lo) = &self.cfg.u_min {
-                v = v.max(lo[j]);
-            }
-            if let Some(hi) = &self.cfg.u_max {
-                v = v.min(hi[j]);
-            }
-            ws.u0[j] = v;
+            ws.u0[j] = clip(&self.cfg, j, ws.useq[j]);
+        }
+        if ws.yhat.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Numerical(
+                "the predicted output overflows (model or state out of range)",
+            ));
         }
         // 8. Commit: nothing above touched the state, everything below cannot fail.
         let st = &mut self.state;

@@ -60,6 +60,12 @@ pub fn measurement_noise(noise_std: &[f64], seed: u64) -> Result<Vec<f64>> {
         }
         i += 2;
     }
+    if out.iter().any(|v| !v.is_finite()) {
+        return Err(Error::Invalid {
+            name: "noise_std",
+            reason: "too large: the scaled noise overflows".into(),
+        });
+    }
     Ok(out)
 }
 

@@ -135,9 +135,8 @@ impl RiccatiWorkspace {
             let h = qum + bm.tr_mul(&pb);
             let r1 = bm.tr_mul(&pa);
             let r2 = bm.tr_mul(&pv);
-            let chol = Cholesky::new(h).ok_or(Error::Numerical(
-                "Riccati: Qu + BᵀPB is not positive definite",
-            ))?;
+            let chol = Cholesky::new(h).ok_or(Error::Numerical(NOT_PD))?;
+            check_conditioning((0..NU).map(|d| chol.l_dirty()[(d, d)]))?;
             let k = chol.solve(&r1);
             let kv = chol.solve(&r2);
             s = am.tr_mul(&pa) - r1.tr_mul(&k);
@@ -229,10 +228,9 @@ impl RiccatiWorkspace {
                 false,
             );
             if !cholesky(nu, &mut self.h) {
-                return Err(Error::Numerical(
-                    "Riccati: Qu + BᵀPB is not positive definite",
-                ));
+                return Err(Error::Numerical(NOT_PD));
             }
+            check_conditioning((0..nu).map(|d| self.h[d * nu + d]))?;
             let gi = &mut self.gains[i * g..(i + 1) * g];
             gi.copy_from_slice(&self.rhs);
             cholesky_solve(nu, &self.h, nx + 1, gi);
@@ -274,6 +272,26 @@ impl RiccatiWorkspace {
         }
         finite(u)
     }
+}
+
+const NOT_PD: &str = "Riccati: Qu + BᵀPB is not positive definite";
+
+/// Largest `(max L_ii / min L_ii)²` of the Cholesky factor of `H = Qu + BᵀPB` the recursion
+/// accepts. It bounds the condition number of `H` from below; beyond it the gains lose more
+/// than 4 of their 16 digits, so the solve fails loudly instead of steering on noise. The QR
+/// solver works on square roots (condition ~ its square root) and goes much further.
+pub const MAX_STAGE_CONDITION: f64 = 1e12;
+
+fn check_conditioning(diag: impl Iterator<Item = f64>) -> Result<()> {
+    let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
+        (lo.min(d), hi.max(d))
+    });
+    if (hi / lo) * (hi / lo) > MAX_STAGE_CONDITION {
+        return Err(Error::Numerical(
+            "Riccati: Qu + BᵀPB is too ill-conditioned (Qy and Qu too far apart); use the qr solver",
+        ));
+    }
+    Ok(())
 }
 
 fn finite(u: &[f64]) -> Result<()> {

@@ -1,6 +1,7 @@
 //! On-line covariance tuning of DESIGN §2.6 (paper §4): the filtered output covariance
 //! `C̃_k = λ C̃_{k-1} + (1−λ) φ e_k e_kᵀ`, `C̃_0 = d₀ I`, and the penalisation derived from it.
 
+use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 
 use crate::error::{Error, Result};
@@ -25,6 +26,14 @@ impl Law {
                 name: "law",
                 reason: format!("expected \"precision\" or \"factor\" but found {other:?}"),
             }),
+        }
+    }
+
+    /// The weight the law makes of a dispersion `d`: `1/d` (precision) or `1/d²` (factor).
+    pub fn weight(self, d: f64) -> f64 {
+        match self {
+            Law::Precision => 1.0 / d,
+            Law::Factor => 1.0 / (d * d),
         }
     }
 
@@ -108,6 +117,22 @@ impl CovarianceTuning {
                 reason: format!("must be a finite number >= 0 but found {min_dispersion}"),
             });
         }
+        // The weight the law makes of a dispersion must be representable: Qy = 1/d (precision)
+        // or 1/d² (factor) overflows for d below about 1e-308 or 1e-154.
+        for (name, d) in [
+            ("initial_dispersion", initial_dispersion),
+            ("min_dispersion", min_dispersion),
+        ] {
+            if d > 0.0 && !law.weight(d).is_finite() {
+                return Err(Error::Invalid {
+                    name,
+                    reason: format!(
+                        "{d:e} is too small for the {} law: its weight overflows",
+                        law.name()
+                    ),
+                });
+            }
+        }
         Ok(Self {
             forgetting,
             phi,
@@ -123,13 +148,26 @@ impl CovarianceTuning {
     }
 
     /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22).
-    pub fn filter(&self, cov: MatRef<'_, f64>, e: &[f64], mut out: MatMut<'_, f64>) {
+    /// An `Err` naming `e` when the result overflows (a finite but absurd prediction error);
+    /// `out` is then unspecified.
+    pub fn filter(&self, cov: MatRef<'_, f64>, e: &[f64], mut out: MatMut<'_, f64>) -> Result<()> {
         let lam = self.forgetting;
         let g = (1.0 - lam) * self.phi;
+        let mut finite = true;
         for j in 0..e.len() {
             for i in 0..e.len() {
-                out[(i, j)] = lam * cov[(i, j)] + g * e[i] * e[j];
+                let v = lam * cov[(i, j)] + g * e[i] * e[j];
+                finite &= v.is_finite();
+                out[(i, j)] = v;
             }
+        }
+        if finite {
+            Ok(())
+        } else {
+            Err(Error::Invalid {
+                name: "e",
+                reason: "the filtered covariance overflows".into(),
+            })
         }
     }
 }
@@ -157,7 +195,14 @@ pub fn calibrate_phi(errors: MatRef<'_, f64>) -> Result<f64> {
             reason: format!("mean squared norm must be finite and > 0 but found {mean:e}"),
         });
     }
-    Ok(ny as f64 / mean)
+    let phi = ny as f64 / mean;
+    if !phi.is_finite() {
+        return Err(Error::Invalid {
+            name: "errors",
+            reason: format!("mean squared norm {mean:e} is too small: phi = ny / mean overflows"),
+        });
+    }
+    Ok(phi)
 }
 
 /// Forms the tuned penalisation from `C̃`: the quadratic `Qy` and a square-root factor `Sy`.
@@ -180,9 +225,14 @@ impl Penalisation {
         &mut self,
         tuning: &CovarianceTuning,
         cov: MatRef<'_, f64>,
-        qy: MatMut<'_, f64>,
-        sy: MatMut<'_, f64>,
+        mut qy: MatMut<'_, f64>,
+        mut sy: MatMut<'_, f64>,
     ) -> Result<()> {
+        if cov.col_iter().any(|c| c.iter().any(|v| !v.is_finite())) {
+            return Err(Error::Numerical(
+                "covariance is not finite: the prediction error overflowed (measurement out of range?)",
+            ));
+        }
         self.eig.decompose(cov)?;
         let floor = tuning.min_dispersion;
         let (lo, _) = self.eig.extremes();
@@ -194,13 +244,19 @@ impl Penalisation {
         let fl = move |l: f64| l.max(floor);
         match tuning.law {
             Law::Precision => {
-                self.eig.reconstruct(|l| 1.0 / fl(l), qy);
-                self.eig.factor(|l| 1.0 / fl(l).sqrt(), sy);
+                self.eig.reconstruct(|l| 1.0 / fl(l), qy.rb_mut());
+                self.eig.factor(|l| 1.0 / fl(l).sqrt(), sy.rb_mut());
             }
             Law::Factor => {
-                self.eig.reconstruct(|l| 1.0 / (fl(l) * fl(l)), qy);
-                self.eig.factor(|l| 1.0 / fl(l), sy);
+                self.eig.reconstruct(|l| 1.0 / (fl(l) * fl(l)), qy.rb_mut());
+                self.eig.factor(|l| 1.0 / fl(l), sy.rb_mut());
             }
+        }
+        let finite = |m: MatRef<'_, f64>| m.col_iter().all(|c| c.iter().all(|v| v.is_finite()));
+        if !(finite(qy.rb()) && finite(sy.rb())) {
+            return Err(Error::Numerical(
+                "tuned Qy overflows: the covariance fell too far below 1; raise min_dispersion",
+            ));
         }
         Ok(())
     }

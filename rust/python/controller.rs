@@ -7,7 +7,8 @@ use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 use super::convert::{
-    as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec, to_py,
+    as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
+    to_py, MAX_MODEL_DIM,
 };
 use super::model::{PyLinearModel, PyMovingSlide};
 use super::tuning::PyCovarianceTuning;
@@ -44,8 +45,8 @@ fn model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool)> {
             ))
         })
     };
-    let nx: usize = attr("nx")?.extract()?;
-    let nu: usize = attr("nu")?.extract()?;
+    let nx = int_arg(&attr("nx")?, "model.nx", 1, MAX_MODEL_DIM)? as usize;
+    let nu = int_arg(&attr("nu")?, "model.nu", 1, MAX_MODEL_DIM)? as usize;
     let c = mat_any(&attr("c")?, "model.c")?;
     attr("linearize")?;
     Ok((

@@ -174,6 +174,9 @@ pub(crate) fn limit_of(
 
 /// Largest `substeps` accepted for one RK4 sample.
 pub(crate) const MAX_SUBSTEPS: u64 = 1 << 20;
+/// Largest `nx` or `nu` accepted from a Python-protocol model (the workspace limit of the
+/// core rejects most sizes near it anyway).
+pub(crate) const MAX_MODEL_DIM: u64 = 1 << 16;
 /// Largest thread count accepted by `closed_loop_many`.
 pub(crate) const MAX_THREADS: u64 = 1024;
 

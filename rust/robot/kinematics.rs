@@ -136,7 +136,15 @@ impl MovingSlide {
     pub fn jacobian_dot(&self, pose: &Vector3<f64>, vel: &Vector3<f64>) -> Result<Matrix4x3<f64>> {
         check_finite("velocity", vel.as_slice())?;
         let g = self.geometry(pose)?;
-        Ok(self.jacobian_dot_of(&g, vel))
+        let jd = self.jacobian_dot_of(&g, vel);
+        if jd.iter().all(|v| v.is_finite()) {
+            Ok(jd)
+        } else {
+            Err(Error::Invalid {
+                name: "velocity",
+                reason: "too large: J̇ overflows".into(),
+            })
+        }
     }
 
     /// `J̇` from precomputed link geometry and `ẏ`.

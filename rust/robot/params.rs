@@ -59,6 +59,21 @@ fn positive_finite(name: &'static str, v: f64) -> Result<()> {
     }
 }
 
+/// Largest length (m) accepted for the geometry: far beyond any planar robot, small enough that
+/// squares of lengths stay far from overflow.
+pub const MAX_LENGTH: f64 = 1e3;
+
+fn length(name: &'static str, v: f64) -> Result<()> {
+    positive_finite(name, v)?;
+    if v > MAX_LENGTH {
+        return Err(Error::Invalid {
+            name,
+            reason: format!("must be at most {MAX_LENGTH} m, found {v}"),
+        });
+    }
+    Ok(())
+}
+
 impl MovingSlideParams {
     /// Rail ordinates `Y_i = [+Y, +Y, −Y, −Y]` of sliders 1..4.
     pub fn rails(&self) -> [f64; 4] {
@@ -68,14 +83,22 @@ impl MovingSlideParams {
     /// Checks the physical parameters and that every link reaches its rail with margin
     /// `√(L² − (P_iy − Y_i)²) ≥ μ L` ([`REACH_MARGIN`]) over the whole [`WORKSPACE`].
     pub fn validate(&self) -> Result<()> {
-        positive_finite("rail_y", self.rail_y)?;
-        if !self.joints.iter().flatten().all(|v| v.is_finite()) {
+        length("rail_y", self.rail_y)?;
+        if !self
+            .joints
+            .iter()
+            .flatten()
+            .all(|v| v.is_finite() && v.abs() <= MAX_LENGTH)
+        {
             return Err(Error::Invalid {
                 name: "joints",
-                reason: format!("must be finite, found {:?}", self.joints),
+                reason: format!(
+                    "must be finite and within ±{MAX_LENGTH} m, found {:?}",
+                    self.joints
+                ),
             });
         }
-        positive_finite("link_length", self.link_length)?;
+        length("link_length", self.link_length)?;
         positive_finite("platform_mass", self.platform_mass)?;
         positive_finite("platform_inertia", self.platform_inertia)?;
         positive_finite("slider_mass", self.slider_mass)?;

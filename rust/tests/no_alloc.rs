@@ -1,1 +1,392 @@
-//! placeholder, being written
+//! Zero allocations per control step (issue 5): a counting global allocator shows that 1000
+//! steps of the tuned robot controller, after warm-up, allocate nothing — for both solvers,
+//! with and without input limits and a reported `u_prev`, and with a caller-supplied model.
+//!
+//! Counting is per thread (a thread-local flag set only inside [`count`]), so the test harness
+//! and other tests running in parallel are never counted; windows are serialised by a mutex
+//! because the counters are global. Set `MPCTUNE_ALLOC_BACKTRACE=1` to print a backtrace of
+//! every allocation made inside a counting window.
+//!
+//! `cargo test --release --test no_alloc`
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::hint::black_box;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Mutex;
+
+use faer::Mat;
+use mpctune::simulate::{closed_loop, measurement_noise, LoopSpec};
+use mpctune::{
+    AnyModel, Controller, ControllerConfig, CovarianceTuning, Law, MovingSlide, MovingSlideParams,
+    OnInvalid, Solver,
+};
+
+// ------------------------------------------------------------------ the counting allocator
+
+/// Allocations (`alloc`, `alloc_zeroed`) counted inside windows.
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+/// Reallocations counted inside windows.
+static REALLOCS: AtomicUsize = AtomicUsize::new(0);
+/// Bytes requested by the counted calls.
+static BYTES: AtomicUsize = AtomicUsize::new(0);
+/// Print a backtrace for every counted call (from `MPCTUNE_ALLOC_BACKTRACE`, read outside).
+static BACKTRACE: AtomicBool = AtomicBool::new(false);
+/// One counting window at a time (the counters are global).
+static WINDOW: Mutex<()> = Mutex::new(());
+
+thread_local! {
+    /// Whether this thread is inside a counting window. Const-initialised without destructor, so
+    /// reading it never allocates and never fails.
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+}
+
+struct Counting;
+
+impl Counting {
+    fn note(&self, realloc: bool, size: usize) {
+        if !COUNTING.try_with(|c| c.get()).unwrap_or(false) {
+            return;
+        }
+        if realloc {
+            REALLOCS.fetch_add(1, Ordering::SeqCst);
+        } else {
+            ALLOCS.fetch_add(1, Ordering::SeqCst);
+        }
+        BYTES.fetch_add(size, Ordering::SeqCst);
+        if BACKTRACE.load(Ordering::Relaxed) {
+            // The report allocates: leave the window while writing it.
+            COUNTING.with(|c| c.set(false));
+            let kind = if realloc { "realloc" } else { "alloc" };
+            let bt = std::backtrace::Backtrace::force_capture();
+            eprintln!("counted {kind} of {size} bytes at:\n{bt}");
+            COUNTING.with(|c| c.set(true));
+        }
+    }
+}
+
+// SAFETY: every call is forwarded unchanged to `System`; the bookkeeping does not allocate.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        self.note(false, layout.size());
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        self.note(false, layout.size());
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc_zeroed(layout) }
+    }
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        self.note(true, new_size);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// What a counting window saw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Counts {
+    allocs: usize,
+    reallocs: usize,
+    bytes: usize,
+}
+
+/// Leaves the window even if the body panics.
+struct Open;
+impl Drop for Open {
+    fn drop(&mut self) {
+        COUNTING.with(|c| c.set(false));
+    }
+}
+
+/// Runs `body` with counting switched on for this thread and returns its result and the counts.
+fn count<R>(body: impl FnOnce() -> R) -> (R, Counts) {
+    let _lock = WINDOW.lock().unwrap_or_else(|e| e.into_inner());
+    let trace = std::env::var_os("MPCTUNE_ALLOC_BACKTRACE").is_some_and(|v| v != "0");
+    BACKTRACE.store(trace, Ordering::SeqCst);
+    ALLOCS.store(0, Ordering::SeqCst);
+    REALLOCS.store(0, Ordering::SeqCst);
+    BYTES.store(0, Ordering::SeqCst);
+    let r = {
+        let _open = Open;
+        COUNTING.with(|c| c.set(true));
+        body()
+    };
+    let counts = Counts {
+        allocs: ALLOCS.load(Ordering::SeqCst),
+        reallocs: REALLOCS.load(Ordering::SeqCst),
+        bytes: BYTES.load(Ordering::SeqCst),
+    };
+    (r, counts)
+}
+
+// ------------------------------------------------------------------ the paper run
+
+const TS: f64 = 0.02;
+/// `mpctune.scenario.calibrate_phi(PaperScenario())` with the Rust backend.
+const PHI: f64 = 11_604_356.314_703_478;
+const STEPS: usize = 1000;
+const WARM_UP: usize = 50;
+const HORIZON: usize = 10;
+
+fn robot() -> MovingSlide {
+    MovingSlide::new(MovingSlideParams::default()).unwrap()
+}
+
+fn diag(n: usize, v: f64) -> Mat<f64> {
+    Mat::from_fn(n, n, |i, j| if i == j { v } else { 0.0 })
+}
+
+/// The tuned controller of the paper (DESIGN §4), optionally with the ±300 N drive limits.
+fn controller(solver: Solver, limits: bool) -> Controller<AnyModel> {
+    let lim = limits.then(|| vec![300.0; 4]);
+    let cfg = ControllerConfig {
+        horizon: HORIZON,
+        ts: TS,
+        qy: diag(3, 1.0),
+        qu: diag(4, 1e-8),
+        qf: None,
+        tuning: Some(CovarianceTuning::new(0.93, PHI, 100.0, Law::Precision, 1e-9).unwrap()),
+        solver,
+        u_min: lim.as_ref().map(|v| v.iter().map(|x| -x).collect()),
+        u_max: lim,
+        on_invalid: OnInvalid::Raise,
+    };
+    Controller::new(AnyModel::MovingSlide(robot()), cfg).unwrap()
+}
+
+/// Septic smoothstep of `mpctune.scenario.time_law`.
+fn time_law(tau: f64) -> f64 {
+    let t = tau.clamp(0.0, 1.0);
+    t.powi(4) * (35.0 + t * (-84.0 + t * (70.0 - 20.0 * t)))
+}
+
+/// The figure-eight reference of `mpctune.scenario.reference_path` (ny = 3, row-major).
+fn reference(rows: usize) -> Vec<f64> {
+    const AMPLITUDE: f64 = 0.030_867_987_982_529_356;
+    let mut out = Vec::with_capacity(rows * 3);
+    for k in 0..rows {
+        let tc = (k as f64 * TS).clamp(0.0, 20.0);
+        let n_cyc = (tc / 10.0).floor().min(1.0);
+        let theta = n_cyc + time_law(tc / 10.0 - n_cyc);
+        out.push(AMPLITUDE * (std::f64::consts::TAU * theta).sin());
+        out.push(0.5 * AMPLITUDE * (2.0 * std::f64::consts::TAU * theta).sin());
+        out.push(0.0);
+    }
+    out
+}
+
+/// Measured states, applied inputs and reference of a 20 s closed-loop run with the noise
+/// bursts of DESIGN §4 (so the tuning really moves `Qy`).
+struct Run {
+    x_meas: Vec<f64>,
+    u: Vec<f64>,
+    reference: Vec<f64>,
+}
+
+fn paper_run() -> Run {
+    let plant = robot();
+    let reference = reference(STEPS + HORIZON + 1);
+    const SIGMA: [f64; 6] = [2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3];
+    let mut std = Vec::with_capacity(STEPS * 6);
+    for k in 0..STEPS {
+        let burst = [200, 300, 700, 800]
+            .iter()
+            .any(|&b| (b..b + 20).contains(&k));
+        std.extend(SIGMA.iter().map(|s| if burst { 10.0 * s } else { *s }));
+    }
+    let noise = measurement_noise(&std, 0).unwrap();
+    let spec = LoopSpec {
+        plant: &plant,
+        reference: &reference,
+        steps: STEPS,
+        x0: &[0.0; 6],
+        substeps: 10,
+    };
+    let log = closed_loop(&spec, &mut controller(Solver::Qr, false), &noise).unwrap();
+    Run {
+        x_meas: log.x_meas,
+        u: log.u,
+        reference,
+    }
+}
+
+/// How a replayed step is called.
+#[derive(Clone, Copy, Debug)]
+struct Mode {
+    /// Pass the run's applied `u_{k-1}` as `u_prev`.
+    u_prev: bool,
+    /// Pass `(A_k, B_k)` (computed before the window) instead of letting the model discretise.
+    given_model: bool,
+}
+
+/// `(A_k, B_k)` of every step of the run, as faer matrices (allocated outside any window).
+fn models(run: &Run) -> Vec<(Mat<f64>, Mat<f64>)> {
+    let r = robot();
+    (0..STEPS)
+        .map(|k| {
+            let x = nalgebra::Vector6::from_column_slice(&run.x_meas[k * 6..(k + 1) * 6]);
+            let (a, b) = r.discretize(&x, TS).unwrap();
+            (
+                Mat::from_fn(6, 6, |i, j| a[(i, j)]),
+                Mat::from_fn(6, 4, |i, j| b[(i, j)]),
+            )
+        })
+        .collect()
+}
+
+/// Steps `k = first..first+count` of the run (index taken modulo the run length).
+fn replay(
+    ctrl: &mut Controller<AnyModel>,
+    run: &Run,
+    ab: &[(Mat<f64>, Mat<f64>)],
+    mode: Mode,
+    first: usize,
+    count: usize,
+) -> f64 {
+    let mut sum = 0.0;
+    for i in first..first + count {
+        let k = i % STEPS;
+        let x = &run.x_meas[k * 6..(k + 1) * 6];
+        let w = &run.reference[(k + 1) * 3..(k + 1 + HORIZON) * 3];
+        let up = (mode.u_prev && k > 0).then(|| &run.u[(k - 1) * 4..k * 4]);
+        let model = mode
+            .given_model
+            .then(|| (ab[k].0.as_ref(), ab[k].1.as_ref()));
+        match ctrl.step(black_box(x), black_box(w), model, up) {
+            Ok(u) => sum += u.iter().sum::<f64>(),
+            // The test only needs to know the step failed; formatting the error would allocate.
+            Err(_) => return f64::NAN,
+        }
+    }
+    sum
+}
+
+fn assert_steps_allocate_nothing(solver: Solver, limits: bool, mode: Mode) {
+    let run = paper_run();
+    let ab = if mode.given_model {
+        models(&run)
+    } else {
+        Vec::new()
+    };
+    let mut ctrl = controller(solver, limits);
+    let warm = replay(&mut ctrl, &run, &ab, mode, 0, WARM_UP);
+    assert!(warm.is_finite(), "warm-up step failed");
+    // From step WARM_UP on, wrapping around the end of the run (the path starts and ends at rest
+    // at the centre, so the wrap is an ordinary step).
+    let (sum, counts) = count(|| replay(&mut ctrl, &run, &ab, mode, WARM_UP, STEPS));
+    assert!(
+        sum.is_finite(),
+        "a counted step failed ({solver:?}, {mode:?})"
+    );
+    assert_eq!(ctrl.steps(), (WARM_UP + STEPS) as u64);
+    assert_eq!(
+        counts,
+        Counts {
+            allocs: 0,
+            reallocs: 0,
+            bytes: 0
+        },
+        "{STEPS} steps of the tuned {} controller (limits: {limits}, {mode:?}) allocated; \
+         rerun with MPCTUNE_ALLOC_BACKTRACE=1 to see where",
+        solver.name()
+    );
+    // The tuning was active: Qy is not the untuned identity.
+    assert!(ctrl.covariance().is_some());
+    assert!((ctrl.qy()[(0, 0)] - 1.0).abs() > 1e-6, "Qy did not move");
+}
+
+const PLAIN: Mode = Mode {
+    u_prev: false,
+    given_model: false,
+};
+const WITH_U_PREV: Mode = Mode {
+    u_prev: true,
+    given_model: false,
+};
+const GIVEN_MODEL: Mode = Mode {
+    u_prev: true,
+    given_model: true,
+};
+
+// ------------------------------------------------------------------ the tests
+
+#[test]
+fn counter_sees_allocations_and_reallocations() {
+    let ((), counts) = count(|| {
+        let mut v: Vec<u64> = Vec::with_capacity(black_box(4));
+        for i in 0..black_box(64) {
+            v.push(i);
+        }
+        black_box(&v);
+        let b = Box::new(black_box(7u32));
+        black_box(&b);
+    });
+    assert!(counts.allocs >= 2, "{counts:?}");
+    assert!(counts.reallocs >= 1, "{counts:?}");
+    assert!(counts.bytes >= 64 * 8, "{counts:?}");
+}
+
+#[test]
+fn counter_is_zero_for_an_allocation_free_body() {
+    let (s, counts) = count(|| (0..black_box(1000u64)).map(|i| i * i).sum::<u64>());
+    black_box(s);
+    assert_eq!(
+        counts,
+        Counts {
+            allocs: 0,
+            reallocs: 0,
+            bytes: 0
+        }
+    );
+}
+
+#[test]
+fn counter_ignores_other_threads() {
+    let ((), counts) = count(|| {
+        std::thread::scope(|s| {
+            // Spawning allocates on this thread; what the child allocates is not counted.
+            let h = s.spawn(|| {
+                let v = vec![0u8; black_box(1 << 20)];
+                black_box(v.len())
+            });
+            black_box(h.join().unwrap());
+        });
+    });
+    assert!(counts.bytes < 1 << 20, "{counts:?}");
+}
+
+#[test]
+fn qr_tuned_steps_allocate_nothing() {
+    assert_steps_allocate_nothing(Solver::Qr, false, PLAIN);
+}
+
+#[test]
+fn riccati_tuned_steps_allocate_nothing() {
+    assert_steps_allocate_nothing(Solver::Riccati, false, PLAIN);
+}
+
+#[test]
+fn qr_tuned_steps_with_limits_and_u_prev_allocate_nothing() {
+    assert_steps_allocate_nothing(Solver::Qr, true, WITH_U_PREV);
+}
+
+#[test]
+fn riccati_tuned_steps_with_limits_and_u_prev_allocate_nothing() {
+    assert_steps_allocate_nothing(Solver::Riccati, true, WITH_U_PREV);
+}
+
+#[test]
+fn steps_with_a_given_model_allocate_nothing() {
+    for solver in [Solver::Qr, Solver::Riccati] {
+        assert_steps_allocate_nothing(solver, true, GIVEN_MODEL);
+    }
+}

@@ -54,6 +54,8 @@ def _bound(name, value, nu, default):
     arr = check_array(name, arr, (nu,), finite=False)
     if np.any(np.isnan(arr)):
         raise ValueError(f"{name}: contains NaN")
+    if np.any(arr == -default):  # u_max = -inf or u_min = +inf admits no input
+        raise ValueError(f"{name}: {-default} admits no input")
     return arr
 
 
@@ -160,7 +162,7 @@ class Controller:
     def reset(self):
         """Return to the state right after construction (no previous step, ``C̃ = d₀ I``)."""
         self._prev = None  # (x_{k-1}, u_{k-1}, A_{k-1}, B_{k-1})
-        self._u_last = np.zeros(self._nu)
+        self._u_last = np.clip(np.zeros(self._nu), self._u_min, self._u_max)  # held before step 1
         self._qy = self._qy0.copy()
         self._cov = (
             None if self._tuning is None else self._tuning.initial_dispersion * np.eye(self._ny)
@@ -170,6 +172,16 @@ class Controller:
         self._status = "ok"
 
     # ------------------------------------------------------------------- step
+    def _invalid(self, message):
+        """``on_invalid`` for an unusable measurement: hold the last input, or raise."""
+        if self._on_invalid == "hold":
+            # The stored previous sample is stale now: the next valid step restarts the
+            # prediction error rather than comparing across the gap. C̃ and Qy stay as they are.
+            self._status = "held"
+            self._prev = None
+            return self._u_last.copy()
+        raise ValueError(message)
+
     def step(self, x, w, *, a=None, b=None, u_prev=None):
         """Compute the input ``u_k`` for the measured state ``x_k``.
 
@@ -211,13 +223,7 @@ class Controller:
             u_prev = check_array("u_prev", u_prev, (nu,))
         bad = [name for name, v in (("x", x), ("w", w)) if not np.all(np.isfinite(v))]
         if bad:
-            if self._on_invalid == "hold":
-                # The stored previous sample is stale now: the next valid step restarts the
-                # prediction error rather than comparing across the gap. C̃ and Qy stay as they are.
-                self._status = "held"
-                self._prev = None
-                return self._u_last.copy()
-            raise ValueError(f"{bad[0]}: contains NaN or Inf")
+            return self._invalid(f"{bad[0]}: contains NaN or Inf")
 
         # (1) model of this step
         if a is None:
@@ -232,9 +238,13 @@ class Controller:
         else:
             x_p, u_p, a_p, b_p = self._prev
             u_used = u_p if u_prev is None else u_prev
-            e = self._c @ x - self._c @ (a_p @ x_p + b_p @ u_used)
-            if self._tuning is not None:
-                cov = filter_covariance(cov, e, self._tuning.forgetting, self._tuning.phi)
+            with np.errstate(over="ignore", invalid="ignore"):
+                e = self._c @ (x - (a_p @ x_p + b_p @ u_used))
+                if self._tuning is not None and np.all(np.isfinite(e)):
+                    cov = filter_covariance(cov, e, self._tuning.forgetting, self._tuning.phi)
+            if not (np.all(np.isfinite(e)) and (cov is None or np.all(np.isfinite(cov)))):
+                # a finite but absurd measurement (this or the previous one)
+                return self._invalid("x: the prediction error overflows (measurement out of range)")
 
         # (3) penalisation
         if self._tuning is None:

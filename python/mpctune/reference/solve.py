@@ -24,6 +24,10 @@ import scipy.linalg
 from ._validate import check_array, check_symmetric
 from .predict import prediction_matrices, terminal_matrices
 
+#: Largest ``(max L_ii / min L_ii)²`` of the Cholesky factor of ``H = Qu + BᵀPB`` accepted per
+#: stage (the Rust core's ``MAX_STAGE_CONDITION``): beyond it the gains lose > 4 digits.
+MAX_STAGE_CONDITION = 1e12
+
 
 def sqrt_factor(q):
     """Square-root factor ``S`` of a symmetric PSD weight, ``Sᵀ S = Q``.
@@ -157,6 +161,9 @@ def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
         bp = b.T @ p_mat
         h = qu + bp @ b
         h_fac = scipy.linalg.cho_factor(0.5 * (h + h.T))
+        diag = np.abs(np.diag(h_fac[0]))
+        if (diag.max() / diag.min()) ** 2 > MAX_STAGE_CONDITION:
+            raise ValueError("Riccati: Qu + BᵀPB is too ill-conditioned; use the qr solver")
         k_fb = scipy.linalg.cho_solve(h_fac, bp @ a)
         k_ff = scipy.linalg.cho_solve(h_fac, b.T @ p_vec)
         apb = a.T @ bp.T  # Aᵀ P B

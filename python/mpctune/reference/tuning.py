@@ -85,6 +85,11 @@ class CovarianceTuning:
             raise ValueError(f"min_dispersion: must be >= 0 but found {dmin}")
         if not isinstance(law, str) or law not in LAWS:
             raise ValueError(f"law: must be one of {LAWS} but found {law!r}")
+        power = 1.0 if law == "precision" else 2.0  # Qy = d^-1 or d^-2 must be representable
+        for name, d in (("initial_dispersion", d0), ("min_dispersion", dmin)):
+            with np.errstate(over="ignore"):
+                if d > 0.0 and not np.isfinite(d**-power):
+                    raise ValueError(f"{name}: {d:e} is too small for the {law} law")
         self._forgetting = lam
         self._phi = phi
         self._d0 = d0

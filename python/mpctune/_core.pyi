@@ -1,0 +1,302 @@
+"""Type stubs of :mod:`mpctune._core`, the compiled Rust core of mpctune (pyo3).
+
+_Array arguments accept any real array-like (converted to float64); shapes, finiteness and
+ranges are checked at the boundary: a bad argument raises ``ValueError`` (or ``TypeError`` for
+a wrong type), naming the argument. Arrays returned are new float64 NumPy arrays.
+"""
+
+from typing import Any, ClassVar, Literal, Protocol, TypeAlias, final
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+__all__ = [
+    "Controller",
+    "CovarianceTuning",
+    "LinearModel",
+    "MovingSlide",
+    "__version__",
+    "calibrate_phi",
+    "closed_loop",
+    "closed_loop_many",
+    "measurement_noise",
+]
+
+__version__: str
+
+_Array: TypeAlias = NDArray[np.float64]
+_Log: TypeAlias = dict[str, _Array]
+
+class _ModelProtocol(Protocol):
+    """A model defined in Python: sizes, ``C`` and ``linearize(x, ts) -> (A_k, B_k)``."""
+
+    @property
+    def nx(self) -> int: ...
+    @property
+    def nu(self) -> int: ...
+    @property
+    def c(self) -> ArrayLike: ...
+    def linearize(self, x: _Array, ts: float, /) -> tuple[ArrayLike, ArrayLike]: ...
+
+@final
+class LinearModel:
+    """A fixed discrete model ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k``."""
+
+    def __new__(cls, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> LinearModel: ...
+    @property
+    def a(self) -> _Array:
+        """``A`` (nx × nx)."""
+    @property
+    def b(self) -> _Array:
+        """``B`` (nx × nu)."""
+    @property
+    def c(self) -> _Array:
+        """``C`` (ny × nx)."""
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+    @property
+    def ny(self) -> int:
+        """Number of outputs."""
+    def linearize(
+        self, x: ArrayLike | None = None, ts: float | None = None
+    ) -> tuple[_Array, _Array]:
+        """``(A, B)``; ``x`` and ``ts`` are accepted for the model protocol and ignored."""
+
+@final
+class MovingSlide:
+    """The Moving-Slide planar parallel robot of DESIGN §3 (4 drives, 3 DOF)."""
+
+    def __new__(
+        cls,
+        rail_y: float = 0.45,
+        joints: ArrayLike | None = None,
+        link_length: float = 0.6,
+        platform_mass: float = 6.0,
+        platform_inertia: float = 0.06,
+        slider_mass: float = 2.0,
+        slider_friction: float = 20.0,
+        force_limit: float = 300.0,
+    ) -> MovingSlide: ...
+    @property
+    def rail_y(self) -> float:
+        """Rail ordinate ``Y`` [m] (sliders 1, 2 at +Y, sliders 3, 4 at −Y)."""
+    @property
+    def joints(self) -> _Array:
+        """Platform joints ``r_i`` in the platform frame (4 × 2) [m]."""
+    @property
+    def link_length(self) -> float:
+        """Link length ``L`` [m]."""
+    @property
+    def platform_mass(self) -> float:
+        """Platform mass [kg]."""
+    @property
+    def platform_inertia(self) -> float:
+        """Platform inertia about its centre [kg m²]."""
+    @property
+    def slider_mass(self) -> float:
+        """Slider mass ``m_s`` [kg]."""
+    @property
+    def slider_friction(self) -> float:
+        """Slider viscous friction ``b`` [N s/m]."""
+    @property
+    def force_limit(self) -> float:
+        """Drive force limit [N] (``inf``: none)."""
+    @property
+    def nx(self) -> int:
+        """Number of states (6)."""
+    @property
+    def nu(self) -> int:
+        """Number of inputs (4)."""
+    @property
+    def ny(self) -> int:
+        """Number of outputs (3)."""
+    @property
+    def c(self) -> _Array:
+        """``C = [I₃ 0]`` (3 × 6)."""
+    def inverse_kinematics(self, pose: ArrayLike) -> _Array:
+        """Slider positions ``s`` (4,) for a pose ``(x, y, ψ)`` (3,), or (M, 4) for (M, 3)."""
+    def jacobian(self, pose: ArrayLike) -> _Array:
+        """Jacobian ``J = ∂s/∂y`` (4, 3) for a pose (3,), or (M, 4, 3) for (M, 3)."""
+    def jacobian_dot(self, pose: ArrayLike, velocity: ArrayLike) -> _Array:
+        """Time derivative ``J̇`` along ``velocity`` (4, 3), or (M, 4, 3) for (M, 3) inputs."""
+    def mass_matrix(self, pose: ArrayLike) -> _Array:
+        """Mass matrix ``M(y) = M_p + m_s JᵀJ`` (3, 3), or (M, 3, 3) for (M, 3) poses."""
+    def acceleration(self, x: ArrayLike, u: ArrayLike) -> _Array:
+        """``ÿ = f(y, ẏ) + g(y) u`` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4)."""
+    def continuous(self, x: ArrayLike) -> tuple[_Array, _Array]:
+        """State-dependent factorisation ``(A_c(x), B_c(x))``, (6, 6) and (6, 4)."""
+    def linearize(self, x: ArrayLike, ts: float) -> tuple[_Array, _Array]:
+        """Discrete ``(A_k, B_k)``: exact zero-order hold of ``(A_c(x), B_c(x))`` at ``ts``."""
+    def simulate_step(
+        self, x: ArrayLike, u: ArrayLike, ts: float, substeps: int | None = None
+    ) -> _Array:
+        """The nonlinear plant over one ``ts``: RK4 with ``substeps`` (default 10) steps, ZOH."""
+
+@final
+class CovarianceTuning:
+    """Parameters of the on-line tuning of ``Qy`` (DESIGN §2.6); give ``forgetting`` or
+    ``half_time`` (default λ = 0.93)."""
+
+    __hash__: ClassVar[None]  # type: ignore[assignment]
+    def __new__(
+        cls,
+        forgetting: float | None = None,
+        *,
+        half_time: float | None = None,
+        phi: float = 1.0,
+        initial_dispersion: float = 100.0,
+        law: Literal["precision", "factor"] | str = "precision",
+        min_dispersion: float = 1e-9,
+    ) -> CovarianceTuning: ...
+    def __eq__(self, value: object, /) -> bool: ...
+    @property
+    def forgetting(self) -> float:
+        """Forgetting factor ``λ``."""
+    @property
+    def half_time(self) -> float:
+        """Half-time ``ℓ½ = −ln 2 / ln λ`` [steps]."""
+    @property
+    def phi(self) -> float:
+        """Scale ``φ`` of the raw estimate."""
+    @property
+    def initial_dispersion(self) -> float:
+        """Initial dispersion ``d₀`` of ``C̃_0 = d₀ I``."""
+    @property
+    def law(self) -> str:
+        """``"precision"`` or ``"factor"``."""
+    @property
+    def min_dispersion(self) -> float:
+        """Eigenvalue floor of ``C̃`` when ``Qy`` is formed."""
+    def replace(
+        self,
+        *,
+        forgetting: float | None = None,
+        half_time: float | None = None,
+        phi: float | None = None,
+        initial_dispersion: float | None = None,
+        law: str | None = None,
+        min_dispersion: float | None = None,
+    ) -> CovarianceTuning:
+        """A copy with some fields replaced (same keywords as the constructor)."""
+
+@final
+class Controller:
+    """MPC with on-line tuning of the output penalisation ``Qy`` (DESIGN §2, §5)."""
+
+    def __new__(
+        cls,
+        model: LinearModel | MovingSlide | _ModelProtocol,
+        horizon: int,
+        ts: float,
+        qy: ArrayLike,
+        qu: ArrayLike,
+        *,
+        tuning: CovarianceTuning | None = None,
+        solver: Literal["qr", "riccati"] | str = "qr",
+        qf: ArrayLike | None = None,
+        u_min: ArrayLike | None = None,
+        u_max: ArrayLike | None = None,
+        on_invalid: Literal["raise", "hold"] | str = "raise",
+    ) -> Controller: ...
+    def step(
+        self,
+        x: ArrayLike,
+        w: ArrayLike,
+        *,
+        a: ArrayLike | None = None,
+        b: ArrayLike | None = None,
+        u_prev: ArrayLike | None = None,
+    ) -> _Array:
+        """One control step: state ``x`` (nx,), reference ``w`` (N, ny) or (ny,) → ``u_k`` (nu,).
+
+        ``a=``, ``b=`` give the model for this step; ``u_prev`` is the input actually applied
+        at the previous step. A rejected call changes nothing.
+        """
+    def reset(self) -> None:
+        """Back to the state right after construction."""
+    @property
+    def qy(self) -> _Array:
+        """Quadratic ``Qy`` used by the last solve (the untuned ``qy`` before the first step)."""
+    @property
+    def covariance(self) -> _Array | None:
+        """Filtered output covariance ``C̃`` (ny, ny), or ``None`` when untuned."""
+    @property
+    def prediction(self) -> _Array:
+        """Last prediction ``ŷ_{k+1..k+N}`` (N, ny)."""
+    @property
+    def prediction_error(self) -> _Array:
+        """Last prediction error ``e_k`` (ny,); zeros before the second step."""
+    @property
+    def last_input(self) -> _Array:
+        """The input returned by the last step (nu,); zeros before the first."""
+    @property
+    def status(self) -> Literal["ok", "held"]:
+        """``"held"`` if the last step met NaN/Inf and held the previous input, else ``"ok"``."""
+    @property
+    def model(self) -> Any:
+        """The model object."""
+    @property
+    def tuning(self) -> CovarianceTuning | None:
+        """The tuning parameters, or ``None``."""
+    @property
+    def horizon(self) -> int:
+        """Horizon ``N``."""
+    @property
+    def ts(self) -> float:
+        """Sample time ``Ts`` [s]."""
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+    @property
+    def ny(self) -> int:
+        """Number of outputs."""
+    @property
+    def solver(self) -> Literal["qr", "riccati"]:
+        """``"qr"`` or ``"riccati"``."""
+    @property
+    def on_invalid(self) -> Literal["raise", "hold"]:
+        """``"raise"`` or ``"hold"``."""
+    @property
+    def steps(self) -> int:
+        """Steps since construction or ``reset()``."""
+
+def calibrate_phi(errors: ArrayLike) -> float:
+    """``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors ``errors`` (M, ny)."""
+
+def closed_loop(
+    plant: MovingSlide,
+    controller: Controller,
+    reference: ArrayLike,
+    noise: ArrayLike | None = None,
+    *,
+    noise_std: ArrayLike | None = None,
+    seed: int | None = None,
+    x0: ArrayLike | None = None,
+    substeps: int | None = None,
+) -> _Log:
+    """One closed-loop run on ``plant``; noise given (T, nx) or drawn from ``noise_std`` and
+    ``seed``. The log holds ``t, x, x_meas, w, u, qy, covariance, prediction_error``."""
+
+def closed_loop_many(
+    plant: MovingSlide,
+    controller: Controller,
+    reference: ArrayLike,
+    noise_std: ArrayLike,
+    seeds: list[int],
+    *,
+    x0: ArrayLike | None = None,
+    substeps: int | None = None,
+    threads: int | None = None,
+) -> list[_Log]:
+    """One closed-loop run per seed, in parallel; result ``i`` equals ``closed_loop(...,
+    noise_std=noise_std, seed=seeds[i])`` bit for bit, whatever ``threads`` is."""
+
+def measurement_noise(noise_std: ArrayLike, seed: int) -> _Array:
+    """The measurement noise (T, nx) that ``closed_loop`` draws for ``noise_std`` and ``seed``."""

@@ -398,3 +398,44 @@ def test_gain_converges_to_dlqr_with_zero_terminal(radius, solver):
     assert errs[-1] < 1e-3 * errs[0], errs
     # monotone up to round-off once the tail is geometric
     assert all(e2 <= e1 * 1.01 + 1e-12 for e1, e2 in itertools.pairwise(errs[2:])), errs
+
+
+def test_memory_order_and_dtype_do_not_matter():
+    """C order, F order, strided views, int and float32 arrays, lists: the same u bit for bit."""
+    rng = np.random.default_rng(77)
+    a, b, c = rng.standard_normal((4, 4)) * 0.4, rng.standard_normal((4, 2)), np.eye(4)[:3]
+    qy, qu = np.diag([1.0, 2.0, 3.0]), np.diag([0.1, 0.2])
+    x, w = rng.standard_normal(4), rng.standard_normal((5, 3))
+
+    def run(conv):
+        ctrl = mt.Controller(
+            mt.LinearModel(conv(a), conv(b), conv(c)),
+            5,
+            0.1,
+            conv(qy),
+            conv(qu),
+            tuning=mt.CovarianceTuning(0.9, phi=3.0),
+        )
+        return [ctrl.step(conv(x), conv(w)) for _ in range(3)]
+
+    want = run(np.ascontiguousarray)
+    for conv in (
+        np.asfortranarray,
+        lambda m: np.repeat(m, 2, axis=-1)[..., ::2],  # a strided view
+        lambda m: m.tolist(),
+    ):
+        for got, ref_u in zip(run(conv), want, strict=True):
+            assert np.array_equal(got, ref_u)
+    ints = mt.Controller(
+        mt.LinearModel(
+            np.eye(2, dtype=int), np.ones((2, 1), dtype=np.int32), np.eye(2, dtype=np.float32)
+        ),
+        2,
+        0.1,
+        np.eye(2),
+        np.eye(1),
+    )
+    floats = mt.Controller(
+        mt.LinearModel(np.eye(2), np.ones((2, 1)), np.eye(2)), 2, 0.1, np.eye(2), np.eye(1)
+    )
+    assert np.array_equal(ints.step([1, 2], [0, 0]), floats.step([1.0, 2.0], [0.0, 0.0]))

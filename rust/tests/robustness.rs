@@ -666,7 +666,12 @@ proptest! {
                 prop_assert!(finite(&z), "std {:?} gave {:?}", std, z);
                 prop_assert_eq!(bits(&z), bits(&measurement_noise(&std, seed).unwrap()));
             }
-            Err(_) => prop_assert!(std.iter().any(|s| !s.is_finite() || *s < 0.0)),
+            // Invalid σ, or a σ so large that the scaled draw overflows.
+            Err(e) => prop_assert!(
+                std.iter().any(|s| !s.is_finite() || *s < 0.0)
+                    || (e.to_string().contains("overflows") && std.iter().any(|s| *s > 1e300)),
+                "std {:?}: {}", std, e
+            ),
         }
     }
 }

@@ -40,7 +40,7 @@ impl SymEigen {
         let n = a.nrows();
         for j in 0..n {
             for i in 0..n {
-                self.sym[(i, j)] = 0.5 * (a[(i, j)] + a[(j, i)]);
+                self.sym[(i, j)] = 0.5 * a[(i, j)] + 0.5 * a[(j, i)];
             }
         }
         let stack = self.mem.stack();
@@ -135,7 +135,7 @@ pub fn sqrt_factor(
             }
         }
     }
-    let sym = Mat::from_fn(n, n, |i, j| 0.5 * (q[(i, j)] + q[(j, i)]));
+    let sym = Mat::from_fn(n, n, |i, j| 0.5 * q[(i, j)] + 0.5 * q[(j, i)]);
     let mut eig = SymEigen::new(n);
     eig.decompose(sym.as_ref())?;
     let (lo, _) = eig.extremes();

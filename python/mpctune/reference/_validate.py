@@ -84,7 +84,7 @@ def check_symmetric(name, value, n, *, definite=False):
     scale = max(1.0, float(np.max(np.abs(m))) if m.size else 1.0)
     if np.max(np.abs(m - m.T), initial=0.0) > SYM_TOL * scale:
         raise ValueError(f"{name}: must be symmetric")
-    m = 0.5 * (m + m.T)
+    m = 0.5 * m + 0.5 * m.T  # halves first: no overflow near the largest float
     eig = np.linalg.eigvalsh(m) if n else np.zeros(0)
     if definite:
         if n and eig[0] <= 0.0:

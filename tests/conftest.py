@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
+from hypothesis import settings
+
+# `HYPOTHESIS_PROFILE=ci` (set by .ci/run) derandomises the property tests so that CI is
+# reproducible; without it every run explores new examples.
+settings.register_profile("ci", derandomize=True, database=None)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
 
 #: quantity -> largest relative deviation seen (filled by ``Deviation.close``).
 TWIN_DEVIATION: dict[str, float] = {}

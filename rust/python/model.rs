@@ -1,6 +1,6 @@
 //! `mpctune.LinearModel` and `mpctune.MovingSlide`: the models a `Controller` uses natively.
 
-use nalgebra::{Vector3, Vector4, Vector6};
+use nalgebra::{SMatrix, Vector3, Vector4, Vector6};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2};
 use pyo3::exceptions::PyValueError;
@@ -240,20 +240,7 @@ impl PyMovingSlide {
         pose: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let (m, v) = rows_of(pose, "pose", 3)?;
-        let rows = m.unwrap_or(1);
-        let mut out = Array3::<f64>::zeros((rows, 4, 3));
-        for i in 0..rows {
-            let j = self
-                .inner
-                .jacobian(&Vector3::from_column_slice(&v[3 * i..3 * i + 3]))
-                .map_err(|e| at_row(m, i, e))?;
-            for r in 0..4 {
-                for c in 0..3 {
-                    out[[i, r, c]] = j[(r, c)];
-                }
-            }
-        }
-        Ok(squeeze3(py, out, m))
+        stack3(py, m, |i| self.inner.jacobian(&row3(&v, i)))
     }
 
     /// Time derivative `J̇` along `velocity` (4, 3), or (M, 4, 3) for (M, 3) inputs.
@@ -270,23 +257,9 @@ impl PyMovingSlide {
                 "velocity: must have the same shape as pose",
             ));
         }
-        let rows = m.unwrap_or(1);
-        let mut out = Array3::<f64>::zeros((rows, 4, 3));
-        for i in 0..rows {
-            let j = self
-                .inner
-                .jacobian_dot(
-                    &Vector3::from_column_slice(&p[3 * i..3 * i + 3]),
-                    &Vector3::from_column_slice(&v[3 * i..3 * i + 3]),
-                )
-                .map_err(|e| at_row(m, i, e))?;
-            for r in 0..4 {
-                for c in 0..3 {
-                    out[[i, r, c]] = j[(r, c)];
-                }
-            }
-        }
-        Ok(squeeze3(py, out, m))
+        stack3(py, m, |i| {
+            self.inner.jacobian_dot(&row3(&p, i), &row3(&v, i))
+        })
     }
 
     /// Mass matrix `M(y) = M_p + m_s JᵀJ` (3, 3), or (M, 3, 3) for (M, 3) poses.
@@ -296,20 +269,7 @@ impl PyMovingSlide {
         pose: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyAny>> {
         let (m, v) = rows_of(pose, "pose", 3)?;
-        let rows = m.unwrap_or(1);
-        let mut out = Array3::<f64>::zeros((rows, 3, 3));
-        for i in 0..rows {
-            let mm = self
-                .inner
-                .mass_matrix(&Vector3::from_column_slice(&v[3 * i..3 * i + 3]))
-                .map_err(|e| at_row(m, i, e))?;
-            for r in 0..3 {
-                for c in 0..3 {
-                    out[[i, r, c]] = mm[(r, c)];
-                }
-            }
-        }
-        Ok(squeeze3(py, out, m))
+        stack3(py, m, |i| self.inner.mass_matrix(&row3(&v, i)))
     }
 
     /// Acceleration `ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4).
@@ -422,6 +382,31 @@ fn squeeze2<'py>(py: Python<'py>, out: Array2<f64>, m: Option<usize>) -> Bound<'
             PyArray1::from_owned_array(py, row).into_any()
         }
     }
+}
+
+/// Row `i` of a flat (M, 3) buffer.
+fn row3(v: &[f64], i: usize) -> Vector3<f64> {
+    Vector3::from_column_slice(&v[3 * i..3 * i + 3])
+}
+
+/// The `R × C` results of `f(i)` for rows `i = 0..M` as (M, R, C), or (R, C) for one unbatched
+/// input; an error names its row.
+fn stack3<'py, const R: usize, const C: usize>(
+    py: Python<'py>,
+    m: Option<usize>,
+    f: impl Fn(usize) -> crate::Result<SMatrix<f64, R, C>>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let rows = m.unwrap_or(1);
+    let mut out = Array3::<f64>::zeros((rows, R, C));
+    for i in 0..rows {
+        let j = f(i).map_err(|e| at_row(m, i, e))?;
+        for r in 0..R {
+            for c in 0..C {
+                out[[i, r, c]] = j[(r, c)];
+            }
+        }
+    }
+    Ok(squeeze3(py, out, m))
 }
 
 fn squeeze3<'py>(py: Python<'py>, out: Array3<f64>, m: Option<usize>) -> Bound<'py, PyAny> {

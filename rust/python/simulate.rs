@@ -14,14 +14,23 @@ use crate::simulate::{
     LoopSpec,
 };
 
-/// A `(rows, cols)` float64 argument as a flat row-major `Vec`.
-fn table(obj: &Bound<'_, PyAny>, name: &str, cols: usize) -> PyResult<(usize, Vec<f64>)> {
+/// A `(rows, cols)` float64 argument as `(rows, flat row-major Vec)`; `rows` must equal
+/// `steps` when given. Any other shape is a `ValueError` naming `name`.
+fn table(
+    obj: &Bound<'_, PyAny>,
+    name: &str,
+    steps: Option<usize>,
+    cols: usize,
+) -> PyResult<(usize, Vec<f64>)> {
     let arr = as_f64(obj, name)?;
     let v = arr.as_array();
     match v.shape() {
-        [r, c] if *c == cols => Ok((*r, v.iter().copied().collect())),
+        [r, c] if *c == cols && steps.is_none_or(|t| t == *r) => {
+            Ok((*r, v.iter().copied().collect()))
+        }
         s => Err(PyValueError::new_err(format!(
-            "{name}: expected (T, {cols}) but found {}",
+            "{name}: expected ({}, {cols}) but found {}",
+            steps.map_or("T".to_string(), |t| t.to_string()),
             fmt_shape(s)
         ))),
     }
@@ -74,7 +83,7 @@ fn prepare(
 ) -> PyResult<Prepared> {
     let ny = ctrl.inner.ny();
     let n = ctrl.inner.horizon();
-    let (rows, reference) = table(reference, "reference", ny)?;
+    let (rows, reference) = table(reference, "reference", None, ny)?;
     let steps = match steps {
         Some(s) => s,
         None => rows.checked_sub(n + 1).ok_or_else(|| {
@@ -124,24 +133,9 @@ pub fn closed_loop<'py>(
         noise_std.filter(|o| !o.is_none()),
         seed,
     ) {
-        (Some(n), None, None) => {
-            let (r, v) = table(n, "noise", nx)?;
-            if r != p.steps {
-                return Err(PyValueError::new_err(format!(
-                    "noise: expected ({}, {nx}) but found ({r}, {nx})",
-                    p.steps
-                )));
-            }
-            v
-        }
+        (Some(n), None, None) => table(n, "noise", Some(p.steps), nx)?.1,
         (None, Some(s), Some(seed)) => {
-            let (r, v) = table(s, "noise_std", nx)?;
-            if r != p.steps {
-                return Err(PyValueError::new_err(format!(
-                    "noise_std: expected ({}, {nx}) but found ({r}, {nx})",
-                    p.steps
-                )));
-            }
+            let (_, v) = table(s, "noise_std", Some(p.steps), nx)?;
             core_noise(&v, seed).map_err(to_py)?
         }
         _ => {
@@ -191,13 +185,7 @@ pub fn closed_loop_many<'py>(
     let ctrl = controller.borrow().inner.clone();
     let p = prepare(&controller.borrow(), reference, x0, None)?;
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
-    let (r, std) = table(noise_std, "noise_std", nx)?;
-    if r != p.steps {
-        return Err(PyValueError::new_err(format!(
-            "noise_std: expected ({}, {nx}) but found ({r}, {nx})",
-            p.steps
-        )));
-    }
+    let (_, std) = table(noise_std, "noise_std", Some(p.steps), nx)?;
     let plant = plant.get().inner.clone();
     let logs = py
         .detach(|| {

@@ -213,18 +213,19 @@ fn clip(cfg: &ControllerConfig, j: usize, mut v: f64) -> f64 {
     v
 }
 
-fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize) -> Result<()> {
+/// `u_min` (`lower`) or `u_max` limits: one per input, no NaN, and no infinity on the wrong side
+/// (−inf as a lower or +inf as an upper limit means "no limit"; the other way round would leave
+/// no admissible input).
+fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize, lower: bool) -> Result<()> {
     if let Some(v) = v {
         crate::error::check_len(name, v.len(), nu)?;
         if v.iter().any(|x| x.is_nan()) {
             return Err(Error::NonFinite { name });
         }
-        // -inf as a lower or +inf as an upper limit means "no limit"; the other way round
-        // would leave no admissible input.
-        let wrong = if name == "u_max" {
-            f64::NEG_INFINITY
-        } else {
+        let wrong = if lower {
             f64::INFINITY
+        } else {
+            f64::NEG_INFINITY
         };
         if let Some(i) = v.iter().position(|&x| x == wrong) {
             return Err(Error::Invalid {
@@ -276,8 +277,8 @@ impl<M: Model> Controller<M> {
             }
             None => (None, None),
         };
-        check_limits("u_min", &cfg.u_min, nu)?;
-        check_limits("u_max", &cfg.u_max, nu)?;
+        check_limits("u_min", &cfg.u_min, nu, true)?;
+        check_limits("u_max", &cfg.u_max, nu, false)?;
         if let (Some(lo), Some(hi)) = (&cfg.u_min, &cfg.u_max) {
             if let Some(i) = (0..nu).find(|&i| lo[i] > hi[i]) {
                 return Err(Error::Invalid {

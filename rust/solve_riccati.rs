@@ -41,6 +41,19 @@ pub struct RiccatiWorkspace {
     dims: (usize, usize, usize, usize),
 }
 
+/// The data of one solve, as [`RiccatiWorkspace::solve`] receives it.
+#[derive(Clone, Copy)]
+struct Problem<'a> {
+    a: MatRef<'a, f64>,
+    b: MatRef<'a, f64>,
+    c: MatRef<'a, f64>,
+    qy: MatRef<'a, f64>,
+    qu: MatRef<'a, f64>,
+    qf: Option<MatRef<'a, f64>>,
+    w: &'a [f64],
+    x: &'a [f64],
+}
+
 /// Copies `m` into the column-major slice `out`.
 fn copy_cm(m: MatRef<'_, f64>, out: &mut [f64]) {
     let r = m.nrows();
@@ -91,27 +104,40 @@ impl RiccatiWorkspace {
         x: &[f64],
         u: &mut [f64],
     ) -> Result<()> {
+        let p = Problem {
+            a,
+            b,
+            c,
+            qy,
+            qu,
+            qf,
+            w,
+            x,
+        };
         let (nx, nu, ny, _) = self.dims;
         if (nx, nu, ny) == (6, 4, 3) {
-            self.solve_fixed::<6, 4, 3>(a, b, c, qy, qu, qf, w, x, u)
+            self.solve_fixed::<6, 4, 3>(&p, u)
         } else {
-            self.solve_general(a, b, c, qy, qu, qf, w, x, u)
+            self.solve_general(&p, u)
         }
     }
 
     /// The recursion with nalgebra's fixed-size matrices; the gains go to the workspace.
     fn solve_fixed<const NX: usize, const NU: usize, const NY: usize>(
         &mut self,
-        a: MatRef<'_, f64>,
-        b: MatRef<'_, f64>,
-        c: MatRef<'_, f64>,
-        qy: MatRef<'_, f64>,
-        qu: MatRef<'_, f64>,
-        qf: Option<MatRef<'_, f64>>,
-        w: &[f64],
-        x: &[f64],
+        p: &Problem<'_>,
         u: &mut [f64],
     ) -> Result<()> {
+        let Problem {
+            a,
+            b,
+            c,
+            qy,
+            qu,
+            qf,
+            w,
+            x,
+        } = *p;
         let n = self.dims.3;
         let g = NU * (NX + 1);
         let am = SMatrix::<f64, NX, NX>::from_fn(|i, j| a[(i, j)]);
@@ -159,18 +185,17 @@ impl RiccatiWorkspace {
     }
 
     /// The recursion on run-time sizes with the kernels of [`crate::kernels`].
-    fn solve_general(
-        &mut self,
-        a: MatRef<'_, f64>,
-        b: MatRef<'_, f64>,
-        c: MatRef<'_, f64>,
-        qy: MatRef<'_, f64>,
-        qu: MatRef<'_, f64>,
-        qf: Option<MatRef<'_, f64>>,
-        w: &[f64],
-        x: &[f64],
-        u: &mut [f64],
-    ) -> Result<()> {
+    fn solve_general(&mut self, p: &Problem<'_>, u: &mut [f64]) -> Result<()> {
+        let Problem {
+            a,
+            b,
+            c,
+            qy,
+            qu,
+            qf,
+            w,
+            x,
+        } = *p;
         let (nx, nu, ny, n) = self.dims;
         let g = nu * (nx + 1);
         copy_cm(a, &mut self.a);
@@ -342,11 +367,18 @@ mod tests {
             let qf = (trial % 2 == 1).then_some(qf.as_ref());
             let mut ws = RiccatiWorkspace::new(6, 4, 3, n);
             let (mut u1, mut u2) = (vec![0.0; 4 * n], vec![0.0; 4 * n]);
-            let args = (a.as_ref(), b.as_ref(), c.as_ref(), qy.as_ref(), qu.as_ref());
-            ws.solve_fixed::<6, 4, 3>(args.0, args.1, args.2, args.3, args.4, qf, &w, &x, &mut u1)
-                .unwrap();
-            ws.solve_general(args.0, args.1, args.2, args.3, args.4, qf, &w, &x, &mut u2)
-                .unwrap();
+            let p = Problem {
+                a: a.as_ref(),
+                b: b.as_ref(),
+                c: c.as_ref(),
+                qy: qy.as_ref(),
+                qu: qu.as_ref(),
+                qf,
+                w: &w,
+                x: &x,
+            };
+            ws.solve_fixed::<6, 4, 3>(&p, &mut u1).unwrap();
+            ws.solve_general(&p, &mut u2).unwrap();
             let scale = u2.iter().fold(0.0f64, |m, v| m.max(v.abs()));
             let err = u1
                 .iter()
@@ -364,12 +396,17 @@ mod tests {
         let (qy, qu) = (Mat::<f64>::identity(3, 3), -Mat::<f64>::identity(4, 4));
         let (w, x, mut u) = (vec![0.0; 9], vec![0.0; 6], vec![0.0; 12]);
         let mut ws = RiccatiWorkspace::new(6, 4, 3, n);
-        let r = (a.as_ref(), b.as_ref(), c.as_ref(), qy.as_ref(), qu.as_ref());
-        assert!(ws
-            .solve_fixed::<6, 4, 3>(r.0, r.1, r.2, r.3, r.4, None, &w, &x, &mut u)
-            .is_err());
-        assert!(ws
-            .solve_general(r.0, r.1, r.2, r.3, r.4, None, &w, &x, &mut u)
-            .is_err());
+        let p = Problem {
+            a: a.as_ref(),
+            b: b.as_ref(),
+            c: c.as_ref(),
+            qy: qy.as_ref(),
+            qu: qu.as_ref(),
+            qf: None,
+            w: &w,
+            x: &x,
+        };
+        assert!(ws.solve_fixed::<6, 4, 3>(&p, &mut u).is_err());
+        assert!(ws.solve_general(&p, &mut u).is_err());
     }
 }

@@ -6,6 +6,9 @@ use faer::Mat;
 use mpctune::*;
 use proptest::prelude::*;
 
+mod common;
+use common::snapshot;
+
 fn mat(r: usize, c: usize, v: &[f64]) -> Mat<f64> {
     Mat::from_fn(r, c, |i, j| v[i * c + j])
 }
@@ -75,30 +78,6 @@ fn all_finite<M: Model>(ctrl: &Controller<M>, u: &[f64]) -> bool {
         }
     }
     ok
-}
-
-/// Bitwise snapshot of everything observable.
-fn snapshot<M: Model>(ctrl: &Controller<M>) -> Vec<u64> {
-    let mut out: Vec<u64> = Vec::new();
-    let qy = ctrl.qy();
-    for i in 0..qy.nrows() {
-        for j in 0..qy.ncols() {
-            out.push(qy[(i, j)].to_bits());
-        }
-    }
-    if let Some(c) = ctrl.covariance() {
-        for i in 0..c.nrows() {
-            for j in 0..c.ncols() {
-                out.push(c[(i, j)].to_bits());
-            }
-        }
-    }
-    out.extend(ctrl.prediction().iter().map(|v| v.to_bits()));
-    out.extend(ctrl.prediction_error().iter().map(|v| v.to_bits()));
-    out.extend(ctrl.last_input().iter().map(|v| v.to_bits()));
-    out.push(ctrl.steps());
-    out.push(ctrl.status() as u64);
-    out
 }
 
 #[derive(Debug, Clone)]

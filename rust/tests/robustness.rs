@@ -15,6 +15,9 @@ use mpctune::*;
 use nalgebra::{Matrix6, SMatrix, Vector3, Vector4, Vector6};
 use proptest::prelude::*;
 
+mod common;
+use common::snapshot;
+
 // ------------------------------------------------------------------ strategies and helpers
 
 /// Mostly ordinary numbers, sometimes extreme, subnormal or non-finite.
@@ -109,30 +112,6 @@ fn robot_config(
 
 fn paper_tuning() -> CovarianceTuning {
     CovarianceTuning::new(0.93, 2e5, 100.0, Law::Precision, 1e-9).unwrap()
-}
-
-/// Bitwise snapshot of everything observable of a controller.
-fn snapshot<M: Model>(ctrl: &Controller<M>) -> Vec<u64> {
-    let mut out = Vec::new();
-    let qy = ctrl.qy();
-    for j in 0..qy.ncols() {
-        for i in 0..qy.nrows() {
-            out.push(qy[(i, j)].to_bits());
-        }
-    }
-    if let Some(c) = ctrl.covariance() {
-        for j in 0..c.ncols() {
-            for i in 0..c.nrows() {
-                out.push(c[(i, j)].to_bits());
-            }
-        }
-    }
-    out.extend(ctrl.prediction().iter().map(|v| v.to_bits()));
-    out.extend(ctrl.prediction_error().iter().map(|v| v.to_bits()));
-    out.extend(ctrl.last_input().iter().map(|v| v.to_bits()));
-    out.push(ctrl.steps());
-    out.push(ctrl.status() as u64);
-    out
 }
 
 /// Everything a controller reports is finite.

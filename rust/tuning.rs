@@ -14,26 +14,24 @@ pub enum Law {
     Precision,
     /// `C̃⁻¹` used as the square-root penalisation `Sy` of eq. (4): quadratic `Qy = C̃⁻²`.
     Factor,
+    /// `Qy = C̃^{-p}` with a free exponent `p > 0` ([`CovarianceTuning::exponent`]); ours, not
+    /// the paper's: `p < 1` adapts more gently than the precision law (DESIGN §2.8).
+    Power,
 }
 
 impl Law {
-    /// Parses `"precision"` or `"factor"`.
+    /// Parses `"precision"`, `"factor"` or `"power"`.
     pub fn parse(name: &str) -> Result<Self> {
         match name {
             "precision" => Ok(Law::Precision),
             "factor" => Ok(Law::Factor),
+            "power" => Ok(Law::Power),
             other => Err(Error::Invalid {
                 name: "law",
-                reason: format!("expected \"precision\" or \"factor\" but found {other:?}"),
+                reason: format!(
+                    "expected \"precision\", \"factor\" or \"power\" but found {other:?}"
+                ),
             }),
-        }
-    }
-
-    /// The weight the law makes of a dispersion `d`: `1/d` (precision) or `1/d²` (factor).
-    pub fn weight(self, d: f64) -> f64 {
-        match self {
-            Law::Precision => 1.0 / d,
-            Law::Factor => 1.0 / (d * d),
         }
     }
 
@@ -42,11 +40,28 @@ impl Law {
         match self {
             Law::Precision => "precision",
             Law::Factor => "factor",
+            Law::Power => "power",
+        }
+    }
+
+    /// The exponent `p` of `Qy = C̃^{-p}` this law fixes (1 or 2); `None` for [`Law::Power`].
+    pub fn fixed_exponent(self) -> Option<f64> {
+        match self {
+            Law::Precision => Some(1.0),
+            Law::Factor => Some(2.0),
+            Law::Power => None,
         }
     }
 }
 
-/// Parameters of the on-line tuning: forgetting `λ`, map `φ`, initial dispersion `d₀`, law, floor.
+/// Default exponent of [`Law::Power`].
+pub const DEFAULT_POWER_EXPONENT: f64 = 0.5;
+
+/// Parameters of the on-line tuning: forgetting `λ`, map `φ`, initial dispersion `d₀`, law, floor,
+/// and the extensions of DESIGN §2.8 (exponent `p`, level `q₀`, ceiling, attack forgetting).
+///
+/// The tuned weight is `Qy = q₀ · V diag(clamp(λ_i, min_dispersion, max_dispersion)^{-p}) Vᵀ`
+/// for `C̃ = V Λ Vᵀ`; the paper's laws are `q₀ = 1`, no ceiling and `p = 1` or `2`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CovarianceTuning {
     /// Exponential forgetting `λ ∈ (0, 1)`.
@@ -59,6 +74,16 @@ pub struct CovarianceTuning {
     pub law: Law,
     /// Floor `≥ 0` on the eigenvalues of `C̃` when `Qy` is formed.
     pub min_dispersion: f64,
+    /// Exponent `p > 0` of `Qy = q₀ C̃^{-p}`: 1 (precision), 2 (factor), free for [`Law::Power`].
+    pub exponent: f64,
+    /// Level `q₀ > 0`: the tuned `Qy` when `C̃ = I` (1 in the paper's laws).
+    pub level: f64,
+    /// Ceiling `> min_dispersion` (may be `∞`) on the eigenvalues of `C̃` when `Qy` is formed,
+    /// so that `Qy ⪰ q₀ · max_dispersion^{-p} I`.
+    pub max_dispersion: f64,
+    /// Forgetting `λ_a ∈ (0, 1)` used instead of `λ` when the new sample is larger than the
+    /// estimate (`φ‖e‖² > tr C̃`): a fast attack with `λ_a < λ`; `λ_a = λ` is the paper's filter.
+    pub attack: f64,
 }
 
 impl Default for CovarianceTuning {
@@ -69,6 +94,10 @@ impl Default for CovarianceTuning {
             initial_dispersion: 100.0,
             law: Law::Precision,
             min_dispersion: 1e-9,
+            exponent: 1.0,
+            level: 1.0,
+            max_dispersion: f64::INFINITY,
+            attack: 0.93,
         }
     }
 }
@@ -85,7 +114,8 @@ pub fn forgetting_from_half_time(half_time: f64) -> Result<f64> {
 }
 
 impl CovarianceTuning {
-    /// Validated parameters.
+    /// Validated parameters of the paper's form (`q₀ = 1`, no ceiling, symmetric filter); the
+    /// exponent is the law's (1, 2, or [`DEFAULT_POWER_EXPONENT`] for [`Law::Power`]).
     pub fn new(
         forgetting: f64,
         phi: f64,
@@ -93,53 +123,128 @@ impl CovarianceTuning {
         law: Law,
         min_dispersion: f64,
     ) -> Result<Self> {
-        if !(forgetting.is_finite() && forgetting > 0.0 && forgetting < 1.0) {
-            return Err(Error::Invalid {
-                name: "forgetting",
-                reason: format!("must lie in (0, 1) but found {forgetting}"),
-            });
-        }
-        if !(phi.is_finite() && phi > 0.0) {
-            return Err(Error::Invalid {
-                name: "phi",
-                reason: format!("must be a finite number > 0 but found {phi}"),
-            });
-        }
-        if !(initial_dispersion.is_finite() && initial_dispersion > 0.0) {
-            return Err(Error::Invalid {
-                name: "initial_dispersion",
-                reason: format!("must be a finite number > 0 but found {initial_dispersion}"),
-            });
-        }
-        if !(min_dispersion.is_finite() && min_dispersion >= 0.0) {
-            return Err(Error::Invalid {
-                name: "min_dispersion",
-                reason: format!("must be a finite number >= 0 but found {min_dispersion}"),
-            });
-        }
-        // The weight the law makes of a dispersion must be representable: Qy = 1/d (precision)
-        // or 1/d² (factor) overflows for d below about 1e-308 or 1e-154.
-        for (name, d) in [
-            ("initial_dispersion", initial_dispersion),
-            ("min_dispersion", min_dispersion),
-        ] {
-            if d > 0.0 && !law.weight(d).is_finite() {
-                return Err(Error::Invalid {
-                    name,
-                    reason: format!(
-                        "{d:e} is too small for the {} law: its weight overflows",
-                        law.name()
-                    ),
-                });
-            }
-        }
-        Ok(Self {
+        Self {
             forgetting,
             phi,
             initial_dispersion,
             law,
             min_dispersion,
-        })
+            exponent: law.fixed_exponent().unwrap_or(DEFAULT_POWER_EXPONENT),
+            level: 1.0,
+            max_dispersion: f64::INFINITY,
+            attack: forgetting,
+        }
+        .validated()
+    }
+
+    /// Checks every field (an `Err` naming the first that is out of range) and returns `self`.
+    /// Build extended settings as `CovarianceTuning { level: 0.03, ..CovarianceTuning::new(..)? }
+    /// .validated()`.
+    pub fn validated(self) -> Result<Self> {
+        let unit = |name: &'static str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 && v < 1.0 {
+                Ok(())
+            } else {
+                Err(Error::Invalid {
+                    name,
+                    reason: format!("must lie in (0, 1) but found {v}"),
+                })
+            }
+        };
+        let positive = |name: &'static str, v: f64| -> Result<()> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::Invalid {
+                    name,
+                    reason: format!("must be a finite number > 0 but found {v}"),
+                })
+            }
+        };
+        unit("forgetting", self.forgetting)?;
+        unit("attack", self.attack)?;
+        positive("phi", self.phi)?;
+        positive("initial_dispersion", self.initial_dispersion)?;
+        if !(self.min_dispersion.is_finite() && self.min_dispersion >= 0.0) {
+            return Err(Error::Invalid {
+                name: "min_dispersion",
+                reason: format!("must be a finite number >= 0 but found {}", self.min_dispersion),
+            });
+        }
+        positive("exponent", self.exponent)?;
+        if let Some(p) = self.law.fixed_exponent() {
+            if self.exponent != p {
+                return Err(Error::Invalid {
+                    name: "exponent",
+                    reason: format!(
+                        "the {} law fixes the exponent to {p}; use law=\"power\" for {}",
+                        self.law.name(),
+                        self.exponent
+                    ),
+                });
+            }
+        }
+        positive("level", self.level)?;
+        if self.max_dispersion.is_nan() || self.max_dispersion <= self.min_dispersion {
+            return Err(Error::Invalid {
+                name: "max_dispersion",
+                reason: format!(
+                    "must be > min_dispersion = {} but found {}",
+                    self.min_dispersion, self.max_dispersion
+                ),
+            });
+        }
+        // The weight the law makes of a dispersion must be representable: Qy = q₀ d^{-p}
+        // overflows for d below about 1e-308^{1/p}, and must stay > 0 at the ceiling.
+        for (name, d) in [
+            ("initial_dispersion", self.initial_dispersion),
+            ("min_dispersion", self.min_dispersion),
+        ] {
+            if d > 0.0 && !(self.weight(d).is_finite() && self.sqrt_weight(d).is_finite()) {
+                return Err(Error::Invalid {
+                    name,
+                    reason: format!(
+                        "{d:e} is too small for the {} law: its weight overflows",
+                        self.law.name()
+                    ),
+                });
+            }
+        }
+        if self.max_dispersion.is_finite() && !(self.weight(self.max_dispersion) > 0.0) {
+            return Err(Error::Invalid {
+                name: "max_dispersion",
+                reason: format!(
+                    "{:e} is too large: its weight q0 * d^-p underflows to 0",
+                    self.max_dispersion
+                ),
+            });
+        }
+        Ok(self)
+    }
+
+    /// The quadratic weight the law makes of one dispersion `d` (no clamping):
+    /// `q₀/d` (precision), `q₀/d²` (factor), `q₀ d^{-p}` (power).
+    pub fn weight(&self, d: f64) -> f64 {
+        match self.law {
+            Law::Precision => self.level / d,
+            Law::Factor => self.level / (d * d),
+            Law::Power => self.level * d.powf(-self.exponent),
+        }
+    }
+
+    /// The square root of [`CovarianceTuning::weight`], computed without squaring back.
+    pub fn sqrt_weight(&self, d: f64) -> f64 {
+        let s = self.level.sqrt();
+        match self.law {
+            Law::Precision => s / d.sqrt(),
+            Law::Factor => s / d,
+            Law::Power => s * d.powf(-0.5 * self.exponent),
+        }
+    }
+
+    /// `d` clamped to `[min_dispersion, max_dispersion]`.
+    pub fn clamp_dispersion(&self, d: f64) -> f64 {
+        d.max(self.min_dispersion).min(self.max_dispersion)
     }
 
     /// Half-time `ℓ½ = −ln 2 / ln λ` in steps.
@@ -147,11 +252,12 @@ impl CovarianceTuning {
         -std::f64::consts::LN_2 / self.forgetting.ln()
     }
 
-    /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22).
+    /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22), with `λ_a` ([`CovarianceTuning::attack`])
+    /// in place of `λ` when `φ‖e‖² > tr C̃`.
     /// An `Err` naming `e` when the result overflows (a finite but absurd prediction error);
     /// `out` is then unspecified.
     pub fn filter(&self, cov: MatRef<'_, f64>, e: &[f64], mut out: MatMut<'_, f64>) -> Result<()> {
-        let lam = self.forgetting;
+        let lam = self.forgetting_for(cov, e);
         let g = (1.0 - lam) * self.phi;
         let mut finite = true;
         for j in 0..e.len() {
@@ -168,6 +274,23 @@ impl CovarianceTuning {
                 name: "e",
                 reason: "the filtered covariance overflows".into(),
             })
+        }
+    }
+}
+
+impl CovarianceTuning {
+    /// The forgetting factor the filter uses for sample `e` on estimate `C̃`: `λ_a` when
+    /// `φ‖e‖² > tr C̃` (the sample is larger than the estimate), otherwise `λ`.
+    pub fn forgetting_for(&self, cov: MatRef<'_, f64>, e: &[f64]) -> f64 {
+        if self.attack == self.forgetting {
+            return self.forgetting;
+        }
+        let sample: f64 = self.phi * e.iter().map(|v| v * v).sum::<f64>();
+        let trace: f64 = (0..e.len()).map(|i| cov[(i, i)]).sum();
+        if sample > trace {
+            self.attack
+        } else {
+            self.forgetting
         }
     }
 }
@@ -219,8 +342,10 @@ impl Penalisation {
         }
     }
 
-    /// Writes `Qy` and `Sy` (`SyᵀSy = Qy`) from `C̃ = V Λ Vᵀ` with `Λ` floored at `min_dispersion`:
-    /// `Precision`: `Qy = V Λ⁻¹ Vᵀ`, `Sy = Λ^{-1/2} Vᵀ`; `Factor`: `Qy = V Λ⁻² Vᵀ`, `Sy = Λ⁻¹ Vᵀ`.
+    /// Writes `Qy` and `Sy` (`SyᵀSy = Qy`) from `C̃ = V Λ Vᵀ` with `Λ` clamped to
+    /// `[min_dispersion, max_dispersion]`: `Qy = V w(Λ) Vᵀ`, `Sy = w(Λ)^{1/2} Vᵀ` with `w` the law's
+    /// [`CovarianceTuning::weight`] (`Precision`: `Qy = V Λ⁻¹ Vᵀ`, `Sy = Λ^{-1/2} Vᵀ`; `Factor`:
+    /// `Qy = V Λ⁻² Vᵀ`, `Sy = Λ⁻¹ Vᵀ`; `Power`: `Qy = q₀ V Λ^{-p} Vᵀ`).
     pub fn apply(
         &mut self,
         tuning: &CovarianceTuning,
@@ -241,17 +366,10 @@ impl Penalisation {
                 "covariance is singular and min_dispersion is 0; set min_dispersion > 0",
             ));
         }
-        let fl = move |l: f64| l.max(floor);
-        match tuning.law {
-            Law::Precision => {
-                self.eig.reconstruct(|l| 1.0 / fl(l), qy.rb_mut());
-                self.eig.factor(|l| 1.0 / fl(l).sqrt(), sy.rb_mut());
-            }
-            Law::Factor => {
-                self.eig.reconstruct(|l| 1.0 / (fl(l) * fl(l)), qy.rb_mut());
-                self.eig.factor(|l| 1.0 / fl(l), sy.rb_mut());
-            }
-        }
+        self.eig
+            .reconstruct(|l| tuning.weight(tuning.clamp_dispersion(l)), qy.rb_mut());
+        self.eig
+            .factor(|l| tuning.sqrt_weight(tuning.clamp_dispersion(l)), sy.rb_mut());
         let finite = |m: MatRef<'_, f64>| m.col_iter().all(|c| c.iter().all(|v| v.is_finite()));
         if !(finite(qy.rb()) && finite(sy.rb())) {
             return Err(Error::Numerical(

@@ -14,6 +14,7 @@ use crate::model::{check_finite_mat, check_shape};
 pub struct SymEigen {
     vectors: Mat<f64>,
     values: Diag<f64>,
+    mapped: Diag<f64>,
     sym: Mat<f64>,
     mem: Scratch,
 }
@@ -30,6 +31,7 @@ impl SymEigen {
         Self {
             vectors: Mat::zeros(n, n),
             values: Diag::zeros(n),
+            mapped: Diag::zeros(n),
             sym: Mat::zeros(n, n),
             mem: Scratch::new(req),
         }
@@ -77,14 +79,18 @@ impl SymEigen {
         }
     }
 
-    /// Writes `V diag(h(λ_i)) Vᵀ`, exactly symmetric.
-    pub fn reconstruct(&self, h: impl Fn(f64) -> f64, mut out: MatMut<'_, f64>) {
+    /// Writes `V diag(h(λ_i)) Vᵀ`, exactly symmetric; `h` is evaluated once per eigenvalue.
+    pub fn reconstruct(&mut self, h: impl Fn(f64) -> f64, mut out: MatMut<'_, f64>) {
         let n = self.vectors.nrows();
+        for k in 0..n {
+            self.mapped.column_vector_mut()[k] = h(self.value(k));
+        }
+        let hk = self.mapped.column_vector();
         for j in 0..n {
             for i in 0..=j {
                 let mut acc = 0.0;
                 for k in 0..n {
-                    acc += self.vectors[(i, k)] * h(self.value(k)) * self.vectors[(j, k)];
+                    acc += self.vectors[(i, k)] * hk[k] * self.vectors[(j, k)];
                 }
                 out[(i, j)] = acc;
                 out[(j, i)] = acc;

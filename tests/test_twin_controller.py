@@ -82,6 +82,16 @@ TUNINGS = {
     "untuned": None,
     "precision": {"forgetting": 0.9, "phi": 2.0, "law": "precision"},
     "factor": {"half_time": 6.0, "phi": 0.5, "initial_dispersion": 10.0, "law": "factor"},
+    "power": {
+        "forgetting": 0.9,
+        "phi": 2.0,
+        "law": "power",
+        "exponent": 0.3,
+        "level": 0.5,
+        "attack_half_time": 1.0,
+        "min_dispersion": 0.2,
+        "max_dispersion": 50.0,
+    },
 }
 
 

@@ -138,8 +138,33 @@ class MovingSlide:
 
 @final
 class CovarianceTuning:
-    """Parameters of the on-line tuning of ``Qy`` (DESIGN §2.6); give ``forgetting`` or
-    ``half_time`` (default λ = 0.93)."""
+    """Parameters of the on-line tuning of ``Qy`` (DESIGN §2.6, §2.8).
+
+    The filter ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ`` (``λ_a`` instead of ``λ`` when
+    ``φ‖e_k‖² > tr C̃_{k-1}``), started at ``C̃_0 = d₀ I``; the weight
+    ``Qy = q₀ V clip(Λ, min_dispersion, max_dispersion)^{-p} Vᵀ`` for ``C̃ = V Λ Vᵀ``.
+
+    Parameters
+    ----------
+    forgetting, half_time : float, optional
+        ``λ`` or its half-time ``ℓ½`` in steps (``λ = 2^{-1/ℓ½}``); at most one; default
+        ``λ = 0.93``.
+    phi : float
+        ``φ > 0``; ``calibrate_phi`` makes the nominal ``C̃ ≈ I``.
+    initial_dispersion : float
+        ``d₀ > 0`` (paper: 100).
+    law : {"precision", "factor", "power"}
+        ``p = 1`` (eq. 17), ``p = 2`` (``C̃⁻¹`` as the square-root weight) or ``exponent``.
+    min_dispersion, max_dispersion : float
+        Clamp of the eigenvalues of ``C̃`` when ``Qy`` is formed (the filter state is not
+        altered); defaults ``1e-9`` and ``inf``.
+    exponent : float, optional
+        ``p > 0`` of the ``"power"`` law (default 0.5); the other laws fix it.
+    level : float
+        ``q₀ > 0``: the tuned ``Qy`` at ``C̃ = I`` (default 1).
+    attack, attack_half_time : float, optional
+        ``λ_a`` or its half-time; default ``λ`` (the paper's symmetric filter).
+    """
 
     __hash__: ClassVar[None]  # type: ignore[assignment]
     def __new__(
@@ -149,8 +174,13 @@ class CovarianceTuning:
         half_time: float | None = None,
         phi: float = 1.0,
         initial_dispersion: float = 100.0,
-        law: Literal["precision", "factor"] | str = "precision",
+        law: Literal["precision", "factor", "power"] | str = "precision",
         min_dispersion: float = 1e-9,
+        exponent: float | None = None,
+        level: float = 1.0,
+        max_dispersion: float = ...,
+        attack: float | None = None,
+        attack_half_time: float | None = None,
     ) -> CovarianceTuning: ...
     def __eq__(self, value: object, /) -> bool: ...
     @property
@@ -167,10 +197,30 @@ class CovarianceTuning:
         """Initial dispersion ``d₀`` of ``C̃_0 = d₀ I``."""
     @property
     def law(self) -> str:
-        """``"precision"`` or ``"factor"``."""
+        """``"precision"``, ``"factor"`` or ``"power"``."""
     @property
     def min_dispersion(self) -> float:
         """Eigenvalue floor of ``C̃`` when ``Qy`` is formed."""
+    @property
+    def exponent(self) -> float:
+        """Exponent ``p`` of ``Qy = q₀ C̃^{-p}`` (1 precision, 2 factor)."""
+    @property
+    def level(self) -> float:
+        """Level ``q₀``: the tuned ``Qy`` at ``C̃ = I``."""
+    @property
+    def max_dispersion(self) -> float:
+        """Eigenvalue ceiling of ``C̃`` when ``Qy`` is formed (``inf``: none)."""
+    @property
+    def attack(self) -> float:
+        """Forgetting ``λ_a`` used when the new sample exceeds the estimate."""
+    @property
+    def attack_half_time(self) -> float:
+        """Half-time of the attack, ``−ln 2 / ln λ_a`` [steps]."""
+    @staticmethod
+    def from_errors(errors: ArrayLike, **kwargs: Any) -> CovarianceTuning:
+        """The recommended tuning from nominal prediction errors; see
+        :func:`mpctune.autosetup.from_errors` (φ from the errors, level ``q₀`` from an
+        internal fixed-weight sweep on the model, power law ``p = 1/4``)."""
     def replace(
         self,
         *,
@@ -180,6 +230,11 @@ class CovarianceTuning:
         initial_dispersion: float | None = None,
         law: str | None = None,
         min_dispersion: float | None = None,
+        exponent: float | None = None,
+        level: float | None = None,
+        max_dispersion: float | None = None,
+        attack: float | None = None,
+        attack_half_time: float | None = None,
     ) -> CovarianceTuning:
         """A copy with some fields replaced (same keywords as the constructor)."""
 

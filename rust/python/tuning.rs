@@ -2,10 +2,12 @@
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 
 use super::convert::{mat_any, to_py};
 use crate::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
+    DEFAULT_POWER_EXPONENT,
 };
 
 /// Parameters of the on-line tuning of `Qy` (DESIGN §2.6).
@@ -21,10 +23,33 @@ pub struct PyCovarianceTuning {
     pub(crate) inner: CovarianceTuning,
 }
 
+/// `λ` from `forgetting` or `half_time` (at most one; `default` with neither).
+fn forgetting_arg(
+    forgetting: Option<f64>,
+    half_time: Option<f64>,
+    names: (&str, &str),
+    default: f64,
+) -> PyResult<f64> {
+    match (forgetting, half_time) {
+        (Some(_), Some(_)) => Err(PyValueError::new_err(format!(
+            "{}: give {} or {}, not both",
+            names.0, names.0, names.1
+        ))),
+        (Some(f), None) => Ok(f),
+        (None, Some(h)) => forgetting_from_half_time(h).map_err(|e| match e {
+            crate::Error::Invalid { reason, .. } => {
+                PyValueError::new_err(format!("{}: {reason}", names.1))
+            }
+            other => to_py(other),
+        }),
+        (None, None) => Ok(default),
+    }
+}
+
 #[pymethods]
 impl PyCovarianceTuning {
     #[new]
-    #[pyo3(signature = (forgetting=None, *, half_time=None, phi=1.0, initial_dispersion=100.0, law="precision", min_dispersion=1e-9))]
+    #[pyo3(signature = (forgetting=None, *, half_time=None, phi=1.0, initial_dispersion=100.0, law="precision", min_dispersion=1e-9, exponent=None, level=1.0, max_dispersion=f64::INFINITY, attack=None, attack_half_time=None))]
     fn new(
         forgetting: Option<f64>,
         half_time: Option<f64>,
@@ -32,20 +57,38 @@ impl PyCovarianceTuning {
         initial_dispersion: f64,
         law: &str,
         min_dispersion: f64,
+        exponent: Option<f64>,
+        level: f64,
+        max_dispersion: f64,
+        attack: Option<f64>,
+        attack_half_time: Option<f64>,
     ) -> PyResult<Self> {
-        let lam = match (forgetting, half_time) {
-            (Some(_), Some(_)) => {
-                return Err(PyValueError::new_err(
-                    "forgetting: give forgetting or half_time, not both",
-                ))
-            }
-            (Some(f), None) => f,
-            (None, Some(h)) => forgetting_from_half_time(h).map_err(to_py)?,
-            (None, None) => 0.93,
-        };
+        let lam = forgetting_arg(
+            forgetting,
+            half_time,
+            ("forgetting", "half_time"),
+            CovarianceTuning::default().forgetting,
+        )?;
+        let attack = forgetting_arg(attack, attack_half_time, ("attack", "attack_half_time"), lam)?;
         let law = Law::parse(law).map_err(to_py)?;
-        let inner = CovarianceTuning::new(lam, phi, initial_dispersion, law, min_dispersion)
-            .map_err(to_py)?;
+        let exponent = match (exponent, law.fixed_exponent()) {
+            (Some(p), _) => p,
+            (None, Some(p)) => p,
+            (None, None) => DEFAULT_POWER_EXPONENT,
+        };
+        let inner = CovarianceTuning {
+            forgetting: lam,
+            phi,
+            initial_dispersion,
+            law,
+            min_dispersion,
+            exponent,
+            level,
+            max_dispersion,
+            attack,
+        }
+        .validated()
+        .map_err(to_py)?;
         Ok(Self { inner })
     }
 
@@ -69,7 +112,7 @@ impl PyCovarianceTuning {
     fn initial_dispersion(&self) -> f64 {
         self.inner.initial_dispersion
     }
-    /// `"precision"` or `"factor"`.
+    /// `"precision"`, `"factor"` or `"power"`.
     #[getter]
     fn law(&self) -> &'static str {
         self.inner.law.name()
@@ -79,9 +122,34 @@ impl PyCovarianceTuning {
     fn min_dispersion(&self) -> f64 {
         self.inner.min_dispersion
     }
+    /// Exponent `p` of `Qy = q₀ C̃^{-p}` (1 precision, 2 factor).
+    #[getter]
+    fn exponent(&self) -> f64 {
+        self.inner.exponent
+    }
+    /// Level `q₀`: the tuned `Qy` at `C̃ = I`.
+    #[getter]
+    fn level(&self) -> f64 {
+        self.inner.level
+    }
+    /// Eigenvalue ceiling of `C̃` when `Qy` is formed (`inf`: none).
+    #[getter]
+    fn max_dispersion(&self) -> f64 {
+        self.inner.max_dispersion
+    }
+    /// Forgetting `λ_a` used when the new sample exceeds the estimate (`φ‖e‖² > tr C̃`).
+    #[getter]
+    fn attack(&self) -> f64 {
+        self.inner.attack
+    }
+    /// Half-time of the attack, `−ln 2 / ln λ_a` [steps].
+    #[getter]
+    fn attack_half_time(&self) -> f64 {
+        -std::f64::consts::LN_2 / self.inner.attack.ln()
+    }
 
     /// A copy with some fields replaced (same keywords as the constructor).
-    #[pyo3(signature = (*, forgetting=None, half_time=None, phi=None, initial_dispersion=None, law=None, min_dispersion=None))]
+    #[pyo3(signature = (*, forgetting=None, half_time=None, phi=None, initial_dispersion=None, law=None, min_dispersion=None, exponent=None, level=None, max_dispersion=None, attack=None, attack_half_time=None))]
     fn replace(
         &self,
         forgetting: Option<f64>,
@@ -90,31 +158,77 @@ impl PyCovarianceTuning {
         initial_dispersion: Option<f64>,
         law: Option<&str>,
         min_dispersion: Option<f64>,
+        exponent: Option<f64>,
+        level: Option<f64>,
+        max_dispersion: Option<f64>,
+        attack: Option<f64>,
+        attack_half_time: Option<f64>,
     ) -> PyResult<Self> {
+        let t = &self.inner;
         let (f, h) = match (forgetting, half_time) {
-            (None, None) => (Some(self.inner.forgetting), None),
+            (None, None) => (Some(t.forgetting), None),
             other => other,
         };
+        // An attack equal to λ follows a new λ; an explicit one is kept.
+        let (a, ah) = match (attack, attack_half_time) {
+            (None, None) if t.attack == t.forgetting => (None, None),
+            (None, None) => (Some(t.attack), None),
+            other => other,
+        };
+        let new_law = law.unwrap_or(t.law.name());
+        // A law change resets the exponent to that law's unless one is given.
+        let exponent = exponent.or((new_law == t.law.name()).then_some(t.exponent));
         Self::new(
             f,
             h,
-            phi.unwrap_or(self.inner.phi),
-            initial_dispersion.unwrap_or(self.inner.initial_dispersion),
-            law.unwrap_or(self.inner.law.name()),
-            min_dispersion.unwrap_or(self.inner.min_dispersion),
+            phi.unwrap_or(t.phi),
+            initial_dispersion.unwrap_or(t.initial_dispersion),
+            new_law,
+            min_dispersion.unwrap_or(t.min_dispersion),
+            exponent,
+            level.unwrap_or(t.level),
+            max_dispersion.unwrap_or(t.max_dispersion),
+            a,
+            ah,
         )
+    }
+
+    /// The recommended tuning from nominal prediction errors (`mpctune.autosetup.from_errors`).
+    #[staticmethod]
+    #[pyo3(signature = (errors, **kwargs))]
+    fn from_errors<'py>(
+        py: Python<'py>,
+        errors: &Bound<'py, PyAny>,
+        kwargs: Option<&Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        py.import("mpctune.autosetup")?
+            .getattr("from_errors")?
+            .call((errors,), kwargs)
     }
 
     fn __repr__(&self) -> String {
         let t = &self.inner;
-        format!(
-            "CovarianceTuning(forgetting={}, phi={}, initial_dispersion={}, law={:?}, min_dispersion={})",
+        let mut s = format!(
+            "CovarianceTuning(forgetting={}, phi={}, initial_dispersion={}, law={:?}, min_dispersion={}",
             t.forgetting,
             t.phi,
             t.initial_dispersion,
             t.law.name(),
             t.min_dispersion
-        )
+        );
+        if t.law == Law::Power {
+            s += &format!(", exponent={}", t.exponent);
+        }
+        if t.level != 1.0 {
+            s += &format!(", level={}", t.level);
+        }
+        if t.max_dispersion.is_finite() {
+            s += &format!(", max_dispersion={}", t.max_dispersion);
+        }
+        if t.attack != t.forgetting {
+            s += &format!(", attack={}", t.attack);
+        }
+        s + ")"
     }
 }
 

@@ -103,11 +103,14 @@ def check_positive_int(name, value, minimum=1):
     return int(value)
 
 
-def check_real(name, value):
-    """Check ``value`` is a finite real scalar (not bool); return it as ``float``."""
+def check_real(name, value, *, allow_inf=False):
+    """Check ``value`` is a finite real scalar (not bool); return it as ``float``.
+
+    With ``allow_inf`` an infinite value is accepted too (NaN never is).
+    """
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
         raise ArgumentTypeError(f"{name}: expected a real number but found {type(value).__name__}")
     value = float(value)
-    if not np.isfinite(value):
+    if np.isnan(value) or (not allow_inf and not np.isfinite(value)):
         raise ValueError(f"{name}: must be finite but found {value}")
     return value

@@ -17,6 +17,7 @@ controller exactly as it was.
 
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -69,6 +70,10 @@ def _as_tuning(tuning):
             initial_dispersion=tuning.initial_dispersion,
             law=tuning.law,
             min_dispersion=tuning.min_dispersion,
+            exponent=getattr(tuning, "exponent", None),
+            level=getattr(tuning, "level", 1.0),
+            max_dispersion=getattr(tuning, "max_dispersion", math.inf),
+            attack=getattr(tuning, "attack", None),
         )
     except AttributeError:
         raise ValueError(
@@ -241,7 +246,8 @@ class Controller:
             with np.errstate(over="ignore", invalid="ignore"):
                 e = self._c @ (x - (a_p @ x_p + b_p @ u_used))
                 if self._tuning is not None and np.all(np.isfinite(e)):
-                    cov = filter_covariance(cov, e, self._tuning.forgetting, self._tuning.phi)
+                    t = self._tuning
+                    cov = filter_covariance(cov, e, t.forgetting, t.phi, t.attack)
             if not (np.all(np.isfinite(e)) and (cov is None or np.all(np.isfinite(cov)))):
                 # a finite but absurd measurement (this or the previous one)
                 return self._invalid("x: the prediction error overflows (measurement out of range)")
@@ -250,7 +256,15 @@ class Controller:
         if self._tuning is None:
             qy = self._qy0.copy()
         else:
-            qy = penalisation(cov, self._tuning.law, self._tuning.min_dispersion)
+            t = self._tuning
+            qy = penalisation(
+                cov,
+                t.law,
+                t.min_dispersion,
+                exponent=t.exponent,
+                level=t.level,
+                max_dispersion=t.max_dispersion,
+            )
             if not np.all(np.isfinite(qy)):
                 raise ValueError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
 

@@ -6,11 +6,15 @@ Per step ``k`` (after the first):
 * raw estimate ``Ĉ_k = e_k e_kᵀ`` (eq. 20);
 * filter ``C̃_k = λ C̃_{k-1} + (1 − λ) φ Ĉ_k`` (eq. 22), ``C̃_0 = d₀ I``
   (:func:`filter_covariance`);
-* law (:func:`penalisation`): with ``C̃ = V Λ Vᵀ`` and ``Λ_f = max(Λ, min_dispersion)``,
-  ``"precision"``: ``Qy = V Λ_f⁻¹ Vᵀ`` (eq. 17, ``Qy = C̃⁻¹``);
-  ``"factor"``: ``Qy = V Λ_f⁻² Vᵀ`` (``C̃⁻¹`` is the square-root weight of eq. (4)).
+* law (:func:`penalisation`): with ``C̃ = V Λ Vᵀ`` and
+  ``Λ_f = clip(Λ, min_dispersion, max_dispersion)``, ``Qy = q₀ V Λ_f^{-p} Vᵀ``:
+  ``"precision"``: ``p = 1`` (eq. 17, ``Qy = C̃⁻¹`` when ``q₀ = 1``);
+  ``"factor"``: ``p = 2`` (``C̃⁻¹`` is the square-root weight of eq. (4));
+  ``"power"``: free ``p > 0`` (ours, DESIGN §2.8).
 
-Forgetting and half-time are linked by ``λ^{ℓ½} = 1/2`` (eq. 23).
+Forgetting and half-time are linked by ``λ^{ℓ½} = 1/2`` (eq. 23). With an ``attack``
+forgetting ``λ_a``, the filter uses ``λ_a`` instead of ``λ`` whenever the new sample is
+larger than the estimate, ``φ‖e_k‖² > tr C̃_{k-1}``.
 """
 
 from __future__ import annotations
@@ -23,7 +27,40 @@ from ._validate import check_array, check_real
 
 #: Default forgetting factor λ (paper: 0.93 ⇔ half-time ≈ 9.55 steps).
 DEFAULT_FORGETTING = 0.93
-LAWS = ("precision", "factor")
+LAWS = ("precision", "factor", "power")
+#: Exponent ``p`` each law fixes; ``"power"`` takes it as a parameter.
+FIXED_EXPONENTS = {"precision": 1.0, "factor": 2.0}
+#: Default exponent of the ``"power"`` law.
+DEFAULT_POWER_EXPONENT = 0.5
+
+
+def _forgetting(name, half_name, forgetting, half_time, default):
+    """``λ`` from ``forgetting`` or ``half_time`` (at most one of them; else ``default``)."""
+    if forgetting is not None and half_time is not None:
+        raise ValueError(f"{name}: give only one of {name} / {half_name}")
+    if half_time is not None:
+        half_time = check_real(half_name, half_time)
+        if half_time <= 0.0:
+            raise ValueError(f"{half_name}: must be > 0 but found {half_time}")
+        lam = 2.0 ** (-1.0 / half_time)
+        if not 0.0 < lam < 1.0:  # ℓ½ so small/large that λ rounds to 0 or 1
+            raise ValueError(f"{half_name}: gives forgetting {lam} outside (0, 1)")
+        return lam
+    lam = default if forgetting is None else check_real(name, forgetting)
+    if not 0.0 < lam < 1.0:
+        raise ValueError(f"{name}: must be in (0, 1) but found {lam}")
+    return lam
+
+
+def law_weight(d, law, exponent, level):
+    """Quadratic weight ``q₀ d^{-p}`` the law makes of dispersions ``d`` (no clamping)."""
+    d = np.asarray(d, dtype=float)
+    with np.errstate(divide="ignore", over="ignore"):
+        if law == "precision":
+            return level / d
+        if law == "factor":
+            return level / (d * d)
+        return level * d ** (-exponent)
 
 
 class CovarianceTuning:
@@ -60,20 +97,14 @@ class CovarianceTuning:
         initial_dispersion=100.0,
         law="precision",
         min_dispersion=1e-9,
+        exponent=None,
+        level=1.0,
+        max_dispersion=math.inf,
+        attack=None,
+        attack_half_time=None,
     ):
-        if forgetting is not None and half_time is not None:
-            raise ValueError("forgetting: give only one of forgetting / half_time")
-        if half_time is not None:
-            half_time = check_real("half_time", half_time)
-            if half_time <= 0.0:
-                raise ValueError(f"half_time: must be > 0 but found {half_time}")
-            lam = 2.0 ** (-1.0 / half_time)
-            if not 0.0 < lam < 1.0:  # ℓ½ so small/large that λ rounds to 0 or 1
-                raise ValueError(f"half_time: gives forgetting {lam} outside (0, 1)")
-        else:
-            lam = DEFAULT_FORGETTING if forgetting is None else check_real("forgetting", forgetting)
-            if not 0.0 < lam < 1.0:
-                raise ValueError(f"forgetting: must be in (0, 1) but found {lam}")
+        lam = _forgetting("forgetting", "half_time", forgetting, half_time, DEFAULT_FORGETTING)
+        lam_a = _forgetting("attack", "attack_half_time", attack, attack_half_time, lam)
         phi = check_real("phi", phi)
         if phi <= 0.0:
             raise ValueError(f"phi: must be > 0 but found {phi}")
@@ -85,16 +116,43 @@ class CovarianceTuning:
             raise ValueError(f"min_dispersion: must be >= 0 but found {dmin}")
         if not isinstance(law, str) or law not in LAWS:
             raise ValueError(f"law: must be one of {LAWS} but found {law!r}")
-        power = 1.0 if law == "precision" else 2.0  # Qy = d^-1 or d^-2 must be representable
+        fixed = FIXED_EXPONENTS.get(law)
+        if exponent is None:
+            p = DEFAULT_POWER_EXPONENT if fixed is None else fixed
+        else:
+            p = check_real("exponent", exponent)
+            if p <= 0.0:
+                raise ValueError(f"exponent: must be > 0 but found {p}")
+            if fixed is not None and p != fixed:
+                raise ValueError(
+                    f"exponent: the {law} law fixes the exponent to {fixed}; "
+                    f"use law='power' for {p}"
+                )
+        q0 = check_real("level", level)
+        if q0 <= 0.0:
+            raise ValueError(f"level: must be > 0 but found {q0}")
+        dmax = check_real("max_dispersion", max_dispersion, allow_inf=True)
+        if not dmax > dmin:
+            raise ValueError(f"max_dispersion: must be > min_dispersion = {dmin} but found {dmax}")
+        # Qy = q0 d^-p (and its square root) must be representable at d0 and at the floor
         for name, d in (("initial_dispersion", d0), ("min_dispersion", dmin)):
-            with np.errstate(over="ignore"):
-                if d > 0.0 and not np.isfinite(d**-power):
+            if d > 0.0:
+                w = law_weight(d, law, p, q0)
+                with np.errstate(over="ignore"):
+                    root = math.sqrt(q0) * float(np.float64(d) ** (-0.5 * p))
+                if not (np.isfinite(w) and np.isfinite(root)):
                     raise ValueError(f"{name}: {d:e} is too small for the {law} law")
+        if math.isfinite(dmax) and not law_weight(dmax, law, p, q0) > 0.0:
+            raise ValueError(f"max_dispersion: {dmax:e} is too large, its weight underflows to 0")
         self._forgetting = lam
         self._phi = phi
         self._d0 = d0
         self._law = law
         self._dmin = dmin
+        self._exponent = p
+        self._level = q0
+        self._dmax = dmax
+        self._attack = lam_a
 
     @property
     def forgetting(self):
@@ -126,25 +184,119 @@ class CovarianceTuning:
         """float: eigenvalue floor applied when forming ``Qy``."""
         return self._dmin
 
+    @property
+    def exponent(self):
+        """float: exponent ``p`` of ``Qy = q₀ C̃^{-p}`` (1 precision, 2 factor)."""
+        return self._exponent
+
+    @property
+    def level(self):
+        """float: level ``q₀``, the tuned ``Qy`` at ``C̃ = I``."""
+        return self._level
+
+    @property
+    def max_dispersion(self):
+        """float: eigenvalue ceiling applied when forming ``Qy`` (``inf``: none)."""
+        return self._dmax
+
+    @property
+    def attack(self):
+        """float: forgetting ``λ_a`` used when the sample exceeds the estimate."""
+        return self._attack
+
+    @property
+    def attack_half_time(self):
+        """float: half-time of the attack, ``−1 / log₂ λ_a`` in steps."""
+        return -1.0 / math.log2(self._attack)
+
+    def _key(self):
+        return (
+            self._forgetting,
+            self._phi,
+            self._d0,
+            self._law,
+            self._dmin,
+            self._exponent,
+            self._level,
+            self._dmax,
+            self._attack,
+        )
+
+    def replace(
+        self,
+        *,
+        forgetting=None,
+        half_time=None,
+        phi=None,
+        initial_dispersion=None,
+        law=None,
+        min_dispersion=None,
+        exponent=None,
+        level=None,
+        max_dispersion=None,
+        attack=None,
+        attack_half_time=None,
+    ):
+        """A copy with some fields replaced (same keywords as the constructor).
+
+        An attack equal to ``λ`` follows a new ``λ``; a law change resets the exponent to
+        that law's unless ``exponent`` is given.
+        """
+        if forgetting is None and half_time is None:
+            forgetting = self._forgetting
+        if attack is None and attack_half_time is None and self._attack != self._forgetting:
+            attack = self._attack
+        new_law = self._law if law is None else law
+        if exponent is None and new_law == self._law:
+            exponent = self._exponent
+        return CovarianceTuning(
+            forgetting,
+            half_time=half_time,
+            phi=self._phi if phi is None else phi,
+            initial_dispersion=self._d0 if initial_dispersion is None else initial_dispersion,
+            law=new_law,
+            min_dispersion=self._dmin if min_dispersion is None else min_dispersion,
+            exponent=exponent,
+            level=self._level if level is None else level,
+            max_dispersion=self._dmax if max_dispersion is None else max_dispersion,
+            attack=attack,
+            attack_half_time=attack_half_time,
+        )
+
+    @staticmethod
+    def from_errors(errors, **kwargs):
+        """The recommended tuning from nominal prediction errors.
+
+        See :func:`mpctune.autosetup.from_errors`; this twin builds it from
+        ``mpctune.reference`` objects (``backend="reference"``).
+        """
+        from mpctune.autosetup import from_errors
+
+        kwargs.setdefault("backend", "reference")
+        return from_errors(errors, **kwargs)
+
     def __eq__(self, other):
         if not isinstance(other, CovarianceTuning):
             return NotImplemented
-        return (self._forgetting, self._phi, self._d0, self._law, self._dmin) == (
-            other._forgetting,
-            other._phi,
-            other._d0,
-            other._law,
-            other._dmin,
-        )
+        return self._key() == other._key()
 
     __hash__ = None
 
     def __repr__(self):
-        return (
+        s = (
             f"CovarianceTuning(forgetting={self._forgetting!r}, phi={self._phi!r}, "
             f"initial_dispersion={self._d0!r}, law={self._law!r}, "
-            f"min_dispersion={self._dmin!r})"
+            f"min_dispersion={self._dmin!r}"
         )
+        if self._law == "power":
+            s += f", exponent={self._exponent!r}"
+        if self._level != 1.0:
+            s += f", level={self._level!r}"
+        if math.isfinite(self._dmax):
+            s += f", max_dispersion={self._dmax!r}"
+        if self._attack != self._forgetting:
+            s += f", attack={self._attack!r}"
+        return s + ")"
 
 
 def calibrate_phi(errors):
@@ -176,10 +328,11 @@ def calibrate_phi(errors):
     return e.shape[1] / mean_sq
 
 
-def filter_covariance(cov, e, forgetting, phi):
+def filter_covariance(cov, e, forgetting, phi, attack=None):
     """One step of the exponential-forgetting filter (eq. 22).
 
-    ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ``.
+    ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ``, with ``λ_a = attack`` in place of ``λ``
+    when ``φ‖e_k‖² > tr C̃_{k-1}``.
 
     Parameters
     ----------
@@ -191,6 +344,8 @@ def filter_covariance(cov, e, forgetting, phi):
         ``λ``.
     phi : float
         ``φ``.
+    attack : float, optional
+        ``λ_a``; default ``λ`` (the paper's symmetric filter).
 
     Returns
     -------
@@ -199,24 +354,35 @@ def filter_covariance(cov, e, forgetting, phi):
     """
     cov = np.asarray(cov, dtype=float)
     e = np.asarray(e, dtype=float)
-    return forgetting * cov + (1.0 - forgetting) * phi * np.outer(e, e)
+    lam = forgetting
+    if attack is not None and attack != forgetting:
+        if phi * float(np.sum(e * e)) > float(np.trace(cov)):
+            lam = attack
+    return lam * cov + (1.0 - lam) * phi * np.outer(e, e)
 
 
-def penalisation(cov, law, min_dispersion):
+def penalisation(cov, law, min_dispersion, *, exponent=None, level=1.0, max_dispersion=math.inf):
     """Quadratic output penalisation ``Qy`` from the filtered covariance ``C̃``.
 
-    ``C̃ = V Λ Vᵀ`` (symmetric eigen-decomposition), ``Λ_f = max(Λ, min_dispersion)``;
-    ``"precision"``: ``Qy = V Λ_f⁻¹ Vᵀ``; ``"factor"``: ``Qy = V Λ_f⁻² Vᵀ``. The full
-    matrix is returned (off-diagonal elements are tuned too). ``cov`` is not modified.
+    ``C̃ = V Λ Vᵀ`` (symmetric eigen-decomposition),
+    ``Λ_f = clip(Λ, min_dispersion, max_dispersion)``, ``Qy = q₀ V Λ_f^{-p} Vᵀ`` with
+    ``p = 1`` (``"precision"``), ``2`` (``"factor"``) or ``exponent`` (``"power"``). The
+    full matrix is returned (off-diagonal elements are tuned too). ``cov`` is not modified.
 
     Parameters
     ----------
     cov : ndarray, shape (ny, ny)
         Filtered covariance ``C̃`` (symmetric PSD).
-    law : {"precision", "factor"}
+    law : {"precision", "factor", "power"}
     min_dispersion : float
         Eigenvalue floor. With 0 a singular ``C̃`` gives infinite entries; keep it > 0
         when ``C̃`` may become singular.
+    exponent : float, optional
+        ``p`` of the ``"power"`` law (default 0.5); ignored by the other laws.
+    level : float, optional
+        ``q₀`` (default 1).
+    max_dispersion : float, optional
+        Eigenvalue ceiling (default ``inf``).
 
     Returns
     -------
@@ -225,11 +391,10 @@ def penalisation(cov, law, min_dispersion):
     """
     if law not in LAWS:
         raise ValueError(f"law: must be one of {LAWS} but found {law!r}")
+    p = FIXED_EXPONENTS.get(law, DEFAULT_POWER_EXPONENT if exponent is None else exponent)
     cov = np.asarray(cov, dtype=float)
     lam, v = np.linalg.eigh(0.5 * (cov + cov.T))
-    lam_f = np.maximum(lam, min_dispersion)
-    power = 1.0 if law == "precision" else 2.0
-    with np.errstate(divide="ignore"):
-        d = lam_f ** (-power)
+    lam_f = np.minimum(np.maximum(lam, min_dispersion), max_dispersion)
+    d = law_weight(lam_f, law, p, level)
     qy = (v * d) @ v.T
     return 0.5 * (qy + qy.T)

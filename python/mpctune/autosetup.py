@@ -1,0 +1,270 @@
+"""Automatic set-up of the on-line tuning (DESIGN §2.8): :func:`from_errors`.
+
+The paper's idea — read ``Qy`` as the inverse output covariance — fixes how the weight should
+*move*, not where it should *sit*. This module chooses both from what a user has before the
+first run:
+
+1. ``φ = ny / mean(eᵀe)`` from nominal prediction errors, so that the filtered, normalised
+   covariance ``C̃ₙ = φ C̃`` is ≈ I in calm operation;
+2. the nominal level ``q₀``: a short internal sweep of **fixed** weights ``Qy = c I`` in closed
+   loop on the controller's own model (used as the plant), on the user's reference, with the
+   nominal measurement noise; ``q₀`` is the knee of that front, the non-dominated point with
+   the smallest product ``RMS(y − w) · RMS(Δu)`` (where the log–log slope of the front is −1:
+   one per cent less error costs one per cent more input motion);
+3. the law that adapts around it (the study of DESIGN §2.8): ``Qy = q₀ C̃ₙ^{-1/4}`` with the
+   eigenvalues of ``C̃ₙ`` floored at 1 (the weight only ever falls below ``q₀``, when the
+   prediction errors grow) and a filter half-time of 1.5 steps (the weight follows the errors
+   within a few samples, in both directions).
+
+The cost is ``len(levels)`` × ``len(seeds)`` closed loops of ``len(reference) − N − 1`` steps
+(default 24 × 3).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "RECOMMENDED",
+    "from_errors",
+    "knee",
+]
+
+#: The recommended law around the level ``q₀`` (DESIGN §2.8); ``level`` and ``phi`` are set
+#: by :func:`from_errors`.
+RECOMMENDED: dict[str, Any] = {
+    "law": "power",
+    "exponent": 0.25,
+    "half_time": 1.5,
+    "initial_dispersion": 100.0,
+    "min_dispersion": 1.0,
+}
+
+
+def knee(c: Sequence[float], e: Sequence[float], du: Sequence[float]) -> float:
+    """The knee of a fixed-weight front, where its log–log slope steepens past −1.
+
+    The non-dominated points are sorted by ``Δu``; along them the slope
+    ``s = Δ ln e / Δ ln Δu`` is flat at the cheap end (the controller barely acts, ``e``
+    saturates at the reference's size), steep in the middle (a little more input motion buys
+    much better tracking) and flat again near the smallest error (noise amplification). The
+    knee is the upper end of the last segment with ``s ≤ −1``: beyond it one per cent less
+    error costs more than one per cent more ``Δu``. Without such a segment the cheapest point is
+    returned; a front that is steep everywhere gives its most accurate point.
+
+    Parameters
+    ----------
+    c, e, du : sequences of float, same length
+        Weight scales and the RMS error and RMS ``Δu`` they give.
+
+    Returns
+    -------
+    float
+        The chosen ``c``.
+
+    Raises
+    ------
+    ValueError
+        If the lengths differ, are empty, or no value is finite and positive.
+    """
+    c, e, du = (np.asarray(v, dtype=float) for v in (c, e, du))
+    if not (c.shape == e.shape == du.shape) or c.ndim != 1 or c.size == 0:
+        raise ValueError("c, e, du: expected three 1-D sequences of the same non-zero length")
+    ok = np.isfinite(e) & np.isfinite(du) & (e > 0) & (du > 0)
+    if not ok.any():
+        raise ValueError("e, du: no finite, positive point to choose from")
+    idx = np.flatnonzero(ok)
+    front = sorted(
+        (
+            i
+            for i in idx
+            if not np.any(
+                (e[idx] <= e[i]) & (du[idx] <= du[i]) & ((e[idx] < e[i]) | (du[idx] < du[i]))
+            )
+        ),
+        key=lambda i: (du[i], e[i]),
+    )
+    for lo, hi in zip(front[-2::-1], front[:0:-1], strict=True):
+        if du[hi] == du[lo]:  # duplicate points
+            continue
+        slope = (math.log(e[hi]) - math.log(e[lo])) / (math.log(du[hi]) - math.log(du[lo]))
+        if slope <= -1.0:
+            return float(c[hi])
+    return float(c[front[0]])
+
+
+class _LinearPlant:
+    """``x⁺ = A x + B u`` with the ``simulate_step`` signature of the robot."""
+
+    def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
+        self.a, self.b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+
+    def simulate_step(self, x, u, ts, substeps):
+        return self.a @ np.asarray(x, dtype=float) + self.b @ np.asarray(u, dtype=float)
+
+
+def _loop_metrics(log: dict, ny: int) -> tuple[float, float]:
+    x = np.asarray(log["x"], dtype=float)
+    w = np.asarray(log["w"], dtype=float)
+    u = np.asarray(log["u"], dtype=float)
+    t = w.shape[0]
+    err = x[:t, :ny] - w[:, :ny]
+    e = float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
+    du = float(np.sqrt(np.mean(np.square(np.diff(u, axis=0))))) if t > 1 else math.nan
+    return e, du
+
+
+def from_errors(
+    errors,
+    *,
+    model=None,
+    horizon: int | None = None,
+    ts: float | None = None,
+    qu=None,
+    reference=None,
+    noise_std=None,
+    level: float | None = None,
+    levels: Sequence[float] | None = None,
+    seeds: Sequence[int] = (0, 1, 2),
+    substeps: int = 10,
+    backend: ModuleType | str | None = None,
+    **overrides: Any,
+):
+    """The recommended :class:`CovarianceTuning` from nominal prediction errors.
+
+    Parameters
+    ----------
+    errors : array_like, shape (M, ny)
+        One-step prediction errors ``e_k`` recorded in nominal operation (for instance the
+        ``"prediction_error"`` of a closed-loop log, start-up dropped). They set ``φ``.
+    model : LinearModel, MovingSlide or model object, optional
+        The controller's model; with ``horizon``, ``ts``, ``qu``, ``reference`` and
+        ``noise_std`` it lets the set-up choose the level ``q₀`` by the internal sweep.
+    horizon : int, optional
+        ``N``.
+    ts : float, optional
+        Sampling period [s].
+    qu : array_like (nu, nu), optional
+        Input weight of the controller that will use the tuning.
+    reference : array_like, shape (T + N + 1, ny), optional
+        The output reference of a typical run (the task the trade-off is judged on).
+    noise_std : array_like, shape (nx,) or (T, nx), optional
+        Nominal measurement-noise standard deviation of the measured state.
+    level : float, optional
+        Give ``q₀`` directly and skip the sweep.
+    levels : sequence of float, optional
+        The fixed weights ``c`` of the sweep. Default: ``q̄ · 10^{-2 … 12}`` in 15 decade
+        steps, ``q̄`` the mean diagonal of ``qu``, then 9 points over ±½ decade around the
+        best of them (24 weights).
+    seeds : sequence of int, optional
+        Noise seeds of the sweep (default 0, 1, 2).
+    substeps : int, optional
+        Plant sub-steps of the robot in the sweep (default 10).
+    backend : module or {"rust", "reference"}, optional
+        Which ``CovarianceTuning`` / ``Controller`` to use (default the compiled core).
+    **overrides
+        Any :class:`CovarianceTuning` keyword replacing the recommendation
+        (:data:`RECOMMENDED`), e.g. ``exponent=0.5``.
+
+    Returns
+    -------
+    CovarianceTuning
+        ``law="power"``, ``exponent=0.25``, ``attack_half_time=1``, ``min_dispersion=1``,
+        ``phi`` from ``errors`` and ``level`` from the sweep (or as given).
+
+    Raises
+    ------
+    ValueError
+        If ``errors`` are unusable, or neither ``level`` nor everything the sweep needs
+        (``model``, ``horizon``, ``ts``, ``qu``, ``reference``, ``noise_std``) is given.
+
+    Examples
+    --------
+    >>> import numpy as np, mpctune as mt
+    >>> e = np.random.default_rng(0).normal(0, 1e-3, (500, 2))
+    >>> t = mt.CovarianceTuning.from_errors(e, level=0.05)
+    >>> t.law, t.level, round(t.phi / (2 / np.mean(np.sum(e * e, 1))), 12)
+    ('power', 0.05, 1.0)
+    """
+    from mpctune.scenario import resolve_backend
+
+    be = resolve_backend(backend)
+    phi = float(be.calibrate_phi(errors))
+    params = {**RECOMMENDED, **overrides}
+    if "forgetting" in overrides:  # λ given instead of the recommended half-time
+        params.pop("half_time", None)
+    if level is None:
+        missing = [
+            name
+            for name, v in (
+                ("model", model),
+                ("horizon", horizon),
+                ("ts", ts),
+                ("qu", qu),
+                ("reference", reference),
+                ("noise_std", noise_std),
+            )
+            if v is None
+        ]
+        if missing:
+            raise ValueError(
+                "level: give level=, or everything the set-up sweep needs; missing: "
+                + ", ".join(missing)
+            )
+        level = _sweep_level(
+            be, model, int(horizon), float(ts), qu, reference, noise_std, levels, seeds, substeps
+        )
+    return be.CovarianceTuning(phi=phi, level=float(level), **params)
+
+
+def _sweep_level(be, model, horizon, ts, qu, reference, noise_std, levels, seeds, substeps):
+    reference = np.asarray(reference, dtype=float)
+    if reference.ndim != 2:
+        raise ValueError(f"reference: expected (T + N + 1, ny) but found {reference.shape}")
+    steps = reference.shape[0] - horizon - 1
+    if steps < 2:
+        raise ValueError(
+            f"reference: needs at least N + 3 = {horizon + 3} rows but found {reference.shape[0]}"
+        )
+    nx, ny = int(model.nx), int(model.ny)
+    std = np.asarray(noise_std, dtype=float)
+    if std.ndim == 1:
+        std = np.tile(std, (steps, 1))
+    if std.shape != (steps, nx):
+        raise ValueError(f"noise_std: expected ({nx},) or ({steps}, {nx}) but found {std.shape}")
+    qu = np.asarray(qu, dtype=float)
+    is_robot = hasattr(model, "simulate_step") and hasattr(be, "closed_loop_many")
+    core = __import__("mpctune")
+    noises = [np.asarray(core.measurement_noise(std, int(s))) for s in seeds]
+
+    def point(c: float) -> tuple[float, float]:
+        ctrl = be.Controller(model, horizon, ts, c * np.eye(ny), qu)
+        if is_robot:
+            logs = be.closed_loop_many(model, ctrl, reference, std, list(seeds), substeps=substeps)
+        else:
+            plant = model if hasattr(model, "simulate_step") else _LinearPlant(model.a, model.b)
+            ref = __import__("mpctune.reference", fromlist=["closed_loop"])
+            logs = [ref.closed_loop(plant, ctrl, reference, n, substeps=substeps) for n in noises]
+        m = np.array([_loop_metrics(dict(log), ny) for log in logs])
+        return float(np.median(m[:, 0])), float(np.median(m[:, 1]))
+
+    if levels is not None:
+        grid = np.asarray(levels, dtype=float)
+        if grid.ndim != 1 or grid.size == 0 or np.any(~(grid > 0)) or np.any(~np.isfinite(grid)):
+            raise ValueError("levels: expected a non-empty sequence of finite numbers > 0")
+        pts = [point(c) for c in grid]
+        return knee(grid, [p[0] for p in pts], [p[1] for p in pts])
+    diag = np.diag(qu) if qu.ndim == 2 else np.ones(1)
+    scale = float(np.mean(diag)) if np.mean(diag) > 0 else 1.0
+    coarse = scale * np.logspace(-2, 12, 15)
+    pts = [point(c) for c in coarse]
+    c0 = knee(coarse, [p[0] for p in pts], [p[1] for p in pts])
+    fine = c0 * np.logspace(-0.5, 0.5, 9)
+    grid = np.concatenate([coarse, fine])
+    pts += [point(c) for c in fine]
+    return knee(grid, [p[0] for p in pts], [p[1] for p in pts])

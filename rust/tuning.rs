@@ -168,7 +168,10 @@ impl CovarianceTuning {
         if !(self.min_dispersion.is_finite() && self.min_dispersion >= 0.0) {
             return Err(Error::Invalid {
                 name: "min_dispersion",
-                reason: format!("must be a finite number >= 0 but found {}", self.min_dispersion),
+                reason: format!(
+                    "must be a finite number >= 0 but found {}",
+                    self.min_dispersion
+                ),
             });
         }
         positive("exponent", self.exponent)?;
@@ -210,7 +213,7 @@ impl CovarianceTuning {
                 });
             }
         }
-        if self.max_dispersion.is_finite() && !(self.weight(self.max_dispersion) > 0.0) {
+        if self.max_dispersion.is_finite() && self.weight(self.max_dispersion) <= 0.0 {
             return Err(Error::Invalid {
                 name: "max_dispersion",
                 reason: format!(
@@ -368,8 +371,10 @@ impl Penalisation {
         }
         self.eig
             .reconstruct(|l| tuning.weight(tuning.clamp_dispersion(l)), qy.rb_mut());
-        self.eig
-            .factor(|l| tuning.sqrt_weight(tuning.clamp_dispersion(l)), sy.rb_mut());
+        self.eig.factor(
+            |l| tuning.sqrt_weight(tuning.clamp_dispersion(l)),
+            sy.rb_mut(),
+        );
         let finite = |m: MatRef<'_, f64>| m.col_iter().all(|c| c.iter().all(|v| v.is_finite()));
         if !(finite(qy.rb()) && finite(sy.rb())) {
             return Err(Error::Numerical(

@@ -69,7 +69,12 @@ impl PyCovarianceTuning {
             ("forgetting", "half_time"),
             CovarianceTuning::default().forgetting,
         )?;
-        let attack = forgetting_arg(attack, attack_half_time, ("attack", "attack_half_time"), lam)?;
+        let attack = forgetting_arg(
+            attack,
+            attack_half_time,
+            ("attack", "attack_half_time"),
+            lam,
+        )?;
         let law = Law::parse(law).map_err(to_py)?;
         let exponent = match (exponent, law.fixed_exponent()) {
             (Some(p), _) => p,

@@ -1,0 +1,243 @@
+"""Command line: ``python -m mpctune.sweep --out DIR`` (also ``mpctune sweep``).
+
+Runs a grid of controller settings × scenarios × seeds (default: the whole suite, 13
+fixed weights and 3 tuned laws, 20 seeds), resumable, and writes ``rows.csv``,
+``regret.csv``, ``summary.csv``, ``report.md`` and the Pareto figures to ``DIR``.
+Exit codes: 0 success, 1 run-time failure, 2 bad arguments.
+
+For the ``mpctune`` command: :func:`add_arguments` fills a (sub-)parser, :func:`run`
+executes parsed arguments; :func:`main` does both standalone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_arguments", "main", "run"]
+
+DESCRIPTION = (
+    "Is on-line tuning better than the best fixed weight? Run controller settings "
+    "(fixed Qy = c I over a log grid, tuned laws) x scenarios x seeds on the Moving-Slide "
+    "robot, locally or on a Dask cluster; finished cells are kept, so the same command "
+    "resumes. Writes rows.csv (one row per run), regret.csv (medians over seeds, Pareto "
+    "front of the fixed weights, regret of every setting), summary.csv, report.md and "
+    "the figures to DIR."
+)
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer but found {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 but found {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    v = _positive_int(text) if text.strip() != "0" else 0
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number but found {text!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 but found {text}")
+    return v
+
+
+def _names(text: str) -> list[str]:
+    out = [n.strip() for n in text.split(",") if n.strip()]
+    if not out:
+        raise argparse.ArgumentTypeError("expected comma-separated names")
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the sweep's options to ``parser`` (a sub-command parser of ``mpctune``)."""
+    parser.add_argument(
+        "--out", required=True, type=Path, metavar="DIR", help="sweep directory (created)"
+    )
+    parser.add_argument(
+        "--scenarios",
+        type=_names,
+        default=None,
+        metavar="A,B",
+        help="scenarios to run (default: all of the grid; see --list)",
+    )
+    parser.add_argument(
+        "--settings",
+        type=_names,
+        default=None,
+        metavar="A,B",
+        help="settings to run, by name (default: all of the grid; see --list)",
+    )
+    parser.add_argument(
+        "--seeds",
+        type=_positive_int,
+        default=None,
+        metavar="K",
+        help="run seeds S..S+K-1 (default: the grid's, 20 for the default grid)",
+    )
+    parser.add_argument("--seed0", type=_nonneg_int, default=0, metavar="S", help="first seed")
+    parser.add_argument(
+        "--grid",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="grid file (TOML; see mpctune.sweep.grid.load_grid); default the built-in grid",
+    )
+    parser.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="Dask scheduler address (tcp://host:8786), or 'local:N' for a LocalCluster of "
+        "N worker processes; default local processes without Dask",
+    )
+    parser.add_argument(
+        "--workers",
+        type=_nonneg_int,
+        default=None,
+        metavar="N",
+        help="local worker processes (default: the CPUs available; 0 = in this process)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=_positive_float,
+        default=None,
+        metavar="SECONDS",
+        help="override every scenario's simulated time (smoke tests)",
+    )
+    parser.add_argument("--no-plots", action="store_true", help="do not write the figures")
+    parser.add_argument(
+        "--progress",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="progress bar ('auto': on a TTY)",
+    )
+    parser.add_argument(
+        "--list", action="store_true", help="list the grid's scenarios and settings and exit"
+    )
+
+
+@contextlib.contextmanager
+def _executor(scheduler: str | None) -> Iterator[Any]:
+    if scheduler is None:
+        yield None, None
+        return
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise RuntimeError(
+            "--scheduler: needs dask.distributed (pip install 'mpctune[dask]')"
+        ) from None
+    if scheduler.startswith("local:"):
+        n = int(scheduler.split(":", 1)[1])
+        with (
+            LocalCluster(
+                n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None
+            ) as cluster,
+            Client(cluster) as client,
+        ):
+            yield client.get_executor(), n
+    else:
+        with Client(scheduler) as client:
+            n = max(
+                1, sum(w.get("nthreads", 1) for w in client.scheduler_info()["workers"].values())
+            )
+            yield client.get_executor(), n
+
+
+def _build_grid(args: argparse.Namespace):
+    from mpctune.sweep import grid as _grid
+
+    g = _grid.load_grid(args.grid) if args.grid is not None else _grid.default_grid()
+    seeds = None if args.seeds is None else range(args.seed0, args.seed0 + args.seeds)
+    g = g.select(scenarios=args.scenarios, settings=args.settings, seeds=seeds)
+    if args.duration is not None:
+        g = g.with_overrides(duration=args.duration)
+    return g
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute parsed arguments (see :func:`add_arguments`); returns the exit code."""
+    from mpctune.sweep import engine, pareto, report
+
+    try:
+        g = _build_grid(args)
+    except (ValueError, TypeError, OSError, RuntimeError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.list:
+        for s in g.scenarios:
+            print(f"scenario  {s.name:14s} {s.description}")
+        for st in g.settings:
+            what = f"tuning={st.tuning}" if st.tuned else f"Qy = {st.qy:.4g} I"
+            print(f"setting   {st.name:20s} {what}")
+        return 0
+    show = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty())
+    try:
+        with _executor(args.scheduler) as (ex, n_remote):
+            bar = None
+            if show:
+                from tqdm import tqdm
+
+                bar = tqdm(total=g.n_cells, unit="run", desc="closed loops", file=sys.stderr)
+            try:
+                res = engine.run_sweep(
+                    g,
+                    args.out,
+                    executor=ex,
+                    workers=args.workers,
+                    progress=None if bar is None else bar.update,
+                )
+            finally:
+                if bar is not None:
+                    bar.close()
+        table = pareto.analyse(res.rows)
+        report.write_tables(args.out, table)
+        if not args.no_plots:
+            report.write_figures(args.out, table)
+    except (ValueError, RuntimeError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    workers = n_remote or (args.workers if args.workers else engine._default_workers())
+    oh = engine.overhead_per_cell(res, max(1, workers))
+    print(report.format_report(table, title=f"Sweep: {args.out}"))
+    msg = (
+        f"{res.ran_cells} run(s), {res.skipped_cells} already done, "
+        f"{res.wall_s:.1f} s wall on {workers} worker(s)"
+    )
+    if oh.get("cells"):
+        msg += (
+            f"; per cell: closed loop {oh['loop_ms_per_cell']:.1f} ms, overhead "
+            f"{oh['overhead_ms_per_cell']:.1f} ms (in task {oh['task_overhead_ms_per_cell']:.1f} ms)"
+        )
+    print(msg)
+    print(f"wrote {Path(args.out) / 'rows.csv'}, regret.csv, summary.csv, report.md")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Standalone entry point: ``python -m mpctune.sweep``."""
+    parser = argparse.ArgumentParser(
+        prog="python -m mpctune.sweep",
+        description=DESCRIPTION,
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    add_arguments(parser)
+    args = parser.parse_args(argv)
+    t0 = time.perf_counter()
+    code = run(args)
+    del t0
+    return code

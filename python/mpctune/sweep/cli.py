@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
-import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -221,7 +220,8 @@ def run(args: argparse.Namespace) -> int:
     if oh.get("cells"):
         msg += (
             f"; per cell: closed loop {oh['loop_ms_per_cell']:.1f} ms, overhead "
-            f"{oh['overhead_ms_per_cell']:.1f} ms (in task {oh['task_overhead_ms_per_cell']:.1f} ms)"
+            f"{oh['overhead_ms_per_cell']:.1f} ms "
+            f"(in task {oh['task_overhead_ms_per_cell']:.1f} ms)"
         )
     print(msg)
     print(f"wrote {Path(args.out) / 'rows.csv'}, regret.csv, summary.csv, report.md")
@@ -237,7 +237,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     add_arguments(parser)
     args = parser.parse_args(argv)
-    t0 = time.perf_counter()
-    code = run(args)
-    del t0
-    return code
+    return run(args)

@@ -313,7 +313,7 @@ def run_sweep(
     n_workers = _default_workers() if workers is None else int(workers)
     if n_workers < 0:
         raise ValueError(f"workers: must be >= 0 but found {workers}")
-    done, timings = _res.load_parts(out)
+    done, _ = _res.load_parts(out)
     pending = plan(grid, set(done), chunk=chunk)
     phis = _calibrate_all(grid, pending, max(1, n_workers))
     version = _version()

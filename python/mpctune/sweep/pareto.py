@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 
 __all__ = [
-    "E_METRIC",
     "DU_METRIC",
+    "E_METRIC",
     "analyse",
     "front_indices",
     "medians",

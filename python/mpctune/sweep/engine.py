@@ -136,6 +136,7 @@ class Task:
     keys: tuple[str, ...]
     phi: float | None
     version: str
+    error: str | None = None
 
 
 def _nan_metrics() -> dict[str, float]:
@@ -157,11 +158,30 @@ def _inputs(sc: Scenario, s: _sc.PaperScenario) -> tuple[np.ndarray, np.ndarray,
     return hit
 
 
+def _error(exc: BaseException) -> str:
+    return f"error: {type(exc).__name__}: {exc}".replace("\n", " ")
+
+
+def _row_metrics(log: Any, burst: np.ndarray) -> tuple[str, dict[str, float]]:
+    """``("ok", metrics)`` of one log, or ``(message, NaNs)`` for a failed run."""
+    if isinstance(log, str):
+        return log, _nan_metrics()
+    m: dict[str, float] = {}
+    for scope, mask in (("overall", None), ("burst", burst), ("calm", ~burst)):
+        pre = _res.SCOPE_PREFIXES[scope]
+        for k, v in _metrics.run_metrics(log, mask).items():
+            m[pre + k] = float(v)
+    qy = np.diagonal(np.asarray(log["qy"], dtype=float), axis1=1, axis2=2)
+    for i, axis in enumerate(_res.QY_AXES):
+        m[f"qy_median_{axis}"] = float(np.median(qy[:, i]))
+    return "ok", m
+
+
 def run_task(task: Task) -> dict[str, Any]:
     """Run one task (in a worker): its rows and timings.
 
-    A controller or closed loop that raises gives rows with ``status = "error: ..."``
-    and NaN metrics (deterministic too), not a failed sweep.
+    A controller or closed loop that raises (e.g. the plant leaves its workspace) gives
+    rows with ``status = "error: ..."`` and NaN metrics, per seed, not a failed sweep.
 
     Returns
     -------
@@ -179,32 +199,38 @@ def run_task(task: Task) -> dict[str, Any]:
         "version": task.version,
     }
     loops = 0.0
+    per_seed: list[tuple[str, dict[str, float]]]
     try:
+        if task.error is not None:
+            raise RuntimeError(task.error)
         import mpctune
 
         s = effective_params(sc, st)
         ctrl = build_controller(sc, st, task.phi)
         plant = _sc.make_plant(s)
         ref, std, burst = _inputs(sc, s)
+
+        def loops_of(seeds: list[int]) -> list[dict[str, np.ndarray]]:
+            return mpctune.closed_loop_many(
+                plant, ctrl, ref, std, seeds, substeps=s.substeps, threads=1
+            )
+
         t1 = time.perf_counter()
-        logs = mpctune.closed_loop_many(
-            plant, ctrl, ref, std, list(task.seeds), substeps=s.substeps, threads=1
-        )
+        try:
+            logs: list[Any] = loops_of(list(task.seeds))
+        except (ValueError, ArithmeticError):
+            # one seed failed the batch: run them one by one, so that each row's status
+            # depends on its own seed only (not on which seeds share the task)
+            logs = []
+            for seed in task.seeds:
+                try:
+                    logs.append(loops_of([seed])[0])
+                except (ValueError, ArithmeticError) as exc:
+                    logs.append(_error(exc))
         loops = time.perf_counter() - t1
-        per_seed = []
-        for log in logs:
-            m: dict[str, float] = {}
-            for scope, mask in (("overall", None), ("burst", burst), ("calm", ~burst)):
-                pre = _res.SCOPE_PREFIXES[scope]
-                for k, v in _metrics.run_metrics(log, mask).items():
-                    m[pre + k] = float(v)
-            qy = np.diagonal(np.asarray(log["qy"], dtype=float), axis1=1, axis2=2)
-            for i, axis in enumerate(_res.QY_AXES):
-                m[f"qy_median_{axis}"] = float(np.median(qy[:, i]))
-            per_seed.append(("ok", m))
+        per_seed = [_row_metrics(log, burst) for log in logs]
     except Exception as exc:  # deterministic failure of a setting: recorded, not raised
-        msg = f"error: {type(exc).__name__}: {exc}".replace("\n", " ")
-        per_seed = [(msg, _nan_metrics()) for _ in task.seeds]
+        per_seed = [(_error(exc), _nan_metrics()) for _ in task.seeds]
     rows = []
     for key, seed, (status, m) in zip(task.keys, task.seeds, per_seed, strict=True):
         rows.append({"key": key, **base, "seed": int(seed), "status": status, **m})
@@ -251,10 +277,11 @@ class SweepResult:
     skipped_cells: int
     wall_s: float
     timings: list[dict[str, Any]] = field(default_factory=list)
-    phis: dict[str, float] = field(default_factory=dict)
+    phis: dict[str, float | str] = field(default_factory=dict)
 
 
-def _calibrate_all(grid: Grid, pending, workers: int) -> dict[str, float]:
+def _calibrate_all(grid: Grid, pending, workers: int) -> dict[str, float | str]:
+    """φ per calibration key, or the error message of a failed set-up run."""
     need: dict[str, _sc.PaperScenario] = {}
     for sc, st, _, _ in pending:
         if st.calibrated:
@@ -264,7 +291,13 @@ def _calibrate_all(grid: Grid, pending, workers: int) -> dict[str, float]:
     # closed_loop_many releases the GIL: threads calibrate in parallel.
     with cf.ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
         futs = {k: pool.submit(_sc.calibrate_phi, p) for k, p in need.items()}
-        return {k: f.result() for k, f in futs.items()}
+        out: dict[str, float | str] = {}
+        for k, f in futs.items():
+            try:
+                out[k] = f.result()
+            except (ValueError, ArithmeticError) as exc:  # e.g. the set-up run diverges
+                out[k] = f"calibration of phi failed: {exc}"
+        return out
 
 
 def _default_workers() -> int:
@@ -319,10 +352,16 @@ def run_sweep(
     version = _version()
     tasks = []
     for sc, st, seeds, keys in pending:
-        phi = None
+        phi, err = None, None
         if st.tuned:
-            phi = st.phi if st.phi is not None else phis[calibration_key(sc, st)] * st.phi_factor
-        tasks.append(Task(sc, st, seeds, keys, phi, version))
+            phi = st.phi
+            if phi is None:
+                cal = phis[calibration_key(sc, st)]
+                if isinstance(cal, str):
+                    err = cal
+                else:
+                    phi = cal * st.phi_factor
+        tasks.append(Task(sc, st, seeds, keys, phi, version, err))
     ran = 0
     new_timings: list[dict[str, Any]] = []
 

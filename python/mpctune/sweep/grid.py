@@ -39,9 +39,9 @@ __all__ = [
     "load_grid",
 ]
 
-#: Fixed weights of the default grid: ``Qy = c·I``, c = 10^-3 … 10^1, three per decade
-#: (13 values, with the paper's baseline c = 1).
-DEFAULT_FIXED_QY: tuple[float, ...] = tuple(float(10.0 ** (k / 3)) for k in range(-9, 4))
+#: Fixed weights of the default grid: ``Qy = c·I``, c = 10^-3 … 10^3, two per decade
+#: (13 values, with the paper's baseline c = 1; ``model-error``'s best is near 10^2).
+DEFAULT_FIXED_QY: tuple[float, ...] = tuple(float(10.0 ** (k / 2)) for k in range(-6, 7))
 
 
 def _fmt_c(c: float) -> str:

@@ -221,20 +221,20 @@ def analyse(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 
 def _worst(values: list[tuple[float, str]]) -> tuple[float, str]:
-    """Largest value (NaN counts as worst) and its scenario."""
-    if not values:
+    """Largest finite value and its scenario (NaN, "" if none)."""
+    finite = [(v, s) for v, s in values if math.isfinite(v)]
+    if not finite:
         return math.nan, ""
-    for v, s in values:
-        if math.isnan(v):
-            return math.nan, s
-    return max(values, key=lambda t: t[0])
+    return max(finite, key=lambda t: t[0])
 
 
 def suite_summary(table: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     """Per setting, the worst case over the suite of ``e_regret``, ``du_regret``, ``e_excess``.
 
-    Also counts the scenarios where the setting is beyond the front in both coordinates
-    (``n_beyond``) and where some fixed weight dominates it (``n_dominated``).
+    The worst case is over the scenarios where every run of the setting succeeded; the
+    others are counted in ``n_failed`` (a run that fails, e.g. diverges, is worse than
+    any regret). Also counts the scenarios where the setting is beyond the front in both
+    coordinates (``n_beyond``) and where some fixed weight dominates it (``n_dominated``).
     """
     out = []
     for setting in dict.fromkeys(t["setting"] for t in table):
@@ -246,6 +246,7 @@ def suite_summary(table: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
             row[f"worst_{col}_scenario"] = s
         row["n_beyond"] = sum(t["e_regret"] < 0 and t["du_regret"] < 0 for t in ts)
         row["n_dominated"] = sum(t["n_dominating"] > 0 for t in ts)
+        row["n_failed"] = sum(t["n_failed"] > 0 or not math.isfinite(t["e"]) for t in ts)
         row["n_scenarios"] = len(ts)
         out.append(row)
     return out
@@ -253,6 +254,8 @@ def suite_summary(table: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
 
 def robust_fixed(table: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
     """The fixed setting whose worst ``e_excess`` over the suite is smallest.
+
+    Only fixed settings without a failed run in any scenario are candidates.
 
     Returns
     -------
@@ -262,7 +265,7 @@ def robust_fixed(table: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
         settings.
     """
     summ = [s for s in suite_summary(table) if s["kind"] == "fixed"]
-    summ = [s for s in summ if math.isfinite(s["worst_e_excess"])]
+    summ = [s for s in summ if s["n_failed"] == 0 and math.isfinite(s["worst_e_excess"])]
     if not summ:
         return None
     best = min(summ, key=lambda s: s["worst_e_excess"])

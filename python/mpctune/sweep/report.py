@@ -53,13 +53,13 @@ def _csv(rows: Sequence[Mapping[str, Any]], cols: Sequence[str]) -> str:
 
 def _pct(v: float) -> str:
     if not math.isfinite(v):
-        return "n/a"
+        return "fail"
     p = round(100 * v)
     return f"{p:+d}%" if p else "0%"
 
 
 def _g(v: float, nd: int = 3) -> str:
-    return "n/a" if not math.isfinite(v) else f"{v:.{nd}g}"
+    return "fail" if not math.isfinite(v) else f"{v:.{nd}g}"
 
 
 def format_report(table: Sequence[Mapping[str, Any]], *, title: str = "Sweep") -> str:
@@ -113,24 +113,29 @@ def format_report(table: Sequence[Mapping[str, Any]], *, title: str = "Sweep") -
                 + ("*" if t["du_clamped"] else "")
             )
         w = next(x for x in summ if x["setting"] == n)
-        cells.append(f"{_pct(w['worst_e_regret'])} / {_pct(w['worst_du_regret'])}")
+        worst = f"{_pct(w['worst_e_regret'])} / {_pct(w['worst_du_regret'])}"
+        if w["n_failed"]:
+            worst += f" (failed in {w['n_failed']})"
+        cells.append(worst)
         lines.append("| " + " | ".join(cells) + " |")
     rob = pareto.robust_fixed(table)
     lines += [
         "",
         "## One weight for the whole suite",
         "",
-        "e_excess = e / (best fixed e of the scenario) − 1; worst case over the suite.",
+        "e_excess = e / (best fixed e of the scenario) − 1; worst case over the scenarios "
+        "where the setting ran (a failed run, e.g. the plant leaving its workspace, is "
+        "counted in the last column).",
         "",
         "| setting | worst e_excess | scenario | worst e_regret | worst Δu_regret |"
-        " dominated by a fixed c in |",
-        "|---|---|---|---|---|---|",
+        " dominated by a fixed c in | failed in |",
+        "|---|---|---|---|---|---|---|",
     ]
     for x in summ:
         lines.append(
             f"| {x['setting']} | {_pct(x['worst_e_excess'])} | {x['worst_e_excess_scenario']} "
             f"| {_pct(x['worst_e_regret'])} | {_pct(x['worst_du_regret'])} "
-            f"| {x['n_dominated']}/{x['n_scenarios']} |"
+            f"| {x['n_dominated']}/{x['n_scenarios']} | {x['n_failed']}/{x['n_scenarios']} |"
         )
     if rob is not None:
         lines += [

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -130,6 +131,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 @contextlib.contextmanager
+def _terminate_as_interrupt() -> Iterator[None]:
+    """Within the block, SIGTERM raises KeyboardInterrupt (so worker pools shut down)."""
+
+    def handler(signum, frame):
+        raise KeyboardInterrupt
+
+    try:
+        old = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextlib.contextmanager
 def _executor(scheduler: str | None) -> Iterator[Any]:
     if scheduler is None:
         yield None, None
@@ -186,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     show = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty())
     try:
-        with _executor(args.scheduler) as (ex, n_remote):
+        with _terminate_as_interrupt(), _executor(args.scheduler) as (ex, n_remote):
             bar = None
             if show:
                 from tqdm import tqdm
@@ -207,10 +226,22 @@ def run(args: argparse.Namespace) -> int:
         report.write_tables(args.out, table)
         if not args.no_plots:
             report.write_figures(args.out, table)
+    except KeyboardInterrupt:
+        print(
+            f"interrupted: the finished cells are kept in {Path(args.out) / 'parts'}; "
+            "the same command resumes",
+            file=sys.stderr,
+        )
+        return 130
     except (ValueError, RuntimeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    workers = n_remote or (args.workers if args.workers else engine._default_workers())
+    if n_remote:
+        workers = n_remote
+    elif args.workers is None:
+        workers = engine._default_workers()
+    else:
+        workers = max(1, args.workers)
     oh = engine.overhead_per_cell(res, max(1, workers))
     print(report.format_report(table, title=f"Sweep: {args.out}"))
     msg = (

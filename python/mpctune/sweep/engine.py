@@ -331,7 +331,8 @@ def run_sweep(
     chunk : int, optional
         Most seeds per task (default all seeds of a scenario × setting).
     progress : callable, optional
-        Called with the number of cells of each finished task.
+        Called with the number of cells already done (once, if any), then with the
+        number of cells of each finished task.
     on_task : callable, optional
         Called with each finished task's result after its part is written (an
         exception raised there stops the sweep, like an interrupt).
@@ -348,6 +349,9 @@ def run_sweep(
         raise ValueError(f"workers: must be >= 0 but found {workers}")
     done, _ = _res.load_parts(out)
     pending = plan(grid, set(done), chunk=chunk)
+    already = grid.n_cells - sum(len(p[2]) for p in pending)
+    if progress is not None and already:
+        progress(already)
     phis = _calibrate_all(grid, pending, max(1, n_workers))
     version = _version()
     tasks = []

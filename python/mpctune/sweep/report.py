@@ -206,8 +206,17 @@ def plot_front(ax, table: Sequence[Mapping[str, Any]], scenario: str, *, legend:
             lw=1,
             label=f"{t['setting']} ({_pct(t['e_regret'])} / {_pct(t['du_regret'])})",
         )
+    from matplotlib.ticker import FormatStrFormatter
+
     ax.set_xscale("log")
     ax.set_yscale("log")
+    for axis in (ax.xaxis, ax.yaxis):
+        axis.set_major_formatter(FormatStrFormatter("%g"))
+        axis.set_minor_formatter(FormatStrFormatter(""))
+    lo, hi = ax.get_ylim()
+    if hi / lo < 30:  # few decades: label the minor ticks too
+        ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
+        ax.tick_params(axis="y", which="minor", labelsize=7)
     ax.set_xlabel("RMS Δu [N]")
     ax.set_ylabel("RMS position error [mm]")
     ax.set_title(scenario)
@@ -218,27 +227,22 @@ def plot_front(ax, table: Sequence[Mapping[str, Any]], scenario: str, *, legend:
 
 def write_figures(out: str | os.PathLike, table: Sequence[Mapping[str, Any]]) -> list[Path]:
     """``front_<scenario>.png`` per scenario and ``fronts.png`` with all of them."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure  # no pyplot: no backend, no global state
 
     out = Path(out)
     scen = list(dict.fromkeys(t["scenario"] for t in table))
     paths = []
     for s in scen:
-        fig, ax = plt.subplots(figsize=(6, 4.2), layout="constrained")
-        plot_front(ax, table, s)
+        fig = Figure(figsize=(6, 4.2), layout="constrained")
+        plot_front(fig.add_subplot(), table, s)
         p = out / f"front_{s}.png"
         with atomic_write(p, "wb") as f:
             fig.savefig(f, format="png", dpi=110)
-        plt.close(fig)
         paths.append(p)
     ncol = min(4, len(scen))
     nrow = math.ceil(len(scen) / ncol)
-    fig, axes = plt.subplots(
-        nrow, ncol, figsize=(4.2 * ncol, 3.4 * nrow), layout="constrained", squeeze=False
-    )
+    fig = Figure(figsize=(4.2 * ncol, 3.4 * nrow), layout="constrained")
+    axes = fig.subplots(nrow, ncol, squeeze=False)
     for ax, s in zip(axes.flat, scen, strict=False):
         plot_front(ax, table, s, legend=True)
     for ax in list(axes.flat)[len(scen) :]:
@@ -246,6 +250,5 @@ def write_figures(out: str | os.PathLike, table: Sequence[Mapping[str, Any]]) ->
     p = out / "fronts.png"
     with atomic_write(p, "wb") as f:
         fig.savefig(f, format="png", dpi=90)
-    plt.close(fig)
     paths.append(p)
     return paths

@@ -200,6 +200,8 @@ def test_cell_key_depends_on_every_field():
         grid.cell_key(sc, Setting("u", tuning={"law": "precision"}), 0, "1"),
     ]
     assert len({k, *others}) == len(others) + 1
+    # the description is prose, not a parameter
+    assert grid.cell_key(sc.replace(description="other words"), st, 0, "1") == k
 
 
 # --------------------------------------------------------------------------- settings

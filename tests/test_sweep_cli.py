@@ -79,7 +79,13 @@ def test_cli_bad_names_exit_2(tmp_path, capsys, argv, msg):
 
 @pytest.mark.parametrize(
     "argv",
-    [[], ["--out", "x", "--seeds", "0"], ["--out", "x", "--duration", "-1"], ["--out", "x", "-z"]],
+    [
+        [],
+        ["--out", "x", "--seeds", "0"],
+        ["--out", "x", "--seed0", "-1"],
+        ["--out", "x", "--duration", "-1"],
+        ["--out", "x", "-z"],
+    ],
 )
 def test_cli_bad_arguments_exit_2(argv, capsys):
     with pytest.raises(SystemExit) as e:

@@ -39,9 +39,9 @@ def test_regret_inside_the_front_follows_the_hyperbola(e, du):
 
 
 def test_regret_on_the_front_is_zero_and_beyond_is_negative():
-    r = pareto.regret(FE, FDU, 2.0, 2.0)
-    assert r["e_regret"] == pytest.approx(0.0, abs=1e-15)
-    assert r["du_regret"] == pytest.approx(0.0, abs=1e-15)
+    for e, du in zip(FE, FDU, strict=True):  # exactly 0 at the front's own points
+        r = pareto.regret(FE, FDU, e, du)
+        assert r["e_regret"] == 0.0 and r["du_regret"] == 0.0
     # midway in log between (1, 4) and (2, 2): e_F(√2) = 2√2; 1.5 × it → +50 %
     r = pareto.regret(FE, FDU, 1.5 * 2 * math.sqrt(2), math.sqrt(2))
     assert r["e_regret"] == pytest.approx(0.5)

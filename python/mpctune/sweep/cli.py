@@ -42,7 +42,12 @@ def _positive_int(text: str) -> int:
 
 
 def _nonneg_int(text: str) -> int:
-    v = _positive_int(text) if text.strip() != "0" else 0
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer but found {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0 but found {v}")
     return v
 
 
@@ -87,9 +92,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         type=_positive_int,
         default=None,
         metavar="K",
-        help="run seeds S..S+K-1 (default: the grid's, 20 for the default grid)",
+        help="run seeds S..S+K-1 (default: the grid's seeds, 0..19 for the default grid)",
     )
-    parser.add_argument("--seed0", type=_nonneg_int, default=0, metavar="S", help="first seed")
+    parser.add_argument(
+        "--seed0",
+        type=_nonneg_int,
+        default=0,
+        metavar="S",
+        help="first seed (with --seeds K, or as many seeds as the grid has)",
+    )
     parser.add_argument(
         "--grid",
         type=Path,
@@ -180,7 +191,10 @@ def _build_grid(args: argparse.Namespace):
     from mpctune.sweep import grid as _grid
 
     g = _grid.load_grid(args.grid) if args.grid is not None else _grid.default_grid()
-    seeds = None if args.seeds is None else range(args.seed0, args.seed0 + args.seeds)
+    n_seeds = len(g.seeds) if args.seeds is None else args.seeds
+    seeds = (
+        None if args.seeds is None and args.seed0 == 0 else range(args.seed0, args.seed0 + n_seeds)
+    )
     g = g.select(scenarios=args.scenarios, settings=args.settings, seeds=seeds)
     if args.duration is not None:
         g = g.with_overrides(duration=args.duration)

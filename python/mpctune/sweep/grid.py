@@ -169,10 +169,15 @@ def _digest(obj: Any) -> str:
 
 
 def cell_key(scenario: Scenario, setting: Setting, seed: int, version: str) -> str:
-    """Key of one run: hash of the scenario's and setting's full parameters, seed, version."""
+    """Key of one run: hash of the scenario's and setting's full parameters, seed, version.
+
+    Every field counts (names too, as the rows carry them) except the scenario's
+    ``description``, which is prose.
+    """
+    sc = {k: v for k, v in scenario.to_dict().items() if k != "description"}
     return _digest(
         {
-            "scenario": scenario.to_dict(),
+            "scenario": sc,
             "setting": setting.to_dict(),
             "seed": int(seed),
             "version": str(version),

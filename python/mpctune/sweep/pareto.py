@@ -123,6 +123,11 @@ def _loglog(xs: np.ndarray, ys: np.ndarray, x: float) -> float:
     return float(np.exp(np.interp(math.log(x), np.log(xs), np.log(ys))))
 
 
+def _snap(v: float) -> float:
+    """Round-off of the log-log interpolation at a front point (|v| < 1e-12) → 0."""
+    return 0.0 if abs(v) < 1e-12 else float(v)
+
+
 def regret(
     front_e: Sequence[float], front_du: Sequence[float], e: float, du: float
 ) -> dict[str, Any]:
@@ -167,8 +172,8 @@ def regret(
     du_clamped = e < fe_up[0]
     du_front = fdu_up[0] if du_clamped else _loglog(fe_up, fdu_up, min(e, fe_up[-1]))
     return {
-        "e_regret": e / e_front - 1.0,
-        "du_regret": du / du_front - 1.0,
+        "e_regret": _snap(e / e_front - 1.0),
+        "du_regret": _snap(du / du_front - 1.0),
         "e_front": float(e_front),
         "du_front": float(du_front),
         "e_clamped": bool(e_clamped),

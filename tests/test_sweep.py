@@ -11,7 +11,7 @@ import pytest
 from mpctune import scenarios
 from mpctune.metrics import run_metrics
 from mpctune.scenario import burst_mask, calibrate_phi, make_controller, reference_path
-from mpctune.sweep import engine, grid, results
+from mpctune.sweep import engine, grid, pareto, report, results
 from mpctune.sweep.grid import Grid, Setting
 
 DUR = 1.0
@@ -272,6 +272,18 @@ def test_a_diverging_seed_fails_alone_whatever_the_chunking(tmp_path):
     assert status[("p", 0)].startswith("error: RuntimeError: calibration of phi failed")
     engine.run_sweep(g, tmp_path / "b", workers=0, chunk=1)
     assert csv_bytes(tmp_path / "a") == csv_bytes(tmp_path / "b")
+    # the failures reach the tables and figures as failures, not as numbers
+    table = pareto.analyse(res.rows)
+    by = {t["setting"]: t for t in table}
+    assert math.isnan(by["fixed-1"]["e"]) and by["fixed-1"]["n_failed"] == 2
+    assert by["fixed-0.01"]["on_front"] and by["fixed-0.01"]["e_regret"] == 0.0
+    summ = {x["setting"]: x for x in pareto.suite_summary(table)}
+    assert summ["p"]["n_failed"] == 1 and summ["fixed-0.01"]["n_failed"] == 0
+    report.write_tables(tmp_path / "a", table)
+    report.write_figures(tmp_path / "a", table)
+    md = (tmp_path / "a" / "report.md").read_text()
+    assert "| p | fail / fail | fail / fail (failed in 1) |" in md
+    assert (tmp_path / "a" / "front_mass-light.png").stat().st_size > 0
 
 
 @pytest.mark.parametrize(

@@ -217,6 +217,19 @@ def plot_front(ax, table: Sequence[Mapping[str, Any]], scenario: str, *, legend:
     if hi / lo < 30:  # few decades: label the minor ticks too
         ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
         ax.tick_params(axis="y", which="minor", labelsize=7)
+    failed = [
+        t["setting"] for t in table if t["scenario"] == scenario and not math.isfinite(t["e"])
+    ]
+    if failed:
+        ax.text(
+            0.02,
+            0.02,
+            "failed (a run diverged): " + ", ".join(failed),
+            transform=ax.transAxes,
+            fontsize=6,
+            va="bottom",
+            wrap=True,
+        )
     ax.set_xlabel("RMS Δu [N]")
     ax.set_ylabel("RMS position error [mm]")
     ax.set_title(scenario)

@@ -387,7 +387,8 @@ def run_sweep(
     elif tasks:
         own = executor is None
         ex = executor or cf.ProcessPoolExecutor(
-            max_workers=n_workers, mp_context=multiprocessing.get_context("spawn")
+            max_workers=min(n_workers, len(tasks)),
+            mp_context=multiprocessing.get_context("spawn"),
         )
         futs: list[cf.Future] = []
         try:
@@ -399,17 +400,18 @@ def run_sweep(
                 f.cancel()
             if own:
                 ex.shutdown(wait=True, cancel_futures=True)
-    version_rows = []
-    for sc in grid.scenarios:
-        for st in grid.settings:
-            for seed in grid.seeds:
-                version_rows.append(done[cell_key(sc, st, seed, version)])
-    _res.write_rows_csv(out / "rows.csv", version_rows)
+    rows = [
+        done[cell_key(sc, st, seed, version)]
+        for sc in grid.scenarios
+        for st in grid.settings
+        for seed in grid.seeds
+    ]
+    _res.write_rows_csv(out / "rows.csv", rows)
     n = grid.n_cells
     return SweepResult(
         grid=grid,
         out=out,
-        rows=version_rows,
+        rows=rows,
         ran_cells=ran,
         skipped_cells=n - ran,
         wall_s=time.perf_counter() - t0,

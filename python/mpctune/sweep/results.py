@@ -15,6 +15,8 @@ Each row carries a ``key`` (:func:`mpctune.sweep.grid.cell_key`): the hash of th
 scenario's and the setting's full parameter dicts, the seed and the package version.
 A run skips every cell whose key is already in a part, so the same command resumes an
 interrupted sweep and a changed grid runs only its new cells.
+The version is the package's (``mpctune.__version__``): after a change of the core that
+changes results without a version bump, use a new directory.
 """
 
 from __future__ import annotations

@@ -264,7 +264,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if oh.get("cells"):
         msg += (
-            f"; per cell: closed loop {oh['loop_ms_per_cell']:.1f} ms, overhead "
+            f"; per cell: task CPU {oh['cpu_ms_per_cell']:.1f} ms, "
+            f"closed loop {oh['loop_ms_per_cell']:.1f} ms wall, overhead "
             f"{oh['overhead_ms_per_cell']:.1f} ms "
             f"(in task {oh['task_overhead_ms_per_cell']:.1f} ms)"
         )

@@ -186,9 +186,10 @@ def run_task(task: Task) -> dict[str, Any]:
     Returns
     -------
     dict
-        ``{"rows": [...], "timing": {"loops_s", "total_s", "cells"}}``.
+        ``{"rows": [...], "timing": {"loops_s", "total_s", "cpu_s", "cells", "pid"}}``
+        (wall time of the closed loops and of the task, CPU time of the task).
     """
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sc, st = task.scenario, task.setting
     base = {
         "scenario": sc.name,
@@ -237,6 +238,7 @@ def run_task(task: Task) -> dict[str, Any]:
     timing = {
         "loops_s": loops,
         "total_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
         "cells": len(rows),
         "pid": os.getpid(),
     }
@@ -424,15 +426,18 @@ def overhead_per_cell(result: SweepResult, workers: int) -> dict[str, float]:
     """Per-cell cost split: closed loops vs everything else, from a run's timings.
 
     ``overhead_ms = (wall·workers − Σ closed-loop time) / cells`` (scheduling, process
-    start, controller set-up, metrics, writing), and the closed-loop time per cell.
+    start, controller set-up, metrics, writing), the closed-loop (wall) time per cell
+    and the tasks' CPU time per cell (what a cell costs on an idle core).
     """
     cells = sum(t["cells"] for t in result.timings)
     loops = sum(t["loops_s"] for t in result.timings)
     tasks = sum(t["total_s"] for t in result.timings)
+    cpu = sum(t.get("cpu_s", math.nan) for t in result.timings)
     if not cells:
         return {"cells": 0}
     return {
         "cells": cells,
+        "cpu_ms_per_cell": 1e3 * cpu / cells,
         "loop_ms_per_cell": 1e3 * loops / cells,
         "task_overhead_ms_per_cell": 1e3 * (tasks - loops) / cells,
         "overhead_ms_per_cell": 1e3 * (result.wall_s * workers - loops) / cells,

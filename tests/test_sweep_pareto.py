@@ -5,6 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 from mpctune.sweep import pareto
 
 # A front on the hyperbola e·Δu = 4: (Δu, e) = (1, 4), (2, 2), (4, 1). In log-log it is
@@ -164,3 +166,49 @@ def test_suite_summary_and_robust_fixed():
     assert rob is not None
     assert rob["setting"] == "fixed-1.0" and rob["worst_e_excess"] == pytest.approx(1.0)
     assert rob["per_scenario"]["B"]["e"] == 2.0
+
+
+# --------------------------------------------------------------------------- properties
+
+_logs = st.floats(min_value=-3.0, max_value=3.0, allow_nan=False)
+
+
+@st.composite
+def fronts(draw):
+    """A random front: Δu strictly increasing, e strictly decreasing (log steps ≥ 0.01)."""
+    n = draw(st.integers(1, 6))
+    du0, e0 = draw(_logs), draw(_logs)
+    steps_du = draw(st.lists(st.floats(0.01, 1.0), min_size=n - 1, max_size=n - 1))
+    steps_e = draw(st.lists(st.floats(0.01, 1.0), min_size=n - 1, max_size=n - 1))
+    ldu = [du0]
+    le = [e0]
+    for a, b in zip(steps_du, steps_e, strict=True):
+        ldu.append(ldu[-1] + a)
+        le.append(le[-1] - b)
+    return [10.0**v for v in le], [10.0**v for v in ldu]
+
+
+@given(fronts(), _logs, _logs)
+def test_regret_properties(front, le, ldu):
+    fe, fdu = front
+    e, du = 10.0**le, 10.0**ldu
+    r = pareto.regret(fe, fdu, e, du)
+    # the interpolated front never lies above the definition's step function
+    step_e = min((a for a, b in zip(fe, fdu, strict=True) if b <= du), default=None)
+    if step_e is not None:
+        assert r["e_front"] <= step_e * (1 + 1e-12)
+        assert not r["e_clamped"]
+    else:
+        assert r["e_clamped"] and r["e_front"] == max(fe)  # the min-Δu end point
+    step_du = min((b for a, b in zip(fe, fdu, strict=True) if a <= e), default=None)
+    if step_du is not None:
+        assert r["du_front"] <= step_du * (1 + 1e-12)
+    else:
+        assert r["du_clamped"] and r["du_front"] == max(fdu)  # the min-e end point
+    # inside both ranges, above the front in one sense is above it in the other
+    inside = min(fdu) <= du <= max(fdu) and min(fe) <= e <= max(fe)
+    if inside and abs(r["e_regret"]) > 1e-9 and abs(r["du_regret"]) > 1e-9:
+        assert (r["e_regret"] > 0) == (r["du_regret"] > 0)
+    # a front point has zero regret
+    r0 = pareto.regret(fe, fdu, fe[-1], fdu[-1])
+    assert r0["e_regret"] == 0.0 and r0["du_regret"] == 0.0

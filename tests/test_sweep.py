@@ -76,6 +76,33 @@ def test_rows_equal_the_direct_closed_loops(tmp_path):
                     assert math.isnan(r["phi"]) and r["kind"] == "fixed"
 
 
+def test_auto_setup_rows_use_the_set_up_level_and_phi(tmp_path):
+    # setup="auto": the row's level and φ are those of auto_setup on the scenario, and the
+    # closed loop is the controller built from them (checked against a direct run).
+    sc = scenarios.suite(["paper"], duration=DUR)[0]
+    st = Setting("rec", tuning={"law": "power", "exponent": 0.25, "half_time": 1.5}, setup="auto")
+    res = engine.run_sweep(Grid([sc], [st], (0,)), tmp_path, workers=0)
+    (row,) = res.rows
+    phi, level = engine.auto_setup(sc.params)
+    assert (row["phi"], row["level"]) == (phi, level) and row["status"] == "ok"
+    s = sc.params
+    t = mpctune.CovarianceTuning(
+        half_time=1.5,
+        phi=phi,
+        initial_dispersion=s.initial_dispersion,
+        law="power",
+        exponent=0.25,
+        level=level,
+        min_dispersion=s.min_dispersion,
+    )
+    robot = mpctune.MovingSlide()
+    ctrl = mpctune.Controller(robot, s.horizon, s.ts, np.eye(3), s.qu * np.eye(4), tuning=t)
+    log = mpctune.closed_loop(
+        mpctune.MovingSlide(**s.plant), ctrl, reference_path(s), noise_std=sc.noise_std(), seed=0
+    )
+    assert row["rms_du"] == run_metrics(log)["rms_du"]
+
+
 def test_noise_drift_rows_see_the_drift(tmp_path):
     # the drifting noise reaches the closed loop: its last steps are noisier than the first
     g = Grid(scenarios.suite(["noise-drift"], duration=DUR), [Setting.fixed(1.0)], [0])
@@ -299,6 +326,10 @@ def test_a_diverging_seed_fails_alone_whatever_the_chunking(tmp_path):
         ({"phi_factor": 0.0}, "phi_factor"),
         ({"qu": 0.0}, "qu"),
         ({"solver": "lu"}, "solver"),
+        ({"setup": "manual", "tuning": {"law": "power"}}, "setup"),
+        ({"setup": "auto"}, "setup"),
+        ({"setup": "auto", "tuning": {"law": "power", "level": 0.1}}, "setup"),
+        ({"setup": "auto", "tuning": {"law": "power"}, "phi": 1.0}, "setup"),
     ],
 )
 def test_bad_settings(kw, msg):
@@ -330,7 +361,9 @@ def test_default_grid_answers_the_question():
     np.testing.assert_allclose(np.diff(np.log10(qs)), 1 / 2, rtol=1e-12)
     assert qs[0] == 1e-3 and qs[-1] == 1e3
     assert g.seeds == tuple(range(20))
-    assert {s.name for s in tuned} == {"precision", "factor", "precision-phi/0.03"}
+    assert {s.name for s in tuned} == {"recommended", "precision", "factor", "precision-phi/0.03"}
+    rec = next(s for s in tuned if s.name == "recommended")
+    assert rec.setup == "auto" and rec.tuning["law"] == "power"
 
 
 # --------------------------------------------------------------------------- TOML

@@ -107,3 +107,16 @@ def test_module_help():
     r = subprocess.run(cmd, capture_output=True, text=True, check=False)
     assert r.returncode == 0
     assert "--scheduler" in r.stdout and "--grid" in r.stdout and "best fixed weight" in r.stdout
+
+
+def test_require_front_fails_for_a_dominated_setting(tmp_path, capsys):
+    # In 1 s of the paper scenario Qy = I is dominated by Qy = 0.01 I (more error and more
+    # Δu); a fixed weight on its own front always passes.
+    out = str(tmp_path / "f")
+    small = [*SMALL, "--no-plots", "--scenarios", "paper", "--settings", "fixed-0.01,fixed-1"]
+    assert cli.main(["--out", out, *small, "--require-front", "fixed-0.01"]) == 0
+    assert "on or beyond the fixed-weight front everywhere: fixed-0.01" in capsys.readouterr().out
+    assert cli.main(["--out", out, *small, "--require-front", "fixed-1,nope"]) == 3
+    err = capsys.readouterr().err
+    assert "dominated: fixed-1 in paper:" in err and "fixed weight(s) dominate it" in err
+    assert "dominated: nope: not in the sweep" in err

@@ -31,6 +31,7 @@ import numpy as np
 
 __all__ = [
     "RECOMMENDED",
+    "choose_level",
     "from_errors",
     "knee",
 ]
@@ -216,13 +217,49 @@ def from_errors(
                 "level: give level=, or everything the set-up sweep needs; missing: "
                 + ", ".join(missing)
             )
-        level = _sweep_level(
-            be, model, int(horizon), float(ts), qu, reference, noise_std, levels, seeds, substeps
+        level = choose_level(
+            model,
+            int(horizon),
+            float(ts),
+            qu,
+            reference,
+            noise_std,
+            levels=levels,
+            seeds=seeds,
+            substeps=substeps,
+            backend=be,
         )
     return be.CovarianceTuning(phi=phi, level=float(level), **params)
 
 
-def _sweep_level(be, model, horizon, ts, qu, reference, noise_std, levels, seeds, substeps):
+def choose_level(
+    model,
+    horizon: int,
+    ts: float,
+    qu,
+    reference,
+    noise_std,
+    *,
+    levels: Sequence[float] | None = None,
+    seeds: Sequence[int] = (0, 1, 2),
+    substeps: int = 10,
+    backend: ModuleType | str | None = None,
+) -> float:
+    """The nominal level ``q₀``: the :func:`knee` of a fixed-weight sweep on ``model``.
+
+    Closed loops of ``Controller(model, horizon, ts, c I, qu)`` on ``model`` itself as the
+    plant (the robot's nonlinear dynamics for a ``MovingSlide``, ``x⁺ = A x + B u`` for a
+    linear model), following ``reference`` with measurement noise ``noise_std`` (the core's
+    ``measurement_noise`` for each seed). Per weight, the medians over seeds of
+    ``RMS ‖y − w‖`` and ``RMS Δu`` make the front. Parameters as in :func:`from_errors`.
+
+    Returns
+    -------
+    float
+    """
+    from mpctune.scenario import resolve_backend
+
+    be = resolve_backend(backend)
     reference = np.asarray(reference, dtype=float)
     if reference.ndim != 2:
         raise ValueError(f"reference: expected (T + N + 1, ny) but found {reference.shape}")

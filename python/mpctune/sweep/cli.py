@@ -131,6 +131,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--no-plots", action="store_true", help="do not write the figures")
     parser.add_argument(
+        "--require-front",
+        metavar="SETTINGS",
+        default=None,
+        help="comma-separated tuned settings that must not be dominated by the fixed weights in "
+        "any scenario (e_regret and du_regret <= --tolerance, no fixed point dominating, no "
+        "failed run); exit 3 otherwise",
+    )
+    parser.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.03,
+        help="regret tolerance of --require-front",
+    )
+    parser.add_argument(
         "--progress",
         choices=("auto", "always", "never"),
         default="auto",
@@ -271,7 +285,36 @@ def run(args: argparse.Namespace) -> int:
         )
     print(msg)
     print(f"wrote {Path(args.out) / 'rows.csv'}, regret.csv, summary.csv, report.md")
+    if args.require_front:
+        bad = _dominated(table, args.require_front.split(","), args.tolerance)
+        for line in bad:
+            print(f"dominated: {line}", file=sys.stderr)
+        if bad:
+            return 3
+        print(f"on or beyond the fixed-weight front everywhere: {args.require_front}")
     return 0
+
+
+def _dominated(table: Sequence[dict[str, Any]], names: Sequence[str], tol: float) -> list[str]:
+    """Why each of ``names`` fails to be on or beyond the front, one line per scenario."""
+    out = []
+    for name in names:
+        entries = [t for t in table if t["setting"] == name]
+        if not entries:
+            out.append(f"{name}: not in the sweep")
+        for t in entries:
+            why = []
+            if t.get("n_failed"):
+                why.append(f"{t['n_failed']} failed run(s)")
+            for col in ("e_regret", "du_regret"):
+                v = t.get(col)
+                if v is None or not v <= tol:
+                    why.append(f"{col} {v:+.3f} > {tol}" if v is not None else f"{col} missing")
+            if t.get("n_dominating"):
+                why.append(f"{t['n_dominating']} fixed weight(s) dominate it")
+            if why:
+                out.append(f"{name} in {t['scenario']}: " + "; ".join(why))
+    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -87,7 +87,43 @@ def calibration_key(scenario: Scenario, setting: Setting) -> str:
     return _digest({k: v for k, v in d.items() if k not in _NOT_CALIBRATION})
 
 
-def build_controller(scenario: Scenario, setting: Setting, phi: float | None, backend=None):
+def auto_setup(params: _sc.PaperScenario) -> tuple[float, float]:
+    """φ and the level ``q₀`` of the automatic set-up on a scenario's calm conditions.
+
+    What a user has before running: the model (the scenario's robot model, not the plant),
+    ``Qu``, the horizon, the reference and the nominal sensor noise ``noise_sigma``.
+    ``q₀ = choose_level(...)`` (:func:`mpctune.autosetup.choose_level`: the knee of a
+    fixed-weight sweep on the model), then ``φ`` from the prediction errors of one calm run
+    (nominal noise, no bursts, no drift) of the **plant** with ``Qy = q₀ I``
+    (:func:`mpctune.scenario.calibrate_phi` with ``qy = q₀``).
+
+    Returns
+    -------
+    (float, float)
+        ``(φ, q₀)``.
+    """
+    from mpctune.autosetup import choose_level
+
+    level = choose_level(
+        _sc.make_robot(params),
+        params.horizon,
+        params.ts,
+        params.qu * np.eye(4),
+        _sc.reference_path(params),
+        np.asarray(params.noise_sigma, dtype=float),
+        substeps=params.substeps,
+    )
+    phi = _sc.calibrate_phi(params.replace(qy=level))
+    return float(phi), float(level)
+
+
+def build_controller(
+    scenario: Scenario,
+    setting: Setting,
+    phi: float | None,
+    backend=None,
+    level: float | None = None,
+):
     """The controller of ``setting`` on ``scenario`` (φ already resolved for tuned ones).
 
     Fixed: :func:`mpctune.scenario.make_controller` (untuned, ``Qy = qy·I``). Tuned:
@@ -108,6 +144,8 @@ def build_controller(scenario: Scenario, setting: Setting, phi: float | None, ba
         kw.pop("forgetting")
     kw.update(setting.tuning)
     kw["phi"] = float(phi)
+    if level is not None:
+        kw["level"] = float(level)
     tuning = be.CovarianceTuning(**kw)
     robot = _sc.make_robot(s, be)
     lim: dict[str, Any] = {}
@@ -137,6 +175,7 @@ class Task:
     phi: float | None
     version: str
     error: str | None = None
+    level: float | None = None
 
 
 def _nan_metrics() -> dict[str, float]:
@@ -197,6 +236,7 @@ def run_task(task: Task) -> dict[str, Any]:
         "kind": "tuned" if st.tuned else "fixed",
         "qy": float(st.qy),
         "phi": math.nan if task.phi is None else float(task.phi),
+        "level": math.nan if task.level is None else float(task.level),
         "version": task.version,
     }
     loops = 0.0
@@ -207,7 +247,7 @@ def run_task(task: Task) -> dict[str, Any]:
         import mpctune
 
         s = effective_params(sc, st)
-        ctrl = build_controller(sc, st, task.phi)
+        ctrl = build_controller(sc, st, task.phi, level=task.level)
         plant = _sc.make_plant(s)
         ref, std, burst = _inputs(sc, s)
 
@@ -279,27 +319,37 @@ class SweepResult:
     skipped_cells: int
     wall_s: float
     timings: list[dict[str, Any]] = field(default_factory=list)
-    phis: dict[str, float | str] = field(default_factory=dict)
+    phis: dict[str, Any] = field(default_factory=dict)
 
 
-def _calibrate_all(grid: Grid, pending, workers: int) -> dict[str, float | str]:
-    """φ per calibration key, or the error message of a failed set-up run."""
-    need: dict[str, _sc.PaperScenario] = {}
+def _calibrate_all(grid: Grid, pending, workers: int) -> dict[str, Any]:
+    """Per cache key: φ (calibrated settings), ``(φ, q₀)`` (``setup="auto"``), or the error
+    message of a failed set-up run."""
+    need: dict[str, tuple[Any, _sc.PaperScenario]] = {}
     for sc, st, _, _ in pending:
-        if st.calibrated:
-            need.setdefault(calibration_key(sc, st), calibration_params(sc, st))
+        if st.setup == "auto":
+            need.setdefault(_setup_key(sc, st), (auto_setup, calibration_params(sc, st)))
+        elif st.calibrated:
+            need.setdefault(
+                calibration_key(sc, st), (_sc.calibrate_phi, calibration_params(sc, st))
+            )
     if not need:
         return {}
     # closed_loop_many releases the GIL: threads calibrate in parallel.
     with cf.ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
-        futs = {k: pool.submit(_sc.calibrate_phi, p) for k, p in need.items()}
-        out: dict[str, float | str] = {}
+        futs = {k: pool.submit(fn, p) for k, (fn, p) in need.items()}
+        out: dict[str, Any] = {}
         for k, f in futs.items():
             try:
                 out[k] = f.result()
             except (ValueError, ArithmeticError) as exc:  # e.g. the set-up run diverges
                 out[k] = f"calibration of phi failed: {exc}"
         return out
+
+
+def _setup_key(scenario: Scenario, setting: Setting) -> str:
+    """Cache key of the automatic set-up (:func:`auto_setup`) of ``setting`` on ``scenario``."""
+    return "auto:" + calibration_key(scenario, setting)
 
 
 def _default_workers() -> int:
@@ -358,8 +408,14 @@ def run_sweep(
     version = _version()
     tasks = []
     for sc, st, seeds, keys in pending:
-        phi, err = None, None
-        if st.tuned:
+        phi, err, level = None, None, None
+        if st.setup == "auto":
+            got = phis[_setup_key(sc, st)]
+            if isinstance(got, str):
+                err = got.replace("calibration of phi", "automatic set-up")
+            else:
+                phi, level = got
+        elif st.tuned:
             phi = st.phi
             if phi is None:
                 cal = phis[calibration_key(sc, st)]
@@ -367,7 +423,7 @@ def run_sweep(
                     err = cal
                 else:
                     phi = cal * st.phi_factor
-        tasks.append(Task(sc, st, seeds, keys, phi, version, err))
+        tasks.append(Task(sc, st, seeds, keys, phi, version, err, level))
     ran = 0
     new_timings: list[dict[str, Any]] = []
 

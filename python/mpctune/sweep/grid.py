@@ -72,6 +72,9 @@ class Setting:
         ``Qu = qu·I``; ``None`` keeps the scenario's.
     solver : {"qr", "riccati"} or None
         ``None`` keeps the scenario's.
+    setup : {"auto"} or None
+        ``"auto"``: the level ``q₀`` and φ come from the automatic set-up on the scenario's
+        calm conditions (:func:`mpctune.sweep.engine.auto_setup`), not from ``phi``.
     """
 
     name: str
@@ -81,6 +84,7 @@ class Setting:
     phi_factor: float = 1.0
     qu: float | None = None
     solver: str | None = None
+    setup: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name or "," in self.name:
@@ -107,6 +111,13 @@ class Setting:
             raise ValueError(f"qu: must be a finite number > 0 but found {self.qu}")
         if self.solver not in (None, "qr", "riccati"):
             raise ValueError(f"solver: must be 'qr', 'riccati' or None but found {self.solver!r}")
+        if self.setup not in (None, "auto"):
+            raise ValueError(f"setup: must be 'auto' or None but found {self.setup!r}")
+        if self.setup == "auto":
+            if self.tuning is None:
+                raise ValueError("setup: 'auto' needs a tuning mapping")
+            if "level" in self.tuning or self.phi is not None or self.phi_factor != 1.0:
+                raise ValueError("setup: 'auto' chooses level and φ; give neither")
 
     @property
     def tuned(self) -> bool:
@@ -136,14 +147,18 @@ def fixed_settings(values: Sequence[float] = DEFAULT_FIXED_QY, **kw: Any) -> lis
 
 
 def default_settings() -> list[Setting]:
-    """The default grid's settings: 13 fixed weights and 3 tuned laws.
+    """The default grid's settings: 13 fixed weights and 4 tuned laws.
 
-    Tuned: ``precision`` (the paper's law, calibrated φ), ``factor`` (``Qy = C̃⁻²``,
-    calibrated φ) and ``precision-phi/0.03`` (the paper's law with φ ×1/0.03, so that
-    ``Qy`` sits near ``0.03·I`` on nominal noise, the best fixed level of ``paper``).
+    Tuned: ``recommended`` (the package's recommendation, :data:`mpctune.autosetup.RECOMMENDED`
+    with level and φ from the automatic set-up), ``precision`` (the paper's law, calibrated
+    φ), ``factor`` (``Qy = C̃⁻²``, calibrated φ) and ``precision-phi/0.03`` (the paper's law
+    with φ ×1/0.03, so that ``Qy`` sits near ``0.03·I`` on nominal noise).
     """
+    from mpctune.autosetup import RECOMMENDED
+
     return [
         *fixed_settings(),
+        Setting("recommended", tuning=dict(RECOMMENDED), setup="auto"),
         Setting("precision", tuning={"law": "precision"}),
         Setting("factor", tuning={"law": "factor"}),
         Setting("precision-phi/0.03", tuning={"law": "precision"}, phi_factor=1 / 0.03),

@@ -55,6 +55,7 @@ ID_COLUMNS = (
     "qy",
     "seed",
     "phi",
+    "level",
     "version",
     "status",
 )
@@ -68,7 +69,7 @@ METRIC_COLUMNS = (
 )
 #: All columns, in file order.
 COLUMNS = ID_COLUMNS + METRIC_COLUMNS
-_FLOATS = {"qy", "phi", *METRIC_COLUMNS}
+_FLOATS = {"qy", "phi", "level", *METRIC_COLUMNS}
 
 
 def parts_dir(out: str | os.PathLike) -> Path:

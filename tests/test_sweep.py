@@ -355,10 +355,10 @@ def test_default_grid_answers_the_question():
     g = grid.default_grid()
     fixed = [s for s in g.settings if not s.tuned]
     tuned = [s for s in g.settings if s.tuned]
-    assert len(g.scenarios) >= 8 and len(fixed) >= 13 and len(tuned) >= 3
+    assert len(g.scenarios) >= 8 and len(fixed) == 37 and len(tuned) >= 3
     assert 1.0 in [s.qy for s in fixed]  # the paper's baseline
     qs = sorted(s.qy for s in fixed)
-    np.testing.assert_allclose(np.diff(np.log10(qs)), 1 / 2, rtol=1e-12)
+    np.testing.assert_allclose(np.diff(np.log10(qs)), 1 / 6, rtol=1e-9)
     assert qs[0] == 1e-3 and qs[-1] == 1e3
     assert g.seeds == tuple(range(20))
     assert {s.name for s in tuned} == {"recommended", "precision", "factor", "precision-phi/0.03"}

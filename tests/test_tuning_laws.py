@@ -198,7 +198,7 @@ def test_from_errors_phi_and_given_level(lib):
     t = lib.CovarianceTuning.from_errors(e, level=0.05)
     assert t.phi == pytest.approx(3 / np.mean(np.sum(e * e, axis=1)), rel=1e-12)
     assert (t.law, t.level, t.exponent, t.min_dispersion) == ("power", 0.05, 0.25, 1.0)
-    assert t.half_time == pytest.approx(1.5, rel=1e-12) and t.attack == t.forgetting
+    assert t.half_time == pytest.approx(1.0, rel=1e-12) and t.attack == t.forgetting
     assert lib.CovarianceTuning.from_errors(e, level=0.05, exponent=0.5).exponent == 0.5
 
 

@@ -13,8 +13,8 @@ first run:
    one per cent less error costs one per cent more input motion);
 3. the law that adapts around it (the study of DESIGN §2.8): ``Qy = q₀ C̃ₙ^{-1/4}`` with the
    eigenvalues of ``C̃ₙ`` floored at 1 (the weight only ever falls below ``q₀``, when the
-   prediction errors grow) and a filter half-time of 1.5 steps (the weight follows the errors
-   within a few samples, in both directions).
+   prediction errors grow) and a filter half-time of one step (λ = 1/2: the weight follows
+   the errors within a few samples, in both directions).
 
 The cost is ``len(levels)`` × ``len(seeds)`` closed loops of ``len(reference) − N − 1`` steps
 (default 24 × 3).
@@ -41,7 +41,7 @@ __all__ = [
 RECOMMENDED: dict[str, Any] = {
     "law": "power",
     "exponent": 0.25,
-    "half_time": 1.5,
+    "half_time": 1.0,
     "initial_dispersion": 100.0,
     "min_dispersion": 1.0,
 }
@@ -175,7 +175,7 @@ def from_errors(
     Returns
     -------
     CovarianceTuning
-        ``law="power"``, ``exponent=0.25``, ``attack_half_time=1``, ``min_dispersion=1``,
+        ``law="power"``, ``exponent=0.25``, ``half_time=1``, ``min_dispersion=1``,
         ``phi`` from ``errors`` and ``level`` from the sweep (or as given).
 
     Raises

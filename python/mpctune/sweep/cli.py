@@ -1,7 +1,7 @@
 """Command line: ``python -m mpctune.sweep --out DIR`` (also ``mpctune sweep``).
 
-Runs a grid of controller settings × scenarios × seeds (default: the whole suite, 13
-fixed weights and 3 tuned laws, 20 seeds), resumable, and writes ``rows.csv``,
+Runs a grid of controller settings × scenarios × seeds (default: the whole suite, 37
+fixed weights and 4 tuned settings, 20 seeds), resumable, and writes ``rows.csv``,
 ``regret.csv``, ``summary.csv``, ``report.md`` and the Pareto figures to ``DIR``.
 Exit codes: 0 success, 1 run-time failure, 2 bad arguments.
 

@@ -39,9 +39,12 @@ __all__ = [
     "load_grid",
 ]
 
-#: Fixed weights of the default grid: ``Qy = c·I``, c = 10^-3 … 10^3, two per decade
-#: (13 values, with the paper's baseline c = 1; ``model-error``'s best is near 10^2).
-DEFAULT_FIXED_QY: tuple[float, ...] = tuple(float(10.0 ** (k / 2)) for k in range(-6, 7))
+#: Fixed weights of the default grid: ``Qy = c·I``, c = 10^-3 … 10^3, six per decade
+#: (37 values, with the paper's baseline c = 1). A coarser front flatters a tuned setting
+#: that falls between two of its points (log–log interpolation across a bend): with two per
+#: decade the recommended setting's regret in ``noise-low`` read −42 % / −38 %, with six
+#: −10 % / −13 %.
+DEFAULT_FIXED_QY: tuple[float, ...] = tuple(float(10.0 ** (k / 6)) for k in range(-18, 19))
 
 
 def _fmt_c(c: float) -> str:
@@ -147,7 +150,7 @@ def fixed_settings(values: Sequence[float] = DEFAULT_FIXED_QY, **kw: Any) -> lis
 
 
 def default_settings() -> list[Setting]:
-    """The default grid's settings: 13 fixed weights and 4 tuned laws.
+    """The default grid's settings: 37 fixed weights and 4 tuned laws.
 
     Tuned: ``recommended`` (the package's recommendation, :data:`mpctune.autosetup.RECOMMENDED`
     with level and φ from the automatic set-up), ``precision`` (the paper's law, calibrated

@@ -214,13 +214,16 @@ def test_from_errors_names_what_the_sweep_misses():
 
 def test_from_errors_sweep_picks_the_knee_of_its_own_front():
     # Double integrator tracking a smooth reference with noisy measurement: the level the
-    # set-up returns is the knee of the front measured here independently, in the twin.
-    model, a, b, c = double_integrator(mt)
+    # set-up returns is the knee of the front measured here independently, in the twin. The
+    # output mixes position and velocity, so the score must be C x − w, not x[:ny] − w.
+    _, a, b, _ = double_integrator(mt)
+    c = np.array([[1.0, 0.5]])
+    model = mt.LinearModel(a, b, c)
     n, steps = 5, 120
     t = 0.1 * np.arange(steps + n + 1)
     reference = np.sin(0.5 * t)[:, None]
     std = np.array([0.01, 0.05])
-    levels = [0.1, 1.0, 10.0, 100.0, 1000.0]
+    levels = [0.001, 0.01, 0.1, 1.0, 10.0, 100.0, 1000.0]
     e = np.random.default_rng(1).normal(0, 0.01, (200, 1))
     tuning = mt.CovarianceTuning.from_errors(
         e,
@@ -241,9 +244,68 @@ def test_from_errors_sweep_picks_the_knee_of_its_own_front():
         for seed in (0, 1):
             noise = np.asarray(mt.measurement_noise(np.tile(std, (steps, 1)), seed))
             log = ref.closed_loop(plant, ctrl, reference, noise)
-            err = log["x"][:steps, 0] - log["w"][:, 0]
+            err = log["x"][:steps] @ c[0] - log["w"][:, 0]
             m.append((np.sqrt(np.mean(err**2)), np.sqrt(np.mean(np.diff(log["u"], axis=0) ** 2))))
         pts.append(np.median(np.array(m), axis=0))
     pts = np.array(pts)
     assert tuning.level == autosetup.knee(levels, pts[:, 0], pts[:, 1])
     assert tuning.level in levels[1:-1]  # an interior knee: the grid brackets it
+
+
+def test_knee_merges_segments_too_short_to_trust():
+    # The top two points differ by 0.1 % in Δu: their slope (−50) is noise, not a knee.
+    c = [1, 2, 3, 4]
+    du = [1.0, 2.0, 4.0, 4.004]
+    e = [8.0, 2.0, 1.9, 1.7]
+    # merged: 2 → 4 (slope ln(1.7/2)/ln(2.002) ≈ −0.23), 1 → 2 (−2): the knee is c = 2
+    assert autosetup.knee(c, e, du) == 2
+
+
+def test_choose_level_skips_a_diverging_weight_and_names_them_when_all_fail():
+    # An unstable scalar plant: a weight of 1e-30 does not stabilise it and the loop blows up.
+    model = mt.LinearModel([[3.0]], [[1.0]], [[1.0]])
+    ref_path = np.ones((706, 1))
+    kw = {"seeds": (0,), "backend": mt}
+    args = (model, 5, 0.1, 1e-2 * np.eye(1), ref_path, np.array([0.01]))
+    assert autosetup.choose_level(*args, levels=[1e-30, 1.0, 10.0], **kw) in (1.0, 10.0)
+    with pytest.raises(ValueError, match=r"levels: every closed loop .* failed \(c = 1e-30\)"):
+        autosetup.choose_level(*args, levels=[1e-30], **kw)
+    with pytest.raises(ValueError, match="seeds"):
+        autosetup.choose_level(*args, levels=[1.0], seeds=(), backend=mt)
+    with pytest.raises(ValueError, match="horizon"):
+        autosetup.choose_level(model, 5.5, 0.1, np.eye(1), ref_path, np.array([0.01]))
+
+
+@BACKENDS
+def test_from_errors_overrides(lib):
+    e = np.random.default_rng(0).normal(0.0, 1e-3, (100, 1))
+    t = lib.CovarianceTuning.from_errors(e, level=0.5, law="precision")
+    assert (t.law, t.exponent, t.level) == ("precision", 1.0, 0.5)
+    t = lib.CovarianceTuning.from_errors(e, level=0.5, forgetting=0.9)
+    assert t.forgetting == 0.9
+    with pytest.raises(ValueError, match="forgetting"):  # both given: the constructor refuses
+        lib.CovarianceTuning.from_errors(e, level=0.5, forgetting=0.9, half_time=2.0)
+    with pytest.raises(ValueError, match=r"^phi: chosen by the set-up"):
+        lib.CovarianceTuning.from_errors(e, level=0.5, phi=3.0)
+    with pytest.raises(ValueError, match="levels"):
+        lib.CovarianceTuning.from_errors(e, level=0.5, levels=[1.0])
+
+
+def test_from_errors_checks_overrides_before_the_sweep(monkeypatch):
+    def no_sweep(*a, **k):
+        raise AssertionError("the sweep ran")
+
+    monkeypatch.setattr(autosetup, "choose_level", no_sweep)
+    model, *_ = double_integrator(mt)
+    e = np.ones((10, 1))
+    with pytest.raises(ValueError, match=r"^exponent"):
+        mt.CovarianceTuning.from_errors(
+            e,
+            model=model,
+            horizon=5,
+            ts=0.1,
+            qu=np.eye(1),
+            reference=np.zeros((20, 1)),
+            noise_std=np.ones(2),
+            exponent=-1.0,
+        )

@@ -77,10 +77,20 @@ class CovarianceTuning:
         Scale ``φ > 0`` of the raw estimate (see :func:`calibrate_phi`). Default 1.
     initial_dispersion : float, optional
         ``d₀ > 0``, start ``C̃_0 = d₀ I``. Default 100 (paper).
-    law : {"precision", "factor"}, optional
-        ``Qy = C̃⁻¹`` or ``Qy = C̃⁻²``. Default ``"precision"``.
+    law : {"precision", "factor", "power"}, optional
+        ``Qy = q₀ C̃^{-p}`` with ``p = 1`` (precision, eq. 17), ``p = 2`` (factor) or
+        ``p = exponent`` (power). Default ``"precision"``.
     min_dispersion : float, optional
         Floor ``>= 0`` on the eigenvalues of ``C̃`` used to form ``Qy``. Default 1e-9.
+    exponent : float, optional
+        ``p > 0`` of the ``"power"`` law (default 0.5); the other laws fix it.
+    level : float, optional
+        ``q₀ > 0``, the tuned ``Qy`` at ``C̃ = I`` (default 1).
+    max_dispersion : float, optional
+        Ceiling ``> min_dispersion`` on the eigenvalues used to form ``Qy`` (default ``inf``).
+    attack, attack_half_time : float, optional
+        Forgetting ``λ_a`` (or its half-time) used instead of ``λ`` when the sample exceeds the
+        estimate, ``φ‖e‖² > tr C̃``; default ``λ`` (the paper's symmetric filter).
 
     Raises
     ------
@@ -176,7 +186,7 @@ class CovarianceTuning:
 
     @property
     def law(self):
-        """str: ``"precision"`` or ``"factor"``."""
+        """str: ``"precision"``, ``"factor"`` or ``"power"``."""
         return self._law
 
     @property

@@ -51,6 +51,16 @@ def _nonneg_int(text: str) -> int:
     return v
 
 
+def _nonneg_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number but found {text!r}") from None
+    if not 0 <= v < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0 but found {text}")
+    return v
+
+
 def _positive_float(text: str) -> float:
     try:
         v = float(text)
@@ -140,7 +150,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--tolerance",
-        type=float,
+        type=_nonneg_float,
         default=0.03,
         help="regret tolerance of --require-front",
     )
@@ -286,7 +296,8 @@ def run(args: argparse.Namespace) -> int:
     print(msg)
     print(f"wrote {Path(args.out) / 'rows.csv'}, regret.csv, summary.csv, report.md")
     if args.require_front:
-        bad = _dominated(table, args.require_front.split(","), args.tolerance)
+        names = [n.strip() for n in args.require_front.split(",") if n.strip()]
+        bad = _dominated(table, names, args.tolerance)
         for line in bad:
             print(f"dominated: {line}", file=sys.stderr)
         if bad:

@@ -104,14 +104,20 @@ def auto_setup(params: _sc.PaperScenario) -> tuple[float, float]:
     """
     from mpctune.autosetup import choose_level
 
+    robot = _sc.make_robot(params)
+    kw: dict[str, Any] = {"solver": params.solver}
+    if params.saturate:
+        f = float(robot.force_limit)
+        kw.update(u_min=-f, u_max=f)
     level = choose_level(
-        _sc.make_robot(params),
+        robot,
         params.horizon,
         params.ts,
         params.qu * np.eye(4),
         _sc.reference_path(params),
         np.asarray(params.noise_sigma, dtype=float),
         substeps=params.substeps,
+        **kw,
     )
     phi = _sc.calibrate_phi(params.replace(qy=level))
     return float(phi), float(level)

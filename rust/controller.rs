@@ -117,19 +117,32 @@ pub struct ControllerConfig {
 }
 
 /// The evolving part of a controller: what the next step remembers of the last one.
-#[derive(Clone, Debug)]
-struct State {
-    has_prev: bool,
-    x_prev: Vec<f64>,
-    u_last: Vec<f64>,
-    a_prev: Mat<f64>,
-    b_prev: Mat<f64>,
-    cov: Mat<f64>,
-    qy: Mat<f64>,
-    prediction: Vec<f64>,
-    prediction_error: Vec<f64>,
-    status: Status,
-    steps: u64,
+/// [`Controller::state`] exports it and [`Controller::set_state`] imports it (checkpoints,
+/// pickling); everything else a step reads is configuration or scratch.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerState {
+    /// Whether the next step forms a prediction error from the previous sample below.
+    pub has_prev: bool,
+    /// Previous measured state `x_{k-1}` (nx).
+    pub x_prev: Vec<f64>,
+    /// The input returned by the last step, `u_{k-1}` (nu), also what a hold returns.
+    pub u_last: Vec<f64>,
+    /// Previous model `A_{k-1}` (nx × nx).
+    pub a_prev: Mat<f64>,
+    /// Previous model `B_{k-1}` (nx × nu).
+    pub b_prev: Mat<f64>,
+    /// Filtered covariance `C̃` (ny × ny; zeros when untuned).
+    pub cov: Mat<f64>,
+    /// `Qy` of the last solve (ny × ny).
+    pub qy: Mat<f64>,
+    /// Last prediction `ŷ` (N·ny, step-major).
+    pub prediction: Vec<f64>,
+    /// Last prediction error `e_k` (ny).
+    pub prediction_error: Vec<f64>,
+    /// Outcome of the last step.
+    pub status: Status,
+    /// Steps since construction or `reset`.
+    pub steps: u64,
 }
 
 /// Scratch buffers of one step; their content never outlives the step.
@@ -163,7 +176,7 @@ pub struct Controller<M: Model> {
     sy_fixed: Mat<f64>,
     su: Mat<f64>,
     sf: Option<Mat<f64>>,
-    state: State,
+    state: ControllerState,
     ws: Workspace,
 }
 
@@ -327,9 +340,9 @@ impl<M: Model> Controller<M> {
         })
     }
 
-    fn initial_state(cfg: &ControllerConfig, nx: usize, nu: usize, ny: usize) -> State {
+    fn initial_state(cfg: &ControllerConfig, nx: usize, nu: usize, ny: usize) -> ControllerState {
         let n = cfg.horizon;
-        let mut st = State {
+        let mut st = ControllerState {
             has_prev: false,
             x_prev: vec![0.0; nx],
             // What a hold before the first step returns: zero, clipped into the limits.
@@ -410,6 +423,73 @@ impl<M: Model> Controller<M> {
     /// Number of steps taken since construction or `reset`.
     pub fn steps(&self) -> u64 {
         self.state.steps
+    }
+
+    /// The evolving state (what the next `step` reads), e.g. for a checkpoint.
+    pub fn state(&self) -> &ControllerState {
+        &self.state
+    }
+
+    /// Replaces the evolving state with `state` (from [`Controller::state`] of a controller with
+    /// the same configuration), after checking it: shapes, finite entries, `u_last` within the
+    /// limits, `Qy` symmetric PSD, and, when tuned, `C̃` symmetric PSD with a positive diagonal
+    /// from which a finite `Qy` can be formed. An `Err` naming the field leaves the controller
+    /// unchanged.
+    pub fn set_state(&mut self, state: ControllerState) -> Result<()> {
+        let (nx, nu, ny, n) = (self.nx(), self.nu(), self.ny(), self.horizon());
+        use crate::error::check_len;
+        check_len("x_prev", state.x_prev.len(), nx)?;
+        check_len("u_last", state.u_last.len(), nu)?;
+        check_len("prediction", state.prediction.len(), n * ny)?;
+        check_len("prediction_error", state.prediction_error.len(), ny)?;
+        check_shape("a_prev", state.a_prev.as_ref(), nx, nx)?;
+        check_shape("b_prev", state.b_prev.as_ref(), nx, nu)?;
+        check_shape("covariance", state.cov.as_ref(), ny, ny)?;
+        check_shape("qy", state.qy.as_ref(), ny, ny)?;
+        check_finite("x_prev", &state.x_prev)?;
+        check_finite("u_last", &state.u_last)?;
+        check_finite("prediction", &state.prediction)?;
+        check_finite("prediction_error", &state.prediction_error)?;
+        check_finite_mat("a_prev", state.a_prev.as_ref())?;
+        check_finite_mat("b_prev", state.b_prev.as_ref())?;
+        check_finite_mat("covariance", state.cov.as_ref())?;
+        if let Some(j) = (0..nu).find(|&j| clip(&self.cfg, j, state.u_last[j]) != state.u_last[j]) {
+            return Err(Error::Invalid {
+                name: "u_last",
+                reason: format!(
+                    "u_last[{j}] = {} lies outside the input limits",
+                    state.u_last[j]
+                ),
+            });
+        }
+        sqrt_factor("qy", state.qy.as_ref(), ny, Definiteness::SemiPositive)?;
+        if let Some(t) = &self.cfg.tuning {
+            sqrt_factor(
+                "covariance",
+                state.cov.as_ref(),
+                ny,
+                Definiteness::SemiPositive,
+            )?;
+            if let Some(i) = (0..ny).find(|&i| state.cov[(i, i)] <= 0.0) {
+                return Err(Error::Invalid {
+                    name: "covariance",
+                    reason: format!(
+                        "diagonal entry [{i}, {i}] = {:e} must be > 0",
+                        state.cov[(i, i)]
+                    ),
+                });
+            }
+            // Scratch only: the workspace content never outlives a step.
+            let ws = &mut self.ws;
+            ws.pen
+                .apply(t, state.cov.as_ref(), ws.qy.as_mut(), ws.sy.as_mut())
+                .map_err(|e| Error::Invalid {
+                    name: "covariance",
+                    reason: format!("no finite Qy can be formed from it ({e})"),
+                })?;
+        }
+        self.state = state;
+        Ok(())
     }
 
     /// `on_invalid` for a step whose measurement is unusable: raise `err`, or hold the last

@@ -21,7 +21,7 @@ pub mod weights;
 #[cfg(feature = "python")]
 mod python;
 
-pub use controller::{Controller, ControllerConfig, OnInvalid, Solver, Status};
+pub use controller::{Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status};
 pub use error::{Error, Result};
 pub use model::{AnyModel, ExternalModel, LinearModel, Model};
 pub use robot::{MovingSlide, MovingSlideParams};

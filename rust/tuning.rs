@@ -147,7 +147,9 @@ impl CovarianceTuning {
         -std::f64::consts::LN_2 / self.forgetting.ln()
     }
 
-    /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22).
+    /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22), kept normal by [`DISPERSION_FLOOR`]:
+    /// a diagonal entry below it is raised to it, an off-diagonal entry smaller in magnitude
+    /// is set to zero.
     /// An `Err` naming `e` when the result overflows (a finite but absurd prediction error);
     /// `out` is then unspecified.
     pub fn filter(&self, cov: MatRef<'_, f64>, e: &[f64], mut out: MatMut<'_, f64>) -> Result<()> {
@@ -156,8 +158,24 @@ impl CovarianceTuning {
         let mut finite = true;
         for j in 0..e.len() {
             for i in 0..e.len() {
-                let v = lam * cov[(i, j)] + g * e[i] * e[j];
+                let mut v = lam * cov[(i, j)] + g * e[i] * e[j];
                 finite &= v.is_finite();
+                // Without this, zero error forever (a robot at rest) makes C̃ = λᵏ d₀ I
+                // subnormal, then zero, and the eigendecomposition fails (issue 16). A
+                // changed entry moves C̃ by less than DISPERSION_FLOOR, so (Weyl) each
+                // eigenvalue by less than ny·DISPERSION_FLOOR ≈ 1e-279: hundreds of decades
+                // below half an ulp of any eigenvalue ≥ min_dispersion (ulp(1e-9) ≈ 2e-25),
+                // while the eigenvalues below min_dispersion are replaced by it when Qy is
+                // formed. So Qy is unchanged unless min_dispersion is itself near the floor
+                // (< 1e-250, say); and while no entry falls below the floor, this is the
+                // plain recurrence, bit for bit.
+                if i == j {
+                    if v < DISPERSION_FLOOR {
+                        v = DISPERSION_FLOOR;
+                    }
+                } else if v.abs() < DISPERSION_FLOOR {
+                    v = 0.0;
+                }
                 out[(i, j)] = v;
             }
         }
@@ -272,3 +290,8 @@ pub fn initial_covariance(tuning: &CovarianceTuning, ny: usize) -> Mat<f64> {
         }
     })
 }
+
+/// Smallest diagonal entry of the filtered covariance `C̃` ([`CovarianceTuning::filter`]):
+/// `1e-280`, far above the subnormal range (< 2.2e-308), so `C̃` stays normal however long the
+/// prediction error is zero, and far below any sensible `min_dispersion`.
+pub const DISPERSION_FLOOR: f64 = 1e-280;

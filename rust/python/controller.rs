@@ -3,16 +3,18 @@
 
 use faer::Mat;
 use numpy::{PyArray1, PyArray2};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyType};
 
 use super::convert::{
     as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
     to_py, MAX_MODEL_DIM,
 };
 use super::model::{PyLinearModel, PyMovingSlide};
+use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
-use crate::controller::{Controller, ControllerConfig, OnInvalid, Solver};
+use crate::controller::{Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status};
 use crate::model::{AnyModel, ExternalModel};
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
@@ -121,16 +123,18 @@ impl PyController {
     /// One control step: measured state `x` (nx,), reference `w` (N, ny) or (ny,) → `u_k` (nu,).
     #[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None))]
     fn step<'py>(
-        &mut self,
-        py: Python<'py>,
+        slf: &Bound<'py, Self>,
         x: &Bound<'py, PyAny>,
         w: &Bound<'py, PyAny>,
         a: Option<&Bound<'py, PyAny>>,
         b: Option<&Bound<'py, PyAny>>,
         u_prev: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let (n, ny) = (self.inner.horizon(), self.inner.ny());
-        read_vec(x, "x", &mut self.x)?;
+        let py = slf.py();
+        let mut guard = slf.try_borrow_mut().map_err(|_| busy("step"))?;
+        let this = &mut *guard;
+        let (n, ny) = (this.inner.horizon(), this.inner.ny());
+        read_vec(x, "x", &mut this.x)?;
         let warr = as_f64(w, "w")?;
         let wv = warr.as_array();
         let wlen = match wv.shape() {
@@ -143,52 +147,56 @@ impl PyController {
                 )))
             }
         };
-        for (o, v) in self.w.iter_mut().zip(wv.iter()) {
+        for (o, v) in this.w.iter_mut().zip(wv.iter()) {
             *o = *v;
         }
         let a = a.filter(|o| !o.is_none());
         let b = b.filter(|o| !o.is_none());
         let have_ab = match (a, b) {
             (Some(a), Some(b)) => {
-                read_mat(a, "a", self.a.as_mut())?;
-                read_mat(b, "b", self.b.as_mut())?;
+                read_mat(a, "a", this.a.as_mut())?;
+                read_mat(b, "b", this.b.as_mut())?;
                 true
             }
             (None, None) => false,
             _ => return Err(PyValueError::new_err("a: give both a= and b=, or neither")),
         };
-        if !have_ab && self.external && self.x.iter().all(|v| v.is_finite()) {
-            let pair = self.model.bind(py).call_method1(
+        if !have_ab && this.external && this.x.iter().all(|v| v.is_finite()) {
+            let pair = this.model.bind(py).call_method1(
                 "linearize",
-                (PyArray1::from_slice(py, &self.x), self.inner.config().ts),
+                (PyArray1::from_slice(py, &this.x), this.inner.config().ts),
             )?;
             let (pa, pb): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
-            read_mat(&pa, "model.linearize()[0]", self.a.as_mut())?;
-            read_mat(&pb, "model.linearize()[1]", self.b.as_mut())?;
+            read_mat(&pa, "model.linearize()[0]", this.a.as_mut())?;
+            read_mat(&pb, "model.linearize()[1]", this.b.as_mut())?;
         }
-        let use_ab = have_ab || self.external;
+        let use_ab = have_ab || this.external;
         let up = match u_prev.filter(|o| !o.is_none()) {
             Some(u) => {
-                read_vec(u, "u_prev", &mut self.up)?;
-                Some(self.up.as_slice())
+                read_vec(u, "u_prev", &mut this.up)?;
+                Some(this.up.as_slice())
             }
             None => None,
         };
         let ab = if use_ab {
-            Some((self.a.as_ref(), self.b.as_ref()))
+            Some((this.a.as_ref(), this.b.as_ref()))
         } else {
             None
         };
-        let u = self
+        let u = this
             .inner
-            .step(&self.x, &self.w[..wlen], ab, up)
+            .step(&this.x, &this.w[..wlen], ab, up)
             .map_err(to_py)?;
         Ok(PyArray1::from_slice(py, u))
     }
 
     /// Back to the state right after construction.
-    fn reset(&mut self) {
-        self.inner.reset();
+    fn reset(slf: &Bound<'_, Self>) -> PyResult<()> {
+        slf.try_borrow_mut()
+            .map_err(|_| busy("reset"))?
+            .inner
+            .reset();
+        Ok(())
     }
 
     /// Quadratic `Qy` used by the last solve (the untuned `qy` before the first step).
@@ -277,6 +285,106 @@ impl PyController {
         self.inner.steps()
     }
 
+    /// Pickle support: `(Controller._from_state, (payload,))`, the payload a versioned dict of
+    /// the constructor arguments (the model object itself included) and the evolving state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let this = slf.try_borrow().map_err(|_| busy("__reduce__"))?;
+        let ctor = slf.get_type().getattr("_from_state")?;
+        Ok((ctor, (this.payload(py)?,)))
+    }
+
+    /// A controller from a [`__reduce__`] payload; a foreign or corrupt one is a `ValueError`.
+    #[classmethod]
+    fn _from_state(cls: &Bound<'_, PyType>, state: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let py = cls.py();
+        let d = open(state, FORMAT)?;
+        restoring(py, FORMAT, || {
+            let model = field(&d, FORMAT, "model")?;
+            let cfg = field(&d, FORMAT, "config")?;
+            let cfg = cfg
+                .cast::<PyDict>()
+                .map_err(|_| corrupt(FORMAT, "\"config\" is not a dict"))?;
+            let get = |k: &str| field(cfg, FORMAT, k);
+            let opt = |k: &str| -> PyResult<Option<Bound<'_, PyAny>>> {
+                let v = get(k)?;
+                Ok(if v.is_none() { None } else { Some(v) })
+            };
+            let solver: String = get("solver")?.extract()?;
+            let on_invalid: String = get("on_invalid")?.extract()?;
+            let (tuning, qf, u_min, u_max) =
+                (opt("tuning")?, opt("qf")?, opt("u_min")?, opt("u_max")?);
+            let mut ctrl = Self::new(
+                &model,
+                &get("horizon")?,
+                get("ts")?.extract()?,
+                &get("qy")?,
+                &get("qu")?,
+                tuning.as_ref(),
+                &solver,
+                qf.as_ref(),
+                u_min.as_ref(),
+                u_max.as_ref(),
+                &on_invalid,
+            )?;
+            let st = field(&d, FORMAT, "state")?;
+            let st = st
+                .cast::<PyDict>()
+                .map_err(|_| corrupt(FORMAT, "\"state\" is not a dict"))?;
+            let s = |k: &str| field(st, FORMAT, k);
+            let status = match s("status")?.extract::<String>()?.as_str() {
+                "ok" => Status::Ok,
+                "held" => Status::Held,
+                other => {
+                    return Err(corrupt(
+                        FORMAT,
+                        format!("status {other:?} is not \"ok\" or \"held\""),
+                    ))
+                }
+            };
+            let has_prev = s("has_prev")?;
+            if !has_prev.is_instance_of::<pyo3::types::PyBool>() {
+                return Err(corrupt(FORMAT, "has_prev is not a bool"));
+            }
+            let state = ControllerState {
+                has_prev: has_prev.extract()?,
+                x_prev: flat_of(&s("x_prev")?, "x_prev")?,
+                u_last: flat_of(&s("u_last")?, "u_last")?,
+                a_prev: mat_any(&s("a_prev")?, "a_prev")?,
+                b_prev: mat_any(&s("b_prev")?, "b_prev")?,
+                cov: mat_any(&s("covariance")?, "covariance")?,
+                qy: mat_any(&s("qy")?, "qy")?,
+                prediction: flat_of(&s("prediction")?, "prediction")?,
+                prediction_error: flat_of(&s("prediction_error")?, "prediction_error")?,
+                status,
+                steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
+            };
+            ctrl.inner.set_state(state).map_err(to_py)?;
+            Ok(ctrl)
+        })
+    }
+
+    /// Writes a checkpoint of this controller to `path` (see `mpctune._checkpoint.save`).
+    fn save(slf: &Bound<'_, Self>, path: &Bound<'_, PyAny>) -> PyResult<()> {
+        slf.py()
+            .import("mpctune._checkpoint")?
+            .call_method1("save", (slf, path))?;
+        Ok(())
+    }
+
+    /// Reads a checkpoint written by `save` (see `mpctune._checkpoint.load`).
+    #[classmethod]
+    fn load<'py>(
+        cls: &Bound<'py, PyType>,
+        path: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        cls.py()
+            .import("mpctune._checkpoint")?
+            .call_method1("load", (cls, path))
+    }
+
     fn __repr__(&self) -> String {
         format!(
             "Controller(nx={}, nu={}, ny={}, horizon={}, ts={}, solver={:?}, tuned={})",
@@ -288,5 +396,75 @@ impl PyController {
             self.inner.config().solver.name(),
             self.tuning.is_some()
         )
+    }
+}
+
+/// The `format` of a pickled controller.
+const FORMAT: &str = "mpctune.Controller";
+
+/// The error of a call made while another thread is inside a call on the same controller.
+fn busy(what: &str) -> PyErr {
+    PyRuntimeError::new_err(format!(
+        "Controller.{what}: the controller is in use by another thread (a call into a Python \
+         model released the GIL); a Controller is not thread-safe: give each thread its own \
+         (copy.deepcopy) or guard it with a lock"
+    ))
+}
+
+/// A 1-D float array as a `Vec`.
+fn flat_of(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let arr = as_f64(obj, name)?;
+    let v = arr.as_array();
+    if v.ndim() != 1 {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected a 1-D array but found {}",
+            fmt_shape(v.shape())
+        )));
+    }
+    Ok(v.iter().copied().collect())
+}
+
+impl PyController {
+    /// The `__reduce__` payload: format, version, model, configuration and state.
+    fn payload<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = payload(py, FORMAT)?;
+        let c = self.inner.config();
+        let cfg = PyDict::new(py);
+        cfg.set_item("horizon", c.horizon)?;
+        cfg.set_item("ts", c.ts)?;
+        cfg.set_item("qy", mat_to_py(py, c.qy.as_ref()))?;
+        cfg.set_item("qu", mat_to_py(py, c.qu.as_ref()))?;
+        cfg.set_item("qf", c.qf.as_ref().map(|q| mat_to_py(py, q.as_ref())))?;
+        cfg.set_item("tuning", self.tuning.clone())?;
+        cfg.set_item("solver", c.solver.name())?;
+        cfg.set_item(
+            "u_min",
+            c.u_min.as_ref().map(|v| PyArray1::from_slice(py, v)),
+        )?;
+        cfg.set_item(
+            "u_max",
+            c.u_max.as_ref().map(|v| PyArray1::from_slice(py, v)),
+        )?;
+        cfg.set_item("on_invalid", c.on_invalid.name())?;
+        let s = self.inner.state();
+        let st = PyDict::new(py);
+        st.set_item("has_prev", s.has_prev)?;
+        st.set_item("x_prev", PyArray1::from_slice(py, &s.x_prev))?;
+        st.set_item("u_last", PyArray1::from_slice(py, &s.u_last))?;
+        st.set_item("a_prev", mat_to_py(py, s.a_prev.as_ref()))?;
+        st.set_item("b_prev", mat_to_py(py, s.b_prev.as_ref()))?;
+        st.set_item("covariance", mat_to_py(py, s.cov.as_ref()))?;
+        st.set_item("qy", mat_to_py(py, s.qy.as_ref()))?;
+        st.set_item("prediction", PyArray1::from_slice(py, &s.prediction))?;
+        st.set_item(
+            "prediction_error",
+            PyArray1::from_slice(py, &s.prediction_error),
+        )?;
+        st.set_item("status", s.status.name())?;
+        st.set_item("steps", s.steps)?;
+        d.set_item("model", self.model.clone_ref(py))?;
+        d.set_item("config", cfg)?;
+        d.set_item("state", st)?;
+        Ok(d)
     }
 }

@@ -4,6 +4,7 @@
 mod controller;
 mod convert;
 mod model;
+mod pickle;
 mod simulate;
 mod tuning;
 
@@ -21,5 +22,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate::closed_loop_many, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::measurement_noise, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add("DISPERSION_FLOOR", crate::tuning::DISPERSION_FLOOR)?;
+    m.add("FORMAT_VERSION", pickle::FORMAT_VERSION)?;
     Ok(())
 }

@@ -5,11 +5,12 @@ use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyTuple;
+use pyo3::types::{PyDict, PyTuple, PyType};
 
 use super::convert::{
     as_f64, fmt_shape, mat_any, mat_to_py, opt_int_arg, to_py, vec_of, MAX_SUBSTEPS,
 };
+use super::pickle::{field, open, payload, restoring};
 use crate::model::{LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
@@ -68,6 +69,33 @@ impl PyLinearModel {
     ) -> (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>) {
         let _ = (x, ts);
         (mat_to_py(py, self.inner.a()), mat_to_py(py, self.inner.b()))
+    }
+    /// Pickle support: `(LinearModel._from_state, ({"format", "version", "a", "b", "c"},))`.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let me = slf.get();
+        let d = payload(py, LINEAR)?;
+        d.set_item("a", mat_to_py(py, me.inner.a()))?;
+        d.set_item("b", mat_to_py(py, me.inner.b()))?;
+        d.set_item("c", mat_to_py(py, me.inner.c().as_ref()))?;
+        Ok((slf.get_type().getattr("_from_state")?, (d,)))
+    }
+    /// A model from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
+    #[classmethod]
+    fn _from_state<'py>(
+        cls: &Bound<'py, PyType>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = open(state, LINEAR)?;
+        restoring(cls.py(), LINEAR, || {
+            cls.call1((
+                field(&d, LINEAR, "a")?,
+                field(&d, LINEAR, "b")?,
+                field(&d, LINEAR, "c")?,
+            ))
+        })
     }
     fn __repr__(&self) -> String {
         format!(
@@ -345,6 +373,42 @@ impl PyMovingSlide {
         Ok(PyArray1::from_slice(py, next.as_slice()))
     }
 
+    /// The constructor's keyword arguments that rebuild this robot.
+    fn _params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let p = self.inner.params();
+        let d = PyDict::new(py);
+        d.set_item("rail_y", p.rail_y)?;
+        d.set_item("joints", self.joints(py))?;
+        d.set_item("link_length", p.link_length)?;
+        d.set_item("platform_mass", p.platform_mass)?;
+        d.set_item("platform_inertia", p.platform_inertia)?;
+        d.set_item("slider_mass", p.slider_mass)?;
+        d.set_item("slider_friction", p.slider_friction)?;
+        d.set_item("force_limit", p.force_limit)?;
+        Ok(d)
+    }
+    /// Pickle support: `(MovingSlide._from_state, ({"format", "version", "params"},))`.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let d = payload(py, ROBOT)?;
+        d.set_item("params", slf.get()._params(py)?)?;
+        Ok((slf.get_type().getattr("_from_state")?, (d,)))
+    }
+    /// A robot from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
+    #[classmethod]
+    fn _from_state<'py>(
+        cls: &Bound<'py, PyType>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = open(state, ROBOT)?;
+        restoring(cls.py(), ROBOT, || {
+            let params = field(&d, ROBOT, "params")?;
+            cls.call((), Some(params.cast::<PyDict>()?))
+        })
+    }
+
     fn __repr__(&self) -> String {
         let p = self.inner.params();
         format!(
@@ -418,3 +482,8 @@ fn squeeze3<'py>(py: Python<'py>, out: Array3<f64>, m: Option<usize>) -> Bound<'
         }
     }
 }
+
+/// The `format` of a pickled `LinearModel`.
+const LINEAR: &str = "mpctune.LinearModel";
+/// The `format` of a pickled `MovingSlide`.
+const ROBOT: &str = "mpctune.MovingSlide";

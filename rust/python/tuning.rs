@@ -2,8 +2,10 @@
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyType};
 
 use super::convert::{mat_any, to_py};
+use super::pickle::{field, open, payload, restoring};
 use crate::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
 };
@@ -105,18 +107,53 @@ impl PyCovarianceTuning {
         )
     }
 
-    fn __repr__(&self) -> String {
+    /// The constructor's keyword arguments that rebuild these parameters: the one list used by
+    /// pickling and `repr` (a new constructor argument is added here only).
+    fn _params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let t = &self.inner;
-        format!(
-            "CovarianceTuning(forgetting={}, phi={}, initial_dispersion={}, law={:?}, min_dispersion={})",
-            t.forgetting,
-            t.phi,
-            t.initial_dispersion,
-            t.law.name(),
-            t.min_dispersion
-        )
+        let d = PyDict::new(py);
+        d.set_item("forgetting", t.forgetting)?;
+        d.set_item("phi", t.phi)?;
+        d.set_item("initial_dispersion", t.initial_dispersion)?;
+        d.set_item("law", t.law.name())?;
+        d.set_item("min_dispersion", t.min_dispersion)?;
+        Ok(d)
+    }
+
+    /// Pickle support: `(CovarianceTuning._from_state, ({"format", "version", "params"},))`.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let d = payload(py, FORMAT)?;
+        d.set_item("params", slf.get()._params(py)?)?;
+        Ok((slf.get_type().getattr("_from_state")?, (d,)))
+    }
+
+    /// Parameters from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
+    #[classmethod]
+    fn _from_state<'py>(
+        cls: &Bound<'py, PyType>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = open(state, FORMAT)?;
+        restoring(cls.py(), FORMAT, || {
+            let params = field(&d, FORMAT, "params")?;
+            cls.call((), Some(params.cast::<PyDict>()?))
+        })
+    }
+
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let mut parts = Vec::new();
+        for (k, v) in self._params(py)?.iter() {
+            parts.push(format!("{}={}", k.str()?, v.repr()?));
+        }
+        Ok(format!("CovarianceTuning({})", parts.join(", ")))
     }
 }
+
+/// The `format` of pickled `CovarianceTuning` parameters.
+const FORMAT: &str = "mpctune.CovarianceTuning";
 
 /// `φ = ny / mean_k(e_kᵀ e_k)` from a record of nominal prediction errors `errors` (M, ny).
 #[pyfunction]

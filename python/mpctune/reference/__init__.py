@@ -1,8 +1,10 @@
 """Plain NumPy/SciPy reference twin of the ``mpctune`` Rust core.
 
 Written for clarity, to be checked line by line against DESIGN §2, and independent of
-the compiled extension (only NumPy and SciPy are used). The names and signatures
-mirror the public ``mpctune`` API, so the tests can hold the Rust core against it.
+the compiled extension (only NumPy and SciPy are used; the one constant it shares,
+``DISPERSION_FLOOR`` of the covariance filter, is read from ``mpctune._core`` so that it is
+written once). The names and signatures mirror the public ``mpctune`` API, so the tests
+can hold the Rust core against it.
 
 Modules, in data-flow order:
 

@@ -21,6 +21,7 @@ import numbers
 
 import numpy as np
 
+from ._state import corrupt, field, open_payload, payload, restoring
 from ._validate import (
     ArgumentTypeError,
     check_array,
@@ -31,6 +32,7 @@ from ._validate import (
 from .solve import solve_qr, solve_riccati
 from .tuning import CovarianceTuning, filter_covariance, penalisation
 
+_FORMAT = "mpctune.reference.Controller"
 SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
 
@@ -337,6 +339,129 @@ class Controller:
     def status(self):
         """str: ``"ok"`` after a solved step, ``"held"`` after a held one."""
         return self._status
+
+    # ------------------------------------------------ pickling and checkpoints
+    def __reduce__(self):
+        config = {
+            "horizon": self._n,
+            "ts": self._ts,
+            "qy": self._qy0,
+            "qu": self._qu,
+            "qf": self._qf,
+            "tuning": self._tuning,
+            "solver": self._solver,
+            "u_min": self._u_min,
+            "u_max": self._u_max,
+            "on_invalid": self._on_invalid,
+        }
+        prev = None
+        if self._prev is not None:
+            prev = dict(zip(("x", "u", "a", "b"), self._prev, strict=True))
+        state = {
+            "previous": prev,
+            "u_last": self._u_last,
+            "qy": self._qy,
+            "covariance": self._cov,
+            "prediction": self._prediction,
+            "prediction_error": self._pred_err,
+            "status": self._status,
+        }
+        return (
+            type(self)._from_state,
+            (payload(_FORMAT, model=self._model, config=config, state=state),),
+        )
+
+    @classmethod
+    def _from_state(cls, state):
+        """A controller from a ``__reduce__`` payload (``ValueError`` if foreign or corrupt).
+
+        The configuration goes through the constructor's checks; the state is checked for
+        shapes, finite entries, ``u_last`` within the bounds and a symmetric PSD ``Qy`` and
+        ``C̃`` (``C̃`` with a positive diagonal).
+        """
+        d = open_payload(state, _FORMAT)
+        return restoring(_FORMAT, lambda: cls._restore(d))
+
+    @classmethod
+    def _restore(cls, d):
+        cfg = field(d, _FORMAT, "config")
+        st = field(d, _FORMAT, "state")
+        keys = ("qf", "tuning", "solver", "u_min", "u_max", "on_invalid")
+        ctrl = cls(
+            field(d, _FORMAT, "model"),
+            *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),
+            **{k: field(cfg, _FORMAT, k) for k in keys},
+        )
+        nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
+        prev = field(st, _FORMAT, "previous")
+        if prev is not None:
+            shapes = {"x": (nx,), "u": (nu,), "a": (nx, nx), "b": (nx, nu)}
+            prev = tuple(check_array(k, field(prev, _FORMAT, k), s) for k, s in shapes.items())
+        u_last = check_array("u_last", field(st, _FORMAT, "u_last"), (nu,))
+        if np.any(np.clip(u_last, ctrl._u_min, ctrl._u_max) != u_last):
+            raise corrupt(_FORMAT, "u_last lies outside the input bounds")
+        check_symmetric("qy", field(st, _FORMAT, "qy"), ny)
+        qy = np.array(field(st, _FORMAT, "qy"), dtype=float)  # as saved, not symmetrised
+        cov = field(st, _FORMAT, "covariance")
+        if ctrl._tuning is None:
+            if cov is not None:
+                raise corrupt(_FORMAT, "an untuned controller has no covariance")
+        else:
+            check_symmetric("covariance", cov, ny)
+            cov = np.array(cov, dtype=float)  # as saved: the filter's output is not symmetrised
+            if np.any(np.diag(cov) <= 0.0):
+                raise corrupt(_FORMAT, "covariance: the diagonal must be > 0")
+        status = field(st, _FORMAT, "status")
+        if status not in ("ok", "held"):
+            raise corrupt(_FORMAT, f"status {status!r} is not 'ok' or 'held'")
+        ctrl._prev = prev
+        ctrl._u_last = u_last.copy()
+        ctrl._qy = qy.copy()
+        ctrl._cov = cov
+        ctrl._prediction = check_array("prediction", field(st, _FORMAT, "prediction"), (n, ny))
+        ctrl._pred_err = check_array(
+            "prediction_error", field(st, _FORMAT, "prediction_error"), (ny,)
+        )
+        ctrl._status = status
+        return ctrl
+
+    def save(self, path):
+        """Write a checkpoint of this controller to ``path``, atomically.
+
+        The file is a header line and the pickle of the controller (configuration, model
+        and tuning state); it is written to a temporary file in the same directory and
+        renamed over ``path``, so a crash never leaves a partial checkpoint.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+        """
+        from mpctune._checkpoint import save
+
+        save(self, path)
+
+    @classmethod
+    def load(cls, path):
+        """Read a checkpoint written by :meth:`save`; it continues bit-identically.
+
+        A checkpoint is a pickle: load only files you trust.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+
+        Returns
+        -------
+        Controller
+
+        Raises
+        ------
+        ValueError
+            If the file is not a checkpoint of this class, or is corrupt.
+        """
+        from mpctune._checkpoint import load
+
+        return load(cls, path)
 
     def __repr__(self):
         return (

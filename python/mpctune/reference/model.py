@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from ._state import field, open_payload, payload, restoring
 from ._validate import check_array
+
+_FORMAT = "mpctune.reference.LinearModel"
 
 
 class LinearModel:
@@ -80,6 +83,15 @@ class LinearModel:
             Copies of ``a`` and ``b``.
         """
         return self._a.copy(), self._b.copy()
+
+    def __reduce__(self):
+        return (type(self)._from_state, (payload(_FORMAT, a=self._a, b=self._b, c=self._c),))
+
+    @classmethod
+    def _from_state(cls, state):
+        """A model from a ``__reduce__`` payload (``ValueError`` if foreign or corrupt)."""
+        d = open_payload(state, _FORMAT)
+        return restoring(_FORMAT, lambda: cls(*(field(d, _FORMAT, k) for k in "abc")))
 
     def __repr__(self):
         return f"LinearModel(nx={self.nx}, nu={self.nu}, ny={self.ny})"

@@ -46,6 +46,8 @@ import numbers
 import numpy as np
 import scipy.linalg
 
+from ._state import field, open_payload, payload, restoring
+
 __all__ = ["MovingSlide"]
 
 #: Branch signs sigma_i of the four sliders (1, 3 to the left, 2, 4 to the right).
@@ -57,6 +59,7 @@ _WORKSPACE = (0.20, 0.15, np.deg2rad(10.0))
 #: A link whose remaining "horizontal reach" sqrt(L^2 - dy^2) is below this fraction
 #: of L is treated as unreachable (fully stretched: J and M blow up there).
 _STRETCH_TOL = 1e-6
+_FORMAT = "mpctune.reference.MovingSlide"
 
 
 # --------------------------------------------------------------------------- helpers
@@ -263,6 +266,28 @@ class MovingSlide:
     def c(self):
         """ndarray (3, 6): output matrix :math:`C = [I_3\\; 0]`."""
         return np.hstack([np.eye(3), np.zeros((3, 3))])
+
+    def _params(self):
+        """dict: the constructor's keyword arguments that rebuild this robot."""
+        return {
+            "rail_y": self._rail_y,
+            "joints": self._joints.copy(),
+            "link_length": self._link_length,
+            "platform_mass": self._platform_mass,
+            "platform_inertia": self._platform_inertia,
+            "slider_mass": self._slider_mass,
+            "slider_friction": self._slider_friction,
+            "force_limit": self._force_limit,
+        }
+
+    def __reduce__(self):
+        return (type(self)._from_state, (payload(_FORMAT, params=self._params()),))
+
+    @classmethod
+    def _from_state(cls, state):
+        """A robot from a ``__reduce__`` payload (``ValueError`` if foreign or corrupt)."""
+        d = open_payload(state, _FORMAT)
+        return restoring(_FORMAT, lambda: cls(**field(d, _FORMAT, "params")))
 
     def __repr__(self):
         j = tuple(tuple(float(v) for v in row) for row in self._joints)

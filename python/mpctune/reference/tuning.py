@@ -19,6 +19,9 @@ import math
 
 import numpy as np
 
+from mpctune._core import DISPERSION_FLOOR
+
+from ._state import field, open_payload, payload, restoring
 from ._validate import check_array, check_real
 
 #: Default forgetting factor λ (paper: 0.93 ⇔ half-time ≈ 9.55 steps).
@@ -139,12 +142,34 @@ class CovarianceTuning:
 
     __hash__ = None
 
+    def _params(self):
+        """dict: the constructor's keyword arguments that rebuild these parameters.
+
+        The one list used by pickling and ``repr`` (a new constructor argument is added here).
+        """
+        return {
+            "forgetting": self._forgetting,
+            "phi": self._phi,
+            "initial_dispersion": self._d0,
+            "law": self._law,
+            "min_dispersion": self._dmin,
+        }
+
+    def __reduce__(self):
+        return (type(self)._from_state, (payload(_FORMAT, params=self._params()),))
+
+    @classmethod
+    def _from_state(cls, state):
+        """Parameters from a ``__reduce__`` payload (``ValueError`` if foreign or corrupt)."""
+        d = open_payload(state, _FORMAT)
+        return restoring(_FORMAT, lambda: cls(**field(d, _FORMAT, "params")))
+
     def __repr__(self):
-        return (
-            f"CovarianceTuning(forgetting={self._forgetting!r}, phi={self._phi!r}, "
-            f"initial_dispersion={self._d0!r}, law={self._law!r}, "
-            f"min_dispersion={self._dmin!r})"
-        )
+        args = ", ".join(f"{k}={v!r}" for k, v in self._params().items())
+        return f"CovarianceTuning({args})"
+
+
+_FORMAT = "mpctune.reference.CovarianceTuning"
 
 
 def calibrate_phi(errors):
@@ -195,11 +220,20 @@ def filter_covariance(cov, e, forgetting, phi):
     Returns
     -------
     ndarray, shape (ny, ny)
-        ``C̃_k`` (a new array).
+        ``C̃_k`` (a new array), kept normal: a diagonal entry below ``DISPERSION_FLOOR``
+        (``mpctune._core.DISPERSION_FLOOR``, 1e-280) is raised to it and an off-diagonal
+        entry of smaller magnitude set to zero.
     """
     cov = np.asarray(cov, dtype=float)
     e = np.asarray(e, dtype=float)
-    return forgetting * cov + (1.0 - forgetting) * phi * np.outer(e, e)
+    out = forgetting * cov + (1.0 - forgetting) * phi * np.outer(e, e)
+    # Keep C̃ normal (issue 16; the argument is at CovarianceTuning::filter in rust/tuning.rs):
+    # a diagonal entry below the floor is raised to it, a smaller off-diagonal one set to 0.
+    # NaN compares false and stays NaN.
+    diagonal = np.eye(out.shape[0], dtype=bool)
+    out[diagonal & (out < DISPERSION_FLOOR)] = DISPERSION_FLOOR
+    out[~diagonal & (np.abs(out) < DISPERSION_FLOOR)] = 0.0
+    return out
 
 
 def penalisation(cov, law, min_dispersion):

@@ -18,6 +18,7 @@ controller exactly as it was.
 from __future__ import annotations
 
 import numbers
+import threading
 
 import numpy as np
 
@@ -158,6 +159,7 @@ class Controller:
         if not isinstance(on_invalid, str) or on_invalid not in ON_INVALID:
             raise ValueError(f"on_invalid: must be one of {ON_INVALID} but found {on_invalid!r}")
         self._on_invalid = on_invalid
+        self._busy = threading.Lock()  # a call from a second thread raises, as in the core
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -187,6 +189,9 @@ class Controller:
     def step(self, x, w, *, a=None, b=None, u_prev=None):
         """Compute the input ``u_k`` for the measured state ``x_k``.
 
+        A controller is not thread-safe: a call while another thread is inside ``step``
+        raises ``RuntimeError`` (give each thread its own copy, or use a lock).
+
         Parameters
         ----------
         x : array_like, shape (nx,)
@@ -204,6 +209,17 @@ class Controller:
         ndarray, shape (nu,)
             ``u_k``, the first block of the optimal sequence, clipped to the bounds.
         """
+        if not self._busy.acquire(blocking=False):
+            raise RuntimeError(
+                "Controller.step: the controller is in use by another thread; a Controller is "
+                "not thread-safe: give each thread its own (copy.deepcopy) or guard it with a lock"
+            )
+        try:
+            return self._step(x, w, a, b, u_prev)
+        finally:
+            self._busy.release()
+
+    def _step(self, x, w, a, b, u_prev):
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
         # ---- validation (no state is touched until the commit at the end)
         x = check_array("x", x, (nx,), finite=False)

@@ -10,6 +10,12 @@
 //!   measured states and reference windows of a 20 s closed-loop run (1000 steps, cycled);
 //! * `scaling/{qr,riccati}/N` — the same full step for N ∈ {5, 10, 20, 50, 100, 200};
 //! * `riccati_solve/N` — the Riccati solve alone for the same N (the O(N) claim);
+//! * `soak/{qr,riccati}/{zero,alternating}/{1e3,1e6}` — one robot step (N = 10, tuned) after
+//!   10³ and after 10⁶ steps of two soak cases of issue 16 (`rust/tests/soak_cases`): zero
+//!   prediction error forever (C̃ decays to `DISPERSION_FLOOR`), and errors alternating between
+//!   1e-12 and 1e3 every 1000 steps. The 10⁶ steps of the advance are timed one by one too, and
+//!   their median, 99.9th percentile and maximum printed (the "no step slower than 2× the
+//!   median" check of issue 16). Runs only without a filter or with one matching `soak`;
 //! * `peak/*` — independent multiply-add chains to measure this CPU's attainable FLOP rate
 //!   with the portable baseline (x86-64: SSE2, no FMA) and with AVX2+FMA when the CPU has it
 //!   (detected at run time). AVX-512 intrinsics need Rust 1.89, above this crate's MSRV 1.85.
@@ -33,6 +39,9 @@ use mpctune::{
     MovingSlideParams, OnInvalid, Solver,
 };
 use nalgebra::Vector6;
+
+#[path = "../rust/tests/soak_cases/mod.rs"]
+mod soak_cases;
 
 /// Sample time [s].
 const TS: f64 = 0.02;
@@ -417,11 +426,67 @@ fn peak(c: &mut Criterion) {
     g.finish();
 }
 
+/// Median, 99.9th percentile and maximum of per-step times [µs].
+fn step_stats(ns: &mut [u32]) -> (f64, f64, f64) {
+    ns.sort_unstable();
+    let at = |q: f64| ns[((ns.len() - 1) as f64 * q) as usize] as f64 / 1e3;
+    (at(0.5), at(0.999), at(1.0))
+}
+
+fn soak(c: &mut Criterion) {
+    use soak_cases::{Errors, Plant, Soak};
+    let wanted = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with('-'))
+        .all(|f| f.contains("soak"));
+    if !wanted {
+        return;
+    }
+    let mut g = c.benchmark_group("soak");
+    for solver in [Solver::Qr, Solver::Riccati] {
+        for (name, errors) in [("zero", Errors::Zero), ("alternating", Errors::Alternating)] {
+            let mut s = Soak::new(Plant::Robot, solver, errors, 16);
+            let mut ns = Vec::with_capacity(1_000_000);
+            let mut advance = |s: &mut Soak, to: usize| {
+                while s.ctrl.steps() < to as u64 {
+                    let t = std::time::Instant::now();
+                    s.step().unwrap();
+                    ns.push(t.elapsed().as_nanos().min(u32::MAX as u128) as u32);
+                }
+            };
+            for (label, to) in [("1e3", 1_000), ("1e6", 1_000_000)] {
+                advance(&mut s, to);
+                let id = format!("{}/{name}/{label}", solver.name());
+                g.bench_function(id, |bch| {
+                    bch.iter_batched(
+                        || s.clone(),
+                        |mut s| {
+                            s.step().unwrap();
+                            s
+                        },
+                        criterion::BatchSize::SmallInput,
+                    )
+                });
+            }
+            let (early, _, _) = step_stats(&mut ns[..2_000].to_vec());
+            let (late, _, _) = step_stats(&mut ns[ns.len() - 2_000..].to_vec());
+            let (med, p999, max) = step_stats(&mut ns);
+            println!(
+                "soak/{}/{name}: 10^6 steps one by one: median {med:.2} µs, p99.9 {p999:.2} µs, \
+                 max {max:.1} µs; median of the first / last 2000 steps {early:.2} / {late:.2} µs",
+                solver.name()
+            );
+        }
+    }
+    g.finish();
+}
+
 fn benches(c: &mut Criterion) {
     let run = paper_run();
     stages(c, &run);
     full_step(c, &run);
     scaling(c, &run);
+    soak(c);
     peak(c);
 }
 

@@ -10,6 +10,8 @@ plain NumPy/SciPy twin with the same names and signatures.
 
 from mpctune import reference
 from mpctune._core import (
+    DISPERSION_FLOOR,
+    FORMAT_VERSION,
     Controller,
     CovarianceTuning,
     LinearModel,
@@ -22,6 +24,8 @@ from mpctune._core import (
 )
 
 __all__ = [
+    "DISPERSION_FLOOR",
+    "FORMAT_VERSION",
     "Controller",
     "CovarianceTuning",
     "LinearModel",

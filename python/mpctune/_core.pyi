@@ -5,12 +5,15 @@ ranges are checked at the boundary: a bad argument raises ``ValueError`` (or ``T
 a wrong type), naming the argument. Arrays returned are new float64 NumPy arrays.
 """
 
+import os
 from typing import Any, ClassVar, Literal, Protocol, TypeAlias, final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "DISPERSION_FLOOR",
+    "FORMAT_VERSION",
     "Controller",
     "CovarianceTuning",
     "LinearModel",
@@ -23,6 +26,11 @@ __all__ = [
 ]
 
 __version__: str
+#: Smallest diagonal entry of the filtered covariance ``C̃`` (1e-280): it stays normal.
+DISPERSION_FLOOR: float
+#: Version of every pickled payload (``__reduce__``) written by this build.
+FORMAT_VERSION: int
+_Payload: TypeAlias = dict[str, Any]
 
 _Array: TypeAlias = NDArray[np.float64]
 _Log: TypeAlias = dict[str, _Array]
@@ -65,6 +73,11 @@ class LinearModel:
         self, x: ArrayLike | None = None, ts: float | None = None
     ) -> tuple[_Array, _Array]:
         """``(A, B)``; ``x`` and ``ts`` are accepted for the model protocol and ignored."""
+    def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+    @classmethod
+    def _from_state(cls, state: Any, /) -> LinearModel:
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
 
 @final
 class MovingSlide:
@@ -135,6 +148,13 @@ class MovingSlide:
         self, x: ArrayLike, u: ArrayLike, ts: float, substeps: int | None = None
     ) -> _Array:
         """The nonlinear plant over one ``ts``: RK4 with ``substeps`` (default 10) steps, ZOH."""
+    def _params(self) -> dict[str, Any]:
+        """The constructor's keyword arguments that rebuild this robot."""
+    def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+    @classmethod
+    def _from_state(cls, state: Any, /) -> MovingSlide:
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
 
 @final
 class CovarianceTuning:
@@ -182,10 +202,23 @@ class CovarianceTuning:
         min_dispersion: float | None = None,
     ) -> CovarianceTuning:
         """A copy with some fields replaced (same keywords as the constructor)."""
+    def _params(self) -> dict[str, Any]:
+        """The constructor's keyword arguments that rebuild these parameters."""
+    def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+    @classmethod
+    def _from_state(cls, state: Any, /) -> CovarianceTuning:
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
 
 @final
 class Controller:
-    """MPC with on-line tuning of the output penalisation ``Qy`` (DESIGN §2, §5)."""
+    """MPC with on-line tuning of the output penalisation ``Qy`` (DESIGN §2, §5).
+
+    Picklable and copyable (a restored controller continues bit-identically); ``save``/``load``
+    write and read checkpoints. Not thread-safe: with a native model the GIL serialises calls
+    from several threads; while a step runs a Python model's ``linearize``, a call from another
+    thread raises ``RuntimeError``.
+    """
 
     def __new__(
         cls,
@@ -266,6 +299,16 @@ class Controller:
     @property
     def steps(self) -> int:
         """Steps since construction or ``reset()``."""
+    def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+    @classmethod
+    def _from_state(cls, state: Any, /) -> Controller:
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+    def save(self, path: str | os.PathLike[str]) -> None:
+        """Write a checkpoint to ``path`` atomically (temporary file + ``os.replace``)."""
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Controller:
+        """Read a checkpoint written by ``save``; ``ValueError`` if foreign or corrupt."""
 
 def calibrate_phi(errors: ArrayLike) -> float:
     """``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors ``errors`` (M, ny)."""

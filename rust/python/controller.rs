@@ -18,6 +18,11 @@ use crate::controller::{Controller, ControllerConfig, ControllerState, OnInvalid
 use crate::model::{AnyModel, ExternalModel};
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
+///
+/// Picklable and copyable (a restored controller continues bit-identically); `save`/`load`
+/// write and read checkpoints. Not thread-safe: with a native model the GIL serialises calls
+/// from several threads; while a step runs a Python model's `linearize`, a call from another
+/// thread raises `RuntimeError`.
 #[pyclass(name = "Controller", module = "mpctune")]
 pub struct PyController {
     pub(crate) inner: Controller<AnyModel>,
@@ -366,7 +371,15 @@ impl PyController {
         })
     }
 
-    /// Writes a checkpoint of this controller to `path` (see `mpctune._checkpoint.save`).
+    /// Write a checkpoint of this controller to `path`, atomically.
+    ///
+    /// The file is a header line and the pickle of the controller (configuration, model and
+    /// tuning state); it is written to a temporary file in the same directory and renamed over
+    /// `path`, so a crash never leaves a partial checkpoint.
+    ///
+    /// Parameters
+    /// ----------
+    /// path : str or os.PathLike
     fn save(slf: &Bound<'_, Self>, path: &Bound<'_, PyAny>) -> PyResult<()> {
         slf.py()
             .import("mpctune._checkpoint")?
@@ -374,7 +387,22 @@ impl PyController {
         Ok(())
     }
 
-    /// Reads a checkpoint written by `save` (see `mpctune._checkpoint.load`).
+    /// Read a checkpoint written by `save`; the controller continues bit-identically.
+    ///
+    /// A checkpoint is a pickle: load only files you trust.
+    ///
+    /// Parameters
+    /// ----------
+    /// path : str or os.PathLike
+    ///
+    /// Returns
+    /// -------
+    /// Controller
+    ///
+    /// Raises
+    /// ------
+    /// ValueError
+    ///     If the file is not a checkpoint of this class, or is corrupt.
     #[classmethod]
     fn load<'py>(
         cls: &Bound<'py, PyType>,

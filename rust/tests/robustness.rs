@@ -806,3 +806,149 @@ fn factor_law_with_a_tiny_initial_dispersion_gives_finite_qy_or_err() {
         );
     }
 }
+
+// ------------------------------------------------------------------ issue 16: long runs, state
+
+/// What [`CovarianceTuning::filter`] specifies: the plain recurrence of eq. 22 with the
+/// `DISPERSION_FLOOR` rule applied entry by entry (computed here independently).
+fn plain_filter_floored(t: &CovarianceTuning, c: &Mat<f64>, e: &[f64]) -> Mat<f64> {
+    use mpctune::tuning::DISPERSION_FLOOR;
+    let g = (1.0 - t.forgetting) * t.phi;
+    Mat::from_fn(e.len(), e.len(), |i, j| {
+        let v = t.forgetting * c[(i, j)] + g * e[i] * e[j];
+        match (i == j, v) {
+            (true, v) if v < DISPERSION_FLOOR => DISPERSION_FLOOR,
+            (false, v) if v.abs() < DISPERSION_FLOOR => 0.0,
+            (_, v) => v,
+        }
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    /// Bit for bit the recurrence where the floor cannot trigger, the floor rule where it does.
+    #[test]
+    fn covariance_filter_is_the_recurrence_with_the_floor_rule(
+        c in prop::collection::vec(-1.0..1.0f64, 9),
+        e in prop::collection::vec(-1.0..1.0f64, 3),
+        c_exp in prop_oneof![Just(0i32), Just(-150), Just(-279), Just(-281), Just(-300)],
+        e_exp in prop_oneof![Just(0i32), Just(-70), Just(-141), Just(-160)],
+    ) {
+        let t = paper_tuning();
+        let c = Mat::from_fn(3, 3, |i, j| c[3 * i.min(j) + i.max(j)] * 10f64.powi(c_exp));
+        let e: Vec<f64> = e.iter().map(|v| v * 10f64.powi(e_exp)).collect();
+        let mut out = Mat::zeros(3, 3);
+        t.filter(c.as_ref(), &e, out.as_mut()).unwrap();
+        let expected = plain_filter_floored(&t, &c, &e);
+        for j in 0..3 {
+            for i in 0..3 {
+                prop_assert_eq!(out[(i, j)].to_bits(), expected[(i, j)].to_bits());
+            }
+        }
+    }
+}
+
+#[test]
+fn zero_error_forever_keeps_the_covariance_normal() {
+    use mpctune::tuning::DISPERSION_FLOOR;
+    let t = paper_tuning();
+    let mut c = initial_covariance(&t, 3);
+    let mut out = Mat::zeros(3, 3);
+    let (mut qy, mut sy) = (Mat::zeros(3, 3), Mat::zeros(3, 3));
+    let mut pen = Penalisation::new(3);
+    let mut qy_before = None;
+    for k in 0..20_000 {
+        t.filter(c.as_ref(), &[0.0; 3], out.as_mut()).unwrap();
+        std::mem::swap(&mut c, &mut out);
+        assert!((0..3).all(|i| c[(i, i)].is_normal()), "step {k}: {c:?}");
+        pen.apply(&t, c.as_ref(), qy.as_mut(), sy.as_mut()).unwrap();
+        if k == 5_000 {
+            qy_before = Some(qy.clone()); // C̃ ≈ 1e-156 I: the floor has not triggered yet
+        }
+    }
+    assert_eq!(c, eye(3, DISPERSION_FLOOR));
+    assert_eq!(Some(qy), qy_before);
+}
+
+fn robot_with_state(steps: usize, solver: Solver) -> Controller<MovingSlide> {
+    let cfg = robot_config(
+        8,
+        Some(paper_tuning()),
+        solver,
+        OnInvalid::Hold,
+        Some(300.0),
+    );
+    let mut ctrl = Controller::new(robot(), cfg).unwrap();
+    for k in 0..steps {
+        let s = (k as f64 * 0.37).sin() * 1e-3;
+        let x = [s, -s, 0.5 * s, 0.0, s, 0.0];
+        ctrl.step(&x, &[0.0; 3], None, None).unwrap();
+    }
+    ctrl
+}
+
+/// A controller given the state of another continues bit-identically.
+#[test]
+fn exported_state_continues_bit_identically() {
+    for solver in [Solver::Qr, Solver::Riccati] {
+        let mut a = robot_with_state(40, solver);
+        let mut b = Controller::new(robot(), a.config().clone()).unwrap();
+        b.set_state(a.state().clone()).unwrap();
+        assert_eq!(snapshot(&a), snapshot(&b));
+        for k in 0..40 {
+            let s = (k as f64 * 0.11).cos() * 1e-3;
+            let held = if k % 7 == 3 { f64::NAN } else { 0.0 };
+            let x = [s, 0.0, -s, s, 0.0, held];
+            let ua = a.step(&x, &[0.01, 0.0, 0.0], None, None).unwrap().to_vec();
+            let ub = b.step(&x, &[0.01, 0.0, 0.0], None, None).unwrap().to_vec();
+            assert_eq!(ua, ub);
+            assert_eq!(snapshot(&a), snapshot(&b), "{solver:?} step {k}");
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(128))]
+
+    /// Any state, however corrupt: `set_state` is `Ok` or `Err` (never a panic), an `Err`
+    /// changes nothing, and an accepted state steps without panicking.
+    #[test]
+    fn set_state_never_panics_and_a_rejected_state_changes_nothing(
+        field in 0..9usize,
+        v in prop::collection::vec(wild(), 48),
+        resize in prop_oneof![Just(0usize), Just(1), Just(2)],
+    ) {
+        let mut ctrl = robot_with_state(5, Solver::Qr);
+        let mut st = ctrl.state().clone();
+        let fill = |m: &mut Mat<f64>| {
+            let (r, c) = (m.nrows(), m.ncols());
+            *m = Mat::from_fn(r + resize / 2, c, |i, j| v[(i * 7 + j) % v.len()]);
+        };
+        let fillv = |x: &mut Vec<f64>| {
+            let n = x.len() + resize % 2;
+            *x = (0..n).map(|i| v[i % v.len()]).collect();
+        };
+        match field {
+            0 => fillv(&mut st.x_prev),
+            1 => fillv(&mut st.u_last),
+            2 => fill(&mut st.a_prev),
+            3 => fill(&mut st.b_prev),
+            4 => fill(&mut st.cov),
+            5 => fill(&mut st.qy),
+            6 => fillv(&mut st.prediction),
+            7 => fillv(&mut st.prediction_error),
+            _ => {
+                // a symmetric C̃ with wild entries
+                st.cov = Mat::from_fn(3, 3, |i, j| v[3 * i.min(j) + i.max(j)]);
+            }
+        }
+        let before = snapshot(&ctrl);
+        match ctrl.set_state(st) {
+            Err(_) => prop_assert_eq!(snapshot(&ctrl), before),
+            Ok(()) => {
+                let _ = ctrl.step(&[0.0; 6], &[0.0; 3], None, None);
+            }
+        }
+    }
+}

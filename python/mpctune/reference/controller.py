@@ -114,6 +114,12 @@ class Controller:
     ------
     ValueError
         Naming the offending argument.
+
+    Notes
+    -----
+    Picklable and copyable (versioned payload; a restored controller continues
+    bit-identically); :meth:`save` / :meth:`load` write and read checkpoints. Not
+    thread-safe: a call while another thread is inside :meth:`step` raises ``RuntimeError``.
     """
 
     def __init__(

@@ -18,7 +18,6 @@ controller exactly as it was.
 from __future__ import annotations
 
 import numbers
-import threading
 
 import numpy as np
 
@@ -165,7 +164,10 @@ class Controller:
         if not isinstance(on_invalid, str) or on_invalid not in ON_INVALID:
             raise ValueError(f"on_invalid: must be one of {ON_INVALID} but found {on_invalid!r}")
         self._on_invalid = on_invalid
-        self._busy = threading.Lock()  # a call from a second thread raises, as in the core
+        # One token, taken by a running step (list.pop is atomic under the GIL): a call from a
+        # second thread meanwhile raises, as in the core. A list, so vars() stays comparable
+        # and deep-copyable.
+        self._free = [True]
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -215,15 +217,17 @@ class Controller:
         ndarray, shape (nu,)
             ``u_k``, the first block of the optimal sequence, clipped to the bounds.
         """
-        if not self._busy.acquire(blocking=False):
+        try:
+            self._free.pop()
+        except IndexError:
             raise RuntimeError(
                 "Controller.step: the controller is in use by another thread; a Controller is "
                 "not thread-safe: give each thread its own (copy.deepcopy) or guard it with a lock"
-            )
+            ) from None
         try:
             return self._step(x, w, a, b, u_prev)
         finally:
-            self._busy.release()
+            self._free.append(True)
 
     def _step(self, x, w, a, b, u_prev):
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n

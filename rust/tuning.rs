@@ -82,8 +82,9 @@ pub struct CovarianceTuning {
     /// so that `Qy ⪰ q₀ · max_dispersion^{-p} I`.
     pub max_dispersion: f64,
     /// Forgetting `λ_a ∈ (0, 1)` used instead of `λ` when the new sample is larger than the
-    /// estimate (`φ‖e‖² > tr C̃`): a fast attack with `λ_a < λ`; `λ_a = λ` is the paper's filter.
-    pub attack: f64,
+    /// estimate (`φ‖e‖² > tr C̃`): a fast attack with `λ_a < λ` (or a slow one, `λ_a > λ`);
+    /// `None` is the paper's symmetric filter (`λ_a = λ`, following `λ`).
+    pub attack: Option<f64>,
 }
 
 impl Default for CovarianceTuning {
@@ -97,7 +98,7 @@ impl Default for CovarianceTuning {
             exponent: 1.0,
             level: 1.0,
             max_dispersion: f64::INFINITY,
-            attack: 0.93,
+            attack: None,
         }
     }
 }
@@ -132,7 +133,7 @@ impl CovarianceTuning {
             exponent: law.fixed_exponent().unwrap_or(DEFAULT_POWER_EXPONENT),
             level: 1.0,
             max_dispersion: f64::INFINITY,
-            attack: forgetting,
+            attack: None,
         }
         .validated()
     }
@@ -162,7 +163,9 @@ impl CovarianceTuning {
             }
         };
         unit("forgetting", self.forgetting)?;
-        unit("attack", self.attack)?;
+        if let Some(a) = self.attack {
+            unit("attack", a)?;
+        }
         positive("phi", self.phi)?;
         positive("initial_dispersion", self.initial_dispersion)?;
         if !(self.min_dispersion.is_finite() && self.min_dispersion >= 0.0) {
@@ -197,30 +200,46 @@ impl CovarianceTuning {
                 ),
             });
         }
-        // The weight the law makes of a dispersion must be representable: Qy = q₀ d^{-p}
-        // overflows for d below about 1e-308^{1/p}, and must stay > 0 at the ceiling.
-        for (name, d) in [
-            ("initial_dispersion", self.initial_dispersion),
+        if self.level < f64::MIN_POSITIVE {
+            return Err(Error::Invalid {
+                name: "level",
+                reason: format!("must be a normal number but found {:e}", self.level),
+            });
+        }
+        // The weight Qy = q₀ d^{-p} and its square root must be normal, positive numbers
+        // wherever the clamp lets the eigenvalues go: at the start d₀ (clamped), at the floor and
+        // at the ceiling. Otherwise Qy overflows (every step fails) or underflows to 0 (the
+        // controller silently stops tracking).
+        let checks = [
+            (
+                "initial_dispersion",
+                self.clamp_dispersion(self.initial_dispersion),
+            ),
             ("min_dispersion", self.min_dispersion),
-        ] {
-            if d > 0.0 && !(self.weight(d).is_finite() && self.sqrt_weight(d).is_finite()) {
+            ("max_dispersion", self.max_dispersion),
+        ];
+        for (name, d) in checks {
+            if !(d > 0.0 && d.is_finite()) {
+                continue; // a floor of 0 or no ceiling: nothing to check at that end
+            }
+            let (w, r) = (self.weight(d), self.sqrt_weight(d));
+            let normal = |v: f64| v.is_finite() && v >= f64::MIN_POSITIVE;
+            if !(normal(w) && normal(r)) {
                 return Err(Error::Invalid {
                     name,
                     reason: format!(
-                        "{d:e} is too small for the {} law: its weight overflows",
-                        self.law.name()
+                        "at {d:e} the {} law (level {:e}, exponent {}) gives Qy = {w:e}, which {}",
+                        self.law.name(),
+                        self.level,
+                        self.exponent,
+                        if w.is_finite() {
+                            "underflows"
+                        } else {
+                            "overflows"
+                        }
                     ),
                 });
             }
-        }
-        if self.max_dispersion.is_finite() && self.weight(self.max_dispersion) <= 0.0 {
-            return Err(Error::Invalid {
-                name: "max_dispersion",
-                reason: format!(
-                    "{:e} is too large: its weight q0 * d^-p underflows to 0",
-                    self.max_dispersion
-                ),
-            });
         }
         Ok(self)
     }
@@ -250,13 +269,19 @@ impl CovarianceTuning {
         d.max(self.min_dispersion).min(self.max_dispersion)
     }
 
+    /// `λ_a`: the attack forgetting if one is set, else `λ`.
+    pub fn attack_forgetting(&self) -> f64 {
+        self.attack.unwrap_or(self.forgetting)
+    }
+
     /// Half-time `ℓ½ = −ln 2 / ln λ` in steps.
     pub fn half_time(&self) -> f64 {
         -std::f64::consts::LN_2 / self.forgetting.ln()
     }
 
     /// `C̃_new = λ C̃ + (1−λ) φ e eᵀ` (paper eq. 22), with `λ_a` ([`CovarianceTuning::attack`])
-    /// in place of `λ` when `φ‖e‖² > tr C̃`.
+    /// in place of `λ` when `φ‖e‖² > tr C̃`; kept normal by [`DISPERSION_FLOOR`]: a diagonal
+    /// entry below it is raised to it, an off-diagonal entry smaller in magnitude is set to zero.
     /// An `Err` naming `e` when the result overflows (a finite but absurd prediction error);
     /// `out` is then unspecified.
     pub fn filter(&self, cov: MatRef<'_, f64>, e: &[f64], mut out: MatMut<'_, f64>) -> Result<()> {
@@ -265,8 +290,24 @@ impl CovarianceTuning {
         let mut finite = true;
         for j in 0..e.len() {
             for i in 0..e.len() {
-                let v = lam * cov[(i, j)] + g * e[i] * e[j];
+                let mut v = lam * cov[(i, j)] + g * e[i] * e[j];
                 finite &= v.is_finite();
+                // Without this, zero error forever (a robot at rest) makes C̃ = λᵏ d₀ I
+                // subnormal, then zero, and the eigendecomposition fails (issue 16). A
+                // changed entry moves C̃ by less than DISPERSION_FLOOR, so (Weyl) each
+                // eigenvalue by less than ny·DISPERSION_FLOOR ≈ 1e-279: hundreds of decades
+                // below half an ulp of any eigenvalue ≥ min_dispersion (ulp(1e-9) ≈ 2e-25),
+                // while the eigenvalues below min_dispersion are replaced by it when Qy is
+                // formed. So Qy is unchanged unless min_dispersion is itself near the floor
+                // (< 1e-250, say); and while no entry falls below the floor, this is the
+                // plain recurrence, bit for bit.
+                if i == j {
+                    if v < DISPERSION_FLOOR {
+                        v = DISPERSION_FLOOR;
+                    }
+                } else if v.abs() < DISPERSION_FLOOR {
+                    v = 0.0;
+                }
                 out[(i, j)] = v;
             }
         }
@@ -285,13 +326,14 @@ impl CovarianceTuning {
     /// The forgetting factor the filter uses for sample `e` on estimate `C̃`: `λ_a` when
     /// `φ‖e‖² > tr C̃` (the sample is larger than the estimate), otherwise `λ`.
     pub fn forgetting_for(&self, cov: MatRef<'_, f64>, e: &[f64]) -> f64 {
-        if self.attack == self.forgetting {
-            return self.forgetting;
-        }
+        let attack = match self.attack {
+            Some(a) if a != self.forgetting => a,
+            _ => return self.forgetting,
+        };
         let sample: f64 = self.phi * e.iter().map(|v| v * v).sum::<f64>();
         let trace: f64 = (0..e.len()).map(|i| cov[(i, i)]).sum();
         if sample > trace {
-            self.attack
+            attack
         } else {
             self.forgetting
         }
@@ -395,3 +437,8 @@ pub fn initial_covariance(tuning: &CovarianceTuning, ny: usize) -> Mat<f64> {
         }
     })
 }
+
+/// Smallest diagonal entry of the filtered covariance `C̃` ([`CovarianceTuning::filter`]):
+/// `1e-280`, far above the subnormal range (< 2.2e-308), so `C̃` stays normal however long the
+/// prediction error is zero, and far below any sensible `min_dispersion`.
+pub const DISPERSION_FLOOR: f64 = 1e-280;

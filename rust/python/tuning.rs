@@ -2,9 +2,10 @@
 
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyDict, PyType};
 
 use super::convert::{mat_any, to_py};
+use super::pickle::{field, open, payload, restoring};
 use crate::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
     DEFAULT_POWER_EXPONENT,
@@ -36,12 +37,23 @@ fn forgetting_arg(
             names.0, names.0, names.1
         ))),
         (Some(f), None) => Ok(f),
-        (None, Some(h)) => forgetting_from_half_time(h).map_err(|e| match e {
-            crate::Error::Invalid { reason, .. } => {
-                PyValueError::new_err(format!("{}: {reason}", names.1))
+        (None, Some(h)) => {
+            let lam = forgetting_from_half_time(h).map_err(|e| match e {
+                crate::Error::Invalid { reason, .. } => {
+                    PyValueError::new_err(format!("{}: {reason}", names.1))
+                }
+                other => to_py(other),
+            })?;
+            if lam > 0.0 && lam < 1.0 {
+                Ok(lam)
+            } else {
+                // ℓ½ so small or large that λ rounds to 0 or 1
+                Err(PyValueError::new_err(format!(
+                    "{}: gives forgetting {lam} outside (0, 1)",
+                    names.1
+                )))
             }
-            other => to_py(other),
-        }),
+        }
         (None, None) => Ok(default),
     }
 }
@@ -69,12 +81,10 @@ impl PyCovarianceTuning {
             ("forgetting", "half_time"),
             CovarianceTuning::default().forgetting,
         )?;
-        let attack = forgetting_arg(
-            attack,
-            attack_half_time,
-            ("attack", "attack_half_time"),
-            lam,
-        )?;
+        let attack = match (attack, attack_half_time) {
+            (None, None) => None,
+            (a, h) => Some(forgetting_arg(a, h, ("attack", "attack_half_time"), lam)?),
+        };
         let law = Law::parse(law).map_err(to_py)?;
         let exponent = match (exponent, law.fixed_exponent()) {
             (Some(p), _) => p,
@@ -142,15 +152,16 @@ impl PyCovarianceTuning {
     fn max_dispersion(&self) -> f64 {
         self.inner.max_dispersion
     }
-    /// Forgetting `λ_a` used when the new sample exceeds the estimate (`φ‖e‖² > tr C̃`).
+    /// Forgetting `λ_a` used when the new sample exceeds the estimate (`φ‖e‖² > tr C̃`);
+    /// `λ` unless one was given.
     #[getter]
     fn attack(&self) -> f64 {
-        self.inner.attack
+        self.inner.attack_forgetting()
     }
     /// Half-time of the attack, `−ln 2 / ln λ_a` [steps].
     #[getter]
     fn attack_half_time(&self) -> f64 {
-        -std::f64::consts::LN_2 / self.inner.attack.ln()
+        -std::f64::consts::LN_2 / self.inner.attack_forgetting().ln()
     }
 
     /// A copy with some fields replaced (same keywords as the constructor).
@@ -174,10 +185,9 @@ impl PyCovarianceTuning {
             (None, None) => (Some(t.forgetting), None),
             other => other,
         };
-        // An attack equal to λ follows a new λ; an explicit one is kept.
+        // No attack given follows a new λ; an explicit one is kept.
         let (a, ah) = match (attack, attack_half_time) {
-            (None, None) if t.attack == t.forgetting => (None, None),
-            (None, None) => (Some(t.attack), None),
+            (None, None) => (t.attack, None),
             other => other,
         };
         let new_law = law.unwrap_or(t.law.name());
@@ -211,31 +221,65 @@ impl PyCovarianceTuning {
             .call((errors,), kwargs)
     }
 
-    fn __repr__(&self) -> String {
+    /// The constructor's keyword arguments that rebuild these parameters: the one list used by
+    /// pickling and `repr` (a new constructor argument is added here only).
+    fn _params<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let t = &self.inner;
-        let mut s = format!(
-            "CovarianceTuning(forgetting={}, phi={}, initial_dispersion={}, law={:?}, min_dispersion={}",
-            t.forgetting,
-            t.phi,
-            t.initial_dispersion,
-            t.law.name(),
-            t.min_dispersion
-        );
+        let d = PyDict::new(py);
+        d.set_item("forgetting", t.forgetting)?;
+        d.set_item("phi", t.phi)?;
+        d.set_item("initial_dispersion", t.initial_dispersion)?;
+        d.set_item("law", t.law.name())?;
+        d.set_item("min_dispersion", t.min_dispersion)?;
         if t.law == Law::Power {
-            s += &format!(", exponent={}", t.exponent);
+            d.set_item("exponent", t.exponent)?;
         }
         if t.level != 1.0 {
-            s += &format!(", level={}", t.level);
+            d.set_item("level", t.level)?;
         }
         if t.max_dispersion.is_finite() {
-            s += &format!(", max_dispersion={}", t.max_dispersion);
+            d.set_item("max_dispersion", t.max_dispersion)?;
         }
-        if t.attack != t.forgetting {
-            s += &format!(", attack={}", t.attack);
+        if let Some(a) = t.attack {
+            d.set_item("attack", a)?;
         }
-        s + ")"
+        Ok(d)
+    }
+
+    /// Pickle support: `(CovarianceTuning._from_state, ({"format", "version", "params"},))`.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let d = payload(py, FORMAT)?;
+        d.set_item("params", slf.get()._params(py)?)?;
+        Ok((slf.get_type().getattr("_from_state")?, (d,)))
+    }
+
+    /// Parameters from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
+    #[classmethod]
+    fn _from_state<'py>(
+        cls: &Bound<'py, PyType>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let d = open(state, FORMAT)?;
+        restoring(cls.py(), FORMAT, || {
+            let params = field(&d, FORMAT, "params")?;
+            cls.call((), Some(params.cast::<PyDict>()?))
+        })
+    }
+
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        let mut parts = Vec::new();
+        for (k, v) in self._params(py)?.iter() {
+            parts.push(format!("{}={}", k.str()?, v.repr()?));
+        }
+        Ok(format!("CovarianceTuning({})", parts.join(", ")))
     }
 }
+
+/// The `format` of pickled `CovarianceTuning` parameters.
+const FORMAT: &str = "mpctune.CovarianceTuning";
 
 /// `φ = ny / mean_k(e_kᵀ e_k)` from a record of nominal prediction errors `errors` (M, ny).
 #[pyfunction]

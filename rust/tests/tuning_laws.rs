@@ -88,7 +88,7 @@ fn clamp_holds_the_weight_between_its_bounds() {
 #[test]
 fn attack_is_used_only_when_the_sample_exceeds_the_estimate() {
     let t = CovarianceTuning {
-        attack: 0.5,
+        attack: Some(0.5),
         ..power(0.5, 1.0)
     }
     .validated()
@@ -108,7 +108,7 @@ fn attack_is_used_only_when_the_sample_exceeds_the_estimate() {
 #[test]
 fn validation_names_the_field() {
     let base = CovarianceTuning::new(0.9, 1.0, 1.0, Law::Power, 1e-9).unwrap();
-    let cases: [(CovarianceTuning, &str); 7] = [
+    let cases: [(CovarianceTuning, &str); 11] = [
         (
             CovarianceTuning {
                 exponent: 0.0,
@@ -126,10 +126,43 @@ fn validation_names_the_field() {
         ),
         (
             CovarianceTuning {
-                attack: 1.0,
+                attack: Some(1.0),
                 ..base
             },
             "attack",
+        ),
+        // weights that overflow or underflow where the clamp lets the eigenvalues go
+        (
+            CovarianceTuning {
+                min_dispersion: 0.0,
+                max_dispersion: 5e-324,
+                exponent: 2.0,
+                ..base
+            },
+            "max_dispersion",
+        ),
+        (
+            CovarianceTuning {
+                exponent: 1e300,
+                min_dispersion: 1.0,
+                ..base
+            },
+            "initial_dispersion",
+        ),
+        (
+            CovarianceTuning {
+                level: 1e-320,
+                ..base
+            },
+            "level",
+        ),
+        (
+            CovarianceTuning {
+                initial_dispersion: 1e300,
+                exponent: 2.0,
+                ..base
+            },
+            "initial_dispersion",
         ),
         (
             CovarianceTuning {

@@ -22,6 +22,7 @@ import numbers
 
 import numpy as np
 
+from ._state import corrupt, field, open_payload, payload, restoring
 from ._validate import (
     ArgumentTypeError,
     check_array,
@@ -32,6 +33,7 @@ from ._validate import (
 from .solve import solve_qr, solve_riccati
 from .tuning import CovarianceTuning, filter_covariance, penalisation
 
+_FORMAT = "mpctune.reference.Controller"
 SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
 
@@ -116,6 +118,12 @@ class Controller:
     ------
     ValueError
         Naming the offending argument.
+
+    Notes
+    -----
+    Picklable and copyable (versioned payload; a restored controller continues
+    bit-identically); :meth:`save` / :meth:`load` write and read checkpoints. Not
+    thread-safe: a call while another thread is inside :meth:`step` raises ``RuntimeError``.
     """
 
     def __init__(
@@ -161,6 +169,10 @@ class Controller:
         if not isinstance(on_invalid, str) or on_invalid not in ON_INVALID:
             raise ValueError(f"on_invalid: must be one of {ON_INVALID} but found {on_invalid!r}")
         self._on_invalid = on_invalid
+        # One token, taken by a running step (list.pop is atomic under the GIL): a call from a
+        # second thread meanwhile raises, as in the core. A list, so vars() stays comparable
+        # and deep-copyable.
+        self._free = [True]
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -190,6 +202,9 @@ class Controller:
     def step(self, x, w, *, a=None, b=None, u_prev=None):
         """Compute the input ``u_k`` for the measured state ``x_k``.
 
+        A controller is not thread-safe: a call while another thread is inside ``step``
+        raises ``RuntimeError`` (give each thread its own copy, or use a lock).
+
         Parameters
         ----------
         x : array_like, shape (nx,)
@@ -207,6 +222,19 @@ class Controller:
         ndarray, shape (nu,)
             ``u_k``, the first block of the optimal sequence, clipped to the bounds.
         """
+        try:
+            self._free.pop()
+        except IndexError:
+            raise RuntimeError(
+                "Controller.step: the controller is in use by another thread; a Controller is "
+                "not thread-safe: give each thread its own (copy.deepcopy) or guard it with a lock"
+            ) from None
+        try:
+            return self._step(x, w, a, b, u_prev)
+        finally:
+            self._free.append(True)
+
+    def _step(self, x, w, a, b, u_prev):
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
         # ---- validation (no state is touched until the commit at the end)
         x = check_array("x", x, (nx,), finite=False)
@@ -351,6 +379,129 @@ class Controller:
     def status(self):
         """str: ``"ok"`` after a solved step, ``"held"`` after a held one."""
         return self._status
+
+    # ------------------------------------------------ pickling and checkpoints
+    def __reduce__(self):
+        config = {
+            "horizon": self._n,
+            "ts": self._ts,
+            "qy": self._qy0,
+            "qu": self._qu,
+            "qf": self._qf,
+            "tuning": self._tuning,
+            "solver": self._solver,
+            "u_min": self._u_min,
+            "u_max": self._u_max,
+            "on_invalid": self._on_invalid,
+        }
+        prev = None
+        if self._prev is not None:
+            prev = dict(zip(("x", "u", "a", "b"), self._prev, strict=True))
+        state = {
+            "previous": prev,
+            "u_last": self._u_last,
+            "qy": self._qy,
+            "covariance": self._cov,
+            "prediction": self._prediction,
+            "prediction_error": self._pred_err,
+            "status": self._status,
+        }
+        return (
+            type(self)._from_state,
+            (payload(_FORMAT, model=self._model, config=config, state=state),),
+        )
+
+    @classmethod
+    def _from_state(cls, state):
+        """A controller from a ``__reduce__`` payload (``ValueError`` if foreign or corrupt).
+
+        The configuration goes through the constructor's checks; the state is checked for
+        shapes, finite entries, ``u_last`` within the bounds and a symmetric PSD ``Qy`` and
+        ``C̃`` (``C̃`` with a positive diagonal).
+        """
+        d = open_payload(state, _FORMAT)
+        return restoring(_FORMAT, lambda: cls._restore(d))
+
+    @classmethod
+    def _restore(cls, d):
+        cfg = field(d, _FORMAT, "config")
+        st = field(d, _FORMAT, "state")
+        keys = ("qf", "tuning", "solver", "u_min", "u_max", "on_invalid")
+        ctrl = cls(
+            field(d, _FORMAT, "model"),
+            *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),
+            **{k: field(cfg, _FORMAT, k) for k in keys},
+        )
+        nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
+        prev = field(st, _FORMAT, "previous")
+        if prev is not None:
+            shapes = {"x": (nx,), "u": (nu,), "a": (nx, nx), "b": (nx, nu)}
+            prev = tuple(check_array(k, field(prev, _FORMAT, k), s) for k, s in shapes.items())
+        u_last = check_array("u_last", field(st, _FORMAT, "u_last"), (nu,))
+        if np.any(np.clip(u_last, ctrl._u_min, ctrl._u_max) != u_last):
+            raise corrupt(_FORMAT, "u_last lies outside the input bounds")
+        check_symmetric("qy", field(st, _FORMAT, "qy"), ny)
+        qy = np.array(field(st, _FORMAT, "qy"), dtype=float)  # as saved, not symmetrised
+        cov = field(st, _FORMAT, "covariance")
+        if ctrl._tuning is None:
+            if cov is not None:
+                raise corrupt(_FORMAT, "an untuned controller has no covariance")
+        else:
+            check_symmetric("covariance", cov, ny)
+            cov = np.array(cov, dtype=float)  # as saved: the filter's output is not symmetrised
+            if np.any(np.diag(cov) <= 0.0):
+                raise corrupt(_FORMAT, "covariance: the diagonal must be > 0")
+        status = field(st, _FORMAT, "status")
+        if status not in ("ok", "held"):
+            raise corrupt(_FORMAT, f"status {status!r} is not 'ok' or 'held'")
+        ctrl._prev = prev
+        ctrl._u_last = u_last.copy()
+        ctrl._qy = qy.copy()
+        ctrl._cov = cov
+        ctrl._prediction = check_array("prediction", field(st, _FORMAT, "prediction"), (n, ny))
+        ctrl._pred_err = check_array(
+            "prediction_error", field(st, _FORMAT, "prediction_error"), (ny,)
+        )
+        ctrl._status = status
+        return ctrl
+
+    def save(self, path):
+        """Write a checkpoint of this controller to ``path``, atomically.
+
+        The file is a header line and the pickle of the controller (configuration, model
+        and tuning state); it is written to a temporary file in the same directory and
+        renamed over ``path``, so a crash never leaves a partial checkpoint.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+        """
+        from mpctune._checkpoint import save
+
+        save(self, path)
+
+    @classmethod
+    def load(cls, path):
+        """Read a checkpoint written by :meth:`save`; it continues bit-identically.
+
+        A checkpoint is a pickle: load only files you trust.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+
+        Returns
+        -------
+        Controller
+
+        Raises
+        ------
+        ValueError
+            If the file is not a checkpoint of this class, or is corrupt.
+        """
+        from mpctune._checkpoint import load
+
+        return load(cls, path)
 
     def __repr__(self):
         return (

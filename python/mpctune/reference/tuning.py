@@ -23,6 +23,9 @@ import math
 
 import numpy as np
 
+from mpctune._core import DISPERSION_FLOOR
+
+from ._state import field, open_payload, payload, restoring
 from ._validate import check_array, check_real
 
 #: Default forgetting factor λ (paper: 0.93 ⇔ half-time ≈ 9.55 steps).
@@ -114,7 +117,11 @@ class CovarianceTuning:
         attack_half_time=None,
     ):
         lam = _forgetting("forgetting", "half_time", forgetting, half_time, DEFAULT_FORGETTING)
-        lam_a = _forgetting("attack", "attack_half_time", attack, attack_half_time, lam)
+        lam_a = (
+            None
+            if attack is None and attack_half_time is None
+            else _forgetting("attack", "attack_half_time", attack, attack_half_time, lam)
+        )
         phi = check_real("phi", phi)
         if phi <= 0.0:
             raise ValueError(f"phi: must be > 0 but found {phi}")
@@ -144,16 +151,27 @@ class CovarianceTuning:
         dmax = check_real("max_dispersion", max_dispersion, allow_inf=True)
         if not dmax > dmin:
             raise ValueError(f"max_dispersion: must be > min_dispersion = {dmin} but found {dmax}")
-        # Qy = q0 d^-p (and its square root) must be representable at d0 and at the floor
-        for name, d in (("initial_dispersion", d0), ("min_dispersion", dmin)):
-            if d > 0.0:
-                w = law_weight(d, law, p, q0)
-                with np.errstate(over="ignore"):
-                    root = math.sqrt(q0) * float(np.float64(d) ** (-0.5 * p))
-                if not (np.isfinite(w) and np.isfinite(root)):
-                    raise ValueError(f"{name}: {d:e} is too small for the {law} law")
-        if math.isfinite(dmax) and not law_weight(dmax, law, p, q0) > 0.0:
-            raise ValueError(f"max_dispersion: {dmax:e} is too large, its weight underflows to 0")
+        if q0 < np.finfo(float).tiny:
+            raise ValueError(f"level: must be a normal number but found {q0:e}")
+        # Qy = q0 d^-p and its square root must be normal positive numbers wherever the clamp
+        # lets the eigenvalues go: at d0 (clamped), at the floor and at the ceiling.
+        for name, d in (
+            ("initial_dispersion", min(max(d0, dmin), dmax)),
+            ("min_dispersion", dmin),
+            ("max_dispersion", dmax),
+        ):
+            if not (0.0 < d < math.inf):
+                continue
+            w = float(law_weight(d, law, p, q0))
+            with np.errstate(over="ignore", under="ignore"):
+                root = math.sqrt(q0) * float(np.float64(d) ** (-0.5 * p))
+            tiny = np.finfo(float).tiny
+            if not (math.isfinite(w) and math.isfinite(root) and w >= tiny and root >= tiny):
+                what = "underflows" if math.isfinite(w) else "overflows"
+                raise ValueError(
+                    f"{name}: at {d:e} the {law} law (level {q0:e}, exponent {p}) "
+                    f"gives Qy = {w:e}, which {what}"
+                )
         self._forgetting = lam
         self._phi = phi
         self._d0 = d0
@@ -211,13 +229,13 @@ class CovarianceTuning:
 
     @property
     def attack(self):
-        """float: forgetting ``λ_a`` used when the sample exceeds the estimate."""
-        return self._attack
+        """float: ``λ_a``, used when the sample exceeds the estimate (``λ`` unless given)."""
+        return self._forgetting if self._attack is None else self._attack
 
     @property
     def attack_half_time(self):
         """float: half-time of the attack, ``−1 / log₂ λ_a`` in steps."""
-        return -1.0 / math.log2(self._attack)
+        return -1.0 / math.log2(self.attack)
 
     def _key(self):
         return (
@@ -254,8 +272,8 @@ class CovarianceTuning:
         """
         if forgetting is None and half_time is None:
             forgetting = self._forgetting
-        if attack is None and attack_half_time is None and self._attack != self._forgetting:
-            attack = self._attack
+        if attack is None and attack_half_time is None:
+            attack = self._attack  # None follows a new λ; an explicit attack is kept
         new_law = self._law if law is None else law
         if exponent is None and new_law == self._law:
             exponent = self._exponent
@@ -292,21 +310,38 @@ class CovarianceTuning:
 
     __hash__ = None
 
+    def _params(self):
+        """dict: the constructor's keyword arguments that rebuild these parameters.
+
+        The one list used by pickling and ``repr`` (a new constructor argument is added here).
+        """
+        return {
+            "forgetting": self._forgetting,
+            "phi": self._phi,
+            "initial_dispersion": self._d0,
+            "law": self._law,
+            "min_dispersion": self._dmin,
+            **({"exponent": self._exponent} if self._law == "power" else {}),
+            **({"level": self._level} if self._level != 1.0 else {}),
+            **({"max_dispersion": self._dmax} if math.isfinite(self._dmax) else {}),
+            **({"attack": self._attack} if self._attack is not None else {}),
+        }
+
+    def __reduce__(self):
+        return (type(self)._from_state, (payload(_FORMAT, params=self._params()),))
+
+    @classmethod
+    def _from_state(cls, state):
+        """Parameters from a ``__reduce__`` payload (``ValueError`` if foreign or corrupt)."""
+        d = open_payload(state, _FORMAT)
+        return restoring(_FORMAT, lambda: cls(**field(d, _FORMAT, "params")))
+
     def __repr__(self):
-        s = (
-            f"CovarianceTuning(forgetting={self._forgetting!r}, phi={self._phi!r}, "
-            f"initial_dispersion={self._d0!r}, law={self._law!r}, "
-            f"min_dispersion={self._dmin!r}"
-        )
-        if self._law == "power":
-            s += f", exponent={self._exponent!r}"
-        if self._level != 1.0:
-            s += f", level={self._level!r}"
-        if math.isfinite(self._dmax):
-            s += f", max_dispersion={self._dmax!r}"
-        if self._attack != self._forgetting:
-            s += f", attack={self._attack!r}"
-        return s + ")"
+        args = ", ".join(f"{k}={v!r}" for k, v in self._params().items())
+        return f"CovarianceTuning({args})"
+
+
+_FORMAT = "mpctune.reference.CovarianceTuning"
 
 
 def calibrate_phi(errors):
@@ -360,7 +395,9 @@ def filter_covariance(cov, e, forgetting, phi, attack=None):
     Returns
     -------
     ndarray, shape (ny, ny)
-        ``C̃_k`` (a new array).
+        ``C̃_k`` (a new array), kept normal: a diagonal entry below ``DISPERSION_FLOOR``
+        (``mpctune._core.DISPERSION_FLOOR``, 1e-280) is raised to it and an off-diagonal
+        entry of smaller magnitude set to zero.
     """
     cov = np.asarray(cov, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -368,7 +405,14 @@ def filter_covariance(cov, e, forgetting, phi, attack=None):
     if attack is not None and attack != forgetting:
         if phi * float(np.sum(e * e)) > float(np.trace(cov)):
             lam = attack
-    return lam * cov + (1.0 - lam) * phi * np.outer(e, e)
+    out = lam * cov + (1.0 - lam) * phi * np.outer(e, e)
+    # Keep C̃ normal (issue 16; the argument is at CovarianceTuning::filter in rust/tuning.rs):
+    # a diagonal entry below the floor is raised to it, a smaller off-diagonal one set to 0.
+    # NaN compares false and stays NaN.
+    diagonal = np.eye(out.shape[0], dtype=bool)
+    out[diagonal & (out < DISPERSION_FLOOR)] = DISPERSION_FLOOR
+    out[~diagonal & (np.abs(out) < DISPERSION_FLOOR)] = 0.0
+    return out
 
 
 def penalisation(cov, law, min_dispersion, *, exponent=None, level=1.0, max_dispersion=math.inf):

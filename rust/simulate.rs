@@ -118,7 +118,8 @@ impl LoopSpec<'_> {
 }
 
 /// Runs `spec.steps` steps with the given additive measurement noise (T × nx). The controller
-/// is reset first and used as is (so the caller can read its final state).
+/// is reset first and used as is (so the caller can read its final state). Noise that overflows
+/// the measured state `x_k + v_k` is rejected as `noise`, whatever the controller's `on_invalid`.
 pub fn closed_loop(
     spec: &LoopSpec<'_>,
     ctrl: &mut Controller<AnyModel>,
@@ -147,6 +148,15 @@ pub fn closed_loop(
         let xk = Vector6::from_column_slice(&log.x[k * nx..(k + 1) * nx]);
         for i in 0..nx {
             xm[i] = xk[i] + noise[k * nx + i];
+        }
+        // Finite noise can still overflow the measured state (x = 1e300 plus noise 1.8e308).
+        // That is a bad `noise` argument, as an infinite one is, not an invalid sensor reading
+        // for `on_invalid` to hold over: reject it, so a log never records an infinite x_meas.
+        if xm.iter().any(|v| !v.is_finite()) {
+            return Err(Error::Invalid {
+                name: "noise",
+                reason: format!("too large: the measured state x + noise overflows at step {k}"),
+            });
         }
         let w = &spec.reference[(k + 1) * ny..(k + 1 + n) * ny];
         let u = ctrl.step(&xm, w, None, None).map_err(|e| Error::Invalid {

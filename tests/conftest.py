@@ -1,4 +1,4 @@
-"""Shared test helpers: the Rust-vs-reference deviation ledger of the twin tests."""
+"""Shared test helpers: hypothesis profiles, and the Rust-vs-reference deviation ledger."""
 
 from __future__ import annotations
 
@@ -8,10 +8,16 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-# `HYPOTHESIS_PROFILE=ci` (set by .ci/run) derandomises the property tests so that CI is
-# reproducible; without it every run explores new examples.
-settings.register_profile("ci", derandomize=True, database=None)
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+#: Opt-in to exploration: ``MPCTUNE_EXPLORE=1 python -m pytest`` draws new random examples
+#: (and keeps hypothesis' example database); anything else, including unset, is deterministic.
+EXPLORE = os.environ.get("MPCTUNE_EXPLORE", "") not in ("", "0")
+
+# By default the property tests are derandomised (the examples are a function of the test
+# alone) and no example database is read or written, so that `python -m pytest` on a fresh
+# clone draws exactly what CI draws. Issue 9: a random draw once failed a fresh clone.
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile("explore" if EXPLORE else "deterministic")
 
 #: quantity -> largest relative deviation seen (filled by ``Deviation.close``).
 TWIN_DEVIATION: dict[str, float] = {}

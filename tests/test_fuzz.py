@@ -12,6 +12,7 @@ Run with ``pytest tests/test_fuzz.py --hypothesis-show-statistics`` for the exam
 from __future__ import annotations
 
 import math
+import os
 import resource
 import subprocess
 import sys
@@ -933,3 +934,61 @@ def test_horizon_500_on_the_robot(solver):
     u = ctrl.step(np.zeros(6), w)
     assert_finite(u)
     check_controller_state(ctrl)
+
+
+# --------------------------------------------------------------------------- issue 9
+@pytest.mark.parametrize("on_invalid", ["raise", "hold"])
+def test_closed_loop_noise_overflowing_the_measured_state_is_rejected(on_invalid):
+    """Found by test_closed_loop: x0 with ẋ = 1e300 and a noise entry 1.8e308 on it. Both are
+    finite, their sum is not. The noise is the bad argument (as infinite noise is): the call
+    must raise ValueError naming ``noise``, in either ``on_invalid`` mode, instead of logging an
+    infinite ``x_meas`` (what "hold" used to do) or blaming the controller (what "raise" did)."""
+    ctrl = mt.Controller(ROBOT, 2, 0.02, np.eye(3), 1e-8 * np.eye(4), on_invalid=on_invalid)
+    reference = np.zeros((4, 3))  # T = 1 step
+    noise = np.zeros((1, 6))
+    noise[0, 3] = BIG
+    x0 = np.array([0.0, 0.0, 0.0, 1e300, 0.0, 0.0])
+    with pytest.raises(ValueError, match=r"^noise: .*overflows"):
+        mt.closed_loop(ROBOT, ctrl, reference, noise, x0=x0)
+    assert ctrl.steps == 0
+
+
+_DRAW_TEST = textwrap.dedent(
+    """
+    import os
+    from hypothesis import given, strategies as st
+
+    @given(st.floats(), st.integers())
+    def test_draw(x, n):
+        with open(os.environ["DRAWS_FILE"], "a", encoding="utf-8") as f:
+            f.write(f"{x!r} {n}\\n")
+    """
+)
+
+
+def test_property_tests_draw_the_same_examples_on_every_run(tmp_path):
+    """Issue 9: the README's ``python -m pytest`` is deterministic by default. Two fresh pytest
+    processes with this repository's conftest (and no MPCTUNE_EXPLORE) draw the same examples."""
+    import pathlib
+    import shutil
+
+    shutil.copy(pathlib.Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    (tmp_path / "test_draw.py").write_text(_DRAW_TEST, encoding="utf-8")
+    draws = []
+    for run in range(2):
+        out = tmp_path / f"draws{run}.txt"
+        env = {k: v for k, v in os.environ.items() if k not in ("MPCTUNE_EXPLORE",)}
+        env["DRAWS_FILE"] = str(out)
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        draws.append(out.read_text(encoding="utf-8"))
+    assert len(draws[0].splitlines()) >= 50
+    assert draws[0] == draws[1]

@@ -139,7 +139,7 @@ fn wild_case() -> impl Strategy<Value = WildCase> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, ..common::proptest_config() })]
 
     /// Anything goes in; finite numbers or an error come out.
     #[test]
@@ -251,7 +251,7 @@ fn tame_controller(case: &TameCase, solver: Solver, tuned: bool) -> Controller<L
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, ..common::proptest_config() })]
 
     /// §2.5: the Riccati recursion minimises the same criterion as the stacked QR solve.
     #[test]
@@ -389,5 +389,27 @@ fn horizon_one_and_large_horizon_agree_between_solvers() {
             (uq[0] - ur[0]).abs() <= 1e-8 * (1.0 + uq[0].abs()),
             "{uq:?} {ur:?}"
         );
+    }
+}
+
+/// `cargo test` draws the same cases everywhere unless exploration is asked for (issue 9).
+#[test]
+fn property_tests_use_a_fixed_seed_unless_exploring() {
+    assert_eq!(common::fixed_seed(None, false), Some(common::PROPTEST_SEED));
+    assert_eq!(
+        common::fixed_seed(Some("0"), false),
+        Some(common::PROPTEST_SEED)
+    );
+    assert_eq!(
+        common::fixed_seed(Some(""), false),
+        Some(common::PROPTEST_SEED)
+    );
+    assert_eq!(common::fixed_seed(Some("1"), false), None);
+    assert_eq!(common::fixed_seed(None, true), None);
+    let cfg = common::proptest_config();
+    let explore_var = std::env::var("MPCTUNE_EXPLORE").ok();
+    let seed_set = std::env::var_os("PROPTEST_RNG_SEED").is_some();
+    if let Some(seed) = common::fixed_seed(explore_var.as_deref(), seed_set) {
+        assert_eq!(cfg.rng_seed, proptest::test_runner::RngSeed::Fixed(seed));
     }
 }

@@ -154,7 +154,7 @@ fn log_bits(log: &Log) -> Vec<Vec<u64>> {
 // ------------------------------------------------------------------ robot
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..common::proptest_config() })]
 
     /// Any parameters: a valid robot, or an error; a valid robot works at its centre.
     #[test]
@@ -317,7 +317,7 @@ fn solver_of(flags: u8) -> Solver {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 256, failure_persistence: None, ..common::proptest_config() })]
 
     /// The robot controller under hostile measurements, references, u_prev and caller models:
     /// an accepted step reports finite numbers within the limits, a rejected one changes nothing.
@@ -539,7 +539,7 @@ fn loop_controller(case: &LoopCase) -> Controller<AnyModel> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 192, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 192, failure_persistence: None, ..common::proptest_config() })]
 
     /// The closed loop with any reference, noise, start state and sub-step count: a finite log
     /// of the right size, or an error; the caller's template controller is not touched by
@@ -578,7 +578,7 @@ proptest! {
 
 proptest! {
     // Each case runs ~12 closed loops of 40 steps: few cases (the debug build is slow).
-    #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..common::proptest_config() })]
 
     /// Seeded runs are bit-identical across rayon pools of 1 and 3 threads and equal the
     /// sequential `closed_loop` with `measurement_noise(std, seed)`.
@@ -631,7 +631,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..common::proptest_config() })]
 
     /// Measurement noise: finite for finite non-negative std, deterministic, else `Err`.
     #[test]
@@ -692,7 +692,7 @@ fn closed_loop_rejects_a_controller_of_the_wrong_size() {
 // ------------------------------------------------------------------ tuning
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 512, failure_persistence: None, ..common::proptest_config() })]
 
     /// Parameters: valid ones are stored as given, with a finite half-time; others are `Err`.
     #[test]

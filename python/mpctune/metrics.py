@@ -113,10 +113,15 @@ def compare(
 ) -> dict[str, dict[str, dict[str, float]]]:
     """Metrics of one seed: ``{scope: {"untuned"|"tuned"|"ratio": {metric: value}}}``.
 
-    ``ratio`` is tuned / untuned (NaN if the untuned value is 0).
+    ``ratio`` is tuned / untuned (NaN if the untuned value is 0). The ``"burst"`` scope is
+    left out when ``burst`` selects no step (a run that ends before the first burst): there
+    is nothing to measure, and a NaN would only stand for "no data".
     """
     out: dict[str, dict[str, dict[str, float]]] = {}
-    for scope, mask in (("overall", None), ("burst", burst)):
+    scopes: list[tuple[str, np.ndarray | None]] = [("overall", None)]
+    if np.any(np.asarray(burst, dtype=bool)):
+        scopes.append(("burst", burst))
+    for scope, mask in scopes:
         mu = run_metrics(untuned, mask)
         mt = run_metrics(tuned, mask)
         ratio = {k: (mt[k] / mu[k] if mu[k] != 0 else math.nan) for k in METRICS}
@@ -130,7 +135,7 @@ def summarize(per_seed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     Parameters
     ----------
     per_seed : sequence of dict
-        Outputs of :func:`compare`.
+        Outputs of :func:`compare` (the scopes of the first one are summarised).
 
     Returns
     -------
@@ -140,7 +145,7 @@ def summarize(per_seed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     if not per_seed:
         raise ValueError("per_seed: needs at least one seed")
     out: dict[str, Any] = {}
-    for scope in SCOPES:
+    for scope in _scopes(per_seed[0]):
         out[scope] = {}
         for setting in SETTINGS:
             out[scope][setting] = {}
@@ -156,10 +161,15 @@ def summarize(per_seed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _scopes(d: Mapping[str, Any]) -> list[str]:
+    return [scope for scope in SCOPES if scope in d]
+
+
 def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Flat rows (scope, metric, unit, then mean/sd of each setting, ratio median)."""
+    """Flat rows (scope, metric, unit, then mean/sd of each setting, ratio median) of the
+    scopes present."""
     rows = []
-    for scope in SCOPES:
+    for scope in _scopes(summary):
         for m, unit in METRICS.items():
             row: dict[str, Any] = {"scope": scope, "metric": m, "unit": unit}
             for setting in SETTINGS:
@@ -181,24 +191,32 @@ def _num(v: float) -> str:
 
 
 def format_table(summary: Mapping[str, Any], *, n_seeds: int | None = None) -> str:
-    """Plain-text table: untuned, tuned (mean ± sd) and ratio (mean ± sd, median)."""
-    head = ["scope", "metric", "unit", "untuned", "tuned", "tuned/untuned", "median ratio"]
+    """Plain-text table: untuned, tuned (mean ± sd) and ratio (mean ± sd, median).
+
+    With ``n_seeds=1`` there is no spread: the columns are the values of the one run, with
+    no "± sd" and no median column.
+    """
+    single = n_seeds == 1
+    head = ["scope", "metric", "unit", "untuned", "tuned", "tuned/untuned"]
+    if not single:
+        head.append("median ratio")
+
+    def cell(r: Mapping[str, Any], setting: str) -> str:
+        if single:
+            return _num(r[f"{setting}_mean"])
+        return f"{_num(r[f'{setting}_mean'])} ± {_num(r[f'{setting}_sd'])}"
+
     body = []
     for r in summary_rows(summary):
-        body.append(
-            [
-                r["scope"],
-                r["metric"],
-                r["unit"],
-                f"{_num(r['untuned_mean'])} ± {_num(r['untuned_sd'])}",
-                f"{_num(r['tuned_mean'])} ± {_num(r['tuned_sd'])}",
-                f"{_num(r['ratio_mean'])} ± {_num(r['ratio_sd'])}",
-                _num(r["ratio_median"]),
-            ]
-        )
+        row = [r["scope"], r["metric"], r["unit"]] + [cell(r, k) for k in SETTINGS]
+        if not single:
+            row.append(_num(r["ratio_median"]))
+        body.append(row)
     widths = [max(len(h), *(len(b[i]) for b in body)) for i, h in enumerate(head)]
     lines = []
-    if n_seeds is not None:
+    if single:
+        lines.append("one seed: the values of a single run")
+    elif n_seeds is not None:
         lines.append(f"mean ± sd over {n_seeds} seed(s)")
     lines.append("  ".join(h.ljust(wd) for h, wd in zip(head, widths, strict=False)))
     lines.append("  ".join("-" * wd for wd in widths))

@@ -3,12 +3,16 @@
 :func:`run_paper` calibrates ``φ`` once (:func:`mpctune.scenario.calibrate_phi`), then
 runs the untuned and the tuned controller for every seed with the compiled
 ``closed_loop_many`` (seeds in parallel, GIL released). A seed gives the same noise
-to both settings. Metrics per seed come from :func:`mpctune.metrics.compare`, their
-statistics from :func:`mpctune.metrics.summarize`.
+to both settings, and to both backends: the NumPy twin (``backend="reference"``) is fed
+the core's own draws, :func:`mpctune.measurement_noise` (ChaCha8), so that it runs the
+very experiment the core runs and reproduces its numbers (see :func:`shared_noise`).
+Metrics per seed come from :func:`mpctune.metrics.compare`, their statistics from
+:func:`mpctune.metrics.summarize`.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import time
@@ -22,7 +26,7 @@ import numpy as np
 from . import metrics as _metrics
 from . import scenario as _sc
 
-__all__ = ["PaperResult", "run_paper"]
+__all__ = ["PaperResult", "robot_parameters", "run_paper", "shared_noise"]
 
 
 @dataclass
@@ -56,31 +60,131 @@ class PaperResult:
     logs: dict[str, dict[str, np.ndarray]]
     burst: np.ndarray
     timing: dict[str, float] = field(default_factory=dict)
+    robot: dict[str, Any] = field(default_factory=dict)
+    plant: dict[str, Any] = field(default_factory=dict)
+    version: str = ""
+
+    @property
+    def burst_steps(self) -> int:
+        """Number of simulated steps inside a burst window (0 for a run that ends before)."""
+        return int(np.count_nonzero(self.burst))
+
+    def notes(self) -> list[str]:
+        """Plain-language remarks on what the results cover (e.g. no burst window)."""
+        out = []
+        if self.burst_steps == 0:
+            s = self.scenario
+            first = min(s.burst_starts) if s.burst_starts else None
+            when = f" (the first starts at t = {first:g} s)" if first is not None else ""
+            out.append(
+                f"no burst window within the simulated {_sc.steps(s) * s.ts:g} s{when}: "
+                "the burst metrics are left out"
+            )
+        return out
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-friendly dict: scenario, seeds, φ, timing, summary and per-seed metrics."""
+        """JSON-friendly dict: version, scenario (with the robot's and the plant's actual
+        parameters), seeds, φ, timing, summary and per-seed metrics."""
+        scenario = self.scenario.to_dict()
+        if self.robot:
+            scenario["robot"] = dict(self.robot)
+        if self.plant:
+            scenario["plant"] = dict(self.plant)
         return {
-            "scenario": self.scenario.to_dict(),
+            "mpctune_version": self.version,
+            "scenario": scenario,
             "seeds": list(self.seeds),
             "phi": self.phi,
+            "steps": _sc.steps(self.scenario),
+            "burst_steps": self.burst_steps,
+            "notes": self.notes(),
             "timing_s": dict(self.timing),
             "summary": self.summary,
             "per_seed": [dict(r, seed=s) for s, r in zip(self.seeds, self.per_seed, strict=False)],
         }
 
-    def table(self) -> str:
-        """Plain-text metrics table."""
-        head = (
-            f"mpctune paper: law={self.scenario.law}, phi={self.phi:.6g}, "
-            f"seeds={_seed_span(self.seeds)}, T={_sc.steps(self.scenario)} steps\n"
+    def describe(self) -> str:
+        """One line naming the run: version, law, φ, seeds, simulated time."""
+        s = self.scenario
+        v = f"mpctune {self.version}, " if self.version else "mpctune, "
+        return (
+            f"{v}law={s.law}, phi={self.phi:.6g}, {seed_label(self.seeds)}, "
+            f"{_sc.steps(s) * s.ts:g} s (T={_sc.steps(s)} steps)"
         )
+
+    def figure_caption(self) -> str:
+        """Caption of the per-run figures: :meth:`describe`, and which seed they show."""
+        shown = f"showing seed {self.seeds[0]}"
+        if len(self.seeds) > 1:
+            shown += f" (the first of {len(self.seeds)})"
+        return f"{self.describe()}; {shown}"
+
+    def table(self) -> str:
+        """Plain-text metrics table, headed by :meth:`describe` and any :meth:`notes`."""
+        head = f"mpctune paper: {self.describe()}\n"
+        for note in self.notes():
+            head += f"note: {note}\n"
         return head + _metrics.format_table(self.summary, n_seeds=len(self.seeds))
 
 
-def _seed_span(seeds: Sequence[int]) -> str:
-    if len(seeds) > 1 and list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
-        return f"{seeds[0]}..{seeds[-1]}"
-    return ",".join(str(s) for s in seeds)
+def seed_label(seeds: Sequence[int]) -> str:
+    """``"seed=3"`` for one seed, ``"seeds=0..49"`` for a range, else a list."""
+    if len(seeds) == 1:
+        return f"seed={seeds[0]}"
+    if list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"seeds={seeds[0]}..{seeds[-1]}"
+    return "seeds=" + ",".join(str(s) for s in seeds)
+
+
+_ROBOT_FIELDS = (
+    "rail_y",
+    "joints",
+    "link_length",
+    "platform_mass",
+    "platform_inertia",
+    "slider_mass",
+    "slider_friction",
+    "force_limit",
+)
+
+
+def robot_parameters(robot: Any) -> dict[str, Any]:
+    """The constructor parameters of a ``MovingSlide`` (either backend), as plain numbers."""
+    out: dict[str, Any] = {}
+    for name in _ROBOT_FIELDS:
+        v = np.asarray(getattr(robot, name), dtype=float)
+        out[name] = v.tolist() if v.ndim else float(v)
+    return out
+
+
+def shared_noise(be: ModuleType) -> ModuleType:
+    """``be`` itself if it draws its own seeded noise (``closed_loop_many``), else a copy of it
+    whose ``closed_loop_many`` feeds ``closed_loop`` the core's noise.
+
+    Issue 9: the NumPy twin used to draw its noise with NumPy's generator, so that
+    ``--backend reference`` ran another experiment than the core (different noise, other
+    numbers), which looked like a broken core. Now the noise of a seed is drawn once, by
+    :func:`mpctune.measurement_noise` (the ChaCha8 stream ``closed_loop_many`` uses), and the
+    same samples go to both backends. Each seed runs on a deep copy of the controller, as the
+    core's ``closed_loop_many`` runs on a clone and leaves the caller's controller untouched.
+    """
+    if hasattr(be, "closed_loop_many"):
+        return be
+    from . import _core
+
+    def closed_loop_many(plant, controller, reference, noise_std, seeds, *, x0=None, substeps=10):
+        std = np.asarray(noise_std, dtype=float)
+        logs = []
+        for seed in seeds:
+            noise = _core.measurement_noise(std, int(seed))
+            ctrl = copy.deepcopy(controller)
+            logs.append(be.closed_loop(plant, ctrl, reference, noise, x0=x0, substeps=substeps))
+        return logs
+
+    mod = ModuleType(f"{be.__name__}+core_noise", be.__doc__)
+    mod.__dict__.update({k: v for k, v in vars(be).items() if not k.startswith("__")})
+    mod.closed_loop_many = closed_loop_many  # type: ignore[attr-defined]
+    return mod
 
 
 def _run_setting(
@@ -132,7 +236,8 @@ def run_paper(
         so progress can be reported; without it each setting is one
         ``closed_loop_many`` call.
     backend : module or str, optional
-        See :func:`mpctune.scenario.resolve_backend`.
+        See :func:`mpctune.scenario.resolve_backend`. A backend without its own seeded
+        noise (the NumPy twin) gets the core's, see :func:`shared_noise`.
 
     Returns
     -------
@@ -146,7 +251,7 @@ def run_paper(
     seeds = [int(k) for k in seeds]
     if not seeds:
         raise ValueError("seeds: needs at least one seed")
-    be = _sc.resolve_backend(backend)
+    be = shared_noise(_sc.resolve_backend(backend))
     timing: dict[str, float] = {}
     t_start = time.perf_counter()
     if s.phi is None:
@@ -190,4 +295,15 @@ def run_paper(
         logs=first,
         burst=burst,
         timing=timing,
+        robot=robot_parameters(_sc.make_robot(s, be)),
+        plant=robot_parameters(_sc.make_plant(s, be)),
+        version=_version(),
     )
+
+
+def _version() -> str:
+    try:
+        from . import _core
+    except ImportError:  # pragma: no cover - extension not built
+        return ""
+    return str(_core.__version__)

@@ -6,7 +6,12 @@ with the burst windows shaded:
 * ``fig2_xy_path.png`` — the xy path against the reference (paper Fig. 2);
 * ``fig3_6_kinematics.png`` — poses and velocities over time (Figs. 3 and 6);
 * ``fig4_7_errors_controls.png`` — tracking errors and drive forces (Figs. 4 and 7);
-* ``fig5_qy.png`` — elements of ``Qy`` over time, off-diagonals included (Fig. 5).
+* ``fig5_qy.png`` — elements of ``Qy`` over time, off-diagonals included (Fig. 5);
+* ``monte_carlo_ratios.png`` — with several seeds only: the per-seed tuned/untuned ratio of
+  every metric as a box plot with the seeds as dots (:data:`MONTE_CARLO`).
+
+Every figure carries a caption (law, φ, seeds, version: see
+:meth:`mpctune.paper.PaperResult.figure_caption`) as its title and in the PNG's metadata.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from __future__ import annotations
 import contextlib
 import os
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +30,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-__all__ = ["FIGURES", "errors_figure", "plot_all", "save_figure"]
+__all__ = [
+    "FIGURES",
+    "MONTE_CARLO",
+    "errors_figure",
+    "monte_carlo_figure",
+    "plot_all",
+    "save_figure",
+]
 
 FIGURES = (
     "fig2_xy_path.png",
@@ -33,18 +45,30 @@ FIGURES = (
     "fig4_7_errors_controls.png",
     "fig5_qy.png",
 )
+#: The Monte-Carlo figure, written by :func:`plot_all` when there are two seeds or more.
+MONTE_CARLO = "monte_carlo_ratios.png"
 _SETTINGS = (("untuned", "untuned (Qy = I)"), ("tuned", "tuned Qy"))
 
 
-def save_figure(fig: Any, path: str | os.PathLike, *, dpi: int = 110) -> None:
-    """Save ``fig`` as PNG to a temporary file next to ``path``, fsync, ``os.replace``."""
+def save_figure(
+    fig: Any,
+    path: str | os.PathLike,
+    *,
+    dpi: int = 110,
+    metadata: Mapping[str, str] | None = None,
+) -> None:
+    """Save ``fig`` as PNG to a temporary file next to ``path``, fsync, ``os.replace``.
+
+    ``metadata`` goes into the PNG's text chunks (keys as matplotlib's, e.g. ``"Title"``,
+    ``"Description"``, ``"Source"``).
+    """
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
     try:
         _default_mode(tmp)
         with os.fdopen(fd, "wb") as f:
-            fig.savefig(f, format="png", dpi=dpi)
+            fig.savefig(f, format="png", dpi=dpi, metadata=dict(metadata or {}))
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
@@ -185,12 +209,68 @@ def _fig_qy(logs: Mapping[str, Mapping[str, np.ndarray]], win: list) -> Any:
     return fig
 
 
+def _caption(fig: Any, caption: str | None) -> None:
+    """Put ``caption`` above the panels (after ``tight_layout``, leaving room for it)."""
+    if not caption:
+        return
+    fig.suptitle(caption, fontsize=10)
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.35 / fig.get_figheight()))
+
+
+def _ratio_fig(per_seed: Sequence[Mapping[str, Any]]) -> Any:
+    from .metrics import METRICS, SCOPES
+
+    scopes = [sc for sc in SCOPES if sc in per_seed[0]]
+    fig, axes = plt.subplots(1, len(scopes), figsize=(6 * len(scopes), 4.8), squeeze=False)
+    names = list(METRICS)
+    rng = np.random.default_rng(0)  # fixed jitter of the dots: the figure is reproducible
+    for ax, scope in zip(axes[0], scopes, strict=False):
+        data = [np.array([r[scope]["ratio"][m] for r in per_seed], dtype=float) for m in names]
+        data = [d[np.isfinite(d)] for d in data]
+        ax.boxplot(data, vert=False, widths=0.6, showfliers=False)
+        for i, d in enumerate(data):
+            y = i + 1 + rng.uniform(-0.18, 0.18, d.size)
+            ax.plot(d, y, "o", ms=3, alpha=0.6, color="tab:blue")
+        ax.axvline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_yticks(range(1, len(names) + 1), names)
+        ax.invert_yaxis()
+        ax.set_xscale("log")
+        ax.set_xlabel("tuned / untuned (per seed; < 1: tuned smaller)")
+        ax.set_title(f"Monte Carlo over {len(per_seed)} seeds — {scope}")
+        ax.grid(alpha=0.3, axis="x")
+    fig.tight_layout()
+    return fig
+
+
+def monte_carlo_figure(per_seed: Sequence[Mapping[str, Any]], caption: str | None = None) -> Any:
+    """Per-seed tuned/untuned ratios of every metric, box plot plus one dot per seed, unsaved.
+
+    Parameters
+    ----------
+    per_seed : sequence of dict
+        :func:`mpctune.metrics.compare` output of each seed (two or more).
+    caption : str, optional
+        Title above the panels.
+    """
+    if len(per_seed) < 2:
+        raise ValueError(
+            f"per_seed: a Monte-Carlo figure needs >= 2 seeds but found {len(per_seed)}"
+        )
+    fig = _ratio_fig(per_seed)
+    _caption(fig, caption)
+    return fig
+
+
 def plot_all(
     logs: Mapping[str, Mapping[str, np.ndarray]],
     burst: np.ndarray,
     out_dir: str | os.PathLike,
+    *,
+    caption: str | None = None,
+    per_seed: Sequence[Mapping[str, Any]] | None = None,
+    metadata: Mapping[str, str] | None = None,
 ) -> list[Path]:
-    """Write the four figures to ``out_dir`` and return their paths.
+    """Write the figures to ``out_dir`` and return their paths.
 
     Parameters
     ----------
@@ -200,24 +280,53 @@ def plot_all(
         Burst-window steps (shaded).
     out_dir : path-like
         Created if missing.
+    caption : str, optional
+        Title of every figure (what was run and which seed is shown), also stored as the
+        PNG's ``Description``.
+    per_seed : sequence of dict, optional
+        Per-seed :func:`mpctune.metrics.compare` results; with two or more, the
+        Monte-Carlo figure :data:`MONTE_CARLO` is written as well.
+    metadata : mapping, optional
+        Further PNG text entries (e.g. ``{"Source": run id}``).
 
     Returns
     -------
     list of Path
+        :data:`FIGURES`, then :data:`MONTE_CARLO` if written.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     win = _windows(np.asarray(logs["untuned"]["t"]), np.asarray(burst, dtype=bool))
-    figs = [_fig_xy(logs), _fig_kinematics(logs, win), _fig_errors(logs, win), _fig_qy(logs, win)]
+    makers = [
+        lambda: _fig_xy(logs),
+        lambda: _fig_kinematics(logs, win),
+        lambda: _fig_errors(logs, win),
+        lambda: _fig_qy(logs, win),
+    ]
+    names = list(FIGURES)
+    if per_seed is not None and len(per_seed) >= 2:
+        makers.append(lambda: _ratio_fig(per_seed))
+        names.append(MONTE_CARLO)
+    meta = dict(metadata or {})
+    if caption:
+        meta.setdefault("Description", caption)
     paths = []
-    for name, fig in zip(FIGURES, figs, strict=False):
+    for name, make in zip(names, makers, strict=True):
+        fig = make()  # one figure at a time: bounded memory
+        _caption(fig, caption)
         p = out / name
-        save_figure(fig, p)
+        save_figure(fig, p, metadata={"Title": name.removesuffix(".png"), **meta})
         paths.append(p)
     return paths
 
 
-def errors_figure(logs: Mapping[str, Mapping[str, np.ndarray]], burst: np.ndarray) -> Any:
+def errors_figure(
+    logs: Mapping[str, Mapping[str, np.ndarray]],
+    burst: np.ndarray,
+    caption: str | None = None,
+) -> Any:
     """Figs. 4/7 alone (errors and control actions, tuned next to untuned), unsaved."""
     win = _windows(np.asarray(logs["untuned"]["t"]), np.asarray(burst, dtype=bool))
-    return _fig_errors(logs, win)
+    fig = _fig_errors(logs, win)
+    _caption(fig, caption)
+    return fig

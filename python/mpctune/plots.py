@@ -227,17 +227,16 @@ def _ratio_fig(per_seed: Sequence[Mapping[str, Any]]) -> Any:
     for ax, scope in zip(axes[0], scopes, strict=False):
         data = [np.array([r[scope]["ratio"][m] for r in per_seed], dtype=float) for m in names]
         data = [d[np.isfinite(d)] for d in data]
-        ax.boxplot(data, vert=False, widths=0.6, showfliers=False)
+        ax.boxplot(data, widths=0.6, showfliers=False)  # vertical: works on every matplotlib
         for i, d in enumerate(data):
-            y = i + 1 + rng.uniform(-0.18, 0.18, d.size)
-            ax.plot(d, y, "o", ms=3, alpha=0.6, color="tab:blue")
-        ax.axvline(1.0, color="k", lw=0.8, ls="--")
-        ax.set_yticks(range(1, len(names) + 1), names)
-        ax.invert_yaxis()
-        ax.set_xscale("log")
-        ax.set_xlabel("tuned / untuned (per seed; < 1: tuned smaller)")
+            x = i + 1 + rng.uniform(-0.18, 0.18, d.size)
+            ax.plot(x, d, "o", ms=3, alpha=0.6, color="tab:blue")
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.set_xticks(range(1, len(names) + 1), names, rotation=30, ha="right")
+        ax.set_yscale("log")
+        ax.set_ylabel("tuned / untuned, per seed (< 1: tuned smaller)")
         ax.set_title(f"Monte Carlo over {len(per_seed)} seeds — {scope}")
-        ax.grid(alpha=0.3, axis="x")
+        ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     return fig
 

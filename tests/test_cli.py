@@ -205,3 +205,12 @@ def test_check_output_folder_accepts_new_empty_and_result_folders(tmp_path):
     (tmp_path / "old").mkdir()
     (tmp_path / "old" / "metrics.csv").write_text("x", encoding="utf-8")
     assert cli.check_output_folder(tmp_path / "old") == tmp_path / "old"
+
+
+def test_out_naming_the_current_folder_is_refused(tmp_path, capsys, monkeypatch, no_experiment):
+    (tmp_path / "r").mkdir()
+    monkeypatch.chdir(tmp_path / "r")
+    for out in (".", str(tmp_path)):
+        rc, _, err = run_cli(["paper", "--out", out, "--no-plots"], capsys)
+        assert rc == 1 and f"--out {out}: is the current folder or contains it" in err
+    assert sorted(os.listdir(tmp_path)) == ["r"]

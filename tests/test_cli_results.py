@@ -140,7 +140,7 @@ def _sigint_on_call(monkeypatch, obj, name, nth):
     [
         (os, "rename", 1),  # between "rename the old folder away" ...
         (os, "rename", 2),  # ... and "rename the new one in"
-        (cli.shutil, "rmtree", 1),  # while the old folder is removed
+        (shutil, "rmtree", 1),  # while the old folder is removed
     ],
 )
 def test_ctrl_c_during_the_swap_completes_it(previous, capsys, monkeypatch, target, name, nth):
@@ -162,7 +162,8 @@ def test_a_failing_writer_leaves_the_previous_results_intact(previous, capsys, m
 
     monkeypatch.setattr(plots, "save_figure", full)
     rc, _, err = run_cli(["paper", "--out", str(out), *SHORT], capsys)
-    assert rc == 1 and "No space left on device" in err
+    assert rc == 1 and f"cannot write the results to {out}: No space left on device" in err
+    assert ".new-" not in err  # the hidden staging folder is not what the user named
     assert folder_state(out) == before and siblings(out) == ["r"]
 
 

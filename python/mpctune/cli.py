@@ -31,21 +31,18 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
 
-__all__ = ["RESULT_FILES", "OutputFolderError", "build_parser", "check_output_folder", "main"]
+__all__ = ["OutputFolderError", "build_parser", "check_output_folder", "main", "result_files"]
 
 _PROGRESS_MIN_SEEDS = 10
 #: The CLI's sub-command module for parameter sweeps (optional).
 SWEEP_MODULE = "mpctune.sweep.cli"
 
 
-def _result_files() -> frozenset[str]:
-    from .plots import FIGURES, MONTE_CARLO
+def result_files() -> frozenset[str]:
+    """Names ``paper`` may write; a folder holding anything else is not replaced."""
+    from .plots import FIGURES, MONTE_CARLO  # imports matplotlib: only when needed
 
     return frozenset({"metrics.csv", "metrics.json", *FIGURES, MONTE_CARLO})
-
-
-#: Names ``paper`` may write; a folder holding anything else is not replaced.
-RESULT_FILES = _result_files()
 
 
 def _version() -> str:
@@ -253,8 +250,10 @@ def check_output_folder(out: str | os.PathLike) -> Path:
     absolute path.
 
     ``out`` may be missing (it is created, with its parents) or a folder holding nothing but
-    mpctune results (:data:`RESULT_FILES`). The results are written into a new sibling
-    folder and swapped in, so the folder that will hold ``out`` must be writable.
+    mpctune results (:func:`result_files`), and neither the current folder nor one that
+    contains it (the swap would pull the folder from under the shell). The results are
+    written into a new sibling folder and swapped in, so the folder that will hold ``out``
+    must be writable.
 
     Raises
     ------
@@ -266,6 +265,12 @@ def check_output_folder(out: str | os.PathLike) -> Path:
     label = f"--out {given}"
     if path.parent == path:
         raise OutputFolderError(f"{label}: is the file-system root; choose a folder inside it")
+    cwd = Path(os.path.abspath(os.getcwd()))
+    if path == cwd or path in cwd.parents:
+        raise OutputFolderError(
+            f"{label}: is the current folder or contains it; the results folder is replaced "
+            "as a whole, so name a folder below the current one (e.g. --out results)"
+        )
     if path.exists() or path.is_symlink():
         if path.is_symlink():
             raise OutputFolderError(
@@ -279,7 +284,8 @@ def check_output_folder(out: str | os.PathLike) -> Path:
             names = sorted(os.listdir(path))
         except OSError as exc:
             raise OutputFolderError(f"{label}: cannot list the folder: {exc.strerror}") from None
-        foreign = [n for n in names if n not in RESULT_FILES]
+        known = result_files()
+        foreign = [n for n in names if n not in known]
         if foreign:
             shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
             raise OutputFolderError(
@@ -417,7 +423,11 @@ def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
             if bar is not None:
                 bar.close()
         wall = time.perf_counter() - t0
-        names = _write_results(result, args, wall, staged)
+        try:
+            names = _write_results(result, args, wall, staged)
+        except OSError as exc:  # name the results folder, not the hidden staging folder
+            reason = exc.strerror or str(exc)
+            raise OSError(exc.errno, f"cannot write the results to {args.out}: {reason}") from exc
         with _sigint_deferred():  # a Ctrl-C now waits until the swap is done
             replace_folder(staged, out)
             swapped = True

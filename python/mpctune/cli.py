@@ -312,7 +312,10 @@ def check_output_folder(out: str | os.PathLike) -> Path:
 def _sigint_deferred() -> Iterator[None]:
     """Hold back SIGINT (Ctrl-C) for the duration; a Ctrl-C received meanwhile is raised as
     KeyboardInterrupt at the end. Only the main thread can do this; elsewhere a no-op."""
-    if threading.current_thread() is not threading.main_thread():
+    if (
+        threading.current_thread() is not threading.main_thread()
+        or signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # e.g. `nohup ... &`: stays so
+    ):
         yield
         return
     pending: list[object] = []

@@ -50,6 +50,11 @@ class PaperResult:
         The burst-window steps.
     timing : dict
         Wall times [s]: ``"calibration"``, ``"untuned"``, ``"tuned"``, ``"total"``.
+    robot, plant : dict
+        The actual parameters of the controller's robot model and of the simulated plant
+        (:func:`robot_parameters`), not just the scenario's overrides.
+    version : str
+        ``mpctune.__version__`` of the run.
     """
 
     scenario: _sc.PaperScenario

@@ -251,7 +251,7 @@ def test_reference_backend_gets_the_cores_noise():
         backend=paper.shared_noise(sc.resolve_backend("reference")),
     )
     expected = mt.measurement_noise(sc.noise_std(s), 3)
-    np.testing.assert_array_equal(log["x_meas"] - log["x"][:-1], expected)
+    np.testing.assert_array_equal(log["x_meas"], log["x"][:-1] + expected)
 
 
 # ------------------------------------------------------------------ item 5: self-describing

@@ -405,18 +405,19 @@ def _write_results(result, args: argparse.Namespace, wall: float, folder: Path) 
 
 
 def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
-    from . import paper
-    from .scenario import PaperScenario
-
-    s = PaperScenario(law=args.law)
-    if args.duration is not None:
-        s = s.replace(duration=args.duration)
-    out = check_output_folder(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    staged = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
-    _default_mode(staged, 0o777)  # mkdtemp's 0700 would hide the results from others
+    staged: Path | None = None
     swapped = False
     try:
+        from . import paper
+        from .scenario import PaperScenario
+
+        s = PaperScenario(law=args.law)
+        if args.duration is not None:
+            s = s.replace(duration=args.duration)
+        out = check_output_folder(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        staged = Path(tempfile.mkdtemp(prefix=f".{out.name}.new-", dir=out.parent))
+        _default_mode(staged, 0o777)  # mkdtemp's 0700 would hide the results from others
         seeds = list(range(args.seed0, args.seed0 + args.seeds))
         bar, update = _make_progress(2 * len(seeds), args.progress, len(seeds))
         t0 = time.perf_counter()
@@ -434,16 +435,6 @@ def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
         with _sigint_deferred():  # a Ctrl-C now waits until the swap is done
             replace_folder(staged, out)
             swapped = True
-    except KeyboardInterrupt:
-        if swapped:
-            report(f"interrupted; the new results in {args.out} are complete")
-        else:
-            report(f"interrupted before the results were complete; {args.out} was not changed")
-        raise
-    finally:
-        if not swapped:
-            shutil.rmtree(staged, ignore_errors=True)
-    try:
         sys.stdout.write(result.table())
         sys.stdout.write(
             f"wall time {wall:.2f} s (calibration {result.timing['calibration']:.2f} s, "
@@ -451,8 +442,14 @@ def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
         )
         sys.stdout.write(f"wrote {args.out}: " + ", ".join(names) + "\n")
     except KeyboardInterrupt:
-        report(f"interrupted; the new results in {args.out} are complete")
+        if swapped:
+            report(f"interrupted; the new results in {args.out} are complete")
+        else:
+            report(f"interrupted before the results were complete; {args.out} was not changed")
         raise
+    finally:
+        if staged is not None and not swapped:
+            shutil.rmtree(staged, ignore_errors=True)
     return 0
 
 
@@ -486,9 +483,8 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "mpctune") -> int:
     prog : str
         Program name for the usage line.
     """
-    parser = build_parser(prog)
-    args = parser.parse_args(argv)
     try:
+        args = build_parser(prog).parse_args(argv)
         return int(args._run(args))
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")

@@ -118,6 +118,7 @@ def test_sweep_is_registered_from_its_module(monkeypatch, capsys):
 
 def test_without_the_sweep_module_there_is_no_sweep_command(monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "mpctune.sweep", None)  # import fails: not installed
+    monkeypatch.setitem(sys.modules, "mpctune.sweep.cli", None)  # even if imported before
     rc, out, _ = run_cli(["--help"], capsys)
     assert rc == 0 and "paper" in out and "sweep" not in out
     rc, _, err = run_cli(["sweep"], capsys)

@@ -200,8 +200,11 @@ def test_sigint_to_the_process_at_any_moment(previous, tmp_path):
             outcomes.append("finished")
             check_one_complete_run(out, law="precision", seeds=2)
         elif folder_state(out) == state:
-            if p.returncode == -signal.SIGINT:  # still importing numpy: Python's own exit
-                assert "KeyboardInterrupt" in err, err
+            if p.returncode == -signal.SIGINT:
+                # killed by the signal: still importing numpy (Python's own exit, a traceback),
+                # or at interpreter exit after the run reported the interrupt (seen once under
+                # load); either way the folder is intact and nothing claims otherwise
+                assert "KeyboardInterrupt" in err or "was not changed" in err, err
             else:
                 assert p.returncode == 130 and "was not changed" in err, err
             outcomes.append("intact")

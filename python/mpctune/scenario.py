@@ -410,7 +410,8 @@ def simulate(
 
     With a backend that has ``closed_loop_many`` (the compiled core), one call runs every
     seed in parallel with its seeded generator. Otherwise (the NumPy twin) each seed's
-    noise is ``default_rng(seed).standard_normal((T, 6)) * std`` and ``closed_loop`` is
+    noise is the core's ``measurement_noise(std, seed)`` (so both backends see the same
+    samples) and ``closed_loop`` is
     called per seed. Either way a seed gives the same noise to every controller.
 
     Parameters
@@ -438,9 +439,10 @@ def simulate(
     if hasattr(be, "closed_loop_many"):
         logs = be.closed_loop_many(plant, controller, reference, std, seeds, substeps=s.substeps)
         return [dict(log) for log in logs]
+    core = importlib.import_module("mpctune._core")
     out = []
     for seed in seeds:
-        noise = np.random.default_rng(seed).standard_normal(std.shape) * std
+        noise = np.asarray(core.measurement_noise(std, seed))  # the core's noise: same numbers
         out.append(dict(be.closed_loop(plant, controller, reference, noise, substeps=s.substeps)))
     return out
 

@@ -75,7 +75,12 @@ def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
     }
     out["x"][0] = x0
     for k in range(t_len):
-        x_meas = out["x"][k] + noise[k]
+        with np.errstate(over="ignore", invalid="ignore"):
+            x_meas = out["x"][k] + noise[k]
+        if not np.all(np.isfinite(x_meas)):  # as the core: a bad noise argument, not a reading
+            raise ValueError(
+                f"noise: too large: the measured state x + noise overflows at step {k}"
+            )
         u = np.asarray(controller.step(x_meas, reference[k + 1 : k + 1 + n]), dtype=float)
         out["x_meas"][k] = x_meas
         out["u"][k] = u

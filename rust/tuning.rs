@@ -54,6 +54,10 @@ impl Law {
     }
 }
 
+/// Largest exponent `p` accepted: beyond it `C̃^{-p}` spans more decades than a weight can hold
+/// for any realistic spread of the covariance (a ×100 burst would scale `Qy` by `1e-16`).
+pub const MAX_EXPONENT: f64 = 8.0;
+
 /// Default exponent of [`Law::Power`].
 pub const DEFAULT_POWER_EXPONENT: f64 = 0.5;
 
@@ -178,6 +182,12 @@ impl CovarianceTuning {
             });
         }
         positive("exponent", self.exponent)?;
+        if self.exponent > MAX_EXPONENT {
+            return Err(Error::Invalid {
+                name: "exponent",
+                reason: format!("must be <= {MAX_EXPONENT} but found {}", self.exponent),
+            });
+        }
         if let Some(p) = self.law.fixed_exponent() {
             if self.exponent != p {
                 return Err(Error::Invalid {
@@ -211,12 +221,12 @@ impl CovarianceTuning {
         // at the ceiling. Otherwise Qy overflows (every step fails) or underflows to 0 (the
         // controller silently stops tracking).
         let checks = [
+            ("max_dispersion", self.max_dispersion),
+            ("min_dispersion", self.min_dispersion),
             (
                 "initial_dispersion",
                 self.clamp_dispersion(self.initial_dispersion),
             ),
-            ("min_dispersion", self.min_dispersion),
-            ("max_dispersion", self.max_dispersion),
         ];
         for (name, d) in checks {
             if !(d > 0.0 && d.is_finite()) {

@@ -309,3 +309,21 @@ def test_from_errors_checks_overrides_before_the_sweep(monkeypatch):
             noise_std=np.ones(2),
             exponent=-1.0,
         )
+
+
+UNREPRESENTABLE = [
+    ({"law": "factor", "min_dispersion": 0.0, "max_dispersion": 1e-200}, "max_dispersion"),
+    ({"law": "power", "exponent": 1e300, "min_dispersion": 1.0}, "exponent"),
+    ({"law": "power", "exponent": 8.0, "initial_dispersion": 1e300}, "initial_dispersion"),
+    ({"law": "power", "exponent": 2.0, "initial_dispersion": 1e300}, "initial_dispersion"),
+    ({"level": 1e-320}, "level"),
+    ({"law": "factor", "min_dispersion": 1e-200}, "min_dispersion"),
+]
+
+
+@BACKENDS
+@pytest.mark.parametrize(("kwargs", "name"), UNREPRESENTABLE)
+def test_weights_that_overflow_or_underflow_are_refused(lib, kwargs, name):
+    # accepted before, they made every step fail (overflow) or Qy = 0 (the controller idles)
+    with pytest.raises(ValueError, match=f"^{name}:"):
+        lib.CovarianceTuning(**kwargs)

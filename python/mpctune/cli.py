@@ -200,9 +200,10 @@ def _sweep_module() -> ModuleType | None:
 
 def _add_sweep(sub: argparse._SubParsersAction, mod: ModuleType) -> None:
     doc = (mod.__doc__ or "").strip()
-    summary = doc.splitlines()[0] if doc else "parameter sweep"
+    summary = getattr(mod, "SUMMARY", None) or (doc.splitlines()[0] if doc else "parameter sweep")
+    description = getattr(mod, "DESCRIPTION", None) or doc or None
     p = sub.add_parser(
-        "sweep", help=summary, description=doc or None, formatter_class=_HelpFormatter
+        "sweep", help=summary, description=description, formatter_class=_HelpFormatter
     )
     mod.add_arguments(p)
     p.set_defaults(_run=mod.run)

@@ -147,7 +147,7 @@ fn validation_names_the_field() {
                 min_dispersion: 1.0,
                 ..base
             },
-            "initial_dispersion",
+            "exponent",
         ),
         (
             CovarianceTuning {

@@ -33,6 +33,8 @@ DEFAULT_FORGETTING = 0.93
 LAWS = ("precision", "factor", "power")
 #: Exponent ``p`` each law fixes; ``"power"`` takes it as a parameter.
 FIXED_EXPONENTS = {"precision": 1.0, "factor": 2.0}
+#: Largest exponent accepted (as the core's ``MAX_EXPONENT``).
+MAX_EXPONENT = 8.0
 #: Default exponent of the ``"power"`` law.
 DEFAULT_POWER_EXPONENT = 0.5
 
@@ -140,6 +142,8 @@ class CovarianceTuning:
             p = check_real("exponent", exponent)
             if p <= 0.0:
                 raise ValueError(f"exponent: must be > 0 but found {p}")
+            if p > MAX_EXPONENT:
+                raise ValueError(f"exponent: must be <= {MAX_EXPONENT} but found {p}")
             if fixed is not None and p != fixed:
                 raise ValueError(
                     f"exponent: the {law} law fixes the exponent to {fixed}; "
@@ -156,9 +160,9 @@ class CovarianceTuning:
         # Qy = q0 d^-p and its square root must be normal positive numbers wherever the clamp
         # lets the eigenvalues go: at d0 (clamped), at the floor and at the ceiling.
         for name, d in (
-            ("initial_dispersion", min(max(d0, dmin), dmax)),
-            ("min_dispersion", dmin),
             ("max_dispersion", dmax),
+            ("min_dispersion", dmin),
+            ("initial_dispersion", min(max(d0, dmin), dmax)),
         ):
             if not (0.0 < d < math.inf):
                 continue

@@ -21,6 +21,9 @@ from typing import Any
 
 __all__ = ["add_arguments", "main", "run"]
 
+#: One line for ``mpctune --help``.
+SUMMARY = "compare tuned settings with the best fixed weight: sweeps, Pareto fronts, regret"
+
 DESCRIPTION = (
     "Is on-line tuning better than the best fixed weight? Run controller settings "
     "(fixed Qy = c I over a log grid, tuned laws) x scenarios x seeds on the Moving-Slide "

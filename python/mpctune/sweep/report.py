@@ -217,14 +217,18 @@ def plot_front(ax, table: Sequence[Mapping[str, Any]], scenario: str, *, legend:
     if hi / lo < 30:  # few decades: label the minor ticks too
         ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
         ax.tick_params(axis="y", which="minor", labelsize=7)
-    failed = [
-        t["setting"] for t in table if t["scenario"] == scenario and not math.isfinite(t["e"])
-    ]
+    failed = [t for t in table if t["scenario"] == scenario and not math.isfinite(t["e"])]
     if failed:
+        qs = sorted(t["qy"] for t in failed if t["kind"] == "fixed")
+        names = [t["setting"] for t in failed if t["kind"] != "fixed"]
+        if len(qs) > 2:  # a long run of weights: say how many and their range
+            names.insert(0, f"{len(qs)} fixed weights (c = {qs[0]:.3g} … {qs[-1]:.3g})")
+        else:
+            names[:0] = [t["setting"] for t in failed if t["kind"] == "fixed"]
         ax.text(
             0.02,
             0.02,
-            "failed (a run diverged): " + ", ".join(failed),
+            "failed (a run diverged): " + ", ".join(names),
             transform=ax.transAxes,
             fontsize=6,
             va="bottom",

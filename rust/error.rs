@@ -1,4 +1,5 @@
-//! The one error type of the core; the binding maps every variant to `ValueError`.
+//! The one error type of the core; the binding maps each kind to a `ValueError` subclass
+//! (`MpctuneError`, `ShapeError`, `NumericalError`).
 
 use thiserror::Error;
 
@@ -40,6 +41,36 @@ pub enum Error {
     /// A numerical failure (singular or non-finite intermediate result).
     #[error("numerical failure: {0}")]
     Numerical(&'static str),
+    /// A failure at step `step` of a closed loop; it keeps the kind of `source` (see
+    /// [`Error::root`]) and prefixes its message with `"{stage}: step {step} failed: "`.
+    #[error("{stage}: step {step} failed: {source}")]
+    AtStep {
+        /// The part of the loop that failed: `"controller"` or `"plant"`.
+        stage: &'static str,
+        /// 0-based step index `k`.
+        step: usize,
+        /// The failure itself.
+        source: Box<Error>,
+    },
+}
+
+impl Error {
+    /// The failure behind any [`Error::AtStep`] context: the error whose kind the caller sees.
+    pub fn root(&self) -> &Error {
+        match self {
+            Error::AtStep { source, .. } => source.root(),
+            other => other,
+        }
+    }
+
+    /// Wraps `self` as the failure of `stage` at closed-loop step `step`.
+    pub fn at_step(self, stage: &'static str, step: usize) -> Error {
+        Error::AtStep {
+            stage,
+            step,
+            source: Box::new(self),
+        }
+    }
 }
 
 /// Result alias of the core.

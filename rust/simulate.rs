@@ -120,6 +120,8 @@ impl LoopSpec<'_> {
 /// Runs `spec.steps` steps with the given additive measurement noise (T × nx). The controller
 /// is reset first and used as is (so the caller can read its final state). Noise that overflows
 /// the measured state `x_k + v_k` is rejected as `noise`, whatever the controller's `on_invalid`.
+/// A failure of the controller or the plant at step `k` is an [`Error::AtStep`] that keeps the
+/// failure's kind (a numerical failure stays [`Error::Numerical`] under it).
 pub fn closed_loop(
     spec: &LoopSpec<'_>,
     ctrl: &mut Controller<AnyModel>,
@@ -159,10 +161,9 @@ pub fn closed_loop(
             });
         }
         let w = &spec.reference[(k + 1) * ny..(k + 1 + n) * ny];
-        let u = ctrl.step(&xm, w, None, None).map_err(|e| Error::Invalid {
-            name: "controller",
-            reason: format!("step {k} failed: {e}"),
-        })?;
+        let u = ctrl
+            .step(&xm, w, None, None)
+            .map_err(|e| e.at_step("controller", k))?;
         let uk = Vector4::from_column_slice(u);
         log.u[k * nu..(k + 1) * nu].copy_from_slice(u);
         log.x_meas[k * nx..(k + 1) * nx].copy_from_slice(&xm);
@@ -183,10 +184,7 @@ pub fn closed_loop(
         let next = spec
             .plant
             .simulate_step(&xk, &uk, ts, spec.substeps)
-            .map_err(|e| Error::Invalid {
-                name: "plant",
-                reason: format!("step {k} failed: {e}"),
-            })?;
+            .map_err(|e| e.at_step("plant", k))?;
         log.x[(k + 1) * nx..(k + 2) * nx].copy_from_slice(next.as_slice());
     }
     Ok(log)

@@ -5,10 +5,20 @@ After K. Belda, "On-line Parameter Tuning of Model Predictive Control": the outp
 model's one-step prediction error and filtered with exponential forgetting.
 
 The compiled core (Rust, faer, nalgebra) is re-exported here; :mod:`mpctune.reference` is its
-plain NumPy/SciPy twin with the same names and signatures.
+plain NumPy/SciPy twin with the same names and signatures, imported on first use (so that
+``import mpctune`` does not import SciPy).
+
+A rejected call raises a ``ValueError``; the core's errors are subclasses of their kind, raised
+alike by the twin: :class:`ShapeError` (an array of the wrong shape), :class:`NumericalError`
+(a singular, ill-conditioned or non-finite intermediate result, e.g. the Riccati conditioning
+limit), both :class:`MpctuneError`, the base of every other core error.
 """
 
-from mpctune import reference
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 from mpctune._core import (
     DISPERSION_FLOOR,
     FORMAT_VERSION,
@@ -16,6 +26,9 @@ from mpctune._core import (
     CovarianceTuning,
     LinearModel,
     MovingSlide,
+    MpctuneError,
+    NumericalError,
+    ShapeError,
     __version__,
     calibrate_phi,
     closed_loop,
@@ -30,6 +43,9 @@ __all__ = [
     "CovarianceTuning",
     "LinearModel",
     "MovingSlide",
+    "MpctuneError",
+    "NumericalError",
+    "ShapeError",
     "__version__",
     "calibrate_phi",
     "closed_loop",
@@ -37,3 +53,17 @@ __all__ = [
     "measurement_noise",
     "reference",
 ]
+
+if TYPE_CHECKING:
+    from mpctune import reference
+
+
+def __getattr__(name: str) -> Any:
+    """Import :mod:`mpctune.reference` (NumPy/SciPy) on first access (PEP 562)."""
+    if name == "reference":
+        return importlib.import_module("mpctune.reference")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

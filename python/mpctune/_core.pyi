@@ -2,7 +2,9 @@
 
 _Array arguments accept any real array-like (converted to float64); shapes, finiteness and
 ranges are checked at the boundary: a bad argument raises ``ValueError`` (or ``TypeError`` for
-a wrong type), naming the argument. Arrays returned are new float64 NumPy arrays.
+a wrong type), naming the argument. The core's errors are ``ValueError`` subclasses of their
+kind: :class:`ShapeError`, :class:`NumericalError`, else :class:`MpctuneError`. Arrays returned
+are new float64 NumPy arrays.
 """
 
 import os
@@ -18,6 +20,9 @@ __all__ = [
     "CovarianceTuning",
     "LinearModel",
     "MovingSlide",
+    "MpctuneError",
+    "NumericalError",
+    "ShapeError",
     "__version__",
     "calibrate_phi",
     "closed_loop",
@@ -31,6 +36,15 @@ DISPERSION_FLOOR: float
 #: Version of every pickled payload (``__reduce__``) written by this build.
 FORMAT_VERSION: int
 _Payload: TypeAlias = dict[str, Any]
+
+class MpctuneError(ValueError):
+    """Base class of the errors mpctune raises for a rejected call (a ``ValueError``)."""
+
+class ShapeError(MpctuneError):
+    """An array argument has the wrong shape."""
+
+class NumericalError(MpctuneError):
+    """A numerical failure: a singular, ill-conditioned or non-finite intermediate result."""
 
 _Array: TypeAlias = NDArray[np.float64]
 _Log: TypeAlias = dict[str, _Array]

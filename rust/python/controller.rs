@@ -3,13 +3,13 @@
 
 use faer::Mat;
 use numpy::{PyArray1, PyArray2};
-use pyo3::exceptions::{PyRuntimeError, PyTypeError, PyValueError};
+use pyo3::exceptions::{PyRuntimeError, PyTypeError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 
 use super::convert::{
     as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
-    to_py, MAX_MODEL_DIM,
+    to_py, MpctuneError, ShapeError, MAX_MODEL_DIM,
 };
 use super::model::{PyLinearModel, PyMovingSlide};
 use super::pickle::{corrupt, field, open, payload, restoring};
@@ -146,7 +146,7 @@ impl PyController {
             [m] if *m == ny => ny,
             [r, c] if *r == n && *c == ny => n * ny,
             s => {
-                return Err(PyValueError::new_err(format!(
+                return Err(ShapeError::new_err(format!(
                     "w: expected ({n}, {ny}) or ({ny},) but found {}",
                     fmt_shape(s)
                 )))
@@ -164,7 +164,7 @@ impl PyController {
                 true
             }
             (None, None) => false,
-            _ => return Err(PyValueError::new_err("a: give both a= and b=, or neither")),
+            _ => return Err(MpctuneError::new_err("a: give both a= and b=, or neither")),
         };
         if !have_ab && this.external && this.x.iter().all(|v| v.is_finite()) {
             let pair = this.model.bind(py).call_method1(
@@ -444,7 +444,7 @@ fn flat_of(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
     let arr = as_f64(obj, name)?;
     let v = arr.as_array();
     if v.ndim() != 1 {
-        return Err(PyValueError::new_err(format!(
+        return Err(ShapeError::new_err(format!(
             "{name}: expected a 1-D array but found {}",
             fmt_shape(v.shape())
         )));

@@ -9,9 +9,34 @@ use pyo3::sync::PyOnceLock;
 
 use crate::error::Error;
 
-/// Maps a core error to `ValueError` with the core's message.
+pyo3::create_exception!(
+    mpctune,
+    MpctuneError,
+    PyValueError,
+    "Base class of the errors mpctune raises for a rejected call (a ``ValueError``)."
+);
+pyo3::create_exception!(
+    mpctune,
+    ShapeError,
+    MpctuneError,
+    "An array argument has the wrong shape."
+);
+pyo3::create_exception!(
+    mpctune,
+    NumericalError,
+    MpctuneError,
+    "A numerical failure: a singular, ill-conditioned or non-finite intermediate result."
+);
+
+/// Maps a core error to the Python class of its kind ([`Error::root`]), with the core's message:
+/// `Shape` → `ShapeError`, `Numerical` → `NumericalError`, every other kind → `MpctuneError`.
 pub(crate) fn to_py(err: Error) -> PyErr {
-    PyValueError::new_err(err.to_string())
+    let msg = err.to_string();
+    match err.root() {
+        Error::Shape { .. } => ShapeError::new_err(msg),
+        Error::Numerical(_) => NumericalError::new_err(msg),
+        _ => MpctuneError::new_err(msg),
+    }
 }
 
 /// `(3, 4)` / `(3,)` formatting of a shape.
@@ -30,7 +55,7 @@ pub(crate) fn fmt_shape(shape: &[usize]) -> String {
 }
 
 fn shape_error(name: &str, expected: &str, found: &[usize]) -> PyErr {
-    PyValueError::new_err(format!(
+    ShapeError::new_err(format!(
         "{name}: expected {expected} but found {}",
         fmt_shape(found)
     ))

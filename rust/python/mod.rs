@@ -1,5 +1,5 @@
-//! The pyo3 skin (feature `python`): `mpctune._core`. Every core error becomes `ValueError`;
-//! wrong argument types become `TypeError`.
+//! The pyo3 skin (feature `python`): `mpctune._core`. Every core error becomes a `ValueError`
+//! subclass of its kind (`convert::to_py`); wrong argument types become `TypeError`.
 
 mod controller;
 mod convert;
@@ -21,6 +21,12 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate::closed_loop, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::closed_loop_many, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::measurement_noise, m)?)?;
+    m.add("MpctuneError", m.py().get_type::<convert::MpctuneError>())?;
+    m.add("ShapeError", m.py().get_type::<convert::ShapeError>())?;
+    m.add(
+        "NumericalError",
+        m.py().get_type::<convert::NumericalError>(),
+    )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DISPERSION_FLOOR", crate::tuning::DISPERSION_FLOOR)?;
     m.add("FORMAT_VERSION", pickle::FORMAT_VERSION)?;

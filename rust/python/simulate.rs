@@ -7,7 +7,10 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use super::controller::PyController;
-use super::convert::{as_f64, fmt_shape, int_arg, opt_int_arg, to_py, MAX_SUBSTEPS, MAX_THREADS};
+use super::convert::{
+    as_f64, fmt_shape, int_arg, opt_int_arg, to_py, MpctuneError, ShapeError, MAX_SUBSTEPS,
+    MAX_THREADS,
+};
 use super::model::PyMovingSlide;
 use crate::simulate::{
     closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
@@ -28,7 +31,7 @@ fn table(
         [r, c] if *c == cols && steps.is_none_or(|t| t == *r) => {
             Ok((*r, v.iter().copied().collect()))
         }
-        s => Err(PyValueError::new_err(format!(
+        s => Err(ShapeError::new_err(format!(
             "{name}: expected ({}, {cols}) but found {}",
             steps.map_or("T".to_string(), |t| t.to_string()),
             fmt_shape(s)
@@ -87,7 +90,7 @@ fn prepare(
     let steps = match steps {
         Some(s) => s,
         None => rows.checked_sub(n + 1).ok_or_else(|| {
-            PyValueError::new_err(format!(
+            ShapeError::new_err(format!(
                 "reference: needs at least N + 1 = {} rows but found {rows}",
                 n + 1
             ))
@@ -139,7 +142,7 @@ pub fn closed_loop<'py>(
             core_noise(&v, seed).map_err(to_py)?
         }
         _ => {
-            return Err(PyValueError::new_err(
+            return Err(MpctuneError::new_err(
                 "noise: give either noise, or noise_std and seed",
             ))
         }
@@ -200,7 +203,10 @@ pub fn closed_loop_many<'py>(
                 None => core_many(&spec, &ctrl, &std, &seeds),
                 Some(k) => match rayon::ThreadPoolBuilder::new().num_threads(k).build() {
                     Ok(pool) => pool.install(|| core_many(&spec, &ctrl, &std, &seeds)),
-                    Err(_) => Err(crate::Error::Numerical("could not start the thread pool")),
+                    Err(_) => Err(crate::Error::Invalid {
+                        name: "threads",
+                        reason: "could not start the thread pool".into(),
+                    }),
                 },
             }
         })
@@ -221,7 +227,7 @@ pub fn measurement_noise<'py>(
     let arr = as_f64(noise_std, "noise_std")?;
     let shape = arr.shape().to_vec();
     if shape.len() != 2 {
-        return Err(PyValueError::new_err(format!(
+        return Err(ShapeError::new_err(format!(
             "noise_std: expected (T, nx) but found {}",
             fmt_shape(&shape)
         )));

@@ -1,10 +1,9 @@
 //! `mpctune.CovarianceTuning` and `mpctune.calibrate_phi`.
 
-use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 
-use super::convert::{mat_any, to_py};
+use super::convert::{mat_any, to_py, MpctuneError};
 use super::pickle::{field, open, payload, restoring};
 use crate::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
@@ -32,7 +31,7 @@ fn forgetting_arg(
     default: f64,
 ) -> PyResult<f64> {
     match (forgetting, half_time) {
-        (Some(_), Some(_)) => Err(PyValueError::new_err(format!(
+        (Some(_), Some(_)) => Err(MpctuneError::new_err(format!(
             "{}: give {} or {}, not both",
             names.0, names.0, names.1
         ))),
@@ -40,7 +39,7 @@ fn forgetting_arg(
         (None, Some(h)) => {
             let lam = forgetting_from_half_time(h).map_err(|e| match e {
                 crate::Error::Invalid { reason, .. } => {
-                    PyValueError::new_err(format!("{}: {reason}", names.1))
+                    MpctuneError::new_err(format!("{}: {reason}", names.1))
                 }
                 other => to_py(other),
             })?;
@@ -48,7 +47,7 @@ fn forgetting_arg(
                 Ok(lam)
             } else {
                 // ℓ½ so small or large that λ rounds to 0 or 1
-                Err(PyValueError::new_err(format!(
+                Err(MpctuneError::new_err(format!(
                     "{}: gives forgetting {lam} outside (0, 1)",
                     names.1
                 )))

@@ -1,10 +1,11 @@
 """Plain NumPy/SciPy reference twin of the ``mpctune`` Rust core.
 
 Written for clarity, to be checked line by line against DESIGN §2, and independent of
-the compiled extension (only NumPy and SciPy are used; the one constant it shares,
-``DISPERSION_FLOOR`` of the covariance filter, is read from ``mpctune._core`` so that it is
-written once). The names and signatures mirror the public ``mpctune`` API, so the tests
-can hold the Rust core against it.
+the compiled extension's code (only NumPy and SciPy are used; what it shares is read from
+``mpctune._core`` so that it is written once: ``DISPERSION_FLOOR`` of the covariance filter
+and the error classes ``MpctuneError``, ``ShapeError``, ``NumericalError``, which the twin
+raises for the same failures as the core). The names and signatures mirror the public
+``mpctune`` API, so the tests can hold the Rust core against it.
 
 Modules, in data-flow order:
 
@@ -19,6 +20,7 @@ Modules, in data-flow order:
 * :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
 """
 
+from ._validate import MpctuneError, NumericalError, ShapeError
 from .controller import Controller
 from .model import LinearModel
 from .predict import prediction_matrices, terminal_matrices
@@ -32,6 +34,9 @@ __all__ = [
     "CovarianceTuning",
     "LinearModel",
     "MovingSlide",
+    "MpctuneError",
+    "NumericalError",
+    "ShapeError",
     "calibrate_phi",
     "closed_loop",
     "filter_covariance",

@@ -1,7 +1,10 @@
 """Argument validation shared by the reference modules.
 
-Every check raises :class:`ValueError` whose message starts with the name of the
-offending argument, e.g. ``"a: expected (3, 3) but found (3, 4)"``.
+Every check raises a :class:`ValueError` whose message starts with the name of the
+offending argument, e.g. ``"a: expected (3, 3) but found (3, 4)"``: of the core's classes
+(read from ``mpctune._core``, so the twin raises the same ones) :class:`ShapeError` for a
+wrong shape and :class:`MpctuneError` for a wrong value; :class:`NumericalError` is what the
+solvers raise for a numerical failure.
 """
 
 from __future__ import annotations
@@ -9,6 +12,19 @@ from __future__ import annotations
 import numbers
 
 import numpy as np
+
+from mpctune._core import MpctuneError, NumericalError, ShapeError
+
+__all__ = [
+    "ArgumentTypeError",
+    "MpctuneError",
+    "NumericalError",
+    "ShapeError",
+    "check_array",
+    "check_positive_int",
+    "check_real",
+    "check_symmetric",
+]
 
 
 class ArgumentTypeError(ValueError, TypeError):
@@ -48,9 +64,12 @@ def check_array(name, value, shape, *, finite=True):
 
     Raises
     ------
-    ValueError
-        ``"name: expected (3, 3) but found (3, 4)"`` on a shape mismatch,
+    ShapeError
+        ``"name: expected (3, 3) but found (3, 4)"`` on a shape mismatch.
+    MpctuneError
         ``"name: contains NaN or Inf"`` on non-finite entries.
+    ValueError
+        If ``value`` cannot be converted to a float array.
     """
     try:
         arr = np.array(value, dtype=float)
@@ -60,9 +79,9 @@ def check_array(name, value, shape, *, finite=True):
         s is None or s == n for s, n in zip(shape, arr.shape, strict=True)
     )
     if not ok:
-        raise ValueError(f"{name}: expected {_fmt_shape(shape)} but found {_fmt_shape(arr.shape)}")
+        raise ShapeError(f"{name}: expected {_fmt_shape(shape)} but found {_fmt_shape(arr.shape)}")
     if finite and not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains NaN or Inf")
+        raise MpctuneError(f"{name}: contains NaN or Inf")
     return arr
 
 
@@ -83,14 +102,14 @@ def check_symmetric(name, value, n, *, definite=False):
     m = check_array(name, value, (n, n))
     scale = max(1.0, float(np.max(np.abs(m))) if m.size else 1.0)
     if np.max(np.abs(m - m.T), initial=0.0) > SYM_TOL * scale:
-        raise ValueError(f"{name}: must be symmetric")
+        raise MpctuneError(f"{name}: must be symmetric")
     m = 0.5 * m + 0.5 * m.T  # halves first: no overflow near the largest float
     eig = np.linalg.eigvalsh(m) if n else np.zeros(0)
     if definite:
         if n and eig[0] <= 0.0:
-            raise ValueError(f"{name}: must be positive definite (min eigenvalue {eig[0]:.3g})")
+            raise MpctuneError(f"{name}: must be positive definite (min eigenvalue {eig[0]:.3g})")
     elif n and eig[0] < -SYM_TOL * scale:
-        raise ValueError(f"{name}: must be positive semidefinite (min eigenvalue {eig[0]:.3g})")
+        raise MpctuneError(f"{name}: must be positive semidefinite (min eigenvalue {eig[0]:.3g})")
     return m
 
 
@@ -99,7 +118,7 @@ def check_positive_int(name, value, minimum=1):
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
         raise ArgumentTypeError(f"{name}: expected an integer but found {type(value).__name__}")
     if value < minimum:
-        raise ValueError(f"{name}: must be >= {minimum} but found {value}")
+        raise MpctuneError(f"{name}: must be >= {minimum} but found {value}")
     return int(value)
 
 
@@ -112,5 +131,5 @@ def check_real(name, value, *, allow_inf=False):
         raise ArgumentTypeError(f"{name}: expected a real number but found {type(value).__name__}")
     value = float(value)
     if np.isnan(value) or (not allow_inf and not np.isfinite(value)):
-        raise ValueError(f"{name}: must be finite but found {value}")
+        raise MpctuneError(f"{name}: must be finite but found {value}")
     return value

@@ -25,6 +25,8 @@ import numpy as np
 from ._state import corrupt, field, open_payload, payload, restoring
 from ._validate import (
     ArgumentTypeError,
+    MpctuneError,
+    NumericalError,
     check_array,
     check_positive_int,
     check_real,
@@ -197,7 +199,7 @@ class Controller:
             self._status = "held"
             self._prev = None
             return self._u_last.copy()
-        raise ValueError(message)
+        raise MpctuneError(message)
 
     def step(self, x, w, *, a=None, b=None, u_prev=None):
         """Compute the input ``u_k`` for the measured state ``x_k``.
@@ -294,7 +296,7 @@ class Controller:
                 max_dispersion=t.max_dispersion,
             )
             if not np.all(np.isfinite(qy)):
-                raise ValueError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
+                raise NumericalError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
 
         # (4) solve and clip
         solve = solve_qr if self._solver == "qr" else solve_riccati

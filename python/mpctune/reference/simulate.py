@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._validate import check_array, check_positive_int
+from ._validate import MpctuneError, ShapeError, check_array, check_positive_int
 
 
 def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
@@ -52,7 +52,7 @@ def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
     t_len = noise.shape[0]
     reference = check_array("reference", reference, (None, ny))
     if reference.shape[0] < t_len + n:
-        raise ValueError(
+        raise ShapeError(
             f"reference: expected at least T+N = {t_len + n} rows but found {reference.shape[0]}"
         )
     substeps = check_positive_int("substeps", substeps)
@@ -78,7 +78,7 @@ def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
         with np.errstate(over="ignore", invalid="ignore"):
             x_meas = out["x"][k] + noise[k]
         if not np.all(np.isfinite(x_meas)):  # as the core: a bad noise argument, not a reading
-            raise ValueError(
+            raise MpctuneError(
                 f"noise: too large: the measured state x + noise overflows at step {k}"
             )
         u = np.asarray(controller.step(x_meas, reference[k + 1 : k + 1 + n]), dtype=float)

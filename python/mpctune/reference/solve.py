@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
-from ._validate import check_array, check_symmetric
+from ._validate import NumericalError, check_array, check_symmetric
 from .predict import prediction_matrices, terminal_matrices
 
 #: Largest ``(max L_ii / min L_ii)²`` of the Cholesky factor of ``H = Qu + BᵀPB`` accepted per
@@ -160,10 +160,13 @@ def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
         p_vec = c.T @ qy @ w[i] + s_vec  # w[i] = w_{k+i+1}
         bp = b.T @ p_mat
         h = qu + bp @ b
-        h_fac = scipy.linalg.cho_factor(0.5 * (h + h.T))
+        try:
+            h_fac = scipy.linalg.cho_factor(0.5 * (h + h.T))
+        except np.linalg.LinAlgError:
+            raise NumericalError("Riccati: Qu + BᵀPB is not positive definite") from None
         diag = np.abs(np.diag(h_fac[0]))
         if (diag.max() / diag.min()) ** 2 > MAX_STAGE_CONDITION:
-            raise ValueError("Riccati: Qu + BᵀPB is too ill-conditioned; use the qr solver")
+            raise NumericalError("Riccati: Qu + BᵀPB is too ill-conditioned; use the qr solver")
         k_fb = scipy.linalg.cho_solve(h_fac, bp @ a)
         k_ff = scipy.linalg.cho_solve(h_fac, b.T @ p_vec)
         apb = a.T @ bp.T  # Aᵀ P B

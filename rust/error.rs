@@ -97,3 +97,20 @@ pub fn check_len(name: &'static str, found: usize, expected: usize) -> Result<()
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn at_step_keeps_the_kind_and_prefixes_the_message() {
+        let e = Error::Numerical("x").at_step("controller", 7);
+        assert_eq!(
+            e.to_string(),
+            "controller: step 7 failed: numerical failure: x"
+        );
+        assert_eq!(e.root(), &Error::Numerical("x"));
+        let shape = check_len("u", 3, 4).unwrap_err();
+        assert_eq!(shape.clone().at_step("plant", 0).root(), &shape);
+    }
+}

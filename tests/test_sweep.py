@@ -280,7 +280,7 @@ def test_a_failing_setting_gives_error_rows_not_a_failed_sweep(tmp_path):
     )
     res = engine.run_sweep(g, tmp_path, workers=0)
     bad = [r for r in res.rows if r["setting"] == "bad"]
-    assert all(r["status"].startswith("error: ValueError") and "law" in r["status"] for r in bad)
+    assert all(r["status"].startswith("error: MpctuneError") and "law" in r["status"] for r in bad)
     assert all(math.isnan(r["rms_pos_mm"]) for r in bad)
     assert all(r["status"] == "ok" for r in res.rows if r["setting"] != "bad")
 

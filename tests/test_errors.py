@@ -72,6 +72,11 @@ CASES = {
         "MpctuneError",
         "x: contains NaN or Inf",
     ),
+    "horizon-zero": (
+        lambda lib: lib.Controller(_linear(lib), 0, 0.1, np.eye(2), np.eye(2)),
+        "MpctuneError",
+        "horizon:",
+    ),
     "qu-not-symmetric": (
         lambda lib: lib.Controller(
             _linear(lib), 2, 0.1, np.eye(2), np.array([[1.0, 0.5], [0.0, 1.0]])

@@ -206,7 +206,7 @@ pub(crate) const MAX_MODEL_DIM: u64 = 1 << 16;
 pub(crate) const MAX_THREADS: u64 = 1024;
 
 /// A Python integer (anything with `__index__`, not `bool`) in `min..=max`: `TypeError` for
-/// other types, `ValueError` naming `name` when out of range, however large the integer.
+/// other types, `MpctuneError` naming `name` when out of range, however large the integer.
 pub(crate) fn int_arg(obj: &Bound<'_, PyAny>, name: &str, min: u64, max: u64) -> PyResult<u64> {
     use pyo3::types::{PyBool, PyInt};
     let not_int = || {
@@ -224,7 +224,7 @@ pub(crate) fn int_arg(obj: &Bound<'_, PyAny>, name: &str, min: u64, max: u64) ->
         obj.call_method0("__index__").map_err(|_| not_int())?
     };
     let out_of_range = || {
-        PyValueError::new_err(format!(
+        MpctuneError::new_err(format!(
             "{name}: must be an integer in [{min}, {max}] but found {index}"
         ))
     };

@@ -6,6 +6,7 @@
 //! [`controller`], with the Moving-Slide robot in [`robot`] and the closed loop in [`simulate`].
 
 pub mod controller;
+pub mod discretize;
 pub mod error;
 pub mod kernels;
 pub mod model;

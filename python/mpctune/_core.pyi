@@ -51,6 +51,16 @@ class LinearModel:
     """A fixed discrete model ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k``."""
 
     def __new__(cls, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> LinearModel: ...
+    @staticmethod
+    def from_continuous(a: ArrayLike, b: ArrayLike, c: ArrayLike, ts: float) -> LinearModel:
+        """The exact zero-order-hold discretisation at ``ts`` of ``ẋ = A_c x + B_c u``,
+        ``y = C x``: ``[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)``; ``ValueError`` naming
+        ``a``, ``b``, ``c`` or ``ts``."""
+    @staticmethod
+    def from_control(sys: Any, ts: float | None = None) -> LinearModel:
+        """The model of a python-control ``StateSpace`` with ``D = 0``: discrete (its ``dt``)
+        or continuous (discretised at ``ts=``, required); ``TypeError`` for anything else (a
+        ``TransferFunction``: convert with ``control.ss(...)``)."""
     @property
     def a(self) -> _Array:
         """``A`` (nx × nx)."""

@@ -3,9 +3,9 @@
 use nalgebra::{SMatrix, Vector3, Vector4, Vector6};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2};
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyTuple, PyType};
+use pyo3::types::{PyBool, PyDict, PyTuple, PyType};
 
 use super::convert::{
     as_f64, fmt_shape, mat_any, mat_to_py, opt_int_arg, to_py, vec_of, MAX_SUBSTEPS,
@@ -28,6 +28,101 @@ impl PyLinearModel {
         let inner = LinearModel::new(mat_any(a, "a")?, mat_any(b, "b")?, mat_any(c, "c")?)
             .map_err(to_py)?;
         Ok(Self { inner })
+    }
+    /// The exact zero-order-hold discretisation at `ts` of `ẋ = A_c x + B_c u`, `y = C x`.
+    ///
+    /// `[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)` by scaling and squaring (the
+    /// robot's Padé `expm`, any size).
+    ///
+    /// Parameters
+    /// ----------
+    /// a : array_like, shape (nx, nx)
+    ///     Continuous state matrix `A_c`.
+    /// b : array_like, shape (nx, nu)
+    ///     Continuous input matrix `B_c`.
+    /// c : array_like, shape (ny, nx)
+    ///     Output matrix `C`.
+    /// ts : float
+    ///     Sample time, positive and finite.
+    ///
+    /// Returns
+    /// -------
+    /// LinearModel
+    ///     The discrete model `(A, B, C)`.
+    ///
+    /// Raises
+    /// ------
+    /// ValueError
+    ///     Naming `a`, `b` or `c` on a wrong shape or non-finite entries; naming `ts` if it
+    ///     is not positive and finite or the discrete matrices overflow.
+    /// TypeError
+    ///     If `ts` is not a real number.
+    ///
+    /// Examples
+    /// --------
+    /// A double integrator at `ts = 0.1`:
+    ///
+    /// >>> import mpctune as mt
+    /// >>> m = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+    /// >>> m.a.tolist(), m.b.round(6).tolist()
+    /// ([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+    #[staticmethod]
+    fn from_continuous(
+        a: &Bound<'_, PyAny>,
+        b: &Bound<'_, PyAny>,
+        c: &Bound<'_, PyAny>,
+        ts: &Bound<'_, PyAny>,
+    ) -> PyResult<Self> {
+        let ts = real_arg(ts, "ts")?;
+        let inner =
+            LinearModel::from_continuous(mat_any(a, "a")?, mat_any(b, "b")?, mat_any(c, "c")?, ts)
+                .map_err(to_py)?;
+        Ok(Self { inner })
+    }
+    /// The model of a python-control `StateSpace`.
+    ///
+    /// A continuous system (`sys.dt == 0`) is discretised exactly at `ts` with
+    /// `from_continuous`; a discrete one (`sys.dt > 0`) is taken as it is, and `dt=True`
+    /// (sample time unspecified) needs `ts`. Implemented in `mpctune._control`.
+    ///
+    /// Parameters
+    /// ----------
+    /// sys : control.StateSpace
+    ///     The system; `D` must be zero (the MPC model has no feedthrough: `y = C x`).
+    /// ts : float, optional
+    ///     Sample time: required for a continuous system or `dt=True`; for a discrete system
+    ///     it must agree with `sys.dt`.
+    ///
+    /// Returns
+    /// -------
+    /// LinearModel
+    ///     The discrete model.
+    ///
+    /// Raises
+    /// ------
+    /// TypeError
+    ///     `sys` is not a `StateSpace` (a `TransferFunction`: convert it with
+    ///     `control.ss(...)`), or `ts` is not a real number.
+    /// ValueError
+    ///     `D != 0`; `ts` missing, not positive and finite, or disagreeing with `sys.dt`.
+    ///
+    /// Examples
+    /// --------
+    /// >>> import control
+    /// >>> import mpctune as mt
+    /// >>> sys = control.ss([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0)
+    /// >>> mt.LinearModel.from_control(sys, ts=0.1)
+    /// LinearModel(nx=2, nu=1, ny=1)
+    #[staticmethod]
+    #[pyo3(signature = (sys, ts=None))]
+    fn from_control<'py>(
+        py: Python<'py>,
+        sys: &Bound<'py, PyAny>,
+        ts: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        py.import("mpctune._control")?
+            .getattr("from_control")?
+            .call1((sys, ts))
     }
     /// `A` (nx × nx).
     #[getter]
@@ -105,6 +200,22 @@ impl PyLinearModel {
             self.inner.ny()
         )
     }
+}
+
+/// A real Python number (not `bool`) as `f64`: `TypeError` naming the argument otherwise.
+fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+    let not_real = || {
+        PyTypeError::new_err(format!(
+            "{name}: expected a real number but found {}",
+            obj.get_type()
+                .name()
+                .map_or_else(|_| "?".to_string(), |n| n.to_string())
+        ))
+    };
+    if obj.is_instance_of::<PyBool>() {
+        return Err(not_real());
+    }
+    obj.extract::<f64>().map_err(|_| not_real())
 }
 
 /// The Moving-Slide planar parallel robot of DESIGN §3 (4 drives, 3 DOF).

@@ -4,7 +4,7 @@
 use nalgebra::{Matrix6, SMatrix};
 
 /// 1-norm thresholds `θ_m` for Padé degrees m = 3, 5, 7, 9, 13 (Higham 2005, Table 2.3).
-const THETA: [f64; 5] = [
+pub(crate) const THETA: [f64; 5] = [
     1.495585217958292e-2,
     2.53939833006323e-1,
     9.504178996162932e-1,
@@ -13,15 +13,15 @@ const THETA: [f64; 5] = [
 ];
 
 /// Padé coefficients `b_j` of degree 3.
-const B3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
+pub(crate) const B3: [f64; 4] = [120.0, 60.0, 12.0, 1.0];
 /// Padé coefficients `b_j` of degree 5.
-const B5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
+pub(crate) const B5: [f64; 6] = [30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0];
 /// Padé coefficients `b_j` of degree 7.
-const B7: [f64; 8] = [
+pub(crate) const B7: [f64; 8] = [
     17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0,
 ];
 /// Padé coefficients `b_j` of degree 9.
-const B9: [f64; 10] = [
+pub(crate) const B9: [f64; 10] = [
     17643225600.0,
     8821612800.0,
     2075673600.0,
@@ -34,7 +34,7 @@ const B9: [f64; 10] = [
     1.0,
 ];
 /// Padé coefficients `b_j` of degree 13.
-const B13: [f64; 14] = [
+pub(crate) const B13: [f64; 14] = [
     64764752532480000.0,
     32382376266240000.0,
     7771770303897600.0,

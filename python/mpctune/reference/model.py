@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import numpy as np
+import scipy.linalg
+
 from ._state import field, open_payload, payload, restoring
-from ._validate import check_array
+from ._validate import check_array, check_real
 
 _FORMAT = "mpctune.reference.LinearModel"
 
@@ -36,6 +39,103 @@ class LinearModel:
         self._a = check_array("a", a, (nx, nx))
         self._b = check_array("b", b, (nx, None))
         self._c = check_array("c", c, (None, nx))
+
+    @staticmethod
+    def from_continuous(a, b, c, ts):
+        """Discretise ``ẋ = A_c x + B_c u``, ``y = C x`` exactly (zero-order hold) at ``ts``.
+
+        ``[[A, B], [0, I]] = expm([[A_c, B_c], [0, 0]] ts)`` with :func:`scipy.linalg.expm`.
+
+        Parameters
+        ----------
+        a : array_like, shape (nx, nx)
+            Continuous state matrix ``A_c``.
+        b : array_like, shape (nx, nu)
+            Continuous input matrix ``B_c``.
+        c : array_like, shape (ny, nx)
+            Output matrix ``C``.
+        ts : float
+            Sample time, positive and finite.
+
+        Returns
+        -------
+        LinearModel
+            The discrete model ``(A, B, C)``.
+
+        Raises
+        ------
+        ValueError
+            Naming ``a``, ``b`` or ``c`` on a wrong shape or non-finite entries, ``ts`` if it
+            is not positive and finite or the discrete matrices overflow.
+        TypeError
+            If ``ts`` is not a real number.
+
+        Examples
+        --------
+        A double integrator at ``ts = 0.1``:
+
+        >>> from mpctune.reference import LinearModel
+        >>> m = LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+        >>> m.a.tolist(), m.b.round(6).tolist()
+        ([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+        """
+        cont = LinearModel(a, b, c)
+        ts = check_real("ts", ts)
+        if ts <= 0.0:
+            raise ValueError(f"ts: must be positive and finite but found {ts}")
+        nx, nu = cont.nx, cont.nu
+        aug = np.zeros((nx + nu, nx + nu))
+        aug[:nx, :nx] = cont._a * ts
+        aug[:nx, nx:] = cont._b * ts
+        with np.errstate(over="ignore", invalid="ignore"):
+            e = scipy.linalg.expm(aug)
+        if not np.all(np.isfinite(e[:nx])):
+            raise ValueError(
+                f"ts: the discretised model exp([[A, B], [0, 0]] ts) is not finite at ts = {ts} "
+                "(overflow: too fast an unstable mode for this sample time)"
+            )
+        return LinearModel(e[:nx, :nx], e[:nx, nx:], cont._c)
+
+    @staticmethod
+    def from_control(sys, ts=None):
+        """The model of a python-control ``StateSpace`` (twin of the core's).
+
+        A continuous system (``sys.dt == 0``) is discretised at ``ts`` with
+        :meth:`from_continuous`; a discrete one (``sys.dt > 0``) is taken as it is, and
+        ``dt=True`` (sample time unspecified) needs ``ts``.
+
+        Parameters
+        ----------
+        sys : control.StateSpace
+            The system; ``D`` must be zero (the MPC model is ``y = C x``).
+        ts : float, optional
+            Sample time: required for a continuous system or ``dt=True``; for a discrete
+            system it must agree with ``sys.dt``.
+
+        Returns
+        -------
+        LinearModel
+            The discrete model.
+
+        Raises
+        ------
+        TypeError
+            ``sys`` is not a ``StateSpace`` (a ``TransferFunction``: convert it with
+            ``control.ss(...)``), or ``ts`` is not a real number.
+        ValueError
+            ``D != 0``; ``ts`` missing, not positive and finite, or disagreeing with ``sys.dt``.
+
+        Examples
+        --------
+        >>> import control
+        >>> from mpctune.reference import LinearModel
+        >>> sys = control.ss([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0)
+        >>> LinearModel.from_control(sys, ts=0.1)
+        LinearModel(nx=2, nu=1, ny=1)
+        """
+        from .._control import from_control
+
+        return from_control(sys, ts, model=LinearModel)
 
     @property
     def a(self):

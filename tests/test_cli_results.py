@@ -345,3 +345,27 @@ def test_readme_figure_is_legible():
         desc = im.text.get("Description", "")
     assert w >= 1400 and h >= 1100 and dpi >= 100, (w, h, dpi)
     assert "law=precision" in desc and "seed=0" in desc
+
+
+def test_a_ctrl_c_inside_a_compiled_module_import_is_an_interrupt(previous, capsys, monkeypatch):
+    # Seen in CI: SIGINT during matplotlib's pybind11 module initialisation surfaces as
+    # ImportError("initialization failed"). With a Ctrl-C recorded it is an interrupt (exit 130,
+    # the true message, folder unchanged); without one it stays an error (exit 1).
+    out, before = previous
+
+    def interrupted_import(*args, **kwargs):
+        cli._INTERRUPTS.append(signal.SIGINT)
+        raise ImportError("initialization failed")
+
+    monkeypatch.setattr(plots, "plot_all", interrupted_import)
+    rc, _, err = run_cli(["paper", "--out", str(out), *SHORT], capsys)
+    assert rc == 130 and "was not changed" in err, err
+    assert folder_state(out) == before and siblings(out) == ["r"]
+
+    def broken_import(*args, **kwargs):
+        raise ImportError("initialization failed")
+
+    monkeypatch.setattr(plots, "plot_all", broken_import)
+    rc, _, err = run_cli(["paper", "--out", str(out), *SHORT], capsys)
+    assert rc == 1 and "error: initialization failed" in err, err
+    assert folder_state(out) == before

@@ -30,6 +30,7 @@ import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import ModuleType
+from typing import Any
 
 __all__ = ["OutputFolderError", "build_parser", "check_output_folder", "main", "result_files"]
 
@@ -442,12 +443,16 @@ def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
             f"untuned {result.timing['untuned']:.2f} s, tuned {result.timing['tuned']:.2f} s)\n"
         )
         sys.stdout.write(f"wrote {args.out}: " + ", ".join(names) + "\n")
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ImportError) as exc:
+        if isinstance(exc, ImportError) and not _INTERRUPTS:
+            raise  # a real import failure, reported by the caller
+        # A Ctrl-C that lands inside a compiled module's initialisation (matplotlib's pybind11
+        # modules) surfaces as ImportError("initialization failed"): it is an interrupt.
         if swapped:
             report(f"interrupted; the new results in {args.out} are complete")
         else:
             report(f"interrupted before the results were complete; {args.out} was not changed")
-        raise
+        raise KeyboardInterrupt from exc
     finally:
         if staged is not None and not swapped:
             shutil.rmtree(staged, ignore_errors=True)
@@ -484,9 +489,45 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "mpctune") -> int:
     prog : str
         Program name for the usage line.
     """
+    _INTERRUPTS.clear()
+    previous = signal.getsignal(signal.SIGINT)
+    watching = (
+        previous is signal.default_int_handler
+        and threading.current_thread() is threading.main_thread()
+    )
+    if watching:  # as Python's own handler, but remember that a Ctrl-C came
+        signal.signal(signal.SIGINT, _on_sigint)
     try:
         args = build_parser(prog).parse_args(argv)
         return int(args._run(args))
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         return 130
+    finally:
+        if watching:
+            signal.signal(signal.SIGINT, previous)
+
+
+#: Ctrl-C signals received during :func:`main` (see :func:`_on_sigint`).
+_INTERRUPTS: list[int] = []
+
+
+def _on_sigint(signum: int, frame: Any) -> None:
+    _INTERRUPTS.append(signum)
+    raise KeyboardInterrupt
+
+
+def console_main() -> None:
+    """The ``mpctune`` command and ``python -m mpctune``: :func:`main`, then exit.
+
+    After a Ctrl-C the process leaves with ``os._exit`` once its output is flushed: an
+    interrupt inside a compiled module's initialisation can leave that module unable to
+    finalise (seen: matplotlib's pybind11 modules abort the interpreter at exit), and every
+    result file is already complete or removed by then.
+    """
+    code = main(prog="python -m mpctune" if sys.argv[0].endswith("__main__.py") else "mpctune")
+    if _INTERRUPTS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)

@@ -923,7 +923,8 @@ def test_python_model_with_huge_state_is_rejected_not_a_panic():
         check=False,
         env={"RUST_BACKTRACE": "0", "PATH": "/usr/bin:/bin"},
     )
-    assert out.stdout.startswith("rejected ValueError"), (out.returncode, out.stdout, out.stderr)
+    # MpctuneError is a ValueError subclass (the workspace-size limit is an invalid argument)
+    assert out.stdout.startswith("rejected MpctuneError"), (out.returncode, out.stdout, out.stderr)
 
 
 @pytest.mark.parametrize("solver", ["qr", "riccati"])

@@ -34,6 +34,7 @@ __all__ = [
     "PaperScenario",
     "burst_mask",
     "calibrate_phi",
+    "input_limits",
     "make_controller",
     "make_plant",
     "make_robot",
@@ -346,6 +347,7 @@ def make_controller(
     backend: ModuleType | str | None = None,
     *,
     law: str | None = None,
+    tuning=None,
 ):
     """Untuned or tuned controller of DESIGN §4.
 
@@ -362,6 +364,8 @@ def make_controller(
         See :func:`resolve_backend`.
     law : str, optional
         Overrides ``s.law``.
+    tuning : CovarianceTuning, optional
+        A ready tuning for the tuned controller (then ``phi`` and ``law`` are not used).
 
     Returns
     -------
@@ -369,8 +373,9 @@ def make_controller(
     """
     be = resolve_backend(backend)
     robot = make_robot(s, be)
-    tuning = None
-    if tuned:
+    if not tuned:
+        tuning = None
+    elif tuning is None:
         if phi is None:
             phi = 1.0 if s.phi is None else s.phi
         tuning = be.CovarianceTuning(
@@ -380,10 +385,6 @@ def make_controller(
             law=s.law if law is None else law,
             min_dispersion=s.min_dispersion,
         )
-    kw: dict[str, Any] = {}
-    if s.saturate:
-        lim = float(robot.force_limit)
-        kw = {"u_min": -lim, "u_max": lim}
     return be.Controller(
         robot,
         s.horizon,
@@ -392,8 +393,16 @@ def make_controller(
         s.qu * np.eye(4),
         tuning=tuning,
         solver=s.solver,
-        **kw,
+        **input_limits(s, robot),
     )
+
+
+def input_limits(s: PaperScenario, robot) -> dict[str, float]:
+    """``u_min``/``u_max`` of ±``force_limit`` when ``s.saturate``, else no keywords."""
+    if not s.saturate:
+        return {}
+    f = float(robot.force_limit)
+    return {"u_min": -f, "u_max": f}
 
 
 # --------------------------------------------------------------------------- simulation

@@ -105,10 +105,7 @@ def auto_setup(params: _sc.PaperScenario) -> tuple[float, float]:
     from mpctune.autosetup import choose_level
 
     robot = _sc.make_robot(params)
-    kw: dict[str, Any] = {"solver": params.solver}
-    if params.saturate:
-        f = float(robot.force_limit)
-        kw.update(u_min=-f, u_max=f)
+    kw: dict[str, Any] = {"solver": params.solver, **_sc.input_limits(params, robot)}
     level = choose_level(
         robot,
         params.horizon,
@@ -152,22 +149,7 @@ def build_controller(
     kw["phi"] = float(phi)
     if level is not None:
         kw["level"] = float(level)
-    tuning = be.CovarianceTuning(**kw)
-    robot = _sc.make_robot(s, be)
-    lim: dict[str, Any] = {}
-    if s.saturate:
-        f = float(robot.force_limit)
-        lim = {"u_min": -f, "u_max": f}
-    return be.Controller(
-        robot,
-        s.horizon,
-        s.ts,
-        s.qy * np.eye(3),
-        s.qu * np.eye(4),
-        tuning=tuning,
-        solver=s.solver,
-        **lim,
-    )
+    return _sc.make_controller(s, tuned=True, backend=be, tuning=be.CovarianceTuning(**kw))
 
 
 @dataclass(frozen=True)

@@ -121,6 +121,9 @@ fn controller(n: usize, solver: Solver) -> Controller<AnyModel> {
         solver,
         u_min: None,
         u_max: None,
+        qdu: None,
+        du_max: None,
+        limits: mpctune::controller::Limits::Clip,
         on_invalid: OnInvalid::Raise,
     };
     Controller::new(AnyModel::MovingSlide(robot()), cfg).unwrap()
@@ -210,7 +213,7 @@ fn stages(c: &mut Criterion, run: &Run) {
     let mut f = vec![0.0; n * 3];
     pred.build(a.as_ref(), b.as_ref(), cm.as_ref());
     pred.free_response(&x, &mut f);
-    let mut qr = QrWorkspace::new(6, 4, 3, n, false);
+    let mut qr = QrWorkspace::new(6, 4, 3, n, false, false);
     let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
     let mut u = vec![0.0; n * 4];
 
@@ -236,6 +239,7 @@ fn stages(c: &mut Criterion, run: &Run) {
                 black_box(&w),
                 sy.as_ref(),
                 su.as_ref(),
+                None,
                 None,
                 &mut u,
             )

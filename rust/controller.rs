@@ -7,6 +7,7 @@ use faer::{Mat, MatRef};
 use crate::error::{check_finite, Error, Result};
 use crate::model::{check_finite_mat, check_shape, Model};
 use crate::predict::Prediction;
+use crate::qp::{QpStatus, QpWorkspace, Row, NONE};
 use crate::solve_qr::QrWorkspace;
 use crate::solve_riccati::RiccatiWorkspace;
 use crate::tuning::{initial_covariance, CovarianceTuning, Penalisation};
@@ -72,22 +73,67 @@ impl OnInvalid {
     }
 }
 
+/// How input limits (`u_min`, `u_max`, `du_max`) enter a step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Limits {
+    /// The constrained criterion is minimised exactly over the whole horizon (§2.9).
+    Exact,
+    /// The unconstrained minimiser's first input is clipped into the limits.
+    Clip,
+}
+
+impl Limits {
+    /// Parses `"exact"` or `"clip"`.
+    pub fn parse(name: &str) -> Result<Self> {
+        match name {
+            "exact" => Ok(Limits::Exact),
+            "clip" => Ok(Limits::Clip),
+            other => Err(Error::Invalid {
+                name: "limits",
+                reason: format!("expected \"exact\" or \"clip\" but found {other:?}"),
+            }),
+        }
+    }
+    /// The name accepted by [`Limits::parse`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Limits::Exact => "exact",
+            Limits::Clip => "clip",
+        }
+    }
+}
+
 /// Outcome of the last step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Status {
-    /// The last step solved the criterion.
+    /// The last step solved the criterion (exactly, with its limits if any).
     Ok,
     /// The last step met an invalid measurement and held the previous input.
     Held,
+    /// The constrained solve stopped at its iteration cap; the returned input is the last
+    /// iterate's first input clipped into the limits.
+    MaxIter,
+    /// The previous input lies so far outside `[u_min, u_max]` that the rate limit cannot bring
+    /// it back in one step: the box was widened, stage by stage, to the nearest reachable
+    /// input, and the relaxed criterion was solved exactly (§2.9).
+    Relaxed,
 }
 
 impl Status {
-    /// `"ok"` or `"held"`.
+    /// `"ok"`, `"held"`, `"max_iter"` or `"relaxed"`.
     pub fn name(self) -> &'static str {
         match self {
             Status::Ok => "ok",
             Status::Held => "held",
+            Status::MaxIter => "max_iter",
+            Status::Relaxed => "relaxed",
         }
+    }
+    /// The status named `name`, as [`Status::name`] spells it.
+    pub fn parse(name: &str) -> Option<Self> {
+        [Status::Ok, Status::Held, Status::MaxIter, Status::Relaxed]
+            .into_iter()
+            .find(|s| s.name() == name)
     }
 }
 
@@ -104,6 +150,9 @@ pub struct ControllerConfig {
     pub qu: Mat<f64>,
     /// Optional terminal state weight `Qf` on `x_{k+N}` (nx × nx, symmetric PSD); `None` = zero loss.
     pub qf: Option<Mat<f64>>,
+    /// Optional rate weight `Qdu` on `Δu_{k+i} = u_{k+i} − u_{k+i−1}` (nu × nu, symmetric PSD),
+    /// `u_{k−1}` the input applied at the previous step; `None` = no rate term.
+    pub qdu: Option<Mat<f64>>,
     /// On-line tuning of `Qy`; `None` keeps `Qy` fixed.
     pub tuning: Option<CovarianceTuning>,
     /// Solver.
@@ -112,6 +161,10 @@ pub struct ControllerConfig {
     pub u_min: Option<Vec<f64>>,
     /// Upper input limits (nu), may be `+∞`.
     pub u_max: Option<Vec<f64>>,
+    /// Rate limits `|u_{k+i} − u_{k+i−1}| ≤ du_max` (nu, ≥ 0, may be `+∞`).
+    pub du_max: Option<Vec<f64>>,
+    /// Exact constrained solve or clipping of the first input.
+    pub limits: Limits,
     /// Policy for NaN/Inf measurements.
     pub on_invalid: OnInvalid,
 }
@@ -143,6 +196,9 @@ pub struct ControllerState {
     pub status: Status,
     /// Steps since construction or `reset`.
     pub steps: u64,
+    /// Working set of the last constrained solve (the next one's warm start): `(row, side)`
+    /// encoded as `±(row + 1)`, `+` for an upper bound; empty without exact limits.
+    pub active: Vec<i64>,
 }
 
 /// Scratch buffers of one step; their content never outlives the step.
@@ -165,6 +221,8 @@ struct Workspace {
     xb: Vec<f64>,
     yhat: Vec<f64>,
     u0: Vec<f64>,
+    qp: QpWorkspace,
+    useq_unc: Vec<f64>,
 }
 
 /// MPC with on-line tuning of `Qy` (DESIGN §2): `step(x, w)` returns `u_k`.
@@ -176,6 +234,9 @@ pub struct Controller<M: Model> {
     sy_fixed: Mat<f64>,
     su: Mat<f64>,
     sf: Option<Mat<f64>>,
+    sdu: Option<Mat<f64>>,
+    /// Exact limits are in force (limits given and `limits = Exact`).
+    exact: bool,
     state: ControllerState,
     ws: Workspace,
 }
@@ -183,6 +244,9 @@ pub struct Controller<M: Model> {
 /// The most `f64` elements a controller may allocate for its workspaces (1 GiB); a larger
 /// horizon is an [`Error::Invalid`] naming `horizon`, not an allocation failure.
 pub const MAX_WORKSPACE_ELEMENTS: usize = 1 << 27;
+
+/// The constrained solve's iteration cap is this many iterations per input variable (plus 50).
+pub const MAX_QP_ITER_PER_VARIABLE: usize = 5;
 
 /// Elements of the dominant workspaces for the given sizes, `None` on overflow.
 fn workspace_elements(
@@ -192,14 +256,22 @@ fn workspace_elements(
     n: usize,
     solver: Solver,
     terminal: bool,
+    rate: bool,
+    exact: bool,
 ) -> Option<usize> {
-    // Vectors over the horizon: f, w, ŷ (twice), u sequence.
-    let vectors = n.checked_mul(4 * ny + nu)?;
+    // Vectors over the horizon: f, w, ŷ (twice), u sequence (twice).
+    let vectors = n.checked_mul(4 * ny + 2 * nu)?;
+    // The QP: y (n·n), Gram and its factor (2·n²) and 2·n·nu rows of 4 values.
+    let qp = if exact {
+        n.checked_mul(nu)?.checked_pow(2)?.checked_mul(3)?
+    } else {
+        0
+    };
     let solver = match solver {
         Solver::Qr => {
             // Stacked system, Φ, Markov parameters (twice), terminal Γ.
             let rows = n
-                .checked_mul(nu + ny)?
+                .checked_mul(nu + ny + if rate { nu } else { 0 })?
                 .checked_add(if terminal { nx } else { 0 })?;
             let stacked = rows.checked_mul(n.checked_mul(nu)?.checked_add(1)?)?;
             let pred = n.checked_mul(ny * (nx + 2 * nu) + if terminal { nx * nu } else { 0 })?;
@@ -211,7 +283,10 @@ fn workspace_elements(
     let model = nx
         .checked_mul(nx.checked_add(nu)?.checked_add(ny)?)?
         .checked_mul(12)?;
-    vectors.checked_add(solver)?.checked_add(model)
+    vectors
+        .checked_add(solver)?
+        .checked_add(model)?
+        .checked_add(qp)
 }
 
 /// Input `j` of value `v` clipped into `[u_min_j, u_max_j]`.
@@ -224,6 +299,71 @@ fn clip(cfg: &ControllerConfig, j: usize, mut v: f64) -> f64 {
         v = v.min(hi[j]);
     }
     v
+}
+
+/// Input `j` of value `v` clipped into `[u_min_j, u_max_j]`, then into the rate interval
+/// `u_prev_j ± du_max_j` (the rate limit wins where the two do not meet).
+#[inline]
+fn clip_rate(cfg: &ControllerConfig, j: usize, v: f64, u_prev: &[f64]) -> f64 {
+    let v = clip(cfg, j, v);
+    match &cfg.du_max {
+        Some(du) if du[j].is_finite() => v.clamp(u_prev[j] - du[j], u_prev[j] + du[j]),
+        _ => v,
+    }
+}
+
+/// The QP rows of the limits over the horizon, in the layout stage `i`, kind `k`, input `j` at
+/// `i·2nu + k·nu + j`: kind 0 the box of `u_{k+i}` (at stage 0 intersected with the rate
+/// interval `u_{k−1} ± du_max`), kind 1 the rate `u_{k+i} − u_{k+i−1}` (stages ≥ 1). Where the
+/// rate limit cannot reach the box from `u_{k−1}` by stage `i`, that stage's box is widened to
+/// the nearest reachable input; returns whether it was.
+fn limit_rows(
+    cfg: &ControllerConfig,
+    nu: usize,
+    n: usize,
+    u_prev: &[f64],
+    rows: &mut [Row],
+) -> bool {
+    let mut relaxed = false;
+    for i in 0..n {
+        for j in 0..nu {
+            let t = i * nu + j;
+            let mut lo = cfg.u_min.as_ref().map_or(f64::NEG_INFINITY, |v| v[j]);
+            let mut hi = cfg.u_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
+            let du = cfg.du_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
+            let mut rate = Row::ABSENT;
+            if du.is_finite() {
+                let reach = (i + 1) as f64 * du;
+                if u_prev[j] + reach < lo {
+                    lo = u_prev[j] + reach;
+                    relaxed = true;
+                }
+                if u_prev[j] - reach > hi {
+                    hi = u_prev[j] - reach;
+                    relaxed = true;
+                }
+                if i == 0 {
+                    lo = lo.max(u_prev[j] - du);
+                    hi = hi.min(u_prev[j] + du);
+                } else {
+                    rate = Row {
+                        i: t,
+                        j: t - nu,
+                        lo: -du,
+                        hi: du,
+                    };
+                }
+            }
+            rows[i * 2 * nu + j] = Row {
+                i: t,
+                j: NONE,
+                lo,
+                hi,
+            };
+            rows[i * 2 * nu + nu + j] = rate;
+        }
+    }
+    relaxed
 }
 
 /// `u_min` (`lower`) or `u_max` limits: one per input, no NaN, and no infinity on the wrong side
@@ -262,7 +402,10 @@ impl<M: Model> Controller<M> {
             });
         }
         let terminal = cfg.qf.is_some();
-        match workspace_elements(nx, nu, ny, n, cfg.solver, terminal) {
+        let rate = cfg.qdu.is_some();
+        let limited = cfg.u_min.is_some() || cfg.u_max.is_some() || cfg.du_max.is_some();
+        let exact = limited && cfg.limits == Limits::Exact;
+        match workspace_elements(nx, nu, ny, n, cfg.solver, terminal, rate, exact) {
             Some(e) if e <= MAX_WORKSPACE_ELEMENTS => {}
             _ => {
                 return Err(Error::Invalid {
@@ -290,8 +433,33 @@ impl<M: Model> Controller<M> {
             }
             None => (None, None),
         };
+        let (qdu, sdu) = match &cfg.qdu {
+            Some(qdu) => {
+                let (q, s) = sqrt_factor("qdu", qdu.as_ref(), nu, Definiteness::SemiPositive)?;
+                (Some(q), Some(s))
+            }
+            None => (None, None),
+        };
         check_limits("u_min", &cfg.u_min, nu, true)?;
         check_limits("u_max", &cfg.u_max, nu, false)?;
+        if let Some(du) = &cfg.du_max {
+            crate::error::check_len("du_max", du.len(), nu)?;
+            if let Some(i) = du.iter().position(|x| x.is_nan() || *x < 0.0) {
+                return Err(Error::Invalid {
+                    name: "du_max",
+                    reason: format!("du_max[{i}] = {} must be >= 0 (+inf: no limit)", du[i]),
+                });
+            }
+        }
+        if cfg.solver == Solver::Riccati && rate {
+            return Err(Error::Invalid {
+                name: "qdu",
+                reason: "the rate weight is solved with solver=\"qr\"; solver=\"riccati\" has no \
+                         rate term"
+                    .into(),
+            });
+        }
+
         if let (Some(lo), Some(hi)) = (&cfg.u_min, &cfg.u_max) {
             if let Some(i) = (0..nu).find(|&i| lo[i] > hi[i]) {
                 return Err(Error::Invalid {
@@ -302,7 +470,7 @@ impl<M: Model> Controller<M> {
         }
         let c = model.c();
         check_shape("c", c.as_ref(), ny, nx)?;
-        (cfg.qy, cfg.qu, cfg.qf) = (qy, qu, qf);
+        (cfg.qy, cfg.qu, cfg.qf, cfg.qdu) = (qy, qu, qf, qdu);
         // Only the chosen solver's buffers get their full size.
         let (n_qr, n_ric) = match cfg.solver {
             Solver::Qr => (n, 0),
@@ -312,7 +480,7 @@ impl<M: Model> Controller<M> {
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),
             pred: Prediction::new(nx, nu, ny, n_qr, terminal),
-            qr: QrWorkspace::new(nx, nu, ny, n_qr, terminal),
+            qr: QrWorkspace::new(nx, nu, ny, n_qr, terminal, rate),
             riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric),
             pen: Penalisation::new(ny),
             f: vec![0.0; n * ny],
@@ -326,6 +494,12 @@ impl<M: Model> Controller<M> {
             xb: vec![0.0; nx],
             yhat: vec![0.0; n * ny],
             u0: vec![0.0; nu],
+            qp: if exact {
+                QpWorkspace::new(n * nu, 2 * n * nu, MAX_QP_ITER_PER_VARIABLE * n * nu + 50)
+            } else {
+                QpWorkspace::new(0, 0, 0)
+            },
+            useq_unc: vec![0.0; if exact { n * nu } else { 0 }],
         };
         let state = Self::initial_state(&cfg, nx, nu, ny);
         Ok(Self {
@@ -335,6 +509,8 @@ impl<M: Model> Controller<M> {
             sy_fixed,
             su,
             sf,
+            sdu,
+            exact,
             state,
             ws,
         })
@@ -355,6 +531,7 @@ impl<M: Model> Controller<M> {
             prediction_error: vec![0.0; ny],
             status: Status::Ok,
             steps: 0,
+            active: Vec::with_capacity(n * nu),
         };
         if let Some(t) = &cfg.tuning {
             st.cov = initial_covariance(t, ny);
@@ -424,6 +601,30 @@ impl<M: Model> Controller<M> {
     pub fn steps(&self) -> u64 {
         self.state.steps
     }
+    /// Whether the limits are solved exactly (limits given with [`Limits::Exact`]).
+    pub fn exact_limits(&self) -> bool {
+        self.exact
+    }
+    /// Iterations of the last constrained solve (0 when unconstrained or nothing was active).
+    pub fn qp_iterations(&self) -> usize {
+        self.ws.qp.iterations()
+    }
+    /// Limits active at the last constrained solve, as `(stage, input, kind)` with kind
+    /// `"upper"`/`"lower"` of the box (stage 0: box or rate interval) or `"rate_up"`/`"rate_down"`.
+    pub fn active_constraints(&self) -> impl Iterator<Item = (usize, usize, &'static str)> + '_ {
+        let nu = self.nu();
+        self.state.active.iter().map(move |&code| {
+            let r = code.unsigned_abs() as usize - 1;
+            let (stage, kind, input) = (r / (2 * nu), (r / nu) % 2, r % nu);
+            let name = match (kind, code > 0) {
+                (0, true) => "upper",
+                (0, false) => "lower",
+                (_, true) => "rate_up",
+                (_, false) => "rate_down",
+            };
+            (stage, input, name)
+        })
+    }
 
     /// The evolving state (what the next `step` reads), e.g. for a checkpoint.
     pub fn state(&self) -> &ControllerState {
@@ -453,6 +654,21 @@ impl<M: Model> Controller<M> {
         check_finite_mat("a_prev", state.a_prev.as_ref())?;
         check_finite_mat("b_prev", state.b_prev.as_ref())?;
         check_finite_mat("covariance", state.cov.as_ref())?;
+        let rows = if self.exact { 2 * n * nu } else { 0 };
+        if state.active.len() > n * nu
+            || state
+                .active
+                .iter()
+                .any(|&c| c == 0 || c.unsigned_abs() as usize > rows)
+        {
+            return Err(Error::Invalid {
+                name: "active",
+                reason: format!(
+                    "expected at most {} entries ±(row + 1) with row < {rows}",
+                    n * nu
+                ),
+            });
+        }
         if let Some(j) = (0..nu).find(|&j| clip(&self.cfg, j, state.u_last[j]) != state.u_last[j]) {
             return Err(Error::Invalid {
                 name: "u_last",
@@ -488,6 +704,8 @@ impl<M: Model> Controller<M> {
                     reason: format!("no finite Qy can be formed from it ({e})"),
                 })?;
         }
+        let mut state = state;
+        state.active.reserve(n * nu - state.active.len());
         self.state = state;
         Ok(())
     }
@@ -624,12 +842,15 @@ impl<M: Model> Controller<M> {
                 ws.pred.build(ws.a.as_ref(), ws.b.as_ref(), self.c.as_ref());
                 ws.pred.free_response(x, &mut ws.f);
                 let terminal = self.sf.as_ref().map(|sf| (sf.as_ref(), x));
+                let u_prev = u_prev.unwrap_or(&self.state.u_last);
+                let rate = self.sdu.as_ref().map(|sdu| (sdu.as_ref(), u_prev));
                 ws.qr.solve(
                     &ws.pred,
                     &ws.f,
                     &ws.w,
                     ws.sy.as_ref(),
                     self.su.as_ref(),
+                    rate,
                     terminal,
                     &mut ws.useq,
                 )?;
@@ -648,7 +869,26 @@ impl<M: Model> Controller<M> {
                 )?;
             }
         }
-        // 7. Prediction ŷ by roll-out of the frozen model, and the clipped first input.
+        // 7. Exact limits: the constrained minimiser from the unconstrained one (§2.9).
+        let u_prev = u_prev.unwrap_or(&self.state.u_last);
+        let mut status = Status::Ok;
+        if self.exact {
+            let relaxed = limit_rows(&self.cfg, nu, n, u_prev, ws.qp.rows_mut());
+            ws.useq_unc.copy_from_slice(&ws.useq);
+            // Warm start: the last working set (from the state), one stage on.
+            ws.qp.set_warm_start(&self.state.active, 2 * nu);
+            let qp_status = match self.cfg.solver {
+                Solver::Qr => ws.qp.solve(&mut ws.qr, &ws.useq_unc, &mut ws.useq),
+                Solver::Riccati => ws.qp.solve(&mut ws.riccati, &ws.useq_unc, &mut ws.useq),
+            };
+            status = match (qp_status, relaxed) {
+                (QpStatus::MaxIter, _) => Status::MaxIter,
+                (QpStatus::Optimal, true) => Status::Relaxed,
+                (QpStatus::Optimal, false) => Status::Ok,
+            };
+        }
+        // 8. Prediction ŷ by roll-out of the frozen model, and the first input (clipped, which
+        // leaves an exactly constrained input unchanged).
         ws.xa.copy_from_slice(x);
         for i in 0..n {
             for r in 0..nx {
@@ -671,14 +911,14 @@ impl<M: Model> Controller<M> {
             }
         }
         for j in 0..nu {
-            ws.u0[j] = clip(&self.cfg, j, ws.useq[j]);
+            ws.u0[j] = clip_rate(&self.cfg, j, ws.useq[j], u_prev);
         }
         if ws.yhat.iter().any(|v| !v.is_finite()) {
             return Err(Error::Numerical(
                 "the predicted output overflows (model or state out of range)",
             ));
         }
-        // 8. Commit: nothing above touched the state, everything below cannot fail.
+        // 9. Commit: nothing above touched the state, everything below cannot fail.
         let st = &mut self.state;
         std::mem::swap(&mut st.cov, &mut ws.cov);
         std::mem::swap(&mut st.qy, &mut ws.qy);
@@ -689,8 +929,11 @@ impl<M: Model> Controller<M> {
         st.x_prev.copy_from_slice(x);
         st.u_last.copy_from_slice(&ws.u0);
         st.has_prev = true;
-        st.status = Status::Ok;
+        st.status = status;
         st.steps += 1;
+        if self.exact {
+            ws.qp.export_active(&mut st.active);
+        }
         Ok(&self.state.u_last)
     }
 }

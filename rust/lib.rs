@@ -11,6 +11,7 @@ pub mod error;
 pub mod kernels;
 pub mod model;
 pub mod predict;
+pub mod qp;
 pub mod robot;
 pub mod scratch;
 pub mod simulate;

@@ -1,6 +1,7 @@
 //! One-shot solve of DESIGN §2.4: minimise
-//! `‖[(I_N⊗Sy) G; I_N⊗Su; Sf Γ] u − [(I_N⊗Sy)(w − f); 0; −Sf A^N x]‖²`
-//! by Householder QR and a triangular back-substitution.
+//! `‖[(I_N⊗Sy) G; I_N⊗Su; (I_N⊗Sdu) D; Sf Γ] u − [(I_N⊗Sy)(w − f); 0; Sdu u_prev e₁; −Sf A^N x]‖²`
+//! by Householder QR and a triangular back-substitution (`D` the difference operator of
+//! `Δu_i = u_i − u_{i−1}`, rows present only with a rate weight `Qdu`).
 //!
 //! The stacked matrix is sparse in a way a dense QR cannot see: `G` is block lower-triangular
 //! and `I⊗Su` block-diagonal. Ordering the columns backwards in time (`u_{N-1}` first) and the
@@ -26,24 +27,38 @@ pub struct QrWorkspace {
     sf_gamma: Mat<f64>,
     /// Last non-zero row (exclusive) of each column's staircase.
     profile: Vec<usize>,
+    /// Scratch of [`QrWorkspace::hessian_solve`].
+    tmp: Vec<f64>,
+    /// Rows of one step: `nu` (Su), `nu` more with a rate weight (Sdu), `ny` (Sy G).
+    group: usize,
     dims: (usize, usize, usize, usize, bool),
 }
 
 impl QrWorkspace {
-    /// Allocates the workspace for `nx`, `nu`, `ny`, horizon `n`, with or without terminal rows.
-    pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool) -> Self {
-        let stair = n * (nu + ny);
+    /// Allocates the workspace for `nx`, `nu`, `ny`, horizon `n`, with or without terminal rows
+    /// and rate-weight rows.
+    pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool, rate: bool) -> Self {
+        let group = nu + ny + if rate { nu } else { 0 };
+        let stair = n * group;
         let rows = stair + if terminal { nx } else { 0 };
         let cols = n * nu;
         // Column block m (u_{N-1-m}) reaches down to the end of row group m.
-        let profile = (0..cols).map(|c| (c / nu + 1) * (nu + ny)).collect();
+        // (A rate row of step jb also touches u_{jb−1}, column block g+1: inside the profile.)
+        let profile = (0..cols).map(|c| (c / nu + 1) * group).collect();
         Self {
             stacked: Mat::zeros(rows, cols + 1),
             sy_markov: Mat::zeros(n * ny, nu),
             sf_gamma: Mat::zeros(if terminal { nx } else { 0 }, cols),
             profile,
+            tmp: vec![0.0; cols],
+            group,
             dims: (nx, nu, ny, n, terminal),
         }
+    }
+
+    /// Rows of the stacked system (the workspace's dominant size).
+    pub fn rows(&self) -> usize {
+        self.stacked.nrows()
     }
 
     /// Fills the permuted stacked system from the prediction and the weights.
@@ -54,10 +69,12 @@ impl QrWorkspace {
         w: &[f64],
         sy: MatRef<'_, f64>,
         su: MatRef<'_, f64>,
+        rate: Option<(MatRef<'_, f64>, &[f64])>,
         terminal: Option<(MatRef<'_, f64>, &[f64])>,
     ) -> Result<()> {
         let (nx, nu, ny, n, has_terminal) = self.dims;
-        let group = nu + ny;
+        let group = self.group;
+        let dr = group - nu - ny;
         let cols = n * nu;
         // Sy · C A^j B, j = 0..N-1.
         for i in 0..n {
@@ -72,7 +89,8 @@ impl QrWorkspace {
             m.col_mut(c).fill(0.0);
         }
         for g in 0..n {
-            // Row group g holds step jb = N-1-g: Su rows for u_jb, then Sy G rows of ŷ_{jb+1}.
+            // Row group g holds step jb = N-1-g: Su rows for u_jb, Sdu rows for u_jb − u_{jb−1}
+            // (with a rate weight), then Sy G rows of ŷ_{jb+1}.
             let jb = n - 1 - g;
             let r0 = g * group;
             for q in 0..nu {
@@ -80,6 +98,23 @@ impl QrWorkspace {
                     m[(r0 + p, g * nu + q)] = su[(p, q)];
                 }
             }
+            if let Some((sdu, u_prev)) = rate {
+                let rr = r0 + nu;
+                for q in 0..nu {
+                    for p in 0..nu {
+                        m[(rr + p, g * nu + q)] = sdu[(p, q)];
+                        if jb > 0 {
+                            m[(rr + p, (g + 1) * nu + q)] = -sdu[(p, q)];
+                        }
+                    }
+                }
+                if jb == 0 {
+                    for p in 0..nu {
+                        m[(rr + p, cols)] = dot_row(sdu, p, u_prev);
+                    }
+                }
+            }
+            let r0 = r0 + dr;
             // G block (jb, j) = C A^{jb-j} B for j ≤ jb, placed at column block N-1-j.
             for j in 0..=jb {
                 let cb = n - 1 - j;
@@ -128,10 +163,10 @@ impl QrWorkspace {
     /// Householder QR restricted to the staircase (and terminal rows), applied to the
     /// right-hand side column too; leaves `R` in the upper triangle.
     fn factor(&mut self) -> Result<()> {
-        let (_, nu, ny, n, _) = self.dims;
+        let (_, _, _, n, _) = self.dims;
         let rows = self.stacked.nrows();
         let cols = self.stacked.ncols() - 1;
-        let stair = n * (nu + ny);
+        let stair = n * self.group;
         let mut rmax = 0.0f64;
         for j in 0..cols {
             let end = self.profile[j];
@@ -187,8 +222,9 @@ impl QrWorkspace {
     }
 
     /// Solves for the whole input sequence `u` (N·nu, time order) from the built prediction, the
-    /// free response `f`, the reference `w` (both N·ny, step-major), the factors `Sy`, `Su`
-    /// and, with a terminal weight, `Sf` and the current state `x`.
+    /// free response `f`, the reference `w` (both N·ny, step-major), the factors `Sy`, `Su`,
+    /// with a rate weight `Sdu` and the previous input `u_{k−1}`, and with a terminal weight
+    /// `Sf` and the current state `x`. Leaves the factor for [`QrWorkspace::hessian_solve`].
     pub fn solve(
         &mut self,
         pred: &Prediction,
@@ -196,12 +232,13 @@ impl QrWorkspace {
         w: &[f64],
         sy: MatRef<'_, f64>,
         su: MatRef<'_, f64>,
+        rate: Option<(MatRef<'_, f64>, &[f64])>,
         terminal: Option<(MatRef<'_, f64>, &[f64])>,
         u: &mut [f64],
     ) -> Result<()> {
         let (_, nu, _, n, _) = self.dims;
         let cols = n * nu;
-        self.assemble(pred, f, w, sy, su, terminal)?;
+        self.assemble(pred, f, w, sy, su, rate, terminal)?;
         self.factor()?;
         // Back-substitution R z = (Qᵀ rhs)[..cols], z in reversed time order.
         let r = &self.stacked;
@@ -224,5 +261,47 @@ impl QrWorkspace {
         } else {
             Err(Error::Numerical("QR solve produced a non-finite input"))
         }
+    }
+}
+
+/// `Σ_c m[p, c] v[c]`.
+fn dot_row(m: MatRef<'_, f64>, p: usize, v: &[f64]) -> f64 {
+    (0..m.ncols()).map(|c| m[(p, c)] * v[c]).sum()
+}
+
+impl QrWorkspace {
+    /// Block `m` of the permuted order holds `u_{N−1−m}`: the same map both ways.
+    fn permute(&self, from: &[f64], to: &mut [f64]) {
+        let (_, nu, _, n, _) = self.dims;
+        for m in 0..n {
+            let t = n - 1 - m;
+            to[m * nu..(m + 1) * nu].copy_from_slice(&from[t * nu..(t + 1) * nu]);
+        }
+    }
+}
+
+impl crate::qp::HessianSolve for QrWorkspace {
+    /// `H = RᵀR` of the last [`QrWorkspace::solve`]: `Rᵀ` forward from the first non-zero of the
+    /// (permuted) right-hand side, then `R` backward.
+    fn hessian_solve(&mut self, rhs: &mut [f64]) {
+        let cols = self.tmp.len();
+        let mut z = std::mem::take(&mut self.tmp);
+        self.permute(rhs, &mut z);
+        let r = &self.stacked;
+        let first = z.iter().position(|&v| v != 0.0).unwrap_or(cols);
+        for i in first..cols {
+            let col = r.col(i).try_as_col_major().unwrap().as_slice();
+            let acc = z[i] - dot(&col[first..i], &z[first..i]);
+            z[i] = acc / r[(i, i)];
+        }
+        for i in (0..cols).rev() {
+            let mut acc = z[i];
+            for k in i + 1..cols {
+                acc -= r[(i, k)] * z[k];
+            }
+            z[i] = acc / r[(i, i)];
+        }
+        self.permute(&z, rhs);
+        self.tmp = z;
     }
 }

@@ -37,6 +37,11 @@ pub struct RiccatiWorkspace {
     rhs: Vec<f64>,
     /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)`.
     gains: Vec<f64>,
+    /// Cholesky factor of `H_i = Qu + BᵀP_iB` for every stage (nu × nu each, lower, as
+    /// [`crate::kernels::cholesky`] leaves it), for [`RiccatiWorkspace::hessian_solve`].
+    hs: Vec<f64>,
+    /// Scratch of [`RiccatiWorkspace::hessian_solve`]: `p` (nx), `r` (nu), `s` (nx).
+    lin: Vec<f64>,
     xi: Vec<f64>,
     dims: (usize, usize, usize, usize),
 }
@@ -83,6 +88,8 @@ impl RiccatiWorkspace {
             h: vec![0.0; nu * nu],
             rhs: vec![0.0; nu * (nx + 1)],
             gains: vec![0.0; n * nu * (nx + 1)],
+            hs: vec![0.0; n * nu * nu],
+            lin: vec![0.0; 2 * nx + nu],
             xi: vec![0.0; 2 * nx],
             dims: (nx, nu, ny, n),
         }
@@ -140,6 +147,8 @@ impl RiccatiWorkspace {
         } = *p;
         let n = self.dims.3;
         let g = NU * (NX + 1);
+        copy_cm(a, &mut self.a);
+        copy_cm(b, &mut self.b);
         let am = SMatrix::<f64, NX, NX>::from_fn(|i, j| a[(i, j)]);
         let bm = SMatrix::<f64, NX, NU>::from_fn(|i, j| b[(i, j)]);
         let cm = SMatrix::<f64, NY, NX>::from_fn(|i, j| c[(i, j)]);
@@ -171,6 +180,7 @@ impl RiccatiWorkspace {
             let gi = &mut self.gains[i * g..(i + 1) * g];
             gi[..NU * NX].copy_from_slice(k.as_slice());
             gi[NU * NX..].copy_from_slice(kv.as_slice());
+            self.hs[i * NU * NU..(i + 1) * NU * NU].copy_from_slice(chol.l_dirty().as_slice());
         }
         let mut xi = SVector::<f64, NX>::from_column_slice(x);
         for i in 0..n {
@@ -256,6 +266,7 @@ impl RiccatiWorkspace {
                 return Err(Error::Numerical(NOT_PD));
             }
             check_conditioning((0..nu).map(|d| self.h[d * nu + d]))?;
+            self.hs[i * nu * nu..(i + 1) * nu * nu].copy_from_slice(&self.h);
             let gi = &mut self.gains[i * g..(i + 1) * g];
             gi.copy_from_slice(&self.rhs);
             cholesky_solve(nu, &self.h, nx + 1, gi);
@@ -296,6 +307,50 @@ impl RiccatiWorkspace {
             }
         }
         finite(u)
+    }
+}
+
+impl crate::qp::HessianSolve for RiccatiWorkspace {
+    /// `H⁻¹ r` from the last [`RiccatiWorkspace::solve`]: the minimiser of `uᵀHu − 2rᵀu` is the
+    /// LQ problem with zero state and reference and the linear input term `r`, whose gains are
+    /// the stored `K_i` and `H_i`: backward `k_i = H_i⁻¹(Bᵀs_{i+1} + r_i)`,
+    /// `s_i = Aᵀs_{i+1} − K_iᵀ(Bᵀs_{i+1} + r_i)`, `s_N = 0`; forward `u_i = −K_i x_i + k_i`
+    /// from `x_0 = 0`. O(N), nothing allocated.
+    fn hessian_solve(&mut self, rhs: &mut [f64]) {
+        let (nx, nu, _, n) = self.dims;
+        let g = nu * (nx + 1);
+        let (sv, rest) = self.lin.split_at_mut(nx);
+        let (sn, r) = rest.split_at_mut(nx);
+        sv.fill(0.0);
+        for i in (0..n).rev() {
+            let gi = &mut self.gains[i * g..(i + 1) * g];
+            let ri = &mut rhs[i * nu..(i + 1) * nu];
+            for q in 0..nu {
+                r[q] = ri[q] + dot(&self.b[q * nx..(q + 1) * nx], sv);
+            }
+            for c in 0..nx {
+                sn[c] = dot(&self.a[c * nx..(c + 1) * nx], sv) - dot(&gi[c * nu..(c + 1) * nu], r);
+            }
+            sv.copy_from_slice(sn);
+            ri.copy_from_slice(r);
+            cholesky_solve(nu, &self.hs[i * nu * nu..(i + 1) * nu * nu], 1, ri);
+        }
+        // rhs now holds k_i per stage; roll forward from x_0 = 0 (sv, sn as x_i, x_{i+1}).
+        sv.fill(0.0);
+        for i in 0..n {
+            let gi = &self.gains[i * g..(i + 1) * g];
+            let ui = &mut rhs[i * nu..(i + 1) * nu];
+            for (c, &xc) in sv.iter().enumerate() {
+                for q in 0..nu {
+                    ui[q] -= gi[c * nu + q] * xc;
+                }
+            }
+            if i + 1 < n {
+                gemm_nn(nx, nx, 1, &self.a, sv, sn, false);
+                gemm_nn(nx, nu, 1, &self.b, ui, sn, true);
+                sv.copy_from_slice(sn);
+            }
+        }
     }
 }
 

@@ -101,8 +101,12 @@ class PaperScenario:
     substeps : int
         RK4 sub-steps of the plant per ``ts`` (default 10).
     saturate : bool
-        Clip the applied forces to ``±force_limit`` (default False: the experiment
+        Limit the forces to ``±force_limit`` (default False: the experiment
         measures the forces the controller asks for).
+    limits : {"clip", "exact"}
+        With ``saturate``: clip the first input of the unconstrained solve (default,
+        the behaviour the experiment was first run with), or minimise the criterion
+        under the limits over the whole horizon (``Controller(limits="exact")``).
     calibration_steps : int or None
         Length of the nominal calibration run; ``None`` = ``T`` (the scenario duration).
     calibration_seed : int
@@ -138,6 +142,7 @@ class PaperScenario:
     solver: str = "qr"
     substeps: int = 10
     saturate: bool = False
+    limits: str = "clip"
     calibration_steps: int | None = None
     calibration_seed: int = 12345
     calibration_skip: int = 25
@@ -167,6 +172,8 @@ class PaperScenario:
             raise ValueError(f"burst_length: must be >= 0 but found {self.burst_length}")
         if self.law not in ("precision", "factor"):
             raise ValueError(f"law: must be 'precision' or 'factor' but found {self.law!r}")
+        if self.limits not in ("clip", "exact"):
+            raise ValueError(f"limits: must be 'clip' or 'exact' but found {self.limits!r}")
         if self.solver not in ("qr", "riccati"):
             raise ValueError(f"solver: must be 'qr' or 'riccati' but found {self.solver!r}")
         if self.phi is not None and not self.phi > 0:
@@ -397,12 +404,12 @@ def make_controller(
     )
 
 
-def input_limits(s: PaperScenario, robot) -> dict[str, float]:
-    """``u_min``/``u_max`` of ±``force_limit`` when ``s.saturate``, else no keywords."""
+def input_limits(s: PaperScenario, robot) -> dict[str, Any]:
+    """``u_min``/``u_max`` of ±``force_limit`` and ``limits`` when ``s.saturate``, else none."""
     if not s.saturate:
         return {}
     f = float(robot.force_limit)
-    return {"u_min": -f, "u_max": f}
+    return {"u_min": -f, "u_max": f, "limits": s.limits}
 
 
 # --------------------------------------------------------------------------- simulation

@@ -14,7 +14,9 @@ use super::convert::{
 use super::model::{PyLinearModel, PyMovingSlide};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
-use crate::controller::{Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status};
+use crate::controller::{
+    Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
+};
 use crate::model::{AnyModel, ExternalModel};
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
@@ -65,7 +67,8 @@ fn model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool)> {
 #[pymethods]
 impl PyController {
     #[new]
-    #[pyo3(signature = (model, horizon, ts, qy, qu, *, tuning=None, solver="qr", qf=None, u_min=None, u_max=None, on_invalid="raise"))]
+    #[pyo3(signature = (model, horizon, ts, qy, qu, *, tuning=None, solver="qr", qf=None, u_min=None, u_max=None, on_invalid="raise", qdu=None, du_max=None, limits="exact"))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         model: &Bound<'_, PyAny>,
         horizon: &Bound<'_, PyAny>,
@@ -78,6 +81,9 @@ impl PyController {
         u_min: Option<&Bound<'_, PyAny>>,
         u_max: Option<&Bound<'_, PyAny>>,
         on_invalid: &str,
+        qdu: Option<&Bound<'_, PyAny>>,
+        du_max: Option<&Bound<'_, PyAny>>,
+        limits: &str,
     ) -> PyResult<Self> {
         let (m, external) = model_of(model)?;
         use crate::model::Model;
@@ -99,12 +105,19 @@ impl PyController {
             Some(q) if !q.is_none() => Some(mat_any(q, "qf")?),
             _ => None,
         };
+        let qdu = match qdu {
+            Some(q) if !q.is_none() => Some(mat_any(q, "qdu")?),
+            _ => None,
+        };
         let cfg = ControllerConfig {
             horizon,
             ts,
             qy: mat_any(qy, "qy")?,
             qu: mat_any(qu, "qu")?,
             qf,
+            qdu,
+            du_max: limit_of(du_max, "du_max", nu)?,
+            limits: Limits::parse(limits).map_err(to_py)?,
             tuning: tuning.as_ref().map(|t| t.inner),
             solver: Solver::parse(solver).map_err(to_py)?,
             u_min: limit_of(u_min, "u_min", nu)?,
@@ -279,6 +292,66 @@ impl PyController {
     fn solver(&self) -> &'static str {
         self.inner.config().solver.name()
     }
+    /// `"exact"` or `"clip"`: how `u_min`, `u_max` and `du_max` enter a step.
+    #[getter]
+    fn limits(&self) -> &'static str {
+        self.inner.config().limits.name()
+    }
+
+    /// Rate weight `Qdu` (nu, nu), or `None`.
+    #[getter]
+    fn qdu<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        self.inner
+            .config()
+            .qdu
+            .as_ref()
+            .map(|q| mat_to_py(py, q.as_ref()))
+    }
+
+    /// Rate limits `du_max` (nu,), or `None`.
+    #[getter]
+    fn du_max<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.inner
+            .config()
+            .du_max
+            .as_ref()
+            .map(|v| PyArray1::from_slice(py, v))
+    }
+
+    /// Lower input limits `u_min` (nu,), or `None`.
+    #[getter]
+    fn u_min<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.inner
+            .config()
+            .u_min
+            .as_ref()
+            .map(|v| PyArray1::from_slice(py, v))
+    }
+
+    /// Upper input limits `u_max` (nu,), or `None`.
+    #[getter]
+    fn u_max<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
+        self.inner
+            .config()
+            .u_max
+            .as_ref()
+            .map(|v| PyArray1::from_slice(py, v))
+    }
+
+    /// Iterations of the last exactly constrained solve (0 if no limit was active).
+    #[getter]
+    fn qp_iterations(&self) -> usize {
+        self.inner.qp_iterations()
+    }
+
+    /// Limits active at the last exactly constrained solve: a list of
+    /// `(stage, input, kind)`, kind `"upper"`, `"lower"` (the box; at stage 0 the box met with
+    /// the rate interval) or `"rate_up"`, `"rate_down"` (stages >= 1).
+    #[getter]
+    fn active_constraints(&self) -> Vec<(usize, usize, &'static str)> {
+        self.inner.active_constraints().collect()
+    }
+
     /// `"raise"` or `"hold"`.
     #[getter]
     fn on_invalid(&self) -> &'static str {
@@ -321,6 +394,15 @@ impl PyController {
             let on_invalid: String = get("on_invalid")?.extract()?;
             let (tuning, qf, u_min, u_max) =
                 (opt("tuning")?, opt("qf")?, opt("u_min")?, opt("u_max")?);
+            // Added in 0.2 (constraints): absent from older payloads, which meant clipping.
+            let later = |k: &str| -> PyResult<Option<Bound<'_, PyAny>>> {
+                Ok(cfg.get_item(k)?.filter(|v| !v.is_none()))
+            };
+            let (qdu, du_max) = (later("qdu")?, later("du_max")?);
+            let limits: String = match later("limits")? {
+                Some(v) => v.extract()?,
+                None => "clip".into(),
+            };
             let mut ctrl = Self::new(
                 &model,
                 &get("horizon")?,
@@ -333,21 +415,25 @@ impl PyController {
                 u_min.as_ref(),
                 u_max.as_ref(),
                 &on_invalid,
+                qdu.as_ref(),
+                du_max.as_ref(),
+                &limits,
             )?;
             let st = field(&d, FORMAT, "state")?;
             let st = st
                 .cast::<PyDict>()
                 .map_err(|_| corrupt(FORMAT, "\"state\" is not a dict"))?;
             let s = |k: &str| field(st, FORMAT, k);
-            let status = match s("status")?.extract::<String>()?.as_str() {
-                "ok" => Status::Ok,
-                "held" => Status::Held,
-                other => {
-                    return Err(corrupt(
-                        FORMAT,
-                        format!("status {other:?} is not \"ok\" or \"held\""),
-                    ))
-                }
+            let status = s("status")?.extract::<String>()?;
+            let status = Status::parse(&status).ok_or_else(|| {
+                corrupt(
+                    FORMAT,
+                    format!("status {status:?} is not a controller status"),
+                )
+            })?;
+            let active: Vec<i64> = match st.get_item("active")? {
+                Some(v) => v.extract()?,
+                None => Vec::new(),
             };
             let has_prev = s("has_prev")?;
             if !has_prev.is_instance_of::<pyo3::types::PyBool>() {
@@ -365,6 +451,7 @@ impl PyController {
                 prediction_error: flat_of(&s("prediction_error")?, "prediction_error")?,
                 status,
                 steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
+                active,
             };
             ctrl.inner.set_state(state).map_err(to_py)?;
             Ok(ctrl)
@@ -474,6 +561,12 @@ impl PyController {
             c.u_max.as_ref().map(|v| PyArray1::from_slice(py, v)),
         )?;
         cfg.set_item("on_invalid", c.on_invalid.name())?;
+        cfg.set_item("qdu", c.qdu.as_ref().map(|q| mat_to_py(py, q.as_ref())))?;
+        cfg.set_item(
+            "du_max",
+            c.du_max.as_ref().map(|v| PyArray1::from_slice(py, v)),
+        )?;
+        cfg.set_item("limits", c.limits.name())?;
         let s = self.inner.state();
         let st = PyDict::new(py);
         st.set_item("has_prev", s.has_prev)?;
@@ -490,6 +583,7 @@ impl PyController {
         )?;
         st.set_item("status", s.status.name())?;
         st.set_item("steps", s.steps)?;
+        st.set_item("active", s.active.clone())?;
         d.set_item("model", self.model.clone_ref(py))?;
         d.set_item("config", cfg)?;
         d.set_item("state", st)?;

@@ -56,6 +56,9 @@ fn config(
         solver,
         u_min: None,
         u_max: None,
+        qdu: None,
+        du_max: None,
+        limits: mpctune::controller::Limits::Clip,
         on_invalid: OnInvalid::Raise,
     }
 }

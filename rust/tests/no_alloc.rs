@@ -158,6 +158,9 @@ fn controller(solver: Solver, limits: bool) -> Controller<AnyModel> {
         solver,
         u_min: lim.as_ref().map(|v| v.iter().map(|x| -x).collect()),
         u_max: lim,
+        qdu: None,
+        du_max: None,
+        limits: mpctune::controller::Limits::Clip,
         on_invalid: OnInvalid::Raise,
     };
     Controller::new(AnyModel::MovingSlide(robot()), cfg).unwrap()

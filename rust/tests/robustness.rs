@@ -106,6 +106,9 @@ fn robot_config(
         solver,
         u_min: limit.map(|l| vec![-l; 4]),
         u_max: limit.map(|l| vec![l; 4]),
+        qdu: None,
+        du_max: None,
+        limits: mpctune::controller::Limits::Clip,
         on_invalid,
     }
 }

@@ -105,6 +105,9 @@ impl Soak {
             solver,
             u_min: None,
             u_max: None,
+            qdu: None,
+            du_max: None,
+            limits: mpctune::controller::Limits::Clip,
             on_invalid,
         };
         Self {

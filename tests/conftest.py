@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import os
 
+# Figures in the tests are drawn off-screen, whatever the machine's display (set before
+# anything imports matplotlib).
+os.environ.setdefault("MPLBACKEND", "Agg")
+
 import numpy as np
 import pytest
 from hypothesis import settings

@@ -12,6 +12,9 @@ A rejected call raises a ``ValueError``; the core's errors are subclasses of the
 alike by the twin: :class:`ShapeError` (an array of the wrong shape), :class:`NumericalError`
 (a singular, ill-conditioned or non-finite intermediate result, e.g. the Riccati conditioning
 limit), both :class:`MpctuneError`, the base of every other core error.
+
+:func:`plot_run` (from :mod:`mpctune.plots`, imported on first use with matplotlib) draws the
+log of any closed-loop run.
 """
 
 from __future__ import annotations
@@ -51,17 +54,22 @@ __all__ = [
     "closed_loop",
     "closed_loop_many",
     "measurement_noise",
+    "plot_run",
     "reference",
 ]
 
 if TYPE_CHECKING:
     from mpctune import reference
+    from mpctune.plots import plot_run
 
 
 def __getattr__(name: str) -> Any:
-    """Import :mod:`mpctune.reference` (NumPy/SciPy) on first access (PEP 562)."""
+    """Import :mod:`mpctune.reference` (NumPy/SciPy) or :func:`mpctune.plots.plot_run`
+    (matplotlib) on first access (PEP 562): ``import mpctune`` imports neither."""
     if name == "reference":
         return importlib.import_module("mpctune.reference")
+    if name == "plot_run":
+        return importlib.import_module("mpctune.plots").plot_run
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 

@@ -49,3 +49,35 @@ def test_example_saves_a_plot(script, lines, tmp_path):
     assert out.returncode == 0, out.stderr
     assert len(RMS.findall(out.stdout)) == lines
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+SHORT = "two_mass_spring_short.py"
+
+
+def test_short_two_mass_spring_is_a_new_users_script():
+    lines = (EXAMPLES / SHORT).read_text(encoding="utf-8").splitlines()
+    assert len(lines) <= 25  # issue 15: "a new user's two-mass-spring script of <= 25 lines"
+    text = "\n".join(lines)
+    for call in ("LinearModel.from_control(", "CovarianceTuning.from_errors(", "mt.plot_run("):
+        assert call in text
+
+
+def test_short_two_mass_spring_saves_its_figure_where_told(tmp_path):
+    out = _run(SHORT, str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    fig = tmp_path / "two_mass_spring.png"
+    m = re.search(rf"RMS error ({NUMBER}), wrote (.+)$", out.stdout.strip())
+    assert m is not None, out.stdout
+    assert 0.0 < float(m.group(1)) < 0.1 and Path(m.group(2)) == fig
+    assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_short_two_mass_spring_writes_outside_the_repository():
+    out = _run(SHORT)
+    assert out.returncode == 0, out.stderr
+    m = re.search(r"wrote (.+)$", out.stdout.strip())
+    assert m is not None, out.stdout
+    path = Path(m.group(1)).resolve()
+    assert path.is_file() and EXAMPLES.parent not in path.parents
+    path.unlink()
+    path.parent.rmdir()

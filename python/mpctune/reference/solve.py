@@ -142,12 +142,30 @@ def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
 
     Parameters
     ----------
-    Same as :func:`solve_qr`.
+    a, b, c, x, w, qy, qu, qf
+        As :func:`solve_qr`.
 
     Returns
     -------
     u : ndarray, shape (N, nu)
         The optimal sequence ``u_k..u_{k+N-1}`` (identical to :func:`solve_qr`).
+
+    Raises
+    ------
+    NumericalError
+        ``Qu + BᵀPB`` is not positive definite or too ill-conditioned at some stage (the QR
+        solver goes further: use it).
+    ShapeError
+        As :func:`solve_qr`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import solve_qr, solve_riccati
+    >>> a, b, c = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), np.eye(1, 2)
+    >>> args = (a, b, c, np.zeros(2), np.ones((5, 1)), np.eye(1), 1e-2 * np.eye(1))
+    >>> bool(np.allclose(solve_riccati(*args), solve_qr(*args), rtol=1e-9))
+    True
     """
     a, b, c, x, w, qy, qu, qf = _check_problem(a, b, c, x, w, qy, qu, qf)
     n, nu = w.shape[0], b.shape[1]

@@ -1,0 +1,31 @@
+"""The documentation site's Python examples run as written (each ``python`` block of every page
+under ``docs/``, in a fresh namespace); blocks that include a file (``--8<--``) are the examples
+under ``examples/``, run by ``test_examples.py``."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import pytest
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+BLOCKS = [
+    (page, i, code)
+    for page in sorted(DOCS.rglob("*.md"))
+    for i, code in enumerate(re.findall(r"```python\n(.*?)```", page.read_text("utf-8"), re.S))
+    if "--8<--" not in code and page.name != "DESIGN.md"  # DESIGN §5 is a sketch, not a script
+]
+
+
+def test_docs_have_examples():
+    assert len(BLOCKS) >= 5
+
+
+@pytest.mark.parametrize(
+    ("page", "i", "code"), BLOCKS, ids=[f"{p.relative_to(DOCS)}:{i}" for p, i, _ in BLOCKS]
+)
+def test_docs_example_runs(page, i, code, capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # anything an example writes lands here, not in the repository
+    exec(compile(code, str(page), "exec"), {"__name__": "docs"})
+    assert capsys.readouterr().out  # every example prints what it computed

@@ -79,6 +79,14 @@ def knee(c: Sequence[float], e: Sequence[float], du: Sequence[float]) -> float:
     ------
     ValueError
         If the lengths differ, are empty, or no value is finite and positive.
+
+    Examples
+    --------
+    Tracking error falls fast with ``Δu`` up to ``c = 10`` (slope −2), slowly after it:
+
+    >>> from mpctune.autosetup import knee
+    >>> knee([0.1, 1.0, 10.0, 100.0], e=[1.0, 0.25, 0.0625, 0.05], du=[1.0, 2.0, 4.0, 8.0])
+    10.0
     """
     c, e, du = (np.asarray(v, dtype=float) for v in (c, e, du))
     if not (c.shape == e.shape == du.shape) or c.ndim != 1 or c.size == 0:
@@ -194,7 +202,7 @@ def from_errors(
     >>> import numpy as np, mpctune as mt
     >>> e = np.random.default_rng(0).normal(0, 1e-3, (500, 2))
     >>> t = mt.CovarianceTuning.from_errors(e, level=0.05)
-    >>> t.law, t.level, round(t.phi / (2 / np.mean(np.sum(e * e, 1))), 12)
+    >>> t.law, t.level, round(float(t.phi * np.mean(np.sum(e * e, 1)) / 2), 12)  # φ = ny / mean eᵀe
     ('power', 0.05, 1.0)
     """
     from mpctune.scenario import resolve_backend
@@ -277,6 +285,18 @@ def choose_level(
     ------
     ValueError
         Naming the argument with the wrong shape or value, or if every weight fails.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> from mpctune.autosetup import choose_level
+    >>> model = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+    >>> w = np.tanh(3 * np.sin(0.03 * np.arange(111)))[:, None]
+    >>> q0 = choose_level(model, 10, 0.1, 1e-2 * np.eye(1), w, np.full(2, 0.01),
+    ...                   levels=[1e-3, 1e-2, 1e-1, 1.0, 10.0], seeds=[0])
+    >>> q0 in (1e-3, 1e-2, 1e-1, 1.0, 10.0)
+    True
     """
     from mpctune.scenario import resolve_backend
 

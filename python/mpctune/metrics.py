@@ -80,6 +80,21 @@ def run_metrics(log: Mapping[str, np.ndarray], mask: np.ndarray | None = None) -
     -------
     dict
         The :data:`METRICS` keys; NaN when no step is selected.
+
+    Raises
+    ------
+    ValueError
+        ``mask`` does not have one entry per step.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import metrics
+    >>> x = np.zeros((2, 6)); x[:, :2] = [0.003, 0.004]  # 5 mm off in xy, at both steps
+    >>> log = {"x": x, "w": np.zeros((2, 3)), "u": np.array([[1.0, 0, 0, 0], [3.0, 0, 0, 0]])}
+    >>> m = metrics.run_metrics(log)
+    >>> round(m["rms_pos_mm"], 9), m["max_abs_u"], round(m["rms_u"] ** 2, 12), m["rms_du"]
+    (5.0, 3.0, 1.25, 1.0)
     """
     w = np.asarray(log["w"], dtype=float)
     t_len = w.shape[0]
@@ -116,6 +131,30 @@ def compare(
     ``ratio`` is tuned / untuned (NaN if the untuned value is 0). The ``"burst"`` scope is
     left out when ``burst`` selects no step (a run that ends before the first burst): there
     is nothing to measure, and a NaN would only stand for "no data".
+
+    Parameters
+    ----------
+    untuned, tuned : mapping
+        Closed-loop logs of the same seed (see :func:`run_metrics`).
+    burst : ndarray of bool (T,)
+        The burst-window steps.
+
+    Returns
+    -------
+    dict
+        ``{"overall": …, "burst": …}``, each ``{"untuned", "tuned", "ratio"}`` of
+        :func:`run_metrics` dicts.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import metrics
+    >>> x = np.zeros((2, 6)); x[:, :2] = [0.003, 0.004]  # 5 mm off in xy, at both steps
+    >>> log = {"x": x, "w": np.zeros((2, 3)), "u": np.array([[1.0, 0, 0, 0], [3.0, 0, 0, 0]])}
+    >>> half = {**log, "u": log["u"] / 2}
+    >>> r = metrics.compare(log, half, np.array([False, True]))
+    >>> sorted(r), r["overall"]["ratio"]["max_abs_u"], r["burst"]["tuned"]["max_abs_u"]
+    (['burst', 'overall'], 0.5, 1.5)
     """
     out: dict[str, dict[str, dict[str, float]]] = {}
     scopes: list[tuple[str, np.ndarray | None]] = [("overall", None)]
@@ -141,6 +180,22 @@ def summarize(per_seed: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     -------
     dict
         ``{scope: {setting: {metric: {"mean", "sd", "median", "min", "max"}}}}``.
+
+    Raises
+    ------
+    ValueError
+        ``per_seed`` is empty.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import metrics
+    >>> x = np.zeros((2, 6)); x[:, :2] = [0.003, 0.004]  # 5 mm off in xy, at both steps
+    >>> log = {"x": x, "w": np.zeros((2, 3)), "u": np.array([[1.0, 0, 0, 0], [3.0, 0, 0, 0]])}
+    >>> calm = np.zeros(2, dtype=bool)
+    >>> seeds = [metrics.compare(log, {**log, "u": k * log["u"]}, calm) for k in (1, 3)]
+    >>> metrics.summarize(seeds)["overall"]["ratio"]["rms_u"]
+    {'mean': 2.0, 'sd': 1.4142135623730951, 'median': 2.0, 'min': 1.0, 'max': 3.0}
     """
     if not per_seed:
         raise ValueError("per_seed: needs at least one seed")
@@ -166,8 +221,30 @@ def _scopes(d: Mapping[str, Any]) -> list[str]:
 
 
 def summary_rows(summary: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Flat rows (scope, metric, unit, then mean/sd of each setting, ratio median) of the
-    scopes present."""
+    """Flat rows of a :func:`summarize` result, one per scope and metric.
+
+    Parameters
+    ----------
+    summary : mapping
+        :func:`summarize` output.
+
+    Returns
+    -------
+    list of dict
+        Keys ``scope, metric, unit``, then ``{setting}_mean`` and ``{setting}_sd`` for
+        untuned, tuned and ratio, then ``ratio_median``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import metrics
+    >>> x = np.zeros((2, 6)); x[:, :2] = [0.003, 0.004]  # 5 mm off in xy, at both steps
+    >>> log = {"x": x, "w": np.zeros((2, 3)), "u": np.array([[1.0, 0, 0, 0], [3.0, 0, 0, 0]])}
+    >>> summary = metrics.summarize([metrics.compare(log, log, np.zeros(2, dtype=bool))])
+    >>> rows = metrics.summary_rows(summary)
+    >>> len(rows), rows[0]["metric"], rows[0]["tuned_mean"]
+    (7, 'rms_pos_mm', 5.0)
+    """
     rows = []
     for scope in _scopes(summary):
         for m, unit in METRICS.items():
@@ -195,6 +272,28 @@ def format_table(summary: Mapping[str, Any], *, n_seeds: int | None = None) -> s
 
     With ``n_seeds=1`` there is no spread: the columns are the values of the one run, with
     no "± sd" and no median column.
+
+    Parameters
+    ----------
+    summary : mapping
+        :func:`summarize` output.
+    n_seeds : int, optional
+        Number of seeds summarised (shown in the header line).
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import metrics
+    >>> x = np.zeros((2, 6)); x[:, :2] = [0.003, 0.004]  # 5 mm off in xy, at both steps
+    >>> log = {"x": x, "w": np.zeros((2, 3)), "u": np.array([[1.0, 0, 0, 0], [3.0, 0, 0, 0]])}
+    >>> summary = metrics.summarize([metrics.compare(log, log, np.zeros(2, dtype=bool))])
+    >>> text = metrics.format_table(summary, n_seeds=1)
+    >>> print(text.splitlines()[1].split())
+    ['scope', 'metric', 'unit', 'untuned', 'tuned', 'tuned/untuned']
     """
     single = n_seeds == 1
     head = ["scope", "metric", "unit", "untuned", "tuned", "tuned/untuned"]
@@ -237,6 +336,23 @@ def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[Any]:
     ----------
     path : path-like
     mode : {"w", "wb"}
+        Text (UTF-8) or binary.
+
+    Yields
+    ------
+    file object
+        The temporary file, open for writing.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from mpctune.metrics import atomic_write
+    >>> path = os.path.join(tempfile.mkdtemp(), "out.txt")
+    >>> with atomic_write(path) as f:
+    ...     _ = f.write("done")
+    >>> from pathlib import Path
+    >>> Path(path).read_text(), os.listdir(os.path.dirname(path))
+    ('done', ['out.txt'])
     """
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
@@ -258,7 +374,27 @@ def atomic_write(path: str | os.PathLike, mode: str = "w") -> Iterator[Any]:
 
 
 def write_csv(path: str | os.PathLike, summary: Mapping[str, Any]) -> None:
-    """Write :func:`summary_rows` as CSV, atomically."""
+    """Write :func:`summary_rows` as CSV, atomically (floats with 10 significant digits).
+
+    Parameters
+    ----------
+    path : path-like
+    summary : mapping
+        :func:`summarize` output.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import metrics
+    >>> x = np.zeros((2, 6)); x[:, :2] = [0.003, 0.004]  # 5 mm off in xy, at both steps
+    >>> log = {"x": x, "w": np.zeros((2, 3)), "u": np.array([[1.0, 0, 0, 0], [3.0, 0, 0, 0]])}
+    >>> import os, tempfile
+    >>> path = os.path.join(tempfile.mkdtemp(), "metrics.csv")
+    >>> metrics.write_csv(path, metrics.summarize([metrics.compare(log, log, np.zeros(2, bool))]))
+    >>> from pathlib import Path
+    >>> Path(path).read_text().split(",")[:4]
+    ['scope', 'metric', 'unit', 'untuned_mean']
+    """
     rows = summary_rows(summary)
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
@@ -285,7 +421,24 @@ def _clean(obj: Any) -> Any:
 
 
 def write_json(path: str | os.PathLike, data: Mapping[str, Any]) -> None:
-    """Write ``data`` as JSON (NaN/inf as null), atomically."""
+    """Write ``data`` as JSON (NaN/inf as null, NumPy values as numbers), atomically.
+
+    Parameters
+    ----------
+    path : path-like
+    data : mapping
+
+    Examples
+    --------
+    >>> import json, os, tempfile
+    >>> import numpy as np
+    >>> from mpctune.metrics import write_json
+    >>> path = os.path.join(tempfile.mkdtemp(), "m.json")
+    >>> write_json(path, {"phi": np.float64(2.5), "ratio": float("nan"), "x": np.arange(2)})
+    >>> from pathlib import Path
+    >>> json.loads(Path(path).read_text())
+    {'phi': 2.5, 'ratio': None, 'x': [0, 1]}
+    """
     text = json.dumps(_clean(data), indent=2, allow_nan=False) + "\n"
     with atomic_write(path) as f:
         f.write(text)

@@ -55,6 +55,14 @@ class PaperResult:
         (:func:`robot_parameters`), not just the scenario's overrides.
     version : str
         ``mpctune.__version__`` of the run.
+
+    Examples
+    --------
+    >>> from mpctune import paper
+    >>> from mpctune.scenario import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> r.seeds, r.phi, sorted(r.logs), r.burst.shape
+    ([0, 1], 10000000.0, ['tuned', 'untuned'], (25,))
     """
 
     scenario: _sc.PaperScenario
@@ -75,7 +83,20 @@ class PaperResult:
         return int(np.count_nonzero(self.burst))
 
     def notes(self) -> list[str]:
-        """Plain-language remarks on what the results cover (e.g. no burst window)."""
+        """Plain-language remarks on what the results cover (e.g. no burst window).
+
+        Returns
+        -------
+        list of str
+
+        Examples
+        --------
+        >>> from mpctune import paper
+        >>> from mpctune.scenario import PaperScenario
+        >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+        >>> r.burst_steps, r.notes()[0].split(":")[0]
+        (0, 'no burst window within the simulated 0.5 s (the first starts at t = 4 s)')
+        """
         out = []
         if self.burst_steps == 0:
             s = self.scenario
@@ -89,7 +110,21 @@ class PaperResult:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict: version, scenario (with the robot's and the plant's actual
-        parameters), seeds, φ, timing, summary and per-seed metrics."""
+        parameters), seeds, φ, timing, summary and per-seed metrics.
+
+        Returns
+        -------
+        dict
+
+        Examples
+        --------
+        >>> from mpctune import paper
+        >>> from mpctune.scenario import PaperScenario
+        >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+        >>> d = r.to_dict()
+        >>> d["steps"], d["seeds"], d["scenario"]["plant"]["slider_mass"]
+        (25, [0, 1], 2.0)
+        """
         scenario = self.scenario.to_dict()
         if self.robot:
             scenario["robot"] = dict(self.robot)
@@ -109,7 +144,20 @@ class PaperResult:
         }
 
     def describe(self) -> str:
-        """One line naming the run: version, law, φ, seeds, simulated time."""
+        """One line naming the run: version, law, φ, seeds, simulated time.
+
+        Returns
+        -------
+        str
+
+        Examples
+        --------
+        >>> from mpctune import paper
+        >>> from mpctune.scenario import PaperScenario
+        >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+        >>> r.describe().split(", ", 1)[1]
+        'law=precision, phi=1e+07, seeds=0..1, 0.5 s (T=25 steps)'
+        """
         s = self.scenario
         v = f"mpctune {self.version}, " if self.version else "mpctune, "
         return (
@@ -118,14 +166,40 @@ class PaperResult:
         )
 
     def figure_caption(self) -> str:
-        """Caption of the per-run figures: :meth:`describe`, and which seed they show."""
+        """Caption of the per-run figures: :meth:`describe`, and which seed they show.
+
+        Returns
+        -------
+        str
+
+        Examples
+        --------
+        >>> from mpctune import paper
+        >>> from mpctune.scenario import PaperScenario
+        >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+        >>> r.figure_caption().endswith("showing seed 0 (the first of 2)")
+        True
+        """
         shown = f"showing seed {self.seeds[0]}"
         if len(self.seeds) > 1:
             shown += f" (the first of {len(self.seeds)})"
         return f"{self.describe()}; {shown}"
 
     def table(self) -> str:
-        """Plain-text metrics table, headed by :meth:`describe` and any :meth:`notes`."""
+        """Plain-text metrics table, headed by :meth:`describe` and any :meth:`notes`.
+
+        Returns
+        -------
+        str
+
+        Examples
+        --------
+        >>> from mpctune import paper
+        >>> from mpctune.scenario import PaperScenario
+        >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+        >>> print(r.table().splitlines()[3].split())
+        ['scope', 'metric', 'unit', 'untuned', 'tuned', 'tuned/untuned', 'median', 'ratio']
+        """
         head = f"mpctune paper: {self.describe()}\n"
         for note in self.notes():
             head += f"note: {note}\n"
@@ -133,7 +207,22 @@ class PaperResult:
 
 
 def seed_label(seeds: Sequence[int]) -> str:
-    """``"seed=3"`` for one seed, ``"seeds=0..49"`` for a range, else a list."""
+    """``"seed=3"`` for one seed, ``"seeds=0..49"`` for a range, else a list.
+
+    Parameters
+    ----------
+    seeds : sequence of int
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> from mpctune.paper import seed_label
+    >>> seed_label([3]), seed_label(range(50)), seed_label([1, 5])
+    ('seed=3', 'seeds=0..49', 'seeds=1,5')
+    """
     if len(seeds) == 1:
         return f"seed={seeds[0]}"
     if list(seeds) == list(range(seeds[0], seeds[0] + len(seeds))):
@@ -154,7 +243,26 @@ _ROBOT_FIELDS = (
 
 
 def robot_parameters(robot: Any) -> dict[str, Any]:
-    """The constructor parameters of a ``MovingSlide`` (either backend), as plain numbers."""
+    """The constructor parameters of a ``MovingSlide`` (either backend), as plain numbers.
+
+    Parameters
+    ----------
+    robot : MovingSlide
+        Core or twin.
+
+    Returns
+    -------
+    dict
+        ``MovingSlide(**robot_parameters(robot))`` rebuilds it.
+
+    Examples
+    --------
+    >>> import mpctune as mt
+    >>> from mpctune.paper import robot_parameters
+    >>> p = robot_parameters(mt.MovingSlide(link_length=0.65))
+    >>> p["link_length"], p["joints"][0], mt.MovingSlide(**p).link_length
+    (0.65, [-0.15, 0.05], 0.65)
+    """
     out: dict[str, Any] = {}
     for name in _ROBOT_FIELDS:
         v = np.asarray(getattr(robot, name), dtype=float)
@@ -172,6 +280,22 @@ def shared_noise(be: ModuleType) -> ModuleType:
     :func:`mpctune.measurement_noise` (the ChaCha8 stream ``closed_loop_many`` uses), and the
     same samples go to both backends. Each seed runs on a deep copy of the controller, as the
     core's ``closed_loop_many`` runs on a clone and leaves the caller's controller untouched.
+
+    Parameters
+    ----------
+    be : module
+        A backend (see :func:`mpctune.scenario.resolve_backend`).
+
+    Returns
+    -------
+    module
+
+    Examples
+    --------
+    >>> import mpctune as mt
+    >>> from mpctune.paper import shared_noise
+    >>> shared_noise(mt) is mt, hasattr(shared_noise(mt.reference), "closed_loop_many")
+    (True, True)
     """
     if hasattr(be, "closed_loop_many"):
         return be
@@ -247,6 +371,19 @@ def run_paper(
     Returns
     -------
     PaperResult
+
+    Raises
+    ------
+    ValueError
+        ``seeds`` is empty, or ``law``, ``phi``, ``backend`` are invalid.
+
+    Examples
+    --------
+    >>> from mpctune import paper
+    >>> from mpctune.scenario import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=5.0), seeds=[0])  # φ calibrated
+    >>> r.burst_steps, r.summary["burst"]["ratio"]["rms_du"]["mean"] < 1  # tuned: smaller Δu
+    (20, True)
     """
     s = _sc.PaperScenario() if s is None else s
     if law is not None:

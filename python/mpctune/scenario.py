@@ -114,6 +114,22 @@ class PaperScenario:
         Keyword overrides of :class:`mpctune.MovingSlide` for the controller's model.
     plant : mapping
         Further overrides for the simulated plant only (model mismatch); default none.
+
+    Raises
+    ------
+    ValueError
+        A field out of range, naming it (e.g. ``ts``, ``law``, ``noise_sigma``).
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, steps
+    >>> s = PaperScenario(duration=2.0)
+    >>> steps(s), s.law, s.burst_starts
+    (100, 'precision', (4.0, 6.0, 14.0, 16.0))
+    >>> PaperScenario(ts=0)
+    Traceback (most recent call last):
+    ...
+    ValueError: ts: must be > 0 but found 0
     """
 
     duration: float = 20.0
@@ -177,11 +193,39 @@ class PaperScenario:
             )
 
     def replace(self, **changes: Any) -> PaperScenario:
-        """Return a copy with ``changes`` applied (``dataclasses.replace``)."""
+        """A copy with ``changes`` applied (``dataclasses.replace``), checked again.
+
+        Parameters
+        ----------
+        **changes
+            Fields and their new values.
+
+        Returns
+        -------
+        PaperScenario
+
+        Examples
+        --------
+        >>> from mpctune.scenario import PaperScenario
+        >>> PaperScenario().replace(law="factor").law
+        'factor'
+        """
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-friendly dict of every field."""
+        """Plain JSON-friendly dict of every field.
+
+        Returns
+        -------
+        dict
+
+        Examples
+        --------
+        >>> from mpctune.scenario import PaperScenario
+        >>> d = PaperScenario().to_dict()
+        >>> d["ts"], d["horizon"], d["robot"]
+        (0.02, 10, {})
+        """
         d = dataclasses.asdict(self)
         d["robot"] = dict(self.robot)
         d["plant"] = dict(self.plant)
@@ -202,6 +246,17 @@ def resolve_backend(backend: ModuleType | str | None = None) -> ModuleType:
     Returns
     -------
     module
+
+    Raises
+    ------
+    ValueError
+        ``backend`` is none of these.
+
+    Examples
+    --------
+    >>> from mpctune.scenario import resolve_backend
+    >>> resolve_backend().__name__, resolve_backend("reference").__name__
+    ('mpctune', 'mpctune.reference')
     """
     if isinstance(backend, ModuleType):
         return backend
@@ -217,7 +272,22 @@ def resolve_backend(backend: ModuleType | str | None = None) -> ModuleType:
 
 # --------------------------------------------------------------------------- reference
 def steps(s: PaperScenario) -> int:
-    """Number of closed-loop steps ``T = round(duration / ts)``."""
+    """Number of closed-loop steps ``T = round(duration / ts)``.
+
+    Parameters
+    ----------
+    s : PaperScenario
+
+    Returns
+    -------
+    int
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, steps
+    >>> steps(PaperScenario())
+    1000
+    """
     return round(s.duration / s.ts)
 
 
@@ -225,7 +295,24 @@ def time_law(tau: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarra
     """Septic smoothstep ``σ(τ) = 35τ⁴ − 84τ⁵ + 70τ⁶ − 20τ⁷`` on ``τ ∈ [0, 1]``.
 
     Zero velocity, acceleration and jerk at both ends, so the driven path is C³ in time
-    across cycle boundaries. Returns ``(σ, σ', σ'')`` (derivatives with respect to τ).
+    across cycle boundaries.
+
+    Parameters
+    ----------
+    tau : float or ndarray
+        ``τ``, clipped to ``[0, 1]``.
+
+    Returns
+    -------
+    tuple of ndarray
+        ``(σ, σ', σ'')``, the derivatives with respect to ``τ``.
+
+    Examples
+    --------
+    >>> from mpctune.scenario import time_law
+    >>> s, d1, d2 = time_law([0.0, 0.5, 1.0])
+    >>> s.tolist(), d1.tolist(), abs(d2).tolist()
+    ([0.0, 0.5, 1.0], [0.0, 2.1875, 0.0], [0.0, 0.0, 0.0])
     """
     t = np.clip(np.asarray(tau, dtype=float), 0.0, 1.0)
     s = t**4 * (35.0 + t * (-84.0 + t * (70.0 - 20.0 * t)))
@@ -248,6 +335,21 @@ def path_amplitude(s: PaperScenario) -> float:
 
     The speed is linear in the amplitude, so the unit path's peak speed is found on a
     fine grid (which contains the analytic maximum at mid-cycle) and scaled.
+
+    Parameters
+    ----------
+    s : PaperScenario
+
+    Returns
+    -------
+    float
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, path_amplitude
+    >>> a = path_amplitude(PaperScenario())
+    >>> round(a / path_amplitude(PaperScenario(peak_speed=0.12)), 12)  # linear in the speed
+    0.5
     """
     tau = np.linspace(0.0, 1.0, 200_001)
     sig, dsig, _ = time_law(tau)
@@ -286,6 +388,21 @@ def reference_path(s: PaperScenario) -> np.ndarray:
     at rest at the centre and is C² (even C³) in time. ``A`` is scaled so the peak
     tangential speed is exactly ``peak_speed``; ``ψ_ref = 0``. After the last cycle the
     reference holds at the centre.
+
+    Parameters
+    ----------
+    s : PaperScenario
+
+    Returns
+    -------
+    ndarray, shape (T + N + 1, 3)
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, reference_path
+    >>> w = reference_path(PaperScenario(duration=1.0))
+    >>> w.shape, w[0].tolist()
+    ((61, 3), [0.0, 0.0, 0.0])
     """
     t = s.ts * np.arange(steps(s) + s.horizon + 1)
     pos, _, _ = _kinematics(s, t)
@@ -293,7 +410,25 @@ def reference_path(s: PaperScenario) -> np.ndarray:
 
 
 def reference_velocity(s: PaperScenario) -> tuple[np.ndarray, np.ndarray]:
-    """Analytic xy velocity and acceleration of :func:`reference_path`, shape ``(T+N+1, 2)``."""
+    """Analytic xy velocity and acceleration of :func:`reference_path`.
+
+    Parameters
+    ----------
+    s : PaperScenario
+
+    Returns
+    -------
+    velocity, acceleration : ndarray, shape (T + N + 1, 2)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.scenario import PaperScenario, reference_velocity
+    >>> s = PaperScenario()
+    >>> v, a = reference_velocity(s)
+    >>> round(float(np.linalg.norm(v, axis=1).max()), 6) == s.peak_speed
+    True
+    """
     t = s.ts * np.arange(steps(s) + s.horizon + 1)
     _, vel, acc = _kinematics(s, t)
     return vel, acc
@@ -305,6 +440,22 @@ def burst_mask(s: PaperScenario) -> np.ndarray:
 
     Windows are mapped to whole steps, ``k ∈ [round(t0/ts), round(t0/ts) +
     round(burst_length/ts))``, so that ``t_k = k·ts`` rounding never shifts an edge.
+
+    Parameters
+    ----------
+    s : PaperScenario
+
+    Returns
+    -------
+    ndarray of bool, shape (T,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.scenario import PaperScenario, burst_mask
+    >>> m = burst_mask(PaperScenario(duration=5.0))
+    >>> np.flatnonzero(m)[[0, -1]].tolist(), int(m.sum())  # [4, 4.4) s
+    ([200, 219], 20)
     """
     t_len = steps(s)
     mask = np.zeros(t_len, dtype=bool)
@@ -320,6 +471,24 @@ def noise_std(s: PaperScenario, *, bursts: bool = True) -> np.ndarray:
 
     ``noise_sigma`` everywhere, times ``burst_gain`` inside :func:`burst_mask` (unless
     ``bursts=False``: the nominal noise used by :func:`calibrate_phi`).
+
+    Parameters
+    ----------
+    s : PaperScenario
+    bursts : bool
+        Apply the burst gain (default True).
+
+    Returns
+    -------
+    ndarray, shape (T, 6)
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, noise_std
+    >>> std = noise_std(PaperScenario(duration=5.0))
+    >>> calm = noise_std(PaperScenario(duration=5.0), bursts=False)
+    >>> float(std[0, 0]), float(std[200, 0]), float(calm[200, 0])  # step 200: t = 4 s, a burst
+    (0.0002, 0.002, 0.0002)
     """
     std = np.tile(np.asarray(s.noise_sigma, dtype=float), (steps(s), 1))
     if bursts:
@@ -329,13 +498,47 @@ def noise_std(s: PaperScenario, *, bursts: bool = True) -> np.ndarray:
 
 # --------------------------------------------------------------------------- controllers
 def make_robot(s: PaperScenario, backend: ModuleType | str | None = None):
-    """The controller's robot model, ``MovingSlide(**s.robot)``."""
+    """The controller's robot model, ``MovingSlide(**s.robot)``.
+
+    Parameters
+    ----------
+    s : PaperScenario
+    backend : module or str, optional
+        See :func:`resolve_backend`.
+
+    Returns
+    -------
+    MovingSlide
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, make_robot
+    >>> make_robot(PaperScenario(robot={"slider_mass": 3.0})).slider_mass
+    3.0
+    """
     be = resolve_backend(backend)
     return be.MovingSlide(**dict(s.robot))
 
 
 def make_plant(s: PaperScenario, backend: ModuleType | str | None = None):
-    """The simulated "real" robot, ``MovingSlide(**{**s.robot, **s.plant})``."""
+    """The simulated "real" robot, ``MovingSlide(**{**s.robot, **s.plant})``.
+
+    Parameters
+    ----------
+    s : PaperScenario
+    backend : module or str, optional
+        See :func:`resolve_backend`.
+
+    Returns
+    -------
+    MovingSlide
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, make_plant
+    >>> make_plant(PaperScenario(plant={"slider_friction": 40.0})).slider_friction
+    40.0
+    """
     be = resolve_backend(backend)
     return be.MovingSlide(**{**dict(s.robot), **dict(s.plant)})
 
@@ -370,6 +573,15 @@ def make_controller(
     Returns
     -------
     Controller
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, make_controller
+    >>> s = PaperScenario()
+    >>> make_controller(s, tuned=False).tuning is None
+    True
+    >>> make_controller(s, tuned=True, phi=1e7).tuning.phi
+    10000000.0
     """
     be = resolve_backend(backend)
     robot = make_robot(s, be)
@@ -398,7 +610,28 @@ def make_controller(
 
 
 def input_limits(s: PaperScenario, robot) -> dict[str, float]:
-    """``u_min``/``u_max`` of ±``force_limit`` when ``s.saturate``, else no keywords."""
+    """``u_min``/``u_max`` of ±``force_limit`` when ``s.saturate``, else no keywords.
+
+    Parameters
+    ----------
+    s : PaperScenario
+    robot : MovingSlide
+        The controller's model (its ``force_limit``).
+
+    Returns
+    -------
+    dict
+        Keywords for ``Controller``.
+
+    Examples
+    --------
+    >>> import mpctune as mt
+    >>> from mpctune.scenario import PaperScenario, input_limits
+    >>> input_limits(PaperScenario(saturate=True), mt.MovingSlide())
+    {'u_min': -300.0, 'u_max': 300.0}
+    >>> input_limits(PaperScenario(), mt.MovingSlide())
+    {}
+    """
     if not s.saturate:
         return {}
     f = float(robot.force_limit)
@@ -439,6 +672,14 @@ def simulate(
     -------
     list of dict
         The closed-loop logs (keys of ``closed_loop``), one per seed.
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, make_controller, simulate
+    >>> s = PaperScenario(duration=0.2)
+    >>> logs = simulate(s, make_controller(s, tuned=False), [0, 1])
+    >>> len(logs), logs[0]["u"].shape
+    (2, (10, 4))
     """
     be = resolve_backend(backend)
     std = noise_std(s) if std is None else np.asarray(std, dtype=float)
@@ -476,9 +717,24 @@ def calibrate_phi(
     so the tuned ``Qy`` sits near the untuned ``I`` in normal operation and drops by
     about ``burst_gain²`` during a burst.
 
+    Parameters
+    ----------
+    s : PaperScenario
+    seed : int, optional
+        Noise seed of the calibration run (default ``s.calibration_seed``).
+    backend : module or str, optional
+        See :func:`resolve_backend`.
+
     Returns
     -------
     float
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario, calibrate_phi
+    >>> phi = calibrate_phi(PaperScenario(duration=1.0))
+    >>> 1e6 < phi < 1e8  # about 1 / σ² of the 2e-4 position noise
+    True
     """
     be = resolve_backend(backend)
     t_cal = steps(s) if s.calibration_steps is None else int(s.calibration_steps)

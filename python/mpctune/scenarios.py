@@ -60,6 +60,21 @@ class Scenario:
     drift : tuple of 2 float
         ``(a, b)``: the noise standard deviation is multiplied by ``a·(b/a)^(k/(T−1))``
         at step ``k`` (geometric from ``a`` to ``b`` over the run); default ``(1, 1)``.
+
+    Raises
+    ------
+    ValueError
+        An empty ``name``, ``params`` not a ``PaperScenario``, or ``drift`` not two
+        positive numbers.
+
+    Examples
+    --------
+    >>> from mpctune.scenario import PaperScenario
+    >>> from mpctune.scenarios import Scenario
+    >>> s = Scenario("short-drift", "noise x0.5 to x2", PaperScenario(duration=1.0), (0.5, 2.0))
+    >>> std = s.noise_std()
+    >>> std.shape, round(float(std[-1, 0] / std[0, 0]), 12)
+    ((50, 6), 4.0)
     """
 
     name: str
@@ -82,6 +97,21 @@ class Scenario:
         """A copy with fields replaced; unknown names are passed to ``params``.
 
         ``s.replace(duration=5.0)`` is ``s.replace(params=s.params.replace(duration=5.0))``.
+
+        Parameters
+        ----------
+        **changes
+            Fields of the scenario or of its ``PaperScenario``.
+
+        Returns
+        -------
+        Scenario
+
+        Examples
+        --------
+        >>> from mpctune.scenarios import get
+        >>> get("fast").replace(duration=5.0).params.duration
+        5.0
         """
         own = {f.name for f in dataclasses.fields(self)}
         mine = {k: v for k, v in changes.items() if k in own}
@@ -91,7 +121,18 @@ class Scenario:
         return dataclasses.replace(self, **mine)
 
     def noise_std(self) -> np.ndarray:
-        """Measurement-noise standard deviation per step ``(T, 6)``, bursts and drift."""
+        """Measurement-noise standard deviation per step, bursts and drift included.
+
+        Returns
+        -------
+        ndarray, shape (T, 6)
+
+        Examples
+        --------
+        >>> from mpctune.scenarios import get
+        >>> get("noise-low").noise_std().shape
+        (1000, 6)
+        """
         std = noise_std(self.params)
         a, b = self.drift
         if (a, b) != (1.0, 1.0):
@@ -100,7 +141,19 @@ class Scenario:
         return std
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-friendly dict of every field (``params`` as its own dict)."""
+        """Plain JSON-friendly dict of every field (``params`` as its own dict).
+
+        Returns
+        -------
+        dict
+
+        Examples
+        --------
+        >>> from mpctune.scenarios import Scenario, get
+        >>> d = get("paper").to_dict()
+        >>> d["name"], Scenario.from_dict(d) == get("paper")
+        ('paper', True)
+        """
         return {
             "name": self.name,
             "description": self.description,
@@ -110,7 +163,24 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> Scenario:
-        """Inverse of :meth:`to_dict` (lists become tuples where the dataclass has them)."""
+        """Inverse of :meth:`to_dict` (lists become tuples where the dataclass has them).
+
+        Parameters
+        ----------
+        d : mapping
+            As written by :meth:`to_dict` (e.g. read back from JSON).
+
+        Returns
+        -------
+        Scenario
+
+        Examples
+        --------
+        >>> import json
+        >>> from mpctune.scenarios import Scenario, get
+        >>> Scenario.from_dict(json.loads(json.dumps(get("mass-heavy").to_dict()))).name
+        'mass-heavy'
+        """
         p = dict(d.get("params", {}))
         for k in ("path_centre", "noise_sigma", "burst_starts"):
             if k in p:
@@ -185,12 +255,44 @@ SUITE: Mapping[str, Scenario] = _build_suite()
 
 
 def names() -> list[str]:
-    """Names of the suite's scenarios, in table order."""
+    """Names of the suite's scenarios, in table order.
+
+    Returns
+    -------
+    list of str
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import names
+    >>> names()[:3]
+    ['paper', 'noise-low', 'noise-high']
+    """
     return list(SUITE)
 
 
 def get(name: str) -> Scenario:
-    """The suite's scenario ``name`` (``ValueError`` listing the names if unknown)."""
+    """The suite's scenario ``name``.
+
+    Parameters
+    ----------
+    name : str
+
+    Returns
+    -------
+    Scenario
+
+    Raises
+    ------
+    ValueError
+        Unknown ``name`` (the message lists the names).
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import get
+    >>> p = get("model-error").params
+    >>> p.plant["slider_friction"] / p.robot.get("slider_friction", 20.0), p.burst_starts
+    (2.0, ())
+    """
     try:
         return SUITE[name]
     except KeyError:
@@ -212,6 +314,17 @@ def suite(selection: Sequence[str] | str | None = None, **overrides: Any) -> lis
     Returns
     -------
     list of Scenario
+
+    Raises
+    ------
+    ValueError
+        An empty selection, a repeated or unknown name.
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import suite
+    >>> [s.name for s in suite("paper,fast", duration=2.0)], suite("fast")[0].params.duration
+    (['paper', 'fast'], 20.0)
     """
     if selection is None:
         chosen = names()

@@ -31,6 +31,13 @@ class LinearModel:
     ------
     ValueError
         Naming the argument on a wrong shape or non-finite entries.
+
+    Examples
+    --------
+    >>> from mpctune.reference import LinearModel
+    >>> m = LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> m.nx, m.nu, m.ny
+    (2, 1, 1)
     """
 
     def __init__(self, a, b, c):
@@ -77,6 +84,13 @@ class LinearModel:
         >>> from mpctune.reference import LinearModel
         >>> m = LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
         >>> m.a.tolist(), m.b.round(6).tolist()
+        ([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+
+        Examples
+        --------
+        >>> from mpctune.reference import LinearModel
+        >>> m = LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+        >>> m.a.round(12).tolist(), m.b.round(12).tolist()
         ([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
         """
         cont = LinearModel(a, b, c)
@@ -132,6 +146,14 @@ class LinearModel:
         >>> sys = control.ss([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0)
         >>> LinearModel.from_control(sys, ts=0.1)
         LinearModel(nx=2, nu=1, ny=1)
+
+        Examples
+        --------
+        >>> import control
+        >>> from mpctune.reference import LinearModel
+        >>> sys = control.ss([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0)
+        >>> LinearModel.from_control(sys, ts=0.1).nx
+        2
         """
         from .._control import from_control
 
@@ -181,6 +203,13 @@ class LinearModel:
         -------
         (A, B) : tuple of ndarray
             Copies of ``a`` and ``b``.
+
+        Examples
+        --------
+        >>> from mpctune.reference import LinearModel
+        >>> a, b = LinearModel([[0.9]], [[1.0]], [[1.0]]).linearize(None, 0.1)
+        >>> a.tolist(), b.tolist()
+        ([[0.9]], [[1.0]])
         """
         return self._a.copy(), self._b.copy()
 

@@ -49,6 +49,15 @@ def prediction_matrices(a, b, c, horizon):
     Notes
     -----
     ``f = Φ x_k`` is the free response and ``ŷ = f + G u`` the prediction.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import prediction_matrices
+    >>> a, b, c = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), np.eye(1, 2)
+    >>> phi, g = prediction_matrices(a, b, c, 3)
+    >>> phi.shape, g.shape, bool(np.allclose(phi[2], c @ a @ a @ a))  # ŷ_{k+3} = C A³ x_k + …
+    ((3, 2), (3, 3), True)
     """
     a, b, c = _check_abc(a, b, c)
     n = check_positive_int("horizon", horizon)
@@ -84,6 +93,15 @@ def terminal_matrices(a, b, horizon):
         ``A^N``.
     gamma : ndarray, shape (nx, N·nu)
         ``[A^{N-1} B, A^{N-2} B, .., B]`` (block ``j`` multiplies ``u_{k+j}``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import terminal_matrices
+    >>> a, b = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])
+    >>> a_n, gamma = terminal_matrices(a, b, 3)
+    >>> bool(np.allclose(a_n, a @ a @ a)), gamma.shape
+    (True, (2, 3))
     """
     a = check_array("a", a, (None, None))
     nx = a.shape[0]

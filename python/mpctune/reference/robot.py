@@ -160,6 +160,14 @@ class MovingSlide:
     Every pose-taking method raises ``ValueError`` naming the link ("link 3 cannot
     reach its rail ...") when :math:`|P_{iy} - Y_i| \\ge L` for some link; NaN is never
     returned.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import MovingSlide
+    >>> robot = MovingSlide()
+    >>> robot.nx, robot.nu, robot.ny, robot.c.shape
+    (6, 4, 3, (3, 6))
     """
 
     nx = 6
@@ -403,6 +411,14 @@ class MovingSlide:
         ValueError
             On a bad shape / non-finite value ("pose: ..."), or if a link cannot reach
             its rail ("pose: link 3 cannot reach its rail ...").
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> s = MovingSlide().inverse_kinematics(np.zeros(3))  # centred pose: symmetric sliders
+        >>> bool(np.allclose(s[0], -s[1])), bool(np.allclose(s[:2], s[2:]))
+        (True, True)
         """
         p, batched = _real_array("pose", pose, 3, batch=True)
         _, _, px, _, h = self._geometry(p, "pose")
@@ -432,6 +448,15 @@ class MovingSlide:
         ------
         ValueError
             Bad shape / non-finite input, or an unreachable pose (names the link).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> robot, pose, dp = MovingSlide(), np.array([0.01, 0.0, 0.0]), np.array([1e-6, 0, 0])
+        >>> ds = robot.inverse_kinematics(pose + dp) - robot.inverse_kinematics(pose - dp)
+        >>> bool(np.allclose(robot.jacobian(pose) @ (2 * dp), ds, rtol=1e-6))  # ∂s/∂y
+        True
         """
         p, batched = _real_array("pose", pose, 3, batch=True)
         jac = self._jacobian2d(p, "pose")
@@ -462,6 +487,14 @@ class MovingSlide:
         ------
         ValueError
             Bad shapes / non-finite input, mismatched batch sizes, or an unreachable pose.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> jd = MovingSlide().jacobian_dot(np.zeros(3), np.zeros(3))  # no velocity: J̇ = 0
+        >>> jd.shape, bool(np.all(jd == 0))
+        ((4, 3), True)
         """
         p, pb = _real_array("pose", pose, 3, batch=True)
         v, vb = _real_array("velocity", velocity, 3, batch=True)
@@ -489,6 +522,14 @@ class MovingSlide:
         -------
         ndarray, shape (3, 3) or (M, 3, 3)
             Symmetric positive definite.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> m = MovingSlide().mass_matrix(np.zeros(3))
+        >>> m.shape, bool(np.allclose(m, m.T)), bool(np.all(np.linalg.eigvalsh(m) > 0))
+        ((3, 3), True, True)
         """
         p, batched = _real_array("pose", pose, 3, batch=True)
         m = self._mass2d(self._jacobian2d(p, "pose"))
@@ -523,6 +564,13 @@ class MovingSlide:
         Returns
         -------
         ndarray, shape (3,) or (M, 3)
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> MovingSlide().acceleration(np.zeros(6), np.zeros(4)).tolist()  # at rest, no force
+        [0.0, 0.0, 0.0]
         """
         xs, xb = _real_array("x", x, 6, batch=True)
         us, ub = _real_array("u", u, 4, batch=True)
@@ -555,6 +603,14 @@ class MovingSlide:
         -------
         a_c : ndarray, shape (6, 6)
         b_c : ndarray, shape (6, 4)
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> a_c, b_c = MovingSlide().continuous(np.zeros(6))
+        >>> a_c.shape, b_c.shape, a_c[:3, 3:].tolist() == np.eye(3).tolist()  # ẏ is the velocity
+        ((6, 6), (6, 4), True)
         """
         xs, _ = _real_array("x", x, 6, batch=False)
         pose, vel = xs[:, :3], xs[:, 3:]
@@ -591,6 +647,14 @@ class MovingSlide:
         -------
         a : ndarray, shape (6, 6)
         b : ndarray, shape (6, 4)
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> a, b = MovingSlide().linearize(np.zeros(6), 0.02)
+        >>> a.shape, b.shape
+        ((6, 6), (6, 4))
         """
         ts = _real_scalar("ts", ts)
         if ts <= 0.0:
@@ -638,6 +702,14 @@ class MovingSlide:
         ------
         ValueError
             Bad arguments, or if the trajectory leaves the reachable set (names the link).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import MovingSlide
+        >>> x1 = MovingSlide().simulate_step(np.zeros(6), np.array([1.0, 1.0, 1.0, 1.0]), 0.02)
+        >>> x1.shape, bool(np.all(np.isfinite(x1)))
+        ((6,), True)
         """
         xs, _ = _real_array("x", x, 6, batch=False)
         us, _ = _real_array("u", u, 4, batch=False)

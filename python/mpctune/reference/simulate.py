@@ -45,6 +45,18 @@ def closed_loop(plant, controller, reference, noise, *, x0=None, substeps=10):
         ``Qy`` used at step ``k``; ``"covariance"`` (T, ny, ny) ``C̃`` after step ``k``'s
         update (zeros for an untuned controller, as ``mpctune.closed_loop``);
         ``"prediction_error"`` (T, ny), row 0 zeros.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from types import SimpleNamespace
+    >>> from mpctune.reference import Controller, LinearModel, closed_loop
+    >>> model = LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> plant = SimpleNamespace(simulate_step=lambda x, u, *_: model.a @ x + model.b @ u)
+    >>> ctrl = Controller(model, 10, 0.1, np.eye(1), 1e-2 * np.eye(1))
+    >>> log = closed_loop(plant, ctrl, np.ones((60, 1)), np.zeros((50, 2)), x0=np.zeros(2))
+    >>> log["x"].shape, log["u"].shape, round(float(log["x"][-1, 0]), 3)
+    ((51, 2), (50, 1), 1.0)
     """
     nx, ny, nu = controller.nx, controller.ny, controller.nu
     n, ts = controller.horizon, controller.ts

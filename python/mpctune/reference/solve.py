@@ -46,6 +46,15 @@ def sqrt_factor(q):
     Returns
     -------
     ndarray, shape (n, n)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference.solve import sqrt_factor
+    >>> q = np.array([[4.0, 2.0], [2.0, 3.0]])
+    >>> s = sqrt_factor(q)
+    >>> bool(np.allclose(s.T @ s, q))
+    True
     """
     q = 0.5 * (q + q.T)
     lam, v = np.linalg.eigh(q)
@@ -104,6 +113,15 @@ def solve_qr(a, b, c, x, w, qy, qu, qf=None):
     -------
     u : ndarray, shape (N, nu)
         The optimal sequence ``u_k..u_{k+N-1}``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import solve_qr
+    >>> a, b, c = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]]), np.eye(1, 2)
+    >>> u = solve_qr(a, b, c, np.zeros(2), np.ones((10, 1)), np.eye(1), 1e-2 * np.eye(1))
+    >>> u.shape, bool(u[0, 0] > 0)  # push towards y = 1
+    ((10, 1), True)
     """
     a, b, c, x, w, qy, qu, qf_ = _check_problem(a, b, c, x, w, qy, qu, qf)
     n, nu = w.shape[0], b.shape[1]

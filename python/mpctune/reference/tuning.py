@@ -101,6 +101,13 @@ class CovarianceTuning:
     ------
     ValueError
         Naming the argument that is out of range or conflicting.
+
+    Examples
+    --------
+    >>> from mpctune.reference import CovarianceTuning
+    >>> t = CovarianceTuning(half_time=9.55, phi=1e4)
+    >>> round(t.forgetting, 4), t.law, t.exponent
+    (0.93, 'precision', 1.0)
     """
 
     def __init__(
@@ -273,6 +280,12 @@ class CovarianceTuning:
 
         An attack equal to ``λ`` follows a new ``λ``; a law change resets the exponent to
         that law's unless ``exponent`` is given.
+
+        Examples
+        --------
+        >>> from mpctune.reference import CovarianceTuning
+        >>> CovarianceTuning(phi=2.0).replace(law="power", exponent=0.25).exponent
+        0.25
         """
         if forgetting is None and half_time is None:
             forgetting = self._forgetting
@@ -301,6 +314,15 @@ class CovarianceTuning:
 
         See :func:`mpctune.autosetup.from_errors`; this twin builds it from
         ``mpctune.reference`` objects (``backend="reference"``).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from mpctune.reference import CovarianceTuning
+        >>> e = np.random.default_rng(0).normal(0, 1e-3, (200, 2))
+        >>> t = CovarianceTuning.from_errors(e, level=0.05)
+        >>> type(t).__module__, t.law, t.level
+        ('mpctune.reference.tuning', 'power', 0.05)
         """
         from mpctune.autosetup import from_errors
 
@@ -367,6 +389,13 @@ def calibrate_phi(errors):
     ------
     ValueError
         Naming ``errors`` if empty, non-finite or identically zero.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import calibrate_phi
+    >>> calibrate_phi(np.array([[0.01, 0.0], [0.0, 0.02], [0.01, 0.02]]))  # 2 / mean(eᵀe)
+    6000.0
     """
     e = check_array("errors", errors, (None, None))
     if e.shape[0] < 1 or e.shape[1] < 1:
@@ -402,6 +431,13 @@ def filter_covariance(cov, e, forgetting, phi, attack=None):
         ``C̃_k`` (a new array), kept normal: a diagonal entry below ``DISPERSION_FLOOR``
         (``mpctune._core.DISPERSION_FLOOR``, 1e-280) is raised to it and an off-diagonal
         entry of smaller magnitude set to zero.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import filter_covariance
+    >>> filter_covariance(np.eye(2), np.array([1.0, 0.0]), 0.5, 2.0).tolist()  # ½ I + ½ 2 e eᵀ
+    [[1.5, 0.0], [0.0, 0.5]]
     """
     cov = np.asarray(cov, dtype=float)
     e = np.asarray(e, dtype=float)
@@ -446,6 +482,16 @@ def penalisation(cov, law, min_dispersion, *, exponent=None, level=1.0, max_disp
     -------
     ndarray, shape (ny, ny)
         Symmetric ``Qy``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference import penalisation
+    >>> cov = np.diag([4.0, 0.25])
+    >>> penalisation(cov, "precision", 1e-9).tolist(), penalisation(cov, "factor", 1e-9).tolist()
+    ([[0.25, 0.0], [0.0, 4.0]], [[0.0625, 0.0], [0.0, 16.0]])
+    >>> penalisation(cov, "power", 1.0, exponent=0.5, level=2.0).tolist()  # eigenvalues ≥ 1
+    [[1.0, 0.0], [0.0, 2.0]]
     """
     if law not in LAWS:
         raise ValueError(f"law: must be one of {LAWS} but found {law!r}")

@@ -40,7 +40,18 @@ SWEEP_MODULE = "mpctune.sweep.cli"
 
 
 def result_files() -> frozenset[str]:
-    """Names ``paper`` may write; a folder holding anything else is not replaced."""
+    """Names ``paper`` may write; a folder holding anything else is not replaced.
+
+    Returns
+    -------
+    frozenset of str
+
+    Examples
+    --------
+    >>> from mpctune.cli import result_files
+    >>> sorted(result_files())[:3]
+    ['fig2_xy_path.png', 'fig3_6_kinematics.png', 'fig4_7_errors_controls.png']
+    """
     from .plots import FIGURES, MONTE_CARLO  # imports matplotlib: only when needed
 
     return frozenset({"metrics.csv", "metrics.json", *FIGURES, MONTE_CARLO})
@@ -227,6 +238,17 @@ def build_parser(prog: str = "mpctune") -> argparse.ArgumentParser:
     ----------
     prog : str
         Program name in the usage line (``python -m mpctune`` passes its own).
+
+    Returns
+    -------
+    argparse.ArgumentParser
+
+    Examples
+    --------
+    >>> from mpctune.cli import build_parser
+    >>> args = build_parser().parse_args(["paper", "--out", "results", "--seeds", "3"])
+    >>> args.command, str(args.out), args.seeds
+    ('paper', 'results', 3)
     """
     parser = argparse.ArgumentParser(
         prog=prog,
@@ -244,7 +266,20 @@ def build_parser(prog: str = "mpctune") -> argparse.ArgumentParser:
 
 # --------------------------------------------------------------------------- the folder
 class OutputFolderError(ValueError):
-    """``--out`` cannot receive the results; the message names the path and the reason."""
+    """``--out`` cannot receive the results; the message names the path and the reason.
+
+    A ``ValueError``; raised by :func:`check_output_folder`.
+
+    Examples
+    --------
+    >>> import os
+    >>> from mpctune.cli import OutputFolderError, check_output_folder
+    >>> try:
+    ...     check_output_folder(os.getcwd())
+    ... except OutputFolderError as e:
+    ...     print(isinstance(e, ValueError))
+    True
+    """
 
 
 def _writable(path: Path) -> bool:
@@ -267,10 +302,34 @@ def check_output_folder(out: str | os.PathLike) -> Path:
     written into a new sibling folder and swapped in, so the folder that will hold ``out``
     must be writable.
 
+    Parameters
+    ----------
+    out : path-like
+        The ``--out`` argument.
+
+    Returns
+    -------
+    Path
+        ``out``, absolute.
+
     Raises
     ------
     OutputFolderError
         Naming the path and what is wrong with it, in words.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from mpctune.cli import check_output_folder
+    >>> base = tempfile.mkdtemp()
+    >>> str(check_output_folder(os.path.join(base, "new"))) == os.path.join(base, "new")
+    True
+    >>> with open(os.path.join(base, "notes.txt"), "w") as f:
+    ...     _ = f.write("mine")
+    >>> check_output_folder(base)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mpctune.cli.OutputFolderError: --out ...
     """
     given = Path(out)
     path = Path(os.path.abspath(given))
@@ -498,6 +557,23 @@ def main(argv: Sequence[str] | None = None, *, prog: str = "mpctune") -> int:
         Default ``sys.argv[1:]``.
     prog : str
         Program name for the usage line.
+
+    Returns
+    -------
+    int
+        0 on success, 1 on a run error, 2 on bad arguments (through argparse), 3 when a
+        sweep's ``--require-front`` check fails, 130 after Ctrl-C.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from mpctune.cli import main
+    >>> out = os.path.join(tempfile.mkdtemp(), "r")
+    >>> main(["paper", "--out", out, "--duration", "0.2", "--no-plots"])  # doctest: +ELLIPSIS
+    mpctune paper: mpctune ..., law=precision, ...
+    0
+    >>> sorted(os.listdir(out))
+    ['metrics.csv', 'metrics.json']
     """
     _INTERRUPTS.clear()
     previous = signal.getsignal(signal.SIGINT)

@@ -45,7 +45,17 @@ def _names(text: str) -> list[str]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the sweep's options to ``parser`` (a sub-command parser of ``mpctune``)."""
+    """Add the sweep's options to ``parser`` (a sub-command parser of ``mpctune``).
+
+    Examples
+    --------
+    >>> import argparse
+    >>> from mpctune.sweep.cli import add_arguments
+    >>> p = argparse.ArgumentParser()
+    >>> add_arguments(p)
+    >>> p.parse_args(["--out", "s", "--seeds", "2"]).seeds
+    2
+    """
     parser.add_argument(
         "--out", required=True, type=Path, metavar="DIR", help="sweep directory (created)"
     )
@@ -192,7 +202,19 @@ def _build_grid(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    """Execute parsed arguments (see :func:`add_arguments`); returns the exit code."""
+    """Execute parsed arguments (see :func:`add_arguments`); returns the exit code.
+
+    Examples
+    --------
+    >>> import argparse, contextlib, io, tempfile
+    >>> from mpctune.sweep.cli import add_arguments, run
+    >>> p = argparse.ArgumentParser()
+    >>> add_arguments(p)
+    >>> with contextlib.redirect_stdout(io.StringIO()) as printed:
+    ...     rc = run(p.parse_args(["--out", tempfile.mkdtemp(), "--list"]))
+    >>> rc, printed.getvalue().split()[:2]
+    (0, ['scenario', 'paper'])
+    """
     from mpctune.sweep import engine, pareto, report
 
     try:
@@ -295,7 +317,19 @@ def _dominated(table: Sequence[dict[str, Any]], names: Sequence[str], tol: float
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Standalone entry point: ``python -m mpctune.sweep``."""
+    """Standalone entry point: ``python -m mpctune.sweep``.
+
+    Examples
+    --------
+    >>> import contextlib, io, tempfile
+    >>> from mpctune.sweep.cli import main
+    >>> argv = ["--out", tempfile.mkdtemp(), "--scenarios", "paper", "--settings", "fixed-1",
+    ...         "--seeds", "1", "--duration", "0.2", "--no-plots", "--progress", "never"]
+    >>> with contextlib.redirect_stdout(io.StringIO()) as printed:
+    ...     rc = main(argv)
+    >>> rc, "fixed-1" in printed.getvalue()
+    (0, True)
+    """
     parser = argparse.ArgumentParser(
         prog="python -m mpctune.sweep",
         description=DESCRIPTION,

@@ -77,12 +77,32 @@ def calibration_params(scenario: Scenario, setting: Setting) -> _sc.PaperScenari
 
     The scenario's own untuned controller (``Qy = qy·I``) with the setting's ``Qu`` and
     solver, on the nominal noise (:func:`mpctune.scenario.calibrate_phi`).
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import get
+    >>> from mpctune.sweep.grid import Setting
+    >>> from mpctune.sweep.engine import calibration_params
+    >>> p = calibration_params(get("paper"), Setting("p", tuning={"law": "precision"}, qu=1e-6))
+    >>> p.qu, p.ts
+    (1e-06, 0.02)
     """
     return effective_params(scenario, setting)
 
 
 def calibration_key(scenario: Scenario, setting: Setting) -> str:
-    """Hash of the fields the calibration depends on (the cache key of φ)."""
+    """Hash of the fields the calibration depends on (the cache key of φ).
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import get
+    >>> from mpctune.sweep.grid import Setting
+    >>> from mpctune.sweep.engine import calibration_key
+    >>> tuned = Setting("p", tuning={"law": "precision"})
+    >>> other_law = Setting("q", tuning={"law": "factor"})  # φ does not depend on the law
+    >>> calibration_key(get("paper"), tuned) == calibration_key(get("paper"), other_law)
+    True
+    """
     d = calibration_params(scenario, setting).to_dict()
     return _digest({k: v for k, v in d.items() if k not in _NOT_CALIBRATION})
 
@@ -131,6 +151,14 @@ def build_controller(
 
     Fixed: :func:`mpctune.scenario.make_controller` (untuned, ``Qy = qy·I``). Tuned:
     ``CovarianceTuning(**{scenario defaults, **setting.tuning, "phi": phi})``.
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import get
+    >>> from mpctune.sweep.grid import Setting
+    >>> from mpctune.sweep.engine import build_controller
+    >>> build_controller(get("paper"), Setting.fixed(0.03), None).qy[0, 0]
+    np.float64(0.03)
     """
     be = _sc.resolve_backend(backend)
     s = effective_params(scenario, setting).replace(qy=setting.qy)
@@ -279,6 +307,14 @@ def plan(
     """Pending work: ``(scenario, setting, seeds, keys)`` for cells not in ``done``.
 
     ``chunk`` caps the seeds per task (default all pending seeds of the pair).
+
+    Examples
+    --------
+    >>> from mpctune.sweep import default_grid
+    >>> from mpctune.sweep.engine import plan
+    >>> g = default_grid(2).select(scenarios=["paper"], settings=["fixed-1"])
+    >>> [(sc.name, st.name, seeds) for sc, st, seeds, keys in plan(g)]
+    [('paper', 'fixed-1', (0, 1))]
     """
     version = _version()
     out = []
@@ -298,7 +334,18 @@ def plan(
 
 @dataclass
 class SweepResult:
-    """Outcome of :func:`run_sweep`."""
+    """Outcome of :func:`run_sweep`.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> sorted(result.rows[0])[:3], result.out.is_dir()
+    (['burst_max_abs_u', 'burst_max_pos_mm', 'burst_max_psi_mrad'], True)
+    """
 
     grid: Grid
     out: Path
@@ -380,6 +427,16 @@ def run_sweep(
     Returns
     -------
     SweepResult
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> result.ran_cells, result.skipped_cells, len(result.rows)
+    (3, 0, 3)
     """
     t0 = time.perf_counter()
     out = Path(out)

@@ -78,6 +78,13 @@ class Setting:
     setup : {"auto"} or None
         ``"auto"``: the level ``q₀`` and φ come from the automatic set-up on the scenario's
         calm conditions (:func:`mpctune.sweep.engine.auto_setup`), not from ``phi``.
+
+    Examples
+    --------
+    >>> from mpctune.sweep.grid import Setting
+    >>> s = Setting("precision-fast", tuning={"law": "precision", "half_time": 2.0})
+    >>> s.tuned, s.calibrated, Setting.fixed(0.03).name
+    (True, True, 'fixed-0.03')
     """
 
     name: str
@@ -133,19 +140,41 @@ class Setting:
         return self.tuned and self.phi is None
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-friendly dict of every field."""
+        """Plain JSON-friendly dict of every field.
+
+        Examples
+        --------
+        >>> from mpctune.sweep.grid import Setting
+        >>> Setting.fixed(0.5).to_dict()["qy"]
+        0.5
+        """
         d = dataclasses.asdict(self)
         d["tuning"] = None if self.tuning is None else dict(self.tuning)
         return d
 
     @classmethod
     def fixed(cls, c: float, **kw: Any) -> Setting:
-        """The fixed setting ``Qy = c·I``, named ``fixed-<c>``."""
+        """The fixed setting ``Qy = c·I``, named ``fixed-<c>``.
+
+        Examples
+        --------
+        >>> from mpctune.sweep.grid import Setting
+        >>> s = Setting.fixed(1e-3, qu=1e-6)
+        >>> s.name, s.qy, s.qu, s.tuned
+        ('fixed-0.001', 0.001, 1e-06, False)
+        """
         return cls(name=kw.pop("name", f"fixed-{_fmt_c(c)}"), qy=float(c), **kw)
 
 
 def fixed_settings(values: Sequence[float] = DEFAULT_FIXED_QY, **kw: Any) -> list[Setting]:
-    """Fixed settings ``Qy = c·I`` for every ``c`` in ``values``."""
+    """Fixed settings ``Qy = c·I`` for every ``c`` in ``values``.
+
+    Examples
+    --------
+    >>> from mpctune.sweep.grid import fixed_settings
+    >>> [s.name for s in fixed_settings([0.01, 0.1, 1.0])]
+    ['fixed-0.01', 'fixed-0.1', 'fixed-1']
+    """
     return [Setting.fixed(c, **kw) for c in values]
 
 
@@ -156,6 +185,13 @@ def default_settings() -> list[Setting]:
     with level and φ from the automatic set-up), ``precision`` (the paper's law, calibrated
     φ), ``factor`` (``Qy = C̃⁻²``, calibrated φ) and ``precision-phi/0.03`` (the paper's law
     with φ ×1/0.03, so that ``Qy`` sits near ``0.03·I`` on nominal noise).
+
+    Examples
+    --------
+    >>> from mpctune.sweep.grid import default_settings
+    >>> settings = default_settings()
+    >>> len(settings), sum(s.tuned for s in settings), settings[-4].name
+    (41, 4, 'recommended')
     """
     from mpctune.autosetup import RECOMMENDED
 
@@ -191,6 +227,14 @@ def cell_key(scenario: Scenario, setting: Setting, seed: int, version: str) -> s
 
     Every field counts (names too, as the rows carry them) except the scenario's
     ``description``, which is prose.
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import get
+    >>> from mpctune.sweep.grid import Setting, cell_key
+    >>> key = [cell_key(get("paper"), Setting.fixed(1.0), seed, "0.1.0") for seed in (0, 0, 1)]
+    >>> key[0] == key[1] != key[2]
+    True
     """
     sc = {k: v for k, v in scenario.to_dict().items() if k != "description"}
     return _digest(
@@ -212,6 +256,14 @@ class Grid:
     scenarios : sequence of Scenario
     settings : sequence of Setting
     seeds : sequence of int
+
+    Examples
+    --------
+    >>> from mpctune.scenarios import suite
+    >>> from mpctune.sweep.grid import Grid, fixed_settings
+    >>> grid = Grid(suite("paper,fast"), fixed_settings([0.01, 1.0]), seeds=range(3))
+    >>> grid.n_cells
+    12
     """
 
     scenarios: Sequence[Scenario]
@@ -247,7 +299,16 @@ class Grid:
         settings: Sequence[str] | None = None,
         seeds: Sequence[int] | None = None,
     ) -> Grid:
-        """A sub-grid by names (in the grid's order) and/or other seeds."""
+        """A sub-grid by names (in the grid's order) and/or other seeds.
+
+        Examples
+        --------
+        >>> from mpctune.sweep import default_grid
+        >>> names = ["fixed-1", "recommended"]
+        >>> g = default_grid().select(scenarios=["paper"], settings=names, seeds=[7])
+        >>> g.n_cells, [s.name for s in g.settings]
+        (2, ['fixed-1', 'recommended'])
+        """
 
         def pick(items, wanted, what):
             if wanted is None:
@@ -265,14 +326,29 @@ class Grid:
         )
 
     def with_overrides(self, **overrides: Any) -> Grid:
-        """Every scenario with :meth:`Scenario.replace` ``(**overrides)`` (e.g. duration)."""
+        """Every scenario with :meth:`Scenario.replace` ``(**overrides)`` (e.g. duration).
+
+        Examples
+        --------
+        >>> from mpctune.sweep import default_grid
+        >>> default_grid(1).with_overrides(duration=2.0).scenarios[0].params.duration
+        2.0
+        """
         if not overrides:
             return self
         return Grid([s.replace(**overrides) for s in self.scenarios], self.settings, self.seeds)
 
 
 def default_grid(seeds: int | Sequence[int] = 20) -> Grid:
-    """The whole suite × :func:`default_settings` × seeds ``0..seeds-1`` (default 20)."""
+    """The whole suite × :func:`default_settings` × seeds ``0..seeds-1`` (default 20).
+
+    Examples
+    --------
+    >>> from mpctune.sweep import default_grid
+    >>> g = default_grid()
+    >>> len(g.scenarios), len(g.settings), len(g.seeds), g.n_cells
+    (8, 41, 20, 6560)
+    """
     seq = range(seeds) if isinstance(seeds, int) else seeds
     return Grid(_suite.suite(), default_settings(), seq)
 
@@ -385,6 +461,17 @@ def load_grid(path: str | Path) -> Grid:
 
     Without a ``[fixed]`` table and ``[[settings]]``, the settings are
     :func:`default_settings`.
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from mpctune.sweep import load_grid
+    >>> path = os.path.join(tempfile.mkdtemp(), "grid.toml")
+    >>> with open(path, "w") as f:
+    ...     _ = f.write('seeds = 2\\nscenarios = ["paper"]\\n[fixed]\\nqy = [0.01, 1.0]\\n')
+    >>> g = load_grid(path)
+    >>> [s.name for s in g.settings], list(g.seeds), g.n_cells
+    (['fixed-0.01', 'fixed-1'], [0, 1], 4)
     """
     text = Path(path).read_text(encoding="utf-8")
     return parse_grid(_toml_loads(text))

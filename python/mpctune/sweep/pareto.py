@@ -61,6 +61,17 @@ def medians(
 
     A setting with a failed run (``status != "ok"``) gets NaN medians (``n_failed`` > 0)
     and stays out of the front. Order: first appearance in ``rows``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto
+    >>> [m["setting"] for m in pareto.medians(result.rows)]
+    ['fixed-0.01', 'fixed-1', 'precision']
     """
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     for r in rows:
@@ -98,6 +109,12 @@ def front_indices(e: Sequence[float], du: Sequence[float]) -> list[int]:
 
     A point is dominated if another is ≤ in both coordinates and < in at least one;
     non-finite points are ignored; of exact duplicates the first is kept.
+
+    Examples
+    --------
+    >>> from mpctune.sweep.pareto import front_indices
+    >>> front_indices(e=[1.0, 0.5, 0.6, 0.2], du=[1.0, 2.0, 3.0, 4.0])  # point 2 is dominated by 1
+    [0, 1, 3]
     """
     e_a = np.asarray(e, dtype=float)
     du_a = np.asarray(du, dtype=float)
@@ -146,6 +163,13 @@ def regret(
         ``e_regret``, ``du_regret``, ``e_front`` (``e_F(Δu)``), ``du_front``
         (``Δu_F(e)``), ``e_clamped``, ``du_clamped`` (True where the point lies beyond
         the front's low end and the end point was used).
+
+    Examples
+    --------
+    >>> from mpctune.sweep.pareto import regret
+    >>> r = regret([1.0, 0.5, 0.2], [1.0, 2.0, 4.0], e=0.5, du=2.0)  # on the front
+    >>> round(r["e_regret"], 12), round(r["du_regret"], 12)
+    (0.0, 0.0)
     """
     fe = np.asarray(front_e, dtype=float)
     fdu = np.asarray(front_du, dtype=float)
@@ -190,6 +214,18 @@ def analyse(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
         :func:`medians`' entries with ``on_front``, ``best_fixed`` (the scenario's
         fixed setting of smallest ``e``), ``e_excess``, ``n_dominating`` and the
         :func:`regret` fields.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto
+    >>> table = pareto.analyse(result.rows)
+    >>> [(t["setting"], t["kind"]) for t in table]
+    [('fixed-0.01', 'fixed'), ('fixed-1', 'fixed'), ('precision', 'tuned')]
     """
     med = medians(rows)
     out = []
@@ -240,6 +276,17 @@ def suite_summary(table: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
     others are counted in ``n_failed`` (a run that fails, e.g. diverges, is worse than
     any regret). Also counts the scenarios where the setting is beyond the front in both
     coordinates (``n_beyond``) and where some fixed weight dominates it (``n_dominated``).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto
+    >>> [s["setting"] for s in pareto.suite_summary(pareto.analyse(result.rows))]
+    ['fixed-0.01', 'fixed-1', 'precision']
     """
     out = []
     for setting in dict.fromkeys(t["setting"] for t in table):
@@ -268,6 +315,17 @@ def robust_fixed(table: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
         ``setting``, ``qy``, ``worst_e_excess``, its scenario, and per scenario the
         setting's ``e``, ``du`` and ``e_excess`` (``per_scenario``); None without fixed
         settings.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto
+    >>> pareto.robust_fixed(pareto.analyse(result.rows))["setting"] in names
+    True
     """
     summ = [s for s in suite_summary(table) if s["kind"] == "fixed"]
     summ = [s for s in summ if s["n_failed"] == 0 and math.isfinite(s["worst_e_excess"])]

@@ -63,7 +63,20 @@ def _g(v: float, nd: int = 3) -> str:
 
 
 def format_report(table: Sequence[Mapping[str, Any]], *, title: str = "Sweep") -> str:
-    """Markdown: per-scenario honest table, regret table, worst cases, robust fixed weight."""
+    """Markdown: per-scenario honest table, regret table, worst cases, robust fixed weight.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto, report
+    >>> text = report.format_report(pareto.analyse(result.rows), title="Small sweep")
+    >>> text.splitlines()[0]
+    '# Small sweep'
+    """
     summ = pareto.suite_summary(table)
     scen = list(dict.fromkeys(t["scenario"] for t in table))
     by = {(t["scenario"], t["setting"]): t for t in table}
@@ -147,7 +160,21 @@ def format_report(table: Sequence[Mapping[str, Any]], *, title: str = "Sweep") -
 
 
 def write_tables(out: str | os.PathLike, table: Sequence[Mapping[str, Any]]) -> None:
-    """``regret.csv`` (every scenario × setting), ``summary.csv`` and ``report.md``."""
+    """``regret.csv`` (every scenario × setting), ``summary.csv`` and ``report.md``.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> import os
+    >>> from mpctune.sweep import pareto, report
+    >>> report.write_tables(result.out, pareto.analyse(result.rows))
+    >>> sorted(f for f in os.listdir(result.out) if f.endswith((".csv", ".md")))
+    ['regret.csv', 'report.md', 'rows.csv', 'summary.csv']
+    """
     out = Path(out)
     with atomic_write(out / "regret.csv") as f:
         f.write(_csv(table, _TABLE_COLUMNS))
@@ -159,7 +186,22 @@ def write_tables(out: str | os.PathLike, table: Sequence[Mapping[str, Any]]) -> 
 
 
 def plot_front(ax, table: Sequence[Mapping[str, Any]], scenario: str, *, legend: bool = True):
-    """Draw one scenario: fixed weights (IQR bars), the front, the tuned settings."""
+    """Draw one scenario: fixed weights (IQR bars), the front, the tuned settings.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from matplotlib.figure import Figure
+    >>> from mpctune.sweep import pareto, report
+    >>> ax = Figure().subplots()
+    >>> report.plot_front(ax, pareto.analyse(result.rows), "paper")
+    >>> ax.get_xscale(), ax.get_yscale()
+    ('log', 'log')
+    """
     ts = [t for t in table if t["scenario"] == scenario and math.isfinite(t["e"])]
     fixed = sorted((t for t in ts if t["kind"] == "fixed"), key=lambda t: t["qy"])
     front = sorted((t for t in fixed if t["on_front"]), key=lambda t: t["du"])
@@ -243,7 +285,19 @@ def plot_front(ax, table: Sequence[Mapping[str, Any]], scenario: str, *, legend:
 
 
 def write_figures(out: str | os.PathLike, table: Sequence[Mapping[str, Any]]) -> list[Path]:
-    """``front_<scenario>.png`` per scenario and ``fronts.png`` with all of them."""
+    """``front_<scenario>.png`` per scenario and ``fronts.png`` with all of them.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto, report
+    >>> [p.name for p in report.write_figures(result.out, pareto.analyse(result.rows))]
+    ['front_paper.png', 'fronts.png']
+    """
     from matplotlib.figure import Figure  # no pyplot: no backend, no global state
 
     out = Path(out)

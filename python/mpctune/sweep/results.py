@@ -78,7 +78,18 @@ def parts_dir(out: str | os.PathLike) -> Path:
 
 
 def write_part(out: str | os.PathLike, rows: Sequence[Mapping[str, Any]], timing: Mapping) -> Path:
-    """Write one task's rows (and timings) as ``parts/<digest>.json``, atomically."""
+    """Write one task's rows (and timings) as ``parts/<digest>.json``, atomically.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep.results import load_parts, write_part
+    >>> out = tempfile.mkdtemp()
+    >>> path = write_part(out, [{"key": "k1", "seed": 0, "rms_du": 0.5}], {"wall_s": 0.1})
+    >>> rows, timings = load_parts(out)
+    >>> path.parent.name, list(rows), len(timings)
+    ('parts', ['k1'], 1)
+    """
     d = parts_dir(out)
     d.mkdir(parents=True, exist_ok=True)
     keys = "".join(r["key"] for r in rows)
@@ -94,6 +105,13 @@ def load_parts(out: str | os.PathLike) -> tuple[dict[str, dict[str, Any]], list[
 
     A part is written atomically, so a damaged one can only come from outside; it is
     ignored (its cells run again) rather than trusted.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep.results import load_parts
+    >>> load_parts(tempfile.mkdtemp())  # nothing finished yet
+    ({}, [])
     """
     rows: dict[str, dict[str, Any]] = {}
     timings: list[dict] = []
@@ -129,14 +147,41 @@ def rows_csv_text(rows: Iterable[Mapping[str, Any]]) -> str:
 
 
 def write_rows_csv(path: str | os.PathLike, rows: Iterable[Mapping[str, Any]]) -> None:
-    """Write the rows as CSV, atomically."""
+    """Write the rows as CSV, atomically.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep.results import read_rows_csv, write_rows_csv
+    >>> write_rows_csv(result.out / "copy.csv", result.rows)
+    >>> back = read_rows_csv(result.out / "copy.csv")
+    >>> len(back), back[1]["setting"], back[1]["rms_du"] == result.rows[1]["rms_du"]
+    (3, 'fixed-1', True)
+    """
     text = rows_csv_text(rows)
     with atomic_write(path) as f:
         f.write(text)
 
 
 def read_rows_csv(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """Read :func:`write_rows_csv`'s file back (floats and seeds converted)."""
+    """Read :func:`write_rows_csv`'s file back (floats and seeds converted).
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep.results import read_rows_csv
+    >>> rows = read_rows_csv(result.out / "rows.csv")
+    >>> [r["setting"] for r in rows], type(rows[0]["seed"]).__name__
+    (['fixed-0.01', 'fixed-1', 'precision'], 'int')
+    """
     with open(path, encoding="utf-8", newline="") as f:
         out = []
         for r in csv.DictReader(f):

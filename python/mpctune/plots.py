@@ -59,8 +59,31 @@ def save_figure(
 ) -> None:
     """Save ``fig`` as PNG to a temporary file next to ``path``, fsync, ``os.replace``.
 
-    ``metadata`` goes into the PNG's text chunks (keys as matplotlib's, e.g. ``"Title"``,
-    ``"Description"``, ``"Source"``).
+    A failed write leaves ``path`` as it was. A figure made with pyplot is closed.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    path : path-like
+        The PNG to write (replaced if it exists).
+    dpi : int
+        Resolution (default 110).
+    metadata : mapping, optional
+        PNG text chunks (keys as matplotlib's, e.g. ``"Title"``, ``"Description"``,
+        ``"Source"``).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from matplotlib.figure import Figure
+    >>> from mpctune.plots import save_figure
+    >>> fig = Figure()
+    >>> _ = fig.subplots().plot([0, 1], [1, 0])
+    >>> path = os.path.join(tempfile.mkdtemp(), "line.png")
+    >>> save_figure(fig, path, metadata={"Title": "a line"})
+    >>> from pathlib import Path
+    >>> Path(path).read_bytes()[1:4]
+    b'PNG'
     """
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
@@ -247,6 +270,24 @@ def monte_carlo_figure(per_seed: Sequence[Mapping[str, Any]], caption: str | Non
         :func:`mpctune.metrics.compare` output of each seed (two or more).
     caption : str, optional
         Title above the panels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+
+    Raises
+    ------
+    ValueError
+        Fewer than two seeds.
+
+    Examples
+    --------
+    >>> from mpctune import paper, plots
+    >>> from mpctune.scenario import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> fig = plots.monte_carlo_figure(r.per_seed, caption="two seeds")
+    >>> fig.axes[0].get_title()
+    'Monte Carlo over 2 seeds — overall'
     """
     if len(per_seed) < 2:
         raise ValueError(
@@ -289,6 +330,16 @@ def plot_all(
     -------
     list of Path
         :data:`FIGURES`, then :data:`MONTE_CARLO` if written.
+
+    Examples
+    --------
+    >>> from mpctune import paper, plots
+    >>> from mpctune.scenario import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> import tempfile
+    >>> paths = plots.plot_all(r.logs, r.burst, tempfile.mkdtemp(), per_seed=r.per_seed)
+    >>> [p.name for p in paths] == [*plots.FIGURES, plots.MONTE_CARLO]
+    True
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -321,7 +372,31 @@ def errors_figure(
     burst: np.ndarray,
     caption: str | None = None,
 ) -> Any:
-    """Figs. 4/7 alone (errors and control actions, tuned next to untuned), unsaved."""
+    """Figs. 4/7 alone (errors and control actions, untuned next to tuned), unsaved.
+
+    Parameters
+    ----------
+    logs : mapping
+        ``{"untuned": log, "tuned": log}`` of the same seed.
+    burst : ndarray of bool (T,)
+        Burst-window steps (shaded).
+    caption : str, optional
+        Title above the panels.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        4 × 2 panels: the x, y, ψ errors and the drive forces.
+
+    Examples
+    --------
+    >>> from mpctune import paper, plots
+    >>> from mpctune.scenario import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> fig = plots.errors_figure(r.logs, r.burst, caption=r.figure_caption())
+    >>> len(fig.axes), fig.axes[0].get_ylabel(), fig.axes[-1].get_xlabel()
+    (8, 'e_x [mm]', 't [s]')
+    """
     win = _windows(np.asarray(logs["untuned"]["t"]), np.asarray(burst, dtype=bool))
     fig = _fig_errors(logs, win)
     _caption(fig, caption)

@@ -58,7 +58,28 @@ def _forgetting(name, half_name, forgetting, half_time, default):
 
 
 def law_weight(d, law, exponent, level):
-    """Quadratic weight ``q₀ d^{-p}`` the law makes of dispersions ``d`` (no clamping)."""
+    """Quadratic weight ``q₀ d^{-p}`` the law makes of dispersions ``d`` (no clamping).
+
+    Parameters
+    ----------
+    d : array_like
+        Dispersions (eigenvalues of ``C̃``).
+    law : {"precision", "factor", "power"}
+    exponent : float
+        ``p`` of the ``"power"`` law (ignored by the others).
+    level : float
+        ``q₀``.
+
+    Returns
+    -------
+    ndarray
+
+    Examples
+    --------
+    >>> from mpctune.reference.tuning import law_weight
+    >>> law_weight([4.0], "precision", None, 1.0), law_weight([4.0], "power", 0.5, 2.0)
+    (array([0.25]), array([1.]))
+    """
     d = np.asarray(d, dtype=float)
     with np.errstate(divide="ignore", over="ignore"):
         if law == "precision":
@@ -281,6 +302,21 @@ class CovarianceTuning:
         An attack equal to ``λ`` follows a new ``λ``; a law change resets the exponent to
         that law's unless ``exponent`` is given.
 
+        Parameters
+        ----------
+        forgetting, half_time, phi, initial_dispersion, law, min_dispersion, exponent, level, \
+max_dispersion, attack, attack_half_time : optional
+            As the constructor; ``None`` keeps the current value.
+
+        Returns
+        -------
+        CovarianceTuning
+
+        Raises
+        ------
+        ValueError
+            As the constructor.
+
         Examples
         --------
         >>> from mpctune.reference import CovarianceTuning
@@ -314,6 +350,17 @@ class CovarianceTuning:
 
         See :func:`mpctune.autosetup.from_errors`; this twin builds it from
         ``mpctune.reference`` objects (``backend="reference"``).
+
+        Parameters
+        ----------
+        errors : array_like, shape (M, ny)
+            Nominal one-step prediction errors.
+        **kwargs
+            As :func:`mpctune.autosetup.from_errors`.
+
+        Returns
+        -------
+        CovarianceTuning
 
         Examples
         --------

@@ -313,6 +313,9 @@ class Controller:
         u_min: ArrayLike | None = None,
         u_max: ArrayLike | None = None,
         on_invalid: Literal["raise", "hold"] | str = "raise",
+        qdu: ArrayLike | None = None,
+        du_max: ArrayLike | None = None,
+        limits: Literal["exact", "clip"] | str = "exact",
     ) -> Controller: ...
     def step(
         self,
@@ -346,8 +349,40 @@ class Controller:
     def last_input(self) -> _Array:
         """The input returned by the last step (nu,); zeros before the first."""
     @property
-    def status(self) -> Literal["ok", "held"]:
-        """``"held"`` if the last step met NaN/Inf and held the previous input, else ``"ok"``."""
+    def status(self) -> Literal["ok", "held", "max_iter", "relaxed"]:
+        """Outcome of the last step.
+
+        ``"ok"`` solved (with its limits, exactly); ``"held"`` met NaN/Inf and held the previous
+        input; ``"max_iter"`` the constrained solve reached its iteration cap and the first input
+        of its last iterate was clipped into the limits; ``"relaxed"`` the previous input lies
+        beyond ``[u_min, u_max]`` by more than the rate limit recovers in one step, so the box was
+        widened stage by stage to the nearest reachable input and that problem solved exactly.
+        """
+    @property
+    def limits(self) -> Literal["exact", "clip"]:
+        """How ``u_min``, ``u_max`` and ``du_max`` enter a step."""
+    @property
+    def qdu(self) -> _Array | None:
+        """Rate weight ``Qdu`` (nu, nu), or ``None``."""
+    @property
+    def du_max(self) -> _Array | None:
+        """Rate limits (nu,), or ``None``."""
+    @property
+    def u_min(self) -> _Array | None:
+        """Lower input limits (nu,), or ``None``."""
+    @property
+    def u_max(self) -> _Array | None:
+        """Upper input limits (nu,), or ``None``."""
+    @property
+    def qp_iterations(self) -> int:
+        """Iterations of the last exactly constrained solve (0 if no limit was active)."""
+    @property
+    def active_constraints(self) -> list[tuple[int, int, str]]:
+        """Limits active at the last exactly constrained solve, ``(stage, input, kind)``.
+
+        ``kind`` is ``"upper"``/``"lower"`` (the box; at stage 0 the box met with the rate
+        interval ``u_prev ± du_max``) or ``"rate_up"``/``"rate_down"`` (stages >= 1).
+        """
     @property
     def model(self) -> Any:
         """The model object."""

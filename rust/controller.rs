@@ -333,12 +333,15 @@ fn limit_rows(
             let du = cfg.du_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
             let mut rate = Row::ABSENT;
             if du.is_finite() {
+                // Out of reach by more than rounding (a gap of an ulp is left to the QP's
+                // feasibility tolerance instead of being reported as a relaxation).
                 let reach = (i + 1) as f64 * du;
-                if u_prev[j] + reach < lo {
+                let slack = 1e-12 * (1.0 + u_prev[j].abs() + reach);
+                if u_prev[j] + reach < lo - slack * (1.0 + lo.abs()) {
                     lo = u_prev[j] + reach;
                     relaxed = true;
                 }
-                if u_prev[j] - reach > hi {
+                if u_prev[j] - reach > hi + slack * (1.0 + hi.abs()) {
                     hi = u_prev[j] - reach;
                     relaxed = true;
                 }

@@ -22,7 +22,8 @@ use crate::kernels::{axpy, dot};
 /// Marker for a [`Row`] with one input only.
 pub const NONE: usize = usize::MAX;
 
-/// Primal feasibility tolerance, relative to `1 + |bound|`.
+/// Primal feasibility tolerance, relative to `1 + |bound| + max|u*|` (the rounding of
+/// `u = u* − Σλy` is relative to the size of the unconstrained minimiser `u*`).
 pub const PRIMAL_TOL: f64 = 1e-11;
 
 /// A constraint `lo ≤ u[i] − u[j] ≤ hi` (`j == NONE`: `lo ≤ u[i] ≤ hi`) on the input sequence;
@@ -74,18 +75,18 @@ impl Row {
         sign * self.value(v)
     }
 
-    /// Violation of `u` and its side: `(aᵀu − hi, +1)` or `(lo − aᵀu, −1)`, relative to the
-    /// bound's size.
+    /// Violation of `u` and its side: `(aᵀu − hi, +1)` or `(lo − aᵀu, −1)`, relative to
+    /// `1 + |bound| + scale`.
     #[inline]
-    fn violation(&self, u: &[f64]) -> (f64, f64) {
+    fn violation(&self, u: &[f64], scale: f64) -> (f64, f64) {
         let v = self.value(u);
         let up = if self.hi < f64::INFINITY {
-            (v - self.hi) / (1.0 + self.hi.abs())
+            (v - self.hi) / (1.0 + self.hi.abs() + scale)
         } else {
             f64::NEG_INFINITY
         };
         let down = if self.lo > f64::NEG_INFINITY {
-            (self.lo - v) / (1.0 + self.lo.abs())
+            (self.lo - v) / (1.0 + self.lo.abs() + scale)
         } else {
             f64::NEG_INFINITY
         };
@@ -214,13 +215,14 @@ impl QpWorkspace {
         }));
     }
 
-    /// The most violated row for `u`, beyond the tolerance, with its side.
-    fn most_violated(&self, u: &[f64]) -> Option<(usize, f64)> {
+    /// The most violated row for `u` outside the working set, beyond the tolerance, with its
+    /// side. (A working-set row holds by construction, to rounding.)
+    fn most_violated(&self, u: &[f64], scale: f64) -> Option<(usize, f64)> {
         let mut best = PRIMAL_TOL;
         let mut arg = None;
         for (r, row) in self.rows.iter().enumerate() {
-            let (v, s) = row.violation(u);
-            if v > best {
+            let (v, s) = row.violation(u, scale);
+            if v > best && !self.work.iter().any(|&(w, _)| w == r) {
                 best = v;
                 arg = Some((r, s));
             }
@@ -363,7 +365,8 @@ impl QpWorkspace {
         self.iterations = 0;
         self.work.clear();
         u.copy_from_slice(u_unc);
-        if self.most_violated(u).is_none() {
+        let scale = u_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        if self.most_violated(u, scale).is_none() {
             self.last.clear();
             return QpStatus::Optimal;
         }
@@ -391,7 +394,7 @@ impl QpWorkspace {
             if dual_feasible {
                 self.lam[..k].copy_from_slice(&self.lam_star[..k]);
                 self.primal(u_unc, u);
-                let Some(entry) = self.most_violated(u) else {
+                let Some(entry) = self.most_violated(u, scale) else {
                     break QpStatus::Optimal;
                 };
                 if self.try_add(f, entry) {

@@ -315,7 +315,7 @@ def check_controller_state(ctrl):
     assert_finite(ctrl.prediction, "prediction")
     assert_finite(ctrl.prediction_error, "prediction_error")
     assert_finite(ctrl.last_input, "last_input")
-    assert ctrl.status in ("ok", "held")
+    assert ctrl.status in ("ok", "held", "relaxed")
     assert ctrl.prediction.shape == (ctrl.horizon, ctrl.ny)
 
 

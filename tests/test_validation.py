@@ -620,7 +620,15 @@ def test_clipped_input_enters_next_prediction_error():
     xs = _trajectory(4)
     lim = 1.0
     c1 = mt.Controller(
-        mt.MovingSlide(), 6, 0.02, I3, QU, tuning=mt.CovarianceTuning(), u_min=-lim, u_max=lim
+        mt.MovingSlide(),
+        6,
+        0.02,
+        I3,
+        QU,
+        tuning=mt.CovarianceTuning(),
+        u_min=-lim,
+        u_max=lim,
+        limits="clip",
     )
     c2 = mt.Controller(mt.MovingSlide(), 6, 0.02, I3, QU, tuning=mt.CovarianceTuning())
     for x in xs:

@@ -393,3 +393,57 @@ fn steps_with_a_given_model_allocate_nothing() {
         assert_steps_allocate_nothing(solver, true, GIVEN_MODEL);
     }
 }
+
+/// The tuned controller with exact limits that bind on the paper run: a box at half the largest
+/// force the unconstrained run asks for, a rate limit at half its largest step, a rate weight.
+fn exact_controller(solver: Solver, run: &Run) -> Controller<AnyModel> {
+    let mut ctrl = controller(solver, false);
+    let peak = run.u.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    let step = (4..run.u.len()).fold(0.0f64, |m, i| m.max((run.u[i] - run.u[i - 4]).abs()));
+    let mut cfg = ctrl.config().clone();
+    cfg.u_min = Some(vec![-0.5 * peak; 4]);
+    cfg.u_max = Some(vec![0.5 * peak; 4]);
+    cfg.du_max = Some(vec![0.5 * step; 4]);
+    cfg.limits = mpctune::controller::Limits::Exact;
+    if solver == Solver::Qr {
+        cfg.qdu = Some(diag(4, 1e-7));
+    }
+    ctrl = Controller::new(ctrl.model().clone(), cfg).unwrap();
+    ctrl
+}
+
+fn assert_exact_steps_allocate_nothing(solver: Solver) {
+    let run = paper_run();
+    let mut ctrl = exact_controller(solver, &run);
+    let warm = replay(&mut ctrl, &run, &[], WITH_U_PREV, 0, WARM_UP);
+    assert!(warm.is_finite(), "warm-up step failed");
+    let (sum, counts) = count(|| replay(&mut ctrl, &run, &[], WITH_U_PREV, WARM_UP, STEPS));
+    assert!(sum.is_finite(), "a counted step failed ({solver:?})");
+    assert_eq!(
+        counts,
+        Counts {
+            allocs: 0,
+            reallocs: 0,
+            bytes: 0
+        },
+        "{STEPS} exactly constrained steps ({solver:?}) allocated; rerun with \
+         MPCTUNE_ALLOC_BACKTRACE=1 to see where"
+    );
+    // The limits did bind: some of the steps ran the QP.
+    let mut active = 0;
+    for i in 0..STEPS {
+        replay(&mut ctrl, &run, &[], WITH_U_PREV, i, 1);
+        active = active.max(ctrl.active_constraints().count());
+    }
+    assert!(active > 0, "the limits never bound");
+}
+
+#[test]
+fn qr_exactly_constrained_steps_allocate_nothing() {
+    assert_exact_steps_allocate_nothing(Solver::Qr);
+}
+
+#[test]
+fn riccati_exactly_constrained_steps_allocate_nothing() {
+    assert_exact_steps_allocate_nothing(Solver::Riccati);
+}

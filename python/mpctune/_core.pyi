@@ -62,19 +62,116 @@ class _ModelProtocol(Protocol):
 
 @final
 class LinearModel:
-    """A fixed discrete model ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k``."""
+    """A fixed discrete model ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k``.
+
+    For a continuous model use :meth:`from_continuous` (exact zero-order hold) or, for a
+    python-control system, :meth:`from_control`. Any model works in :class:`Controller`; this
+    one is linearised for free (``linearize`` returns ``(A, B)``).
+
+    Parameters
+    ----------
+    a : array_like, shape (nx, nx)
+        ``A``.
+    b : array_like, shape (nx, nu)
+        ``B``.
+    c : array_like, shape (ny, nx)
+        ``C`` (no feedthrough: ``D = 0``).
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not fit together, or non-finite entries (:class:`ShapeError` for a
+        shape), naming ``a``, ``b`` or ``c``.
+
+    Examples
+    --------
+    >>> import mpctune as mt
+    >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> m, m.nx, m.nu, m.ny
+    (LinearModel(nx=2, nu=1, ny=1), 2, 1, 1)
+    >>> a, b = m.linearize()
+    >>> a.tolist()
+    [[1.0, 0.1], [0.0, 1.0]]
+    """
 
     def __new__(cls, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> LinearModel: ...
     @staticmethod
     def from_continuous(a: ArrayLike, b: ArrayLike, c: ArrayLike, ts: float) -> LinearModel:
-        """The exact zero-order-hold discretisation at ``ts`` of ``ẋ = A_c x + B_c u``,
-        ``y = C x``: ``[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)``; ``ValueError`` naming
-        ``a``, ``b``, ``c`` or ``ts``."""
+        """The exact zero-order-hold discretisation at ``ts`` of ``ẋ = A_c x + B_c u``, ``y = C x``.
+
+        ``[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)`` by scaling and squaring (the
+        robot's Padé ``expm``, any size).
+
+        Parameters
+        ----------
+        a : array_like, shape (nx, nx)
+            Continuous state matrix ``A_c``.
+        b : array_like, shape (nx, nu)
+            Continuous input matrix ``B_c``.
+        c : array_like, shape (ny, nx)
+            Output matrix ``C``.
+        ts : float
+            Sample time, positive and finite.
+
+        Returns
+        -------
+        LinearModel
+            The discrete model ``(A, B, C)``.
+
+        Raises
+        ------
+        ValueError
+            Naming ``a``, ``b`` or ``c`` on a wrong shape or non-finite entries; naming ``ts`` if it
+            is not positive and finite or the discrete matrices overflow.
+        TypeError
+            If ``ts`` is not a real number.
+
+        Examples
+        --------
+        A double integrator at ``ts = 0.1``:
+
+        >>> import mpctune as mt
+        >>> m = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+        >>> m.a.tolist(), m.b.round(6).tolist()
+        ([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
+        """
     @staticmethod
     def from_control(sys: Any, ts: float | None = None) -> LinearModel:
-        """The model of a python-control ``StateSpace`` with ``D = 0``: discrete (its ``dt``)
-        or continuous (discretised at ``ts=``, required); ``TypeError`` for anything else (a
-        ``TransferFunction``: convert with ``control.ss(...)``)."""
+        """The model of a python-control ``StateSpace``.
+
+        A continuous system (``sys.dt == 0``) is discretised exactly at ``ts`` with
+        ``from_continuous``; a discrete one (``sys.dt > 0``) is taken as it is, and ``dt=True``
+        (sample time unspecified) needs ``ts``. Implemented in ``mpctune._control``.
+
+        Parameters
+        ----------
+        sys : control.StateSpace
+            The system; ``D`` must be zero (the MPC model has no feedthrough: ``y = C x``).
+        ts : float, optional
+            Sample time: required for a continuous system or ``dt=True``; for a discrete system
+            it must agree with ``sys.dt``.
+
+        Returns
+        -------
+        LinearModel
+            The discrete model.
+
+        Raises
+        ------
+        TypeError
+            ``sys`` is not a ``StateSpace`` (a ``TransferFunction``: convert it with
+            ``control.ss(...)``), or ``ts`` is not a real number.
+        ValueError
+            ``D != 0``; ``ts`` missing, not positive and finite, or disagreeing with ``sys.dt``.
+
+        Examples
+        --------
+        >>> import control
+        >>> import mpctune as mt
+        >>> sys = control.ss([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0)
+        >>> mt.LinearModel.from_control(sys, ts=0.1)
+        LinearModel(nx=2, nu=1, ny=1)
+        """
     @property
     def a(self) -> _Array:
         """``A`` (nx × nx)."""
@@ -105,7 +202,50 @@ class LinearModel:
 
 @final
 class MovingSlide:
-    """The Moving-Slide planar parallel robot of DESIGN §3 (4 drives, 3 DOF)."""
+    """The Moving-Slide planar parallel robot of DESIGN §3 (4 drives on two rails, 3 DOF).
+
+    State ``x = (x, y, ψ, ẋ, ẏ, ψ̇)`` of the platform, inputs the four slider forces [N],
+    outputs the pose ``y = (x, y, ψ)`` (``C = [I₃ 0]``). As a model it is re-linearised in Rust
+    every step (exact zero-order hold of the state-dependent ``(A_c(x), B_c(x))``); as a plant
+    :meth:`simulate_step` integrates the nonlinear dynamics (RK4).
+
+    Parameters
+    ----------
+    rail_y : float
+        Rail ordinate ``Y`` [m] (sliders 1, 2 at ``+Y``, 3, 4 at ``−Y``); default 0.45.
+    joints : array_like, shape (4, 2), optional
+        Platform joints ``r_i`` in the platform frame [m]; default
+        ``((−0.15, 0.05), (0.15, 0.05), (−0.15, −0.05), (0.15, −0.05))``.
+    link_length : float
+        Link length ``L`` [m]; default 0.6. It must reach the rails over the whole workspace.
+    platform_mass, platform_inertia : float
+        [kg], [kg m²]; defaults 6 and 0.06.
+    slider_mass, slider_friction : float
+        ``m_s`` [kg] and viscous friction ``b`` [N s/m] of each slider; defaults 2 and 20.
+    force_limit : float
+        Drive force limit [N] (``inf``: none); default 300. Used by the scenarios' saturation,
+        not by the dynamics.
+
+    Raises
+    ------
+    ValueError
+        A parameter out of range, or links too short to reach the rails (the message gives
+        the shortest length that works).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> robot = mt.MovingSlide()
+    >>> robot.nx, robot.nu, robot.ny, robot.inverse_kinematics(np.zeros(3)).shape
+    (6, 4, 3, (4,))
+    >>> a, b = robot.linearize(np.zeros(6), 0.02)
+    >>> a.shape, b.shape
+    ((6, 6), (6, 4))
+    >>> x1 = robot.simulate_step(np.zeros(6), np.zeros(4), 0.02)
+    >>> bool(np.allclose(x1, 0))  # at rest without force: stays at rest
+    True
+    """
 
     def __new__(
         cls,
@@ -184,21 +324,37 @@ class MovingSlide:
 class CovarianceTuning:
     """Parameters of the on-line tuning of ``Qy`` (DESIGN §2.6, §2.8).
 
-    The filter ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ`` (``λ_a`` instead of ``λ`` when
-    ``φ‖e_k‖² > tr C̃_{k-1}``), started at ``C̃_0 = d₀ I``; the weight
-    ``Qy = q₀ V clip(Λ, min_dispersion, max_dispersion)^{-p} Vᵀ`` for ``C̃ = V Λ Vᵀ``.
+    The filter ``C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ`` (``λ_a`` instead of ``λ`` when
+    ``φ‖e_k‖² > tr C̃_{k−1}``), started at ``C̃_0 = d₀ I``, and the weight
+    ``Qy = q₀ V clip(Λ, min_dispersion, max_dispersion)^{−p} Vᵀ`` for ``C̃ = V Λ Vᵀ``
+    (``p = 1, q₀ = 1``: the paper's ``Qy = C̃⁻¹``). Immutable; ``replace`` gives a modified copy.
+
+    Choosing the numbers (tutorial "Choosing λ, φ and the initial dispersion"):
+
+    * ``phi``: ``ny / mean(eᵀe)`` of nominal prediction errors (:func:`calibrate_phi`), so that
+      ``C̃ ≈ I`` in calm operation and ``Qy`` sits at ``q₀``; about ``1/σ²`` for sensor noise σ.
+    * ``forgetting`` / ``half_time``: a sample's weight in ``C̃`` halves every ``ℓ½`` steps
+      (``λ = 2^{−1/ℓ½}``). Short: ``Qy`` follows the errors within a few samples; long: smoother,
+      later. Paper: ``λ = 0.93`` (``ℓ½ ≈ 9.55``); recommended: ``ℓ½ = 1``.
+    * ``initial_dispersion`` ``d₀``: the start ``C̃_0 = d₀ I``; ``Qy`` starts at ``q₀ d₀^{−p}``
+      and rises, doubling (for ``p = 1``) every half-time while the errors are small.
+    * ``law``, ``exponent``, ``level``, ``min_dispersion``: the recommended set-up
+      (:meth:`from_errors`) is ``law="power"``, ``p = 1/4``, ``min_dispersion = 1`` (the weight
+      only ever falls below ``q₀``) and ``q₀`` at the knee of a fixed-weight front.
 
     Parameters
     ----------
-    forgetting, half_time : float, optional
-        ``λ`` or its half-time ``ℓ½`` in steps (``λ = 2^{-1/ℓ½}``); at most one; default
-        ``λ = 0.93``.
+    forgetting : float, optional
+        ``λ`` in (0, 1); default 0.93 unless ``half_time`` is given.
+    half_time : float, optional
+        ``ℓ½ > 0`` [steps], instead of ``forgetting`` (at most one of the two).
     phi : float
-        ``φ > 0``; ``calibrate_phi`` makes the nominal ``C̃ ≈ I``.
+        ``φ > 0``, the scale of the raw estimate ``φ e eᵀ`` (default 1).
     initial_dispersion : float
-        ``d₀ > 0`` (paper: 100).
+        ``d₀ > 0`` (default 100, the paper's).
     law : {"precision", "factor", "power"}
-        ``p = 1`` (eq. 17), ``p = 2`` (``C̃⁻¹`` as the square-root weight) or ``exponent``.
+        ``p = 1`` (``Qy = C̃⁻¹``, eq. 17), ``p = 2`` (``C̃⁻¹`` as the square-root weight) or
+        ``p = exponent``.
     min_dispersion, max_dispersion : float
         Clamp of the eigenvalues of ``C̃`` when ``Qy`` is formed (the filter state is not
         altered); defaults ``1e-9`` and ``inf``.
@@ -207,7 +363,30 @@ class CovarianceTuning:
     level : float
         ``q₀ > 0``: the tuned ``Qy`` at ``C̃ = I`` (default 1).
     attack, attack_half_time : float, optional
-        ``λ_a`` or its half-time; default ``λ`` (the paper's symmetric filter).
+        ``λ_a`` or its half-time, used when a sample exceeds the estimate; default ``λ``
+        (the paper's symmetric filter).
+
+    Raises
+    ------
+    ValueError
+        A value out of range, both ``forgetting`` and ``half_time`` (or both attack forms),
+        an unknown ``law``, or ``exponent`` with a law other than ``"power"``; the message
+        names the argument.
+    TypeError
+        A non-numeric value.
+
+    Examples
+    --------
+    >>> import mpctune as mt
+    >>> t = mt.CovarianceTuning(half_time=9.55, phi=1e4)
+    >>> round(t.forgetting, 4), t.law, t.exponent, t.initial_dispersion
+    (0.93, 'precision', 1.0, 100.0)
+    >>> t.replace(law="power", exponent=0.25, level=0.02).level
+    0.02
+    >>> mt.CovarianceTuning(forgetting=0.9, half_time=3)
+    Traceback (most recent call last):
+    ...
+    mpctune.MpctuneError: forgetting: give forgetting or half_time, not both
     """
 
     __hash__: ClassVar[None]  # type: ignore[assignment]
@@ -262,9 +441,23 @@ class CovarianceTuning:
         """Half-time of the attack, ``−ln 2 / ln λ_a`` [steps]."""
     @staticmethod
     def from_errors(errors: ArrayLike, **kwargs: Any) -> CovarianceTuning:
-        """The recommended tuning from nominal prediction errors; see
-        :func:`mpctune.autosetup.from_errors` (φ from the errors, level ``q₀`` from an
-        internal fixed-weight sweep on the model, power law ``p = 1/4``)."""
+        """The recommended tuning from nominal prediction errors.
+
+        ``φ`` from the errors, the level ``q₀`` from an internal fixed-weight sweep on the model
+        (24 weights × 3 seeds of closed loops on ``model`` as the plant, on ``reference``, with
+        ``noise_std``), and the power law ``p = 1/4`` with a one-step half-time around it. Give
+        ``level=`` to skip the sweep. Parameters, returns and errors: see
+        :func:`mpctune.autosetup.from_errors`.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import mpctune as mt
+        >>> e = np.random.default_rng(0).normal(0, 1e-3, (500, 2))
+        >>> t = mt.CovarianceTuning.from_errors(e, level=0.05)
+        >>> t.law, t.exponent, t.half_time, t.level
+        ('power', 0.25, 1.0, 0.05)
+        """
     def replace(
         self,
         *,
@@ -293,10 +486,155 @@ class CovarianceTuning:
 class Controller:
     """MPC with on-line tuning of the output penalisation ``Qy`` (DESIGN §2, §5).
 
+    Every step minimises, over the horizon ``N``,
+
+        J = Σ_{i=1..N} (ŷ_{k+i} − w_{k+i})ᵀ Qy (ŷ_{k+i} − w_{k+i})
+            + Σ_{i=0..N−1} u_{k+i}ᵀ Qu u_{k+i}
+            (+ Σ_{i=0..N−1} Δu_{k+i}ᵀ Qdu Δu_{k+i}) (+ x_{k+N}ᵀ Qf x_{k+N})
+
+    on the model's ``A_k, B_k`` (re-linearised at the measured state every step), under the
+    input limits if any, and applies the first input ``u_k``. ``qu`` weights the input ``u``
+    itself, not its increment ``Δu`` (that is ``qdu``): a larger ``qu`` asks for smaller inputs,
+    and with a non-zero reference that needs a steady input it leaves an offset (``qu`` small
+    against ``qy``: e.g. ``1e-2`` for unit outputs and inputs, the robot's ``1e-8`` for outputs
+    in metres and forces in newtons). Both weights are quadratic: the paper's square-root
+    factors are their square roots (its ``1e-4`` is ``qu = 1e-8`` here).
+
+    With ``tuning=`` the output weight is not ``qy`` but tuned on line from the one-step
+    prediction errors ``e_k = C x_k − C (A_{k−1} x_{k−1} + B_{k−1} u_{k−1})``: the filter
+    ``C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ``, started at ``C̃_0 = d₀ I``, gives ``Qy = C̃⁻¹``
+    (precision law) or ``q₀ C̃^{−p}`` (power law); ``qy`` is then only the weight reported before
+    the first step. How to choose the tuning:
+
+    * ``φ`` scales the errors so that ``C̃ ≈ I`` in calm operation: ``φ = ny / mean(eᵀe)`` of
+      errors recorded with a fixed weight and nominal noise (:func:`calibrate_phi`); about
+      ``1/σ²`` when sensor noise of standard deviation σ dominates the errors.
+    * λ (or the half-time ``ℓ½``, ``λ = 2^{−1/ℓ½}``) sets how fast ``Qy`` follows the errors: a
+      short half-time backs off within a few samples of a disturbance and recovers as fast; the
+      paper's ``λ = 0.93`` is ``ℓ½ ≈ 9.55`` steps, the recommended set-up uses one step.
+    * ``d₀``, the initial dispersion: ``Qy`` starts at ``1/d₀`` (precision law; ``q₀ d₀^{−p}``
+      for the power law) and rises as the filter forgets the start, doubling every half-time while
+      the errors are small. The paper's ``d₀ = 100`` starts cautiously; ``d₀ = 1`` starts at the
+      nominal weight.
+    * Or let :meth:`CovarianceTuning.from_errors` choose all of them (and the level ``q₀``).
+
+    Input limits hold on every stage ``i = 0..N−1`` of the horizon (DESIGN §2.9):
+    ``u_min <= u_{k+i} <= u_max`` and ``|u_{k+i} − u_{k+i−1}| <= du_max``, where ``u_{k−1}`` is
+    the input applied at the previous step (``step(u_prev=)``, default ``last_input``); ``qdu``
+    weights the same increments ``Δu_{k+i} = u_{k+i} − u_{k+i−1}``. With ``limits="exact"`` (the
+    default) a step minimises ``J`` under the limits: a dual active-set QP started at the
+    unconstrained minimiser, on the solver's own factor, warm-started from the last step's active
+    set one stage on (``qp_iterations``, ``active_constraints`` and ``status`` report it); when no
+    limit is active the input is the unconstrained one. ``limits="clip"`` solves unconstrained
+    and clips the first input into ``[u_min, u_max]``, then into ``u_prev ± du_max``: cheaper, but
+    it plans as if there were no limits. If ``u_{k−1}`` lies so far beyond the box that the rate
+    limit cannot bring it back in one step, the box is widened stage by stage to the nearest
+    reachable input and that problem solved exactly (``status == "relaxed"``).
+
+    Parameters
+    ----------
+    model : LinearModel, MovingSlide or model object
+        The prediction model. Any object with ``nx``, ``nu``, ``c`` (ny, nx) and
+        ``linearize(x, ts) -> (A_k, B_k)`` (discrete matrices) works; ``MovingSlide`` is
+        re-linearised in Rust, a Python model costs one Python call per step.
+    horizon : int
+        Prediction horizon ``N >= 1`` [steps].
+    ts : float
+        Sample time [s], positive and finite (passed to ``model.linearize``).
+    qy : array_like, shape (ny, ny)
+        Quadratic output weight, symmetric positive semi-definite: the weight of an untuned
+        controller.
+    qu : array_like, shape (nu, nu)
+        Quadratic weight of the input ``u`` (not of ``Δu``), symmetric positive definite.
+    tuning : CovarianceTuning, optional
+        Tunes ``Qy`` on line (see above); default none (``Qy = qy`` throughout).
+    solver : {"qr", "riccati"}
+        Stacked least squares on square-root weights (robust to ``Qy/Qu`` ratios far beyond
+        1e12) or the backward Riccati recursion (O(N), refuses stages whose ``Qu + BᵀPB`` is
+        too ill-conditioned); both give the same ``u_k``.
+    qf : array_like, shape (nx, nx), optional
+        Quadratic terminal-state weight, symmetric positive semi-definite (default none).
+    u_min, u_max : float or array_like (nu,), optional
+        Bounds on every input of the horizon (a float: the same for every input; ``±inf``:
+        none); ``u_min <= u_max``.
+    du_max : float or array_like (nu,), optional
+        Rate limits ``|u_{k+i} − u_{k+i−1}| <= du_max`` on every stage, ``>= 0`` (``inf``:
+        none), with ``u_{k−1}`` the input applied at the previous step.
+    qdu : array_like, shape (nu, nu), optional
+        Quadratic weight of the increment ``Δu_{k+i} = u_{k+i} − u_{k+i−1}``, symmetric
+        positive semi-definite (default none); ``solver="qr"`` only.
+    limits : {"exact", "clip"}
+        ``"exact"`` (default): minimise ``J`` under the limits over the whole horizon (both
+        solvers); ``"clip"``: solve unconstrained and clip the first input into the box, then
+        into ``u_prev ± du_max``.
+    on_invalid : {"raise", "hold"}
+        What :meth:`step` does with a non-finite ``x`` or ``w`` (or a prediction error that
+        overflows): raise ``ValueError``, or return the last input unchanged with
+        ``status == "held"``, leaving ``C̃`` and ``Qy`` as they were.
+
+    Raises
+    ------
+    ValueError
+        A weight of the wrong shape, not symmetric or not (semi-)definite, ``horizon < 1``,
+        ``ts`` not positive and finite, an unknown ``solver``/``on_invalid``/``limits``,
+        ``u_min > u_max``, ``du_max < 0``, a NaN limit, ``qdu`` with ``solver="riccati"``, or a
+        model whose sizes or ``c`` do not fit (the message names the argument). The
+        core's kinds are :class:`ShapeError` and :class:`NumericalError`.
+    TypeError
+        An argument of the wrong type (e.g. ``tuning`` that is not a ``CovarianceTuning``).
+
+    Attributes
+    ----------
+    status : {"ok", "held", "max_iter", "relaxed"}
+        Outcome of the last step: solved (``"ok"``), held the previous input on NaN/Inf
+        (``"held"``), the constrained solve stopped unconverged (``"max_iter"``: its first input
+        clipped into the limits), or solved with the box widened (``"relaxed"``, see above).
+    limits : {"exact", "clip"}
+        How ``u_min``, ``u_max`` and ``du_max`` enter a step.
+    qdu, du_max, u_min, u_max : ndarray or None
+        The rate weight (nu, nu) and the limits (nu,), ``None`` where not given.
+    qp_iterations : int
+        Iterations of the last exactly constrained solve (0 if no limit was active): its cost.
+    active_constraints : list of (int, int, str)
+        ``(stage, input, kind)`` of the limits active at the last exactly constrained solve,
+        ``kind`` one of ``"upper"``, ``"lower"`` (the box) or ``"rate_up"``, ``"rate_down"``.
+
+    See Also
+    --------
+    CovarianceTuning, closed_loop, mpctune.plots.plot_run
+
+    Notes
+    -----
     Picklable and copyable (a restored controller continues bit-identically); ``save``/``load``
     write and read checkpoints. Not thread-safe: with a native model the GIL serialises calls
     from several threads; while a step runs a Python model's ``linearize``, a call from another
-    thread raises ``RuntimeError``.
+    thread raises ``RuntimeError``. A rejected call changes nothing.
+
+    Examples
+    --------
+    A double integrator driven to ``y = 1`` with sensor noise, the weight tuned on line:
+
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> model = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+    >>> tuning = mt.CovarianceTuning(half_time=5, phi=1e4, initial_dispersion=100)
+    >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-2 * np.eye(1), tuning=tuning)
+    >>> x, rng = np.zeros(2), np.random.default_rng(0)
+    >>> for k in range(100):
+    ...     u = ctrl.step(x + rng.normal(0, 0.01, 2), np.ones(1))
+    ...     x = model.a @ x + model.b @ u
+    >>> round(float(x[0]), 2), ctrl.steps, ctrl.covariance.shape, ctrl.status
+    (1.0, 100, (1, 1), 'ok')
+
+    The same plant asked for the step with ``|u| <= 0.5``: the limit binds over most of the
+    horizon, and the returned input is the bound:
+
+    >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-4 * np.eye(1), u_min=-0.5, u_max=0.5)
+    >>> u = ctrl.step(np.zeros(2), np.ones(1))
+    >>> float(u[0]), ctrl.status, ctrl.qp_iterations, len(ctrl.active_constraints)
+    (0.5, 'ok', 20, 19)
+    >>> sorted(ctrl.active_constraints)[:2]
+    [(0, 0, 'upper'), (1, 0, 'upper')]
     """
 
     def __new__(
@@ -326,10 +664,45 @@ class Controller:
         b: ArrayLike | None = None,
         u_prev: ArrayLike | None = None,
     ) -> _Array:
-        """One control step: state ``x`` (nx,), reference ``w`` (N, ny) or (ny,) → ``u_k`` (nu,).
+        """One control step: the input ``u_k`` for the measured state ``x`` and the reference ``w``.
 
-        ``a=``, ``b=`` give the model for this step; ``u_prev`` is the input actually applied
-        at the previous step. A rejected call changes nothing.
+        Parameters
+        ----------
+        x : array_like, shape (nx,)
+            Measured (or estimated) state ``x_k``.
+        w : array_like, shape (N, ny) or (ny,)
+            Output reference ``w_{k+1..k+N}`` over the horizon, or one row held over it.
+        a, b : array_like, optional
+            The model of this step, ``A_k`` (nx, nx) and ``B_k`` (nx, nu), instead of
+            ``model.linearize(x, ts)`` (a linear time-varying model supplied by the caller); both
+            or neither.
+        u_prev : array_like, shape (nu,), optional
+            The input actually applied at the previous step, if it differs from the one returned
+            (saturated, overridden): the prediction error, the rate limit ``du_max`` and the rate
+            weight ``qdu`` then use it (default ``last_input``).
+
+        Returns
+        -------
+        ndarray, shape (nu,)
+            ``u_k``: with ``limits="exact"`` the first input of the constrained optimum, with
+            ``"clip"`` the unconstrained one clipped into ``[u_min, u_max]``, then into
+            ``u_prev ± du_max``.
+
+        Raises
+        ------
+        ValueError
+            A wrong shape or non-finite value (with ``on_invalid="raise"``), naming the argument;
+            :class:`NumericalError` from the solve. The controller is then exactly as before.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> import mpctune as mt
+        >>> model = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+        >>> ctrl = mt.Controller(model, 10, 0.1, np.eye(1), 1e-2 * np.eye(1))
+        >>> u = ctrl.step(np.zeros(2), np.ones(1))
+        >>> u.shape, bool(u[0] > 0), ctrl.prediction.shape
+        ((1,), True, (10, 1))
         """
     def reset(self) -> None:
         """Back to the state right after construction."""
@@ -353,10 +726,12 @@ class Controller:
         """Outcome of the last step.
 
         ``"ok"`` solved (with its limits, exactly); ``"held"`` met NaN/Inf and held the previous
-        input; ``"max_iter"`` the constrained solve reached its iteration cap and the first input
-        of its last iterate was clipped into the limits; ``"relaxed"`` the previous input lies
-        beyond ``[u_min, u_max]`` by more than the rate limit recovers in one step, so the box was
-        widened stage by stage to the nearest reachable input and that problem solved exactly.
+        input; ``"max_iter"`` the constrained solve stopped before its optimality conditions held
+        (its iteration cap ``5·N·nu + 50``, or a dual step without bound, which only rounding
+        allows) and the first input of its last iterate was clipped into the limits; ``"relaxed"``
+        the previous input lies beyond ``[u_min, u_max]`` by more than the rate limit recovers in
+        one step, so the box was widened stage by stage to the nearest reachable input and that
+        problem solved exactly.
         """
     @property
     def limits(self) -> Literal["exact", "clip"]:
@@ -425,7 +800,35 @@ class Controller:
         """Read a checkpoint written by ``save``; ``ValueError`` if foreign or corrupt."""
 
 def calibrate_phi(errors: ArrayLike) -> float:
-    """``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors ``errors`` (M, ny)."""
+    """The scale ``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors.
+
+    With this ``φ`` the filtered covariance ``C̃`` has mean trace ``ny`` on errors like these, so
+    that the tuned ``Qy`` sits at its nominal level in calm operation (DESIGN §2.6). Record the
+    errors with a fixed weight and nominal noise only (e.g. a log's ``"prediction_error"``, the
+    start-up dropped).
+
+    Parameters
+    ----------
+    errors : array_like, shape (M, ny)
+        One-step prediction errors ``e_k``.
+
+    Returns
+    -------
+    float
+
+    Raises
+    ------
+    ValueError
+        ``errors`` empty, not 2-D, non-finite, or all zero, naming ``errors``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> e = np.array([[0.01, 0.0], [0.0, 0.02], [0.01, 0.02]])
+    >>> mt.calibrate_phi(e)  # ny / mean(eᵀe) = 2 / mean(1e-4, 4e-4, 5e-4)
+    6000.0
+    """
 
 def closed_loop(
     plant: MovingSlide,
@@ -438,8 +841,66 @@ def closed_loop(
     x0: ArrayLike | None = None,
     substeps: int | None = None,
 ) -> _Log:
-    """One closed-loop run on ``plant``; noise given (T, nx) or drawn from ``noise_std`` and
-    ``seed``. The log holds ``t, x, x_meas, w, u, qy, covariance, prediction_error``."""
+    """One closed-loop run of ``controller`` on ``plant`` with additive measurement noise.
+
+    The controller is reset first and used as given. For ``k = 0..T−1``::
+
+        x_meas[k] = x[k] + noise[k]
+        u[k]      = controller.step(x_meas[k], reference[k+1 : k+1+N])
+        x[k+1]    = plant.simulate_step(x[k], u[k], ts, substeps)
+
+    with ``ts = controller.ts`` and ``N = controller.horizon``. For any other plant (a
+    ``LinearModel``, a Python plant) use :func:`mpctune.reference.closed_loop`, which takes any
+    object with ``simulate_step``.
+
+    Parameters
+    ----------
+    plant : MovingSlide
+        The simulated plant (may differ from the controller's model: model mismatch).
+    controller : Controller
+    reference : array_like, shape (T+N+1, ny)
+        ``reference[k]`` is the output reference at ``t_k = k·ts``; its length sets the number
+        of steps ``T = len(reference) − N − 1``.
+    noise : array_like, shape (T, nx), optional
+        The measurement noise. Or give ``noise_std`` and ``seed``.
+    noise_std : array_like, shape (T, nx), optional
+        Standard deviation of Gaussian noise drawn with ``seed`` (ChaCha8; the same draws as
+        :func:`measurement_noise`).
+    seed : int, optional
+        Seed of the noise drawn from ``noise_std``.
+    x0 : array_like, shape (nx,), optional
+        Initial true state; default ``[reference[0], 0, …]``.
+    substeps : int, optional
+        Integrator sub-steps of the plant per sample (default 10).
+
+    Returns
+    -------
+    dict of ndarray
+        ``"t"`` (T,), ``"x"`` (T+1, nx) true states, ``"x_meas"`` (T, nx), ``"w"`` (T, ny),
+        ``"u"`` (T, nu), ``"qy"`` (T, ny, ny) the ``Qy`` of each step, ``"covariance"``
+        (T, ny, ny) ``C̃`` after each step (zeros untuned), ``"prediction_error"`` (T, ny).
+        :func:`mpctune.plots.plot_run` draws it.
+
+    Raises
+    ------
+    ValueError
+        Shapes that do not fit the controller, both or neither of ``noise`` and
+        ``noise_std``, a missing ``seed``, a too short ``reference``, or a run that fails
+        (:class:`NumericalError`); naming the argument.
+    TypeError
+        ``plant`` not a ``MovingSlide`` or ``controller`` not a ``Controller``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> robot = mt.MovingSlide()
+    >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
+    >>> std = np.full((50, 6), 1e-4)
+    >>> log = mt.closed_loop(robot, ctrl, np.zeros((61, 3)), noise_std=std, seed=0)  # T + N + 1
+    >>> sorted(log), log["x"].shape, log["u"].shape
+    (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4))
+    """
 
 def closed_loop_many(
     plant: MovingSlide,
@@ -452,8 +913,74 @@ def closed_loop_many(
     substeps: int | None = None,
     threads: int | None = None,
 ) -> list[_Log]:
-    """One closed-loop run per seed, in parallel; result ``i`` equals ``closed_loop(...,
-    noise_std=noise_std, seed=seeds[i])`` bit for bit, whatever ``threads`` is."""
+    """One :func:`closed_loop` per seed, in parallel (rayon threads, GIL released).
+
+    Result ``i`` equals ``closed_loop(plant, controller, reference, noise_std=noise_std,
+    seed=seeds[i], ...)`` bit for bit, whatever ``threads`` is. Each run uses its own copy of
+    the controller: ``controller`` is left untouched.
+
+    Parameters
+    ----------
+    plant, controller, reference, x0, substeps
+        As :func:`closed_loop`.
+    noise_std : array_like, shape (T, nx)
+        Noise standard deviation per step.
+    seeds : list of int
+        One run per seed.
+    threads : int, optional
+        Worker threads (default: rayon's, the CPUs available).
+
+    Returns
+    -------
+    list of dict
+        The logs, in the order of ``seeds``.
+
+    Raises
+    ------
+    ValueError, TypeError
+        As :func:`closed_loop`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> robot = mt.MovingSlide()
+    >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
+    >>> std, w = np.full((20, 6), 1e-4), np.zeros((31, 3))
+    >>> logs = mt.closed_loop_many(robot, ctrl, w, std, [0, 1], threads=2)
+    >>> one = mt.closed_loop(robot, ctrl, w, noise_std=std, seed=1)
+    >>> len(logs), bool(np.array_equal(logs[1]["u"], one["u"]))
+    (2, True)
+    """
 
 def measurement_noise(noise_std: ArrayLike, seed: int) -> _Array:
-    """The measurement noise (T, nx) that ``closed_loop`` draws for ``noise_std`` and ``seed``."""
+    """The measurement noise that :func:`closed_loop` draws for ``noise_std`` and ``seed``.
+
+    Gaussian, ChaCha8 stream seeded with ``seed``: the same samples on every platform, so that
+    another simulator (e.g. :func:`mpctune.reference.closed_loop`) can be fed the core's noise.
+
+    Parameters
+    ----------
+    noise_std : array_like, shape (T, nx)
+        Standard deviation per step and state, ``>= 0``.
+    seed : int
+
+    Returns
+    -------
+    ndarray, shape (T, nx)
+
+    Raises
+    ------
+    ValueError
+        Negative or non-finite ``noise_std``, naming it.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> n = mt.measurement_noise(np.full((1000, 2), 0.01), 7)
+    >>> n.shape, bool(np.array_equal(n, mt.measurement_noise(np.full((1000, 2), 0.01), 7)))
+    ((1000, 2), True)
+    >>> bool(0.009 < n.std() < 0.011)
+    True
+    """

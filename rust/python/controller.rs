@@ -21,10 +21,155 @@ use crate::model::{AnyModel, ExternalModel};
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 ///
+/// Every step minimises, over the horizon `N`,
+///
+///     J = Σ_{i=1..N} (ŷ_{k+i} − w_{k+i})ᵀ Qy (ŷ_{k+i} − w_{k+i})
+///         + Σ_{i=0..N−1} u_{k+i}ᵀ Qu u_{k+i}
+///         (+ Σ_{i=0..N−1} Δu_{k+i}ᵀ Qdu Δu_{k+i}) (+ x_{k+N}ᵀ Qf x_{k+N})
+///
+/// on the model's `A_k, B_k` (re-linearised at the measured state every step), under the
+/// input limits if any, and applies the first input `u_k`. `qu` weights the input `u`
+/// itself, not its increment `Δu` (that is `qdu`): a larger `qu` asks for smaller inputs,
+/// and with a non-zero reference that needs a steady input it leaves an offset (`qu` small
+/// against `qy`: e.g. `1e-2` for unit outputs and inputs, the robot's `1e-8` for outputs
+/// in metres and forces in newtons). Both weights are quadratic: the paper's square-root
+/// factors are their square roots (its `1e-4` is `qu = 1e-8` here).
+///
+/// With `tuning=` the output weight is not `qy` but tuned on line from the one-step
+/// prediction errors `e_k = C x_k − C (A_{k−1} x_{k−1} + B_{k−1} u_{k−1})`: the filter
+/// `C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ`, started at `C̃_0 = d₀ I`, gives `Qy = C̃⁻¹`
+/// (precision law) or `q₀ C̃^{−p}` (power law); `qy` is then only the weight reported before
+/// the first step. How to choose the tuning:
+///
+/// * `φ` scales the errors so that `C̃ ≈ I` in calm operation: `φ = ny / mean(eᵀe)` of
+///   errors recorded with a fixed weight and nominal noise (:func:`calibrate_phi`); about
+///   `1/σ²` when sensor noise of standard deviation σ dominates the errors.
+/// * λ (or the half-time `ℓ½`, `λ = 2^{−1/ℓ½}`) sets how fast `Qy` follows the errors: a
+///   short half-time backs off within a few samples of a disturbance and recovers as fast; the
+///   paper's `λ = 0.93` is `ℓ½ ≈ 9.55` steps, the recommended set-up uses one step.
+/// * `d₀`, the initial dispersion: `Qy` starts at `1/d₀` (precision law; `q₀ d₀^{−p}`
+///   for the power law) and rises as the filter forgets the start, doubling every half-time while
+///   the errors are small. The paper's `d₀ = 100` starts cautiously; `d₀ = 1` starts at the
+///   nominal weight.
+/// * Or let :meth:`CovarianceTuning.from_errors` choose all of them (and the level `q₀`).
+///
+/// Input limits hold on every stage `i = 0..N−1` of the horizon (DESIGN §2.9):
+/// `u_min <= u_{k+i} <= u_max` and `|u_{k+i} − u_{k+i−1}| <= du_max`, where `u_{k−1}` is
+/// the input applied at the previous step (`step(u_prev=)`, default `last_input`); `qdu`
+/// weights the same increments `Δu_{k+i} = u_{k+i} − u_{k+i−1}`. With `limits="exact"` (the
+/// default) a step minimises `J` under the limits: a dual active-set QP started at the
+/// unconstrained minimiser, on the solver's own factor, warm-started from the last step's active
+/// set one stage on (`qp_iterations`, `active_constraints` and `status` report it); when no
+/// limit is active the input is the unconstrained one. `limits="clip"` solves unconstrained
+/// and clips the first input into `[u_min, u_max]`, then into `u_prev ± du_max`: cheaper, but
+/// it plans as if there were no limits. If `u_{k−1}` lies so far beyond the box that the rate
+/// limit cannot bring it back in one step, the box is widened stage by stage to the nearest
+/// reachable input and that problem solved exactly (`status == "relaxed"`).
+///
+/// Parameters
+/// ----------
+/// model : LinearModel, MovingSlide or model object
+///     The prediction model. Any object with `nx`, `nu`, `c` (ny, nx) and
+///     `linearize(x, ts) -> (A_k, B_k)` (discrete matrices) works; `MovingSlide` is
+///     re-linearised in Rust, a Python model costs one Python call per step.
+/// horizon : int
+///     Prediction horizon `N >= 1` [steps].
+/// ts : float
+///     Sample time [s], positive and finite (passed to `model.linearize`).
+/// qy : array_like, shape (ny, ny)
+///     Quadratic output weight, symmetric positive semi-definite: the weight of an untuned
+///     controller.
+/// qu : array_like, shape (nu, nu)
+///     Quadratic weight of the input `u` (not of `Δu`), symmetric positive definite.
+/// tuning : CovarianceTuning, optional
+///     Tunes `Qy` on line (see above); default none (`Qy = qy` throughout).
+/// solver : {"qr", "riccati"}
+///     Stacked least squares on square-root weights (robust to `Qy/Qu` ratios far beyond
+///     1e12) or the backward Riccati recursion (O(N), refuses stages whose `Qu + BᵀPB` is
+///     too ill-conditioned); both give the same `u_k`.
+/// qf : array_like, shape (nx, nx), optional
+///     Quadratic terminal-state weight, symmetric positive semi-definite (default none).
+/// u_min, u_max : float or array_like (nu,), optional
+///     Bounds on every input of the horizon (a float: the same for every input; `±inf`:
+///     none); `u_min <= u_max`.
+/// du_max : float or array_like (nu,), optional
+///     Rate limits `|u_{k+i} − u_{k+i−1}| <= du_max` on every stage, `>= 0` (`inf`:
+///     none), with `u_{k−1}` the input applied at the previous step.
+/// qdu : array_like, shape (nu, nu), optional
+///     Quadratic weight of the increment `Δu_{k+i} = u_{k+i} − u_{k+i−1}`, symmetric
+///     positive semi-definite (default none); `solver="qr"` only.
+/// limits : {"exact", "clip"}
+///     `"exact"` (default): minimise `J` under the limits over the whole horizon (both
+///     solvers); `"clip"`: solve unconstrained and clip the first input into the box, then
+///     into `u_prev ± du_max`.
+/// on_invalid : {"raise", "hold"}
+///     What :meth:`step` does with a non-finite `x` or `w` (or a prediction error that
+///     overflows): raise `ValueError`, or return the last input unchanged with
+///     `status == "held"`, leaving `C̃` and `Qy` as they were.
+///
+/// Raises
+/// ------
+/// ValueError
+///     A weight of the wrong shape, not symmetric or not (semi-)definite, `horizon < 1`,
+///     `ts` not positive and finite, an unknown `solver`/`on_invalid`/`limits`,
+///     `u_min > u_max`, `du_max < 0`, a NaN limit, `qdu` with `solver="riccati"`, or a
+///     model whose sizes or `c` do not fit (the message names the argument). The
+///     core's kinds are :class:`ShapeError` and :class:`NumericalError`.
+/// TypeError
+///     An argument of the wrong type (e.g. `tuning` that is not a `CovarianceTuning`).
+///
+/// Attributes
+/// ----------
+/// status : {"ok", "held", "max_iter", "relaxed"}
+///     Outcome of the last step: solved (`"ok"`), held the previous input on NaN/Inf
+///     (`"held"`), the constrained solve stopped unconverged (`"max_iter"`: its first input
+///     clipped into the limits), or solved with the box widened (`"relaxed"`, see above).
+/// limits : {"exact", "clip"}
+///     How `u_min`, `u_max` and `du_max` enter a step.
+/// qdu, du_max, u_min, u_max : ndarray or None
+///     The rate weight (nu, nu) and the limits (nu,), `None` where not given.
+/// qp_iterations : int
+///     Iterations of the last exactly constrained solve (0 if no limit was active): its cost.
+/// active_constraints : list of (int, int, str)
+///     `(stage, input, kind)` of the limits active at the last exactly constrained solve,
+///     `kind` one of `"upper"`, `"lower"` (the box) or `"rate_up"`, `"rate_down"`.
+///
+/// See Also
+/// --------
+/// CovarianceTuning, closed_loop, mpctune.plots.plot_run
+///
+/// Notes
+/// -----
 /// Picklable and copyable (a restored controller continues bit-identically); `save`/`load`
 /// write and read checkpoints. Not thread-safe: with a native model the GIL serialises calls
 /// from several threads; while a step runs a Python model's `linearize`, a call from another
-/// thread raises `RuntimeError`.
+/// thread raises `RuntimeError`. A rejected call changes nothing.
+///
+/// Examples
+/// --------
+/// A double integrator driven to `y = 1` with sensor noise, the weight tuned on line:
+///
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> model = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+/// >>> tuning = mt.CovarianceTuning(half_time=5, phi=1e4, initial_dispersion=100)
+/// >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-2 * np.eye(1), tuning=tuning)
+/// >>> x, rng = np.zeros(2), np.random.default_rng(0)
+/// >>> for k in range(100):
+/// ...     u = ctrl.step(x + rng.normal(0, 0.01, 2), np.ones(1))
+/// ...     x = model.a @ x + model.b @ u
+/// >>> round(float(x[0]), 2), ctrl.steps, ctrl.covariance.shape, ctrl.status
+/// (1.0, 100, (1, 1), 'ok')
+///
+/// The same plant asked for the step with `|u| <= 0.5`: the limit binds over most of the
+/// horizon, and the returned input is the bound:
+///
+/// >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-4 * np.eye(1), u_min=-0.5, u_max=0.5)
+/// >>> u = ctrl.step(np.zeros(2), np.ones(1))
+/// >>> float(u[0]), ctrl.status, ctrl.qp_iterations, len(ctrl.active_constraints)
+/// (0.5, 'ok', 20, 19)
+/// >>> sorted(ctrl.active_constraints)[:2]
+/// [(0, 0, 'upper'), (1, 0, 'upper')]
 #[pyclass(name = "Controller", module = "mpctune")]
 pub struct PyController {
     pub(crate) inner: Controller<AnyModel>,
@@ -138,7 +283,45 @@ impl PyController {
         })
     }
 
-    /// One control step: measured state `x` (nx,), reference `w` (N, ny) or (ny,) → `u_k` (nu,).
+    /// One control step: the input `u_k` for the measured state `x` and the reference `w`.
+    ///
+    /// Parameters
+    /// ----------
+    /// x : array_like, shape (nx,)
+    ///     Measured (or estimated) state `x_k`.
+    /// w : array_like, shape (N, ny) or (ny,)
+    ///     Output reference `w_{k+1..k+N}` over the horizon, or one row held over it.
+    /// a, b : array_like, optional
+    ///     The model of this step, `A_k` (nx, nx) and `B_k` (nx, nu), instead of
+    ///     `model.linearize(x, ts)` (a linear time-varying model supplied by the caller); both
+    ///     or neither.
+    /// u_prev : array_like, shape (nu,), optional
+    ///     The input actually applied at the previous step, if it differs from the one returned
+    ///     (saturated, overridden): the prediction error, the rate limit `du_max` and the rate
+    ///     weight `qdu` then use it (default `last_input`).
+    ///
+    /// Returns
+    /// -------
+    /// ndarray, shape (nu,)
+    ///     `u_k`: with `limits="exact"` the first input of the constrained optimum, with
+    ///     `"clip"` the unconstrained one clipped into `[u_min, u_max]`, then into
+    ///     `u_prev ± du_max`.
+    ///
+    /// Raises
+    /// ------
+    /// ValueError
+    ///     A wrong shape or non-finite value (with `on_invalid="raise"`), naming the argument;
+    ///     :class:`NumericalError` from the solve. The controller is then exactly as before.
+    ///
+    /// Examples
+    /// --------
+    /// >>> import numpy as np
+    /// >>> import mpctune as mt
+    /// >>> model = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    /// >>> ctrl = mt.Controller(model, 10, 0.1, np.eye(1), 1e-2 * np.eye(1))
+    /// >>> u = ctrl.step(np.zeros(2), np.ones(1))
+    /// >>> u.shape, bool(u[0] > 0), ctrl.prediction.shape
+    /// ((1,), True, (10, 1))
     #[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None))]
     fn step<'py>(
         slf: &Bound<'py, Self>,
@@ -247,7 +430,15 @@ impl PyController {
     fn last_input<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.last_input())
     }
-    /// `"ok"` or `"held"` (the last step met NaN/Inf and held the previous input).
+    /// Outcome of the last step.
+    ///
+    /// `"ok"` solved (with its limits, exactly); `"held"` met NaN/Inf and held the previous
+    /// input; `"max_iter"` the constrained solve stopped before its optimality conditions held
+    /// (its iteration cap `5·N·nu + 50`, or a dual step without bound, which only rounding
+    /// allows) and the first input of its last iterate was clipped into the limits; `"relaxed"`
+    /// the previous input lies beyond `[u_min, u_max]` by more than the rate limit recovers in
+    /// one step, so the box was widened stage by stage to the nearest reachable input and that
+    /// problem solved exactly.
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status().name()

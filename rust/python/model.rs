@@ -15,6 +15,35 @@ use crate::model::{LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
 /// A fixed discrete model `x_{k+1} = A x_k + B u_k`, `y_k = C x_k`.
+///
+/// For a continuous model use :meth:`from_continuous` (exact zero-order hold) or, for a
+/// python-control system, :meth:`from_control`. Any model works in :class:`Controller`; this
+/// one is linearised for free (`linearize` returns `(A, B)`).
+///
+/// Parameters
+/// ----------
+/// a : array_like, shape (nx, nx)
+///     `A`.
+/// b : array_like, shape (nx, nu)
+///     `B`.
+/// c : array_like, shape (ny, nx)
+///     `C` (no feedthrough: `D = 0`).
+///
+/// Raises
+/// ------
+/// ValueError
+///     Shapes that do not fit together, or non-finite entries (:class:`ShapeError` for a
+///     shape), naming `a`, `b` or `c`.
+///
+/// Examples
+/// --------
+/// >>> import mpctune as mt
+/// >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+/// >>> m, m.nx, m.nu, m.ny
+/// (LinearModel(nx=2, nu=1, ny=1), 2, 1, 1)
+/// >>> a, b = m.linearize()
+/// >>> a.tolist()
+/// [[1.0, 0.1], [0.0, 1.0]]
 #[pyclass(name = "LinearModel", module = "mpctune", frozen, from_py_object)]
 #[derive(Clone)]
 pub struct PyLinearModel {
@@ -218,7 +247,49 @@ fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
     obj.extract::<f64>().map_err(|_| not_real())
 }
 
-/// The Moving-Slide planar parallel robot of DESIGN §3 (4 drives, 3 DOF).
+/// The Moving-Slide planar parallel robot of DESIGN §3 (4 drives on two rails, 3 DOF).
+///
+/// State `x = (x, y, ψ, ẋ, ẏ, ψ̇)` of the platform, inputs the four slider forces [N],
+/// outputs the pose `y = (x, y, ψ)` (`C = [I₃ 0]`). As a model it is re-linearised in Rust
+/// every step (exact zero-order hold of the state-dependent `(A_c(x), B_c(x))`); as a plant
+/// :meth:`simulate_step` integrates the nonlinear dynamics (RK4).
+///
+/// Parameters
+/// ----------
+/// rail_y : float
+///     Rail ordinate `Y` [m] (sliders 1, 2 at `+Y`, 3, 4 at `−Y`); default 0.45.
+/// joints : array_like, shape (4, 2), optional
+///     Platform joints `r_i` in the platform frame [m]; default
+///     `((−0.15, 0.05), (0.15, 0.05), (−0.15, −0.05), (0.15, −0.05))`.
+/// link_length : float
+///     Link length `L` [m]; default 0.6. It must reach the rails over the whole workspace.
+/// platform_mass, platform_inertia : float
+///     [kg], [kg m²]; defaults 6 and 0.06.
+/// slider_mass, slider_friction : float
+///     `m_s` [kg] and viscous friction `b` [N s/m] of each slider; defaults 2 and 20.
+/// force_limit : float
+///     Drive force limit [N] (`inf`: none); default 300. Used by the scenarios' saturation,
+///     not by the dynamics.
+///
+/// Raises
+/// ------
+/// ValueError
+///     A parameter out of range, or links too short to reach the rails (the message gives
+///     the shortest length that works).
+///
+/// Examples
+/// --------
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> robot = mt.MovingSlide()
+/// >>> robot.nx, robot.nu, robot.ny, robot.inverse_kinematics(np.zeros(3)).shape
+/// (6, 4, 3, (4,))
+/// >>> a, b = robot.linearize(np.zeros(6), 0.02)
+/// >>> a.shape, b.shape
+/// ((6, 6), (6, 4))
+/// >>> x1 = robot.simulate_step(np.zeros(6), np.zeros(4), 0.02)
+/// >>> bool(np.allclose(x1, 0))  # at rest without force: stays at rest
+/// True
 #[pyclass(name = "MovingSlide", module = "mpctune", frozen, from_py_object)]
 #[derive(Clone)]
 pub struct PyMovingSlide {

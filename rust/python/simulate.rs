@@ -112,7 +112,65 @@ fn prepare(
     })
 }
 
-/// One closed-loop run on `plant`; noise given as `noise` (T, nx) or drawn from `noise_std` and `seed`.
+/// One closed-loop run of `controller` on `plant` with additive measurement noise.
+///
+/// The controller is reset first and used as given. For `k = 0..T−1`::
+///
+///     x_meas[k] = x[k] + noise[k]
+///     u[k]      = controller.step(x_meas[k], reference[k+1 : k+1+N])
+///     x[k+1]    = plant.simulate_step(x[k], u[k], ts, substeps)
+///
+/// with `ts = controller.ts` and `N = controller.horizon`. For any other plant (a
+/// `LinearModel`, a Python plant) use :func:`mpctune.reference.closed_loop`, which takes any
+/// object with `simulate_step`.
+///
+/// Parameters
+/// ----------
+/// plant : MovingSlide
+///     The simulated plant (may differ from the controller's model: model mismatch).
+/// controller : Controller
+/// reference : array_like, shape (T+N+1, ny)
+///     `reference[k]` is the output reference at `t_k = k·ts`; its length sets the number
+///     of steps `T = len(reference) − N − 1`.
+/// noise : array_like, shape (T, nx), optional
+///     The measurement noise. Or give `noise_std` and `seed`.
+/// noise_std : array_like, shape (T, nx), optional
+///     Standard deviation of Gaussian noise drawn with `seed` (ChaCha8; the same draws as
+///     :func:`measurement_noise`).
+/// seed : int, optional
+///     Seed of the noise drawn from `noise_std`.
+/// x0 : array_like, shape (nx,), optional
+///     Initial true state; default `[reference[0], 0, …]`.
+/// substeps : int, optional
+///     Integrator sub-steps of the plant per sample (default 10).
+///
+/// Returns
+/// -------
+/// dict of ndarray
+///     `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx), `"w"` (T, ny),
+///     `"u"` (T, nu), `"qy"` (T, ny, ny) the `Qy` of each step, `"covariance"`
+///     (T, ny, ny) `C̃` after each step (zeros untuned), `"prediction_error"` (T, ny).
+///     :func:`mpctune.plots.plot_run` draws it.
+///
+/// Raises
+/// ------
+/// ValueError
+///     Shapes that do not fit the controller, both or neither of `noise` and
+///     `noise_std`, a missing `seed`, a too short `reference`, or a run that fails
+///     (:class:`NumericalError`); naming the argument.
+/// TypeError
+///     `plant` not a `MovingSlide` or `controller` not a `Controller`.
+///
+/// Examples
+/// --------
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> robot = mt.MovingSlide()
+/// >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
+/// >>> std = np.full((50, 6), 1e-4)
+/// >>> log = mt.closed_loop(robot, ctrl, np.zeros((61, 3)), noise_std=std, seed=0)  # T + N + 1
+/// >>> sorted(log), log["x"].shape, log["u"].shape
+/// (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4))
 #[pyfunction]
 #[pyo3(signature = (plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=None))]
 pub fn closed_loop<'py>(
@@ -163,8 +221,44 @@ pub fn closed_loop<'py>(
     log_to_dict(py, log, nx, nu, ny)
 }
 
-/// One closed-loop run per seed, in parallel with the GIL released; result `i` equals
-/// `closed_loop(..., noise_std=noise_std, seed=seeds[i])` bit for bit, whatever `threads` is.
+/// One :func:`closed_loop` per seed, in parallel (rayon threads, GIL released).
+///
+/// Result `i` equals `closed_loop(plant, controller, reference, noise_std=noise_std,
+/// seed=seeds[i], ...)` bit for bit, whatever `threads` is. Each run uses its own copy of
+/// the controller: `controller` is left untouched.
+///
+/// Parameters
+/// ----------
+/// plant, controller, reference, x0, substeps
+///     As :func:`closed_loop`.
+/// noise_std : array_like, shape (T, nx)
+///     Noise standard deviation per step.
+/// seeds : list of int
+///     One run per seed.
+/// threads : int, optional
+///     Worker threads (default: rayon's, the CPUs available).
+///
+/// Returns
+/// -------
+/// list of dict
+///     The logs, in the order of `seeds`.
+///
+/// Raises
+/// ------
+/// ValueError, TypeError
+///     As :func:`closed_loop`.
+///
+/// Examples
+/// --------
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> robot = mt.MovingSlide()
+/// >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
+/// >>> std, w = np.full((20, 6), 1e-4), np.zeros((31, 3))
+/// >>> logs = mt.closed_loop_many(robot, ctrl, w, std, [0, 1], threads=2)
+/// >>> one = mt.closed_loop(robot, ctrl, w, noise_std=std, seed=1)
+/// >>> len(logs), bool(np.array_equal(logs[1]["u"], one["u"]))
+/// (2, True)
 #[pyfunction]
 #[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, x0=None, substeps=None, threads=None))]
 pub fn closed_loop_many<'py>(
@@ -216,7 +310,35 @@ pub fn closed_loop_many<'py>(
         .collect()
 }
 
-/// The exact measurement noise (T, nx) that `closed_loop` draws for `noise_std` (T, nx) and `seed`.
+/// The measurement noise that :func:`closed_loop` draws for `noise_std` and `seed`.
+///
+/// Gaussian, ChaCha8 stream seeded with `seed`: the same samples on every platform, so that
+/// another simulator (e.g. :func:`mpctune.reference.closed_loop`) can be fed the core's noise.
+///
+/// Parameters
+/// ----------
+/// noise_std : array_like, shape (T, nx)
+///     Standard deviation per step and state, `>= 0`.
+/// seed : int
+///
+/// Returns
+/// -------
+/// ndarray, shape (T, nx)
+///
+/// Raises
+/// ------
+/// ValueError
+///     Negative or non-finite `noise_std`, naming it.
+///
+/// Examples
+/// --------
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> n = mt.measurement_noise(np.full((1000, 2), 0.01), 7)
+/// >>> n.shape, bool(np.array_equal(n, mt.measurement_noise(np.full((1000, 2), 0.01), 7)))
+/// ((1000, 2), True)
+/// >>> bool(0.009 < n.std() < 0.011)
+/// True
 #[pyfunction]
 pub fn measurement_noise<'py>(
     py: Python<'py>,

@@ -10,7 +10,71 @@ use crate::tuning::{
     DEFAULT_POWER_EXPONENT,
 };
 
-/// Parameters of the on-line tuning of `Qy` (DESIGN §2.6).
+/// Parameters of the on-line tuning of `Qy` (DESIGN §2.6, §2.8).
+///
+/// The filter `C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ` (`λ_a` instead of `λ` when
+/// `φ‖e_k‖² > tr C̃_{k−1}`), started at `C̃_0 = d₀ I`, and the weight
+/// `Qy = q₀ V clip(Λ, min_dispersion, max_dispersion)^{−p} Vᵀ` for `C̃ = V Λ Vᵀ`
+/// (`p = 1, q₀ = 1`: the paper's `Qy = C̃⁻¹`). Immutable; `replace` gives a modified copy.
+///
+/// Choosing the numbers (tutorial "Choosing λ, φ and the initial dispersion"):
+///
+/// * `phi`: `ny / mean(eᵀe)` of nominal prediction errors (:func:`calibrate_phi`), so that
+///   `C̃ ≈ I` in calm operation and `Qy` sits at `q₀`; about `1/σ²` for sensor noise σ.
+/// * `forgetting` / `half_time`: a sample's weight in `C̃` halves every `ℓ½` steps
+///   (`λ = 2^{−1/ℓ½}`). Short: `Qy` follows the errors within a few samples; long: smoother,
+///   later. Paper: `λ = 0.93` (`ℓ½ ≈ 9.55`); recommended: `ℓ½ = 1`.
+/// * `initial_dispersion` `d₀`: the start `C̃_0 = d₀ I`; `Qy` starts at `q₀ d₀^{−p}`
+///   and rises, doubling (for `p = 1`) every half-time while the errors are small.
+/// * `law`, `exponent`, `level`, `min_dispersion`: the recommended set-up
+///   (:meth:`from_errors`) is `law="power"`, `p = 1/4`, `min_dispersion = 1` (the weight
+///   only ever falls below `q₀`) and `q₀` at the knee of a fixed-weight front.
+///
+/// Parameters
+/// ----------
+/// forgetting : float, optional
+///     `λ` in (0, 1); default 0.93 unless `half_time` is given.
+/// half_time : float, optional
+///     `ℓ½ > 0` [steps], instead of `forgetting` (at most one of the two).
+/// phi : float
+///     `φ > 0`, the scale of the raw estimate `φ e eᵀ` (default 1).
+/// initial_dispersion : float
+///     `d₀ > 0` (default 100, the paper's).
+/// law : {"precision", "factor", "power"}
+///     `p = 1` (`Qy = C̃⁻¹`, eq. 17), `p = 2` (`C̃⁻¹` as the square-root weight) or
+///     `p = exponent`.
+/// min_dispersion, max_dispersion : float
+///     Clamp of the eigenvalues of `C̃` when `Qy` is formed (the filter state is not
+///     altered); defaults `1e-9` and `inf`.
+/// exponent : float, optional
+///     `p > 0` of the `"power"` law (default 0.5); the other laws fix it.
+/// level : float
+///     `q₀ > 0`: the tuned `Qy` at `C̃ = I` (default 1).
+/// attack, attack_half_time : float, optional
+///     `λ_a` or its half-time, used when a sample exceeds the estimate; default `λ`
+///     (the paper's symmetric filter).
+///
+/// Raises
+/// ------
+/// ValueError
+///     A value out of range, both `forgetting` and `half_time` (or both attack forms),
+///     an unknown `law`, or `exponent` with a law other than `"power"`; the message
+///     names the argument.
+/// TypeError
+///     A non-numeric value.
+///
+/// Examples
+/// --------
+/// >>> import mpctune as mt
+/// >>> t = mt.CovarianceTuning(half_time=9.55, phi=1e4)
+/// >>> round(t.forgetting, 4), t.law, t.exponent, t.initial_dispersion
+/// (0.93, 'precision', 1.0, 100.0)
+/// >>> t.replace(law="power", exponent=0.25, level=0.02).level
+/// 0.02
+/// >>> mt.CovarianceTuning(forgetting=0.9, half_time=3)
+/// Traceback (most recent call last):
+/// ...
+/// mpctune.MpctuneError: forgetting: give forgetting or half_time, not both
 #[pyclass(
     name = "CovarianceTuning",
     module = "mpctune",
@@ -207,7 +271,22 @@ impl PyCovarianceTuning {
         )
     }
 
-    /// The recommended tuning from nominal prediction errors (`mpctune.autosetup.from_errors`).
+    /// The recommended tuning from nominal prediction errors.
+    ///
+    /// `φ` from the errors, the level `q₀` from an internal fixed-weight sweep on the model
+    /// (24 weights × 3 seeds of closed loops on `model` as the plant, on `reference`, with
+    /// `noise_std`), and the power law `p = 1/4` with a one-step half-time around it. Give
+    /// `level=` to skip the sweep. Parameters, returns and errors: see
+    /// :func:`mpctune.autosetup.from_errors`.
+    ///
+    /// Examples
+    /// --------
+    /// >>> import numpy as np
+    /// >>> import mpctune as mt
+    /// >>> e = np.random.default_rng(0).normal(0, 1e-3, (500, 2))
+    /// >>> t = mt.CovarianceTuning.from_errors(e, level=0.05)
+    /// >>> t.law, t.exponent, t.half_time, t.level
+    /// ('power', 0.25, 1.0, 0.05)
     #[staticmethod]
     #[pyo3(signature = (errors, **kwargs))]
     fn from_errors<'py>(
@@ -280,7 +359,34 @@ impl PyCovarianceTuning {
 /// The `format` of pickled `CovarianceTuning` parameters.
 const FORMAT: &str = "mpctune.CovarianceTuning";
 
-/// `φ = ny / mean_k(e_kᵀ e_k)` from a record of nominal prediction errors `errors` (M, ny).
+/// The scale `φ = ny / mean_k(e_kᵀ e_k)` from nominal prediction errors.
+///
+/// With this `φ` the filtered covariance `C̃` has mean trace `ny` on errors like these, so
+/// that the tuned `Qy` sits at its nominal level in calm operation (DESIGN §2.6). Record the
+/// errors with a fixed weight and nominal noise only (e.g. a log's `"prediction_error"`, the
+/// start-up dropped).
+///
+/// Parameters
+/// ----------
+/// errors : array_like, shape (M, ny)
+///     One-step prediction errors `e_k`.
+///
+/// Returns
+/// -------
+/// float
+///
+/// Raises
+/// ------
+/// ValueError
+///     `errors` empty, not 2-D, non-finite, or all zero, naming `errors`.
+///
+/// Examples
+/// --------
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> e = np.array([[0.01, 0.0], [0.0, 0.02], [0.01, 0.02]])
+/// >>> mt.calibrate_phi(e)  # ny / mean(eᵀe) = 2 / mean(1e-4, 4e-4, 5e-4)
+/// 6000.0
 #[pyfunction]
 pub fn calibrate_phi(errors: &Bound<'_, PyAny>) -> PyResult<f64> {
     let e = mat_any(errors, "errors")?;

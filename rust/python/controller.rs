@@ -48,9 +48,9 @@ use crate::model::{AnyModel, ExternalModel};
 ///   short half-time backs off within a few samples of a disturbance and recovers as fast; the
 ///   paper's `λ = 0.93` is `ℓ½ ≈ 9.55` steps, the recommended set-up uses one step.
 /// * `d₀`, the initial dispersion: `Qy` starts at `1/d₀` (precision law; `q₀ d₀^{−p}`
-///   for the power law) and rises as the filter forgets the start, doubling every half-time while
-///   the errors are small. The paper's `d₀ = 100` starts cautiously; `d₀ = 1` starts at the
-///   nominal weight.
+///   for the power law) and rises as the filter forgets the start, by `2^p` (precision law:
+///   doubling) every half-time while the errors are small. The paper's `d₀ = 100` starts
+///   cautiously; `d₀ = 1` starts at the nominal weight.
 /// * Or let :meth:`CovarianceTuning.from_errors` choose all of them (and the level `q₀`).
 ///
 /// Input limits hold on every stage `i = 0..N−1` of the horizon (DESIGN §2.9):

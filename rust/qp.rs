@@ -75,25 +75,19 @@ impl Row {
         sign * self.value(v)
     }
 
-    /// Violation of `u` and its side: `(aᵀu − hi, +1)` or `(lo − aᵀu, −1)`, relative to
-    /// `1 + |bound| + scale`.
+    /// Violation of `u` and its side: `(aᵀu − hi, +1)` or `(lo − aᵀu, −1)`, and whether it
+    /// exceeds the tolerance `PRIMAL_TOL · (1 + |bound| + scale)`.
     #[inline]
-    fn violation(&self, u: &[f64], scale: f64) -> (f64, f64) {
+    fn violation(&self, u: &[f64], scale: f64) -> (f64, f64, bool) {
         let v = self.value(u);
-        let up = if self.hi < f64::INFINITY {
-            (v - self.hi) / (1.0 + self.hi.abs() + scale)
-        } else {
-            f64::NEG_INFINITY
-        };
-        let down = if self.lo > f64::NEG_INFINITY {
-            (self.lo - v) / (1.0 + self.lo.abs() + scale)
-        } else {
-            f64::NEG_INFINITY
-        };
+        let up = v - self.hi;
+        let down = self.lo - v;
+        let tol = |b: f64| PRIMAL_TOL * (1.0 + b.abs() + scale);
+        // An infinite bound gives −∞ here: never violated.
         if up >= down {
-            (up, 1.0)
+            (up, 1.0, up > tol(self.hi))
         } else {
-            (down, -1.0)
+            (down, -1.0, down > tol(self.lo))
         }
     }
 }
@@ -218,11 +212,11 @@ impl QpWorkspace {
     /// The most violated row for `u` outside the working set, beyond the tolerance, with its
     /// side. (A working-set row holds by construction, to rounding.)
     fn most_violated(&self, u: &[f64], scale: f64) -> Option<(usize, f64)> {
-        let mut best = PRIMAL_TOL;
+        let mut best = 0.0;
         let mut arg = None;
         for (r, row) in self.rows.iter().enumerate() {
-            let (v, s) = row.violation(u, scale);
-            if v > best && !self.work.iter().any(|&(w, _)| w == r) {
+            let (v, s, out) = row.violation(u, scale);
+            if out && v > best && !self.work.iter().any(|&(w, _)| w == r) {
                 best = v;
                 arg = Some((r, s));
             }

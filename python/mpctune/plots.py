@@ -16,17 +16,17 @@ Every figure carries a caption (law, φ, seeds, version: see
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure  # no pyplot: no backend, no global state
+
+from .metrics import atomic_write
 
 __all__ = [
     "FIGURES",
@@ -59,7 +59,8 @@ def save_figure(
 ) -> None:
     """Save ``fig`` as PNG to a temporary file next to ``path``, fsync, ``os.replace``.
 
-    A failed write leaves ``path`` as it was. A figure made with pyplot is closed.
+    A failed write raises and leaves ``path`` as it was (:func:`mpctune.metrics.atomic_write`).
+    A figure made with pyplot is closed.
 
     Parameters
     ----------
@@ -85,31 +86,13 @@ def save_figure(
     >>> Path(path).read_bytes()[1:4]
     b'PNG'
     """
-    path = os.fspath(path)
-    d = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".", suffix=".tmp", dir=d)
     try:
-        _default_mode(tmp)
-        with os.fdopen(fd, "wb") as f:
+        with atomic_write(path, "wb") as f:
             fig.savefig(f, format="png", dpi=dpi, metadata=dict(metadata or {}))
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
     finally:
         plt = sys.modules.get("matplotlib.pyplot")
         if plt is not None:  # a figure made with pyplot: release it
             plt.close(fig)
-
-
-def _default_mode(path: str) -> None:
-    """Give a ``mkstemp`` file (mode 0600) the usual ``0666 & ~umask`` mode."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
 
 
 def _subplots(nrows: int, ncols: int, *, figsize: tuple[float, float], **kw: Any) -> Any:

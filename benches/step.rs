@@ -214,7 +214,7 @@ fn stages(c: &mut Criterion, run: &Run) {
     pred.build(a.as_ref(), b.as_ref(), cm.as_ref());
     pred.free_response(&x, &mut f);
     let mut qr = QrWorkspace::new(6, 4, 3, n, false, false);
-    let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+    let mut ric = RiccatiWorkspace::new(6, 4, 3, n, false);
     let mut u = vec![0.0; n * 4];
 
     let mut g = c.benchmark_group("stage");
@@ -255,6 +255,7 @@ fn stages(c: &mut Criterion, run: &Run) {
                 cm.as_ref(),
                 qy.as_ref(),
                 qu.as_ref(),
+                None,
                 None,
                 black_box(&w),
                 black_box(&x),
@@ -317,7 +318,7 @@ fn scaling(c: &mut Criterion, run: &Run) {
     let qy = diag(3, 1.0);
     let qu = diag(4, 1e-8);
     for n in HORIZONS {
-        let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+        let mut ric = RiccatiWorkspace::new(6, 4, 3, n, false);
         let w = run.reference[(k + 1) * 3..(k + 1 + n) * 3].to_vec();
         let mut u = vec![0.0; n * 4];
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
@@ -328,6 +329,7 @@ fn scaling(c: &mut Criterion, run: &Run) {
                     cm.as_ref(),
                     qy.as_ref(),
                     qu.as_ref(),
+                    None,
                     None,
                     black_box(&w),
                     xs.as_slice(),

@@ -454,14 +454,6 @@ impl<M: Model> Controller<M> {
                 });
             }
         }
-        if cfg.solver == Solver::Riccati && rate {
-            return Err(Error::Invalid {
-                name: "qdu",
-                reason: "the rate weight is solved with solver=\"qr\"; solver=\"riccati\" has no \
-                         rate term"
-                    .into(),
-            });
-        }
 
         if let (Some(lo), Some(hi)) = (&cfg.u_min, &cfg.u_max) {
             if let Some(i) = (0..nu).find(|&i| lo[i] > hi[i]) {
@@ -484,7 +476,7 @@ impl<M: Model> Controller<M> {
             b: Mat::zeros(nx, nu),
             pred: Prediction::new(nx, nu, ny, n_qr, terminal),
             qr: QrWorkspace::new(nx, nu, ny, n_qr, terminal, rate),
-            riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric),
+            riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric, rate),
             pen: Penalisation::new(ny),
             f: vec![0.0; n * ny],
             w: vec![0.0; n * ny],
@@ -859,6 +851,7 @@ impl<M: Model> Controller<M> {
                 )?;
             }
             Solver::Riccati => {
+                let u_prev = u_prev.unwrap_or(&self.state.u_last);
                 ws.riccati.solve(
                     ws.a.as_ref(),
                     ws.b.as_ref(),
@@ -866,6 +859,7 @@ impl<M: Model> Controller<M> {
                     ws.qy.as_ref(),
                     self.cfg.qu.as_ref(),
                     self.cfg.qf.as_ref().map(|q| q.as_ref()),
+                    self.cfg.qdu.as_ref().map(|q| (q.as_ref(), u_prev)),
                     &ws.w,
                     x,
                     &mut ws.useq,

@@ -4,8 +4,15 @@
 //! With `P = CᵀQyC + S_{i+1}`, `p = CᵀQy w_{i+1} + s_{i+1}` and `H = Qu + BᵀPB`:
 //! `u_i = −K_i x_i + k_i`, `K_i = H⁻¹BᵀPA`, `k_i = H⁻¹Bᵀp`,
 //! `S_i = AᵀPA − (BᵀPA)ᵀK_i`, `s_i = Aᵀp − (BᵀPA)ᵀk_i`. Cost O(N).
+//!
+//! A rate weight `Qdu` on `Δu_i = u_i − u_{i−1}` (DESIGN §2.9) is a state augmentation:
+//! `ξ_i = [x_i; u_{i−1}]`, `ξ_{i+1} = [A 0; 0 0] ξ_i + [B; I] u_i`, `ξ_0 = [x_k; u_{k−1}]`, with
+//! the stage cost `(u_i − ξ_u)ᵀQdu(u_i − ξ_u)`: a state term `Q_ξ = diag(0, Qdu)`, a cross term
+//! `Sᵀ = [0, −Qdu]` and `H = Qu + Qdu + BᵀPB`, `K_i = H⁻¹(BᵀPA + Sᵀ)`,
+//! `S_i = AᵀPA + Q_ξ − (BᵀPA + Sᵀ)ᵀK_i`, `s_i = Aᵀp − (BᵀPA + Sᵀ)ᵀk_i` on the augmented
+//! matrices (run-time sizes path).
 
-use faer::MatRef;
+use faer::{Mat, MatRef};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::error::{Error, Result};
@@ -43,7 +50,23 @@ pub struct RiccatiWorkspace {
     /// Scratch of [`RiccatiWorkspace::hessian_solve`]: `p` (nx), `r` (nu), `s` (nx).
     lin: Vec<f64>,
     xi: Vec<f64>,
+    /// With a rate weight: the augmented `A`, `B`, `C`, `Qf` and `ξ_0`, and `Qdu` (taken out of
+    /// the workspace during a solve, so that nothing is allocated).
+    aug: Option<Augmented>,
+    /// Size of the plant state (`dims.0` is the augmented size with a rate weight).
+    nx0: usize,
     dims: (usize, usize, usize, usize),
+}
+
+/// The augmented system of a rate weight (see the module documentation).
+#[derive(Clone, Debug)]
+struct Augmented {
+    a: Mat<f64>,
+    b: Mat<f64>,
+    c: Mat<f64>,
+    qf: Mat<f64>,
+    x0: Vec<f64>,
+    qdu: Vec<f64>,
 }
 
 /// The data of one solve, as [`RiccatiWorkspace::solve`] receives it.
@@ -57,6 +80,8 @@ struct Problem<'a> {
     qf: Option<MatRef<'a, f64>>,
     w: &'a [f64],
     x: &'a [f64],
+    /// `Qdu` (nu × nu, column-major) with the augmented matrices above; `None` without.
+    qdu: Option<&'a [f64]>,
 }
 
 /// Copies `m` into the column-major slice `out`.
@@ -70,8 +95,19 @@ fn copy_cm(m: MatRef<'_, f64>, out: &mut [f64]) {
 }
 
 impl RiccatiWorkspace {
-    /// Allocates the workspace for `nx`, `nu`, `ny` and horizon `n`.
-    pub fn new(nx: usize, nu: usize, ny: usize, n: usize) -> Self {
+    /// Allocates the workspace for `nx`, `nu`, `ny` and horizon `n`, with or without a rate
+    /// weight.
+    pub fn new(nx: usize, nu: usize, ny: usize, n: usize, rate: bool) -> Self {
+        let nx0 = nx;
+        let aug = rate.then(|| Augmented {
+            a: Mat::zeros(nx + nu, nx + nu),
+            b: Mat::zeros(nx + nu, nu),
+            c: Mat::zeros(ny, nx + nu),
+            qf: Mat::zeros(nx + nu, nx + nu),
+            x0: vec![0.0; nx + nu],
+            qdu: vec![0.0; nu * nu],
+        });
+        let nx = if rate { nx + nu } else { nx };
         Self {
             a: vec![0.0; nx * nx],
             b: vec![0.0; nx * nu],
@@ -91,14 +127,18 @@ impl RiccatiWorkspace {
             hs: vec![0.0; n * nu * nu],
             lin: vec![0.0; 2 * nx + nu],
             xi: vec![0.0; 2 * nx],
+            aug,
+            nx0,
             dims: (nx, nu, ny, n),
         }
     }
 
     /// Solves for the whole input sequence `u` (N·nu) given the frozen model, quadratic weights,
-    /// reference `w` (N·ny, step-major) and current state `x`. The robot's sizes
-    /// (nx, nu, ny) = (6, 4, 3) take a fixed-size (stack-allocated, unrolled) path; every other
-    /// size the general one. Both follow the same recursion.
+    /// reference `w` (N·ny, step-major) and current state `x`; with a rate weight, `rate` holds
+    /// `Qdu` and the previous input `u_{k−1}`. The robot's sizes (nx, nu, ny) = (6, 4, 3)
+    /// without a rate weight take a fixed-size (stack-allocated, unrolled) path; every other
+    /// case the general one. Both follow the same recursion.
+    #[allow(clippy::too_many_arguments)]
     pub fn solve(
         &mut self,
         a: MatRef<'_, f64>,
@@ -107,10 +147,49 @@ impl RiccatiWorkspace {
         qy: MatRef<'_, f64>,
         qu: MatRef<'_, f64>,
         qf: Option<MatRef<'_, f64>>,
+        rate: Option<(MatRef<'_, f64>, &[f64])>,
         w: &[f64],
         x: &[f64],
         u: &mut [f64],
     ) -> Result<()> {
+        if let Some(mut g) = self.aug.take() {
+            let (nx, nu) = (self.nx0, self.dims.1);
+            let (qdu, u_prev) = rate.ok_or(Error::Numerical("rate weight missing"))?;
+            for j in 0..nx {
+                for i in 0..nx {
+                    g.a[(i, j)] = a[(i, j)];
+                    g.qf[(i, j)] = qf.map_or(0.0, |q| q[(i, j)]);
+                }
+                for i in 0..c.nrows() {
+                    g.c[(i, j)] = c[(i, j)];
+                }
+            }
+            for j in 0..nu {
+                for i in 0..nx {
+                    g.b[(i, j)] = b[(i, j)];
+                }
+                g.b[(nx + j, j)] = 1.0;
+                for i in 0..nu {
+                    g.qdu[j * nu + i] = qdu[(i, j)];
+                }
+            }
+            g.x0[..nx].copy_from_slice(x);
+            g.x0[nx..].copy_from_slice(u_prev);
+            let p = Problem {
+                a: g.a.as_ref(),
+                b: g.b.as_ref(),
+                c: g.c.as_ref(),
+                qy,
+                qu,
+                qf: Some(g.qf.as_ref()),
+                w,
+                x: &g.x0,
+                qdu: Some(&g.qdu),
+            };
+            let res = self.solve_general(&p, u);
+            self.aug = Some(g);
+            return res;
+        }
         let p = Problem {
             a,
             b,
@@ -120,6 +199,7 @@ impl RiccatiWorkspace {
             qf,
             w,
             x,
+            qdu: None,
         };
         let (nx, nu, ny, _) = self.dims;
         if (nx, nu, ny) == (6, 4, 3) {
@@ -144,6 +224,7 @@ impl RiccatiWorkspace {
             qf,
             w,
             x,
+            ..
         } = *p;
         let n = self.dims.3;
         let g = NU * (NX + 1);
@@ -205,8 +286,10 @@ impl RiccatiWorkspace {
             qf,
             w,
             x,
+            qdu,
         } = *p;
         let (nx, nu, ny, n) = self.dims;
+        let nx0 = self.nx0;
         let g = nu * (nx + 1);
         copy_cm(a, &mut self.a);
         copy_cm(b, &mut self.b);
@@ -238,9 +321,12 @@ impl RiccatiWorkspace {
             );
             gemm_nn(nx, nx, nx, &self.p, &self.a, &mut self.pa, false);
             gemm_nn(nx, nx, nu, &self.p, &self.b, &mut self.pb, false);
-            // H = Qu + BᵀPB (lower triangle is what the Cholesky reads).
+            // H = Qu + BᵀPB (+ Qdu) (lower triangle is what the Cholesky reads).
             copy_cm(qu, &mut self.h);
             gemm_tn(nu, nx, nu, 1.0, &self.b, &self.pb, &mut self.h, true);
+            if let Some(qdu) = qdu {
+                self.h.iter_mut().zip(qdu).for_each(|(h, q)| *h += q);
+            }
             // rhs = [BᵀPA, Bᵀp]
             gemm_tn(
                 nu,
@@ -262,6 +348,14 @@ impl RiccatiWorkspace {
                 &mut self.rhs[nu * nx..],
                 false,
             );
+            if let Some(qdu) = qdu {
+                // + Sᵀ = [0, −Qdu]: the cross term of the rate weight.
+                for r in 0..nu {
+                    for q in 0..nu {
+                        self.rhs[(nx0 + r) * nu + q] -= qdu[r * nu + q];
+                    }
+                }
+            }
             if !cholesky(nu, &mut self.h) {
                 return Err(Error::Numerical(NOT_PD));
             }
@@ -280,6 +374,14 @@ impl RiccatiWorkspace {
                         - dot(&r1[ii * nu..(ii + 1) * nu], kj);
                     self.s[jj * nx + ii] = v;
                     self.s[ii * nx + jj] = v;
+                }
+            }
+            if let Some(qdu) = qdu {
+                // + Q_ξ = diag(0, Qdu).
+                for c in 0..nu {
+                    for r in 0..nu {
+                        self.s[(nx0 + c) * nx + nx0 + r] += qdu[c * nu + r];
+                    }
                 }
             }
             let kv = &k[nx * nu..];
@@ -420,7 +522,7 @@ mod tests {
             let w: Vec<f64> = (0..n * 3).map(|_| rnd(&mut st)).collect();
             let x: Vec<f64> = (0..6).map(|_| rnd(&mut st)).collect();
             let qf = (trial % 2 == 1).then_some(qf.as_ref());
-            let mut ws = RiccatiWorkspace::new(6, 4, 3, n);
+            let mut ws = RiccatiWorkspace::new(6, 4, 3, n, false);
             let (mut u1, mut u2) = (vec![0.0; 4 * n], vec![0.0; 4 * n]);
             let p = Problem {
                 a: a.as_ref(),
@@ -431,6 +533,7 @@ mod tests {
                 qf,
                 w: &w,
                 x: &x,
+                qdu: None,
             };
             ws.solve_fixed::<6, 4, 3>(&p, &mut u1).unwrap();
             ws.solve_general(&p, &mut u2).unwrap();
@@ -450,7 +553,7 @@ mod tests {
         let c = Mat::<f64>::zeros(3, 6);
         let (qy, qu) = (Mat::<f64>::identity(3, 3), -Mat::<f64>::identity(4, 4));
         let (w, x, mut u) = (vec![0.0; 9], vec![0.0; 6], vec![0.0; 12]);
-        let mut ws = RiccatiWorkspace::new(6, 4, 3, n);
+        let mut ws = RiccatiWorkspace::new(6, 4, 3, n, false);
         let p = Problem {
             a: a.as_ref(),
             b: b.as_ref(),
@@ -460,6 +563,7 @@ mod tests {
             qf: None,
             w: &w,
             x: &x,
+            qdu: None,
         };
         assert!(ws.solve_fixed::<6, 4, 3>(&p, &mut u).is_err());
         assert!(ws.solve_general(&p, &mut u).is_err());

@@ -562,7 +562,7 @@ class Controller:
         none), with ``u_{k−1}`` the input applied at the previous step.
     qdu : array_like, shape (nu, nu), optional
         Quadratic weight of the increment ``Δu_{k+i} = u_{k+i} − u_{k+i−1}``, symmetric
-        positive semi-definite (default none); ``solver="qr"`` only.
+        positive semi-definite (default none).
     limits : {"exact", "clip"}
         ``"exact"`` (default): minimise ``J`` under the limits over the whole horizon (both
         solvers); ``"clip"``: solve unconstrained and clip the first input into the box, then
@@ -577,7 +577,7 @@ class Controller:
     ValueError
         A weight of the wrong shape, not symmetric or not (semi-)definite, ``horizon < 1``,
         ``ts`` not positive and finite, an unknown ``solver``/``on_invalid``/``limits``,
-        ``u_min > u_max``, ``du_max < 0``, a NaN limit, ``qdu`` with ``solver="riccati"``, or a
+        ``u_min > u_max``, ``du_max < 0``, a NaN limit, or a
         model whose sizes or ``c`` do not fit (the message names the argument). The
         core's kinds are :class:`ShapeError` and :class:`NumericalError`.
     TypeError

@@ -405,9 +405,7 @@ fn exact_controller(solver: Solver, run: &Run) -> Controller<AnyModel> {
     cfg.u_max = Some(vec![0.5 * peak; 4]);
     cfg.du_max = Some(vec![0.5 * step; 4]);
     cfg.limits = mpctune::controller::Limits::Exact;
-    if solver == Solver::Qr {
-        cfg.qdu = Some(diag(4, 1e-7));
-    }
+    cfg.qdu = Some(diag(4, 1e-7));
     ctrl = Controller::new(ctrl.model().clone(), cfg).unwrap();
     ctrl
 }

@@ -8,6 +8,7 @@
 pub mod controller;
 pub mod discretize;
 pub mod error;
+pub mod estimate;
 pub mod kernels;
 pub mod model;
 pub mod predict;
@@ -25,6 +26,7 @@ mod python;
 
 pub use controller::{Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status};
 pub use error::{Error, Result};
+pub use estimate::{KalmanConfig, KalmanFilter, KalmanState};
 pub use model::{AnyModel, ExternalModel, LinearModel, Model};
 pub use robot::{MovingSlide, MovingSlideParams};
 pub use tuning::{calibrate_phi, CovarianceTuning, Law};

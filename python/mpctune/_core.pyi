@@ -18,6 +18,7 @@ __all__ = [
     "FORMAT_VERSION",
     "Controller",
     "CovarianceTuning",
+    "KalmanFilter",
     "LinearModel",
     "MovingSlide",
     "MpctuneError",
@@ -798,6 +799,83 @@ class Controller:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Controller:
         """Read a checkpoint written by ``save``; ``ValueError`` if foreign or corrupt."""
+
+@final
+class KalmanFilter:
+    """Kalman filter on the controller's model: the estimate ``x̂_k`` from ``y = C x + v``.
+
+    Predicts with ``(A_k, B_k)``, the model's discretisation at ``x̂_{k−1}``, and corrects with
+    the innovation ``e_k = y − C x̂⁻`` in Joseph form; the first update after construction or
+    ``reset()`` corrects the prior ``x0``, ``p0`` only. ``steady=True``: the fixed DARE gain
+    (``LinearModel`` only). Picklable; a rejected call changes nothing.
+    """
+
+    def __new__(
+        cls,
+        model: LinearModel | MovingSlide | _ModelProtocol,
+        ts: float,
+        q: ArrayLike,
+        r: ArrayLike,
+        *,
+        x0: ArrayLike | None = None,
+        p0: ArrayLike | None = None,
+        steady: bool = False,
+    ) -> KalmanFilter: ...
+    def update(
+        self,
+        y: ArrayLike,
+        u_prev: ArrayLike,
+        *,
+        a: ArrayLike | None = None,
+        b: ArrayLike | None = None,
+    ) -> _Array:
+        """One update: measurement ``y`` (ny,), input ``u_prev`` (nu,) → estimate ``x̂_k`` (nx,)."""
+    def reset(self) -> None:
+        """Back to the state right after construction."""
+    @property
+    def x(self) -> _Array:
+        """Estimate ``x̂_k`` (nx,); ``x0`` before the first update."""
+    @property
+    def p(self) -> _Array:
+        """Covariance ``P_k`` of the estimate (nx, nx)."""
+    @property
+    def innovation(self) -> _Array:
+        """Innovation ``e_k = y_k − C x̂⁻_k`` (ny,) of the last update; zeros before the first."""
+    @property
+    def gain(self) -> _Array:
+        """Gain ``K_k`` (nx, ny) of the last update; zeros before the first (``K∞`` if steady)."""
+    @property
+    def steps(self) -> int:
+        """Updates since construction or ``reset()``."""
+    @property
+    def model(self) -> Any:
+        """The model object."""
+    @property
+    def ts(self) -> float:
+        """Sample time ``Ts`` [s]."""
+    @property
+    def q(self) -> _Array:
+        """Process covariance ``q`` (nx, nx)."""
+    @property
+    def r(self) -> _Array:
+        """Measurement covariance ``r`` (ny, ny)."""
+    @property
+    def steady(self) -> bool:
+        """Whether the gain is the fixed DARE gain ``K∞``."""
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+    @property
+    def ny(self) -> int:
+        """Number of outputs."""
+    def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+    @classmethod
+    def _from_state(cls, state: Any) -> KalmanFilter:
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
 
 def calibrate_phi(errors: ArrayLike) -> float:
     """The scale ``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors.

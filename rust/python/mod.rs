@@ -3,6 +3,7 @@
 
 mod controller;
 mod convert;
+mod estimator;
 mod model;
 mod pickle;
 mod simulate;
@@ -14,6 +15,7 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<controller::PyController>()?;
+    m.add_class::<estimator::PyKalmanFilter>()?;
     m.add_class::<model::PyLinearModel>()?;
     m.add_class::<model::PyMovingSlide>()?;
     m.add_class::<tuning::PyCovarianceTuning>()?;

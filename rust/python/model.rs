@@ -8,11 +8,41 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyTuple, PyType};
 
 use super::convert::{
-    as_f64, fmt_shape, mat_any, mat_to_py, opt_int_arg, to_py, vec_of, MAX_SUBSTEPS,
+    as_f64, fmt_shape, int_arg, mat_any, mat_to_py, opt_int_arg, to_py, vec_of, MAX_MODEL_DIM,
+    MAX_SUBSTEPS,
 };
 use super::pickle::{field, open, payload, restoring};
-use crate::model::{LinearModel, Model};
+use crate::model::{AnyModel, ExternalModel, LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
+
+/// The core model of a Python model argument and whether it is external (a Python object
+/// with `nx`, `nu`, `c` and `linearize(x, ts)`, whose `(A_k, B_k)` the caller supplies): the
+/// rules of `Controller(model, ...)`, shared by every class that takes a model.
+pub(crate) fn any_model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool)> {
+    if let Ok(m) = model.cast::<PyMovingSlide>() {
+        return Ok((AnyModel::MovingSlide(m.get().inner.clone()), false));
+    }
+    if let Ok(m) = model.cast::<PyLinearModel>() {
+        return Ok((AnyModel::Linear(m.get().inner.clone()), false));
+    }
+    // Any object with the model protocol: nx, nu, c and linearize(x, ts).
+    let attr = |n: &str| {
+        model.getattr(n).map_err(|_| {
+            PyTypeError::new_err(format!(
+                "model: expected mpctune.LinearModel, mpctune.MovingSlide or an object with nx, nu, ny, c and linearize(x, ts); {} has no {n:?}",
+                model.get_type().name().map(|s| s.to_string()).unwrap_or_default()
+            ))
+        })
+    };
+    let nx = int_arg(&attr("nx")?, "model.nx", 1, MAX_MODEL_DIM)? as usize;
+    let nu = int_arg(&attr("nu")?, "model.nu", 1, MAX_MODEL_DIM)? as usize;
+    let c = mat_any(&attr("c")?, "model.c")?;
+    attr("linearize")?;
+    Ok((
+        AnyModel::External(ExternalModel::new(nx, nu, c).map_err(to_py)?),
+        true,
+    ))
+}
 
 /// A fixed discrete model `x_{k+1} = A x_k + B u_k`, `y_k = C x_k`.
 ///
@@ -232,7 +262,7 @@ impl PyLinearModel {
 }
 
 /// A real Python number (not `bool`) as `f64`: `TypeError` naming the argument otherwise.
-fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
+pub(crate) fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
     let not_real = || {
         PyTypeError::new_err(format!(
             "{name}: expected a real number but found {}",

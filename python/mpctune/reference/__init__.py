@@ -17,11 +17,13 @@ Modules, in data-flow order:
 * :mod:`.tuning` — :class:`CovarianceTuning`, :func:`calibrate_phi`, covariance
   filter and ``Qy`` laws (§2.6);
 * :mod:`.controller` — :class:`Controller`, the receding-horizon loop;
+* :mod:`.estimate` — :class:`KalmanFilter`, output feedback (``x̂`` from ``y = C x + v``);
 * :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
 """
 
 from ._validate import MpctuneError, NumericalError, ShapeError
 from .controller import Controller
+from .estimate import KalmanFilter
 from .model import LinearModel
 from .predict import prediction_matrices, terminal_matrices
 from .robot import MovingSlide
@@ -32,6 +34,7 @@ from .tuning import CovarianceTuning, calibrate_phi, filter_covariance, penalisa
 __all__ = [
     "Controller",
     "CovarianceTuning",
+    "KalmanFilter",
     "LinearModel",
     "MovingSlide",
     "MpctuneError",

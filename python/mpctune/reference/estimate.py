@@ -1,0 +1,399 @@
+"""Output feedback: the Kalman filter twin of ``rust/estimate.rs`` (issue 15).
+
+The model is ``x_{k+1} = A_k x_k + B_k u_k + w_k``, ``y_k = C x_k + v_k`` with
+``w ~ N(0, q)``, ``v ~ N(0, r)``, ``(A_k, B_k) = model.linearize(x̂_{k−1}, ts)`` and ``C`` the
+model's output matrix. One :meth:`KalmanFilter.update`:
+
+.. math::
+
+    \\hat x^- = A \\hat x_{k-1} + B u_{k-1}, \\quad P^- = A P A^T + Q, \\\\
+    e_k = y_k - C \\hat x^-, \\quad K = P^- C^T (C P^- C^T + R)^{-1}, \\\\
+    \\hat x_k = \\hat x^- + K e_k, \\quad P = (I - K C) P^- (I - K C)^T + K R K^T
+
+(Joseph form, symmetrised). The first update after construction or ``reset()`` corrects the
+prior ``x0``, ``p0`` only. ``steady=True`` uses the gain of
+``scipy.linalg.solve_discrete_are`` (a :class:`LinearModel` only).
+"""
+
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+import scipy.linalg
+
+from ._state import field, open_payload, payload, restoring
+from ._validate import (
+    ArgumentTypeError,
+    MpctuneError,
+    NumericalError,
+    check_array,
+    check_real,
+)
+
+__all__ = ["SYMMETRY_TOL", "KalmanFilter", "check_covariance"]
+
+#: Relative tolerance of the symmetry / semi-definiteness checks of ``q``, ``r``, ``p0``
+#: (scaled by ``max|m_ij|`` alone, as the core's ``estimate::SYMMETRY_TOL``).
+SYMMETRY_TOL = 1e-10
+_FORMAT = "mpctune.reference.KalmanFilter"
+
+
+def check_covariance(name, value, n, *, definite=False):
+    """Check an ``(n, n)`` covariance is symmetric PSD (``definite``: PD); return ``(M + Mᵀ)/2``.
+
+    Parameters
+    ----------
+    name : str
+        Argument name used in the error message.
+    value : array_like, shape (n, n)
+        The covariance.
+    n : int
+        Its size.
+    definite : bool, optional
+        Require positive definiteness (default: semi-definiteness).
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        The symmetric part.
+
+    Raises
+    ------
+    ShapeError
+        On a wrong shape.
+    MpctuneError
+        On NaN/Inf, asymmetry beyond ``SYMMETRY_TOL · max|m_ij|``, or an eigenvalue below
+        ``−SYMMETRY_TOL · max|m_ij|`` (``definite``: not positive).
+
+    Examples
+    --------
+    >>> from mpctune.reference.estimate import check_covariance
+    >>> check_covariance("r", [[1.0, 0.0], [0.0, 0.0]], 2, definite=True)
+    Traceback (most recent call last):
+    ...
+    mpctune.MpctuneError: r: must be symmetric positive definite but its smallest eigenvalue is 0e+00
+    """
+    m = check_array(name, value, (n, n))
+    scale = float(np.max(np.abs(m)))
+    asym = np.abs(m - m.T)
+    if np.max(asym) > SYMMETRY_TOL * scale:
+        j, i = np.unravel_index(np.argmax(np.triu(asym, 1).T), asym.shape)
+        raise MpctuneError(
+            f"{name}: must be symmetric but entry ({i}, {j}) = {m[i, j]} differs from "
+            f"({j}, {i}) = {m[j, i]}"
+        )
+    m = 0.5 * (m + m.T)
+    lo = float(np.linalg.eigvalsh(m)[0])
+    ok = lo > 0.0 if definite else lo >= -SYMMETRY_TOL * scale
+    if not ok:
+        what = "positive definite" if definite else "positive semi-definite"
+        raise MpctuneError(
+            f"{name}: must be symmetric {what} but its smallest eigenvalue is {lo:.0e}"
+        )
+    return m
+
+
+def _size(model, attr):
+    value = getattr(model, attr, None)
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
+        raise ArgumentTypeError(f"model: {attr} must be a positive integer but found {value!r}")
+    return int(value)
+
+
+def _is_linear(model):
+    from mpctune._core import LinearModel as CoreLinear
+
+    from .model import LinearModel
+
+    return isinstance(model, LinearModel | CoreLinear)
+
+
+class KalmanFilter:
+    """Kalman filter on the controller's model: the estimate ``x̂_k`` from ``y = C x + v``.
+
+    The NumPy twin of :class:`mpctune.KalmanFilter` (same names and semantics): predict
+    ``x̂⁻ = A x̂_{k−1} + B u_prev``, ``P⁻ = A P Aᵀ + q`` with ``(A, B) =
+    model.linearize(x̂_{k−1}, ts)``, then correct with the innovation ``e_k = y − C x̂⁻`` (the
+    paper's prediction error) in Joseph form. The first update after construction or
+    ``reset()`` corrects the prior only.
+
+    Parameters
+    ----------
+    model : object
+        ``nx``, ``nu``, ``ny``, ``c`` (ny, nx) and ``linearize(x, ts) -> (A, B)``.
+    ts : float
+        Sample time [s], positive and finite.
+    q : array_like, shape (nx, nx)
+        Process covariance, symmetric PSD.
+    r : array_like, shape (ny, ny)
+        Measurement covariance, symmetric PD.
+    x0 : array_like, shape (nx,), optional
+        Prior mean (default zeros).
+    p0 : array_like, shape (nx, nx), optional
+        Prior covariance, symmetric PSD (default the identity); not with ``steady=True``.
+    steady : bool, optional
+        Fixed gain ``K∞ = X Cᵀ (C X Cᵀ + r)⁻¹``, ``X`` from
+        ``scipy.linalg.solve_discrete_are(Aᵀ, Cᵀ, q, r)``; ``p`` is then the constant
+        a-posteriori covariance. A ``LinearModel`` only.
+
+    Attributes
+    ----------
+    x : ndarray, shape (nx,)
+        Estimate ``x̂_k``.
+    p : ndarray, shape (nx, nx)
+        Its covariance.
+    innovation : ndarray, shape (ny,)
+        ``e_k`` of the last update (zeros before the first).
+    gain : ndarray, shape (nx, ny)
+        ``K_k`` of the last update (zeros before the first; ``K∞`` when steady).
+    steps : int
+        Updates since construction or ``reset()``.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument (shape, NaN/Inf, symmetry, definiteness, ``ts``); ``steady``
+        with a state-dependent model or without stabilising DARE solution.
+    TypeError
+        ``steady`` not a bool, ``ts`` not a real number, or a model without the protocol.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune import reference as ref
+    >>> m = ref.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> kf = ref.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]])
+    >>> kf.update([0.5], [0.0]).round(4).tolist()
+    [0.495, 0.0]
+    >>> ref.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]], steady=True).gain.round(4).tolist()
+    [[0.159], [0.0917]]
+    """
+
+    def __init__(self, model, ts, q, r, *, x0=None, p0=None, steady=False):
+        nx, nu, ny = (_size(model, a) for a in ("nx", "nu", "ny"))
+        if not callable(getattr(model, "linearize", None)):
+            raise ArgumentTypeError("model: has no method 'linearize'")
+        self._c = check_array("model.c", model.c, (ny, nx))
+        self._ts = check_real("ts", ts)
+        if not self._ts > 0:
+            raise MpctuneError(f"ts: must be positive and finite but found {self._ts}")
+        if not isinstance(steady, bool | np.bool_):
+            raise ArgumentTypeError(f"steady: expected a bool but found {type(steady).__name__}")
+        self._q = check_covariance("q", q, nx)
+        self._r = check_covariance("r", r, ny, definite=True)
+        x0 = None if x0 is None else check_array("x0", x0, (nx,))
+        p0 = None if p0 is None else check_array("p0", p0, (nx, nx))
+        self._given = {"x0": x0, "p0": p0}
+        x0 = np.zeros(nx) if x0 is None else x0.copy()
+        if steady:
+            if not _is_linear(model):
+                raise MpctuneError(
+                    "steady: steady=True needs a time-invariant LinearModel; this model is "
+                    "re-linearised every step (use the time-varying filter, steady=False)"
+                )
+            if p0 is not None:
+                raise MpctuneError("p0: not used with steady=True")
+            p, k = self._steady(np.asarray(model.a, dtype=float))
+        else:
+            p = np.eye(nx) if p0 is None else check_covariance("p0", p0, nx)
+            k = np.zeros((nx, ny))
+        self._model, self._steady_flag, self._dims = model, bool(steady), (nx, nu, ny)
+        self._initial = (x0.copy(), p.copy(), np.zeros(ny), k.copy())
+        self.reset()
+
+    def _steady(self, a):
+        c, q, r = self._c, self._q, self._r
+        try:
+            x = scipy.linalg.solve_discrete_are(a.T, c.T, q, r)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise MpctuneError(
+                f"steady: the filter DARE has no stabilising solution for this (A, C, q, r) "
+                f"({exc}); is (A, C) detectable?"
+            ) from None
+        s = c @ x @ c.T + r
+        k = np.linalg.solve(s, c @ x).T
+        ikc = np.eye(a.shape[0]) - k @ c
+        p = ikc @ x @ ikc.T + k @ r @ k.T
+        return 0.5 * (p + p.T), k
+
+    def update(self, y, u_prev, *, a=None, b=None):
+        """One update: measurement ``y`` (ny,), input ``u_prev`` (nu,) applied since the last.
+
+        Parameters
+        ----------
+        y : array_like, shape (ny,)
+            Measured outputs.
+        u_prev : array_like, shape (nu,)
+            ``u_{k−1}``; checked but not used by the first update.
+        a, b : array_like, optional
+            ``(A, B)`` for the prediction instead of ``model.linearize(x̂_{k−1}, ts)``
+            (both or neither; checked, but not used by the first update).
+
+        Returns
+        -------
+        ndarray, shape (nx,)
+            The estimate ``x̂_k``.
+
+        Raises
+        ------
+        ValueError
+            Naming the argument; the filter is left unchanged.
+
+        Examples
+        --------
+        >>> from mpctune import reference as ref
+        >>> kf = ref.KalmanFilter(ref.LinearModel([[1.0]], [[1.0]], [[1.0]]), 1.0, [[1.0]], [[1.0]])
+        >>> kf.update([2.0], [0.0]).round(12).tolist()
+        [1.0]
+        """
+        nx, nu, ny = self._dims
+        y = check_array("y", y, (ny,))
+        u_prev = check_array("u_prev", u_prev, (nu,))
+        if (a is None) != (b is None):
+            raise MpctuneError("a: give both a= and b=, or neither")
+        if a is not None:
+            a, b = check_array("a", a, (nx, nx)), check_array("b", b, (nx, nu))
+        if self.steps > 0:
+            if a is None:
+                a, b = self._model.linearize(self.x.copy(), self._ts)
+                a = check_array("model.linearize()[0]", a, (nx, nx))
+                b = check_array("model.linearize()[1]", b, (nx, nu))
+            xp = a @ self.x + b @ u_prev
+            pp = a @ self.p @ a.T + self._q
+            pp = 0.5 * (pp + pp.T)
+        else:
+            xp, pp = self.x.copy(), self.p.copy()
+        c, r = self._c, self._r
+        e = y - c @ xp
+        if self._steady_flag:
+            k, p = self._initial[3].copy(), self._initial[1].copy()
+        else:
+            s = c @ pp @ c.T + r
+            s = 0.5 * (s + s.T)
+            try:
+                k = scipy.linalg.cho_solve(scipy.linalg.cho_factor(s, lower=True), c @ pp).T
+            except np.linalg.LinAlgError:
+                raise NumericalError(
+                    "numerical failure: the innovation covariance C P Cᵀ + R is not positive "
+                    "definite"
+                ) from None
+            ikc = np.eye(nx) - k @ c
+            p = ikc @ pp @ ikc.T + k @ r @ k.T
+            p = 0.5 * (p + p.T)
+        x = xp + k @ e
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
+            raise NumericalError(
+                "numerical failure: the filter's estimate or covariance overflowed"
+            )
+        self.x, self.p, self.innovation, self.gain = x, p, e, k
+        self.steps += 1
+        return x.copy()
+
+    def reset(self):
+        """Back to the state right after construction."""
+        x0, p0, e0, k0 = self._initial
+        self.x, self.p, self.innovation, self.gain = x0.copy(), p0.copy(), e0.copy(), k0.copy()
+        self.steps = 0
+
+    @property
+    def model(self):
+        """The model object."""
+        return self._model
+
+    @property
+    def ts(self):
+        """Sample time ``Ts`` [s]."""
+        return self._ts
+
+    @property
+    def q(self):
+        """Process covariance (nx, nx)."""
+        return self._q.copy()
+
+    @property
+    def r(self):
+        """Measurement covariance (ny, ny)."""
+        return self._r.copy()
+
+    @property
+    def steady(self):
+        """Whether the gain is the fixed DARE gain."""
+        return self._steady_flag
+
+    @property
+    def nx(self):
+        """Number of states."""
+        return self._dims[0]
+
+    @property
+    def nu(self):
+        """Number of inputs."""
+        return self._dims[1]
+
+    @property
+    def ny(self):
+        """Number of outputs."""
+        return self._dims[2]
+
+    def __reduce__(self):
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        state = {
+            "x": self.x.copy(),
+            "p": self.p.copy(),
+            "innovation": self.innovation.copy(),
+            "gain": self.gain.copy(),
+            "steps": self.steps,
+        }
+        return (
+            type(self)._from_state,
+            (
+                payload(
+                    _FORMAT,
+                    model=self._model,
+                    ts=self._ts,
+                    q=self._q.copy(),
+                    r=self._r.copy(),
+                    x0=self._given["x0"],
+                    p0=self._given["p0"],
+                    steady=self._steady_flag,
+                    state=state,
+                ),
+            ),
+        )
+
+    @classmethod
+    def _from_state(cls, state):
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+        d = open_payload(state, _FORMAT)
+
+        def build():
+            kf = cls(
+                field(d, _FORMAT, "model"),
+                field(d, _FORMAT, "ts"),
+                field(d, _FORMAT, "q"),
+                field(d, _FORMAT, "r"),
+                x0=field(d, _FORMAT, "x0"),
+                p0=field(d, _FORMAT, "p0"),
+                steady=field(d, _FORMAT, "steady"),
+            )
+            s = field(d, _FORMAT, "state")
+            nx, _, ny = kf._dims
+            kf.x = check_array("x", field(s, _FORMAT, "x"), (nx,))
+            kf.p = check_array("p", field(s, _FORMAT, "p"), (nx, nx))
+            kf.innovation = check_array("innovation", field(s, _FORMAT, "innovation"), (ny,))
+            kf.gain = check_array("gain", field(s, _FORMAT, "gain"), (nx, ny))
+            steps = field(s, _FORMAT, "steps")
+            if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
+                raise MpctuneError(f"steps: must be an integer >= 0 but found {steps!r}")
+            kf.steps = int(steps)
+            return kf
+
+        return restoring(_FORMAT, build)
+
+    def __repr__(self):
+        nx, nu, ny = self._dims
+        return (
+            f"KalmanFilter(nx={nx}, nu={nu}, ny={ny}, ts={self._ts}, "
+            f"steady={self._steady_flag}, steps={self.steps})"
+        )

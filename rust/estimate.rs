@@ -1,0 +1,748 @@
+//! Output feedback (issue 15): a Kalman filter on the controller's own model, so that a plant
+//! that measures only `y = C x + v` is controlled with `x̂_k` in place of the state.
+//!
+//! Model `x_{k+1} = A_k x_k + B_k u_k + w_k`, `y_k = C x_k + v_k`, `w ~ N(0, Q)`,
+//! `v ~ N(0, R)`, with `(A_k, B_k)` the model's discretisation at the previous estimate
+//! `x̂_{k−1}` (the same `(A_k, B_k)` a [`crate::Controller`] uses). One [`KalmanFilter::update`]:
+//!
+//! * predict: `x̂⁻ = A x̂_{k−1} + B u_{k−1}`, `P⁻ = A P Aᵀ + Q` (skipped on the first update,
+//!   which corrects the prior `x̂⁻ = x₀`, `P⁻ = P₀`);
+//! * correct: `e_k = y_k − C x̂⁻` (the innovation, the paper's prediction error),
+//!   `S = C P⁻ Cᵀ + R`, `K = P⁻ Cᵀ S⁻¹`, `x̂_k = x̂⁻ + K e_k`, and the Joseph form
+//!   `P = (I − K C) P⁻ (I − K C)ᵀ + K R Kᵀ`, symmetrised, so `P` stays symmetric PSD.
+//!
+//! With `steady` (a [`LinearModel`] only) the gain is the fixed `K∞ = X Cᵀ (C X Cᵀ + R)⁻¹` of
+//! the stabilising solution `X` (the a-priori covariance) of the filter DARE
+//! `X = A X Aᵀ − A X Cᵀ (C X Cᵀ + R)⁻¹ C X Aᵀ + Q`, solved by the structured doubling
+//! algorithm ([`solve_filter_dare`]); `P` is then the constant a-posteriori covariance.
+//!
+//! Matrices are contiguous column-major slices (`m × n`: column `j` at `j·m..(j+1)·m`); an
+//! update allocates nothing, and a rejected update changes nothing.
+
+use faer::{Mat, MatRef};
+use nalgebra::DMatrix;
+
+use crate::error::{check_finite, check_len, Error, Result};
+use crate::kernels::{cholesky, cholesky_solve};
+use crate::model::{check_finite_mat, check_shape, AnyModel, LinearModel, Model};
+
+/// Relative tolerance of the symmetry and semi-definiteness checks of `q`, `r`, `p0`: entries
+/// may differ from their transpose by `SYMMETRY_TOL · max|m_ij|`, and the eigenvalues of a PSD
+/// argument may reach `−SYMMETRY_TOL · max|m_ij|` (those of `r` must be positive). Relative to
+/// the matrix alone (unlike the weights' `max(1, max|Q|)`), since covariances are often tiny.
+pub const SYMMETRY_TOL: f64 = 1e-10;
+/// Convergence tolerance of the doubling iteration: `‖X_{j+1} − X_j‖_F ≤ DARE_TOL ‖X_{j+1}‖_F`.
+pub const DARE_TOL: f64 = 1e-13;
+/// Most doubling steps (each doubles the horizon of the Riccati recursion it sums).
+pub const DARE_MAX_ITER: usize = 100;
+/// Largest accepted DARE residual `‖X − ric(X)‖_F / (1 + ‖X‖_F)`.
+pub const DARE_RESIDUAL: f64 = 1e-8;
+
+/// Constructor arguments of a [`KalmanFilter`].
+#[derive(Clone, Debug)]
+pub struct KalmanConfig {
+    /// Sample time `Ts` [s] passed to the model's discretisation.
+    pub ts: f64,
+    /// Process covariance `Q` (nx × nx, symmetric PSD).
+    pub q: Mat<f64>,
+    /// Measurement covariance `R` (ny × ny, symmetric PD).
+    pub r: Mat<f64>,
+    /// Prior mean `x₀` (nx); default zeros.
+    pub x0: Option<Vec<f64>>,
+    /// Prior covariance `P₀` (nx × nx, symmetric PSD); default the identity. Not with `steady`.
+    pub p0: Option<Mat<f64>>,
+    /// Use the fixed DARE gain `K∞` (linear models only).
+    pub steady: bool,
+}
+
+/// The evolving state of a filter (what a checkpoint restores).
+#[derive(Clone, Debug, PartialEq)]
+pub struct KalmanState {
+    /// Estimate `x̂_k` (nx).
+    pub x: Vec<f64>,
+    /// Covariance `P_k` (nx × nx, column-major).
+    pub p: Vec<f64>,
+    /// Innovation `e_k = y_k − C x̂⁻_k` (ny).
+    pub innovation: Vec<f64>,
+    /// Gain `K_k` of the last update (nx × ny, column-major).
+    pub gain: Vec<f64>,
+    /// Updates since construction or reset.
+    pub steps: u64,
+}
+
+/// A time-varying (or steady-state) Kalman filter on a model's `(A_k, B_k, C)`.
+#[derive(Clone, Debug)]
+pub struct KalmanFilter {
+    model: AnyModel,
+    cfg: KalmanConfig,
+    dims: (usize, usize, usize),
+    /// `Q`, `R`, `C` (symmetrised, column-major).
+    q: Vec<f64>,
+    r: Vec<f64>,
+    c: Vec<f64>,
+    /// State right after construction (`P₀`, or `P∞` when steady; gain zero or `K∞`).
+    initial: KalmanState,
+    state: KalmanState,
+    ws: Workspace,
+}
+
+/// Buffers of one update, sized once.
+#[derive(Clone, Debug)]
+struct Workspace {
+    a: Vec<f64>,
+    b: Vec<f64>,
+    xp: Vec<f64>,
+    pp: Vec<f64>,
+    t1: Vec<f64>,
+    ikc: Vec<f64>,
+    pct: Vec<f64>,
+    s: Vec<f64>,
+    kt: Vec<f64>,
+    e: Vec<f64>,
+    k: Vec<f64>,
+    xn: Vec<f64>,
+    pn: Vec<f64>,
+}
+
+/// `C = α op(A) op(B) + β C` on column-major slices; `op(A)` is m × k, `op(B)` k × n.
+/// `ta`/`tb`: the operand is stored transposed (`A` as k × m, `B` as n × k).
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    m: usize,
+    n: usize,
+    k: usize,
+    alpha: f64,
+    a: &[f64],
+    ta: bool,
+    b: &[f64],
+    tb: bool,
+    beta: f64,
+    c: &mut [f64],
+) {
+    for j in 0..n {
+        for i in 0..m {
+            let mut acc = 0.0;
+            for p in 0..k {
+                let aip = if ta { a[i * k + p] } else { a[p * m + i] };
+                let bpj = if tb { b[p * n + j] } else { b[j * k + p] };
+                acc += aip * bpj;
+            }
+            let cij = &mut c[j * m + i];
+            *cij = if beta == 0.0 {
+                alpha * acc
+            } else {
+                alpha * acc + beta * *cij
+            };
+        }
+    }
+}
+
+/// `M ← (M + Mᵀ)/2` for the n × n `m`.
+fn symmetrise(n: usize, m: &mut [f64]) {
+    for j in 0..n {
+        for i in j + 1..n {
+            let v = 0.5 * (m[j * n + i] + m[i * n + j]);
+            m[j * n + i] = v;
+            m[i * n + j] = v;
+        }
+    }
+}
+
+/// A column-major copy of `m`.
+fn to_cm(m: MatRef<'_, f64>) -> Vec<f64> {
+    let r = m.nrows();
+    let mut out = vec![0.0; r * m.ncols()];
+    for j in 0..m.ncols() {
+        for i in 0..r {
+            out[j * r + i] = m[(i, j)];
+        }
+    }
+    out
+}
+
+fn to_na(n: usize, m: usize, v: &[f64]) -> DMatrix<f64> {
+    DMatrix::from_column_slice(n, m, v)
+}
+
+/// Checks that the square `m` (already finite) is symmetric and PSD (`definite`: PD) within
+/// [`SYMMETRY_TOL`], and returns its symmetrised column-major copy.
+pub fn check_covariance(
+    name: &'static str,
+    m: MatRef<'_, f64>,
+    definite: bool,
+) -> Result<Vec<f64>> {
+    let n = m.nrows();
+    let scale = (0..n)
+        .flat_map(|j| (0..n).map(move |i| (i, j)))
+        .fold(0.0f64, |s, (i, j)| s.max(m[(i, j)].abs()));
+    for j in 0..n {
+        for i in j + 1..n {
+            if (m[(i, j)] - m[(j, i)]).abs() > SYMMETRY_TOL * scale {
+                return Err(Error::Invalid {
+                    name,
+                    reason: format!(
+                        "must be symmetric but entry ({i}, {j}) = {} differs from ({j}, {i}) = {}",
+                        m[(i, j)],
+                        m[(j, i)]
+                    ),
+                });
+            }
+        }
+    }
+    let mut v = to_cm(m);
+    symmetrise(n, &mut v);
+    let eig = nalgebra::SymmetricEigen::new(to_na(n, n, &v)).eigenvalues;
+    let lo = eig.iter().copied().fold(f64::INFINITY, f64::min);
+    let ok = if definite {
+        lo > 0.0
+    } else {
+        lo >= -SYMMETRY_TOL * scale
+    };
+    if !ok {
+        let what = if definite {
+            "positive definite"
+        } else {
+            "positive semi-definite"
+        };
+        return Err(Error::Invalid {
+            name,
+            reason: format!("must be symmetric {what} but its smallest eigenvalue is {lo:e}"),
+        });
+    }
+    Ok(v)
+}
+
+fn frob(m: &DMatrix<f64>) -> f64 {
+    m.iter().map(|v| v * v).sum::<f64>().sqrt()
+}
+
+/// The stabilising solution `X` (nx × nx, the a-priori covariance) of the filter DARE
+/// `X = A X Aᵀ − A X Cᵀ (C X Cᵀ + R)⁻¹ C X Aᵀ + Q`, by the structured doubling algorithm
+/// (Chu, Fan, Lin 2005) on the dual control DARE: `A₀ = Aᵀ`, `G₀ = Cᵀ R⁻¹ C`, `H₀ = Q`,
+/// `W = I + G H`, `A⁺ = A W⁻¹ A`, `G⁺ = G + A W⁻¹ G Aᵀ`, `H⁺ = H + Aᵀ H W⁻¹ A`, `H → X`.
+/// Stops when `‖H⁺ − H‖_F ≤ DARE_TOL ‖H⁺‖_F` (at most [`DARE_MAX_ITER`] steps), then checks the
+/// residual against [`DARE_RESIDUAL`]; failure (e.g. `(A, C)` not detectable) is an error
+/// naming `steady`. `q`, `r` are column-major and symmetric, `r` PD.
+pub fn solve_filter_dare(
+    a: MatRef<'_, f64>,
+    c: MatRef<'_, f64>,
+    q: &[f64],
+    r: &[f64],
+) -> Result<Vec<f64>> {
+    let (n, m) = (a.nrows(), c.nrows());
+    let a = to_na(n, n, &to_cm(a));
+    let c = to_na(m, n, &to_cm(c));
+    let q = to_na(n, n, q);
+    let r = to_na(m, m, r);
+    let fail = |why: String| {
+        Error::Invalid {
+        name: "steady",
+        reason: format!(
+            "the filter DARE has no stabilising solution for this (A, C, q, r) ({why}); is (A, C) detectable?"
+        ),
+    }
+    };
+    let r_inv_c = r
+        .clone()
+        .cholesky()
+        .ok_or_else(|| fail("r is not positive definite".into()))?
+        .solve(&c);
+    let mut ak = a.transpose();
+    let mut gk = c.transpose() * r_inv_c;
+    let mut hk = q.clone();
+    let eye = DMatrix::<f64>::identity(n, n);
+    let mut converged = false;
+    for _ in 0..DARE_MAX_ITER {
+        let w = &eye + &gk * &hk;
+        let lu = w.lu();
+        let wa = lu
+            .solve(&ak)
+            .ok_or_else(|| fail("I + G H is singular".into()))?;
+        let wg = lu
+            .solve(&gk)
+            .ok_or_else(|| fail("I + G H is singular".into()))?;
+        let h_next = &hk + ak.transpose() * &hk * &wa;
+        let g_next = &gk + &ak * wg * ak.transpose();
+        let a_next = &ak * wa;
+        let mut h_next = (&h_next + h_next.transpose()) * 0.5;
+        let delta = frob(&(&h_next - &hk));
+        let size = frob(&h_next);
+        if !size.is_finite() || !delta.is_finite() {
+            return Err(fail("the doubling iteration diverged".into()));
+        }
+        gk = (&g_next + g_next.transpose()) * 0.5;
+        ak = a_next;
+        std::mem::swap(&mut hk, &mut h_next);
+        if delta <= DARE_TOL * size {
+            converged = true;
+            break;
+        }
+    }
+    if !converged {
+        return Err(fail(format!(
+            "no convergence in {DARE_MAX_ITER} doubling steps"
+        )));
+    }
+    let x = hk;
+    let s = &c * &x * c.transpose() + &r;
+    let axc = &a * &x * c.transpose();
+    let ric = &a * &x * a.transpose()
+        - &axc
+            * s.clone()
+                .cholesky()
+                .ok_or_else(|| fail("C X Cᵀ + R is not positive definite".into()))?
+                .solve(&axc.transpose())
+        + &q;
+    let res = frob(&(&x - ric)) / (1.0 + frob(&x));
+    if !(res <= DARE_RESIDUAL) {
+        return Err(fail(format!("residual {res:e}")));
+    }
+    Ok(x.as_slice().to_vec())
+}
+
+impl KalmanFilter {
+    /// Builds the filter after checking `ts` (positive, finite), `q` (nx × nx symmetric PSD),
+    /// `r` (ny × ny symmetric PD), `x0` (nx, finite) and `p0` (nx × nx symmetric PSD); with
+    /// `steady`, also that the model is a [`LinearModel`] and that the DARE is solvable.
+    pub fn new(model: AnyModel, cfg: KalmanConfig) -> Result<Self> {
+        let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
+        if !(cfg.ts > 0.0 && cfg.ts.is_finite()) {
+            return Err(Error::Invalid {
+                name: "ts",
+                reason: format!("must be positive and finite but found {}", cfg.ts),
+            });
+        }
+        check_shape("q", cfg.q.as_ref(), nx, nx)?;
+        check_finite_mat("q", cfg.q.as_ref())?;
+        let q = check_covariance("q", cfg.q.as_ref(), false)?;
+        check_shape("r", cfg.r.as_ref(), ny, ny)?;
+        check_finite_mat("r", cfg.r.as_ref())?;
+        let r = check_covariance("r", cfg.r.as_ref(), true)?;
+        let x0 = match &cfg.x0 {
+            Some(v) => {
+                check_len("x0", v.len(), nx)?;
+                check_finite("x0", v)?;
+                v.clone()
+            }
+            None => vec![0.0; nx],
+        };
+        let c = to_cm(model.c().as_ref());
+        let (p0, gain) = if cfg.steady {
+            let lin: &LinearModel = match &model {
+                AnyModel::Linear(m) => m,
+                _ => {
+                    return Err(Error::Invalid {
+                        name: "steady",
+                        reason: "steady=True needs a time-invariant mpctune.LinearModel; this \
+                                 model is re-linearised every step (use the time-varying \
+                                 filter, steady=False)"
+                            .into(),
+                    })
+                }
+            };
+            if cfg.p0.is_some() {
+                return Err(Error::Invalid {
+                    name: "p0",
+                    reason: "not used with steady=True (P is the DARE's steady covariance)".into(),
+                });
+            }
+            let x = solve_filter_dare(lin.a(), model.c().as_ref(), &q, &r)?;
+            steady_gain(nx, ny, &x, &c, &r)?
+        } else {
+            let p0 = match &cfg.p0 {
+                Some(p) => {
+                    check_shape("p0", p.as_ref(), nx, nx)?;
+                    check_finite_mat("p0", p.as_ref())?;
+                    check_covariance("p0", p.as_ref(), false)?
+                }
+                None => (0..nx * nx)
+                    .map(|i| if i % (nx + 1) == 0 { 1.0 } else { 0.0 })
+                    .collect(),
+            };
+            (p0, vec![0.0; nx * ny])
+        };
+        let initial = KalmanState {
+            x: x0,
+            p: p0,
+            innovation: vec![0.0; ny],
+            gain,
+            steps: 0,
+        };
+        let z = |len: usize| vec![0.0; len];
+        let ws = Workspace {
+            a: z(nx * nx),
+            b: z(nx * nu),
+            xp: z(nx),
+            pp: z(nx * nx),
+            t1: z(nx * nx),
+            ikc: z(nx * nx),
+            pct: z(nx * ny),
+            s: z(ny * ny),
+            kt: z(ny * nx),
+            e: z(ny),
+            k: z(nx * ny),
+            xn: z(nx),
+            pn: z(nx * nx),
+        };
+        Ok(Self {
+            model,
+            cfg,
+            dims: (nx, nu, ny),
+            q,
+            r,
+            c,
+            state: initial.clone(),
+            initial,
+            ws,
+        })
+    }
+
+    /// One update with the measurement `y` (ny) and the input `u_prev = u_{k−1}` (nu) applied
+    /// since the previous update; returns `x̂_k`. `ab` gives `(A_{k−1}, B_{k−1})` for the
+    /// prediction instead of the model's discretisation at `x̂_{k−1}` (required for an
+    /// [`crate::model::ExternalModel`]). The first update after construction or [`reset`]
+    /// corrects the prior only: `u_prev` and `ab` are checked but not used.
+    ///
+    /// [`reset`]: KalmanFilter::reset
+    pub fn update(
+        &mut self,
+        y: &[f64],
+        u_prev: &[f64],
+        ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+    ) -> Result<&[f64]> {
+        let (nx, nu, ny) = self.dims;
+        check_len("y", y.len(), ny)?;
+        check_finite("y", y)?;
+        check_len("u_prev", u_prev.len(), nu)?;
+        check_finite("u_prev", u_prev)?;
+        if let Some((a, b)) = ab {
+            check_shape("a", a, nx, nx)?;
+            check_shape("b", b, nx, nu)?;
+            check_finite_mat("a", a)?;
+            check_finite_mat("b", b)?;
+        }
+        let ws = &mut self.ws;
+        let st = &self.state;
+        if st.steps > 0 {
+            match ab {
+                Some((a, b)) => {
+                    for j in 0..nx {
+                        for i in 0..nx {
+                            ws.a[j * nx + i] = a[(i, j)];
+                        }
+                    }
+                    for j in 0..nu {
+                        for i in 0..nx {
+                            ws.b[j * nx + i] = b[(i, j)];
+                        }
+                    }
+                }
+                None => {
+                    let a = faer::MatMut::from_column_major_slice_mut(&mut ws.a, nx, nx);
+                    let b = faer::MatMut::from_column_major_slice_mut(&mut ws.b, nx, nu);
+                    self.model.discretize(&st.x, self.cfg.ts, a, b)?;
+                    check_finite("a", &ws.a)?;
+                    check_finite("b", &ws.b)?;
+                }
+            }
+            // x̂⁻ = A x̂ + B u, P⁻ = A P Aᵀ + Q
+            gemm(nx, 1, nx, 1.0, &ws.a, false, &st.x, false, 0.0, &mut ws.xp);
+            gemm(nx, 1, nu, 1.0, &ws.b, false, u_prev, false, 1.0, &mut ws.xp);
+            gemm(nx, nx, nx, 1.0, &ws.a, false, &st.p, false, 0.0, &mut ws.t1);
+            ws.pp.copy_from_slice(&self.q);
+            gemm(nx, nx, nx, 1.0, &ws.t1, false, &ws.a, true, 1.0, &mut ws.pp);
+            symmetrise(nx, &mut ws.pp);
+        } else {
+            ws.xp.copy_from_slice(&st.x);
+            ws.pp.copy_from_slice(&st.p);
+        }
+        // e = y − C x̂⁻
+        ws.e.copy_from_slice(y);
+        gemm(
+            ny, 1, nx, -1.0, &self.c, false, &ws.xp, false, 1.0, &mut ws.e,
+        );
+        if self.cfg.steady {
+            ws.k.copy_from_slice(&self.initial.gain);
+            ws.pn.copy_from_slice(&self.initial.p);
+        } else {
+            // P⁻Cᵀ, S = C P⁻ Cᵀ + R, Kᵀ = S⁻¹ C P⁻
+            gemm(
+                nx,
+                ny,
+                nx,
+                1.0,
+                &ws.pp,
+                false,
+                &self.c,
+                true,
+                0.0,
+                &mut ws.pct,
+            );
+            ws.s.copy_from_slice(&self.r);
+            gemm(
+                ny, ny, nx, 1.0, &self.c, false, &ws.pct, false, 1.0, &mut ws.s,
+            );
+            symmetrise(ny, &mut ws.s);
+            if !cholesky(ny, &mut ws.s) {
+                return Err(Error::Numerical(
+                    "the innovation covariance C P Cᵀ + R is not positive definite",
+                ));
+            }
+            for i in 0..nx {
+                for j in 0..ny {
+                    ws.kt[i * ny + j] = ws.pct[j * nx + i];
+                }
+            }
+            cholesky_solve(ny, &ws.s, nx, &mut ws.kt);
+            for j in 0..ny {
+                for i in 0..nx {
+                    ws.k[j * nx + i] = ws.kt[i * ny + j];
+                }
+            }
+            // Joseph form: P = (I − K C) P⁻ (I − K C)ᵀ + K R Kᵀ
+            gemm(
+                nx,
+                nx,
+                ny,
+                -1.0,
+                &ws.k,
+                false,
+                &self.c,
+                false,
+                0.0,
+                &mut ws.ikc,
+            );
+            for i in 0..nx {
+                ws.ikc[i * nx + i] += 1.0;
+            }
+            gemm(
+                nx, nx, nx, 1.0, &ws.ikc, false, &ws.pp, false, 0.0, &mut ws.t1,
+            );
+            gemm(
+                nx, nx, nx, 1.0, &ws.t1, false, &ws.ikc, true, 0.0, &mut ws.pn,
+            );
+            gemm(
+                nx,
+                ny,
+                ny,
+                1.0,
+                &ws.k,
+                false,
+                &self.r,
+                false,
+                0.0,
+                &mut ws.pct,
+            );
+            gemm(
+                nx, nx, ny, 1.0, &ws.pct, false, &ws.k, true, 1.0, &mut ws.pn,
+            );
+            symmetrise(nx, &mut ws.pn);
+        }
+        // x̂ = x̂⁻ + K e
+        ws.xn.copy_from_slice(&ws.xp);
+        gemm(nx, 1, ny, 1.0, &ws.k, false, &ws.e, false, 1.0, &mut ws.xn);
+        if !(ws.xn.iter().all(|v| v.is_finite()) && ws.pn.iter().all(|v| v.is_finite())) {
+            return Err(Error::Numerical(
+                "the filter's estimate or covariance overflowed",
+            ));
+        }
+        let st = &mut self.state;
+        std::mem::swap(&mut st.x, &mut ws.xn);
+        std::mem::swap(&mut st.p, &mut ws.pn);
+        st.innovation.copy_from_slice(&ws.e);
+        st.gain.copy_from_slice(&ws.k);
+        st.steps += 1;
+        Ok(&self.state.x)
+    }
+
+    /// Back to the state right after construction.
+    pub fn reset(&mut self) {
+        self.state.clone_from(&self.initial);
+    }
+
+    /// The model.
+    pub fn model(&self) -> &AnyModel {
+        &self.model
+    }
+    /// The constructor arguments.
+    pub fn config(&self) -> &KalmanConfig {
+        &self.cfg
+    }
+    /// `(nx, nu, ny)`.
+    pub fn dims(&self) -> (usize, usize, usize) {
+        self.dims
+    }
+    /// The evolving state.
+    pub fn state(&self) -> &KalmanState {
+        &self.state
+    }
+    /// Estimate `x̂_k` (nx).
+    pub fn x(&self) -> &[f64] {
+        &self.state.x
+    }
+    /// Covariance `P_k` (nx × nx).
+    pub fn p(&self) -> MatRef<'_, f64> {
+        let n = self.dims.0;
+        MatRef::from_column_major_slice(&self.state.p, n, n)
+    }
+    /// Innovation `e_k = y_k − C x̂⁻_k` (ny); zeros before the first update.
+    pub fn innovation(&self) -> &[f64] {
+        &self.state.innovation
+    }
+    /// Gain `K_k` (nx × ny); zeros before the first update (`K∞` when steady).
+    pub fn gain(&self) -> MatRef<'_, f64> {
+        let (nx, _, ny) = self.dims;
+        MatRef::from_column_major_slice(&self.state.gain, nx, ny)
+    }
+    /// Updates since construction or reset.
+    pub fn steps(&self) -> u64 {
+        self.state.steps
+    }
+
+    /// Restores a state (from a checkpoint) after checking its sizes and finiteness; with
+    /// `steady` the gain and covariance must be the filter's own.
+    pub fn set_state(&mut self, s: KalmanState) -> Result<()> {
+        let (nx, _, ny) = self.dims;
+        check_len("x", s.x.len(), nx)?;
+        check_len("p", s.p.len(), nx * nx)?;
+        check_len("innovation", s.innovation.len(), ny)?;
+        check_len("gain", s.gain.len(), nx * ny)?;
+        check_finite("x", &s.x)?;
+        check_finite("p", &s.p)?;
+        check_finite("innovation", &s.innovation)?;
+        check_finite("gain", &s.gain)?;
+        if self.cfg.steady && (s.gain != self.initial.gain || s.p != self.initial.p) {
+            return Err(Error::Invalid {
+                name: "gain",
+                reason: "a steady filter's gain and covariance are its DARE solution".into(),
+            });
+        }
+        self.state = s;
+        Ok(())
+    }
+}
+
+/// `(P∞, K∞)` from the a-priori DARE solution `X`: `K = X Cᵀ (C X Cᵀ + R)⁻¹` and the Joseph
+/// form `P = (I − K C) X (I − K C)ᵀ + K R Kᵀ` (column-major).
+fn steady_gain(
+    nx: usize,
+    ny: usize,
+    x: &[f64],
+    c: &[f64],
+    r: &[f64],
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let x = to_na(nx, nx, x);
+    let c = to_na(ny, nx, c);
+    let r = to_na(ny, ny, r);
+    let s = &c * &x * c.transpose() + &r;
+    let kt = s
+        .cholesky()
+        .ok_or(Error::Numerical(
+            "the steady innovation covariance is not positive definite",
+        ))?
+        .solve(&(&c * &x));
+    let k = kt.transpose();
+    let ikc = DMatrix::<f64>::identity(nx, nx) - &k * &c;
+    let p = &ikc * &x * ikc.transpose() + &k * &r * k.transpose();
+    let p = (&p + p.transpose()) * 0.5;
+    Ok((p.as_slice().to_vec(), k.as_slice().to_vec()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn lin() -> AnyModel {
+        let a = Mat::from_fn(2, 2, |i, j| [[1.0, 0.1], [0.0, 1.0]][i][j]);
+        let b = Mat::from_fn(2, 1, |i, _| [0.005, 0.1][i]);
+        let c = Mat::from_fn(1, 2, |_, j| [1.0, 0.0][j]);
+        AnyModel::Linear(LinearModel::new(a, b, c).unwrap())
+    }
+
+    fn cfg(steady: bool) -> KalmanConfig {
+        KalmanConfig {
+            ts: 0.1,
+            q: Mat::from_fn(2, 2, |i, j| if i == j { 1e-3 } else { 0.0 }),
+            r: Mat::from_fn(1, 1, |_, _| 1e-2),
+            x0: None,
+            p0: None,
+            steady,
+        }
+    }
+
+    #[test]
+    fn scalar_dare_matches_its_closed_form() {
+        // x = a² x − a² x² / (x + r) + q  ⇔  x² + (r − a² r − q) x − q r = 0
+        let (a, q, r) = (0.9, 0.5, 2.0);
+        let am = Mat::from_fn(1, 1, |_, _| a);
+        let cm = Mat::from_fn(1, 1, |_, _| 1.0);
+        let x = solve_filter_dare(am.as_ref(), cm.as_ref(), &[q], &[r]).unwrap()[0];
+        let bq = r - a * a * r - q;
+        let want = 0.5 * (-bq + (bq * bq + 4.0 * q * r).sqrt());
+        assert!((x - want).abs() < 1e-13 * want, "{x} vs {want}");
+    }
+
+    #[test]
+    fn undetectable_system_is_refused() {
+        // An unstable mode the output does not see.
+        let am = Mat::from_fn(2, 2, |i, j| if i == j { 1.5 } else { 0.0 });
+        let cm = Mat::from_fn(1, 2, |_, j| if j == 0 { 1.0 } else { 0.0 });
+        let q = [1.0, 0.0, 0.0, 1.0];
+        let e = solve_filter_dare(am.as_ref(), cm.as_ref(), &q, &[1.0]).unwrap_err();
+        assert!(e.to_string().starts_with("steady:"), "{e}");
+    }
+
+    #[test]
+    fn rejected_update_changes_nothing() {
+        let mut kf = KalmanFilter::new(lin(), cfg(false)).unwrap();
+        kf.update(&[0.3], &[1.0], None).unwrap();
+        let before = kf.state().clone();
+        assert!(kf.update(&[f64::NAN], &[1.0], None).is_err());
+        assert!(kf.update(&[0.1, 0.2], &[1.0], None).is_err());
+        assert!(kf.update(&[0.1], &[f64::INFINITY], None).is_err());
+        let bad_a = Mat::<f64>::zeros(3, 3);
+        let b = Mat::<f64>::zeros(2, 1);
+        assert!(kf
+            .update(&[0.1], &[1.0], Some((bad_a.as_ref(), b.as_ref())))
+            .is_err());
+        assert_eq!(kf.state(), &before);
+    }
+
+    #[test]
+    fn bad_covariances_name_their_argument() {
+        let mut c = cfg(false);
+        c.q = Mat::from_fn(2, 2, |i, j| if i == j { 1.0 } else { 0.5 * (i as f64) });
+        let e = KalmanFilter::new(lin(), c).unwrap_err();
+        assert!(e.to_string().starts_with("q: must be symmetric"), "{e}");
+        let mut c = cfg(false);
+        c.r = Mat::from_fn(1, 1, |_, _| 0.0);
+        let e = KalmanFilter::new(lin(), c).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("r: must be symmetric positive definite"),
+            "{e}"
+        );
+        let mut c = cfg(false);
+        c.p0 = Some(Mat::from_fn(2, 2, |i, j| if i == j { -1.0 } else { 0.0 }));
+        let e = KalmanFilter::new(lin(), c).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("p0: must be symmetric positive semi"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn steady_gain_is_a_fixed_point_of_the_time_varying_filter() {
+        // The time-varying filter's gain converges to K∞ on this observable system.
+        let st = KalmanFilter::new(lin(), cfg(true)).unwrap();
+        let mut tv = KalmanFilter::new(lin(), cfg(false)).unwrap();
+        for k in 0..2000 {
+            tv.update(&[(k as f64 * 0.01).sin()], &[0.0], None).unwrap();
+        }
+        for i in 0..2 {
+            let (a, b) = (tv.gain()[(i, 0)], st.gain()[(i, 0)]);
+            assert!((a - b).abs() < 1e-10 * b.abs(), "{a} vs {b}");
+        }
+    }
+}

@@ -1,0 +1,401 @@
+//! `mpctune.KalmanFilter`: a thin skin over [`crate::estimate::KalmanFilter`]. Input arrays are
+//! read into buffers the object owns, so an update allocates only the returned array.
+
+use faer::Mat;
+use numpy::{PyArray1, PyArray2};
+use pyo3::exceptions::PyRuntimeError;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyType};
+
+use super::convert::{
+    as_f64, fmt_shape, int_arg, mat_any, mat_to_py, read_mat, read_vec, to_py, MpctuneError,
+    ShapeError,
+};
+use super::model::{any_model_of, real_arg};
+use super::pickle::{corrupt, field, open, payload, restoring};
+use crate::estimate::{KalmanConfig, KalmanFilter, KalmanState};
+
+/// Kalman filter on the controller's model: the estimate `x̂_k` from outputs `y = C x + v`.
+///
+/// The model is `x_{k+1} = A_k x_k + B_k u_k + w_k`, `y_k = C x_k + v_k` with
+/// `w ~ N(0, q)`, `v ~ N(0, r)`, `C` the model's output matrix and `(A_k, B_k)` the model's
+/// discretisation at the previous estimate `x̂_{k−1}` (the same `(A_k, B_k)` a `Controller` on
+/// this model uses; fixed for a `LinearModel`). Each `update(y, u_prev)` predicts
+/// `x̂⁻ = A x̂_{k−1} + B u_prev`, `P⁻ = A P Aᵀ + q`, then corrects with the innovation
+/// `e_k = y − C x̂⁻` (the paper's prediction error `e_k = y_k − f(u_{k−1}, x_{k−1})`):
+/// `K = P⁻Cᵀ(C P⁻ Cᵀ + r)⁻¹`, `x̂_k = x̂⁻ + K e_k`, and the Joseph form
+/// `P = (I − K C) P⁻ (I − K C)ᵀ + K r Kᵀ`, so that `P` stays symmetric PSD. The **first**
+/// update after construction or `reset()` corrects the prior `x0`, `p0` only (no prediction:
+/// `u_prev` is checked but not used).
+///
+/// Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
+///
+/// Parameters
+/// ----------
+/// model : LinearModel, MovingSlide or model protocol object
+///     As for `Controller`: a Python object with `nx`, `nu`, `c` and `linearize(x, ts)` is
+///     called at every update (from the second on) with `x̂_{k−1}`.
+/// ts : float
+///     Sample time [s], positive and finite.
+/// q : array_like, shape (nx, nx)
+///     Process covariance, symmetric positive semi-definite.
+/// r : array_like, shape (ny, ny)
+///     Measurement covariance, symmetric positive definite.
+/// x0 : array_like, shape (nx,), optional
+///     Prior mean (default zeros).
+/// p0 : array_like, shape (nx, nx), optional
+///     Prior covariance, symmetric PSD (default the identity); not with `steady=True`.
+/// steady : bool, optional
+///     Use the fixed gain `K∞ = X Cᵀ(C X Cᵀ + r)⁻¹` of the stabilising DARE solution `X`
+///     (a-priori covariance; structured doubling to a relative step of 1e-13, residual checked);
+///     `p` is then the constant a-posteriori covariance. `LinearModel` only.
+///
+/// Attributes
+/// ----------
+/// x : ndarray, shape (nx,)
+///     Estimate `x̂_k` (`x0` before the first update).
+/// p : ndarray, shape (nx, nx)
+///     Covariance of `x̂_k`.
+/// innovation : ndarray, shape (ny,)
+///     `e_k = y_k − C x̂⁻_k` of the last update (zeros before the first).
+/// gain : ndarray, shape (nx, ny)
+///     `K_k` of the last update (zeros before the first; `K∞` when steady).
+/// steps : int
+///     Updates since construction or `reset()`.
+///
+/// Raises
+/// ------
+/// ValueError
+///     Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`p0` not symmetric PSD,
+///     `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model or a
+///     DARE without stabilising solution (`(A, C)` not detectable).
+/// TypeError
+///     A model without the protocol, or a non-numeric argument.
+///
+/// Notes
+/// -----
+/// A rejected call changes nothing. Picklable and copyable (a restored filter continues
+/// bit-identically). Not thread-safe, like `Controller`.
+///
+/// Examples
+/// --------
+/// A double integrator measured by its position:
+///
+/// >>> import numpy as np
+/// >>> import mpctune as mt
+/// >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+/// >>> kf = mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]])
+/// >>> kf.update([0.5], [0.0]).round(4).tolist()  # corrects the prior x0 = 0, p0 = I
+/// [0.495, 0.0]
+/// >>> x_hat = kf.update([0.52], [0.0])  # predicts with u_prev, then corrects
+/// >>> kf.steps, kf.innovation.round(4).tolist()
+/// (2, [0.025])
+/// >>> mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]], steady=True).gain.round(4).tolist()
+/// [[0.159], [0.0917]]
+#[pyclass(name = "KalmanFilter", module = "mpctune")]
+pub struct PyKalmanFilter {
+    inner: KalmanFilter,
+    model: Py<PyAny>,
+    external: bool,
+    y: Vec<f64>,
+    u: Vec<f64>,
+    a: Mat<f64>,
+    b: Mat<f64>,
+}
+
+/// `None` or absent as `None`.
+fn given<'a, 'py>(o: Option<&'a Bound<'py, PyAny>>) -> Option<&'a Bound<'py, PyAny>> {
+    o.filter(|v| !v.is_none())
+}
+
+#[pymethods]
+impl PyKalmanFilter {
+    #[new]
+    #[pyo3(signature = (model, ts, q, r, *, x0=None, p0=None, steady=false))]
+    fn new(
+        model: &Bound<'_, PyAny>,
+        ts: &Bound<'_, PyAny>,
+        q: &Bound<'_, PyAny>,
+        r: &Bound<'_, PyAny>,
+        x0: Option<&Bound<'_, PyAny>>,
+        p0: Option<&Bound<'_, PyAny>>,
+        steady: bool,
+    ) -> PyResult<Self> {
+        let (m, external) = any_model_of(model)?;
+        use crate::model::Model;
+        let (nx, nu) = (m.nx(), m.nu());
+        let ts = real_arg(ts, "ts")?;
+        let x0 = match given(x0) {
+            Some(v) => Some(vec_any(v, "x0", nx)?),
+            None => None,
+        };
+        let cfg = KalmanConfig {
+            ts,
+            q: mat_any(q, "q")?,
+            r: mat_any(r, "r")?,
+            x0,
+            p0: given(p0).map(|p| mat_any(p, "p0")).transpose()?,
+            steady,
+        };
+        let ny = m.ny();
+        let inner = KalmanFilter::new(m, cfg).map_err(to_py)?;
+        Ok(Self {
+            inner,
+            model: model.clone().unbind(),
+            external,
+            y: vec![0.0; ny],
+            u: vec![0.0; nu],
+            a: Mat::zeros(nx, nx),
+            b: Mat::zeros(nx, nu),
+        })
+    }
+
+    /// One update: measurement `y` (ny,) and the input `u_prev` (nu,) applied since the last
+    /// update → the estimate `x̂_k` (nx,).
+    ///
+    /// Parameters
+    /// ----------
+    /// y : array_like, shape (ny,)
+    ///     Measured outputs `y_k`.
+    /// u_prev : array_like, shape (nu,)
+    ///     The input `u_{k−1}` applied between the previous measurement and this one; checked
+    ///     but not used by the first update (which corrects the prior only).
+    /// a, b : array_like, optional
+    ///     `(A, B)` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
+    ///     (both or neither; checked, but not used by the first update).
+    ///
+    /// Returns
+    /// -------
+    /// ndarray, shape (nx,)
+    ///     The estimate `x̂_k` (also `self.x`).
+    ///
+    /// Raises
+    /// ------
+    /// ValueError
+    ///     Naming the argument on a wrong shape or NaN/Inf; a failed model discretisation; a
+    ///     numerical failure. The filter is left unchanged.
+    ///
+    /// Examples
+    /// --------
+    /// >>> import mpctune as mt
+    /// >>> kf = mt.KalmanFilter(mt.LinearModel([[1.0]], [[1.0]], [[1.0]]), 1.0, [[1.0]], [[1.0]])
+    /// >>> kf.update([2.0], [0.0]).round(12).tolist()  # prior N(0, 1), measurement 2 ± 1
+    /// [1.0]
+    #[pyo3(signature = (y, u_prev, *, a=None, b=None))]
+    fn update<'py>(
+        slf: &Bound<'py, Self>,
+        y: &Bound<'py, PyAny>,
+        u_prev: &Bound<'py, PyAny>,
+        a: Option<&Bound<'py, PyAny>>,
+        b: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let py = slf.py();
+        let mut guard = slf.try_borrow_mut().map_err(|_| busy("update"))?;
+        let this = &mut *guard;
+        read_vec(y, "y", &mut this.y)?;
+        read_vec(u_prev, "u_prev", &mut this.u)?;
+        let have_ab = match (given(a), given(b)) {
+            (Some(a), Some(b)) => {
+                read_mat(a, "a", this.a.as_mut())?;
+                read_mat(b, "b", this.b.as_mut())?;
+                true
+            }
+            (None, None) => false,
+            _ => return Err(MpctuneError::new_err("a: give both a= and b=, or neither")),
+        };
+        let predicts = this.inner.steps() > 0;
+        if predicts && !have_ab && this.external {
+            let pair = this.model.bind(py).call_method1(
+                "linearize",
+                (
+                    PyArray1::from_slice(py, this.inner.x()),
+                    this.inner.config().ts,
+                ),
+            )?;
+            let (pa, pb): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
+            read_mat(&pa, "model.linearize()[0]", this.a.as_mut())?;
+            read_mat(&pb, "model.linearize()[1]", this.b.as_mut())?;
+        }
+        let ab =
+            (have_ab || (predicts && this.external)).then(|| (this.a.as_ref(), this.b.as_ref()));
+        let x = this.inner.update(&this.y, &this.u, ab).map_err(to_py)?;
+        Ok(PyArray1::from_slice(py, x))
+    }
+
+    /// Back to the state right after construction (`x = x0`, `p = p0`, `steps = 0`).
+    fn reset(slf: &Bound<'_, Self>) -> PyResult<()> {
+        slf.try_borrow_mut()
+            .map_err(|_| busy("reset"))?
+            .inner
+            .reset();
+        Ok(())
+    }
+
+    /// Estimate `x̂_k` (nx,); `x0` before the first update.
+    #[getter]
+    fn x<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.inner.x())
+    }
+    /// Covariance `P_k` of the estimate (nx, nx).
+    #[getter]
+    fn p<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.p())
+    }
+    /// Innovation `e_k = y_k − C x̂⁻_k` (ny,) of the last update; zeros before the first.
+    #[getter]
+    fn innovation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.inner.innovation())
+    }
+    /// Gain `K_k` (nx, ny) of the last update; zeros before the first (`K∞` when steady).
+    #[getter]
+    fn gain<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.gain())
+    }
+    /// Updates since construction or `reset()`.
+    #[getter]
+    fn steps(&self) -> u64 {
+        self.inner.steps()
+    }
+    /// The model object.
+    #[getter]
+    fn model(&self, py: Python<'_>) -> Py<PyAny> {
+        self.model.clone_ref(py)
+    }
+    /// Sample time `Ts` [s].
+    #[getter]
+    fn ts(&self) -> f64 {
+        self.inner.config().ts
+    }
+    /// Process covariance `q` (nx, nx).
+    #[getter]
+    fn q<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.config().q.as_ref())
+    }
+    /// Measurement covariance `r` (ny, ny).
+    #[getter]
+    fn r<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
+        mat_to_py(py, self.inner.config().r.as_ref())
+    }
+    /// Whether the gain is the fixed DARE gain `K∞`.
+    #[getter]
+    fn steady(&self) -> bool {
+        self.inner.config().steady
+    }
+    /// Number of states.
+    #[getter]
+    fn nx(&self) -> usize {
+        self.inner.dims().0
+    }
+    /// Number of inputs.
+    #[getter]
+    fn nu(&self) -> usize {
+        self.inner.dims().1
+    }
+    /// Number of outputs.
+    #[getter]
+    fn ny(&self) -> usize {
+        self.inner.dims().2
+    }
+
+    /// Pickle support: `(KalmanFilter._from_state, (payload,))`, a versioned dict of the
+    /// constructor arguments (the model object included) and the evolving state.
+    fn __reduce__<'py>(
+        slf: &Bound<'py, Self>,
+    ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
+        let py = slf.py();
+        let this = slf.try_borrow().map_err(|_| busy("__reduce__"))?;
+        let c = this.inner.config();
+        let d = payload(py, FORMAT)?;
+        d.set_item("model", this.model.clone_ref(py))?;
+        d.set_item("ts", c.ts)?;
+        d.set_item("q", mat_to_py(py, c.q.as_ref()))?;
+        d.set_item("r", mat_to_py(py, c.r.as_ref()))?;
+        d.set_item("x0", c.x0.as_ref().map(|v| PyArray1::from_slice(py, v)))?;
+        d.set_item("p0", c.p0.as_ref().map(|p| mat_to_py(py, p.as_ref())))?;
+        d.set_item("steady", c.steady)?;
+        let s = this.inner.state();
+        let st = PyDict::new(py);
+        st.set_item("x", PyArray1::from_slice(py, &s.x))?;
+        st.set_item("p", PyArray1::from_slice(py, &s.p))?;
+        st.set_item("innovation", PyArray1::from_slice(py, &s.innovation))?;
+        st.set_item("gain", PyArray1::from_slice(py, &s.gain))?;
+        st.set_item("steps", s.steps)?;
+        d.set_item("state", st)?;
+        let ctor = slf.get_type().getattr("_from_state")?;
+        Ok((ctor, (d,)))
+    }
+
+    /// A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
+    #[classmethod]
+    fn _from_state(cls: &Bound<'_, PyType>, state: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let py = cls.py();
+        let d = open(state, FORMAT)?;
+        restoring(py, FORMAT, || {
+            let get = |k: &str| field(&d, FORMAT, k);
+            let (x0, p0) = (get("x0")?, get("p0")?);
+            let mut kf = Self::new(
+                &get("model")?,
+                &get("ts")?,
+                &get("q")?,
+                &get("r")?,
+                Some(&x0),
+                Some(&p0),
+                get("steady")?.extract()?,
+            )?;
+            let st = get("state")?;
+            let st = st
+                .cast::<PyDict>()
+                .map_err(|_| corrupt(FORMAT, "\"state\" is not a dict"))?;
+            let s = |k: &str| field(st, FORMAT, k);
+            let (nx, _, ny) = kf.inner.dims();
+            let state = KalmanState {
+                x: vec_any(&s("x")?, "x", nx)?,
+                p: vec_any(&s("p")?, "p", nx * nx)?,
+                innovation: vec_any(&s("innovation")?, "innovation", ny)?,
+                gain: vec_any(&s("gain")?, "gain", nx * ny)?,
+                steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
+            };
+            kf.inner.set_state(state).map_err(to_py)?;
+            Ok(kf)
+        })
+    }
+
+    fn __repr__(&self) -> String {
+        let (nx, nu, ny) = self.inner.dims();
+        format!(
+            "KalmanFilter(nx={nx}, nu={nu}, ny={ny}, ts={}, steady={}, steps={})",
+            self.inner.config().ts,
+            if self.inner.config().steady {
+                "True"
+            } else {
+                "False"
+            },
+            self.inner.steps()
+        )
+    }
+}
+
+/// The `format` of a pickled filter.
+const FORMAT: &str = "mpctune.KalmanFilter";
+
+/// A `(n,)` array as a `Vec`, a `ShapeError` naming `name` otherwise.
+fn vec_any(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
+    let arr = as_f64(obj, name)?;
+    let v = arr.as_array();
+    if v.shape() != [n] {
+        return Err(ShapeError::new_err(format!(
+            "{name}: expected ({n},) but found {}",
+            fmt_shape(v.shape())
+        )));
+    }
+    Ok(v.iter().copied().collect())
+}
+
+/// The error of a call made while another thread is inside a call on the same filter.
+fn busy(what: &str) -> PyErr {
+    PyRuntimeError::new_err(format!(
+        "KalmanFilter.{what}: the filter is in use by another thread (a call into a Python \
+         model released the GIL); a KalmanFilter is not thread-safe: give each thread its own \
+         (copy.deepcopy) or guard it with a lock"
+    ))
+}

@@ -69,10 +69,12 @@ def check_covariance(name, value, n, *, definite=False):
     Examples
     --------
     >>> from mpctune.reference.estimate import check_covariance
+    >>> check_covariance("r", [[2.0, 1.0], [1.0, 2.0]], 2, definite=True).tolist()
+    [[2.0, 1.0], [1.0, 2.0]]
     >>> check_covariance("r", [[1.0, 0.0], [0.0, 0.0]], 2, definite=True)
     Traceback (most recent call last):
     ...
-    mpctune.MpctuneError: r: must be symmetric positive definite but its smallest eigenvalue is 0e+00
+    mpctune.MpctuneError: r: must be symmetric positive definite but its smallest eigenvalue ...
     """
     m = check_array(name, value, (n, n))
     scale = float(np.max(np.abs(m)))

@@ -81,3 +81,25 @@ def test_short_two_mass_spring_writes_outside_the_repository():
     assert path.is_file() and EXAMPLES.parent not in path.parents
     path.unlink()
     path.parent.rmdir()
+
+
+ROW = re.compile(
+    r"^(full state|encoders)\s+(untuned|tuned)" + rf"\s+({NUMBER})" * 4 + "$",
+    re.MULTILINE,
+)
+
+
+def test_robot_encoders_prints_its_table():
+    """Full state vs Kalman-filtered encoders, untuned vs tuned: four rows of plausible
+    numbers, and in both feedbacks the tuning cuts the peak and RMS drive force (the paper's
+    claim) without more than a 1.2× RMS tracking error."""
+    out = _run("robot_encoders.py")
+    assert out.returncode == 0, out.stderr
+    rows = {(f, c): tuple(map(float, v)) for f, c, *v in ROW.findall(out.stdout)}
+    assert len(rows) == 4, out.stdout
+    for e, peak, rms_u, rms_du in rows.values():
+        assert 0.0 < e < 5.0 and 0.0 < rms_u <= peak < 300.0 and 0.0 < rms_du, out.stdout
+    for feedback in ("full state", "encoders"):
+        untuned, tuned = rows[feedback, "untuned"], rows[feedback, "tuned"]
+        assert tuned[0] <= 1.2 * untuned[0], out.stdout
+        assert tuned[1] < untuned[1] and tuned[2] < untuned[2], out.stdout

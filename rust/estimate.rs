@@ -294,7 +294,7 @@ pub fn solve_filter_dare(
                 .solve(&axc.transpose())
         + &q;
     let res = frob(&(&x - ric)) / (1.0 + frob(&x));
-    if !(res <= DARE_RESIDUAL) {
+    if res.is_nan() || res > DARE_RESIDUAL {
         return Err(fail(format!("residual {res:e}")));
     }
     Ok(x.as_slice().to_vec())

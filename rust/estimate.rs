@@ -38,6 +38,9 @@ pub const DARE_MAX_ITER: usize = 100;
 /// Largest accepted DARE residual `‖X − ric(X)‖_F / (1 + ‖X‖_F)`.
 pub const DARE_RESIDUAL: f64 = 1e-8;
 
+/// The message of an update whose prediction or correction overflowed.
+const OVERFLOW: &str = "the filter's estimate or covariance overflowed";
+
 /// Constructor arguments of a [`KalmanFilter`].
 #[derive(Clone, Debug)]
 pub struct KalmanConfig {
@@ -452,6 +455,9 @@ impl KalmanFilter {
             ws.pp.copy_from_slice(&self.q);
             gemm(nx, nx, nx, 1.0, &ws.t1, false, &ws.a, true, 1.0, &mut ws.pp);
             symmetrise(nx, &mut ws.pp);
+            if !(ws.xp.iter().all(|v| v.is_finite()) && ws.pp.iter().all(|v| v.is_finite())) {
+                return Err(Error::Numerical(OVERFLOW));
+            }
         } else {
             ws.xp.copy_from_slice(&st.x);
             ws.pp.copy_from_slice(&st.p);
@@ -542,9 +548,7 @@ impl KalmanFilter {
         ws.xn.copy_from_slice(&ws.xp);
         gemm(nx, 1, ny, 1.0, &ws.k, false, &ws.e, false, 1.0, &mut ws.xn);
         if !(ws.xn.iter().all(|v| v.is_finite()) && ws.pn.iter().all(|v| v.is_finite())) {
-            return Err(Error::Numerical(
-                "the filter's estimate or covariance overflowed",
-            ));
+            return Err(Error::Numerical(OVERFLOW));
         }
         let st = &mut self.state;
         std::mem::swap(&mut st.x, &mut ws.xn);

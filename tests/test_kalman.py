@@ -12,6 +12,9 @@ import control
 import mpctune as mt
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
 from mpctune import reference as ref
 
 BACKENDS = [pytest.param(mt, id="core"), pytest.param(ref, id="reference")]
@@ -248,6 +251,7 @@ def test_a_rejected_update_leaves_the_filter_unchanged(be):
         (([0.1], [0.0]), {"a": np.eye(2)}),
         (([0.1], [0.0]), {"a": np.eye(3), "b": np.ones((3, 1))}),
         (([0.1], [0.0]), {"a": np.full((2, 2), np.nan), "b": np.ones((2, 1))}),
+        (([0.1], [0.0]), {"a": 1e200 * np.eye(2), "b": np.ones((2, 1))}),  # P⁻ overflows
     ]
     for args, kw in bad:
         with pytest.raises(ValueError):
@@ -354,3 +358,48 @@ def test_docstring_examples_run(obj):
     for t in tests:
         runner.run(t)
     assert runner.summarize(verbose=False).failed == 0
+
+
+# ------------------------------------------------------------------ fuzz: no panic
+SPECIAL = [0.0, -0.0, 1e300, -1e300, 1e-300, 1e160, -1e160, 5e-324, np.nan, np.inf, -np.inf]
+values = st.one_of(st.sampled_from(SPECIAL), st.floats(-10, 10))
+
+
+def _matrices(n):
+    """Any shape, any (n, n), or a valid diagonal covariance with special magnitudes."""
+    positive = st.one_of(st.sampled_from([1e300, 1e-300, 1e160, 5e-324]), st.floats(1e-6, 10))
+    return st.one_of(
+        hnp.arrays(
+            np.float64, hnp.array_shapes(min_dims=1, max_dims=3, max_side=3), elements=values
+        ),
+        hnp.arrays(np.float64, (n, n), elements=values),
+        st.lists(positive, min_size=n, max_size=n).map(np.diag),
+    )
+
+
+@settings(max_examples=200, deadline=None, derandomize=True)
+@given(
+    q=_matrices(2),
+    r=_matrices(1),
+    ys=hnp.arrays(np.float64, (4, 1), elements=values),
+    us=hnp.arrays(np.float64, (4, 1), elements=values),
+    steady=st.booleans(),
+)
+def test_any_arguments_give_a_filter_or_a_value_or_type_error(q, r, ys, us, steady):
+    """Whatever the covariances and data (shapes, NaN, ±Inf, 1e±300): a filter or a
+    ValueError/TypeError at construction; then finite estimates or a ValueError per update,
+    which leaves the filter unchanged (pyo3's PanicException is no Exception: it fails this)."""
+    for be in (mt, ref):
+        try:
+            kf = be.KalmanFilter(oscillator(be), 0.05, q, r, steady=steady)
+        except (ValueError, TypeError):
+            continue
+        for y, u in zip(ys, us, strict=True):
+            before = snapshot(kf)
+            try:
+                x = kf.update(y, u)
+            except ValueError:
+                after = snapshot(kf)
+                assert all(np.array_equal(a, b) for a, b in zip(before, after, strict=True))
+                continue
+            assert np.all(np.isfinite(x)) and np.all(np.isfinite(kf.p))

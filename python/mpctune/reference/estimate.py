@@ -37,6 +37,7 @@ __all__ = ["SYMMETRY_TOL", "KalmanFilter", "check_covariance"]
 #: (scaled by ``max|m_ij|`` alone, as the core's ``estimate::SYMMETRY_TOL``).
 SYMMETRY_TOL = 1e-10
 _FORMAT = "mpctune.reference.KalmanFilter"
+_OVERFLOW = "numerical failure: the filter's estimate or covariance overflowed"
 
 
 def check_covariance(name, value, n, *, definite=False):
@@ -206,17 +207,24 @@ class KalmanFilter:
 
     def _steady(self, a):
         c, q, r = self._c, self._q, self._r
-        try:
-            x = scipy.linalg.solve_discrete_are(a.T, c.T, q, r)
-        except (ValueError, np.linalg.LinAlgError) as exc:
-            raise MpctuneError(
+
+        def fail(why):
+            return MpctuneError(
                 f"steady: the filter DARE has no stabilising solution for this (A, C, q, r) "
-                f"({exc}); is (A, C) detectable?"
-            ) from None
-        s = c @ x @ c.T + r
-        k = np.linalg.solve(s, c @ x).T
-        ikc = np.eye(a.shape[0]) - k @ c
-        p = ikc @ x @ ikc.T + k @ r @ k.T
+                f"({why}); is (A, C) detectable?"
+            )
+
+        try:
+            with np.errstate(all="ignore"):  # extreme scales: judged by the result below
+                x = scipy.linalg.solve_discrete_are(a.T, c.T, q, r)
+                s = c @ x @ c.T + r
+                k = np.linalg.solve(s, c @ x).T
+                ikc = np.eye(a.shape[0]) - k @ c
+                p = ikc @ x @ ikc.T + k @ r @ k.T
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise fail(exc) from None
+        if not (np.all(np.isfinite(k)) and np.all(np.isfinite(p))):
+            raise fail("non-finite solution")
         return 0.5 * (p + p.T), k
 
     def update(self, y, u_prev, *, a=None, b=None):
@@ -261,33 +269,35 @@ class KalmanFilter:
                 a, b = self._model.linearize(self.x.copy(), self._ts)
                 a = check_array("model.linearize()[0]", a, (nx, nx))
                 b = check_array("model.linearize()[1]", b, (nx, nu))
-            xp = a @ self.x + b @ u_prev
-            pp = a @ self.p @ a.T + self._q
-            pp = 0.5 * (pp + pp.T)
+            with np.errstate(over="ignore", invalid="ignore"):
+                xp = a @ self.x + b @ u_prev
+                pp = a @ self.p @ a.T + self._q
+                pp = 0.5 * (pp + pp.T)
+            if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(pp))):
+                raise NumericalError(_OVERFLOW)
         else:
             xp, pp = self.x.copy(), self.p.copy()
         c, r = self._c, self._r
-        e = y - c @ xp
-        if self._steady_flag:
-            k, p = self._initial[3].copy(), self._initial[1].copy()
-        else:
-            s = c @ pp @ c.T + r
-            s = 0.5 * (s + s.T)
-            try:
-                k = scipy.linalg.cho_solve(scipy.linalg.cho_factor(s, lower=True), c @ pp).T
-            except np.linalg.LinAlgError:
-                raise NumericalError(
-                    "numerical failure: the innovation covariance C P Cᵀ + R is not positive "
-                    "definite"
-                ) from None
-            ikc = np.eye(nx) - k @ c
-            p = ikc @ pp @ ikc.T + k @ r @ k.T
-            p = 0.5 * (p + p.T)
-        x = xp + k @ e
+        with np.errstate(over="ignore", invalid="ignore"):  # overflow: judged below
+            e = y - c @ xp
+            if self._steady_flag:
+                k, p = self._initial[3].copy(), self._initial[1].copy()
+            else:
+                s = c @ pp @ c.T + r
+                s = 0.5 * (s + s.T)
+                try:
+                    k = scipy.linalg.cho_solve(scipy.linalg.cho_factor(s, lower=True), c @ pp).T
+                except (ValueError, np.linalg.LinAlgError):  # not PD, or not finite
+                    raise NumericalError(
+                        "numerical failure: the innovation covariance C P Cᵀ + R is not "
+                        "positive definite"
+                    ) from None
+                ikc = np.eye(nx) - k @ c
+                p = ikc @ pp @ ikc.T + k @ r @ k.T
+                p = 0.5 * (p + p.T)
+            x = xp + k @ e
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
-            raise NumericalError(
-                "numerical failure: the filter's estimate or covariance overflowed"
-            )
+            raise NumericalError(_OVERFLOW)
         self.x, self.p, self.innovation, self.gain = x, p, e, k
         self.steps += 1
         return x.copy()

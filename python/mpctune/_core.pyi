@@ -804,10 +804,61 @@ class Controller:
 class KalmanFilter:
     """Kalman filter on the controller's model: the estimate ``x̂_k`` from ``y = C x + v``.
 
-    Predicts with ``(A_k, B_k)``, the model's discretisation at ``x̂_{k−1}``, and corrects with
-    the innovation ``e_k = y − C x̂⁻`` in Joseph form; the first update after construction or
-    ``reset()`` corrects the prior ``x0``, ``p0`` only. ``steady=True``: the fixed DARE gain
-    (``LinearModel`` only). Picklable; a rejected call changes nothing.
+    The model is ``x_{k+1} = A_k x_k + B_k u_k + w_k``, ``y_k = C x_k + v_k`` with
+    ``w ~ N(0, q)``, ``v ~ N(0, r)``, ``C`` the model's output matrix and ``(A_k, B_k)`` the
+    model's discretisation at the previous estimate ``x̂_{k−1}`` (the same ``(A_k, B_k)`` a
+    ``Controller`` on this model uses). Each ``update(y, u_prev)`` predicts
+    ``x̂⁻ = A x̂_{k−1} + B u_prev``, ``P⁻ = A P Aᵀ + q``, then corrects with the innovation
+    ``e_k = y − C x̂⁻`` (the paper's prediction error ``e_k = y_k − f(u_{k−1}, x_{k−1})``):
+    ``K = P⁻Cᵀ(C P⁻ Cᵀ + r)⁻¹``, ``x̂_k = x̂⁻ + K e_k`` and the Joseph form
+    ``P = (I − K C) P⁻ (I − K C)ᵀ + K r Kᵀ``. The **first** update after construction or
+    ``reset()`` corrects the prior ``x0``, ``p0`` only (``u_prev`` is checked, not used).
+
+    Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
+
+    Parameters
+    ----------
+    model : LinearModel, MovingSlide or model protocol object
+        As for ``Controller``; a Python model's ``linearize(x̂_{k−1}, ts)`` is called at every
+        update from the second on.
+    ts : float
+        Sample time [s], positive and finite.
+    q : array_like, shape (nx, nx)
+        Process covariance, symmetric positive semi-definite.
+    r : array_like, shape (ny, ny)
+        Measurement covariance, symmetric positive definite.
+    x0 : array_like, shape (nx,), optional
+        Prior mean (default zeros).
+    p0 : array_like, shape (nx, nx), optional
+        Prior covariance, symmetric PSD (default the identity); not with ``steady=True``.
+    steady : bool, optional
+        The fixed gain ``K∞ = X Cᵀ(C X Cᵀ + r)⁻¹`` of the stabilising DARE solution ``X``
+        (structured doubling to a relative step of 1e-13, residual checked); ``p`` is then
+        the constant a-posteriori covariance. ``LinearModel`` only.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: a wrong shape (``ShapeError``), NaN/Inf, ``q``/``p0`` not
+        symmetric PSD, ``r`` not symmetric PD, ``ts`` not positive; ``steady=True`` with a
+        state-dependent model or a DARE without stabilising solution.
+    TypeError
+        A model without the protocol, or a non-numeric argument.
+
+    Notes
+    -----
+    A rejected call changes nothing; an update allocates only the returned array. Picklable
+    and copyable (a restored filter continues bit-identically). Not thread-safe, like
+    ``Controller``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> kf = mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]])
+    >>> kf.update([0.5], [0.0]).round(4).tolist()  # corrects the prior x0 = 0, p0 = I
+    [0.495, 0.0]
     """
 
     def __new__(
@@ -829,7 +880,30 @@ class KalmanFilter:
         a: ArrayLike | None = None,
         b: ArrayLike | None = None,
     ) -> _Array:
-        """One update: measurement ``y`` (ny,), input ``u_prev`` (nu,) → estimate ``x̂_k`` (nx,)."""
+        """One update: measurement ``y`` (ny,), input ``u_prev`` (nu,) → estimate ``x̂_k`` (nx,).
+
+        Parameters
+        ----------
+        y : array_like, shape (ny,)
+            Measured outputs ``y_k``.
+        u_prev : array_like, shape (nu,)
+            The input ``u_{k−1}`` applied since the previous update; checked but not used by
+            the first update.
+        a, b : array_like, optional
+            ``(A, B)`` for the prediction instead of the model's discretisation at ``x̂_{k−1}``
+            (both or neither; checked, but not used by the first update).
+
+        Returns
+        -------
+        ndarray, shape (nx,)
+            The estimate ``x̂_k`` (also ``self.x``).
+
+        Raises
+        ------
+        ValueError
+            Naming the argument; a failed discretisation; a numerical failure. The filter is
+            left unchanged.
+        """
     def reset(self) -> None:
         """Back to the state right after construction."""
     @property

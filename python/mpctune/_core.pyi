@@ -889,9 +889,11 @@ class KalmanFilter:
         u_prev : array_like, shape (nu,)
             The input ``u_{k−1}`` applied since the previous update; checked but not used by
             the first update.
-        a, b : array_like, optional
-            ``(A, B)`` for the prediction instead of the model's discretisation at ``x̂_{k−1}``
-            (both or neither; checked, but not used by the first update).
+        a : array_like, shape (nx, nx), optional
+            ``A`` for the prediction instead of the model's discretisation at ``x̂_{k−1}``
+            (with ``b``, or neither; checked, but not used by the first update).
+        b : array_like, shape (nx, nu), optional
+            ``B`` for the prediction, with ``a``.
 
         Returns
         -------

@@ -160,9 +160,11 @@ impl PyKalmanFilter {
     /// u_prev : array_like, shape (nu,)
     ///     The input `u_{k−1}` applied between the previous measurement and this one; checked
     ///     but not used by the first update (which corrects the prior only).
-    /// a, b : array_like, optional
-    ///     `(A, B)` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
-    ///     (both or neither; checked, but not used by the first update).
+    /// a : array_like, shape (nx, nx), optional
+    ///     `A` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
+    ///     (with `b`, or neither; checked, but not used by the first update).
+    /// b : array_like, shape (nx, nu), optional
+    ///     `B` for the prediction, with `a`.
     ///
     /// Returns
     /// -------

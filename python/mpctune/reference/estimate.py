@@ -236,9 +236,11 @@ class KalmanFilter:
             Measured outputs.
         u_prev : array_like, shape (nu,)
             ``u_{k−1}``; checked but not used by the first update.
-        a, b : array_like, optional
-            ``(A, B)`` for the prediction instead of ``model.linearize(x̂_{k−1}, ts)``
-            (both or neither; checked, but not used by the first update).
+        a : array_like, shape (nx, nx), optional
+            ``A`` for the prediction instead of ``model.linearize(x̂_{k−1}, ts)[0]`` (with
+            ``b``, or neither; checked, but not used by the first update).
+        b : array_like, shape (nx, nu), optional
+            ``B`` for the prediction, with ``a``.
 
         Returns
         -------

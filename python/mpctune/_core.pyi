@@ -18,6 +18,7 @@ __all__ = [
     "FORMAT_VERSION",
     "Controller",
     "CovarianceTuning",
+    "KalmanFilter",
     "LinearModel",
     "MovingSlide",
     "MpctuneError",
@@ -798,6 +799,159 @@ class Controller:
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Controller:
         """Read a checkpoint written by ``save``; ``ValueError`` if foreign or corrupt."""
+
+@final
+class KalmanFilter:
+    """Kalman filter on the controller's model: the estimate ``x̂_k`` from ``y = C x + v``.
+
+    The model is ``x_{k+1} = A_k x_k + B_k u_k + w_k``, ``y_k = C x_k + v_k`` with
+    ``w ~ N(0, q)``, ``v ~ N(0, r)``, ``C`` the model's output matrix and ``(A_k, B_k)`` the
+    model's discretisation at the previous estimate ``x̂_{k−1}`` (the same ``(A_k, B_k)`` a
+    ``Controller`` on this model uses). Each ``update(y, u_prev)`` predicts
+    ``x̂⁻ = A x̂_{k−1} + B u_prev``, ``P⁻ = A P Aᵀ + q``, then corrects with the innovation
+    ``e_k = y − C x̂⁻`` (the paper's prediction error ``e_k = y_k − f(u_{k−1}, x_{k−1})``):
+    ``K = P⁻Cᵀ(C P⁻ Cᵀ + r)⁻¹``, ``x̂_k = x̂⁻ + K e_k`` and the Joseph form
+    ``P = (I − K C) P⁻ (I − K C)ᵀ + K r Kᵀ``. The **first** update after construction or
+    ``reset()`` corrects the prior ``x0``, ``p0`` only (``u_prev`` is checked, not used).
+
+    Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
+
+    Parameters
+    ----------
+    model : LinearModel, MovingSlide or model protocol object
+        As for ``Controller``; a Python model's ``linearize(x̂_{k−1}, ts)`` is called at every
+        update from the second on.
+    ts : float
+        Sample time [s], positive and finite.
+    q : array_like, shape (nx, nx)
+        Process covariance, symmetric positive semi-definite.
+    r : array_like, shape (ny, ny)
+        Measurement covariance, symmetric positive definite.
+    x0 : array_like, shape (nx,), optional
+        Prior mean (default zeros).
+    p0 : array_like, shape (nx, nx), optional
+        Prior covariance, symmetric PSD (default the identity); not with ``steady=True``.
+    steady : bool, optional
+        The fixed gain ``K∞ = X Cᵀ(C X Cᵀ + r)⁻¹`` of the stabilising DARE solution ``X``
+        (structured doubling to a relative step of 1e-13, residual checked); ``p`` is then
+        the constant a-posteriori covariance. ``LinearModel`` only.
+
+    Raises
+    ------
+    ValueError
+        Naming the argument: a wrong shape (``ShapeError``), NaN/Inf, ``q``/``p0`` not
+        symmetric PSD, ``r`` not symmetric PD, ``ts`` not positive; ``steady=True`` with a
+        state-dependent model or a DARE without stabilising solution.
+    TypeError
+        A model without the protocol, or a non-numeric argument.
+
+    Notes
+    -----
+    A rejected call changes nothing; an update allocates only the returned array. Picklable
+    and copyable (a restored filter continues bit-identically). Not thread-safe, like
+    ``Controller``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> import mpctune as mt
+    >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> kf = mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]])
+    >>> kf.update([0.5], [0.0]).round(4).tolist()  # corrects the prior x0 = 0, p0 = I
+    [0.495, 0.0]
+    """
+
+    def __new__(
+        cls,
+        model: LinearModel | MovingSlide | _ModelProtocol,
+        ts: float,
+        q: ArrayLike,
+        r: ArrayLike,
+        *,
+        x0: ArrayLike | None = None,
+        p0: ArrayLike | None = None,
+        steady: bool = False,
+    ) -> KalmanFilter: ...
+    def update(
+        self,
+        y: ArrayLike,
+        u_prev: ArrayLike,
+        *,
+        a: ArrayLike | None = None,
+        b: ArrayLike | None = None,
+    ) -> _Array:
+        """One update: measurement ``y`` (ny,), input ``u_prev`` (nu,) → estimate ``x̂_k`` (nx,).
+
+        Parameters
+        ----------
+        y : array_like, shape (ny,)
+            Measured outputs ``y_k``.
+        u_prev : array_like, shape (nu,)
+            The input ``u_{k−1}`` applied since the previous update; checked but not used by
+            the first update.
+        a : array_like, shape (nx, nx), optional
+            ``A`` for the prediction instead of the model's discretisation at ``x̂_{k−1}``
+            (with ``b``, or neither; checked, but not used by the first update).
+        b : array_like, shape (nx, nu), optional
+            ``B`` for the prediction, with ``a``.
+
+        Returns
+        -------
+        ndarray, shape (nx,)
+            The estimate ``x̂_k`` (also ``self.x``).
+
+        Raises
+        ------
+        ValueError
+            Naming the argument; a failed discretisation; a numerical failure. The filter is
+            left unchanged.
+        """
+    def reset(self) -> None:
+        """Back to the state right after construction."""
+    @property
+    def x(self) -> _Array:
+        """Estimate ``x̂_k`` (nx,); ``x0`` before the first update."""
+    @property
+    def p(self) -> _Array:
+        """Covariance ``P_k`` of the estimate (nx, nx)."""
+    @property
+    def innovation(self) -> _Array:
+        """Innovation ``e_k = y_k − C x̂⁻_k`` (ny,) of the last update; zeros before the first."""
+    @property
+    def gain(self) -> _Array:
+        """Gain ``K_k`` (nx, ny) of the last update; zeros before the first (``K∞`` if steady)."""
+    @property
+    def steps(self) -> int:
+        """Updates since construction or ``reset()``."""
+    @property
+    def model(self) -> Any:
+        """The model object."""
+    @property
+    def ts(self) -> float:
+        """Sample time ``Ts`` [s]."""
+    @property
+    def q(self) -> _Array:
+        """Process covariance ``q`` (nx, nx)."""
+    @property
+    def r(self) -> _Array:
+        """Measurement covariance ``r`` (ny, ny)."""
+    @property
+    def steady(self) -> bool:
+        """Whether the gain is the fixed DARE gain ``K∞``."""
+    @property
+    def nx(self) -> int:
+        """Number of states."""
+    @property
+    def nu(self) -> int:
+        """Number of inputs."""
+    @property
+    def ny(self) -> int:
+        """Number of outputs."""
+    def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
+        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+    @classmethod
+    def _from_state(cls, state: Any) -> KalmanFilter:
+        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
 
 def calibrate_phi(errors: ArrayLike) -> float:
     """The scale ``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors.

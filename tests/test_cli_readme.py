@@ -39,7 +39,11 @@ def test_ci_runs_the_readmes_test_command():
     assert test in lines, f".ci/run does not run {test!r}"
     assert lines.index(install) < lines.index(test)
     pytest_lines = [ln for ln in lines if "pytest" in ln and not ln.startswith("step ")]
-    assert pytest_lines == [test], f"pytest variants in .ci/run: {pytest_lines}"
+    # Besides the test command itself, only the docstring examples of the package (issue 15:
+    # `--doctest-modules python/mpctune`, a separate collection, not a variant of the suite).
+    doctests = "python -m pytest --doctest-modules python/mpctune"
+    others = [ln for ln in pytest_lines if ln != doctests]
+    assert others == [test], f"pytest variants in .ci/run: {pytest_lines}"
 
 
 def test_ci_sets_no_seed_or_profile_variables():

@@ -16,6 +16,7 @@ pub mod scratch;
 pub mod simulate;
 pub mod solve_qr;
 pub mod solve_riccati;
+pub mod solve_sqrt;
 pub mod tuning;
 pub mod weights;
 

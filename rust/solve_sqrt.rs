@@ -1,0 +1,482 @@
+//! Square-root (QR) backward recursion for the criterion of DESIGN §2.3–2.4, in O(N).
+//!
+//! Minimises, with `A`, `B` frozen over the horizon and `x_{i+1} = A x_i + B u_i`,
+//! `Σ_{i<N} ‖Sy(C x_{i+1} − w_{i+1})‖² + ‖Su u_i‖² [+ ‖Sdu(u_i − u_{i−1})‖²] [+ ‖Sf x_N‖²]`
+//! with `u_{−1} = u_prev`. With the rate term the state is augmented, `z_i = [x_i; u_{i−1}]`,
+//! `z_{i+1} = Ā z_i + B̄ u_i`, `Ā = [A 0; 0 0]`, `B̄ = [B; I]`; without it `z = x`.
+//!
+//! The cost-to-go is kept as a square root, `V_{i+1}(z) = ‖R_{i+1} z − r_{i+1}‖²`
+//! (`R_N = [Sf 0]` or nothing). Stage `i` stacks, in the columns `[u_i, z_i | rhs]`,
+//!
+//! ```text
+//! [ Su          0              | 0        ]
+//! [ Sdu         [0  −Sdu]      | 0        ]   (rate only)
+//! [ Sy C B      [Sy C A  0]    | Sy w_i+1 ]
+//! [ R_{i+1} B̄   R_{i+1} Ā      | r_{i+1}  ]
+//! ```
+//!
+//! and one Householder QR turns it into `[R_uu R_uz; 0 R_i]` with right-hand side `[ζ_i; r_i]`,
+//! so that for *any* `u_i, z_i` the stage cost plus `V_{i+1}` equals
+//! `‖R_uu u_i + R_uz z_i − ζ_i‖² + ‖R_i z_i − r_i‖² + const`. Nothing of `CᵀQyC` or a Riccati
+//! difference is ever formed: the numerics are those of the one-shot QR of
+//! [`crate::solve_qr`], at O(N) cost.
+//!
+//! Summing the identity over the stages gives the condensed criterion as
+//! `J(u) = ‖L u − ζ(x, w, u_prev)‖² + const`, with `L` block lower triangular (diagonal blocks
+//! `R_uu,i`, block `(i, j<i)` = `R_uz,i Ā^{i−1−j} B̄`). Hence the condensed Hessian is
+//! `H = LᵀL = GᵀQ̄yG + Q̄u [+ DᵀQ̄duD] [+ ΓᵀQfΓ]` (the criterion is `uᵀHu + 2gᵀu + const`), and
+//! `H⁻¹v` costs one backward (`L⁻ᵀ`) and one forward (`L⁻¹`) sweep over the stages:
+//! [`SqrtWorkspace::hessian_solve`].
+//!
+//! [`SqrtWorkspace::factor`] does everything that depends on the model and the weights only;
+//! [`SqrtWorkspace::solve`] applies the stored reflectors to the data (`x`, `w`, `u_prev`).
+//! All buffers are sized in [`SqrtWorkspace::new`]; neither call allocates.
+
+use faer::MatRef;
+
+use crate::error::{Error, Result};
+use crate::kernels::{axpy, dot};
+
+/// Smallest `min |R_uu,ii| / max |R_uu,ii|` over the stages that [`SqrtWorkspace::factor`]
+/// accepts (as for the one-shot QR solve: below it the criterion is numerically singular in u).
+const MIN_PIVOT_RATIO: f64 = 1e-14;
+
+/// Workspace of the square-root recursion; sized once, reused every step.
+#[derive(Clone, Debug)]
+pub struct SqrtWorkspace {
+    nx: usize,
+    nu: usize,
+    ny: usize,
+    n: usize,
+    terminal: bool,
+    rate: bool,
+    /// Augmented state size (`nx`, or `nx + nu` with the rate weight).
+    nz: usize,
+    /// Rows of the fixed part of a stage (`nu [+ nu] + ny`).
+    m0: usize,
+    /// Rows (`m0 + nz`) and columns (`nu + nz`) of a stage matrix.
+    m: usize,
+    c: usize,
+    /// Copies of `A` (nx × nx), `B` (nx × nu), `Sy` (ny × ny), column-major.
+    a: Vec<f64>,
+    b: Vec<f64>,
+    sy: Vec<f64>,
+    /// The fixed rows of every stage (m0 × c).
+    top: Vec<f64>,
+    /// `[B̄ Ā]` (nz × c).
+    bz: Vec<f64>,
+    /// `R_{i+1}` during the backward sweep (nz × nz).
+    rnext: Vec<f64>,
+    /// Every stage's Householder vectors (below the diagonal) and `R` (on and above), stage `i`
+    /// at `i·m·c`, column-major m × c; and the reflector factors, stage `i` at `i·c`.
+    stages: Vec<f64>,
+    taus: Vec<f64>,
+    /// Right-hand side of a stage (m), the carried vector (nz) and a second one (nz).
+    rhs: Vec<f64>,
+    zv: Vec<f64>,
+    zt: Vec<f64>,
+    factored: bool,
+}
+
+/// Shape error for argument `name` (only built on failure).
+fn shape(name: &'static str, expected: (usize, usize), found: (usize, usize)) -> Error {
+    Error::Shape {
+        name,
+        expected: format!("({}, {})", expected.0, expected.1),
+        found: format!("({}, {})", found.0, found.1),
+    }
+}
+
+fn check(name: &'static str, m: MatRef<'_, f64>, rows: usize, cols: usize) -> Result<()> {
+    if (m.nrows(), m.ncols()) == (rows, cols) {
+        Ok(())
+    } else {
+        Err(shape(name, (rows, cols), (m.nrows(), m.ncols())))
+    }
+}
+
+fn check_len(name: &'static str, v: &[f64], len: usize) -> Result<()> {
+    if v.len() == len {
+        Ok(())
+    } else {
+        Err(shape(name, (len, 1), (v.len(), 1)))
+    }
+}
+
+/// Copies `m` into the column-major slice `out`.
+fn copy_cm(m: MatRef<'_, f64>, out: &mut [f64]) {
+    let r = m.nrows();
+    for j in 0..m.ncols() {
+        for i in 0..r {
+            out[j * r + i] = m[(i, j)];
+        }
+    }
+}
+
+/// Householder QR of the column-major `m × c` matrix `st` in place (`m ≥ c`): `R` on and above
+/// the diagonal, the reflector vectors `v` (implicit leading 1) below, `H_j = I − τ_j [1; v][1; v]ᵀ`.
+fn householder_qr(m: usize, c: usize, st: &mut [f64], tau: &mut [f64]) {
+    for j in 0..c {
+        let (head, tail) = st.split_at_mut((j + 1) * m);
+        let col = &mut head[j * m + j..];
+        let alpha = col[0];
+        let sq = dot(&col[1..], &col[1..]);
+        if sq == 0.0 {
+            tau[j] = 0.0;
+            continue;
+        }
+        let norm = (alpha * alpha + sq).sqrt();
+        let beta = if alpha > 0.0 { -norm } else { norm };
+        let t = (beta - alpha) / beta;
+        tau[j] = t;
+        let scale = 1.0 / (alpha - beta);
+        col[1..].iter_mut().for_each(|x| *x *= scale);
+        col[0] = beta;
+        let v = &col[1..];
+        for ck in tail.chunks_exact_mut(m) {
+            let ck = &mut ck[j..];
+            let s = t * (ck[0] + dot(v, &ck[1..]));
+            ck[0] -= s;
+            axpy(-s, v, &mut ck[1..]);
+        }
+    }
+}
+
+/// `b ← Qᵀ b` with the reflectors stored by [`householder_qr`].
+fn apply_qt(m: usize, st: &[f64], tau: &[f64], b: &mut [f64]) {
+    for (j, &t) in tau.iter().enumerate() {
+        if t == 0.0 {
+            continue;
+        }
+        let v = &st[j * m + j + 1..(j + 1) * m];
+        let s = t * (b[j] + dot(v, &b[j + 1..m]));
+        b[j] -= s;
+        axpy(-s, v, &mut b[j + 1..m]);
+    }
+}
+
+impl SqrtWorkspace {
+    /// Allocates the workspace for `nx`, `nu`, `ny`, horizon `n` (≥ 1), with or without the
+    /// terminal weight `Sf` and the rate weight `Sdu`.
+    pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool, rate: bool) -> Self {
+        let nz = nx + if rate { nu } else { 0 };
+        let m0 = nu + if rate { nu } else { 0 } + ny;
+        let (m, c) = (m0 + nz, nu + nz);
+        Self {
+            nx,
+            nu,
+            ny,
+            n,
+            terminal,
+            rate,
+            nz,
+            m0,
+            m,
+            c,
+            a: vec![0.0; nx * nx],
+            b: vec![0.0; nx * nu],
+            sy: vec![0.0; ny * ny],
+            top: vec![0.0; m0 * c],
+            bz: vec![0.0; nz * c],
+            rnext: vec![0.0; nz * nz],
+            stages: vec![0.0; n * m * c],
+            taus: vec![0.0; n * c],
+            rhs: vec![0.0; m],
+            zv: vec![0.0; nz],
+            zt: vec![0.0; nz],
+            factored: false,
+        }
+    }
+
+    /// Horizon `N` the workspace was sized for.
+    pub fn horizon(&self) -> usize {
+        self.n
+    }
+
+    /// Factors the criterion for this step: `A` (nx × nx), `B` (nx × nu), `C` (ny × nx) and the
+    /// square-root weights `Sy` (ny × ny), `Su` (nu × nu), `Sf` (nx × nx, exactly when built
+    /// with `terminal`), `Sdu` (nu × nu, exactly when built with `rate`). Fails, leaving no
+    /// usable factor, when the criterion is numerically singular in `u` (e.g. `Su = 0` with
+    /// `nu > ny` and no rate weight).
+    pub fn factor(
+        &mut self,
+        a: MatRef<'_, f64>,
+        b: MatRef<'_, f64>,
+        c: MatRef<'_, f64>,
+        sy: MatRef<'_, f64>,
+        su: MatRef<'_, f64>,
+        sf: Option<MatRef<'_, f64>>,
+        sdu: Option<MatRef<'_, f64>>,
+    ) -> Result<()> {
+        let (nx, nu, ny, nz, m0, m, cc) =
+            (self.nx, self.nu, self.ny, self.nz, self.m0, self.m, self.c);
+        self.factored = false;
+        check("a", a, nx, nx)?;
+        check("b", b, nx, nu)?;
+        check("c", c, ny, nx)?;
+        check("sy", sy, ny, ny)?;
+        check("su", su, nu, nu)?;
+        match (self.terminal, sf) {
+            (true, Some(sf)) => check("sf", sf, nx, nx)?,
+            (false, None) => {}
+            (true, None) => return Err(Error::Numerical("terminal weight sf missing")),
+            (false, Some(_)) => {
+                return Err(Error::Numerical(
+                    "sf given to a workspace built without terminal",
+                ))
+            }
+        }
+        match (self.rate, sdu) {
+            (true, Some(sdu)) => check("sdu", sdu, nu, nu)?,
+            (false, None) => {}
+            (true, None) => return Err(Error::Numerical("rate weight sdu missing")),
+            (false, Some(_)) => {
+                return Err(Error::Numerical(
+                    "sdu given to a workspace built without rate",
+                ))
+            }
+        }
+        copy_cm(a, &mut self.a);
+        copy_cm(b, &mut self.b);
+        copy_cm(sy, &mut self.sy);
+
+        // Fixed rows: [Su 0], [Sdu 0 −Sdu], [Sy C B̄, Sy C Ā].
+        self.top.fill(0.0);
+        let ry = m0 - ny;
+        for q in 0..nu {
+            for p in 0..nu {
+                self.top[q * m0 + p] = su[(p, q)];
+            }
+        }
+        if let Some(sdu) = sdu {
+            for q in 0..nu {
+                for p in 0..nu {
+                    self.top[q * m0 + nu + p] = sdu[(p, q)];
+                    self.top[(nu + nx + q) * m0 + nu + p] = -sdu[(p, q)];
+                }
+            }
+        }
+        // Sy C [B A] column by column: (C B)_{·q} then Sy times it.
+        for q in 0..nu + nx {
+            let src = |k: usize| {
+                if q < nu {
+                    b[(k, q)]
+                } else {
+                    a[(k, q - nu)]
+                }
+            };
+            for p in 0..ny {
+                let mut acc = 0.0;
+                for r in 0..ny {
+                    let mut cm = 0.0;
+                    for k in 0..nx {
+                        cm += c[(r, k)] * src(k);
+                    }
+                    acc += sy[(p, r)] * cm;
+                }
+                self.top[q * m0 + ry + p] = acc;
+            }
+        }
+        // [B̄ Ā] = [[B, A, 0]; [I, 0, 0]].
+        self.bz.fill(0.0);
+        for q in 0..nu {
+            self.bz[q * nz..q * nz + nx].copy_from_slice(&self.b[q * nx..(q + 1) * nx]);
+            if self.rate {
+                self.bz[q * nz + nx + q] = 1.0;
+            }
+        }
+        for q in 0..nx {
+            self.bz[(nu + q) * nz..(nu + q) * nz + nx]
+                .copy_from_slice(&self.a[q * nx..(q + 1) * nx]);
+        }
+        // R_N = [Sf 0] (full), later stages triangular.
+        self.rnext.fill(0.0);
+        let mut triangular = true;
+        if let Some(sf) = sf {
+            for q in 0..nx {
+                for p in 0..nx {
+                    self.rnext[q * nz + p] = sf[(p, q)];
+                }
+            }
+            triangular = false;
+        }
+        let (mut dmin, mut dmax) = (f64::INFINITY, 0.0f64);
+        for i in (0..self.n).rev() {
+            let st = &mut self.stages[i * m * cc..(i + 1) * m * cc];
+            for q in 0..cc {
+                let col = &mut st[q * m..(q + 1) * m];
+                col[..m0].copy_from_slice(&self.top[q * m0..(q + 1) * m0]);
+                // R_{i+1} [B̄ Ā] column q.
+                let bq = &self.bz[q * nz..(q + 1) * nz];
+                let out = &mut col[m0..];
+                for (p, o) in out.iter_mut().enumerate() {
+                    let k0 = if triangular { p } else { 0 };
+                    let mut acc = 0.0;
+                    for k in k0..nz {
+                        acc += self.rnext[k * nz + p] * bq[k];
+                    }
+                    *o = acc;
+                }
+            }
+            householder_qr(m, cc, st, &mut self.taus[i * cc..(i + 1) * cc]);
+            for d in 0..nu {
+                let v = st[d * m + d].abs();
+                dmin = dmin.min(v);
+                dmax = dmax.max(v);
+            }
+            // R_i = the trailing nz × nz triangle.
+            for k in 0..nz {
+                for p in 0..nz {
+                    self.rnext[k * nz + p] = if p <= k {
+                        st[(nu + k) * m + nu + p]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+            triangular = true;
+        }
+        if dmin.is_nan() || !dmax.is_finite() || dmin <= MIN_PIVOT_RATIO * dmax {
+            return Err(Error::Numerical(
+                "square-root solve: the criterion is singular in u; check qu",
+            ));
+        }
+        self.factored = true;
+        Ok(())
+    }
+
+    /// The unconstrained minimiser `u` (N·nu, time order `u_0..u_{N−1}`) for the state `x`
+    /// (nx), the reference `w` (N·ny, step-major, `w_1..w_N`) and the previous input `u_prev`
+    /// (nu; read only with the rate weight, may be empty otherwise), from the last successful
+    /// [`SqrtWorkspace::factor`].
+    pub fn solve(&mut self, x: &[f64], w: &[f64], u_prev: &[f64], u: &mut [f64]) -> Result<()> {
+        let (nx, nu, ny, n, nz, m0, m, cc) = (
+            self.nx, self.nu, self.ny, self.n, self.nz, self.m0, self.m, self.c,
+        );
+        if !self.factored {
+            return Err(Error::Numerical("square-root solve: no valid factor"));
+        }
+        check_len("x", x, nx)?;
+        check_len("w", w, n * ny)?;
+        check_len("u", u, n * nu)?;
+        if self.rate {
+            check_len("u_prev", u_prev, nu)?;
+        }
+        // Backward: rhs_i = [0; Sy w_{i+1}; r_{i+1}] → [ζ_i; r_i; ·].
+        self.zv.fill(0.0);
+        let ry = m0 - ny;
+        for i in (0..n).rev() {
+            let rhs = &mut self.rhs;
+            rhs[..ry].fill(0.0);
+            let wi = &w[i * ny..(i + 1) * ny];
+            for p in 0..ny {
+                let mut acc = 0.0;
+                for k in 0..ny {
+                    acc += self.sy[k * ny + p] * wi[k];
+                }
+                rhs[ry + p] = acc;
+            }
+            rhs[m0..].copy_from_slice(&self.zv);
+            let st = &self.stages[i * m * cc..(i + 1) * m * cc];
+            apply_qt(m, st, &self.taus[i * cc..(i + 1) * cc], rhs);
+            u[i * nu..(i + 1) * nu].copy_from_slice(&rhs[..nu]);
+            self.zv.copy_from_slice(&rhs[nu..nu + nz]);
+        }
+        // Forward from z_0 = [x; u_prev].
+        self.zv[..nx].copy_from_slice(x);
+        if self.rate {
+            self.zv[nx..].copy_from_slice(u_prev);
+        }
+        self.forward(u);
+        if u.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(Error::Numerical(
+                "square-root solve produced a non-finite input",
+            ))
+        }
+    }
+
+    /// `u ← L⁻¹ u` from `z_0` in `self.zv`: per stage `u_i = R_uu⁻¹ (u_i − R_uz z_i)`, then
+    /// `z_{i+1} = Ā z_i + B̄ u_i`.
+    fn forward(&mut self, u: &mut [f64]) {
+        let (nx, nu, n, nz, m, cc) = (self.nx, self.nu, self.n, self.nz, self.m, self.c);
+        for i in 0..n {
+            let st = &self.stages[i * m * cc..(i + 1) * m * cc];
+            let ui = &mut u[i * nu..(i + 1) * nu];
+            for k in 0..nz {
+                let zk = self.zv[k];
+                let col = &st[(nu + k) * m..(nu + k) * m + nu];
+                axpy(-zk, col, ui);
+            }
+            for p in (0..nu).rev() {
+                let v = ui[p] / st[p * m + p];
+                ui[p] = v;
+                axpy(-v, &st[p * m..p * m + p], &mut ui[..p]);
+            }
+            // z_{i+1} = [A x_i + B u_i; u_i].
+            let xt = &mut self.zt[..nx];
+            xt.fill(0.0);
+            for k in 0..nx {
+                axpy(self.zv[k], &self.a[k * nx..(k + 1) * nx], xt);
+            }
+            for q in 0..nu {
+                axpy(ui[q], &self.b[q * nx..(q + 1) * nx], xt);
+            }
+            self.zv[..nx].copy_from_slice(xt);
+            if self.rate {
+                self.zv[nx..].copy_from_slice(ui);
+            }
+        }
+    }
+
+    /// `rhs ← H⁻¹ rhs` (N·nu, time order), `H = LᵀL` the condensed Hessian of the criterion in
+    /// `u` from the last [`SqrtWorkspace::factor`] (`J(u) = uᵀHu + 2gᵀu + const`, so the
+    /// unconstrained minimiser is `−H⁻¹g`). O(N): one backward and one forward sweep. Without a
+    /// valid factor `rhs` is filled with NaN.
+    ///
+    /// # Panics
+    /// If `rhs.len() != N·nu`.
+    pub fn hessian_solve(&mut self, rhs: &mut [f64]) {
+        let (nx, nu, n, nz, m, cc) = (self.nx, self.nu, self.n, self.nz, self.m, self.c);
+        assert_eq!(
+            rhs.len(),
+            n * nu,
+            "hessian_solve: rhs must hold N·nu values"
+        );
+        if !self.factored {
+            rhs.fill(f64::NAN);
+            return;
+        }
+        // y = L⁻ᵀ rhs: λ_N = 0; y_j = R_uu,j⁻ᵀ (rhs_j − B̄ᵀλ_{j+1}); λ_j = R_uz,jᵀ y_j + Āᵀλ_{j+1}.
+        self.zv.fill(0.0);
+        for j in (0..n).rev() {
+            let st = &self.stages[j * m * cc..(j + 1) * m * cc];
+            let yj = &mut rhs[j * nu..(j + 1) * nu];
+            let lam = &self.zv;
+            for q in 0..nu {
+                let mut t = dot(&self.b[q * nx..(q + 1) * nx], &lam[..nx]);
+                if self.rate {
+                    t += lam[nx + q];
+                }
+                yj[q] -= t;
+            }
+            for p in 0..nu {
+                let v = (yj[p] - dot(&st[p * m..p * m + p], &yj[..p])) / st[p * m + p];
+                yj[p] = v;
+            }
+            // λ_j: Aᵀλ_x into zt (zeros in the u part), plus R_uzᵀ y_j.
+            self.zt.fill(0.0);
+            for k in 0..nx {
+                self.zt[k] = dot(&self.a[k * nx..(k + 1) * nx], &lam[..nx]);
+            }
+            for k in 0..nz {
+                self.zt[k] += dot(&st[(nu + k) * m..(nu + k) * m + nu], yj);
+            }
+            std::mem::swap(&mut self.zv, &mut self.zt);
+        }
+        // v = L⁻¹ y from z_0 = 0.
+        self.zv.fill(0.0);
+        self.forward(rhs);
+    }
+}

@@ -1,6 +1,7 @@
 //! Criterion benchmarks of one control step (issue 5), release build, on the robot of DESIGN §3
 //! in the paper setup of DESIGN §4 (`Ts = 0.02 s`, `Qy = I₃`, `Qu = 1e-8 I₄`, tuned with
-//! `λ = 0.93`, `d₀ = 100`, `φ` = the Rust calibration of `PaperScenario()`).
+//! `λ = 0.93`, `d₀ = 100`, `φ` calibrated in Rust as `calibrate_phi(PaperScenario())`); the
+//! scenario lives in `rust/tests/paper/mod.rs`, shared with the tests.
 //!
 //! Groups:
 //! * `stage/*` — each stage of a step at N = 10 on one sample of the paper run (t = 2.5 s):
@@ -10,6 +11,11 @@
 //!   measured states and reference windows of a 20 s closed-loop run (1000 steps, cycled);
 //! * `scaling/{qr,riccati}/N` — the same full step for N ∈ {5, 10, 20, 50, 100, 200};
 //! * `riccati_solve/N` — the Riccati solve alone for the same N (the O(N) claim);
+//! * `solve/{qr,riccati,sqrt,sqrt_rate}/N` — the solver stage alone, from the same frozen
+//!   `A`, `B`, weights, `x` and `w` (sample t = 2.5 s, untuned `Qy`), N ∈ {10, 50, 100, 200}:
+//!   `qr` = `Prediction::build` + `free_response` + `QrWorkspace::solve`, `riccati` =
+//!   `RiccatiWorkspace::solve`, `sqrt` = `SqrtWorkspace::factor` + `solve`, `sqrt_rate` the
+//!   same with a rate weight `Sdu = 1e-3 I` (state augmented to 10);
 //! * `soak/{qr,riccati}/{zero,alternating}/{1e3,1e6}` — one robot step (N = 10, tuned) after
 //!   10³ and after 10⁶ steps of two soak cases of issue 16 (`rust/tests/soak_cases`): zero
 //!   prediction error forever (C̃ decays to `DISPERSION_FLOOR`), and errors alternating between
@@ -30,25 +36,20 @@ use criterion::{
 };
 use faer::Mat;
 use mpctune::predict::Prediction;
-use mpctune::simulate::{closed_loop, measurement_noise, LoopSpec};
 use mpctune::solve_qr::QrWorkspace;
 use mpctune::solve_riccati::RiccatiWorkspace;
+use mpctune::solve_sqrt::SqrtWorkspace;
 use mpctune::tuning::Penalisation;
-use mpctune::{
-    AnyModel, Controller, ControllerConfig, CovarianceTuning, Law, Model, MovingSlide,
-    MovingSlideParams, OnInvalid, Solver,
-};
+use mpctune::{AnyModel, Controller, CovarianceTuning, Law, Model, Solver};
 use nalgebra::Vector6;
 
 #[path = "../rust/tests/soak_cases/mod.rs"]
 mod soak_cases;
 
-/// Sample time [s].
-const TS: f64 = 0.02;
-/// `mpctune.scenario.calibrate_phi(PaperScenario())` with the Rust backend.
-const PHI: f64 = 11_604_356.314_703_478;
-/// Steps of the 20 s paper run.
-const STEPS: usize = 1000;
+#[path = "../rust/tests/paper/mod.rs"]
+mod paper;
+use paper::{diag, robot, Run, TS};
+
 /// Longest horizon benchmarked (the reference is generated long enough for it).
 const N_MAX: usize = 200;
 /// Horizons of the scaling groups.
@@ -56,104 +57,21 @@ const HORIZONS: [usize; 6] = [5, 10, 20, 50, 100, 200];
 /// Step of the paper run whose state the stage benches use (t = 2.5 s, moving).
 const SAMPLE: usize = 125;
 
-/// Septic smoothstep of `mpctune.scenario.time_law`.
-fn time_law(tau: f64) -> f64 {
-    let t = tau.clamp(0.0, 1.0);
-    t.powi(4) * (35.0 + t * (-84.0 + t * (70.0 - 20.0 * t)))
-}
-
-/// `mpctune.scenario.reference_path(PaperScenario())` extended to `rows` rows (row-major, ny = 3):
-/// the figure-eight of half-width `A` (peak speed 0.06 m/s), driven twice, then held at the centre.
-fn reference(rows: usize) -> Vec<f64> {
-    const AMPLITUDE: f64 = 0.030_867_987_982_529_356; // scenario.path_amplitude(PaperScenario())
-    const CYCLE: f64 = 10.0;
-    const CYCLES: f64 = 2.0;
-    let tau2 = std::f64::consts::TAU;
-    let mut out = Vec::with_capacity(rows * 3);
-    for k in 0..rows {
-        let tc = (k as f64 * TS).clamp(0.0, CYCLES * CYCLE);
-        let n_cyc = (tc / CYCLE).floor().min(CYCLES - 1.0);
-        let theta = n_cyc + time_law(tc / CYCLE - n_cyc);
-        out.push(AMPLITUDE * (tau2 * theta).sin());
-        out.push(0.5 * AMPLITUDE * (2.0 * tau2 * theta).sin());
-        out.push(0.0);
-    }
-    out
-}
-
-/// `mpctune.scenario.noise_std(PaperScenario())`: nominal σ, ×10 for 0.4 s from 4, 6, 14, 16 s.
-fn noise_std() -> Vec<f64> {
-    const SIGMA: [f64; 6] = [2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3];
-    let bursts = [200usize, 300, 700, 800];
-    let mut out = Vec::with_capacity(STEPS * 6);
-    for k in 0..STEPS {
-        let gain = if bursts.iter().any(|&b| (b..b + 20).contains(&k)) {
-            10.0
-        } else {
-            1.0
-        };
-        out.extend(SIGMA.iter().map(|s| s * gain));
-    }
-    out
-}
-
-fn robot() -> MovingSlide {
-    MovingSlide::new(MovingSlideParams::default()).unwrap()
-}
-
-fn tuning() -> CovarianceTuning {
-    CovarianceTuning::new(0.93, PHI, 100.0, Law::Precision, 1e-9).unwrap()
-}
-
-fn diag(n: usize, v: f64) -> Mat<f64> {
-    Mat::from_fn(n, n, |i, j| if i == j { v } else { 0.0 })
+/// The tuning of the run (`φ` calibrated as `scenario.calibrate_phi(PaperScenario())`).
+fn tuning(run: &Run) -> CovarianceTuning {
+    CovarianceTuning::new(
+        paper::FORGETTING,
+        run.phi,
+        paper::INITIAL_DISPERSION,
+        Law::Precision,
+        paper::MIN_DISPERSION,
+    )
+    .unwrap()
 }
 
 /// The tuned paper controller with horizon `n`.
-fn controller(n: usize, solver: Solver) -> Controller<AnyModel> {
-    let cfg = ControllerConfig {
-        horizon: n,
-        ts: TS,
-        qy: diag(3, 1.0),
-        qu: diag(4, 1e-8),
-        qf: None,
-        tuning: Some(tuning()),
-        solver,
-        u_min: None,
-        u_max: None,
-        on_invalid: OnInvalid::Raise,
-    };
-    Controller::new(AnyModel::MovingSlide(robot()), cfg).unwrap()
-}
-
-/// One 20 s closed-loop run of the tuned QR controller (seed 0): what the controller measured,
-/// the reference it saw, the filtered covariance and prediction error after every step.
-struct Run {
-    x_meas: Vec<f64>,
-    reference: Vec<f64>,
-    covariance: Vec<f64>,
-    prediction_error: Vec<f64>,
-}
-
-fn paper_run() -> Run {
-    let plant = robot();
-    let reference = reference(STEPS + N_MAX + 1);
-    let noise = measurement_noise(&noise_std(), 0).unwrap();
-    let spec = LoopSpec {
-        plant: &plant,
-        reference: &reference,
-        steps: STEPS,
-        x0: &[0.0; 6],
-        substeps: 10,
-    };
-    let mut ctrl = controller(10, Solver::Qr);
-    let log = closed_loop(&spec, &mut ctrl, &noise).unwrap();
-    Run {
-        x_meas: log.x_meas,
-        reference,
-        covariance: log.covariance,
-        prediction_error: log.prediction_error,
-    }
+fn controller(run: &Run, n: usize, solver: Solver) -> Controller<AnyModel> {
+    paper::controller(n, solver, Some(run.phi), false)
 }
 
 /// Replays the run through `ctrl`, one step per call, cycling after `STEPS`.
@@ -167,16 +85,16 @@ impl Replay<'_> {
         let (k, n) = (self.k, ctrl.horizon());
         let x = &self.run.x_meas[k * 6..(k + 1) * 6];
         let w = &self.run.reference[(k + 1) * 3..(k + 1 + n) * 3];
-        self.k = (k + 1) % STEPS;
+        self.k = (k + 1) % paper::steps();
         ctrl.step(black_box(x), black_box(w), None, None).unwrap()[0]
     }
 }
 
 /// Fresh controller, replayed for one cycle so that the tuning state is in operation.
 fn warm(run: &Run, n: usize, solver: Solver) -> (Controller<AnyModel>, Replay<'_>) {
-    let mut ctrl = controller(n, solver);
+    let mut ctrl = controller(run, n, solver);
     let mut rp = Replay { run, k: 0 };
-    for _ in 0..STEPS {
+    for _ in 0..paper::steps() {
         rp.step(&mut ctrl);
     }
     (ctrl, rp)
@@ -193,7 +111,7 @@ fn stages(c: &mut Criterion, run: &Run) {
     let a = Mat::from_fn(6, 6, |i, j| ad[(i, j)]);
     let b = Mat::from_fn(6, 4, |i, j| bd[(i, j)]);
     let cm = Model::c(&robot);
-    let tun = tuning();
+    let tun = tuning(run);
     // Tuning state of the run: C̃ after step k−1 and the prediction error of step k.
     let cov_prev = Mat::from_fn(3, 3, |i, j| run.covariance[(k - 1) * 9 + i * 3 + j]);
     let e = run.prediction_error[k * 3..(k + 1) * 3].to_vec();
@@ -204,8 +122,8 @@ fn stages(c: &mut Criterion, run: &Run) {
     tun.filter(cov_prev.as_ref(), &e, cov.as_mut()).unwrap();
     pen.apply(&tun, cov.as_ref(), qy.as_mut(), sy.as_mut())
         .unwrap();
-    let su = diag(4, 1e-4);
-    let qu = diag(4, 1e-8);
+    let su = diag(4, paper::QU.sqrt());
+    let qu = diag(4, paper::QU);
     let mut pred = Prediction::new(6, 4, 3, n, false);
     let mut f = vec![0.0; n * 3];
     pred.build(a.as_ref(), b.as_ref(), cm.as_ref());
@@ -275,8 +193,11 @@ fn stages(c: &mut Criterion, run: &Run) {
 fn full_step(c: &mut Criterion, run: &Run) {
     let mut g = c.benchmark_group("step");
     for solver in [Solver::Qr, Solver::Riccati] {
-        let (mut ctrl, mut rp) = warm(run, 10, solver);
-        g.bench_function(solver.name(), |bch| bch.iter(|| rp.step(&mut ctrl)));
+        // Warmed inside the closure: criterion only calls it when the id passes the filter.
+        g.bench_function(solver.name(), |bch| {
+            let (mut ctrl, mut rp) = warm(run, 10, solver);
+            bch.iter(|| rp.step(&mut ctrl))
+        });
     }
     g.finish();
 }
@@ -292,8 +213,8 @@ fn scaling(c: &mut Criterion, run: &Run) {
             } else {
                 30
             });
-            let (mut ctrl, mut rp) = warm(run, n, solver);
             g.bench_with_input(BenchmarkId::new(solver.name(), n), &n, |bch, _| {
+                let (mut ctrl, mut rp) = warm(run, n, solver);
                 bch.iter(|| rp.step(&mut ctrl))
             });
         }
@@ -310,8 +231,8 @@ fn scaling(c: &mut Criterion, run: &Run) {
     let a = Mat::from_fn(6, 6, |i, j| ad[(i, j)]);
     let b = Mat::from_fn(6, 4, |i, j| bd[(i, j)]);
     let cm = Model::c(&robot);
-    let qy = diag(3, 1.0);
-    let qu = diag(4, 1e-8);
+    let qy = diag(3, paper::QY);
+    let qu = diag(4, paper::QU);
     for n in HORIZONS {
         let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
         let w = run.reference[(k + 1) * 3..(k + 1 + n) * 3].to_vec();
@@ -333,6 +254,91 @@ fn scaling(c: &mut Criterion, run: &Run) {
                 u[0]
             })
         });
+    }
+    g.finish();
+}
+
+/// Horizons of the solver comparison.
+const SOLVE_HORIZONS: [usize; 4] = [10, 50, 100, 200];
+
+fn solvers(c: &mut Criterion, run: &Run) {
+    let mut g = c.benchmark_group("solve");
+    g.sampling_mode(SamplingMode::Flat);
+    let k = SAMPLE;
+    let robot = robot();
+    let xs = Vector6::from_column_slice(&run.x_meas[k * 6..(k + 1) * 6]);
+    let x = xs.as_slice();
+    let (ad, bd) = robot.discretize(&xs, TS).unwrap();
+    let a = Mat::from_fn(6, 6, |i, j| ad[(i, j)]);
+    let b = Mat::from_fn(6, 4, |i, j| bd[(i, j)]);
+    let cm = Model::c(&robot);
+    let (qy, qu) = (diag(3, paper::QY), diag(4, paper::QU));
+    let (sy, su) = (diag(3, paper::QY.sqrt()), diag(4, paper::QU.sqrt()));
+    let sdu = diag(4, 1e-3);
+    for n in SOLVE_HORIZONS {
+        g.sample_size(if n >= 100 { 10 } else { 30 });
+        let w = run.reference[(k + 1) * 3..(k + 1 + n) * 3].to_vec();
+        let mut u = vec![0.0; n * 4];
+        let mut pred = Prediction::new(6, 4, 3, n, false);
+        let mut f = vec![0.0; n * 3];
+        let mut qr = QrWorkspace::new(6, 4, 3, n, false);
+        g.bench_with_input(BenchmarkId::new("qr", n), &n, |bch, _| {
+            bch.iter(|| {
+                pred.build(black_box(a.as_ref()), b.as_ref(), cm.as_ref());
+                pred.free_response(black_box(x), &mut f);
+                qr.solve(
+                    &pred,
+                    &f,
+                    black_box(&w),
+                    sy.as_ref(),
+                    su.as_ref(),
+                    None,
+                    &mut u,
+                )
+                .unwrap();
+                u[0]
+            })
+        });
+        let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+        g.bench_with_input(BenchmarkId::new("riccati", n), &n, |bch, _| {
+            bch.iter(|| {
+                ric.solve(
+                    black_box(a.as_ref()),
+                    b.as_ref(),
+                    cm.as_ref(),
+                    qy.as_ref(),
+                    qu.as_ref(),
+                    None,
+                    black_box(&w),
+                    black_box(x),
+                    &mut u,
+                )
+                .unwrap();
+                u[0]
+            })
+        });
+        for rate in [false, true] {
+            let mut sq = SqrtWorkspace::new(6, 4, 3, n, false, rate);
+            let id = if rate { "sqrt_rate" } else { "sqrt" };
+            let sdu = rate.then(|| sdu.as_ref());
+            g.bench_with_input(BenchmarkId::new(id, n), &n, |bch, _| {
+                bch.iter(|| {
+                    sq.factor(
+                        black_box(a.as_ref()),
+                        b.as_ref(),
+                        cm.as_ref(),
+                        sy.as_ref(),
+                        su.as_ref(),
+                        None,
+                        sdu,
+                    )
+                    .unwrap();
+                    sq.solve(black_box(x), black_box(&w), &[0.0; 4], &mut u)
+                        .unwrap();
+                    u[0]
+                })
+            });
+        }
     }
     g.finish();
 }
@@ -482,10 +488,11 @@ fn soak(c: &mut Criterion) {
 }
 
 fn benches(c: &mut Criterion) {
-    let run = paper_run();
+    let run = paper::run(N_MAX);
     stages(c, &run);
     full_step(c, &run);
     scaling(c, &run);
+    solvers(c, &run);
     soak(c);
     peak(c);
 }

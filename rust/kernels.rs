@@ -1,6 +1,118 @@
 //! Dense kernels on contiguous column-major slices, for the small matrices of one control step
-//! (a few to a few hundred rows). Plain loops the compiler vectorises; no dispatch, no
-//! allocation. A matrix `m × n` is a slice of `m·n` values, column `j` at `j·m..(j+1)·m`.
+//! (a few to a few hundred rows). Plain loops the compiler vectorises; no allocation. A matrix
+//! `m × n` is a slice of `m·n` values, column `j` at `j·m..(j+1)·m`.
+//!
+//! Run-time SIMD dispatch ([`simd`]): the portable build targets the x86-64 baseline (SSE2, no
+//! FMA). The hot solvers instantiate their inner loops twice, through the `*_with::<FMA>`
+//! kernels below, and call the copy compiled with `#[target_feature(enable = "avx2,fma")]`
+//! when the CPU has both; `MPCTUNE_NO_SIMD=1` forces the portable copy. The dispatch sits at
+//! the level of a whole factorisation or solve (a `target_feature` function cannot be inlined
+//! into a portable caller), so the per-call cost is one predictable branch.
+
+/// Run-time selection of the AVX2 + FMA code paths.
+pub mod simd {
+    use std::sync::atomic::{AtomicU8, Ordering};
+
+    /// 0 = not decided yet, 1 = portable, 2 = AVX2 + FMA.
+    static STATE: AtomicU8 = AtomicU8::new(0);
+
+    /// Whether this CPU supports AVX2 and FMA (always `false` off x86-64).
+    pub fn detected() -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            false
+        }
+    }
+
+    /// Whether `MPCTUNE_NO_SIMD` is set to anything but empty or `0`.
+    fn forced_off() -> bool {
+        std::env::var_os("MPCTUNE_NO_SIMD").is_some_and(|v| !v.is_empty() && v != "0")
+    }
+
+    /// Whether the AVX2 + FMA paths are used: [`detected`] and not switched off by the
+    /// environment variable `MPCTUNE_NO_SIMD`. Decided on the first call (which reads the
+    /// environment and may allocate) and fixed for the process; workspaces call it in `new`.
+    pub fn enabled() -> bool {
+        match STATE.load(Ordering::Relaxed) {
+            1 => false,
+            2 => true,
+            _ => {
+                let on = detected() && !forced_off();
+                STATE.store(if on { 2 } else { 1 }, Ordering::Relaxed);
+                on
+            }
+        }
+    }
+}
+
+/// `a·b + c`, fused (one rounding) in the FMA instantiation. Only call the `FMA = true`
+/// version from code compiled with the `fma` target feature: elsewhere `mul_add` is a slow
+/// library call.
+#[inline(always)]
+pub fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// [`dot`] for either instantiation (see [`madd`]).
+#[inline(always)]
+pub fn dot_with<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let mut ca = a.chunks_exact(4);
+    let mut cb = b.chunks_exact(4);
+    for (x, y) in (&mut ca).zip(&mut cb) {
+        for l in 0..4 {
+            acc[l] = madd::<FMA>(x[l], y[l], acc[l]);
+        }
+    }
+    let mut tail = 0.0;
+    for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
+        tail = madd::<FMA>(*x, *y, tail);
+    }
+    (acc[0] + acc[2]) + (acc[1] + acc[3]) + tail
+}
+
+/// `Σ a_i b_i` over slices whose common length is a multiple of 8 (zero-padded columns), with
+/// eight independent accumulators: two AVX2 registers, or four SSE2 ones, and no remainder loop.
+#[inline(always)]
+pub fn dot8_with<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
+    debug_assert!(a.len() == b.len() && a.len() % 8 == 0);
+    let mut acc = [0.0f64; 8];
+    for (x, y) in a.chunks_exact(8).zip(b.chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] = madd::<FMA>(x[l], y[l], acc[l]);
+        }
+    }
+    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
+}
+
+/// `y += alpha x` over slices whose common length is a multiple of 8.
+#[inline(always)]
+pub fn axpy8_with<const FMA: bool>(alpha: f64, x: &[f64], y: &mut [f64]) {
+    debug_assert!(x.len() == y.len() && x.len() % 8 == 0);
+    for (yc, xc) in y.chunks_exact_mut(8).zip(x.chunks_exact(8)) {
+        for l in 0..8 {
+            yc[l] = madd::<FMA>(alpha, xc[l], yc[l]);
+        }
+    }
+}
+
+/// [`axpy`] for either instantiation (see [`madd`]).
+#[inline(always)]
+pub fn axpy_with<const FMA: bool>(alpha: f64, x: &[f64], y: &mut [f64]) {
+    for (yi, xi) in y.iter_mut().zip(x) {
+        *yi = madd::<FMA>(alpha, *xi, *yi);
+    }
+}
 
 /// `Σ a_i b_i` with four independent accumulators, so that the sum is not one serial chain.
 #[inline]

@@ -1,6 +1,7 @@
 //! Zero allocations per control step (issue 5): a counting global allocator shows that 1000
 //! steps of the tuned robot controller, after warm-up, allocate nothing — for both solvers,
-//! with and without input limits and a reported `u_prev`, and with a caller-supplied model.
+//! with and without input limits and a reported `u_prev`, and with a caller-supplied model;
+//! and the square-root solve (`SqrtWorkspace`: factor, solve, hessian_solve) on the run's models.
 //!
 //! Counting is per thread (a thread-local flag set only inside [`count`]), so the test harness
 //! and other tests running in parallel are never counted; windows are serialised by a mutex
@@ -16,11 +17,8 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use faer::Mat;
-use mpctune::simulate::{closed_loop, measurement_noise, LoopSpec};
-use mpctune::{
-    AnyModel, Controller, ControllerConfig, CovarianceTuning, Law, MovingSlide, MovingSlideParams,
-    OnInvalid, Solver,
-};
+use mpctune::solve_sqrt::SqrtWorkspace;
+use mpctune::{AnyModel, Controller, Model, Solver};
 
 // ------------------------------------------------------------------ the counting allocator
 
@@ -130,93 +128,25 @@ fn count<R>(body: impl FnOnce() -> R) -> (R, Counts) {
 
 // ------------------------------------------------------------------ the paper run
 
-const TS: f64 = 0.02;
-/// `mpctune.scenario.calibrate_phi(PaperScenario())` with the Rust backend.
-const PHI: f64 = 11_604_356.314_703_478;
-const STEPS: usize = 1000;
+#[path = "paper/mod.rs"]
+mod paper;
+use paper::{Run, HORIZON, TS};
+
 const WARM_UP: usize = 50;
-const HORIZON: usize = 10;
 
-fn robot() -> MovingSlide {
-    MovingSlide::new(MovingSlideParams::default()).unwrap()
-}
-
-fn diag(n: usize, v: f64) -> Mat<f64> {
-    Mat::from_fn(n, n, |i, j| if i == j { v } else { 0.0 })
+fn steps() -> usize {
+    paper::steps()
 }
 
 /// The tuned controller of the paper (DESIGN §4), optionally with the ±300 N drive limits.
-fn controller(solver: Solver, limits: bool) -> Controller<AnyModel> {
-    let lim = limits.then(|| vec![300.0; 4]);
-    let cfg = ControllerConfig {
-        horizon: HORIZON,
-        ts: TS,
-        qy: diag(3, 1.0),
-        qu: diag(4, 1e-8),
-        qf: None,
-        tuning: Some(CovarianceTuning::new(0.93, PHI, 100.0, Law::Precision, 1e-9).unwrap()),
-        solver,
-        u_min: lim.as_ref().map(|v| v.iter().map(|x| -x).collect()),
-        u_max: lim,
-        on_invalid: OnInvalid::Raise,
-    };
-    Controller::new(AnyModel::MovingSlide(robot()), cfg).unwrap()
-}
-
-/// Septic smoothstep of `mpctune.scenario.time_law`.
-fn time_law(tau: f64) -> f64 {
-    let t = tau.clamp(0.0, 1.0);
-    t.powi(4) * (35.0 + t * (-84.0 + t * (70.0 - 20.0 * t)))
-}
-
-/// The figure-eight reference of `mpctune.scenario.reference_path` (ny = 3, row-major).
-fn reference(rows: usize) -> Vec<f64> {
-    const AMPLITUDE: f64 = 0.030_867_987_982_529_356;
-    let mut out = Vec::with_capacity(rows * 3);
-    for k in 0..rows {
-        let tc = (k as f64 * TS).clamp(0.0, 20.0);
-        let n_cyc = (tc / 10.0).floor().min(1.0);
-        let theta = n_cyc + time_law(tc / 10.0 - n_cyc);
-        out.push(AMPLITUDE * (std::f64::consts::TAU * theta).sin());
-        out.push(0.5 * AMPLITUDE * (2.0 * std::f64::consts::TAU * theta).sin());
-        out.push(0.0);
-    }
-    out
+fn controller(run: &Run, solver: Solver, limits: bool) -> Controller<AnyModel> {
+    paper::controller(HORIZON, solver, Some(run.phi), limits)
 }
 
 /// Measured states, applied inputs and reference of a 20 s closed-loop run with the noise
 /// bursts of DESIGN §4 (so the tuning really moves `Qy`).
-struct Run {
-    x_meas: Vec<f64>,
-    u: Vec<f64>,
-    reference: Vec<f64>,
-}
-
 fn paper_run() -> Run {
-    let plant = robot();
-    let reference = reference(STEPS + HORIZON + 1);
-    const SIGMA: [f64; 6] = [2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3];
-    let mut std = Vec::with_capacity(STEPS * 6);
-    for k in 0..STEPS {
-        let burst = [200, 300, 700, 800]
-            .iter()
-            .any(|&b| (b..b + 20).contains(&k));
-        std.extend(SIGMA.iter().map(|s| if burst { 10.0 * s } else { *s }));
-    }
-    let noise = measurement_noise(&std, 0).unwrap();
-    let spec = LoopSpec {
-        plant: &plant,
-        reference: &reference,
-        steps: STEPS,
-        x0: &[0.0; 6],
-        substeps: 10,
-    };
-    let log = closed_loop(&spec, &mut controller(Solver::Qr, false), &noise).unwrap();
-    Run {
-        x_meas: log.x_meas,
-        u: log.u,
-        reference,
-    }
+    paper::run(HORIZON)
 }
 
 /// How a replayed step is called.
@@ -230,8 +160,8 @@ struct Mode {
 
 /// `(A_k, B_k)` of every step of the run, as faer matrices (allocated outside any window).
 fn models(run: &Run) -> Vec<(Mat<f64>, Mat<f64>)> {
-    let r = robot();
-    (0..STEPS)
+    let r = paper::robot();
+    (0..steps())
         .map(|k| {
             let x = nalgebra::Vector6::from_column_slice(&run.x_meas[k * 6..(k + 1) * 6]);
             let (a, b) = r.discretize(&x, TS).unwrap();
@@ -254,7 +184,7 @@ fn replay(
 ) -> f64 {
     let mut sum = 0.0;
     for i in first..first + count {
-        let k = i % STEPS;
+        let k = i % steps();
         let x = &run.x_meas[k * 6..(k + 1) * 6];
         let w = &run.reference[(k + 1) * 3..(k + 1 + HORIZON) * 3];
         let up = (mode.u_prev && k > 0).then(|| &run.u[(k - 1) * 4..k * 4]);
@@ -277,17 +207,17 @@ fn assert_steps_allocate_nothing(solver: Solver, limits: bool, mode: Mode) {
     } else {
         Vec::new()
     };
-    let mut ctrl = controller(solver, limits);
+    let mut ctrl = controller(&run, solver, limits);
     let warm = replay(&mut ctrl, &run, &ab, mode, 0, WARM_UP);
     assert!(warm.is_finite(), "warm-up step failed");
     // From step WARM_UP on, wrapping around the end of the run (the path starts and ends at rest
     // at the centre, so the wrap is an ordinary step).
-    let (sum, counts) = count(|| replay(&mut ctrl, &run, &ab, mode, WARM_UP, STEPS));
+    let (sum, counts) = count(|| replay(&mut ctrl, &run, &ab, mode, WARM_UP, steps()));
     assert!(
         sum.is_finite(),
         "a counted step failed ({solver:?}, {mode:?})"
     );
-    assert_eq!(ctrl.steps(), (WARM_UP + STEPS) as u64);
+    assert_eq!(ctrl.steps(), (WARM_UP + steps()) as u64);
     assert_eq!(
         counts,
         Counts {
@@ -295,8 +225,9 @@ fn assert_steps_allocate_nothing(solver: Solver, limits: bool, mode: Mode) {
             reallocs: 0,
             bytes: 0
         },
-        "{STEPS} steps of the tuned {} controller (limits: {limits}, {mode:?}) allocated; \
+        "{} steps of the tuned {} controller (limits: {limits}, {mode:?}) allocated; \
          rerun with MPCTUNE_ALLOC_BACKTRACE=1 to see where",
+        steps(),
         solver.name()
     );
     // The tuning was active: Qy is not the untuned identity.
@@ -388,5 +319,58 @@ fn riccati_tuned_steps_with_limits_and_u_prev_allocate_nothing() {
 fn steps_with_a_given_model_allocate_nothing() {
     for solver in [Solver::Qr, Solver::Riccati] {
         assert_steps_allocate_nothing(solver, true, GIVEN_MODEL);
+    }
+}
+
+#[test]
+fn square_root_factor_solve_and_hessian_solve_allocate_nothing() {
+    let run = paper_run();
+    let ab = models(&run);
+    let c = Model::c(&paper::robot());
+    let sy = paper::diag(3, 1.0);
+    let su = paper::diag(4, paper::QU.sqrt());
+    let sf = paper::diag(6, 10.0);
+    let sdu = paper::diag(4, 1e-3);
+    for (terminal, rate) in [(false, false), (true, true)] {
+        let mut ws = SqrtWorkspace::new(6, 4, 3, HORIZON, terminal, rate);
+        let mut u = vec![0.0; HORIZON * 4];
+        let mut v = vec![0.0; HORIZON * 4];
+        let u_prev = [0.0; 4];
+        let (sum, counts) = count(|| {
+            let mut sum = 0.0;
+            for k in 0..steps() {
+                let x = &run.x_meas[k * 6..(k + 1) * 6];
+                let w = &run.reference[(k + 1) * 3..(k + 1 + HORIZON) * 3];
+                let (a, b) = (ab[k].0.as_ref(), ab[k].1.as_ref());
+                let sf = terminal.then(|| sf.as_ref());
+                let sdu = rate.then(|| sdu.as_ref());
+                if ws
+                    .factor(a, b, c.as_ref(), sy.as_ref(), su.as_ref(), sf, sdu)
+                    .is_err()
+                    || ws
+                        .solve(black_box(x), black_box(w), &u_prev, &mut u)
+                        .is_err()
+                {
+                    return f64::NAN;
+                }
+                v.copy_from_slice(&u);
+                ws.hessian_solve(&mut v);
+                sum += u[0] + v[0];
+            }
+            sum
+        });
+        assert!(
+            sum.is_finite(),
+            "a square-root solve failed (terminal {terminal}, rate {rate})"
+        );
+        assert_eq!(
+            counts,
+            Counts {
+                allocs: 0,
+                reallocs: 0,
+                bytes: 0
+            },
+            "the square-root solve allocated (terminal {terminal}, rate {rate})"
+        );
     }
 }

@@ -514,3 +514,46 @@ fn copes_with_weight_ratios_the_riccati_solver_refuses() {
         "Riccati accepted every ratio; the test needs one it refuses"
     );
 }
+
+#[test]
+fn simd_and_portable_paths_agree() {
+    // The AVX2 + FMA instantiation (when this CPU has it) against the portable one, on the
+    // same random problems: solve and hessian_solve to ≤ 1e-13 relative.
+    let mut rng = Rng(31);
+    let simd_here = mpctune::kernels::simd::detected();
+    for (nx, nu, ny) in DIMS {
+        for (term, rate) in [(false, false), (true, true)] {
+            let n = 10;
+            let cs = case(&mut rng, (nx, nu, ny, n), STABLE, term);
+            let sdu = rate.then(|| rng.weight(nu, 0.3));
+            let u_prev = rng.vec(nu);
+            let rhs = rng.vec(n * nu);
+            let mut out = Vec::new();
+            for on in [false, true] {
+                let mut ws = SqrtWorkspace::new(nx, nu, ny, n, term, rate);
+                assert_eq!(ws.set_simd(on), on && simd_here);
+                ws.factor(
+                    cs.a.as_ref(),
+                    cs.b.as_ref(),
+                    cs.c.as_ref(),
+                    cs.sy.as_ref(),
+                    cs.su.as_ref(),
+                    cs.sf.as_ref().map(|m| m.as_ref()),
+                    sdu.as_ref().map(|m| m.as_ref()),
+                )
+                .unwrap();
+                let mut u = vec![0.0; n * nu];
+                ws.solve(&cs.x, &cs.w, &u_prev, &mut u).unwrap();
+                let mut v = rhs.clone();
+                ws.hessian_solve(&mut v);
+                out.push((u, v));
+            }
+            let (eu, ev) = (rel_err(&out[1].0, &out[0].0), rel_err(&out[1].1, &out[0].1));
+            assert!(
+                eu <= 1e-13 && ev <= 1e-13,
+                "dims {:?}: {eu:e} {ev:e}",
+                (nx, nu, ny)
+            );
+        }
+    }
+}

@@ -3,11 +3,13 @@
 //! `m × n` is a slice of `m·n` values, column `j` at `j·m..(j+1)·m`.
 //!
 //! Run-time SIMD dispatch ([`simd`]): the portable build targets the x86-64 baseline (SSE2, no
-//! FMA). The hot solvers instantiate their inner loops twice, through the `*_with::<FMA>`
-//! kernels below, and call the copy compiled with `#[target_feature(enable = "avx2,fma")]`
-//! when the CPU has both; `MPCTUNE_NO_SIMD=1` forces the portable copy. The dispatch sits at
-//! the level of a whole factorisation or solve (a `target_feature` function cannot be inlined
-//! into a portable caller), so the per-call cost is one predictable branch.
+//! FMA). A solver instantiates its inner loops twice, through the `*_with::<FMA>` kernels
+//! below, and calls the copy compiled with `#[target_feature(enable = "avx2,fma")]` when the CPU
+//! has both; `MPCTUNE_NO_SIMD=1` forces the portable copy. The dispatch sits at the level of a
+//! whole factorisation or solve (a `target_feature` function cannot be inlined into a portable
+//! caller), so its cost is one predictable branch. Only [`crate::solve_sqrt`] uses it: for the
+//! products and Cholesky factors below, `Prediction::build` and the robot's `expm` an AVX2 + FMA
+//! copy measured no faster at these sizes (BENCHMARKS.md, issue 14), so they stay portable.
 
 /// Run-time selection of the AVX2 + FMA code paths.
 pub mod simd {
@@ -143,8 +145,20 @@ pub fn axpy(alpha: f64, x: &[f64], y: &mut [f64]) {
 }
 
 /// `C = A B` (`add = false`) or `C += A B`, with `A` m × k, `B` k × n, `C` m × n.
-#[inline]
 pub fn gemm_nn(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], c: &mut [f64], add: bool) {
+    gemm_nn_impl::<false>(m, k, n, a, b, c, add)
+}
+
+#[inline(always)]
+fn gemm_nn_impl<const FMA: bool>(
+    m: usize,
+    k: usize,
+    n: usize,
+    a: &[f64],
+    b: &[f64],
+    c: &mut [f64],
+    add: bool,
+) {
     debug_assert!(a.len() >= m * k && b.len() >= k * n && c.len() >= m * n);
     for j in 0..n {
         let cj = &mut c[j * m..(j + 1) * m];
@@ -152,14 +166,27 @@ pub fn gemm_nn(m: usize, k: usize, n: usize, a: &[f64], b: &[f64], c: &mut [f64]
             cj.fill(0.0);
         }
         for p in 0..k {
-            axpy(b[j * k + p], &a[p * m..(p + 1) * m], cj);
+            axpy_with::<FMA>(b[j * k + p], &a[p * m..(p + 1) * m], cj);
         }
     }
 }
 
 /// `C = alpha Aᵀ B` (`add = false`) or `C += alpha Aᵀ B`, with `A` k × m, `B` k × n, `C` m × n.
-#[inline]
 pub fn gemm_tn(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    b: &[f64],
+    c: &mut [f64],
+    add: bool,
+) {
+    gemm_tn_impl::<false>(m, k, n, alpha, a, b, c, add)
+}
+
+#[inline(always)]
+fn gemm_tn_impl<const FMA: bool>(
     m: usize,
     k: usize,
     n: usize,
@@ -173,7 +200,7 @@ pub fn gemm_tn(
     for j in 0..n {
         let bj = &b[j * k..(j + 1) * k];
         for i in 0..m {
-            let v = alpha * dot(&a[i * k..(i + 1) * k], bj);
+            let v = alpha * dot_with::<FMA>(&a[i * k..(i + 1) * k], bj);
             let cij = &mut c[j * m + i];
             *cij = if add { *cij + v } else { v };
         }
@@ -183,10 +210,15 @@ pub fn gemm_tn(
 /// In-place Cholesky `A = L Lᵀ` of the symmetric n × n `a` (lower triangle read and written,
 /// upper left as is). `false` when `A` is not numerically positive definite.
 pub fn cholesky(n: usize, a: &mut [f64]) -> bool {
+    cholesky_impl::<false>(n, a)
+}
+
+#[inline(always)]
+fn cholesky_impl<const FMA: bool>(n: usize, a: &mut [f64]) -> bool {
     for j in 0..n {
         let mut d = a[j * n + j];
         for p in 0..j {
-            d -= a[p * n + j] * a[p * n + j];
+            d = madd::<FMA>(-a[p * n + j], a[p * n + j], d);
         }
         if !(d > 0.0 && d.is_finite()) {
             return false;
@@ -196,7 +228,7 @@ pub fn cholesky(n: usize, a: &mut [f64]) -> bool {
         for i in j + 1..n {
             let mut v = a[j * n + i];
             for p in 0..j {
-                v -= a[p * n + i] * a[p * n + j];
+                v = madd::<FMA>(-a[p * n + i], a[p * n + j], v);
             }
             a[j * n + i] = v / d;
         }
@@ -206,19 +238,24 @@ pub fn cholesky(n: usize, a: &mut [f64]) -> bool {
 
 /// Solves `L Lᵀ X = B` in place for the n × nrhs `b`, with `l` from [`cholesky`].
 pub fn cholesky_solve(n: usize, l: &[f64], nrhs: usize, b: &mut [f64]) {
+    cholesky_solve_impl::<false>(n, l, nrhs, b)
+}
+
+#[inline(always)]
+fn cholesky_solve_impl<const FMA: bool>(n: usize, l: &[f64], nrhs: usize, b: &mut [f64]) {
     for r in 0..nrhs {
         let x = &mut b[r * n..(r + 1) * n];
         for i in 0..n {
             let mut v = x[i];
             for p in 0..i {
-                v -= l[p * n + i] * x[p];
+                v = madd::<FMA>(-l[p * n + i], x[p], v);
             }
             x[i] = v / l[i * n + i];
         }
         for i in (0..n).rev() {
             let mut v = x[i];
             for p in i + 1..n {
-                v -= l[i * n + p] * x[p];
+                v = madd::<FMA>(-l[i * n + p], x[p], v);
             }
             x[i] = v / l[i * n + i];
         }
@@ -309,5 +346,54 @@ mod tests {
         let mut nan = a;
         nan[5] = f64::NAN;
         assert!(!cholesky(n, &mut nan));
+    }
+
+    /// The FMA instantiations against the portable ones (`mul_add` is exactly rounded, so
+    /// outside an `fma` function it gives the same bits as the AVX2 + FMA copy, only slower).
+    #[test]
+    fn simd_and_portable_kernels_agree() {
+        let close = |x: &[f64], y: &[f64]| {
+            let scale = y.iter().fold(1e-300f64, |m, v| m.max(v.abs()));
+            x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-13 * scale)
+        };
+        for (m, k, n) in [(6, 6, 6), (7, 3, 5), (1, 9, 2), (13, 10, 4)] {
+            let (a, b) = (seq(m * k, 0.2), seq(k * n, 0.9));
+            let mut c0 = seq(m * n, 0.4);
+            let mut c1 = c0.clone();
+            let mut c2 = c0.clone();
+            gemm_nn_impl::<false>(m, k, n, &a, &b, &mut c0, true);
+            gemm_nn(m, k, n, &a, &b, &mut c1, true);
+            gemm_nn_impl::<true>(m, k, n, &a, &b, &mut c2, true);
+            assert!(close(&c1, &c0) && close(&c2, &c0));
+            let at = seq(k * m, 0.6);
+            gemm_tn_impl::<false>(m, k, n, -0.7, &at, &b, &mut c0, false);
+            gemm_tn(m, k, n, -0.7, &at, &b, &mut c1, false);
+            gemm_tn_impl::<true>(m, k, n, -0.7, &at, &b, &mut c2, false);
+            assert!(close(&c1, &c0) && close(&c2, &c0));
+        }
+        let n = 7;
+        let g = seq(n * n, 0.3);
+        let mut spd = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                spd[j * n + i] = (0..n).map(|p| g[p * n + i] * g[p * n + j]).sum::<f64>();
+            }
+            spd[i * n + i] += 0.1;
+        }
+        let (mut l0, mut l1, mut l2) = (spd.clone(), spd.clone(), spd.clone());
+        assert!(cholesky_impl::<false>(n, &mut l0) && cholesky(n, &mut l1));
+        assert!(cholesky_impl::<true>(n, &mut l2));
+        assert!(close(&l1, &l0) && close(&l2, &l0));
+        let b = seq(n * 3, 1.7);
+        let (mut x0, mut x1, mut x2) = (b.clone(), b.clone(), b.clone());
+        cholesky_solve_impl::<false>(n, &l0, 3, &mut x0);
+        cholesky_solve(n, &l1, 3, &mut x1);
+        cholesky_solve_impl::<true>(n, &l2, 3, &mut x2);
+        assert!(close(&x1, &x0) && close(&x2, &x0));
+        let (a, b) = (seq(24, 0.1), seq(24, 0.8));
+        let want = [dot(&a, &b)];
+        assert!(close(&[dot_with::<true>(&a, &b)], &want));
+        assert!(close(&[dot8_with::<true>(&a, &b)], &want));
+        assert!(close(&[dot8_with::<false>(&a, &b)], &want));
     }
 }

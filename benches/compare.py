@@ -11,6 +11,8 @@
   mpctune's;
 * the 20 s closed-loop run (1000 steps, RK4 plant with 10 sub-steps), ``mpctune.closed_loop``
   against ``mpctune.reference.closed_loop`` with the same noise;
+* the binding's call floor: ``mpctune._core._noop`` (``Controller.step``'s signature, empty body)
+  timed the same way, interleaved with the step rounds (issue 14);
 * per-step time of ``mpctune.Controller.step`` against N ∈ {5, 10, 20, 50, 100, 200} for both
   solvers: a log-log plot.
 
@@ -172,6 +174,16 @@ def step_times(ctrl: Any, xs: list[np.ndarray], ws: list[np.ndarray], count: int
             times.append((t1 - t0) * 1e-9)
             u_out.append(u)
     return times, np.array(u_out)
+
+
+class Noop:
+    """Stands in for a controller in :func:`step_times`: ``step`` is the empty pyo3 function."""
+
+    def __init__(self) -> None:
+        self.step = mt._core._noop
+
+    def reset(self) -> None:
+        pass
 
 
 # --------------------------------------------------------------------------- OSQP
@@ -365,11 +377,14 @@ def main(argv: list[str] | None = None) -> int:
     ctrls = {solver: paper.controller(solver, mt) for solver in SOLVERS}
     samples: dict[str, list[float]] = {solver: [] for solver in SOLVERS}
     round_medians: dict[str, list[float]] = {solver: [] for solver in SOLVERS}
+    noop: list[float] = []
     for _ in range(rounds):
         for solver in SOLVERS:
             times, u_by[solver] = step_times(ctrls[solver], paper.xs, ws10, paper.steps, 20)
             samples[solver] += times
             round_medians[solver].append(statistics.median(times))
+        noop += step_times(Noop(), paper.xs, ws10, paper.steps, 20)[0]
+    steps["noop"] = {"median_s": statistics.median(noop), "steps": len(noop)}
     for solver in SOLVERS:
         steps[f"mpctune_{solver}"] = {
             "median_s": statistics.median(samples[solver]),
@@ -409,6 +424,12 @@ def main(argv: list[str] | None = None) -> int:
     qr_t = steps["mpctune_qr"]["median_s"]
     for name, t in rows:
         lines.append(f"{name:<36}{us(t):>12}{ref_t / t:>12.1f}{t / qr_t:>11.2f}")
+    noop_t = steps["noop"]["median_s"]
+    lines.append(
+        f"call floor: _core._noop(x, w) (step's signature, empty) {us(noop_t)} µs; "
+        f"step - noop: qr {us(qr_t - noop_t)}, riccati "
+        f"{us(steps['mpctune_riccati']['median_s'] - noop_t)} µs"
+    )
     if "skipped" in osqp_res:
         lines.append("OSQP: skipped (not installed)")
     else:

@@ -24,6 +24,7 @@ __all__ = [
     "NumericalError",
     "ShapeError",
     "__version__",
+    "_noop",
     "calibrate_phi",
     "closed_loop",
     "closed_loop_many",
@@ -422,3 +423,13 @@ def closed_loop_many(
 
 def measurement_noise(noise_std: ArrayLike, seed: int) -> _Array:
     """The measurement noise (T, nx) that ``closed_loop`` draws for ``noise_std`` and ``seed``."""
+
+def _noop(
+    x: object,
+    w: object,
+    *,
+    a: object | None = None,
+    b: object | None = None,
+    u_prev: object | None = None,
+) -> None:
+    """Empty function with ``Controller.step``'s signature (call-overhead benchmark only)."""

@@ -10,6 +10,20 @@ mod tuning;
 
 use pyo3::prelude::*;
 
+/// An empty function with `Controller.step`'s signature, so that `benches/compare.py` can
+/// measure the binding's call overhead against it in the same run (issue 14). Hidden.
+#[pyfunction]
+#[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None))]
+fn _noop(
+    x: &Bound<'_, PyAny>,
+    w: &Bound<'_, PyAny>,
+    a: Option<&Bound<'_, PyAny>>,
+    b: Option<&Bound<'_, PyAny>>,
+    u_prev: Option<&Bound<'_, PyAny>>,
+) {
+    let _ = (x, w, a, b, u_prev);
+}
+
 /// The compiled core of mpctune.
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
@@ -21,6 +35,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(simulate::closed_loop, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::closed_loop_many, m)?)?;
     m.add_function(wrap_pyfunction!(simulate::measurement_noise, m)?)?;
+    m.add_function(wrap_pyfunction!(_noop, m)?)?;
     m.add("MpctuneError", m.py().get_type::<convert::MpctuneError>())?;
     m.add("ShapeError", m.py().get_type::<convert::ShapeError>())?;
     m.add(

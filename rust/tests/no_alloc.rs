@@ -144,9 +144,10 @@ fn controller(run: &Run, solver: Solver, limits: bool) -> Controller<AnyModel> {
 }
 
 /// Measured states, applied inputs and reference of a 20 s closed-loop run with the noise
-/// bursts of DESIGN §4 (so the tuning really moves `Qy`).
-fn paper_run() -> Run {
-    paper::run(HORIZON)
+/// bursts of DESIGN §4 (so the tuning really moves `Qy`); recorded once per test binary.
+fn paper_run() -> &'static Run {
+    static RUN: std::sync::OnceLock<Run> = std::sync::OnceLock::new();
+    RUN.get_or_init(|| paper::run(HORIZON))
 }
 
 /// How a replayed step is called.
@@ -203,16 +204,16 @@ fn replay(
 fn assert_steps_allocate_nothing(solver: Solver, limits: bool, mode: Mode) {
     let run = paper_run();
     let ab = if mode.given_model {
-        models(&run)
+        models(run)
     } else {
         Vec::new()
     };
-    let mut ctrl = controller(&run, solver, limits);
-    let warm = replay(&mut ctrl, &run, &ab, mode, 0, WARM_UP);
+    let mut ctrl = controller(run, solver, limits);
+    let warm = replay(&mut ctrl, run, &ab, mode, 0, WARM_UP);
     assert!(warm.is_finite(), "warm-up step failed");
     // From step WARM_UP on, wrapping around the end of the run (the path starts and ends at rest
     // at the centre, so the wrap is an ordinary step).
-    let (sum, counts) = count(|| replay(&mut ctrl, &run, &ab, mode, WARM_UP, steps()));
+    let (sum, counts) = count(|| replay(&mut ctrl, run, &ab, mode, WARM_UP, steps()));
     assert!(
         sum.is_finite(),
         "a counted step failed ({solver:?}, {mode:?})"
@@ -325,7 +326,7 @@ fn steps_with_a_given_model_allocate_nothing() {
 #[test]
 fn square_root_factor_solve_and_hessian_solve_allocate_nothing() {
     let run = paper_run();
-    let ab = models(&run);
+    let ab = models(run);
     let c = Model::c(&paper::robot());
     let sy = paper::diag(3, 1.0);
     let su = paper::diag(4, paper::QU.sqrt());

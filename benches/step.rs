@@ -128,8 +128,8 @@ fn stages(c: &mut Criterion, run: &Run) {
     let mut f = vec![0.0; n * 3];
     pred.build(a.as_ref(), b.as_ref(), cm.as_ref());
     pred.free_response(&x, &mut f);
-    let mut qr = QrWorkspace::new(6, 4, 3, n, false);
-    let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+    let mut qr = QrWorkspace::new(6, 4, 3, n, false, false);
+    let mut ric = RiccatiWorkspace::new(6, 4, 3, n, false);
     let mut u = vec![0.0; n * 4];
 
     let mut g = c.benchmark_group("stage");
@@ -155,6 +155,7 @@ fn stages(c: &mut Criterion, run: &Run) {
                 sy.as_ref(),
                 su.as_ref(),
                 None,
+                None,
                 &mut u,
             )
             .unwrap();
@@ -169,6 +170,7 @@ fn stages(c: &mut Criterion, run: &Run) {
                 cm.as_ref(),
                 qy.as_ref(),
                 qu.as_ref(),
+                None,
                 None,
                 black_box(&w),
                 black_box(&x),
@@ -234,7 +236,7 @@ fn scaling(c: &mut Criterion, run: &Run) {
     let qy = diag(3, paper::QY);
     let qu = diag(4, paper::QU);
     for n in HORIZONS {
-        let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+        let mut ric = RiccatiWorkspace::new(6, 4, 3, n, false);
         let w = run.reference[(k + 1) * 3..(k + 1 + n) * 3].to_vec();
         let mut u = vec![0.0; n * 4];
         g.bench_with_input(BenchmarkId::from_parameter(n), &n, |bch, _| {
@@ -245,6 +247,7 @@ fn scaling(c: &mut Criterion, run: &Run) {
                     cm.as_ref(),
                     qy.as_ref(),
                     qu.as_ref(),
+                    None,
                     None,
                     black_box(&w),
                     xs.as_slice(),
@@ -281,7 +284,7 @@ fn solvers(c: &mut Criterion, run: &Run) {
         let mut u = vec![0.0; n * 4];
         let mut pred = Prediction::new(6, 4, 3, n, false);
         let mut f = vec![0.0; n * 3];
-        let mut qr = QrWorkspace::new(6, 4, 3, n, false);
+        let mut qr = QrWorkspace::new(6, 4, 3, n, false, false);
         g.bench_with_input(BenchmarkId::new("qr", n), &n, |bch, _| {
             bch.iter(|| {
                 pred.build(black_box(a.as_ref()), b.as_ref(), cm.as_ref());
@@ -293,13 +296,14 @@ fn solvers(c: &mut Criterion, run: &Run) {
                     sy.as_ref(),
                     su.as_ref(),
                     None,
+                    None,
                     &mut u,
                 )
                 .unwrap();
                 u[0]
             })
         });
-        let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+        let mut ric = RiccatiWorkspace::new(6, 4, 3, n, false);
         g.bench_with_input(BenchmarkId::new("riccati", n), &n, |bch, _| {
             bch.iter(|| {
                 ric.solve(
@@ -308,6 +312,7 @@ fn solvers(c: &mut Criterion, run: &Run) {
                     cm.as_ref(),
                     qy.as_ref(),
                     qu.as_ref(),
+                    None,
                     None,
                     black_box(&w),
                     black_box(x),

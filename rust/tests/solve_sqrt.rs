@@ -106,7 +106,7 @@ fn qr_solution(cs: &Case, n: usize) -> Vec<f64> {
     pred.build(cs.a.as_ref(), cs.b.as_ref(), cs.c.as_ref());
     let mut f = vec![0.0; n * ny];
     pred.free_response(&cs.x, &mut f);
-    let mut qr = QrWorkspace::new(nx, nu, ny, n, term);
+    let mut qr = QrWorkspace::new(nx, nu, ny, n, term, false);
     let mut u = vec![0.0; n * nu];
     let terminal = cs.sf.as_ref().map(|sf| (sf.as_ref(), cs.x.as_slice()));
     qr.solve(
@@ -115,6 +115,7 @@ fn qr_solution(cs: &Case, n: usize) -> Vec<f64> {
         &cs.w,
         cs.sy.as_ref(),
         cs.su.as_ref(),
+        None,
         terminal,
         &mut u,
     )
@@ -467,7 +468,7 @@ fn copes_with_weight_ratios_the_riccati_solver_refuses() {
     let mut refused_any = false;
     for su_val in [1e-4, 1e-8, 1e-10, 1e-12, 1e-14] {
         let qu = diag(4, su_val * su_val);
-        let mut ric = RiccatiWorkspace::new(6, 4, 3, n);
+        let mut ric = RiccatiWorkspace::new(6, 4, 3, n, false);
         let mut u_ric = vec![0.0; n * 4];
         let ric_ok = ric
             .solve(
@@ -476,6 +477,7 @@ fn copes_with_weight_ratios_the_riccati_solver_refuses() {
                 c.as_ref(),
                 diag(3, 1.0).as_ref(),
                 qu.as_ref(),
+                None,
                 None,
                 &w,
                 &x,

@@ -25,6 +25,7 @@ __all__ = [
     "NumericalError",
     "ShapeError",
     "__version__",
+    "_noop",
     "calibrate_phi",
     "closed_loop",
     "closed_loop_many",
@@ -1138,3 +1139,13 @@ def measurement_noise(noise_std: ArrayLike, seed: int) -> _Array:
     >>> bool(0.009 < n.std() < 0.011)
     True
     """
+
+def _noop(
+    x: object,
+    w: object,
+    *,
+    a: object | None = None,
+    b: object | None = None,
+    u_prev: object | None = None,
+) -> None:
+    """Empty function with ``Controller.step``'s signature (call-overhead benchmark only)."""

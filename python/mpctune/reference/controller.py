@@ -7,8 +7,10 @@ Order within step ``k`` (DESIGN §2.6):
    ``e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1})`` and
    ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ``;
 3. ``Qy = penalisation(C̃_k)`` if tuned (the first step uses ``C̃_0 = d₀ I``), else ``qy``;
-4. minimise the criterion of §2.3 (+ ``x_{k+N}ᵀ Qf x_{k+N}``) by QR or Riccati,
-   ``u_k`` = first block clipped to ``[u_min, u_max]``;
+4. minimise the criterion of §2.3 (+ ``x_{k+N}ᵀ Qf x_{k+N}``, + ``Σ Δu_iᵀ Qdu Δu_i``) by QR
+   or Riccati; with ``limits="exact"`` under the box and rate limits over the whole horizon
+   (:mod:`.qp`), with ``limits="clip"`` unconstrained; ``u_k`` = first block clipped into
+   ``[u_min, u_max]``, then into ``u_prev ± du_max``;
 5. remember ``x_k, u_k, A_k, B_k``.
 
 All arguments are validated before anything changes, so a rejected call leaves the
@@ -21,6 +23,7 @@ import math
 import numbers
 
 import numpy as np
+import scipy.linalg
 
 from ._state import corrupt, field, open_payload, payload, restoring
 from ._validate import (
@@ -32,12 +35,24 @@ from ._validate import (
     check_real,
     check_symmetric,
 )
+from .qp import (
+    FEAS_TOL,
+    feasible_start,
+    limit_rows,
+    max_violation,
+    solve_limited,
+    stacked_system,
+)
 from .solve import solve_qr, solve_riccati
 from .tuning import CovarianceTuning, filter_covariance, penalisation
 
 _FORMAT = "mpctune.reference.Controller"
 SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
+LIMITS = ("exact", "clip")
+STATUSES = ("ok", "held", "max_iter", "relaxed")
+#: The constrained solve's iteration cap is this many iterations per input variable (plus 50).
+MAX_QP_ITER_PER_VARIABLE = 5
 
 
 def _model_size(model, attr):
@@ -61,6 +76,20 @@ def _bound(name, value, nu, default):
         raise ValueError(f"{name}: contains NaN")
     if np.any(arr == -default):  # u_max = -inf or u_min = +inf admits no input
         raise ValueError(f"{name}: {-default} admits no input")
+    return arr
+
+
+def _rate_limit(du_max, nu):
+    if du_max is None:
+        return None
+    arr = np.array(du_max, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(nu, float(arr))
+    arr = check_array("du_max", arr, (nu,), finite=False)
+    bad = np.isnan(arr) | (arr < 0.0)
+    if np.any(bad):
+        i = int(np.argmax(bad))
+        raise MpctuneError(f"du_max: du_max[{i}] = {arr[i]} must be >= 0 (+inf: no limit)")
     return arr
 
 
@@ -109,12 +138,22 @@ class Controller:
     qf : array_like, shape (nx, nx), optional
         Quadratic terminal-state weight, symmetric PSD (default none).
     u_min, u_max : float or array_like (nu,), optional
-        Bounds the applied ``u_k`` is clipped to (±inf allowed); ``u_min <= u_max``.
+        Input box on every stage ``u_{k+i}``, ``i = 0..N−1`` (±inf: no limit; a scalar is
+        broadcast); ``u_min <= u_max``.
     on_invalid : {"raise", "hold"}
         What :meth:`step` does with a non-finite ``x`` or ``w``: raise ``ValueError``,
         or return the last input (zeros before any step) unchanged, with
         ``status == "held"``, ``C̃`` and ``Qy`` untouched; the next valid step takes no
         prediction error (the previous sample is stale).
+    qdu : array_like, shape (nu, nu), optional
+        Rate weight: adds ``Σ_{i=0}^{N−1} Δu_iᵀ Qdu Δu_i``, ``Δu_i = u_{k+i} − u_{k+i−1}``,
+        ``u_{k−1}`` the step's ``u_prev`` (symmetric PSD; ``solver="qr"`` only).
+    du_max : float or array_like (nu,), optional
+        Rate limits ``|u_{k+i} − u_{k+i−1}| <= du_max`` (>= 0; +inf: no limit).
+    limits : {"exact", "clip"}
+        With limits given: minimise the criterion under them exactly over the whole horizon
+        (a QP, :mod:`mpctune.reference.qp`), or solve unconstrained and clip the first input
+        into the box, then into ``u_prev ± du_max``.
 
     Raises
     ------
@@ -142,6 +181,9 @@ class Controller:
         u_min=None,
         u_max=None,
         on_invalid="raise",
+        qdu=None,
+        du_max=None,
+        limits="exact",
     ):
         nx, nu, ny = (_model_size(model, s) for s in ("nx", "nu", "ny"))
         if not callable(getattr(model, "linearize", None)):
@@ -160,14 +202,27 @@ class Controller:
         self._qy0 = check_symmetric("qy", qy, ny)
         self._qu = check_symmetric("qu", qu, nu, definite=True)
         self._qf = None if qf is None else check_symmetric("qf", qf, nx)
+        self._qdu = None if qdu is None else check_symmetric("qdu", qdu, nu)
         self._tuning = _as_tuning(tuning)
         if not isinstance(solver, str) or solver not in SOLVERS:
             raise ValueError(f"solver: must be one of {SOLVERS} but found {solver!r}")
         self._solver = solver
         self._u_min = _bound("u_min", u_min, nu, -np.inf)
         self._u_max = _bound("u_max", u_max, nu, np.inf)
+        self._du_max = _rate_limit(du_max, nu)
+        if solver == "riccati" and self._qdu is not None:
+            raise MpctuneError(
+                'qdu: the rate weight is solved with solver="qr"; solver="riccati" has no rate term'
+            )
         if np.any(self._u_min > self._u_max):
             raise ValueError("u_min: must be <= u_max element-wise")
+        if not isinstance(limits, str) or limits not in LIMITS:
+            raise ValueError(f"limits: must be one of {LIMITS} but found {limits!r}")
+        self._limits = limits
+        self._given = {"u_min": u_min is not None, "u_max": u_max is not None}
+        limited = u_min is not None or u_max is not None or du_max is not None
+        self._exact = limited and limits == "exact"
+        self._max_iter = MAX_QP_ITER_PER_VARIABLE * self._n * nu + 50
         if not isinstance(on_invalid, str) or on_invalid not in ON_INVALID:
             raise ValueError(f"on_invalid: must be one of {ON_INVALID} but found {on_invalid!r}")
         self._on_invalid = on_invalid
@@ -189,6 +244,8 @@ class Controller:
         self._prediction = np.zeros((self._n, self._ny))
         self._pred_err = np.zeros(self._ny)
         self._status = "ok"
+        self._active = []  # (stage, input, kind) of the last exactly constrained solve
+        self._qp_iterations = 0
 
     # ------------------------------------------------------------------- step
     def _invalid(self, message):
@@ -216,13 +273,15 @@ class Controller:
         a, b : array_like, shapes (nx, nx), (nx, nu), optional
             Model for this step (both or neither); default ``model.linearize(x, ts)``.
         u_prev : array_like, shape (nu,), optional
-            Input actually applied at step ``k−1``, used in ``e_k``; default the last
-            ``u`` this controller returned (after clipping).
+            Input actually applied at step ``k−1``, used in ``e_k``, as ``u_{k−1}`` of the
+            rate weight and of the rate limits; default the last ``u`` this controller
+            returned (after clipping).
 
         Returns
         -------
         ndarray, shape (nu,)
-            ``u_k``, the first block of the optimal sequence, clipped to the bounds.
+            ``u_k``, the first block of the optimal sequence, clipped into the box and then
+            into ``u_prev ± du_max`` (which leaves an exactly constrained input unchanged).
         """
         try:
             self._free.pop()
@@ -298,10 +357,23 @@ class Controller:
             if not np.all(np.isfinite(qy)):
                 raise NumericalError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
 
-        # (4) solve and clip
-        solve = solve_qr if self._solver == "qr" else solve_riccati
-        u_seq = solve(a, b, self._c, x, w, qy, self._qu, self._qf)
+        # (4) solve (under the limits with limits="exact") and clip
+        u_last = self._u_last if u_prev is None else u_prev
+        if self._qdu is None:
+            solve = solve_qr if self._solver == "qr" else solve_riccati
+            u_seq = solve(a, b, self._c, x, w, qy, self._qu, self._qf)
+        else:  # the stacked system with the rate rows, by QR as solve_qr does
+            m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_last)
+            q_fac, r_fac = np.linalg.qr(m, mode="reduced")
+            u_seq = scipy.linalg.solve_triangular(r_fac, q_fac.T @ r, lower=False).reshape(n, nu)
+        status, active, iterations = "ok", [], 0
+        if self._exact:
+            u_seq, status, active, iterations = self._limited(a, b, x, w, qy, u_last, u_seq)
         u_k = np.clip(u_seq[0], self._u_min, self._u_max)
+        if self._du_max is not None:
+            finite = np.isfinite(self._du_max)
+            rate = np.clip(u_k, u_last - self._du_max, u_last + self._du_max)
+            u_k = np.where(finite, rate, u_k)
         prediction = np.zeros((n, ny))  # ŷ = f + G u, by rolling the frozen model forward
         xi = x.copy()
         for i in range(n):
@@ -315,8 +387,31 @@ class Controller:
         self._qy = qy
         self._prediction = prediction
         self._pred_err = e
-        self._status = "ok"
+        self._status = status
+        self._active = active
+        self._qp_iterations = iterations
         return u_k
+
+    def _limited(self, a, b, x, w, qy, u_prev, u_unc):
+        """The minimiser under the limits, from the unconstrained ``u_unc`` (N, nu).
+
+        Returns ``(u_seq, status, active, iterations)``; ``u_unc`` itself (0 iterations) when
+        it violates no limit by more than ``FEAS_TOL``.
+        """
+        n, nu = self._n, self._nu
+        du = np.full(nu, np.inf) if self._du_max is None else self._du_max
+        rows = limit_rows(self._u_min, self._u_max, du, u_prev, n)
+        status = "relaxed" if rows.relaxed else "ok"
+        if max_violation(rows, u_unc.reshape(-1)) <= FEAS_TOL:
+            return u_unc, status, [], 0
+        m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_prev)
+        start = feasible_start(self._u_min, self._u_max, du, u_prev, n)
+        u, work, iterations, optimal = solve_limited(m, r, rows, start, self._max_iter)
+        active = sorted(
+            (rows.labels[k][0], rows.labels[k][1], rows.labels[k][2 if s > 0 else 3])
+            for k, s in work
+        )
+        return u.reshape(n, nu), status if optimal else "max_iter", active, iterations
 
     # ------------------------------------------------------------- properties
     @property
@@ -379,8 +474,71 @@ class Controller:
 
     @property
     def status(self):
-        """str: ``"ok"`` after a solved step, ``"held"`` after a held one."""
+        """str: outcome of the last step.
+
+        ``"ok"`` solved (with its limits, exactly); ``"held"`` met NaN/Inf and held the
+        previous input; ``"max_iter"`` the constrained solve reached its iteration cap (the
+        twin's own count, see :attr:`qp_iterations`) and the first input of its last, feasible
+        iterate was clipped; ``"relaxed"`` the previous input lies beyond ``[u_min, u_max]`` by
+        more than the rate limit recovers in one step, so the box was widened stage by stage
+        to the nearest reachable input and that problem solved exactly.
+        """
         return self._status
+
+    @property
+    def last_input(self):
+        """ndarray (nu,): the input returned by the last step (zeros in the box before)."""
+        return self._u_last.copy()
+
+    @property
+    def on_invalid(self):
+        """str: ``"raise"`` or ``"hold"``."""
+        return self._on_invalid
+
+    @property
+    def limits(self):
+        """str: ``"exact"`` or ``"clip"``, how ``u_min``, ``u_max`` and ``du_max`` enter a step."""
+        return self._limits
+
+    @property
+    def qdu(self):
+        """ndarray (nu, nu) or None: the rate weight ``Qdu``."""
+        return None if self._qdu is None else self._qdu.copy()
+
+    @property
+    def du_max(self):
+        """ndarray (nu,) or None: the rate limits."""
+        return None if self._du_max is None else self._du_max.copy()
+
+    @property
+    def u_min(self):
+        """ndarray (nu,) or None: the lower input limits."""
+        return self._u_min.copy() if self._given["u_min"] else None
+
+    @property
+    def u_max(self):
+        """ndarray (nu,) or None: the upper input limits."""
+        return self._u_max.copy() if self._given["u_max"] else None
+
+    @property
+    def qp_iterations(self):
+        """int: iterations of the last exactly constrained solve (0 if no limit was active).
+
+        The twin's primal active-set iterations (:func:`~mpctune.reference.qp.solve_limited`),
+        not comparable with the core's dual iterations.
+        """
+        return self._qp_iterations
+
+    @property
+    def active_constraints(self):
+        """list of (int, int, str): limits active at the last exactly constrained solve.
+
+        ``(stage, input, kind)``, ``kind`` ``"upper"``/``"lower"`` (the box; at stage 0 the
+        box met with the rate interval ``u_prev ± du_max``) or ``"rate_up"``/``"rate_down"``
+        (stages >= 1): the final working set of the primal active-set method, sorted (the
+        core lists the same set in its working-set order).
+        """
+        return list(self._active)
 
     # ------------------------------------------------ pickling and checkpoints
     def __reduce__(self):
@@ -392,9 +550,12 @@ class Controller:
             "qf": self._qf,
             "tuning": self._tuning,
             "solver": self._solver,
-            "u_min": self._u_min,
-            "u_max": self._u_max,
+            "u_min": self._u_min if self._given["u_min"] else None,
+            "u_max": self._u_max if self._given["u_max"] else None,
             "on_invalid": self._on_invalid,
+            "qdu": self._qdu,
+            "du_max": self._du_max,
+            "limits": self._limits,
         }
         prev = None
         if self._prev is not None:
@@ -407,6 +568,8 @@ class Controller:
             "prediction": self._prediction,
             "prediction_error": self._pred_err,
             "status": self._status,
+            "active": list(self._active),
+            "qp_iterations": self._qp_iterations,
         }
         return (
             type(self)._from_state,
@@ -429,10 +592,12 @@ class Controller:
         cfg = field(d, _FORMAT, "config")
         st = field(d, _FORMAT, "state")
         keys = ("qf", "tuning", "solver", "u_min", "u_max", "on_invalid")
+        later = {"qdu": None, "du_max": None, "limits": "exact"}  # absent from older payloads
         ctrl = cls(
             field(d, _FORMAT, "model"),
             *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),
             **{k: field(cfg, _FORMAT, k) for k in keys},
+            **{k: cfg.get(k, v) for k, v in later.items()},
         )
         nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
         prev = field(st, _FORMAT, "previous")
@@ -440,7 +605,11 @@ class Controller:
             shapes = {"x": (nx,), "u": (nu,), "a": (nx, nx), "b": (nx, nu)}
             prev = tuple(check_array(k, field(prev, _FORMAT, k), s) for k, s in shapes.items())
         u_last = check_array("u_last", field(st, _FORMAT, "u_last"), (nu,))
-        if np.any(np.clip(u_last, ctrl._u_min, ctrl._u_max) != u_last):
+        # u_last lies in the box, except where a rate limit held it outside ("relaxed").
+        inside = np.clip(u_last, ctrl._u_min, ctrl._u_max) == u_last
+        if ctrl._du_max is not None:
+            inside |= np.isfinite(ctrl._du_max)
+        if not np.all(inside):
             raise corrupt(_FORMAT, "u_last lies outside the input bounds")
         check_symmetric("qy", field(st, _FORMAT, "qy"), ny)
         qy = np.array(field(st, _FORMAT, "qy"), dtype=float)  # as saved, not symmetrised
@@ -454,8 +623,19 @@ class Controller:
             if np.any(np.diag(cov) <= 0.0):
                 raise corrupt(_FORMAT, "covariance: the diagonal must be > 0")
         status = field(st, _FORMAT, "status")
-        if status not in ("ok", "held"):
-            raise corrupt(_FORMAT, f"status {status!r} is not 'ok' or 'held'")
+        if status not in STATUSES:
+            raise corrupt(_FORMAT, f"status {status!r} is not one of {STATUSES}")
+        active = st.get("active", [])
+        kinds = ("upper", "lower", "rate_up", "rate_down")
+        if not isinstance(active, list) or any(
+            not (isinstance(e, tuple) and len(e) == 3)
+            or not (0 <= e[0] < n and 0 <= e[1] < nu and e[2] in kinds)
+            for e in active
+        ):
+            raise corrupt(_FORMAT, "active: expected a list of (stage, input, kind)")
+        iterations = st.get("qp_iterations", 0)
+        if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
+            raise corrupt(_FORMAT, "qp_iterations: expected an integer >= 0")
         ctrl._prev = prev
         ctrl._u_last = u_last.copy()
         ctrl._qy = qy.copy()
@@ -465,6 +645,8 @@ class Controller:
             "prediction_error", field(st, _FORMAT, "prediction_error"), (ny,)
         )
         ctrl._status = status
+        ctrl._active = list(active)
+        ctrl._qp_iterations = iterations
         return ctrl
 
     def save(self, path):

@@ -244,6 +244,7 @@ class Controller:
         self._prediction = np.zeros((self._n, self._ny))
         self._pred_err = np.zeros(self._ny)
         self._status = "ok"
+        self._u_seq = np.zeros((self._n, self._nu))
         self._active = []  # (stage, input, kind) of the last exactly constrained solve
         self._qp_iterations = 0
 
@@ -386,6 +387,7 @@ class Controller:
         self._cov = cov
         self._qy = qy
         self._prediction = prediction
+        self._u_seq = u_seq  # the whole input sequence of the last solve (tests read it)
         self._pred_err = e
         self._status = status
         self._active = active

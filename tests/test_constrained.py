@@ -452,6 +452,33 @@ def test_core_matches_twin_closed_loop(case):
     assert same_sets >= active_steps // 4, (same_sets, active_steps)
 
 
+@pytest.mark.parametrize("solver", ["qr", "riccati"])
+def test_clip_mode_core_matches_twin(solver):
+    """``limits="clip"``: the unconstrained first input into the box, then ``u_prev ± du_max``."""
+    rng = np.random.default_rng(77)
+    a, b, c = random_system(rng, 4, 3, 2, 1.0)
+    qdu = spd(rng, 3, 0.2) if solver == "qr" else None
+    kw = dict(u_min=-0.3, u_max=0.4, du_max=[0.05, 0.1, np.inf], limits="clip", qdu=qdu)
+    pair = [
+        be.Controller(
+            be.LinearModel(a, b, c), 6, 0.1, np.eye(2), 0.1 * np.eye(3), solver=solver, **kw
+        )
+        for be in (mt, ref)
+    ]
+    x, rate_clipped = rng.standard_normal(4), 0
+    for k in range(30):
+        w = rng.standard_normal((6, 2))
+        prev = pair[0].last_input
+        u_rust, u_twin = (ctrl.step(x, w) for ctrl in pair)
+        compare(*pair, f"clip step {k}", u_rust, u_twin)
+        assert pair[0].active_constraints == [] and pair[0].limits == "clip"
+        assert np.all(u_rust >= -0.3) and np.all(u_rust <= 0.4)
+        assert np.all(np.abs(u_rust - prev)[:2] <= np.array([0.05, 0.1]) * (1 + 1e-12))
+        rate_clipped += int(np.any(np.isclose(np.abs(u_rust - prev)[:2], [0.05, 0.1], rtol=1e-12)))
+        x = a @ x + b @ u_rust
+    assert rate_clipped >= 5
+
+
 def binding(twin, u_prev, u_min, u_max, du_max=np.inf, **_):
     """``(stage, input, kind)`` of every limit that holds with equality (to 1e-9) at the twin's
     whole input sequence (the private ``_u_seq``; the core exposes only ``u_k``)."""

@@ -16,6 +16,7 @@ Modules, in data-flow order:
   :func:`solve_riccati` (dynamic programming, §2.5);
 * :mod:`.tuning` — :class:`CovarianceTuning`, :func:`calibrate_phi`, covariance
   filter and ``Qy`` laws (§2.6);
+* :mod:`.qp` — exact input limits: the condensed QP and a primal active-set method (§2.9);
 * :mod:`.controller` — :class:`Controller`, the receding-horizon loop;
 * :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
 """

@@ -225,6 +225,16 @@ def feasible_start(u_min, u_max, du_max, u_prev, horizon):
 
     Input by input, from ``u_{−1} = u_prev``: ``u_i`` is ``u_{i−1}`` moved into stage ``i``'s
     (relaxed) box by at most ``du_max`` — the relaxation rule makes that interval non-empty.
+    Without a rate limit, ``u_i`` is zero clipped into the box.
+
+    Parameters
+    ----------
+    u_min, u_max, du_max : ndarray, shape (nu,)
+        Limits, as for :func:`limit_rows`.
+    u_prev : ndarray, shape (nu,)
+        The input applied at the previous step.
+    horizon : int
+        ``N``.
 
     Returns
     -------

@@ -44,6 +44,10 @@ __all__ = [
 #: is kept when it violates no row by more than this).
 FEAS_TOL = 1e-11
 
+#: A box out of the rate limit's reach by less than ``RELAX_SLACK · (1 + |u_prev| + reach) ·
+#: (1 + |bound|)`` is not relaxed (the gap is rounding).
+RELAX_SLACK = 1e-12
+
 #: A step shorter than this, relative to ``1 + ‖u‖∞``, is rounding (no step); a row changed by
 #: less than this times the step's size is not crossed by it.
 STEP_TOL = 1e-12
@@ -136,8 +140,9 @@ def limit_rows(u_min, u_max, du_max, u_prev, horizon):
     is an interval for ``u_{0,j}`` and is met with the box into one row (kinds
     ``"upper"``/``"lower"``); at stages ``≥ 1`` it is a row of its own (``"rate_up"``/
     ``"rate_down"``). Where ``u_prev`` lies so far outside the box that the rate limit cannot
-    reach it by stage ``i`` (``u_prev_j − (i+1)·du_max_j > u_max_j``, or the mirror image),
-    that stage's box is widened to the nearest reachable value,
+    reach it by stage ``i`` (``u_prev_j − (i+1)·du_max_j > u_max_j``, or the mirror image,
+    beyond a rounding-size slack :data:`RELAX_SLACK`), that stage's box is widened to the
+    nearest reachable value,
     ``max(u_max_j, u_prev_j − (i+1)·du_max_j)`` (``min(u_min_j, u_prev_j + (i+1)·du_max_j)``
     below). Rows with both sides infinite are left out.
 
@@ -175,9 +180,12 @@ def limit_rows(u_min, u_max, du_max, u_prev, horizon):
             lo, hi, du = float(u_min[j]), float(u_max[j]), float(du_max[j])
             if np.isfinite(du):
                 reach = (i + 1) * du
-                if u_prev[j] + reach < lo:
+                # out of reach by more than rounding (RELAX_SLACK): a smaller gap is left to the
+                # feasibility tolerance, not reported as a relaxation
+                slack = RELAX_SLACK * (1.0 + abs(u_prev[j]) + reach)
+                if u_prev[j] + reach < lo - slack * (1.0 + abs(lo)):
                     lo, relaxed = u_prev[j] + reach, True
-                if u_prev[j] - reach > hi:
+                if u_prev[j] - reach > hi + slack * (1.0 + abs(hi)):
                     hi, relaxed = u_prev[j] - reach, True
                 if i == 0:
                     lo, hi = max(lo, u_prev[j] - du), min(hi, u_prev[j] + du)

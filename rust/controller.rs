@@ -664,7 +664,11 @@ impl<M: Model> Controller<M> {
                 ),
             });
         }
-        if let Some(j) = (0..nu).find(|&j| clip(&self.cfg, j, state.u_last[j]) != state.u_last[j]) {
+        // u_last lies in the box, except where a rate limit held it outside ("relaxed").
+        let rate_limited = |j: usize| self.cfg.du_max.as_ref().is_some_and(|d| d[j].is_finite());
+        if let Some(j) = (0..nu)
+            .find(|&j| !rate_limited(j) && clip(&self.cfg, j, state.u_last[j]) != state.u_last[j])
+        {
             return Err(Error::Invalid {
                 name: "u_last",
                 reason: format!(

@@ -173,7 +173,12 @@ def random_qp(seed):
     qu = spd(rng, int(nu), 10.0 ** rng.uniform(-2, 0))
     qf = spd(rng, nx) if rng.random() < 0.3 else None
     qdu = spd(rng, int(nu), 10.0 ** rng.uniform(-2, 0)) if rng.random() < 0.4 else None
-    solver = "riccati" if (qdu is None and rng.random() < 0.5) else "qr"
+    # (with a rate weight the solver alternates by seed: no extra draw, the same QPs)
+    solver = (
+        "riccati"
+        if (qdu is None and rng.random() < 0.5) or (qdu is not None and seed % 2)
+        else "qr"
+    )
     x = rng.standard_normal(nx)
     w = rng.standard_normal((n, int(ny)))
     u_prev = 0.3 * rng.standard_normal(int(nu))
@@ -709,7 +714,6 @@ BAD = [
     ("qdu", dict(qdu=-np.eye(2))),
     ("qdu", dict(qdu=np.eye(3))),
     ("qdu", dict(qdu=[[1.0, 2.0], [0.0, 1.0]])),
-    ("qdu", dict(qdu=np.eye(2), solver="riccati")),
     ("limits", dict(limits="soft", u_max=1.0)),
 ]
 

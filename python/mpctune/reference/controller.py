@@ -210,10 +210,6 @@ class Controller:
         self._u_min = _bound("u_min", u_min, nu, -np.inf)
         self._u_max = _bound("u_max", u_max, nu, np.inf)
         self._du_max = _rate_limit(du_max, nu)
-        if solver == "riccati" and self._qdu is not None:
-            raise MpctuneError(
-                'qdu: the rate weight is solved with solver="qr"; solver="riccati" has no rate term'
-            )
         if np.any(self._u_min > self._u_max):
             raise ValueError("u_min: must be <= u_max element-wise")
         if not isinstance(limits, str) or limits not in LIMITS:

@@ -6,17 +6,17 @@ use faer::{Mat, MatRef};
 
 use crate::error::{check_finite, Error, Result};
 use crate::model::{check_finite_mat, check_shape, Model};
-use crate::predict::Prediction;
 use crate::qp::{QpStatus, QpWorkspace, Row, NONE};
-use crate::solve_qr::QrWorkspace;
 use crate::solve_riccati::RiccatiWorkspace;
+use crate::solve_sqrt::SqrtWorkspace;
 use crate::tuning::{initial_covariance, CovarianceTuning, Penalisation};
 use crate::weights::{sqrt_factor, Definiteness};
 
 /// Which solver minimises the criterion.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Solver {
-    /// Stacked least squares by Householder QR (§2.4).
+    /// The stacked least squares of §2.4 on square-root weights, solved stage by stage by a
+    /// square-root (QR) recursion in O(N) ([`crate::solve_sqrt`]).
     Qr,
     /// Backward Riccati recursion (§2.5).
     Riccati,
@@ -206,11 +206,9 @@ pub struct ControllerState {
 struct Workspace {
     a: Mat<f64>,
     b: Mat<f64>,
-    pred: Prediction,
-    qr: QrWorkspace,
+    sqrt: SqrtWorkspace,
     riccati: RiccatiWorkspace,
     pen: Penalisation,
-    f: Vec<f64>,
     w: Vec<f64>,
     e: Vec<f64>,
     cov: Mat<f64>,
@@ -269,13 +267,12 @@ fn workspace_elements(
     };
     let solver = match solver {
         Solver::Qr => {
-            // Stacked system, Φ, Markov parameters (twice), terminal Γ.
-            let rows = n
-                .checked_mul(nu + ny + if rate { nu } else { 0 })?
-                .checked_add(if terminal { nx } else { 0 })?;
-            let stacked = rows.checked_mul(n.checked_mul(nu)?.checked_add(1)?)?;
-            let pred = n.checked_mul(ny * (nx + 2 * nu) + if terminal { nx * nu } else { 0 })?;
-            stacked.checked_add(pred)?
+            // Square-root recursion: per stage a padded (rows × cols) reflector block twice.
+            let z = nx.checked_add(if rate { nu } else { 0 })?;
+            let rows_terminal = if terminal { nx } else { 0 };
+            let rows = z.checked_add(2 * nu + ny + 8 + rows_terminal)?;
+            let cols = z.checked_add(nu + 1)?;
+            n.checked_mul(rows.checked_mul(cols)?.checked_mul(2)?)?
         }
         Solver::Riccati => n.checked_mul(nu * (nx + 1))?,
     };
@@ -474,11 +471,9 @@ impl<M: Model> Controller<M> {
         let ws = Workspace {
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),
-            pred: Prediction::new(nx, nu, ny, n_qr, terminal),
-            qr: QrWorkspace::new(nx, nu, ny, n_qr, terminal, rate),
+            sqrt: SqrtWorkspace::new(nx, nu, ny, n_qr, terminal, rate),
             riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric, rate),
             pen: Penalisation::new(ny),
-            f: vec![0.0; n * ny],
             w: vec![0.0; n * ny],
             e: vec![0.0; ny],
             cov: Mat::zeros(ny, ny),
@@ -734,6 +729,21 @@ impl<M: Model> Controller<M> {
         ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
         u_prev: Option<&[f64]>,
     ) -> Result<&[f64]> {
+        self.step_with_error(x, w, ab, u_prev, None)
+    }
+
+    /// [`Controller::step`] with the prediction error `e_k` (ny) given by the caller, e.g. the
+    /// innovation `y_k − C x̂⁻_k` of a Kalman filter, instead of the one the controller forms
+    /// from `x`; a given error enters the covariance filter at every step, the first included.
+    /// A non-finite one is an invalid measurement (`on_invalid`).
+    pub fn step_with_error(
+        &mut self,
+        x: &[f64],
+        w: &[f64],
+        ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+        u_prev: Option<&[f64]>,
+        error: Option<&[f64]>,
+    ) -> Result<&[f64]> {
         let (nx, nu, ny, n) = (self.nx(), self.nu(), self.ny(), self.horizon());
         // 1. Validate everything before touching any state.
         crate::error::check_len("x", x.len(), nx)?;
@@ -754,7 +764,12 @@ impl<M: Model> Controller<M> {
             crate::error::check_len("u_prev", up.len(), nu)?;
             check_finite("u_prev", up)?;
         }
-        let measurement_ok = check_finite("x", x).and_then(|_| check_finite("w", w));
+        if let Some(e) = error {
+            crate::error::check_len("prediction_error", e.len(), ny)?;
+        }
+        let measurement_ok = check_finite("x", x)
+            .and_then(|_| check_finite("w", w))
+            .and_then(|_| error.map_or(Ok(()), |e| check_finite("prediction_error", e)));
         if let Err(err) = measurement_ok {
             return self.invalid_measurement(err);
         }
@@ -776,7 +791,9 @@ impl<M: Model> Controller<M> {
         }
         // 3. Prediction error e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1}).
         let st = &self.state;
-        if st.has_prev {
+        if let Some(e) = error {
+            ws.e.copy_from_slice(e);
+        } else if st.has_prev {
             let up = u_prev.unwrap_or(&st.u_last);
             for r in 0..nx {
                 let mut acc = 0.0;
@@ -812,7 +829,7 @@ impl<M: Model> Controller<M> {
         // 4. Penalisation: filter first, then Qy from the new C̃ (§2.6 order).
         match &self.cfg.tuning {
             Some(t) => {
-                if st.has_prev {
+                if st.has_prev || error.is_some() {
                     if t.filter(st.cov.as_ref(), &ws.e, ws.cov.as_mut()).is_err() {
                         return self.invalid_measurement(overflow());
                     }
@@ -838,21 +855,17 @@ impl<M: Model> Controller<M> {
         // 6. Solve.
         match self.cfg.solver {
             Solver::Qr => {
-                ws.pred.build(ws.a.as_ref(), ws.b.as_ref(), self.c.as_ref());
-                ws.pred.free_response(x, &mut ws.f);
-                let terminal = self.sf.as_ref().map(|sf| (sf.as_ref(), x));
                 let u_prev = u_prev.unwrap_or(&self.state.u_last);
-                let rate = self.sdu.as_ref().map(|sdu| (sdu.as_ref(), u_prev));
-                ws.qr.solve(
-                    &ws.pred,
-                    &ws.f,
-                    &ws.w,
+                ws.sqrt.factor(
+                    ws.a.as_ref(),
+                    ws.b.as_ref(),
+                    self.c.as_ref(),
                     ws.sy.as_ref(),
                     self.su.as_ref(),
-                    rate,
-                    terminal,
-                    &mut ws.useq,
+                    self.sf.as_ref().map(|m| m.as_ref()),
+                    self.sdu.as_ref().map(|m| m.as_ref()),
                 )?;
+                ws.sqrt.solve(x, &ws.w, u_prev, &mut ws.useq)?;
             }
             Solver::Riccati => {
                 let u_prev = u_prev.unwrap_or(&self.state.u_last);
@@ -879,7 +892,7 @@ impl<M: Model> Controller<M> {
             // Warm start: the last working set (from the state), one stage on.
             ws.qp.set_warm_start(&self.state.active, 2 * nu);
             let qp_status = match self.cfg.solver {
-                Solver::Qr => ws.qp.solve(&mut ws.qr, &ws.useq_unc, &mut ws.useq),
+                Solver::Qr => ws.qp.solve(&mut ws.sqrt, &ws.useq_unc, &mut ws.useq),
                 Solver::Riccati => ws.qp.solve(&mut ws.riccati, &ws.useq_unc, &mut ws.useq),
             };
             status = match (qp_status, relaxed) {

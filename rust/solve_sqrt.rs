@@ -666,3 +666,10 @@ impl SqrtWorkspace {
         self.forward::<FMA>(rhs);
     }
 }
+
+impl crate::qp::HessianSolve for SqrtWorkspace {
+    /// [`SqrtWorkspace::hessian_solve`]: O(N) per constrained-QP normal.
+    fn hessian_solve(&mut self, rhs: &mut [f64]) {
+        SqrtWorkspace::hessian_solve(self, rhs);
+    }
+}

@@ -315,7 +315,13 @@ def check_controller_state(ctrl):
     assert_finite(ctrl.prediction, "prediction")
     assert_finite(ctrl.prediction_error, "prediction_error")
     assert_finite(ctrl.last_input, "last_input")
-    assert ctrl.status in ("ok", "held", "relaxed")
+    assert ctrl.status in ("ok", "held", "relaxed", "max_iter")
+    if ctrl.status == "max_iter":
+        # The constrained solve gave up (e.g. qu = 1e-301, where H⁻¹ overflows): the input it
+        # returns is still inside the box (the fail-safe of DESIGN §2.9).
+        lo = -np.inf if ctrl.u_min is None else ctrl.u_min
+        hi = np.inf if ctrl.u_max is None else ctrl.u_max
+        assert np.all(ctrl.last_input >= lo) and np.all(ctrl.last_input <= hi)
     assert ctrl.prediction.shape == (ctrl.horizon, ctrl.ny)
 
 

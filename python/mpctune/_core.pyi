@@ -665,6 +665,7 @@ class Controller:
         a: ArrayLike | None = None,
         b: ArrayLike | None = None,
         u_prev: ArrayLike | None = None,
+        prediction_error: ArrayLike | None = None,
     ) -> _Array:
         """One control step: the input ``u_k`` for the measured state ``x`` and the reference ``w``.
 
@@ -682,6 +683,11 @@ class Controller:
             The input actually applied at the previous step, if it differs from the one returned
             (saturated, overridden): the prediction error, the rate limit ``du_max`` and the rate
             weight ``qdu`` then use it (default ``last_input``).
+        prediction_error : array_like, shape (ny,), optional
+            The prediction error ``e_k`` to tune with instead of the one formed from ``x``, e.g.
+            the innovation of a Kalman filter (``kf.innovation``); a given error enters the
+            covariance filter at every step, the first included. NaN/Inf counts as an invalid
+            measurement.
 
         Returns
         -------
@@ -1147,5 +1153,6 @@ def _noop(
     a: object | None = None,
     b: object | None = None,
     u_prev: object | None = None,
+    prediction_error: object | None = None,
 ) -> None:
     """Empty function with ``Controller.step``'s signature (call-overhead benchmark only)."""

@@ -179,6 +179,7 @@ pub struct PyController {
     x: Vec<f64>,
     w: Vec<f64>,
     up: Vec<f64>,
+    e: Vec<f64>,
     a: Mat<f64>,
     b: Mat<f64>,
 }
@@ -278,6 +279,7 @@ impl PyController {
             x: vec![0.0; nx],
             w: vec![0.0; horizon * ny],
             up: vec![0.0; nu],
+            e: vec![0.0; ny],
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),
         })
@@ -299,6 +301,10 @@ impl PyController {
     ///     The input actually applied at the previous step, if it differs from the one returned
     ///     (saturated, overridden): the prediction error, the rate limit `du_max` and the rate
     ///     weight `qdu` then use it (default `last_input`).
+    /// prediction_error : array_like, shape (ny,), optional
+    ///     The prediction error `e_k` to tune with instead of the one formed from `x`, e.g. the
+    ///     innovation of a Kalman filter (`kf.innovation`); a given error enters the covariance
+    ///     filter at every step, the first included. NaN/Inf counts as an invalid measurement.
     ///
     /// Returns
     /// -------
@@ -322,7 +328,7 @@ impl PyController {
     /// >>> u = ctrl.step(np.zeros(2), np.ones(1))
     /// >>> u.shape, bool(u[0] > 0), ctrl.prediction.shape
     /// ((1,), True, (10, 1))
-    #[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None))]
+    #[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None, prediction_error=None))]
     fn step<'py>(
         slf: &Bound<'py, Self>,
         x: &Bound<'py, PyAny>,
@@ -330,6 +336,7 @@ impl PyController {
         a: Option<&Bound<'py, PyAny>>,
         b: Option<&Bound<'py, PyAny>>,
         u_prev: Option<&Bound<'py, PyAny>>,
+        prediction_error: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let py = slf.py();
         let mut guard = slf.try_borrow_mut().map_err(|_| busy("step"))?;
@@ -379,6 +386,13 @@ impl PyController {
             }
             None => None,
         };
+        let e = match prediction_error.filter(|o| !o.is_none()) {
+            Some(e) => {
+                read_vec(e, "prediction_error", &mut this.e)?;
+                Some(this.e.as_slice())
+            }
+            None => None,
+        };
         let ab = if use_ab {
             Some((this.a.as_ref(), this.b.as_ref()))
         } else {
@@ -386,7 +400,7 @@ impl PyController {
         };
         let u = this
             .inner
-            .step(&this.x, &this.w[..wlen], ab, up)
+            .step_with_error(&this.x, &this.w[..wlen], ab, up, e)
             .map_err(to_py)?;
         Ok(PyArray1::from_slice(py, u))
     }

@@ -14,15 +14,16 @@ use pyo3::prelude::*;
 /// An empty function with `Controller.step`'s signature, so that `benches/compare.py` can
 /// measure the binding's call overhead against it in the same run (issue 14). Hidden.
 #[pyfunction]
-#[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None))]
+#[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None, prediction_error=None))]
 fn _noop(
     x: &Bound<'_, PyAny>,
     w: &Bound<'_, PyAny>,
     a: Option<&Bound<'_, PyAny>>,
     b: Option<&Bound<'_, PyAny>>,
     u_prev: Option<&Bound<'_, PyAny>>,
+    prediction_error: Option<&Bound<'_, PyAny>>,
 ) {
-    let _ = (x, w, a, b, u_prev);
+    let _ = (x, w, a, b, u_prev, prediction_error);
 }
 
 /// The compiled core of mpctune.

@@ -255,7 +255,7 @@ class Controller:
             return self._u_last.copy()
         raise MpctuneError(message)
 
-    def step(self, x, w, *, a=None, b=None, u_prev=None):
+    def step(self, x, w, *, a=None, b=None, u_prev=None, prediction_error=None):
         """Compute the input ``u_k`` for the measured state ``x_k``.
 
         A controller is not thread-safe: a call while another thread is inside ``step``
@@ -273,6 +273,11 @@ class Controller:
             Input actually applied at step ``k−1``, used in ``e_k``, as ``u_{k−1}`` of the
             rate weight and of the rate limits; default the last ``u`` this controller
             returned (after clipping).
+        prediction_error : array_like, shape (ny,), optional
+            The prediction error ``e_k`` to tune with instead of the one formed from ``x``
+            (e.g. the innovation of a Kalman filter, ``kf.innovation``); a given error enters
+            the covariance filter at every step, the first included. NaN/Inf counts as an
+            invalid measurement (``on_invalid``).
 
         Returns
         -------
@@ -288,11 +293,11 @@ class Controller:
                 "not thread-safe: give each thread its own (copy.deepcopy) or guard it with a lock"
             ) from None
         try:
-            return self._step(x, w, a, b, u_prev)
+            return self._step(x, w, a, b, u_prev, prediction_error)
         finally:
             self._free.append(True)
 
-    def _step(self, x, w, a, b, u_prev):
+    def _step(self, x, w, a, b, u_prev, prediction_error=None):
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
         # ---- validation (no state is touched until the commit at the end)
         x = check_array("x", x, (nx,), finite=False)
@@ -312,7 +317,13 @@ class Controller:
             b = check_array("b", b, (nx, nu))
         if u_prev is not None:
             u_prev = check_array("u_prev", u_prev, (nu,))
-        bad = [name for name, v in (("x", x), ("w", w)) if not np.all(np.isfinite(v))]
+        given = prediction_error is not None
+        if given:
+            prediction_error = check_array(
+                "prediction_error", prediction_error, (ny,), finite=False
+            )
+        checked = [("x", x), ("w", w)] + ([("prediction_error", prediction_error)] if given else [])
+        bad = [name for name, v in checked if not np.all(np.isfinite(v))]
         if bad:
             return self._invalid(f"{bad[0]}: contains NaN or Inf")
 
@@ -324,13 +335,16 @@ class Controller:
 
         # (2) prediction error and covariance filter
         cov = None if self._cov is None else self._cov.copy()
-        if self._prev is None:
+        if self._prev is None and not given:
             e = np.zeros(ny)
         else:
-            x_p, u_p, a_p, b_p = self._prev
-            u_used = u_p if u_prev is None else u_prev
             with np.errstate(over="ignore", invalid="ignore"):
-                e = self._c @ (x - (a_p @ x_p + b_p @ u_used))
+                if given:
+                    e = prediction_error.copy()
+                else:
+                    x_p, u_p, a_p, b_p = self._prev
+                    u_used = u_p if u_prev is None else u_prev
+                    e = self._c @ (x - (a_p @ x_p + b_p @ u_used))
                 if self._tuning is not None and np.all(np.isfinite(e)):
                     t = self._tuning
                     cov = filter_covariance(cov, e, t.forgetting, t.phi, t.attack)

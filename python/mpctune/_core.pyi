@@ -537,8 +537,9 @@ class Controller:
     ----------
     model : LinearModel, MovingSlide or model object
         The prediction model. Any object with ``nx``, ``nu``, ``c`` (ny, nx) and
-        ``linearize(x, ts) -> (A_k, B_k)`` (discrete matrices) works; ``MovingSlide`` is
-        re-linearised in Rust, a Python model costs one Python call per step.
+        ``linearize(x, ts) -> (A_k, B_k)`` (discrete matrices; continuous ``(A_c, B_c)``,
+        discretised by zero-order hold, when the object has ``continuous = True``) works;
+        ``MovingSlide`` is re-linearised in Rust, a Python model costs one Python call per step.
     horizon : int
         Prediction horizon ``N >= 1`` [steps].
     ts : float

@@ -9,15 +9,15 @@ use pyo3::types::{PyDict, PyType};
 
 use super::convert::{
     as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
-    to_py, MpctuneError, ShapeError, MAX_MODEL_DIM,
+    to_py, MpctuneError, ShapeError,
 };
-use super::model::{PyLinearModel, PyMovingSlide};
+use super::model::{any_model_of, discretize_if_continuous};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
 use crate::controller::{
     Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
 };
-use crate::model::{AnyModel, ExternalModel};
+use crate::model::AnyModel;
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 ///
@@ -70,8 +70,9 @@ use crate::model::{AnyModel, ExternalModel};
 /// ----------
 /// model : LinearModel, MovingSlide or model object
 ///     The prediction model. Any object with `nx`, `nu`, `c` (ny, nx) and
-///     `linearize(x, ts) -> (A_k, B_k)` (discrete matrices) works; `MovingSlide` is
-///     re-linearised in Rust, a Python model costs one Python call per step.
+///     `linearize(x, ts) -> (A_k, B_k)` (discrete matrices; continuous `(A_c, B_c)`, discretised by
+///     zero-order hold, when the object has `continuous = True`) works; `MovingSlide` is re-
+///     linearised in Rust, a Python model costs one Python call per step.
 /// horizon : int
 ///     Prediction horizon `N >= 1` [steps].
 /// ts : float
@@ -184,32 +185,6 @@ pub struct PyController {
     b: Mat<f64>,
 }
 
-fn model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool)> {
-    if let Ok(m) = model.cast::<PyMovingSlide>() {
-        return Ok((AnyModel::MovingSlide(m.get().inner.clone()), false));
-    }
-    if let Ok(m) = model.cast::<PyLinearModel>() {
-        return Ok((AnyModel::Linear(m.get().inner.clone()), false));
-    }
-    // Any object with the model protocol: nx, nu, c and linearize(x, ts).
-    let attr = |n: &str| {
-        model.getattr(n).map_err(|_| {
-            PyTypeError::new_err(format!(
-                "model: expected mpctune.LinearModel, mpctune.MovingSlide or an object with nx, nu, ny, c and linearize(x, ts); {} has no {n:?}",
-                model.get_type().name().map(|s| s.to_string()).unwrap_or_default()
-            ))
-        })
-    };
-    let nx = int_arg(&attr("nx")?, "model.nx", 1, MAX_MODEL_DIM)? as usize;
-    let nu = int_arg(&attr("nu")?, "model.nu", 1, MAX_MODEL_DIM)? as usize;
-    let c = mat_any(&attr("c")?, "model.c")?;
-    attr("linearize")?;
-    Ok((
-        AnyModel::External(ExternalModel::new(nx, nu, c).map_err(to_py)?),
-        true,
-    ))
-}
-
 #[pymethods]
 impl PyController {
     #[new]
@@ -231,7 +206,7 @@ impl PyController {
         du_max: Option<&Bound<'_, PyAny>>,
         limits: &str,
     ) -> PyResult<Self> {
-        let (m, external) = model_of(model)?;
+        let (m, external) = any_model_of(model)?;
         use crate::model::Model;
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         let horizon = int_arg(horizon, "horizon", 1, usize::MAX as u64)? as usize;
@@ -377,6 +352,8 @@ impl PyController {
             let (pa, pb): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
             read_mat(&pa, "model.linearize()[0]", this.a.as_mut())?;
             read_mat(&pb, "model.linearize()[1]", this.b.as_mut())?;
+            let ts = this.inner.config().ts;
+            discretize_if_continuous(this.model.bind(py), ts, this.a.as_mut(), this.b.as_mut())?;
         }
         let use_ab = have_ab || this.external;
         let up = match u_prev.filter(|o| !o.is_none()) {

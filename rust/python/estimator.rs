@@ -217,6 +217,13 @@ impl PyKalmanFilter {
             let (pa, pb): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
             read_mat(&pa, "model.linearize()[0]", this.a.as_mut())?;
             read_mat(&pb, "model.linearize()[1]", this.b.as_mut())?;
+            let ts = this.inner.config().ts;
+            super::model::discretize_if_continuous(
+                this.model.bind(py),
+                ts,
+                this.a.as_mut(),
+                this.b.as_mut(),
+            )?;
         }
         let ab =
             (have_ab || (predicts && this.external)).then(|| (this.a.as_ref(), this.b.as_ref()));

@@ -44,6 +44,44 @@ pub(crate) fn any_model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool
     ))
 }
 
+/// For a Python model whose `continuous` attribute is true, `linearize(x, ts)` returns the
+/// continuous-time `(A_c, B_c)`: replaces them in `a`, `b` by their exact zero-order-hold
+/// discretisation at `ts` (the `expm` of `LinearModel.from_continuous`). Without the
+/// attribute, or with it false, `a` and `b` are discrete already and left as they are.
+pub(crate) fn discretize_if_continuous(
+    model: &Bound<'_, PyAny>,
+    ts: f64,
+    mut a: faer::MatMut<'_, f64>,
+    mut b: faer::MatMut<'_, f64>,
+) -> PyResult<()> {
+    let continuous = match model.getattr("continuous") {
+        Ok(v) => v.is_truthy()?,
+        Err(_) => false,
+    };
+    if !continuous {
+        return Ok(());
+    }
+    let ac = nalgebra::DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)]);
+    let bc = nalgebra::DMatrix::from_fn(b.nrows(), b.ncols(), |i, j| b[(i, j)]);
+    let (ad, bd) = crate::discretize::zoh(&ac, &bc, ts);
+    if !(ad.iter().all(|v| v.is_finite()) && bd.iter().all(|v| v.is_finite())) {
+        return Err(super::convert::NumericalError::new_err(
+            "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts",
+        ));
+    }
+    for j in 0..a.ncols() {
+        for i in 0..a.nrows() {
+            a[(i, j)] = ad[(i, j)];
+        }
+    }
+    for j in 0..b.ncols() {
+        for i in 0..b.nrows() {
+            b[(i, j)] = bd[(i, j)];
+        }
+    }
+    Ok(())
+}
+
 /// A fixed discrete model `x_{k+1} = A x_k + B u_k`, `y_k = C x_k`.
 ///
 /// For a continuous model use :meth:`from_continuous` (exact zero-order hold) or, for a

@@ -35,6 +35,7 @@ from ._validate import (
     check_real,
     check_symmetric,
 )
+from .model import discretize_if_continuous
 from .qp import (
     FEAS_TOL,
     feasible_start,
@@ -332,6 +333,7 @@ class Controller:
             a, b = self._model.linearize(x.copy(), self._ts)
             a = check_array("model.linearize", a, (nx, nx))
             b = check_array("model.linearize", b, (nx, nu))
+            a, b = discretize_if_continuous(self._model, a, b, self._ts)
 
         # (2) prediction error and covariance filter
         cov = None if self._cov is None else self._cov.copy()

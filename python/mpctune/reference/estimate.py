@@ -30,6 +30,7 @@ from ._validate import (
     check_array,
     check_real,
 )
+from .model import discretize_if_continuous
 
 __all__ = ["SYMMETRY_TOL", "KalmanFilter", "check_covariance"]
 
@@ -271,6 +272,7 @@ class KalmanFilter:
                 a, b = self._model.linearize(self.x.copy(), self._ts)
                 a = check_array("model.linearize()[0]", a, (nx, nx))
                 b = check_array("model.linearize()[1]", b, (nx, nu))
+                a, b = discretize_if_continuous(self._model, a, b, self._ts)
             with np.errstate(over="ignore", invalid="ignore"):
                 xp = a @ self.x + b @ u_prev
                 pp = a @ self.p @ a.T + self._q

@@ -224,3 +224,56 @@ class LinearModel:
 
     def __repr__(self):
         return f"LinearModel(nx={self.nx}, nu={self.nu}, ny={self.ny})"
+
+
+def discretize_if_continuous(model, a, b, ts):
+    """``(A, B)`` of ``model.linearize`` as discrete matrices.
+
+    A model whose ``continuous`` attribute is true returns the continuous-time ``(A_c, B_c)``
+    from ``linearize``; they are discretised by the exact zero-order hold at ``ts``, as
+    :meth:`LinearModel.from_continuous` does. Any other model's ``(A, B)`` are returned as
+    they are.
+
+    Parameters
+    ----------
+    model : object
+        The model (its ``continuous`` attribute, if any, is read).
+    a, b : ndarray
+        What ``model.linearize(x, ts)`` returned.
+    ts : float
+        Sample time [s].
+
+    Returns
+    -------
+    tuple of ndarray
+        The discrete ``(A_k, B_k)``.
+
+    Raises
+    ------
+    NumericalError
+        If the discretised matrices overflow.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> class Cont:
+    ...     continuous = True
+    >>> a, b = discretize_if_continuous(Cont(), np.zeros((1, 1)), np.ones((1, 1)), 0.5)
+    >>> float(a[0, 0]), float(b[0, 0])
+    (1.0, 0.5)
+    """
+    if not bool(getattr(model, "continuous", False)):
+        return a, b
+    nx, nu = a.shape[0], b.shape[1]
+    aug = np.zeros((nx + nu, nx + nu))
+    aug[:nx, :nx] = a * ts
+    aug[:nx, nx:] = b * ts
+    with np.errstate(over="ignore", invalid="ignore"):
+        e = scipy.linalg.expm(aug)
+    if not np.all(np.isfinite(e[:nx])):
+        from ._validate import NumericalError
+
+        raise NumericalError(
+            "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts"
+        )
+    return e[:nx, :nx], e[:nx, nx:]

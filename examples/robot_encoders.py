@@ -3,7 +3,8 @@
 The paper's run (figure-eight, noise bursts ×10 at 4, 6, 14 and 16 s): the controller is
 fed either the noisy full state (as in the paper), or ``x̂ = kf.update(y, u_prev)`` from the
 measured pose ``y = (x, y, ψ) + noise``, with the same noise samples (seeds 0..4). Tuned (φ
-from the untuned run on nominal noise, the paper's set-up) against untuned.
+from the untuned run on nominal noise, the paper's set-up) against untuned; with encoders the
+tuning takes the filter's innovation as its prediction error (``prediction_error=``).
 Run ``python examples/robot_encoders.py``.
 """
 
@@ -26,7 +27,7 @@ def estimated(ctrl, noise):
     xs, us, es = [np.zeros(6)], [np.zeros(4)], []  # x_0 at rest at the centre; u_{-1} = 0
     for k in range(t_len):
         x_hat = kf.update(xs[k][:3] + noise[k, :3], us[k])  # y_k and u_{k-1}
-        us.append(ctrl.step(x_hat, w[k + 1 : k + 1 + n]))
+        us.append(ctrl.step(x_hat, w[k + 1 : k + 1 + n], prediction_error=kf.innovation))
         es.append(ctrl.prediction_error)
         xs.append(plant.simulate_step(xs[k], us[-1], ts, s.substeps))
     return {"x": np.array(xs[:-1]), "u": np.array(us[1:]), "w": w[:t_len], "e": np.array(es)}

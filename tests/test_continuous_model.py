@@ -76,3 +76,14 @@ def test_core_and_twin_agree_on_a_nonlinear_continuous_model():
         us[be.__name__] = np.array(out)
     assert np.allclose(us["mpctune"], us["mpctune.reference"], rtol=1e-9, atol=1e-12)
     assert np.all(np.abs(us["mpctune"]) <= 3.0)
+
+
+def test_a_method_named_continuous_does_not_count():
+    """The robot classes have a ``continuous(x)`` method: only the bool ``True`` switches the
+    discretisation on (the twin robot as a Python model in the core controller)."""
+    robot = ref.MovingSlide()
+    x = np.zeros(6)
+    c1 = mt.Controller(robot, 5, 0.02, np.eye(3), 1e-8 * np.eye(4))
+    c2 = mt.Controller(mt.MovingSlide(), 5, 0.02, np.eye(3), 1e-8 * np.eye(4))
+    w = np.array([0.01, 0.0, 0.0])
+    assert np.allclose(c1.step(x, w), c2.step(x, w), rtol=1e-9)

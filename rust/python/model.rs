@@ -44,7 +44,7 @@ pub(crate) fn any_model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool
     ))
 }
 
-/// For a Python model whose `continuous` attribute is true, `linearize(x, ts)` returns the
+/// For a Python model whose `continuous` attribute is `True`, `linearize(x, ts)` returns the
 /// continuous-time `(A_c, B_c)`: replaces them in `a`, `b` by their exact zero-order-hold
 /// discretisation at `ts` (the `expm` of `LinearModel.from_continuous`). Without the
 /// attribute, or with it false, `a` and `b` are discrete already and left as they are.
@@ -54,8 +54,10 @@ pub(crate) fn discretize_if_continuous(
     mut a: faer::MatMut<'_, f64>,
     mut b: faer::MatMut<'_, f64>,
 ) -> PyResult<()> {
+    // The bool `True` only: the robot classes have a method of that name (their continuous-time
+    // linearisation), which must not count.
     let continuous = match model.getattr("continuous") {
-        Ok(v) => v.is_truthy()?,
+        Ok(v) => v.is_instance_of::<PyBool>() && v.is_truthy()?,
         Err(_) => false,
     };
     if !continuous {

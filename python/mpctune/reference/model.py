@@ -229,7 +229,7 @@ class LinearModel:
 def discretize_if_continuous(model, a, b, ts):
     """``(A, B)`` of ``model.linearize`` as discrete matrices.
 
-    A model whose ``continuous`` attribute is true returns the continuous-time ``(A_c, B_c)``
+    A model whose ``continuous`` attribute is ``True`` (the bool) returns the continuous-time ``(A_c, B_c)``
     from ``linearize``; they are discretised by the exact zero-order hold at ``ts``, as
     :meth:`LinearModel.from_continuous` does. Any other model's ``(A, B)`` are returned as
     they are.
@@ -262,7 +262,8 @@ def discretize_if_continuous(model, a, b, ts):
     >>> float(a[0, 0]), float(b[0, 0])
     (1.0, 0.5)
     """
-    if not bool(getattr(model, "continuous", False)):
+    # The bool True only: the robot classes have a method of that name.
+    if getattr(model, "continuous", False) is not True:
         return a, b
     nx, nu = a.shape[0], b.shape[1]
     aug = np.zeros((nx + nu, nx + nu))

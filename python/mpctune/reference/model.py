@@ -229,10 +229,10 @@ class LinearModel:
 def discretize_if_continuous(model, a, b, ts):
     """``(A, B)`` of ``model.linearize`` as discrete matrices.
 
-    A model whose ``continuous`` attribute is ``True`` (the bool) returns the continuous-time ``(A_c, B_c)``
-    from ``linearize``; they are discretised by the exact zero-order hold at ``ts``, as
-    :meth:`LinearModel.from_continuous` does. Any other model's ``(A, B)`` are returned as
-    they are.
+    A model whose ``continuous`` attribute is ``True`` (the bool) returns the continuous-time
+    ``(A_c, B_c)`` from ``linearize``; they are discretised by the exact zero-order hold at
+    ``ts``, as :meth:`LinearModel.from_continuous` does. Any other model's ``(A, B)`` are
+    returned as they are.
 
     Parameters
     ----------

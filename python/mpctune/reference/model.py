@@ -97,18 +97,13 @@ class LinearModel:
         ts = check_real("ts", ts)
         if ts <= 0.0:
             raise ValueError(f"ts: must be positive and finite but found {ts}")
-        nx, nu = cont.nx, cont.nu
-        aug = np.zeros((nx + nu, nx + nu))
-        aug[:nx, :nx] = cont._a * ts
-        aug[:nx, nx:] = cont._b * ts
-        with np.errstate(over="ignore", invalid="ignore"):
-            e = scipy.linalg.expm(aug)
-        if not np.all(np.isfinite(e[:nx])):
+        a_d, b_d = _zoh(cont._a, cont._b, ts)
+        if not (np.all(np.isfinite(a_d)) and np.all(np.isfinite(b_d))):
             raise ValueError(
                 f"ts: the discretised model exp([[A, B], [0, 0]] ts) is not finite at ts = {ts} "
                 "(overflow: too fast an unstable mode for this sample time)"
             )
-        return LinearModel(e[:nx, :nx], e[:nx, nx:], cont._c)
+        return LinearModel(a_d, b_d, cont._c)
 
     @staticmethod
     def from_control(sys, ts=None):
@@ -265,16 +260,22 @@ def discretize_if_continuous(model, a, b, ts):
     # The bool True only: the robot classes have a method of that name.
     if getattr(model, "continuous", False) is not True:
         return a, b
+    a_d, b_d = _zoh(a, b, ts)
+    if not (np.all(np.isfinite(a_d)) and np.all(np.isfinite(b_d))):
+        from ._validate import NumericalError
+
+        raise NumericalError(
+            "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts"
+        )
+    return a_d, b_d
+
+
+def _zoh(a, b, ts):
+    """Zero-order hold ``[[A, B], [0, I]] = expm([[A_c, B_c], [0, 0]] ts)`` (may overflow)."""
     nx, nu = a.shape[0], b.shape[1]
     aug = np.zeros((nx + nu, nx + nu))
     aug[:nx, :nx] = a * ts
     aug[:nx, nx:] = b * ts
     with np.errstate(over="ignore", invalid="ignore"):
         e = scipy.linalg.expm(aug)
-    if not np.all(np.isfinite(e[:nx])):
-        from ._validate import NumericalError
-
-        raise NumericalError(
-            "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts"
-        )
     return e[:nx, :nx], e[:nx, nx:]

@@ -15,7 +15,7 @@ use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use faer::Mat;
-use mpctune::controller::Limits;
+use mpctune::mpc::controller::Limits;
 use mpctune::{
     AnyModel, Controller, ControllerConfig, MovingSlide, MovingSlideParams, OnInvalid, Solver,
 };

@@ -17,7 +17,7 @@ use std::hint::black_box;
 use std::time::Instant;
 
 use faer::Mat;
-use mpctune::solve_sqrt::SqrtWorkspace;
+use mpctune::mpc::solve::sqrt::SqrtWorkspace;
 use mpctune::{Model, Solver};
 
 #[path = "../rust/tests/paper/mod.rs"]
@@ -98,7 +98,7 @@ fn main() {
     };
     let run = paper::run(paper::HORIZON);
     let (n, cycle) = (paper::HORIZON, paper::steps());
-    let simd = mpctune::kernels::simd::enabled();
+    let simd = mpctune::linalg::kernels::simd::enabled();
     match &pinned {
         Ok(cpu) => println!("thread pinned to CPU {cpu}; {steps} timed steps per row; SIMD {simd}"),
         Err(why) => println!("thread NOT pinned ({why}); {steps} timed steps per row; SIMD {simd}"),

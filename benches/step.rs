@@ -35,11 +35,11 @@ use criterion::{
     criterion_group, criterion_main, BenchmarkId, Criterion, SamplingMode, Throughput,
 };
 use faer::Mat;
-use mpctune::predict::Prediction;
-use mpctune::solve_qr::QrWorkspace;
-use mpctune::solve_riccati::RiccatiWorkspace;
-use mpctune::solve_sqrt::SqrtWorkspace;
-use mpctune::tuning::Penalisation;
+use mpctune::mpc::predict::Prediction;
+use mpctune::mpc::solve::riccati::RiccatiWorkspace;
+use mpctune::mpc::solve::sqrt::SqrtWorkspace;
+use mpctune::mpc::solve::staircase::QrWorkspace;
+use mpctune::mpc::tuning::Penalisation;
 use mpctune::{AnyModel, Controller, CovarianceTuning, Law, Model, Solver};
 use nalgebra::Vector6;
 

@@ -1,33 +1,29 @@
 //! mpctune: Model Predictive Control with on-line tuning of its output penalisation
 //! (after K. Belda, "On-line Parameter Tuning of Model Predictive Control").
 //!
-//! The modules follow the data flow of one control step (DESIGN §2):
-//! [`model`] → [`predict`] → [`weights`] → [`solve_qr`] / [`solve_riccati`] → [`tuning`] →
-//! [`controller`], with the Moving-Slide robot in [`robot`] and the closed loop in [`simulate`].
+//! The folders follow the data flow of one control step (DESIGN §2):
+//! - [`mpc`]: model → prediction → penalisation → solve (least squares, Riccati, the QP for
+//!   exact limits) → covariance tuning → the [`Controller`] that runs these stages; the
+//!   Kalman filter for output feedback;
+//! - [`linalg`]: the small dense kernels (SIMD dispatched at run time), scratch memory, `expm`;
+//! - [`robot`]: the Moving-Slide robot (parameters, kinematics, dynamics, RK4 plant) as a model;
+//! - [`sim`]: the closed loop (plant, measurement noise, controller, log), seeded and parallel;
+//! - `python` (feature `python`): the pyo3 skin, `mpctune._core`.
 
-pub mod controller;
-pub mod discretize;
 pub mod error;
-pub mod estimate;
-pub mod kernels;
-pub mod model;
-pub mod predict;
-pub mod qp;
+pub mod linalg;
+pub mod mpc;
 pub mod robot;
-pub mod scratch;
-pub mod simulate;
-pub mod solve_qr;
-pub mod solve_riccati;
-pub mod solve_sqrt;
-pub mod tuning;
-pub mod weights;
+pub mod sim;
 
 #[cfg(feature = "python")]
 mod python;
 
-pub use controller::{Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status};
 pub use error::{Error, Result};
-pub use estimate::{KalmanConfig, KalmanFilter, KalmanState};
-pub use model::{AnyModel, ExternalModel, LinearModel, Model};
+pub use mpc::controller::{
+    Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status,
+};
+pub use mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
+pub use mpc::model::{AnyModel, ExternalModel, LinearModel, Model};
+pub use mpc::tuning::{calibrate_phi, CovarianceTuning, Law};
 pub use robot::{MovingSlide, MovingSlideParams};
-pub use tuning::{calibrate_phi, CovarianceTuning, Law};

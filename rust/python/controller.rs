@@ -1,4 +1,4 @@
-//! `mpctune.Controller`: a thin skin over [`crate::controller::Controller`]. Input arrays are read
+//! `mpctune.Controller`: a thin skin over [`crate::mpc::controller::Controller`]. Input arrays are read
 //! into buffers the object owns, so a step allocates only the returned array.
 
 use faer::Mat;
@@ -14,10 +14,10 @@ use super::convert::{
 use super::model::{any_model_of, discretize_if_continuous};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
-use crate::controller::{
+use crate::mpc::controller::{
     Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
 };
-use crate::model::AnyModel;
+use crate::mpc::model::AnyModel;
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 ///
@@ -207,7 +207,7 @@ impl PyController {
         limits: &str,
     ) -> PyResult<Self> {
         let (m, external) = any_model_of(model)?;
-        use crate::model::Model;
+        use crate::mpc::model::Model;
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         let horizon = int_arg(horizon, "horizon", 1, usize::MAX as u64)? as usize;
         let tuning = match tuning {

@@ -1,4 +1,4 @@
-//! `mpctune.KalmanFilter`: a thin skin over [`crate::estimate::KalmanFilter`]. Input arrays are
+//! `mpctune.KalmanFilter`: a thin skin over [`crate::mpc::estimate::KalmanFilter`]. Input arrays are
 //! read into buffers the object owns, so an update allocates only the returned array.
 
 use faer::Mat;
@@ -13,7 +13,7 @@ use super::convert::{
 };
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
-use crate::estimate::{KalmanConfig, KalmanFilter, KalmanState};
+use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 
 /// Kalman filter on the controller's model: the estimate `x̂_k` from outputs `y = C x + v`.
 ///
@@ -122,7 +122,7 @@ impl PyKalmanFilter {
         steady: bool,
     ) -> PyResult<Self> {
         let (m, external) = any_model_of(model)?;
-        use crate::model::Model;
+        use crate::mpc::model::Model;
         let (nx, nu) = (m.nx(), m.nu());
         let ts = real_arg(ts, "ts")?;
         let x0 = match given(x0) {

@@ -46,7 +46,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         m.py().get_type::<convert::NumericalError>(),
     )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
-    m.add("DISPERSION_FLOOR", crate::tuning::DISPERSION_FLOOR)?;
+    m.add("DISPERSION_FLOOR", crate::mpc::tuning::DISPERSION_FLOOR)?;
     m.add("FORMAT_VERSION", pickle::FORMAT_VERSION)?;
     Ok(())
 }

@@ -12,7 +12,7 @@ use super::convert::{
     MAX_SUBSTEPS,
 };
 use super::pickle::{field, open, payload, restoring};
-use crate::model::{AnyModel, ExternalModel, LinearModel, Model};
+use crate::mpc::model::{AnyModel, ExternalModel, LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
 /// The core model of a Python model argument and whether it is external (a Python object
@@ -65,7 +65,7 @@ pub(crate) fn discretize_if_continuous(
     }
     let ac = nalgebra::DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)]);
     let bc = nalgebra::DMatrix::from_fn(b.nrows(), b.ncols(), |i, j| b[(i, j)]);
-    let (ad, bd) = crate::discretize::zoh(&ac, &bc, ts);
+    let (ad, bd) = crate::linalg::expm::zoh(&ac, &bc, ts);
     if !(ad.iter().all(|v| v.is_finite()) && bd.iter().all(|v| v.is_finite())) {
         return Err(super::convert::NumericalError::new_err(
             "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts",

@@ -12,7 +12,7 @@ use super::convert::{
     MAX_THREADS,
 };
 use super::model::PyMovingSlide;
-use crate::simulate::{
+use crate::sim::{
     closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
     LoopSpec,
 };

@@ -5,7 +5,7 @@ use pyo3::types::{PyDict, PyType};
 
 use super::convert::{mat_any, to_py, MpctuneError};
 use super::pickle::{field, open, payload, restoring};
-use crate::tuning::{
+use crate::mpc::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
     DEFAULT_POWER_EXPONENT,
 };

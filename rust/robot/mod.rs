@@ -1,9 +1,10 @@
 //! The Moving-Slide redundantly actuated planar parallel robot (DESIGN §3): parameters,
-//! kinematics, dynamics, exact ZOH discretisation and the RK4 plant, on nalgebra fixed-size types.
+//! kinematics, dynamics, exact ZOH discretisation, the RK4 plant and its [`crate::mpc::Model`] impl, on nalgebra fixed-size types.
 
 pub mod dynamics;
 pub mod expm;
 pub mod kinematics;
+mod model;
 pub mod params;
 pub mod plant;
 

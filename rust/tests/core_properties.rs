@@ -58,7 +58,7 @@ fn config(
         u_max: None,
         qdu: None,
         du_max: None,
-        limits: mpctune::controller::Limits::Clip,
+        limits: mpctune::mpc::controller::Limits::Clip,
         on_invalid: OnInvalid::Raise,
     }
 }

@@ -1,4 +1,4 @@
-//! The Kalman filter of `mpctune::estimate` (issue 15): zero allocations per update (a counting
+//! The Kalman filter of `mpctune::mpc::estimate` (issue 15): zero allocations per update (a counting
 //! global allocator, as in `no_alloc.rs`) and a soak of 10⁵ updates in which `P` stays
 //! symmetric, finite and PSD and converges to the DARE's steady covariance.
 //!

@@ -17,7 +17,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 use faer::Mat;
-use mpctune::solve_sqrt::SqrtWorkspace;
+use mpctune::mpc::solve::sqrt::SqrtWorkspace;
 use mpctune::{AnyModel, Controller, Model, Solver};
 
 // ------------------------------------------------------------------ the counting allocator
@@ -386,7 +386,7 @@ fn exact_controller(solver: Solver, run: &Run) -> Controller<AnyModel> {
     cfg.u_min = Some(vec![-0.5 * peak; 4]);
     cfg.u_max = Some(vec![0.5 * peak; 4]);
     cfg.du_max = Some(vec![0.5 * step; 4]);
-    cfg.limits = mpctune::controller::Limits::Exact;
+    cfg.limits = mpctune::mpc::controller::Limits::Exact;
     cfg.qdu = Some(paper::diag(4, 1e-7));
     ctrl = Controller::new(ctrl.model().clone(), cfg).unwrap();
     ctrl

@@ -8,9 +8,9 @@
 //! `cargo test --release --test robustness`
 
 use faer::Mat;
+use mpctune::mpc::tuning::{forgetting_from_half_time, initial_covariance, Penalisation};
 use mpctune::robot::expm::{expm, zoh};
-use mpctune::simulate::{closed_loop, closed_loop_many, measurement_noise, Log, LoopSpec};
-use mpctune::tuning::{forgetting_from_half_time, initial_covariance, Penalisation};
+use mpctune::sim::{closed_loop, closed_loop_many, measurement_noise, Log, LoopSpec};
 use mpctune::*;
 use nalgebra::{Matrix6, SMatrix, Vector3, Vector4, Vector6};
 use proptest::prelude::*;
@@ -108,7 +108,7 @@ fn robot_config(
         u_max: limit.map(|l| vec![l; 4]),
         qdu: None,
         du_max: None,
-        limits: mpctune::controller::Limits::Clip,
+        limits: mpctune::mpc::controller::Limits::Clip,
         on_invalid,
     }
 }
@@ -815,7 +815,7 @@ fn factor_law_with_a_tiny_initial_dispersion_gives_finite_qy_or_err() {
 /// What [`CovarianceTuning::filter`] specifies: the plain recurrence of eq. 22 with the
 /// `DISPERSION_FLOOR` rule applied entry by entry (computed here independently).
 fn plain_filter_floored(t: &CovarianceTuning, c: &Mat<f64>, e: &[f64]) -> Mat<f64> {
-    use mpctune::tuning::DISPERSION_FLOOR;
+    use mpctune::mpc::tuning::DISPERSION_FLOOR;
     let g = (1.0 - t.forgetting) * t.phi;
     Mat::from_fn(e.len(), e.len(), |i, j| {
         let v = t.forgetting * c[(i, j)] + g * e[i] * e[j];
@@ -854,7 +854,7 @@ proptest! {
 
 #[test]
 fn zero_error_forever_keeps_the_covariance_normal() {
-    use mpctune::tuning::DISPERSION_FLOOR;
+    use mpctune::mpc::tuning::DISPERSION_FLOOR;
     let t = paper_tuning();
     let mut c = initial_covariance(&t, 3);
     let mut out = Mat::zeros(3, 3);

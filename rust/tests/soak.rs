@@ -15,8 +15,8 @@
 use std::time::Instant;
 
 use faer::MatRef;
-use mpctune::tuning::DISPERSION_FLOOR;
-use mpctune::weights::SymEigen;
+use mpctune::mpc::tuning::DISPERSION_FLOOR;
+use mpctune::mpc::weights::SymEigen;
 use mpctune::{Solver, Status};
 
 mod soak_cases;

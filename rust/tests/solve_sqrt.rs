@@ -7,10 +7,10 @@
 
 use faer::prelude::*;
 use faer::Mat;
-use mpctune::predict::Prediction;
-use mpctune::solve_qr::QrWorkspace;
-use mpctune::solve_riccati::RiccatiWorkspace;
-use mpctune::solve_sqrt::SqrtWorkspace;
+use mpctune::mpc::predict::Prediction;
+use mpctune::mpc::solve::riccati::RiccatiWorkspace;
+use mpctune::mpc::solve::sqrt::SqrtWorkspace;
+use mpctune::mpc::solve::staircase::QrWorkspace;
 use mpctune::{Model, MovingSlide, MovingSlideParams};
 
 /// SplitMix64: a small deterministic generator for the test data.
@@ -522,7 +522,7 @@ fn simd_and_portable_paths_agree() {
     // The AVX2 + FMA instantiation (when this CPU has it) against the portable one, on the
     // same random problems: solve and hessian_solve to ≤ 1e-13 relative.
     let mut rng = Rng(31);
-    let simd_here = mpctune::kernels::simd::detected();
+    let simd_here = mpctune::linalg::kernels::simd::detected();
     for (nx, nu, ny) in DIMS {
         for (term, rate) in [(false, false), (true, true)] {
             let n = 10;

@@ -2,7 +2,7 @@
 //! paper's laws as special cases of the power law, the attack filter, and validation.
 
 use faer::Mat;
-use mpctune::tuning::{CovarianceTuning, Law, Penalisation};
+use mpctune::mpc::tuning::{CovarianceTuning, Law, Penalisation};
 
 fn diag(d: &[f64]) -> Mat<f64> {
     Mat::from_fn(d.len(), d.len(), |i, j| if i == j { d[i] } else { 0.0 })

@@ -1,4 +1,4 @@
-"""Output feedback: the Kalman filter twin of ``rust/estimate.rs`` (issue 15).
+"""Output feedback: the Kalman filter twin of ``rust/mpc/estimate.rs`` (issue 15).
 
 The model is ``x_{k+1} = A_k x_k + B_k u_k + w_k``, ``y_k = C x_k + v_k`` with
 ``w ~ N(0, q)``, ``v ~ N(0, r)``, ``(A_k, B_k) = model.linearize(x̂_{k−1}, ts)`` and ``C`` the

@@ -493,7 +493,7 @@ def filter_covariance(cov, e, forgetting, phi, attack=None):
         if phi * float(np.sum(e * e)) > float(np.trace(cov)):
             lam = attack
     out = lam * cov + (1.0 - lam) * phi * np.outer(e, e)
-    # Keep C̃ normal (issue 16; the argument is at CovarianceTuning::filter in rust/tuning.rs):
+    # Keep C̃ normal (issue 16; the argument is at CovarianceTuning::filter in rust/mpc/tuning.rs):
     # a diagonal entry below the floor is raised to it, a smaller off-diagonal one set to 0.
     # NaN compares false and stays NaN.
     diagonal = np.eye(out.shape[0], dtype=bool)

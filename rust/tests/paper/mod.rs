@@ -6,7 +6,7 @@
 #![allow(dead_code)]
 
 use faer::Mat;
-use mpctune::simulate::{closed_loop, measurement_noise, LoopSpec};
+use mpctune::sim::{closed_loop, measurement_noise, LoopSpec};
 use mpctune::{
     calibrate_phi, AnyModel, Controller, ControllerConfig, CovarianceTuning, Law, MovingSlide,
     MovingSlideParams, OnInvalid, Solver,
@@ -151,7 +151,7 @@ pub fn controller(
         u_max: lim,
         qdu: None,
         du_max: None,
-        limits: mpctune::controller::Limits::Clip,
+        limits: mpctune::mpc::controller::Limits::Clip,
         on_invalid: OnInvalid::Raise,
     };
     Controller::new(AnyModel::MovingSlide(r), cfg).unwrap()

@@ -107,7 +107,7 @@ impl Soak {
             u_max: None,
             qdu: None,
             du_max: None,
-            limits: mpctune::controller::Limits::Clip,
+            limits: mpctune::mpc::controller::Limits::Clip,
             on_invalid,
         };
         Self {

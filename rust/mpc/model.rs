@@ -3,7 +3,7 @@
 
 use faer::{Mat, MatMut, MatRef};
 
-use crate::error::{check_finite, Error, Result};
+use crate::error::{Error, Result};
 use crate::robot::MovingSlide;
 
 /// A (possibly state-dependent) discrete model `x_{k+1} = A_k x_k + B_k u_k`, `y_k = C x_k`.
@@ -130,44 +130,6 @@ impl Model for LinearModel {
         let _ = (x, ts);
         a.copy_from(&self.a);
         b.copy_from(&self.b);
-        Ok(())
-    }
-}
-
-impl Model for MovingSlide {
-    fn nx(&self) -> usize {
-        6
-    }
-    fn nu(&self) -> usize {
-        4
-    }
-    fn ny(&self) -> usize {
-        3
-    }
-    fn c(&self) -> Mat<f64> {
-        Mat::from_fn(3, 6, |i, j| if i == j { 1.0 } else { 0.0 })
-    }
-    fn discretize(
-        &self,
-        x: &[f64],
-        ts: f64,
-        mut a: MatMut<'_, f64>,
-        mut b: MatMut<'_, f64>,
-    ) -> Result<()> {
-        crate::error::check_len("x", x.len(), 6)?;
-        check_finite("x", x)?;
-        let xs = nalgebra::Vector6::from_column_slice(x);
-        let (ad, bd) = MovingSlide::discretize(self, &xs, ts)?;
-        for j in 0..6 {
-            for i in 0..6 {
-                a[(i, j)] = ad[(i, j)];
-            }
-        }
-        for j in 0..4 {
-            for i in 0..6 {
-                b[(i, j)] = bd[(i, j)];
-            }
-        }
         Ok(())
     }
 }

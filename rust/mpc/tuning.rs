@@ -5,7 +5,7 @@ use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 
 use crate::error::{Error, Result};
-use crate::weights::SymEigen;
+use crate::mpc::weights::SymEigen;
 
 /// How the tuned penalisation follows from `C̃` (eigenvalues floored at `min_dispersion`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -359,7 +359,7 @@ pub fn calibrate_phi(errors: MatRef<'_, f64>) -> Result<f64> {
             reason: format!("needs at least one row and one column but found ({m}, {ny})"),
         });
     }
-    crate::model::check_finite_mat("errors", errors)?;
+    crate::mpc::model::check_finite_mat("errors", errors)?;
     let mut sum = 0.0;
     for i in 0..m {
         for j in 0..ny {

@@ -6,7 +6,7 @@ use faer::{Mat, MatRef};
 use nalgebra::DMatrix;
 
 use crate::error::{Error, Result};
-use crate::model::LinearModel;
+use crate::mpc::model::LinearModel;
 use crate::robot::expm::{B13, B3, B5, B7, B9, THETA};
 
 /// Matrix 1-norm `‖A‖₁ = max_j Σ_i |a_ij|` (NaN-propagating).
@@ -190,7 +190,11 @@ impl LinearModel {
                 ),
             });
         }
-        LinearModel::new(to_faer(&ad), to_faer(&bd), crate::model::Model::c(&cont))
+        LinearModel::new(
+            to_faer(&ad),
+            to_faer(&bd),
+            crate::mpc::model::Model::c(&cont),
+        )
     }
 }
 

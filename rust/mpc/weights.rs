@@ -1,13 +1,13 @@
 //! Square-root weighting of DESIGN §2.4: factors `S` with `SᵀS = Q`, built from the symmetric
 //! eigendecomposition `Q = V Λ Vᵀ` as `S = Λ^{1/2} Vᵀ` (valid for semidefinite `Q` too).
 
-use crate::scratch::Scratch;
+use crate::linalg::scratch::Scratch;
 use faer::diag::Diag;
 use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
 use faer::{Mat, MatMut, MatRef, Par};
 
 use crate::error::{Error, Result};
-use crate::model::{check_finite_mat, check_shape};
+use crate::mpc::model::{check_finite_mat, check_shape};
 
 /// Workspace for the eigendecomposition `A = V Λ Vᵀ` of a small symmetric matrix.
 #[derive(Clone, Debug)]

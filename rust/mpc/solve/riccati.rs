@@ -16,10 +16,10 @@ use faer::{Mat, MatRef};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::error::{Error, Result};
-use crate::kernels::{cholesky, cholesky_solve, dot, gemm_nn, gemm_tn};
+use crate::linalg::kernels::{cholesky, cholesky_solve, dot, gemm_nn, gemm_tn};
 
 /// Workspace of the backward recursion and the forward roll-out; sized once. Every buffer is a
-/// contiguous column-major matrix for the kernels of [`crate::kernels`].
+/// contiguous column-major matrix for the kernels of [`crate::linalg::kernels`].
 #[derive(Clone, Debug)]
 pub struct RiccatiWorkspace {
     /// Copies of `A` (nx × nx), `B` (nx × nu), `C` (ny × nx) for this solve.
@@ -45,7 +45,7 @@ pub struct RiccatiWorkspace {
     /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)`.
     gains: Vec<f64>,
     /// Cholesky factor of `H_i = Qu + BᵀP_iB` for every stage (nu × nu each, lower, as
-    /// [`crate::kernels::cholesky`] leaves it), for [`RiccatiWorkspace::hessian_solve`].
+    /// [`crate::linalg::kernels::cholesky`] leaves it), for [`RiccatiWorkspace::hessian_solve`].
     hs: Vec<f64>,
     /// Scratch of [`RiccatiWorkspace::hessian_solve`]: `p` (nx), `r` (nu), `s` (nx).
     lin: Vec<f64>,
@@ -275,7 +275,7 @@ impl RiccatiWorkspace {
         finite(u)
     }
 
-    /// The recursion on run-time sizes with the kernels of [`crate::kernels`].
+    /// The recursion on run-time sizes with the kernels of [`crate::linalg::kernels`].
     fn solve_general(&mut self, p: &Problem<'_>, u: &mut [f64]) -> Result<()> {
         let Problem {
             a,
@@ -412,7 +412,7 @@ impl RiccatiWorkspace {
     }
 }
 
-impl crate::qp::HessianSolve for RiccatiWorkspace {
+impl crate::mpc::solve::qp::HessianSolve for RiccatiWorkspace {
     /// `H⁻¹ r` from the last [`RiccatiWorkspace::solve`]: the minimiser of `uᵀHu − 2rᵀu` is the
     /// LQ problem with zero state and reference and the linear input term `r`, whose gains are
     /// the stored `K_i` and `H_i`: backward `k_i = H_i⁻¹(Bᵀs_{i+1} + r_i)`,

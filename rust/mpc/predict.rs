@@ -54,7 +54,7 @@ fn gemm(
                 let d = dst.rb_mut().col_mut(j).as_slice_mut();
                 for (i, di) in d.iter_mut().enumerate() {
                     let l = lt.col(i).as_slice();
-                    let dot = crate::kernels::dot(l, r);
+                    let dot = crate::linalg::kernels::dot(l, r);
                     *di = if add { *di + alpha * dot } else { alpha * dot };
                 }
             }

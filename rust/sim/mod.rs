@@ -7,9 +7,9 @@ use rand_chacha::rand_core::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::controller::Controller;
 use crate::error::{check_finite, Error, Result};
-use crate::model::AnyModel;
+use crate::mpc::controller::Controller;
+use crate::mpc::model::AnyModel;
 use crate::robot::MovingSlide;
 
 /// Everything logged by one closed-loop run of `T` steps (flat, row-major arrays).

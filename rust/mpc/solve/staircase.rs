@@ -15,8 +15,8 @@ use faer::prelude::ReborrowMut;
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result};
-use crate::kernels::{axpy, dot};
-use crate::predict::{mul, Prediction};
+use crate::linalg::kernels::{axpy, dot};
+use crate::mpc::predict::{mul, Prediction};
 
 /// Workspace of the stacked least-squares problem; sized once, reused every step.
 #[derive(Clone, Debug)]
@@ -280,7 +280,7 @@ impl QrWorkspace {
     }
 }
 
-impl crate::qp::HessianSolve for QrWorkspace {
+impl crate::mpc::solve::qp::HessianSolve for QrWorkspace {
     /// `H = RᵀR` of the last [`QrWorkspace::solve`]: `Rᵀ` forward from the first non-zero of the
     /// (permuted) right-hand side, then `R` backward.
     fn hessian_solve(&mut self, rhs: &mut [f64]) {

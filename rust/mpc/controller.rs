@@ -5,18 +5,18 @@
 use faer::{Mat, MatRef};
 
 use crate::error::{check_finite, Error, Result};
-use crate::model::{check_finite_mat, check_shape, Model};
-use crate::qp::{QpStatus, QpWorkspace, Row, NONE};
-use crate::solve_riccati::RiccatiWorkspace;
-use crate::solve_sqrt::SqrtWorkspace;
-use crate::tuning::{initial_covariance, CovarianceTuning, Penalisation};
-use crate::weights::{sqrt_factor, Definiteness};
+use crate::mpc::model::{check_finite_mat, check_shape, Model};
+use crate::mpc::solve::qp::{QpStatus, QpWorkspace, Row, NONE};
+use crate::mpc::solve::riccati::RiccatiWorkspace;
+use crate::mpc::solve::sqrt::SqrtWorkspace;
+use crate::mpc::tuning::{initial_covariance, CovarianceTuning, Penalisation};
+use crate::mpc::weights::{sqrt_factor, Definiteness};
 
 /// Which solver minimises the criterion.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Solver {
     /// The stacked least squares of §2.4 on square-root weights, solved stage by stage by a
-    /// square-root (QR) recursion in O(N) ([`crate::solve_sqrt`]).
+    /// square-root (QR) recursion in O(N) ([`crate::mpc::solve::sqrt`]).
     Qr,
     /// Backward Riccati recursion (§2.5).
     Riccati,

@@ -19,7 +19,7 @@
 //! so that for *any* `u_i, z_i` the stage cost plus `V_{i+1}` equals
 //! `‖R_uu u_i + R_uz z_i − ζ_i‖² + ‖R_i z_i − r_i‖² + const`. Nothing of `CᵀQyC` or a Riccati
 //! difference is ever formed: the numerics are those of the one-shot QR of
-//! [`crate::solve_qr`], at O(N) cost.
+//! [`crate::mpc::solve::staircase`], at O(N) cost.
 //!
 //! Summing the identity over the stages gives the condensed criterion as
 //! `J(u) = ‖L u − ζ(x, w, u_prev)‖² + const`, with `L` block lower triangular (diagonal blocks
@@ -35,7 +35,7 @@
 use faer::MatRef;
 
 use crate::error::{Error, Result};
-use crate::kernels::{axpy8_with, axpy_with, dot8_with, dot_with, madd, simd};
+use crate::linalg::kernels::{axpy8_with, axpy_with, dot8_with, dot_with, madd, simd};
 
 /// Smallest `min |R_uu,ii| / max |R_uu,ii|` over the stages that [`SqrtWorkspace::factor`]
 /// accepts (as for the one-shot QR solve: below it the criterion is numerically singular in u).
@@ -667,7 +667,7 @@ impl SqrtWorkspace {
     }
 }
 
-impl crate::qp::HessianSolve for SqrtWorkspace {
+impl crate::mpc::solve::qp::HessianSolve for SqrtWorkspace {
     /// [`SqrtWorkspace::hessian_solve`]: O(N) per constrained-QP normal.
     fn hessian_solve(&mut self, rhs: &mut [f64]) {
         SqrtWorkspace::hessian_solve(self, rhs);

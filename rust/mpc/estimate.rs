@@ -23,8 +23,8 @@ use faer::{Mat, MatRef};
 use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, Error, Result};
-use crate::kernels::{cholesky, cholesky_solve};
-use crate::model::{check_finite_mat, check_shape, AnyModel, LinearModel, Model};
+use crate::linalg::kernels::{cholesky, cholesky_solve};
+use crate::mpc::model::{check_finite_mat, check_shape, AnyModel, LinearModel, Model};
 
 /// Relative tolerance of the symmetry and semi-definiteness checks of `q`, `r`, `p0`: entries
 /// may differ from their transpose by `SYMMETRY_TOL · max|m_ij|`, and the eigenvalues of a PSD
@@ -403,7 +403,7 @@ impl KalmanFilter {
     /// One update with the measurement `y` (ny) and the input `u_prev = u_{k−1}` (nu) applied
     /// since the previous update; returns `x̂_k`. `ab` gives `(A_{k−1}, B_{k−1})` for the
     /// prediction instead of the model's discretisation at `x̂_{k−1}` (required for an
-    /// [`crate::model::ExternalModel`]). The first update after construction or [`reset`]
+    /// [`crate::mpc::model::ExternalModel`]). The first update after construction or [`reset`]
     /// corrects the prior only: `u_prev` and `ab` are checked but not used.
     ///
     /// [`reset`]: KalmanFilter::reset

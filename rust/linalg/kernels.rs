@@ -7,7 +7,7 @@
 //! below, and calls the copy compiled with `#[target_feature(enable = "avx2,fma")]` when the CPU
 //! has both; `MPCTUNE_NO_SIMD=1` forces the portable copy. The dispatch sits at the level of a
 //! whole factorisation or solve (a `target_feature` function cannot be inlined into a portable
-//! caller), so its cost is one predictable branch. Only [`crate::solve_sqrt`] uses it: for the
+//! caller), so its cost is one predictable branch. Only [`crate::mpc::solve::sqrt`] uses it: for the
 //! products and Cholesky factors below, `Prediction::build` and the robot's `expm` an AVX2 + FMA
 //! copy measured no faster at these sizes (BENCHMARKS.md, issue 14), so they stay portable.
 

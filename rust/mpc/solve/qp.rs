@@ -17,7 +17,7 @@
 //!
 //! Everything is sized in [`QpWorkspace::new`]; a solve allocates nothing.
 
-use crate::kernels::{axpy, dot};
+use crate::linalg::kernels::{axpy, dot};
 
 /// Marker for a [`Row`] with one input only.
 pub const NONE: usize = usize::MAX;

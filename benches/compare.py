@@ -52,7 +52,7 @@ for _var in BLAS_ENV:
 
 import mpctune as mt  # noqa: E402
 import numpy as np  # noqa: E402
-from mpctune import scenario as sc  # noqa: E402
+from mpctune import paper as sc  # noqa: E402
 
 HORIZONS = (5, 10, 20, 50, 100, 200)
 SOLVERS = ("qr", "riccati")

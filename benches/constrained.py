@@ -41,7 +41,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
 import numpy as np  # noqa: E402
-from mpctune import scenario as sc  # noqa: E402
+from mpctune import paper as sc  # noqa: E402
 
 FORCE = 300.0
 #: Step of the paper's closed loop whose state the benchmark perturbs.

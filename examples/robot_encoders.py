@@ -10,12 +10,12 @@ Run ``python examples/robot_encoders.py``.
 
 import mpctune as mt
 import numpy as np
-from mpctune import scenario as sc
+from mpctune import paper
 from mpctune.metrics import run_metrics
 
-s = sc.PaperScenario()
-t_len, ts, n = sc.steps(s), s.ts, s.horizon
-w, robot, plant = sc.reference_path(s), sc.make_robot(s), sc.make_plant(s)
+s = paper.PaperScenario()
+t_len, ts, n = paper.steps(s), s.ts, s.horizon
+w, robot, plant = paper.reference_path(s), paper.make_robot(s), paper.make_plant(s)
 q = np.diag([1e-10] * 3 + [1e-6] * 3)  # process noise: model error, mostly in the velocities
 r = np.diag(np.square(s.noise_sigma[:3]))  # the encoders' nominal noise
 
@@ -38,16 +38,17 @@ def full(ctrl, noise):
 
 
 SEEDS = range(5)  # the paper run's noise for seeds 0..4; the table shows means over them
-noise = [np.asarray(mt.measurement_noise(sc.noise_std(s), seed)) for seed in SEEDS]
-calm = np.asarray(mt.measurement_noise(sc.noise_std(s, bursts=False), s.calibration_seed))
+noise = [np.asarray(mt.measurement_noise(paper.noise_std(s), seed)) for seed in SEEDS]
+calm = np.asarray(mt.measurement_noise(paper.noise_std(s, bursts=False), s.calibration_seed))
 print(
     f"{'feedback':10s} {'controller':10s} {'RMS error [mm]':>14s} {'peak |u| [N]':>12s}"
     f" {'RMS u [N]':>10s} {'RMS du [N]':>10s}"
 )
 for feedback, run, key in (("full state", full, "prediction_error"), ("encoders", estimated, "e")):
-    untuned = sc.make_controller(s, tuned=False)
+    untuned = paper.make_controller(s, tuned=False)
     phi = mt.calibrate_phi(run(untuned, calm)[key][s.calibration_skip :])  # nominal e → φ
-    for name, ctrl in (("untuned", untuned), ("tuned", sc.make_controller(s, True, phi))):
+    tuned = paper.make_controller(s.replace(phi=phi), tuned=True)
+    for name, ctrl in (("untuned", untuned), ("tuned", tuned)):
         per_seed = [run_metrics(run(ctrl, v)) for v in noise]
         m = {k: np.mean([p[k] for p in per_seed]) for k in per_seed[0]}
         print(

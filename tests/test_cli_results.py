@@ -25,7 +25,6 @@ import mpctune as mt
 import numpy as np
 import pytest
 from mpctune import cli, metrics, paper, plots
-from mpctune import scenario as sc
 from PIL import Image
 
 SHORT = ["--duration", "0.3"]
@@ -246,14 +245,14 @@ def test_reference_backend_prints_the_rust_table(tmp_path, capsys):
 
 
 def test_reference_backend_gets_the_cores_noise():
-    s = sc.PaperScenario(duration=0.2, phi=1e7)
-    (log,) = sc.simulate(
+    s = paper.PaperScenario(duration=0.2, phi=1e7)
+    (log,) = paper.simulate(
         s,
-        sc.make_controller(s, True, backend="reference"),
+        paper.make_controller(s, True, backend="reference"),
         [3],
-        backend=paper.shared_noise(sc.resolve_backend("reference")),
+        backend=paper.shared_noise(paper.resolve_backend("reference")),
     )
-    expected = mt.measurement_noise(sc.noise_std(s), 3)
+    expected = mt.measurement_noise(paper.noise_std(s), 3)
     np.testing.assert_array_equal(log["x_meas"], log["x"][:-1] + expected)
 
 
@@ -292,14 +291,14 @@ def test_figures_name_law_seed_phi_and_version(tmp_path, capsys):
 
 
 def test_caption_is_drawn_on_the_figure():
-    r = paper.run_paper(sc.PaperScenario(duration=0.3), [0])
+    r = paper.run_paper(paper.PaperScenario(duration=0.3), [0])
     fig = plots.errors_figure(r.logs, r.burst, caption=r.figure_caption())
     assert fig._suptitle is not None and fig._suptitle.get_text() == r.figure_caption()
     assert "seed=0" in r.figure_caption() and "showing seed 0" in r.figure_caption()
 
 
 def test_monte_carlo_figure_shows_every_seeds_ratio(tmp_path):
-    r = paper.run_paper(sc.PaperScenario(duration=0.3), [0, 1, 2])
+    r = paper.run_paper(paper.PaperScenario(duration=0.3), [0, 1, 2])
     fig = plots.monte_carlo_figure(r.per_seed, caption="x")
     ax = fig.axes[0]
     dots = [ln for ln in ax.lines if ln.get_linestyle() == "None"]

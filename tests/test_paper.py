@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 from mpctune import cli, metrics, paper, plots
-from mpctune import scenario as sc
+from mpctune import paper as sc
 
 
 def _rust():
@@ -57,11 +57,11 @@ def test_run_paper_structure(short_result):
 
 def test_run_paper_given_phi_and_law():
     s = sc.PaperScenario(duration=0.3)
-    r = paper.run_paper(s, seeds=[5], law="factor", phi=2.5e7, backend=BACKEND)
+    r = paper.run_paper(s.replace(law="factor", phi=2.5e7), seeds=[5], backend=BACKEND)
     assert r.phi == 2.5e7 and r.scenario.law == "factor"
     assert r.timing["calibration"] < 0.5
     calls = []
-    r2 = paper.run_paper(s, seeds=[5, 6, 7], phi=2.5e7, progress=calls.append, backend=BACKEND)
+    r2 = paper.run_paper(s.replace(phi=2.5e7), [5, 6, 7], progress=calls.append, backend=BACKEND)
     assert sum(calls) == 6 and len(r2.per_seed) == 3
     with pytest.raises(ValueError, match=r"seeds"):
         paper.run_paper(s, seeds=[], backend=BACKEND)
@@ -208,3 +208,46 @@ def test_claim_direction_tuned_smaller_and_smoother_at_comparable_error():
     med = r.summary["overall"]["ratio"]
     assert med["max_abs_u"]["median"] < 0.9 and med["rms_du"]["median"] < 0.9
     assert med["rms_pos_mm"]["median"] < 2.0
+
+
+def test_deprecated_law_and_phi_keywords_of_run_paper_forward_to_the_scenario_fields():
+    s = sc.PaperScenario(duration=0.3)
+    by_fields = paper.run_paper(s.replace(law="factor", phi=2.5e7), [5], backend=BACKEND)
+    by_keywords = paper.run_paper(s, [5], law="factor", phi=2.5e7, backend=BACKEND)
+    assert by_keywords.scenario == by_fields.scenario
+    assert (by_keywords.phi, by_keywords.scenario.law) == (2.5e7, "factor")
+    assert by_keywords.summary == by_fields.summary
+    with pytest.raises(ValueError, match=r"^law: "):
+        paper.run_paper(s, [5], law="lq", backend=BACKEND)
+
+
+#: The public names of the modules ``mpctune.scenario`` and ``mpctune.paper`` before they
+#: became the package ``mpctune.paper`` (and the alias ``mpctune.scenario``).
+OLD_SCENARIO_NAMES = (
+    "PaperScenario burst_mask calibrate_phi input_limits make_controller make_plant make_robot "
+    "noise_std path_amplitude reference_path reference_velocity resolve_backend simulate steps "
+    "time_law"
+).split()
+OLD_PAPER_NAMES = "PaperResult robot_parameters run_paper shared_noise seed_label".split()
+
+
+def test_the_old_names_stay_importable():
+    from mpctune import scenario
+
+    assert sorted(scenario.__all__) == sorted(OLD_SCENARIO_NAMES)
+    for name in OLD_SCENARIO_NAMES:
+        assert getattr(scenario, name) is getattr(paper, name), name
+    for name in OLD_SCENARIO_NAMES + OLD_PAPER_NAMES:
+        assert name in paper.__all__ and callable(getattr(paper, name)), name
+
+
+def test_the_paper_package_imports_neither_scipy_nor_matplotlib():
+    code = (
+        "import sys\n"
+        "import mpctune.paper, mpctune.scenario, mpctune.cli\n"
+        "assert 'scipy' not in sys.modules, 'scipy'\n"
+        "assert 'matplotlib' not in sys.modules, 'matplotlib'\n"
+        "assert 'mpctune.reference' not in sys.modules, 'mpctune.reference'\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert out.returncode == 0, out.stderr

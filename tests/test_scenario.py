@@ -2,10 +2,11 @@
 
 import dataclasses
 import importlib
+import warnings
 
 import numpy as np
 import pytest
-from mpctune import scenario as sc
+from mpctune import paper as sc
 
 
 def fast_backend():
@@ -150,7 +151,7 @@ def test_burst_windows_clip_to_short_runs():
 def test_make_controller(backend):
     be = fast_backend() if backend is None else sc.resolve_backend(backend)
     untuned = sc.make_controller(S, tuned=False, backend=be)
-    tuned = sc.make_controller(S, tuned=True, phi=123.0, backend=be, law="factor")
+    tuned = sc.make_controller(S.replace(phi=123.0, law="factor"), tuned=True, backend=be)
     assert untuned.tuning is None
     assert tuned.tuning.phi == 123.0 and tuned.tuning.law == "factor"
     assert tuned.tuning.forgetting == pytest.approx(0.93)
@@ -204,3 +205,55 @@ def test_resolve_backend():
     assert ref is sc.resolve_backend(ref) and hasattr(ref, "closed_loop")
     with pytest.raises(ValueError, match=r"backend"):
         sc.resolve_backend("fortran")
+
+
+def _tuning_fields(ctrl):
+    t = ctrl.tuning
+    return (t.phi, t.law, t.forgetting, t.initial_dispersion, t.min_dispersion, t.exponent)
+
+
+@pytest.mark.parametrize("backend", ["reference", None])
+def test_deprecated_law_and_phi_keywords_forward_to_the_scenario_fields(backend):
+    be = fast_backend() if backend is None else sc.resolve_backend(backend)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the aliases forward silently (callers remain)
+        by_keywords = sc.make_controller(S, True, phi=123.0, backend=be, law="factor")
+        positional = sc.make_controller(S, True, 123.0, be, law="factor")
+    by_fields = sc.make_controller(S.replace(phi=123.0, law="factor"), True, backend=be)
+    assert _tuning_fields(by_keywords) == _tuning_fields(by_fields) == _tuning_fields(positional)
+    assert _tuning_fields(by_fields)[:2] == (123.0, "factor")
+    # a keyword overrides the field; a field left alone stays
+    assert sc.make_controller(S.replace(phi=5.0), True, phi=7.0, backend=be).tuning.phi == 7.0
+    assert sc.make_controller(S.replace(phi=5.0), True, law="factor", backend=be).tuning.phi == 5.0
+    assert sc.make_controller(S, True, backend=be).tuning.phi == 1.0  # phi None: 1
+    # checked as the fields are: a ValueError naming the argument
+    with pytest.raises(ValueError, match=r"^law: must be 'precision' or 'factor'"):
+        sc.make_controller(S, True, law="nope", backend=be)
+    with pytest.raises(ValueError, match=r"^phi: must be > 0"):
+        sc.make_controller(S, True, phi=-1.0, backend=be)
+
+
+@pytest.mark.parametrize("backend", ["reference", None])
+def test_make_robot_and_make_plant(backend):
+    be = fast_backend() if backend is None else sc.resolve_backend(backend)
+    default = be.MovingSlide()
+    s = S.replace(robot={"slider_mass": 3.0}, plant={"slider_friction": 40.0})
+    robot, plant = sc.make_robot(s, be), sc.make_plant(s, be)
+    assert (robot.slider_mass, robot.slider_friction) == (3.0, default.slider_friction)
+    assert (plant.slider_mass, plant.slider_friction) == (3.0, 40.0)
+    assert default.slider_friction != 40.0
+    assert sc.make_robot(s, be, plant=True).slider_friction == 40.0
+
+
+@pytest.mark.parametrize("backend", ["reference", None])
+def test_simulate_leaves_the_controller_unchanged(backend):
+    be = fast_backend() if backend is None else sc.resolve_backend(backend)
+    s = S.replace(duration=0.3, phi=1e7)
+    ctrl = sc.make_controller(s, tuned=True, backend=be)
+    logs = sc.simulate(s, ctrl, [3, 4], backend=be)
+    np.testing.assert_array_equal(ctrl.covariance, 100.0 * np.eye(3))  # d₀ I: never stepped
+    np.testing.assert_array_equal(ctrl.last_input, np.zeros(4))
+    (again,) = sc.simulate(s, ctrl, [4], backend=be)  # a seed's run does not depend on others
+    for key in ("x", "u", "qy"):
+        np.testing.assert_array_equal(again[key], logs[1][key])
+    assert not np.array_equal(logs[0]["u"], logs[1]["u"])

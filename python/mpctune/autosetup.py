@@ -205,7 +205,7 @@ def from_errors(
     >>> t.law, t.level, round(float(t.phi * np.mean(np.sum(e * e, 1)) / 2), 12)  # φ = ny / mean eᵀe
     ('power', 0.05, 1.0)
     """
-    from mpctune.scenario import resolve_backend
+    from mpctune.paper import resolve_backend
 
     be = resolve_backend(backend)
     for name in ("phi", "level"):
@@ -298,7 +298,7 @@ def choose_level(
     >>> q0 in (1e-3, 1e-2, 1e-1, 1.0, 10.0)
     True
     """
-    from mpctune.scenario import resolve_backend
+    from mpctune.paper import resolve_backend
 
     be = resolve_backend(backend)
     if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:

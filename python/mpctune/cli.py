@@ -66,28 +66,31 @@ def _version() -> str:
 
 
 # --------------------------------------------------------------------------- arguments
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer but found {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 but found {v}")
-    return v
+def _number(kind: type, ok: Callable[[Any], bool], rule: str) -> Callable[[str], Any]:
+    """An argparse ``type``: ``kind(text)``, refused unless ``ok(value)`` ("must be ``rule``")."""
+    what = "an integer" if kind is int else "a number"
+
+    def parse(text: str) -> Any:
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what} but found {text!r}") from None
+        if not ok(v):
+            found = v if kind is int else text
+            raise argparse.ArgumentTypeError(f"must be {rule} but found {found}")
+        return v
+
+    return parse
 
 
-def _nonneg_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer but found {text!r}") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0 but found {v}")
-    return v
+_positive_int = _number(int, lambda v: v >= 1, ">= 1")
+_nonneg_int = _number(int, lambda v: v >= 0, ">= 0")
+_positive_float = _number(float, lambda v: 0 < v < math.inf, "a finite number > 0")
+_nonneg_float = _number(float, lambda v: 0 <= v < math.inf, "a finite number >= 0")
 
 
 def _duration(text: str) -> float:
-    from .scenario import PaperScenario
+    from .paper import PaperScenario
 
     v = _positive_float(text)
     ts = PaperScenario().ts
@@ -95,26 +98,6 @@ def _duration(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"must cover at least 2 steps of {ts:g} s (>= {2 * ts:g} s) but found {text}"
         )
-    return v
-
-
-def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number but found {text!r}") from None
-    if not v > 0 or v == math.inf:
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0 but found {text}")
-    return v
-
-
-def _nonneg_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number but found {text!r}") from None
-    if not 0 <= v < math.inf:
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0 but found {text}")
     return v
 
 
@@ -134,7 +117,7 @@ class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 
 def _add_paper(sub: argparse._SubParsersAction) -> None:
-    from .scenario import PaperScenario
+    from .paper import PaperScenario
 
     s = PaperScenario()
     p = sub.add_parser(
@@ -480,9 +463,8 @@ def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
     swapped = False
     try:
         from . import paper
-        from .scenario import PaperScenario
 
-        s = PaperScenario(law=args.law)
+        s = paper.PaperScenario(law=args.law, phi=args.phi)  # phi None: calibrated
         if args.duration is not None:
             s = s.replace(duration=args.duration)
         out = check_output_folder(args.out)
@@ -493,7 +475,7 @@ def _paper(args: argparse.Namespace, *, report: Callable[[str], None]) -> int:
         bar, update = _make_progress(2 * len(seeds), args.progress, len(seeds))
         t0 = time.perf_counter()
         try:
-            result = paper.run_paper(s, seeds, phi=args.phi, progress=update, backend=args.backend)
+            result = paper.run_paper(s, seeds, progress=update, backend=args.backend)
         finally:
             if bar is not None:
                 bar.close()

@@ -1,10 +1,10 @@
 """The scenario suite: named variations of the paper's experiment for sweeps.
 
 A :class:`Scenario` is a plain frozen dataclass: a ``name``, a one-line ``description``,
-the :class:`~mpctune.scenario.PaperScenario` it runs (``params``, every field
+the :class:`~mpctune.paper.PaperScenario` it runs (``params``, every field
 overridable) and a geometric noise drift (``drift``) that the paper's scenario cannot
 express. Everything else (reference path, controller, plant, φ calibration) is
-:mod:`mpctune.scenario`'s.
+:mod:`mpctune.paper`'s.
 
 The suite (:data:`SUITE`, :func:`suite`, :func:`get`):
 
@@ -34,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from mpctune._core import MovingSlide
-from mpctune.scenario import PaperScenario, noise_std
+from mpctune.paper import PaperScenario, noise_std
 
 __all__ = ["SUITE", "Scenario", "get", "names", "suite"]
 
@@ -69,7 +69,7 @@ class Scenario:
 
     Examples
     --------
-    >>> from mpctune.scenario import PaperScenario
+    >>> from mpctune.paper import PaperScenario
     >>> from mpctune.scenarios import Scenario
     >>> s = Scenario("short-drift", "noise x0.5 to x2", PaperScenario(duration=1.0), (0.5, 2.0))
     >>> std = s.noise_std()

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from mpctune import metrics as _metrics
-from mpctune import scenario as _sc
+from mpctune import paper as _sc  # the paper's set-up and runs (tests patch _sc)
 from mpctune.scenarios import Scenario
 from mpctune.sweep import results as _res
 from mpctune.sweep.grid import Grid, Setting, _digest, cell_key
@@ -76,7 +76,7 @@ def calibration_params(scenario: Scenario, setting: Setting) -> _sc.PaperScenari
     """Parameters of the set-up run that calibrates φ for ``setting`` on ``scenario``.
 
     The scenario's own untuned controller (``Qy = qy·I``) with the setting's ``Qu`` and
-    solver, on the nominal noise (:func:`mpctune.scenario.calibrate_phi`).
+    solver, on the nominal noise (:func:`mpctune.paper.calibrate_phi`).
 
     Examples
     --------
@@ -115,7 +115,7 @@ def auto_setup(params: _sc.PaperScenario) -> tuple[float, float]:
     ``q₀ = choose_level(...)`` (:func:`mpctune.autosetup.choose_level`: the knee of a
     fixed-weight sweep on the model), then ``φ`` from the prediction errors of one calm run
     (nominal noise, no bursts, no drift) of the **plant** with ``Qy = q₀ I``
-    (:func:`mpctune.scenario.calibrate_phi` with ``qy = q₀``).
+    (:func:`mpctune.paper.calibrate_phi` with ``qy = q₀``).
 
     Returns
     -------
@@ -149,7 +149,7 @@ def build_controller(
 ):
     """The controller of ``setting`` on ``scenario`` (φ already resolved for tuned ones).
 
-    Fixed: :func:`mpctune.scenario.make_controller` (untuned, ``Qy = qy·I``). Tuned:
+    Fixed: :func:`mpctune.paper.make_controller` (untuned, ``Qy = qy·I``). Tuned:
     ``CovarianceTuning(**{scenario defaults, **setting.tuning, "phi": phi})``.
 
     Examples

@@ -4,7 +4,7 @@ A :class:`Setting` is one controller: either **fixed**, ``Qy = qy·I``, or **tun
 free mapping of :class:`mpctune.CovarianceTuning` keyword arguments (``law``,
 ``forgetting`` or ``half_time``, ``initial_dispersion``, ``min_dispersion`` and any
 keyword a newer law adds) plus the φ mode: φ from the scenario's automatic set-up
-(:func:`mpctune.scenario.calibrate_phi`) times ``phi_factor``, or a fixed ``phi``.
+(:func:`mpctune.paper.calibrate_phi`) times ``phi_factor``, or a fixed ``phi``.
 Both kinds may override the scenario's ``Qu`` scale (``qu``) and ``solver``.
 
 A :class:`Grid` is the product of settings, scenarios and seeds; :func:`default_grid`

@@ -234,7 +234,7 @@ OLD_PAPER_NAMES = "PaperResult robot_parameters run_paper shared_noise seed_labe
 def test_the_old_names_stay_importable():
     from mpctune import scenario
 
-    assert sorted(scenario.__all__) == sorted(OLD_SCENARIO_NAMES)
+    assert set(OLD_SCENARIO_NAMES) <= set(scenario.__all__)
     for name in OLD_SCENARIO_NAMES:
         assert getattr(scenario, name) is getattr(paper, name), name
     for name in OLD_SCENARIO_NAMES + OLD_PAPER_NAMES:

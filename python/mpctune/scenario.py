@@ -2,51 +2,20 @@
 
 The paper's experiment used to live here (the scenario, path, noise, set-up and
 simulation) and in the module ``mpctune.paper`` (the run). It is now the package
-:mod:`mpctune.paper`; this module re-exports every public name this module had, so
+:mod:`mpctune.paper`; this module re-exports every public name of it, so
 ``from mpctune.scenario import PaperScenario`` and ``from mpctune import scenario as sc``
 keep working. New code imports from :mod:`mpctune.paper`.
 
 Examples
 --------
 >>> from mpctune import paper, scenario
->>> scenario.PaperScenario is paper.PaperScenario
-True
+>>> scenario.PaperScenario is paper.PaperScenario, scenario.__all__ == paper.__all__
+(True, True)
 """
 
 from __future__ import annotations
 
-from mpctune.paper import (
-    PaperScenario,
-    burst_mask,
-    calibrate_phi,
-    input_limits,
-    make_controller,
-    make_plant,
-    make_robot,
-    noise_std,
-    path_amplitude,
-    reference_path,
-    reference_velocity,
-    resolve_backend,
-    simulate,
-    steps,
-    time_law,
-)
+from mpctune import paper as _paper
+from mpctune.paper import *  # noqa: F403  (the alias: every public name of mpctune.paper)
 
-__all__ = [
-    "PaperScenario",
-    "burst_mask",
-    "calibrate_phi",
-    "input_limits",
-    "make_controller",
-    "make_plant",
-    "make_robot",
-    "noise_std",
-    "path_amplitude",
-    "reference_path",
-    "reference_velocity",
-    "resolve_backend",
-    "simulate",
-    "steps",
-    "time_law",
-]
+__all__ = list(_paper.__all__)

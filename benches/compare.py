@@ -142,7 +142,7 @@ class Paper:
         s = self.s.replace(solver=solver)
         if horizon is not None:
             s = s.replace(horizon=horizon)
-        return sc.make_controller(s, tuned=True, phi=self.phi, backend=backend)
+        return sc.make_controller(s.replace(phi=self.phi), tuned=True, backend=backend)
 
     def loop_reference(self) -> np.ndarray:
         """The ``(T + N + 1, 3)`` reference of the N = 10 closed loop (its length sets T)."""

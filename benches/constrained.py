@@ -117,7 +117,7 @@ class Case:
             duration=(K + 1) * 0.02, horizon=horizon, saturate=True, limits="exact"
         )
         s = self.s
-        (log,) = sc.simulate(s, sc.make_controller(s, tuned=True, phi=phi), [0])
+        (log,) = sc.simulate(s, sc.make_controller(s.replace(phi=phi), tuned=True), [0])
         self.ref = sc.reference_path(s)
         self.w0 = self.ref[K + 1 : K + 1 + horizon]
         self.w = self.w0
@@ -126,7 +126,7 @@ class Case:
         self.ctrl = {}
         for limited in (True, False):
             t = s if limited else s.replace(saturate=False)
-            ctrl = sc.make_controller(t, tuned=True, phi=phi)
+            ctrl = sc.make_controller(t.replace(phi=phi), tuned=True)
             for k in range(K):  # the same closed loop up to step K − 1
                 ctrl.step(log["x_meas"][k], self.ref[k + 1 : k + 1 + horizon])
             self.ctrl[limited] = ctrl

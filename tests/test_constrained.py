@@ -671,7 +671,7 @@ def test_fault_scenario_exact_vs_clip(fault_phi, tuned, gain):
     rms = {}
     for limits in ("clip", "exact"):
         s = FAULT.replace(limits=limits, burst_gain=gain)
-        ctrl = sc.make_controller(s, tuned=tuned, phi=fault_phi)
+        ctrl = sc.make_controller(s.replace(phi=fault_phi), tuned=tuned)
         assert ctrl.limits == limits
         (log,) = sc.simulate(s, ctrl, [0])
         assert np.all(np.isfinite(log["x"]))

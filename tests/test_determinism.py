@@ -23,7 +23,7 @@ KEYS = ("t", "x", "x_meas", "w", "u", "qy", "covariance", "prediction_error")
 
 
 def _controller(solver="qr", tuned=True):
-    return sc.make_controller(S.replace(solver=solver), tuned=tuned, phi=2e6)
+    return sc.make_controller(S.replace(solver=solver, phi=2e6), tuned=tuned)
 
 
 def _digest(log):

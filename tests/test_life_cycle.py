@@ -97,7 +97,7 @@ def test_floor_never_triggers_in_the_paper_run():
     """
     s = sc.PaperScenario()
     phi = sc.calibrate_phi(s)
-    ctrl = sc.make_controller(s, tuned=True, phi=phi)
+    ctrl = sc.make_controller(s.replace(phi=phi), tuned=True)
     (log,) = sc.simulate(s, ctrl, [1])
     cov, e = log["covariance"], log["prediction_error"]
     lam, g = s.forgetting, (1.0 - s.forgetting) * phi

@@ -213,11 +213,12 @@ def test_claim_direction_tuned_smaller_and_smoother_at_comparable_error():
 def test_deprecated_law_and_phi_keywords_of_run_paper_forward_to_the_scenario_fields():
     s = sc.PaperScenario(duration=0.3)
     by_fields = paper.run_paper(s.replace(law="factor", phi=2.5e7), [5], backend=BACKEND)
-    by_keywords = paper.run_paper(s, [5], law="factor", phi=2.5e7, backend=BACKEND)
+    with pytest.warns(DeprecationWarning, match=r"run_paper\(s\.replace\(law=\.\.\., phi=\.\.\.\)"):
+        by_keywords = paper.run_paper(s, [5], law="factor", phi=2.5e7, backend=BACKEND)
     assert by_keywords.scenario == by_fields.scenario
     assert (by_keywords.phi, by_keywords.scenario.law) == (2.5e7, "factor")
     assert by_keywords.summary == by_fields.summary
-    with pytest.raises(ValueError, match=r"^law: "):
+    with pytest.raises(ValueError, match=r"^law: "), pytest.warns(DeprecationWarning):
         paper.run_paper(s, [5], law="lq", backend=BACKEND)
 
 

@@ -180,7 +180,7 @@ def test_calibrated_tuned_qy_sits_near_identity_on_nominal_noise():
     be = fast_backend()
     s = S.replace(duration=20.0 if hasattr(be, "closed_loop_many") else 4.0)
     phi = sc.calibrate_phi(s, backend=be)
-    ctrl = sc.make_controller(s, tuned=True, phi=phi, backend=be)
+    ctrl = sc.make_controller(s.replace(phi=phi), tuned=True, backend=be)
     (log,) = sc.simulate(s, ctrl, [7], std=sc.noise_std(s, bursts=False), backend=be)
     qy = log["qy"][100:]  # after C̃ has forgotten d0 (0.93^100 ≈ 7e-4)
     level = np.mean(np.trace(qy, axis1=1, axis2=2)) / 3
@@ -191,7 +191,8 @@ def test_simulate_same_seed_same_noise_for_both_settings():
     be = fast_backend()
     s = S.replace(duration=0.4)
     logs = [
-        sc.simulate(s, sc.make_controller(s, tuned=t, phi=1e7, backend=be), [3], backend=be)[0]
+        sc.simulate(s, sc.make_controller(s1, tuned=t, backend=be), [3], backend=be)[0]
+        for s1 in [s.replace(phi=1e7)]
         for t in (False, True)
     ]
     n0 = logs[0]["x_meas"] - logs[0]["x"][:-1]
@@ -215,22 +216,36 @@ def _tuning_fields(ctrl):
 @pytest.mark.parametrize("backend", ["reference", None])
 def test_deprecated_law_and_phi_keywords_forward_to_the_scenario_fields(backend):
     be = fast_backend() if backend is None else sc.resolve_backend(backend)
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the aliases forward silently (callers remain)
+    with pytest.warns(
+        DeprecationWarning, match=r"make_controller\(s\.replace\(law=\.\.\., phi=\.\.\.\)"
+    ):
         by_keywords = sc.make_controller(S, True, phi=123.0, backend=be, law="factor")
-        positional = sc.make_controller(S, True, 123.0, be, law="factor")
+    with pytest.warns(
+        DeprecationWarning, match=r"make_controller\(s, \.\.\., phi=\.\.\.\) is deprecated"
+    ):
+        positional = sc.make_controller(S, True, 123.0, be)
     by_fields = sc.make_controller(S.replace(phi=123.0, law="factor"), True, backend=be)
-    assert _tuning_fields(by_keywords) == _tuning_fields(by_fields) == _tuning_fields(positional)
+    assert _tuning_fields(by_keywords) == _tuning_fields(by_fields)
+    phi_field = sc.make_controller(S.replace(phi=123.0), True, backend=be)
+    assert _tuning_fields(positional) == _tuning_fields(phi_field)
     assert _tuning_fields(by_fields)[:2] == (123.0, "factor")
     # a keyword overrides the field; a field left alone stays
-    assert sc.make_controller(S.replace(phi=5.0), True, phi=7.0, backend=be).tuning.phi == 7.0
-    assert sc.make_controller(S.replace(phi=5.0), True, law="factor", backend=be).tuning.phi == 5.0
-    assert sc.make_controller(S, True, backend=be).tuning.phi == 1.0  # phi None: 1
+    with pytest.warns(DeprecationWarning):
+        assert sc.make_controller(S.replace(phi=5.0), True, phi=7.0, backend=be).tuning.phi == 7.0
+    with pytest.warns(DeprecationWarning):
+        assert (
+            sc.make_controller(S.replace(phi=5.0), True, law="factor", backend=be).tuning.phi == 5.0
+        )
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no keyword: no warning
+        assert sc.make_controller(S, True, backend=be).tuning.phi == 1.0  # phi None: 1
     # checked as the fields are: a ValueError naming the argument
     with pytest.raises(ValueError, match=r"^law: must be 'precision' or 'factor'"):
-        sc.make_controller(S, True, law="nope", backend=be)
+        with pytest.warns(DeprecationWarning):
+            sc.make_controller(S, True, law="nope", backend=be)
     with pytest.raises(ValueError, match=r"^phi: must be > 0"):
-        sc.make_controller(S, True, phi=-1.0, backend=be)
+        with pytest.warns(DeprecationWarning):
+            sc.make_controller(S, True, phi=-1.0, backend=be)
 
 
 @pytest.mark.parametrize("backend", ["reference", None])

@@ -46,7 +46,7 @@ def test_rows_equal_the_direct_closed_loops(tmp_path):
         controllers = {
             "fixed-0.03": make_controller(s.replace(qy=0.03), tuned=False),
             "fixed-1": make_controller(s, tuned=False),
-            "precision": make_controller(s, tuned=True, phi=phi),
+            "precision": make_controller(s.replace(phi=phi), tuned=True),
         }
         mask = burst_mask(s)
         for name, ctrl in controllers.items():

@@ -209,7 +209,7 @@ def run_paper(
     >>> r.burst_steps, r.summary["burst"]["ratio"]["rms_du"]["mean"] < 1  # tuned: smaller Δu
     (20, True)
     """
-    s = _with_tuning(PaperScenario() if s is None else s, law, phi)
+    s = _with_tuning(PaperScenario() if s is None else s, law, phi, "run_paper")
     seeds = [int(k) for k in seeds]
     if not seeds:
         raise ValueError("seeds: needs at least one seed")

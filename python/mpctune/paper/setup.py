@@ -11,6 +11,7 @@ The tuning law and ``φ`` of the tuned controller are the scenario's fields ``la
 
 from __future__ import annotations
 
+import warnings
 from types import ModuleType
 from typing import Any
 
@@ -94,8 +95,21 @@ def input_limits(s: PaperScenario, robot) -> dict[str, Any]:
     return {"u_min": -f, "u_max": f, "limits": s.limits}
 
 
-def _with_tuning(s: PaperScenario, law: str | None, phi: float | None) -> PaperScenario:
-    """``s.replace(law=law, phi=phi)`` for the given ones: the deprecated keywords' route."""
+def _with_tuning(
+    s: PaperScenario, law: str | None, phi: float | None, caller: str = "make_controller"
+) -> PaperScenario:
+    """``s.replace(law=law, phi=phi)`` for the given ones: the deprecated keywords' route.
+
+    Warns (``DeprecationWarning``, pointing at the caller's line) when a keyword is given.
+    """
+    if law is not None or phi is not None:
+        given = ", ".join(f"{n}=..." for n, v in (("law", law), ("phi", phi)) if v is not None)
+        warnings.warn(
+            f"{caller}(s, ..., {given}) is deprecated: set the scenario's fields instead, "
+            f"{caller}(s.replace({given}), ...)",
+            DeprecationWarning,
+            stacklevel=3,
+        )
     changes: dict[str, Any] = {}
     if law is not None:
         changes["law"] = law

@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from mpctune import paper, plots
-from mpctune.scenario import PaperScenario
+from mpctune.paper import PaperScenario
 
 OUT = Path(__file__).with_name("errors_controls.png")
 #: 12 × 10 in at 120 dpi: the axis labels and ticks stay legible when GitHub scales it down.

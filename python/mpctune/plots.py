@@ -266,8 +266,8 @@ def monte_carlo_figure(per_seed: Sequence[Mapping[str, Any]], caption: str | Non
     Examples
     --------
     >>> from mpctune import paper, plots
-    >>> from mpctune.scenario import PaperScenario
-    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> from mpctune.paper import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5, phi=1e7), seeds=[0, 1])
     >>> fig = plots.monte_carlo_figure(r.per_seed, caption="two seeds")
     >>> fig.axes[0].get_title()
     'Monte Carlo over 2 seeds — overall'
@@ -317,8 +317,8 @@ def plot_all(
     Examples
     --------
     >>> from mpctune import paper, plots
-    >>> from mpctune.scenario import PaperScenario
-    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> from mpctune.paper import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5, phi=1e7), seeds=[0, 1])
     >>> import tempfile
     >>> paths = plots.plot_all(r.logs, r.burst, tempfile.mkdtemp(), per_seed=r.per_seed)
     >>> [p.name for p in paths] == [*plots.FIGURES, plots.MONTE_CARLO]
@@ -374,8 +374,8 @@ def errors_figure(
     Examples
     --------
     >>> from mpctune import paper, plots
-    >>> from mpctune.scenario import PaperScenario
-    >>> r = paper.run_paper(PaperScenario(duration=0.5), seeds=[0, 1], phi=1e7)
+    >>> from mpctune.paper import PaperScenario
+    >>> r = paper.run_paper(PaperScenario(duration=0.5, phi=1e7), seeds=[0, 1])
     >>> fig = plots.errors_figure(r.logs, r.burst, caption=r.figure_caption())
     >>> len(fig.axes), fig.axes[0].get_ylabel(), fig.axes[-1].get_xlabel()
     (8, 'e_x [mm]', 't [s]')
@@ -497,7 +497,7 @@ def plot_run(
 
     Works on the log of any closed loop (:func:`mpctune.closed_loop`,
     :func:`mpctune.reference.closed_loop`, one entry of :func:`mpctune.closed_loop_many`,
-    :func:`mpctune.scenario.simulate`). One panel per row, sharing the time axis; marked
+    :func:`mpctune.paper.simulate`). One panel per row, sharing the time axis; marked
     windows (noise bursts, or any ``(start, stop)`` spans) are shaded on every panel.
     Nothing is shown or kept: the figure is a plain :class:`matplotlib.figure.Figure`
     (no pyplot), for ``fig.savefig(path)`` or display in a notebook.
@@ -524,7 +524,7 @@ def plot_run(
     windows : sequence of (float, float), optional
         Time spans ``(start, stop)`` [s] to shade, e.g. the noise bursts.
     burst : array_like of bool (T,), optional
-        Steps to shade (e.g. :func:`mpctune.scenario.burst_mask`), in addition to
+        Steps to shade (e.g. :func:`mpctune.paper.burst_mask`), in addition to
         ``windows``.
     output_names, input_names : sequence of str, optional
         Legend names (default ``y1, y2, …`` and ``u1, u2, …``).

@@ -47,6 +47,34 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add("DISPERSION_FLOOR", crate::mpc::tuning::DISPERSION_FLOOR)?;
+    m.add("MAX_EXPONENT", crate::mpc::tuning::MAX_EXPONENT)?;
+    m.add(
+        "DEFAULT_POWER_EXPONENT",
+        crate::mpc::tuning::DEFAULT_POWER_EXPONENT,
+    )?;
+    m.add("SYM_TOL", crate::mpc::weights::SYM_TOL)?;
+    m.add(
+        "MAX_STAGE_CONDITION",
+        crate::mpc::solve::riccati::MAX_STAGE_CONDITION,
+    )?;
+    m.add(
+        "MAX_QP_ITER_PER_VARIABLE",
+        crate::mpc::controller::MAX_QP_ITER_PER_VARIABLE,
+    )?;
+    m.add("SYMMETRY_TOL", crate::mpc::estimate::SYMMETRY_TOL)?;
+    let [x, y, psi] = crate::robot::params::WORKSPACE;
+    m.add("WORKSPACE", (x, y, psi))?;
+    m.add("REACH_MARGIN", crate::robot::params::REACH_MARGIN)?;
+    m.add("MAX_LENGTH", crate::robot::params::MAX_LENGTH)?;
+    let [s1, s2, s3, s4] = crate::robot::params::BRANCH;
+    m.add("BRANCH", (s1, s2, s3, s4))?;
+    m.add(
+        "MAX_WORKSPACE_ELEMENTS",
+        crate::mpc::controller::MAX_WORKSPACE_ELEMENTS,
+    )?;
+    m.add("MAX_MODEL_DIM", convert::MAX_MODEL_DIM)?;
+    m.add("MAX_SUBSTEPS", convert::MAX_SUBSTEPS)?;
+    m.add("DEFAULT_SUBSTEPS", model::DEFAULT_SUBSTEPS)?;
     m.add("FORMAT_VERSION", pickle::FORMAT_VERSION)?;
     Ok(())
 }

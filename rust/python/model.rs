@@ -3,7 +3,7 @@
 use nalgebra::{SMatrix, Vector3, Vector4, Vector6};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2};
-use pyo3::exceptions::{PyTypeError, PyValueError};
+use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyTuple, PyType};
 
@@ -324,28 +324,33 @@ pub(crate) fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
 /// every step (exact zero-order hold of the state-dependent `(A_c(x), B_c(x))`); as a plant
 /// :meth:`simulate_step` integrates the nonlinear dynamics (RK4).
 ///
+/// Every parameter left out (or `None`) takes its value from :attr:`MovingSlide.DEFAULTS`, the
+/// core's `MovingSlideParams::default()` (the robot of DESIGN §3).
+///
 /// Parameters
 /// ----------
-/// rail_y : float
-///     Rail ordinate `Y` [m] (sliders 1, 2 at `+Y`, 3, 4 at `−Y`); default 0.45.
+/// rail_y : float, optional
+///     Rail ordinate `Y` [m] (sliders 1, 2 at `+Y`, 3, 4 at `−Y`), in `(0, MAX_LENGTH]`.
 /// joints : array_like, shape (4, 2), optional
-///     Platform joints `r_i` in the platform frame [m]; default
-///     `((−0.15, 0.05), (0.15, 0.05), (−0.15, −0.05), (0.15, −0.05))`.
-/// link_length : float
-///     Link length `L` [m]; default 0.6. It must reach the rails over the whole workspace.
-/// platform_mass, platform_inertia : float
-///     [kg], [kg m²]; defaults 6 and 0.06.
-/// slider_mass, slider_friction : float
-///     `m_s` [kg] and viscous friction `b` [N s/m] of each slider; defaults 2 and 20.
-/// force_limit : float
-///     Drive force limit [N] (`inf`: none); default 300. Used by the scenarios' saturation,
-///     not by the dynamics.
+///     Platform joints `r_i` in the platform frame [m], finite, within `±MAX_LENGTH`.
+/// link_length : float, optional
+///     Link length `L` [m], in `(0, MAX_LENGTH]`. Every link must reach its rail over the whole
+///     `WORKSPACE` with the margin `√(L² − (P_iy − Y_i)²) ≥ REACH_MARGIN · L`.
+/// platform_mass, platform_inertia : float, optional
+///     [kg], [kg m²]; positive and finite.
+/// slider_mass, slider_friction : float, optional
+///     `m_s` [kg] (positive) and viscous friction `b` [N s/m] (`>= 0`) of each slider; finite.
+/// force_limit : float, optional
+///     Drive force limit [N], positive (`inf`: none). Used by the scenarios' saturation, not
+///     by the dynamics.
 ///
 /// Raises
 /// ------
 /// ValueError
 ///     A parameter out of range, or links too short to reach the rails (the message gives
-///     the shortest length that works).
+///     the shortest length that works); the message names the argument.
+/// TypeError
+///     A parameter that is not a real number (``bool`` included).
 ///
 /// Examples
 /// --------
@@ -360,6 +365,9 @@ pub(crate) fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
 /// >>> x1 = robot.simulate_step(np.zeros(6), np.zeros(4), 0.02)
 /// >>> bool(np.allclose(x1, 0))  # at rest without force: stays at rest
 /// True
+/// RK4 sub-steps of `MovingSlide.simulate_step` when `substeps` is left out.
+pub(crate) const DEFAULT_SUBSTEPS: u64 = 10;
+
 #[pyclass(name = "MovingSlide", module = "mpctune", frozen, from_py_object)]
 #[derive(Clone)]
 pub struct PyMovingSlide {
@@ -373,17 +381,20 @@ fn rows_of(obj: &Bound<'_, PyAny>, name: &str, d: usize) -> PyResult<(Option<usi
     match v.shape() {
         [n] if *n == d => Ok((None, v.iter().copied().collect())),
         [m, n] if *n == d => Ok((Some(*m), v.iter().copied().collect())),
-        s => Err(PyValueError::new_err(format!(
+        s => Err(super::convert::ShapeError::new_err(format!(
             "{name}: expected ({d},) or (M, {d}) but found {}",
             fmt_shape(s)
         ))),
     }
 }
 
-/// Adds the row of a batch to an error message.
+/// Adds the row of a batch to an error message; the class stays that of the error's kind.
 fn at_row(m: Option<usize>, i: usize, e: crate::Error) -> PyErr {
     match m {
-        Some(_) => PyValueError::new_err(format!("{e} (row {i})")),
+        Some(_) => {
+            let msg = format!("{e} (row {i})");
+            Python::attach(|py| PyErr::from_type(to_py(e).get_type(py), msg))
+        }
         None => to_py(e),
     }
 }
@@ -391,31 +402,38 @@ fn at_row(m: Option<usize>, i: usize, e: crate::Error) -> PyErr {
 #[pymethods]
 impl PyMovingSlide {
     #[new]
-    #[pyo3(signature = (rail_y=0.45, joints=None, link_length=0.60, platform_mass=6.0, platform_inertia=0.06, slider_mass=2.0, slider_friction=20.0, force_limit=300.0))]
+    #[pyo3(signature = (rail_y=None, joints=None, link_length=None, platform_mass=None, platform_inertia=None, slider_mass=None, slider_friction=None, force_limit=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
-        rail_y: f64,
+        rail_y: Option<&Bound<'_, PyAny>>,
         joints: Option<&Bound<'_, PyAny>>,
-        link_length: f64,
-        platform_mass: f64,
-        platform_inertia: f64,
-        slider_mass: f64,
-        slider_friction: f64,
-        force_limit: f64,
+        link_length: Option<&Bound<'_, PyAny>>,
+        platform_mass: Option<&Bound<'_, PyAny>>,
+        platform_inertia: Option<&Bound<'_, PyAny>>,
+        slider_mass: Option<&Bound<'_, PyAny>>,
+        slider_friction: Option<&Bound<'_, PyAny>>,
+        force_limit: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
-        let mut p = MovingSlideParams {
-            rail_y,
-            link_length,
-            platform_mass,
-            platform_inertia,
-            slider_mass,
-            slider_friction,
-            force_limit,
-            ..MovingSlideParams::default()
+        let d = MovingSlideParams::default();
+        // A real number given and not `None`, else the core's default.
+        let real = |v: Option<&Bound<'_, PyAny>>, name: &str, default: f64| match v {
+            Some(o) if !o.is_none() => real_arg(o, name),
+            _ => Ok(default),
         };
-        if let Some(j) = joints {
+        let mut p = MovingSlideParams {
+            rail_y: real(rail_y, "rail_y", d.rail_y)?,
+            link_length: real(link_length, "link_length", d.link_length)?,
+            platform_mass: real(platform_mass, "platform_mass", d.platform_mass)?,
+            platform_inertia: real(platform_inertia, "platform_inertia", d.platform_inertia)?,
+            slider_mass: real(slider_mass, "slider_mass", d.slider_mass)?,
+            slider_friction: real(slider_friction, "slider_friction", d.slider_friction)?,
+            force_limit: real(force_limit, "force_limit", d.force_limit)?,
+            ..d
+        };
+        if let Some(j) = joints.filter(|j| !j.is_none()) {
             let m = mat_any(j, "joints")?;
             if m.nrows() != 4 || m.ncols() != 2 {
-                return Err(PyValueError::new_err(format!(
+                return Err(super::convert::ShapeError::new_err(format!(
                     "joints: expected (4, 2) but found ({}, {})",
                     m.nrows(),
                     m.ncols()
@@ -428,6 +446,29 @@ impl PyMovingSlide {
         Ok(Self {
             inner: MovingSlide::new(p).map_err(to_py)?,
         })
+    }
+
+    /// The parameters a robot takes when they are left out: `MovingSlideParams::default()`, the
+    /// robot of DESIGN §3, as a read-only mapping (`joints` a tuple of four `(r_ix, r_iy)`).
+    #[classattr]
+    #[allow(non_snake_case)]
+    fn DEFAULTS(py: Python<'_>) -> PyResult<Py<PyAny>> {
+        let p = MovingSlideParams::default();
+        let d = PyDict::new(py);
+        d.set_item("rail_y", p.rail_y)?;
+        let joints: Vec<(f64, f64)> = p.joints.iter().map(|&[a, b]| (a, b)).collect();
+        d.set_item("joints", PyTuple::new(py, joints)?)?;
+        d.set_item("link_length", p.link_length)?;
+        d.set_item("platform_mass", p.platform_mass)?;
+        d.set_item("platform_inertia", p.platform_inertia)?;
+        d.set_item("slider_mass", p.slider_mass)?;
+        d.set_item("slider_friction", p.slider_friction)?;
+        d.set_item("force_limit", p.force_limit)?;
+        let proxy = py
+            .import("types")?
+            .getattr("MappingProxyType")?
+            .call1((d,))?;
+        Ok(proxy.unbind())
     }
 
     /// Rail ordinate `Y` [m] (sliders 1, 2 at +Y, sliders 3, 4 at −Y).
@@ -533,7 +574,7 @@ impl PyMovingSlide {
         let (m, p) = rows_of(pose, "pose", 3)?;
         let (mv, v) = rows_of(velocity, "velocity", 3)?;
         if m != mv {
-            return Err(PyValueError::new_err(
+            return Err(super::convert::ShapeError::new_err(
                 "velocity: must have the same shape as pose",
             ));
         }
@@ -562,7 +603,9 @@ impl PyMovingSlide {
         let (m, xs) = rows_of(x, "x", 6)?;
         let (mu, us) = rows_of(u, "u", 4)?;
         if m != mu {
-            return Err(PyValueError::new_err("u: must have as many rows as x"));
+            return Err(super::convert::ShapeError::new_err(
+                "u: must have as many rows as x",
+            ));
         }
         let rows = m.unwrap_or(1);
         let mut out = Array2::<f64>::zeros((rows, 3));
@@ -604,8 +647,8 @@ impl PyMovingSlide {
         pair(py, a.as_slice(), 6, b.as_slice(), 4)
     }
 
-    /// The nonlinear plant over one `ts`: RK4 with `substeps` sub-steps (default 10), input held
-    /// (ZOH).
+    /// The nonlinear plant over one `ts`: RK4 with `substeps` sub-steps (default
+    /// `DEFAULT_SUBSTEPS`), input held (ZOH).
     #[pyo3(signature = (x, u, ts, substeps=None))]
     fn simulate_step<'py>(
         &self,
@@ -617,7 +660,8 @@ impl PyMovingSlide {
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
         let us = Vector4::from_column_slice(&vec_of(u, "u", 4)?);
-        let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
+        let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?
+            .unwrap_or(DEFAULT_SUBSTEPS) as usize;
         let next = self
             .inner
             .simulate_step(&xs, &us, ts, substeps)

@@ -120,7 +120,8 @@ impl MovingSlideParams {
 
     /// Reach check over the workspace corners `(±x̄, ±ȳ, ψ)` with ψ ∈ {−ψ̄, 0, +ψ̄} plus, per
     /// joint, the interior ψ where its height `sinψ r_ix + cosψ r_iy` is extremal; since
-    /// `P_iy` is affine in `y` and independent of `x`, this covers the whole workspace.
+    /// `P_iy` is affine in `y` and independent of `x`, this covers the whole workspace. The
+    /// first link that fails is named, with its worst pose and the shortest length that reaches.
     fn check_reach(&self) -> Result<()> {
         let [xw, yw, pw] = WORKSPACE;
         let l = self.link_length;
@@ -131,30 +132,34 @@ impl MovingSlideParams {
             let crit = a.atan2(b);
             let crit2 = crit - crit.signum() * std::f64::consts::PI;
             let candidates = [-pw, 0.0, pw, crit, crit2];
-            for &psi in candidates.iter().filter(|p| p.abs() <= pw) {
-                let (s, c) = psi.sin_cos();
-                for &y in &[-yw, yw] {
-                    let d = y + s * a + c * b - rail;
-                    let w2 = l * l - d * d;
-                    if w2 < (REACH_MARGIN * l).powi(2) {
-                        return Err(Error::Invalid {
-                            name: "link_length",
-                            reason: format!(
-                                "link {} must be at least {:.6} m to reach its rail (Y = {:.6} m) \
-                                 with margin {} over the workspace (worst pose x = ±{}, y = {:.3}, \
-                                 psi = {:.3} deg), found {} m",
-                                i + 1,
-                                d.abs() * need_factor,
-                                rail,
-                                REACH_MARGIN,
-                                xw,
-                                y,
-                                psi.to_degrees(),
-                                l
-                            ),
-                        });
+            // The worst pose of this link: the largest |P_iy − Y_i| over the candidates.
+            let (mut worst, mut at) = (-1.0_f64, (0.0, 0.0));
+            for &y in &[-yw, yw] {
+                for &psi in candidates.iter().filter(|p| p.abs() <= pw) {
+                    let (s, c) = psi.sin_cos();
+                    let d = (y + s * a + c * b - rail).abs();
+                    if d > worst {
+                        (worst, at) = (d, (y, psi));
                     }
                 }
+            }
+            if l * l - worst * worst < (REACH_MARGIN * l).powi(2) {
+                return Err(Error::Invalid {
+                    name: "link_length",
+                    reason: format!(
+                        "link {} must be at least {:.6} m to reach its rail (Y = {:.6} m) \
+                         with margin {} over the workspace (worst pose x = ±{}, y = {:.3}, \
+                         psi = {:.3} deg), found {} m",
+                        i + 1,
+                        worst * need_factor,
+                        rail,
+                        REACH_MARGIN,
+                        xw,
+                        at.0,
+                        at.1.to_degrees(),
+                        l
+                    ),
+                });
             }
         }
         Ok(())

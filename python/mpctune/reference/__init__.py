@@ -1,11 +1,14 @@
 """Plain NumPy/SciPy reference twin of the ``mpctune`` Rust core.
 
 Written for clarity, to be checked line by line against DESIGN §2, and independent of
-the compiled extension's code (only NumPy and SciPy are used; what it shares is read from
-``mpctune._core`` so that it is written once: ``DISPERSION_FLOOR`` of the covariance filter
-and the error classes ``MpctuneError``, ``ShapeError``, ``NumericalError``, which the twin
-raises for the same failures as the core). The names and signatures mirror the public
-``mpctune`` API, so the tests can hold the Rust core against it.
+the compiled extension's code (only NumPy and SciPy compute; what it shares is read from
+``mpctune._core`` so that it is written once: the core's constants — tolerances and limits
+such as ``DISPERSION_FLOOR``, ``SYM_TOL``, ``MAX_STAGE_CONDITION``, the robot's ``WORKSPACE``,
+``REACH_MARGIN`` and ``MAX_LENGTH``, ``MovingSlide.DEFAULTS`` — and the error classes
+``MpctuneError``, ``ShapeError``, ``NumericalError``, which the twin raises, like ``TypeError``,
+for the same failures as the core; ``tests/test_parity.py`` holds the two to one table). The
+names, signatures and attributes mirror the public ``mpctune`` API, so the tests can hold the
+Rust core against it.
 
 Modules, in data-flow order:
 
@@ -22,6 +25,25 @@ Modules, in data-flow order:
 * :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
 """
 
+from mpctune._core import (
+    BRANCH,
+    DEFAULT_POWER_EXPONENT,
+    DEFAULT_SUBSTEPS,
+    DISPERSION_FLOOR,
+    FORMAT_VERSION,
+    MAX_EXPONENT,
+    MAX_LENGTH,
+    MAX_MODEL_DIM,
+    MAX_QP_ITER_PER_VARIABLE,
+    MAX_STAGE_CONDITION,
+    MAX_SUBSTEPS,
+    MAX_WORKSPACE_ELEMENTS,
+    REACH_MARGIN,
+    SYM_TOL,
+    SYMMETRY_TOL,
+    WORKSPACE,
+)
+
 from ._validate import MpctuneError, NumericalError, ShapeError
 from .controller import Controller
 from .estimate import KalmanFilter
@@ -33,6 +55,22 @@ from .solve import solve_qr, solve_riccati
 from .tuning import CovarianceTuning, calibrate_phi, filter_covariance, penalisation
 
 __all__ = [
+    "BRANCH",
+    "DEFAULT_POWER_EXPONENT",
+    "DEFAULT_SUBSTEPS",
+    "DISPERSION_FLOOR",
+    "FORMAT_VERSION",
+    "MAX_EXPONENT",
+    "MAX_LENGTH",
+    "MAX_MODEL_DIM",
+    "MAX_QP_ITER_PER_VARIABLE",
+    "MAX_STAGE_CONDITION",
+    "MAX_SUBSTEPS",
+    "MAX_WORKSPACE_ELEMENTS",
+    "REACH_MARGIN",
+    "SYMMETRY_TOL",
+    "SYM_TOL",
+    "WORKSPACE",
     "Controller",
     "CovarianceTuning",
     "KalmanFilter",

@@ -7,8 +7,9 @@ dict holding ``"format"`` (the class, e.g. ``"mpctune.reference.Controller"``) a
 
 from __future__ import annotations
 
-#: Version of the payloads written by this twin (the core's ``mpctune._core.FORMAT_VERSION``).
-FORMAT_VERSION = 1
+from mpctune._core import FORMAT_VERSION
+
+__all__ = ["FORMAT_VERSION", "corrupt", "field", "open_payload", "payload", "restoring"]
 
 
 def payload(format, **fields):

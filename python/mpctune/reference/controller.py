@@ -20,20 +20,23 @@ controller exactly as it was.
 from __future__ import annotations
 
 import math
-import numbers
 
 import numpy as np
 import scipy.linalg
 
+from mpctune import _core
+
 from ._state import corrupt, field, open_payload, payload, restoring
 from ._validate import (
-    ArgumentTypeError,
     MpctuneError,
     NumericalError,
+    as_real_array,
     check_array,
+    check_choice,
     check_positive_int,
     check_real,
     check_symmetric,
+    model_sizes,
 )
 from .model import discretize_if_continuous
 from .qp import (
@@ -52,38 +55,44 @@ SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
 LIMITS = ("exact", "clip")
 STATUSES = ("ok", "held", "max_iter", "relaxed")
-#: The constrained solve's iteration cap is this many iterations per input variable (plus 50).
-MAX_QP_ITER_PER_VARIABLE = 5
+#: The constrained solve's iteration cap is this many iterations per input variable (plus 50),
+#: the core's ``MAX_QP_ITER_PER_VARIABLE``.
+MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
 
 
-def _model_size(model, attr):
-    try:
-        value = getattr(model, attr)
-    except AttributeError:
-        raise ValueError(f"model: has no attribute {attr!r}") from None
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ValueError(f"model: {attr} must be a positive integer but found {value!r}")
-    return int(value)
+def _check_workspace(n, nu, ny):
+    """The core's limit on a horizon: ``MpctuneError`` naming ``horizon`` beyond it.
+
+    The core counts every workspace it allocates against ``MAX_WORKSPACE_ELEMENTS``; the twin
+    checks the part every configuration has, the vectors over the horizon, ``N (4 ny + 2 nu)``
+    elements, so a horizon the twin refuses the core refuses too (the core may refuse one a
+    little shorter, counting its solver's workspace as well).
+    """
+    need = n * (4 * ny + 2 * nu)
+    if need > _core.MAX_WORKSPACE_ELEMENTS:
+        raise MpctuneError(
+            f"horizon: {n} needs more than {_core.MAX_WORKSPACE_ELEMENTS} workspace elements"
+        )
 
 
 def _bound(name, value, nu, default):
     if value is None:
         return np.full(nu, default)
-    arr = np.array(value, dtype=float)
+    arr = as_real_array(name, value)
     if arr.ndim == 0:
         arr = np.full(nu, float(arr))
     arr = check_array(name, arr, (nu,), finite=False)
     if np.any(np.isnan(arr)):
-        raise ValueError(f"{name}: contains NaN")
+        raise MpctuneError(f"{name}: contains NaN")
     if np.any(arr == -default):  # u_max = -inf or u_min = +inf admits no input
-        raise ValueError(f"{name}: {-default} admits no input")
+        raise MpctuneError(f"{name}: {-default} admits no input")
     return arr
 
 
 def _rate_limit(du_max, nu):
     if du_max is None:
         return None
-    arr = np.array(du_max, dtype=float)
+    arr = as_real_array("du_max", du_max)
     if arr.ndim == 0:
         arr = np.full(nu, float(arr))
     arr = check_array("du_max", arr, (nu,), finite=False)
@@ -110,8 +119,8 @@ def _as_tuning(tuning):
             attack=getattr(tuning, "attack", None),
         )
     except AttributeError:
-        raise ValueError(
-            f"tuning: expected CovarianceTuning or None but found {type(tuning).__name__}"
+        raise TypeError(
+            f"tuning: expected mpctune.CovarianceTuning or None, found {type(tuning).__name__}"
         ) from None
 
 
@@ -186,43 +195,31 @@ class Controller:
         du_max=None,
         limits="exact",
     ):
-        nx, nu, ny = (_model_size(model, s) for s in ("nx", "nu", "ny"))
-        if not callable(getattr(model, "linearize", None)):
-            raise ArgumentTypeError("model: has no method 'linearize'")
-        try:
-            c = model.c
-        except AttributeError:
-            raise ValueError("model: has no attribute 'c'") from None
-        self._c = check_array("model.c", c, (ny, nx))
+        nx, nu, ny, self._c = model_sizes(model)
         self._model = model
         self._nx, self._nu, self._ny = nx, nu, ny
         self._n = check_positive_int("horizon", horizon)
+        _check_workspace(self._n, nu, ny)
         self._ts = check_real("ts", ts)
         if self._ts <= 0.0:
-            raise ValueError(f"ts: must be > 0 but found {self._ts}")
+            raise MpctuneError(f"ts: must be > 0 but found {self._ts}")
         self._qy0 = check_symmetric("qy", qy, ny)
         self._qu = check_symmetric("qu", qu, nu, definite=True)
         self._qf = None if qf is None else check_symmetric("qf", qf, nx)
         self._qdu = None if qdu is None else check_symmetric("qdu", qdu, nu)
         self._tuning = _as_tuning(tuning)
-        if not isinstance(solver, str) or solver not in SOLVERS:
-            raise ValueError(f"solver: must be one of {SOLVERS} but found {solver!r}")
-        self._solver = solver
+        self._solver = check_choice("solver", solver, SOLVERS)
         self._u_min = _bound("u_min", u_min, nu, -np.inf)
         self._u_max = _bound("u_max", u_max, nu, np.inf)
         self._du_max = _rate_limit(du_max, nu)
         if np.any(self._u_min > self._u_max):
-            raise ValueError("u_min: must be <= u_max element-wise")
-        if not isinstance(limits, str) or limits not in LIMITS:
-            raise ValueError(f"limits: must be one of {LIMITS} but found {limits!r}")
-        self._limits = limits
+            raise MpctuneError("u_min: must be <= u_max element-wise")
+        self._limits = check_choice("limits", limits, LIMITS)
         self._given = {"u_min": u_min is not None, "u_max": u_max is not None}
         limited = u_min is not None or u_max is not None or du_max is not None
         self._exact = limited and limits == "exact"
         self._max_iter = MAX_QP_ITER_PER_VARIABLE * self._n * nu + 50
-        if not isinstance(on_invalid, str) or on_invalid not in ON_INVALID:
-            raise ValueError(f"on_invalid: must be one of {ON_INVALID} but found {on_invalid!r}")
-        self._on_invalid = on_invalid
+        self._on_invalid = check_choice("on_invalid", on_invalid, ON_INVALID)
         # One token, taken by a running step (list.pop is atomic under the GIL): a call from a
         # second thread meanwhile raises, as in the core. A list, so vars() stays comparable
         # and deep-copyable.
@@ -244,6 +241,7 @@ class Controller:
         self._u_seq = np.zeros((self._n, self._nu))
         self._active = []  # (stage, input, kind) of the last exactly constrained solve
         self._qp_iterations = 0
+        self._steps = 0
 
     # ------------------------------------------------------------------- step
     def _invalid(self, message):
@@ -253,6 +251,7 @@ class Controller:
             # prediction error rather than comparing across the gap. C̃ and Qy stay as they are.
             self._status = "held"
             self._prev = None
+            self._steps += 1
             return self._u_last.copy()
         raise MpctuneError(message)
 
@@ -302,17 +301,14 @@ class Controller:
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
         # ---- validation (no state is touched until the commit at the end)
         x = check_array("x", x, (nx,), finite=False)
-        try:
-            w = np.array(w, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"w: cannot convert to a float array ({exc})") from None
+        w = as_real_array("w", w)
         if w.ndim == 1:
             w = check_array("w", w, (ny,), finite=False)
             w = np.tile(w, (n, 1))
         else:
             w = check_array("w", w, (n, ny), finite=False)
         if (a is None) != (b is None):
-            raise ValueError(f"{'b' if b is None else 'a'}: a and b must be given together")
+            raise MpctuneError(f"{'b' if b is None else 'a'}: a and b must be given together")
         if a is not None:
             a = check_array("a", a, (nx, nx))
             b = check_array("b", b, (nx, nu))
@@ -404,6 +400,7 @@ class Controller:
         self._status = status
         self._active = active
         self._qp_iterations = iterations
+        self._steps += 1
         return u_k
 
     def _limited(self, a, b, x, w, qy, u_prev, u_unc):
@@ -450,6 +447,16 @@ class Controller:
     def prediction_error(self):
         """ndarray (ny,): last prediction error ``e_k`` (zeros before the second step)."""
         return self._pred_err.copy()
+
+    @property
+    def model(self):
+        """The model object given to the constructor."""
+        return self._model
+
+    @property
+    def steps(self):
+        """int: steps since construction or ``reset()`` (held steps included)."""
+        return self._steps
 
     @property
     def horizon(self):
@@ -584,6 +591,7 @@ class Controller:
             "status": self._status,
             "active": list(self._active),
             "qp_iterations": self._qp_iterations,
+            "steps": self._steps,
         }
         return (
             type(self)._from_state,
@@ -650,6 +658,9 @@ class Controller:
         iterations = st.get("qp_iterations", 0)
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise corrupt(_FORMAT, "qp_iterations: expected an integer >= 0")
+        steps = st.get("steps", 0)
+        if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
+            raise corrupt(_FORMAT, "steps: expected an integer >= 0")
         ctrl._prev = prev
         ctrl._u_last = u_last.copy()
         ctrl._qy = qy.copy()
@@ -661,6 +672,7 @@ class Controller:
         ctrl._status = status
         ctrl._active = list(active)
         ctrl._qp_iterations = iterations
+        ctrl._steps = steps
         return ctrl
 
     def save(self, path):

@@ -22,13 +22,15 @@ import numbers
 import numpy as np
 import scipy.linalg
 
+from mpctune import _core
+
 from ._state import field, open_payload, payload, restoring
 from ._validate import (
-    ArgumentTypeError,
     MpctuneError,
     NumericalError,
     check_array,
     check_real,
+    model_sizes,
 )
 from .model import discretize_if_continuous
 
@@ -36,7 +38,7 @@ __all__ = ["SYMMETRY_TOL", "KalmanFilter", "check_covariance"]
 
 #: Relative tolerance of the symmetry / semi-definiteness checks of ``q``, ``r``, ``p0``
 #: (scaled by ``max|m_ij|`` alone, as the core's ``estimate::SYMMETRY_TOL``).
-SYMMETRY_TOL = 1e-10
+SYMMETRY_TOL = _core.SYMMETRY_TOL
 _FORMAT = "mpctune.reference.KalmanFilter"
 _OVERFLOW = "numerical failure: the filter's estimate or covariance overflowed"
 
@@ -96,13 +98,6 @@ def check_covariance(name, value, n, *, definite=False):
             f"{name}: must be symmetric {what} but its smallest eigenvalue is {lo:.0e}"
         )
     return m
-
-
-def _size(model, attr):
-    value = getattr(model, attr, None)
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 1:
-        raise ArgumentTypeError(f"model: {attr} must be a positive integer but found {value!r}")
-    return int(value)
 
 
 def _is_linear(model):
@@ -175,15 +170,12 @@ class KalmanFilter:
     """
 
     def __init__(self, model, ts, q, r, *, x0=None, p0=None, steady=False):
-        nx, nu, ny = (_size(model, a) for a in ("nx", "nu", "ny"))
-        if not callable(getattr(model, "linearize", None)):
-            raise ArgumentTypeError("model: has no method 'linearize'")
-        self._c = check_array("model.c", model.c, (ny, nx))
+        nx, nu, ny, self._c = model_sizes(model)
         self._ts = check_real("ts", ts)
         if not self._ts > 0:
             raise MpctuneError(f"ts: must be positive and finite but found {self._ts}")
         if not isinstance(steady, bool | np.bool_):
-            raise ArgumentTypeError(f"steady: expected a bool but found {type(steady).__name__}")
+            raise TypeError(f"steady: expected a bool but found {type(steady).__name__}")
         self._q = check_covariance("q", q, nx)
         self._r = check_covariance("r", r, ny, definite=True)
         x0 = None if x0 is None else check_array("x0", x0, (nx,))
@@ -267,20 +259,20 @@ class KalmanFilter:
             raise MpctuneError("a: give both a= and b=, or neither")
         if a is not None:
             a, b = check_array("a", a, (nx, nx)), check_array("b", b, (nx, nu))
-        if self.steps > 0:
+        if self._steps > 0:
             if a is None:
-                a, b = self._model.linearize(self.x.copy(), self._ts)
+                a, b = self._model.linearize(self._x.copy(), self._ts)
                 a = check_array("model.linearize()[0]", a, (nx, nx))
                 b = check_array("model.linearize()[1]", b, (nx, nu))
                 a, b = discretize_if_continuous(self._model, a, b, self._ts)
             with np.errstate(over="ignore", invalid="ignore"):
-                xp = a @ self.x + b @ u_prev
-                pp = a @ self.p @ a.T + self._q
+                xp = a @ self._x + b @ u_prev
+                pp = a @ self._p @ a.T + self._q
                 pp = 0.5 * (pp + pp.T)
             if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(pp))):
                 raise NumericalError(_OVERFLOW)
         else:
-            xp, pp = self.x.copy(), self.p.copy()
+            xp, pp = self._x.copy(), self._p.copy()
         c, r = self._c, self._r
         with np.errstate(over="ignore", invalid="ignore"):  # overflow: judged below
             e = y - c @ xp
@@ -302,15 +294,40 @@ class KalmanFilter:
             x = xp + k @ e
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
             raise NumericalError(_OVERFLOW)
-        self.x, self.p, self.innovation, self.gain = x, p, e, k
-        self.steps += 1
+        self._x, self._p, self._innovation, self._gain = x, p, e, k
+        self._steps += 1
         return x.copy()
 
     def reset(self):
         """Back to the state right after construction."""
         x0, p0, e0, k0 = self._initial
-        self.x, self.p, self.innovation, self.gain = x0.copy(), p0.copy(), e0.copy(), k0.copy()
-        self.steps = 0
+        self._x, self._p, self._innovation, self._gain = x0.copy(), p0.copy(), e0.copy(), k0.copy()
+        self._steps = 0
+
+    @property
+    def x(self):
+        """ndarray (nx,): the estimate ``x̂_k``; ``x0`` before the first update."""
+        return self._x.copy()
+
+    @property
+    def p(self):
+        """ndarray (nx, nx): the covariance ``P_k`` of the estimate."""
+        return self._p.copy()
+
+    @property
+    def innovation(self):
+        """ndarray (ny,): innovation ``e_k = y_k − C x̂⁻_k`` of the last update; zeros before."""
+        return self._innovation.copy()
+
+    @property
+    def gain(self):
+        """ndarray (nx, ny): gain ``K_k`` of the last update; zeros before (``K∞`` if steady)."""
+        return self._gain.copy()
+
+    @property
+    def steps(self):
+        """int: updates since construction or ``reset()``."""
+        return self._steps
 
     @property
     def model(self):
@@ -355,11 +372,11 @@ class KalmanFilter:
     def __reduce__(self):
         """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
         state = {
-            "x": self.x.copy(),
-            "p": self.p.copy(),
-            "innovation": self.innovation.copy(),
-            "gain": self.gain.copy(),
-            "steps": self.steps,
+            "x": self._x.copy(),
+            "p": self._p.copy(),
+            "innovation": self._innovation.copy(),
+            "gain": self._gain.copy(),
+            "steps": self._steps,
         }
         return (
             type(self)._from_state,
@@ -395,14 +412,14 @@ class KalmanFilter:
             )
             s = field(d, _FORMAT, "state")
             nx, _, ny = kf._dims
-            kf.x = check_array("x", field(s, _FORMAT, "x"), (nx,))
-            kf.p = check_array("p", field(s, _FORMAT, "p"), (nx, nx))
-            kf.innovation = check_array("innovation", field(s, _FORMAT, "innovation"), (ny,))
-            kf.gain = check_array("gain", field(s, _FORMAT, "gain"), (nx, ny))
+            kf._x = check_array("x", field(s, _FORMAT, "x"), (nx,))
+            kf._p = check_array("p", field(s, _FORMAT, "p"), (nx, nx))
+            kf._innovation = check_array("innovation", field(s, _FORMAT, "innovation"), (ny,))
+            kf._gain = check_array("gain", field(s, _FORMAT, "gain"), (nx, ny))
             steps = field(s, _FORMAT, "steps")
             if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
                 raise MpctuneError(f"steps: must be an integer >= 0 but found {steps!r}")
-            kf.steps = int(steps)
+            kf._steps = int(steps)
             return kf
 
         return restoring(_FORMAT, build)
@@ -411,5 +428,5 @@ class KalmanFilter:
         nx, nu, ny = self._dims
         return (
             f"KalmanFilter(nx={nx}, nu={nu}, ny={ny}, ts={self._ts}, "
-            f"steady={self._steady_flag}, steps={self.steps})"
+            f"steady={self._steady_flag}, steps={self._steps})"
         )

@@ -6,7 +6,7 @@ import numpy as np
 import scipy.linalg
 
 from ._state import field, open_payload, payload, restoring
-from ._validate import check_array, check_real
+from ._validate import MpctuneError, check_array, check_real
 
 _FORMAT = "mpctune.reference.LinearModel"
 
@@ -41,11 +41,24 @@ class LinearModel:
     """
 
     def __init__(self, a, b, c):
-        a = check_array("a", a, (None, None))
+        # The core's order: the three conversions, then sizes and shapes, then finiteness.
+        a, b, c = (
+            check_array(n, v, (None, None), finite=False)
+            for n, v in zip("abc", (a, b, c), strict=True)
+        )
         nx = a.shape[0]
-        self._a = check_array("a", a, (nx, nx))
-        self._b = check_array("b", b, (nx, None))
-        self._c = check_array("c", c, (None, nx))
+        if nx == 0:
+            raise MpctuneError("a: must have at least one state")
+        check_array("a", a, (nx, nx), finite=False)
+        if b.shape[1] == 0:
+            raise MpctuneError("b: must have at least one input column")
+        check_array("b", b, (nx, None), finite=False)
+        if c.shape[0] == 0:
+            raise MpctuneError("c: must have at least one output row")
+        check_array("c", c, (None, nx), finite=False)
+        self._a, self._b, self._c = (
+            check_array(n, v, v.shape) for n, v in zip("abc", (a, b, c), strict=True)
+        )
 
     @staticmethod
     def from_continuous(a, b, c, ts):
@@ -96,10 +109,10 @@ class LinearModel:
         cont = LinearModel(a, b, c)
         ts = check_real("ts", ts)
         if ts <= 0.0:
-            raise ValueError(f"ts: must be positive and finite but found {ts}")
+            raise MpctuneError(f"ts: must be positive and finite but found {ts}")
         a_d, b_d = _zoh(cont._a, cont._b, ts)
         if not (np.all(np.isfinite(a_d)) and np.all(np.isfinite(b_d))):
-            raise ValueError(
+            raise MpctuneError(
                 f"ts: the discretised model exp([[A, B], [0, 0]] ts) is not finite at ts = {ts} "
                 "(overflow: too fast an unstable mode for this sample time)"
             )

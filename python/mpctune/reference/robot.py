@@ -46,18 +46,42 @@ import numbers
 import numpy as np
 import scipy.linalg
 
+from mpctune import _core
+
 from ._state import field, open_payload, payload, restoring
+from ._validate import (
+    MpctuneError,
+    NumericalError,
+    ShapeError,
+    as_real_array,
+    check_positive_int,
+)
 
 __all__ = ["MovingSlide"]
 
+# The robot's constants are the core's (rust/robot/params.rs), read from ``mpctune._core``.
+
 #: Branch signs sigma_i of the four sliders (1, 3 to the left, 2, 4 to the right).
-_SIGMA = np.array([-1.0, 1.0, -1.0, 1.0])
+_SIGMA = np.array(_core.BRANCH)
 
-#: Workspace half-widths (DESIGN §3): |x| <= 0.20 m, |y| <= 0.15 m, |psi| <= 10 deg.
-_WORKSPACE = (0.20, 0.15, np.deg2rad(10.0))
+#: Workspace half-widths ``(x̄, ȳ, ψ̄)`` (DESIGN §3): |x| <= 0.20 m, |y| <= 0.15 m, |psi| <= 10 deg.
+_WORKSPACE = tuple(_core.WORKSPACE)
 
-#: A link whose remaining "horizontal reach" sqrt(L^2 - dy^2) is below this fraction
-#: of L is treated as unreachable (fully stretched: J and M blow up there).
+#: Reach margin μ: every link must satisfy sqrt(L² − (P_iy − Y_i)²) >= μ L over the workspace.
+_REACH_MARGIN = _core.REACH_MARGIN
+
+#: Largest length [m] accepted for ``rail_y``, ``link_length`` and the joint coordinates.
+_MAX_LENGTH = _core.MAX_LENGTH
+
+#: The parameters a robot takes when they are left out (the core's ``MovingSlideParams::default``).
+DEFAULTS = _core.MovingSlide.DEFAULTS
+
+#: RK4 sub-steps of :meth:`MovingSlide.simulate_step` when ``substeps`` is left out.
+DEFAULT_SUBSTEPS = _core.DEFAULT_SUBSTEPS
+
+#: A pose where a link's remaining "horizontal reach" sqrt(L^2 - dy^2) is at most this fraction
+#: of L is unreachable (fully stretched: J and M blow up there); the core's ``L² − d² <= τ L²``
+#: with τ = 1e-12.
 _STRETCH_TOL = 1e-6
 _FORMAT = "mpctune.reference.MovingSlide"
 
@@ -66,42 +90,57 @@ _FORMAT = "mpctune.reference.MovingSlide"
 
 
 def _real_scalar(name, value):
-    """Return ``value`` as a finite float; raise ``TypeError``/``ValueError`` naming it."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (numbers.Real, np.ndarray)):
-        raise TypeError(f"{name}: expected a real number but found {value!r}")
-    arr = np.asarray(value)
-    if arr.ndim != 0 or arr.dtype.kind not in "iuf":
-        raise ValueError(f"{name}: expected a real scalar but found {value!r}")
-    out = float(arr)
-    if not np.isfinite(out):
-        raise ValueError(f"{name}: must be finite but found {out!r}")
-    return out
+    """``value`` as a float (NaN and ±inf pass: the caller checks the range).
+
+    ``TypeError`` naming the argument unless it is a real number (a 0-d real array included,
+    ``bool`` not), as the core's ``real_arg``.
+    """
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected a real number but found {type(value).__name__}")
+    if isinstance(value, numbers.Real):
+        return float(value)
+    if isinstance(value, np.ndarray) and value.ndim == 0 and value.dtype.kind in "iuf":
+        return float(value)
+    raise TypeError(f"{name}: expected a real number but found {type(value).__name__}")
+
+
+def _positive_ts(ts):
+    """``ts`` as a float, positive and finite (``MpctuneError`` naming ``ts`` otherwise)."""
+    ts = _real_scalar("ts", ts)
+    if not (np.isfinite(ts) and ts > 0.0):
+        raise MpctuneError(f"ts: must be positive and finite, found {ts}")
+    return ts
 
 
 def _real_array(name, value, n, batch):
     """Validate a real, finite array of shape ``(n,)`` (or ``(M, n)`` if ``batch``).
 
     Returns ``(array2d, batched)`` where ``array2d`` has shape ``(M, n)`` (``M = 1`` for
-    a single vector) and ``batched`` says whether the input was 2-D.
+    a single vector) and ``batched`` says whether the input was 2-D. ``TypeError`` for a
+    non-real input, ``ShapeError`` for a wrong shape, ``MpctuneError`` for NaN/Inf.
     """
     expected = f"({n},) or (M, {n})" if batch else f"({n},)"
-    try:
-        arr = np.asarray(value)
-    except Exception as exc:  # pragma: no cover - exotic inputs
-        raise ValueError(f"{name}: expected an array of shape {expected}") from exc
-    if arr.dtype.kind not in "iuf":
-        raise ValueError(
-            f"{name}: expected real numbers of shape {expected} but found dtype {arr.dtype}"
-        )
+    arr = as_real_array(name, value)
     ok = arr.shape == (n,) or (batch and arr.ndim == 2 and arr.shape[1] == n)
     if not ok:
-        raise ValueError(f"{name}: expected {expected} but found {arr.shape}")
-    arr = arr.astype(float)
+        found = f"({arr.shape[0]},)" if arr.ndim == 1 else str(arr.shape)
+        raise ShapeError(f"{name}: expected {expected} but found {found}")
     if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name}: contains non-finite values (NaN or inf)")
+        raise MpctuneError(f"{name}: contains NaN or Inf")
     if arr.ndim == 1:
         return arr[None, :], False
     return arr, True
+
+
+def _positive_finite(name, v):
+    if not (np.isfinite(v) and v > 0.0):
+        raise MpctuneError(f"{name}: must be positive and finite, found {v}")
+
+
+def _length(name, v):
+    _positive_finite(name, v)
+    if v > _MAX_LENGTH:
+        raise MpctuneError(f"{name}: must be at most {_MAX_LENGTH} m, found {v}")
 
 
 def _solve(m, rhs):
@@ -173,47 +212,52 @@ class MovingSlide:
     nx = 6
     nu = 4
     ny = 3
+    #: The parameters a robot takes when they are left out: the core's
+    #: ``mpctune.MovingSlide.DEFAULTS`` (``MovingSlideParams::default``, DESIGN §3), read-only.
+    DEFAULTS = DEFAULTS
 
     def __init__(
         self,
-        rail_y=0.45,
-        joints=((-0.15, 0.05), (0.15, 0.05), (-0.15, -0.05), (0.15, -0.05)),
-        link_length=0.60,
-        platform_mass=6.0,
-        platform_inertia=0.06,
-        slider_mass=2.0,
-        slider_friction=20.0,
-        force_limit=300.0,
+        rail_y=None,
+        joints=None,
+        link_length=None,
+        platform_mass=None,
+        platform_inertia=None,
+        slider_mass=None,
+        slider_friction=None,
+        force_limit=None,
     ):
-        positive = {
+        given = {
             "rail_y": rail_y,
             "link_length": link_length,
             "platform_mass": platform_mass,
             "platform_inertia": platform_inertia,
             "slider_mass": slider_mass,
+            "slider_friction": slider_friction,
             "force_limit": force_limit,
         }
-        values = {}
-        for name, value in positive.items():
-            v = _real_scalar(name, value)
-            if v <= 0.0:
-                raise ValueError(f"{name}: must be positive but found {v!r}")
-            values[name] = v
-        b = _real_scalar("slider_friction", slider_friction)
-        if b < 0.0:
-            raise ValueError(f"slider_friction: must be non-negative but found {b!r}")
-
-        try:
-            jarr = np.asarray(joints)
-        except Exception as exc:  # pragma: no cover - ragged sequences etc.
-            raise ValueError("joints: expected a (4, 2) array of real numbers") from exc
-        if jarr.dtype.kind not in "iuf":
-            raise ValueError(f"joints: expected real numbers but found dtype {jarr.dtype}")
+        # Types first (as the binding converts its arguments), then the core's checks in its
+        # order: rail_y, joints, link_length, the masses, friction, force limit, the reach.
+        values = {k: DEFAULTS[k] if v is None else _real_scalar(k, v) for k, v in given.items()}
+        jarr = as_real_array("joints", DEFAULTS["joints"] if joints is None else joints)
+        if jarr.ndim != 2:
+            raise ShapeError(f"joints: expected a 2-D array but found {jarr.shape}")
         if jarr.shape != (4, 2):
-            raise ValueError(f"joints: expected (4, 2) but found {jarr.shape}")
-        jarr = jarr.astype(float)
-        if not np.all(np.isfinite(jarr)):
-            raise ValueError("joints: contains non-finite values (NaN or inf)")
+            raise ShapeError(f"joints: expected (4, 2) but found {jarr.shape}")
+        _length("rail_y", values["rail_y"])
+        if not (np.all(np.isfinite(jarr)) and np.all(np.abs(jarr) <= _MAX_LENGTH)):
+            raise MpctuneError(
+                f"joints: must be finite and within ±{_MAX_LENGTH} m, found {jarr.tolist()}"
+            )
+        _length("link_length", values["link_length"])
+        for name in ("platform_mass", "platform_inertia", "slider_mass"):
+            _positive_finite(name, values[name])
+        b = values["slider_friction"]
+        if not (np.isfinite(b) and b >= 0.0):
+            raise MpctuneError(f"slider_friction: must be finite and >= 0, found {b}")
+        # +inf is accepted and means "no force limit"; NaN, 0 and negatives are not.
+        if np.isnan(values["force_limit"]) or values["force_limit"] <= 0.0:
+            raise MpctuneError(f"force_limit: must be positive, found {values['force_limit']}")
 
         self._rail_y = values["rail_y"]
         self._joints = jarr
@@ -307,34 +351,33 @@ class MovingSlide:
         )
 
     def _check_workspace_reach(self):
-        """Check :math:`\\max |P_{iy} - Y_i| < L` over the workspace, per link.
+        """Check :math:`\\sqrt{L^2 - (P_{iy} - Y_i)^2} \\ge \\mu L` over the workspace, per link.
 
         :math:`P_{iy} - Y_i = y + a_i\\sin\\psi + b_i\\cos\\psi - Y_i` is affine in
         :math:`y` and a sinusoid in :math:`\\psi`, so its extremes over the box lie at
-        :math:`y = \\pm 0.15` and at :math:`\\psi = \\pm 10°` or at a stationary point
-        :math:`\\tan\\psi = a_i / b_i` inside the range.
+        :math:`y = \\pm\\bar y` and at :math:`\\psi \\in \\{-\\bar\\psi, 0, \\bar\\psi\\}` or at a
+        stationary point :math:`\\tan\\psi = a_i / b_i` inside the range; μ is the core's
+        ``REACH_MARGIN``. The first link that fails is named, with the shortest length that
+        reaches.
         """
-        _, y_max, psi_max = _WORKSPACE
-        lim = self._link_length * np.sqrt(1.0 - _STRETCH_TOL**2)
+        x_max, y_max, psi_max = _WORKSPACE
+        length = self._link_length
         for i, (a, bb) in enumerate(self._joints):
-            psis = [-psi_max, psi_max]
-            base = np.arctan2(a, bb)
-            for k in (-1, 0, 1):
-                cand = base + k * np.pi
-                if -psi_max < cand < psi_max:
-                    psis.append(cand)
-            psis = np.array(psis)
-            ry = a * np.sin(psis) + bb * np.cos(psis)
-            worst = max(
-                np.max(np.abs(y_max + ry - self._rails[i])),
-                np.max(np.abs(-y_max + ry - self._rails[i])),
-            )
-            if worst >= lim:
-                raise ValueError(
-                    f"link_length: link {i + 1} of length {self._link_length:g} m cannot "
-                    f"reach its rail (Y = {self._rails[i]:+g} m, rail_y) everywhere in the "
-                    f"workspace |x|<=0.20 m, |y|<=0.15 m, |psi|<=10 deg: needs more than "
-                    f"{worst:.6g} m"
+            crit = np.arctan2(a, bb)
+            psis = np.array([-psi_max, 0.0, psi_max, crit, crit - np.sign(crit) * np.pi])
+            psis = psis[np.abs(psis) <= psi_max]
+            height = a * np.sin(psis) + bb * np.cos(psis) - self._rails[i]
+            d = np.abs(np.concatenate([height - y_max, height + y_max]))
+            worst = int(np.argmax(d))
+            if length**2 - d[worst] ** 2 < (_REACH_MARGIN * length) ** 2:
+                y = -y_max if worst < psis.size else y_max
+                psi = psis[worst % psis.size]
+                need = d[worst] / np.sqrt(1.0 - _REACH_MARGIN**2)
+                raise MpctuneError(
+                    f"link_length: link {i + 1} must be at least {need:.6f} m to reach its rail "
+                    f"(Y = {self._rails[i]:.6f} m) with margin {_REACH_MARGIN} over the "
+                    f"workspace (worst pose x = ±{x_max}, y = {y:.3f}, "
+                    f"psi = {np.rad2deg(psi):.3f} deg), found {length} m"
                 )
 
     # ------------------------------------------------------------------ kinematics
@@ -360,7 +403,7 @@ class MovingSlide:
         if np.any(bad):
             row, link = (int(v) for v in np.argwhere(bad)[0])
             where = f" (row {row})" if pose.shape[0] > 1 else ""
-            raise ValueError(
+            raise MpctuneError(
                 f"{name}: link {link + 1} cannot reach its rail{where}: "
                 f"|P_y - Y| = {abs(d[row, link]):.6g} m >= L = {length:g} m "
                 f"at pose {pose[row].tolist()}"
@@ -499,7 +542,7 @@ class MovingSlide:
         p, pb = _real_array("pose", pose, 3, batch=True)
         v, vb = _real_array("velocity", velocity, 3, batch=True)
         if pb != vb or p.shape != v.shape:
-            raise ValueError(
+            raise ShapeError(
                 f"velocity: expected the shape of pose {np.shape(pose)} but found "
                 f"{np.shape(velocity)}"
             )
@@ -576,7 +619,7 @@ class MovingSlide:
         us, ub = _real_array("u", u, 4, batch=True)
         if xb != ub or xs.shape[0] != us.shape[0]:
             expected = f"({xs.shape[0]}, 4)" if xb else "(4,)"
-            raise ValueError(f"u: expected {expected} to match x but found {np.shape(u)}")
+            raise ShapeError(f"u: expected {expected} to match x but found {np.shape(u)}")
         acc = self._acceleration2d(xs, us, "x")
         return acc if xb else acc[0]
 
@@ -656,9 +699,7 @@ class MovingSlide:
         >>> a.shape, b.shape
         ((6, 6), (6, 4))
         """
-        ts = _real_scalar("ts", ts)
-        if ts <= 0.0:
-            raise ValueError(f"ts: must be positive but found {ts!r}")
+        ts = _positive_ts(ts)
         a_c, b_c = self.continuous(x)
         aug = np.zeros((10, 10))
         aug[:6, :6] = a_c
@@ -666,10 +707,10 @@ class MovingSlide:
         e = scipy.linalg.expm(aug * ts)
         a, b = e[:6, :6].copy(), e[:6, 6:].copy()
         if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
-            raise ValueError("ts: the discretisation overflowed (ts too large?)")
+            raise NumericalError("numerical failure: discrete model is not finite (ts too large?)")
         return a, b
 
-    def simulate_step(self, x, u, ts, substeps=10):
+    def simulate_step(self, x, u, ts, substeps=None):
         """Advance the nonlinear plant by one sampling period (classic RK4, input held).
 
         With :math:`h = T_s / n` and :math:`\\phi(\\mathbf{x}) = [\\dot{\\mathbf{y}};
@@ -691,8 +732,9 @@ class MovingSlide:
             Slider forces held over the period (zero-order hold, not clipped).
         ts : float
             Sampling period [s], positive.
-        substeps : int, default 10
-            Number of RK4 sub-steps, at least 1.
+        substeps : int, optional
+            Number of RK4 sub-steps in ``[1, MAX_SUBSTEPS]``; default ``DEFAULT_SUBSTEPS``
+            (the core's constants).
 
         Returns
         -------
@@ -713,14 +755,12 @@ class MovingSlide:
         """
         xs, _ = _real_array("x", x, 6, batch=False)
         us, _ = _real_array("u", u, 4, batch=False)
-        ts = _real_scalar("ts", ts)
-        if ts <= 0.0:
-            raise ValueError(f"ts: must be positive but found {ts!r}")
-        if isinstance(substeps, (bool, np.bool_)) or not isinstance(substeps, numbers.Integral):
-            raise TypeError(f"substeps: expected a positive integer but found {substeps!r}")
-        n = int(substeps)
-        if n < 1:
-            raise ValueError(f"substeps: expected a positive integer but found {n}")
+        n = (
+            DEFAULT_SUBSTEPS
+            if substeps is None
+            else check_positive_int("substeps", substeps, 1, _core.MAX_SUBSTEPS)
+        )
+        ts = _positive_ts(ts)
         h = ts / n
         name = "x (during simulate_step)"
 
@@ -735,5 +775,5 @@ class MovingSlide:
             k4 = rhs(z + h * k3)
             z = z + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         if not np.all(np.isfinite(z)):
-            raise ValueError("x: the simulation diverged to non-finite values")
+            raise NumericalError("numerical failure: RK4 stage state is not finite")
         return z[0]

@@ -21,12 +21,14 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg
 
+from mpctune import _core
+
 from ._validate import NumericalError, check_array, check_symmetric
 from .predict import prediction_matrices, terminal_matrices
 
 #: Largest ``(max L_ii / min L_ii)²`` of the Cholesky factor of ``H = Qu + BᵀPB`` accepted per
 #: stage (the Rust core's ``MAX_STAGE_CONDITION``): beyond it the gains lose > 4 digits.
-MAX_STAGE_CONDITION = 1e12
+MAX_STAGE_CONDITION = _core.MAX_STAGE_CONDITION
 
 
 def sqrt_factor(q):

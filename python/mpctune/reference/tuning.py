@@ -23,37 +23,38 @@ import math
 
 import numpy as np
 
+from mpctune import _core
 from mpctune._core import DISPERSION_FLOOR
 
 from ._state import field, open_payload, payload, restoring
-from ._validate import check_array, check_real
+from ._validate import MpctuneError, check_array, check_choice, check_real
 
 #: Default forgetting factor λ (paper: 0.93 ⇔ half-time ≈ 9.55 steps).
 DEFAULT_FORGETTING = 0.93
 LAWS = ("precision", "factor", "power")
 #: Exponent ``p`` each law fixes; ``"power"`` takes it as a parameter.
 FIXED_EXPONENTS = {"precision": 1.0, "factor": 2.0}
-#: Largest exponent accepted (as the core's ``MAX_EXPONENT``).
-MAX_EXPONENT = 8.0
-#: Default exponent of the ``"power"`` law.
-DEFAULT_POWER_EXPONENT = 0.5
+#: Largest exponent accepted (the core's ``MAX_EXPONENT``).
+MAX_EXPONENT = _core.MAX_EXPONENT
+#: Default exponent of the ``"power"`` law (the core's ``DEFAULT_POWER_EXPONENT``).
+DEFAULT_POWER_EXPONENT = _core.DEFAULT_POWER_EXPONENT
 
 
 def _forgetting(name, half_name, forgetting, half_time, default):
     """``λ`` from ``forgetting`` or ``half_time`` (at most one of them; else ``default``)."""
     if forgetting is not None and half_time is not None:
-        raise ValueError(f"{name}: give only one of {name} / {half_name}")
+        raise MpctuneError(f"{name}: give only one of {name} / {half_name}")
     if half_time is not None:
         half_time = check_real(half_name, half_time)
         if half_time <= 0.0:
-            raise ValueError(f"{half_name}: must be > 0 but found {half_time}")
+            raise MpctuneError(f"{half_name}: must be > 0 but found {half_time}")
         lam = 2.0 ** (-1.0 / half_time)
         if not 0.0 < lam < 1.0:  # ℓ½ so small/large that λ rounds to 0 or 1
-            raise ValueError(f"{half_name}: gives forgetting {lam} outside (0, 1)")
+            raise MpctuneError(f"{half_name}: gives forgetting {lam} outside (0, 1)")
         return lam
     lam = default if forgetting is None else check_real(name, forgetting)
     if not 0.0 < lam < 1.0:
-        raise ValueError(f"{name}: must be in (0, 1) but found {lam}")
+        raise MpctuneError(f"{name}: must be in (0, 1) but found {lam}")
     return lam
 
 
@@ -154,37 +155,38 @@ class CovarianceTuning:
         )
         phi = check_real("phi", phi)
         if phi <= 0.0:
-            raise ValueError(f"phi: must be > 0 but found {phi}")
+            raise MpctuneError(f"phi: must be > 0 but found {phi}")
         d0 = check_real("initial_dispersion", initial_dispersion)
         if d0 <= 0.0:
-            raise ValueError(f"initial_dispersion: must be > 0 but found {d0}")
+            raise MpctuneError(f"initial_dispersion: must be > 0 but found {d0}")
         dmin = check_real("min_dispersion", min_dispersion)
         if dmin < 0.0:
-            raise ValueError(f"min_dispersion: must be >= 0 but found {dmin}")
-        if not isinstance(law, str) or law not in LAWS:
-            raise ValueError(f"law: must be one of {LAWS} but found {law!r}")
+            raise MpctuneError(f"min_dispersion: must be >= 0 but found {dmin}")
+        check_choice("law", law, LAWS)
         fixed = FIXED_EXPONENTS.get(law)
         if exponent is None:
             p = DEFAULT_POWER_EXPONENT if fixed is None else fixed
         else:
             p = check_real("exponent", exponent)
             if p <= 0.0:
-                raise ValueError(f"exponent: must be > 0 but found {p}")
+                raise MpctuneError(f"exponent: must be > 0 but found {p}")
             if p > MAX_EXPONENT:
-                raise ValueError(f"exponent: must be <= {MAX_EXPONENT} but found {p}")
+                raise MpctuneError(f"exponent: must be <= {MAX_EXPONENT} but found {p}")
             if fixed is not None and p != fixed:
-                raise ValueError(
+                raise MpctuneError(
                     f"exponent: the {law} law fixes the exponent to {fixed}; "
                     f"use law='power' for {p}"
                 )
         q0 = check_real("level", level)
         if q0 <= 0.0:
-            raise ValueError(f"level: must be > 0 but found {q0}")
+            raise MpctuneError(f"level: must be > 0 but found {q0}")
         dmax = check_real("max_dispersion", max_dispersion, allow_inf=True)
         if not dmax > dmin:
-            raise ValueError(f"max_dispersion: must be > min_dispersion = {dmin} but found {dmax}")
+            raise MpctuneError(
+                f"max_dispersion: must be > min_dispersion = {dmin} but found {dmax}"
+            )
         if q0 < np.finfo(float).tiny:
-            raise ValueError(f"level: must be a normal number but found {q0:e}")
+            raise MpctuneError(f"level: must be a normal number but found {q0:e}")
         # Qy = q0 d^-p and its square root must be normal positive numbers wherever the clamp
         # lets the eigenvalues go: at d0 (clamped), at the floor and at the ceiling.
         for name, d in (
@@ -200,7 +202,7 @@ class CovarianceTuning:
             tiny = np.finfo(float).tiny
             if not (math.isfinite(w) and math.isfinite(root) and w >= tiny and root >= tiny):
                 what = "underflows" if math.isfinite(w) else "overflows"
-                raise ValueError(
+                raise MpctuneError(
                     f"{name}: at {d:e} the {law} law (level {q0:e}, exponent {p}) "
                     f"gives Qy = {w:e}, which {what}"
                 )
@@ -446,10 +448,10 @@ def calibrate_phi(errors):
     """
     e = check_array("errors", errors, (None, None))
     if e.shape[0] < 1 or e.shape[1] < 1:
-        raise ValueError(f"errors: expected (M, ny) with M, ny >= 1 but found {e.shape}")
+        raise MpctuneError(f"errors: expected (M, ny) with M, ny >= 1 but found {e.shape}")
     mean_sq = float(np.mean(np.sum(e * e, axis=1)))
     if mean_sq <= 0.0:
-        raise ValueError("errors: all errors are zero, phi is undefined")
+        raise MpctuneError("errors: all errors are zero, phi is undefined")
     return e.shape[1] / mean_sq
 
 
@@ -540,8 +542,7 @@ def penalisation(cov, law, min_dispersion, *, exponent=None, level=1.0, max_disp
     >>> penalisation(cov, "power", 1.0, exponent=0.5, level=2.0).tolist()  # eigenvalues ≥ 1
     [[1.0, 0.0], [0.0, 2.0]]
     """
-    if law not in LAWS:
-        raise ValueError(f"law: must be one of {LAWS} but found {law!r}")
+    check_choice("law", law, LAWS)
     p = FIXED_EXPONENTS.get(law, DEFAULT_POWER_EXPONENT if exponent is None else exponent)
     cov = np.asarray(cov, dtype=float)
     lam, v = np.linalg.eigh(0.5 * (cov + cov.T))

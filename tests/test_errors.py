@@ -41,7 +41,8 @@ def _closed_loop_numerical(lib):
     )
 
 
-# name -> (failing call, class raised, a fragment of the message both backends share)
+# name -> (failing call, class raised, a fragment of the message both backends share); the
+# rejected arguments (ShapeError, MpctuneError, TypeError) are rows of tests/test_parity.py.
 CASES = {
     "riccati-conditioning": (
         lambda lib: _ill_conditioned(lib).step(np.zeros(2), np.zeros(2)),
@@ -52,37 +53,6 @@ CASES = {
         _closed_loop_numerical,
         "NumericalError",
         "ill-conditioned",
-    ),
-    "step-x-shape": (
-        lambda lib: lib.Controller(_linear(lib), 2, 0.1, np.eye(2), np.eye(2)).step(
-            np.zeros(3), np.zeros(2)
-        ),
-        "ShapeError",
-        "x: expected (2,) but found (3,)",
-    ),
-    "linear-model-b-shape": (
-        lambda lib: lib.LinearModel(np.eye(2), np.zeros((3, 1)), np.eye(2)),
-        "ShapeError",
-        "b:",
-    ),
-    "step-x-nan-raise": (
-        lambda lib: lib.Controller(_linear(lib), 2, 0.1, np.eye(2), np.eye(2)).step(
-            np.array([np.nan, 0.0]), np.zeros(2)
-        ),
-        "MpctuneError",
-        "x: contains NaN or Inf",
-    ),
-    "horizon-zero": (
-        lambda lib: lib.Controller(_linear(lib), 0, 0.1, np.eye(2), np.eye(2)),
-        "MpctuneError",
-        "horizon:",
-    ),
-    "qu-not-symmetric": (
-        lambda lib: lib.Controller(
-            _linear(lib), 2, 0.1, np.eye(2), np.array([[1.0, 0.5], [0.0, 1.0]])
-        ),
-        "MpctuneError",
-        "qu: must be symmetric",
     ),
 }
 

@@ -180,35 +180,8 @@ def test_given_ab_replaces_the_model(be):
 
 
 # ------------------------------------------------------------------ validation
-def _bad_args():
-    q, r = np.diag([1e-4, 1e-3]), [[1e-2]]
-    return [
-        ("q shape", dict(q=np.eye(3)), "q:"),
-        ("q asymmetric", dict(q=[[1.0, 0.5], [0.0, 1.0]]), "q: must be symmetric"),
-        ("q indefinite", dict(q=[[1.0, 0.0], [0.0, -1e-3]]), "q: must be symmetric positive"),
-        ("q nan", dict(q=[[np.nan, 0.0], [0.0, 1.0]]), "q:"),
-        ("r singular", dict(r=[[0.0]]), "r: must be symmetric positive definite"),
-        ("r inf", dict(r=[[np.inf]]), "r:"),
-        ("x0 shape", dict(x0=[1.0, 2.0, 3.0]), "x0:"),
-        ("x0 nan", dict(x0=[np.nan, 0.0]), "x0:"),
-        ("p0 indefinite", dict(p0=-np.eye(2)), "p0: must be symmetric positive"),
-        ("ts zero", dict(ts=0.0), "ts:"),
-        ("ts nan", dict(ts=np.nan), "ts:"),
-        ("steady with p0", dict(steady=True, p0=np.eye(2)), "p0:"),
-    ], (q, r)
-
-
-BAD, (Q_OK, R_OK) = _bad_args()
-
-
-@pytest.mark.parametrize("be", BACKENDS)
-@pytest.mark.parametrize(("label", "kw", "prefix"), BAD, ids=[b[0] for b in BAD])
-def test_bad_arguments_are_value_errors_naming_the_argument(be, label, kw, prefix):
-    args = {"ts": 0.05, "q": Q_OK, "r": R_OK, **kw}
-    ts, q, r = args.pop("ts"), args.pop("q"), args.pop("r")
-    with pytest.raises(ValueError) as info:
-        be.KalmanFilter(oscillator(be), ts, q, r, **args)
-    assert str(info.value).startswith(prefix), str(info.value)
+# The rejected constructor and update arguments are rows of tests/test_parity.py.
+Q_OK, R_OK = np.diag([1e-4, 1e-3]), [[1e-2]]
 
 
 @pytest.mark.parametrize("be", BACKENDS)
@@ -220,16 +193,6 @@ def test_steady_is_refused_for_state_dependent_and_undetectable_models(be):
     unseen = be.LinearModel([[1.5, 0.0], [0.0, 0.5]], [[1.0], [1.0]], [[0.0, 1.0]])
     with pytest.raises(ValueError, match=r"^steady: the filter DARE has no stabilising"):
         be.KalmanFilter(unseen, 0.1, np.eye(2), [[1.0]], steady=True)
-
-
-@pytest.mark.parametrize("be", BACKENDS)
-def test_wrong_types_are_type_errors(be):
-    with pytest.raises(TypeError):
-        be.KalmanFilter(oscillator(be), "0.1", Q_OK, R_OK)
-    with pytest.raises(TypeError):
-        be.KalmanFilter(oscillator(be), 0.1, Q_OK, R_OK, steady="yes")
-    with pytest.raises((TypeError, ValueError), match="model"):
-        be.KalmanFilter(object(), 0.1, Q_OK, R_OK)
 
 
 class Failing(PyModel):

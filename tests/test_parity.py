@@ -327,6 +327,7 @@ ROBOT_METHODS = [
     ("ik-str", "inverse_kinematics", ("abc",), TypeError, "pose"),
     ("ik-up", "inverse_kinematics", (np.array([0.0, 0.6, 0.0]),), MpctuneError, "link 3"),
     ("ik-down", "inverse_kinematics", (np.array([0.0, -0.6, 0.0]),), MpctuneError, "link 1"),
+    ("ik-far-up", "inverse_kinematics", (np.array([0.0, 1e3, 0.0]),), MpctuneError, "link"),
     ("jac-shape", "jacobian", (np.zeros((2, 4)),), ShapeError, "pose"),
     ("jac-up", "jacobian", (np.array([0.0, 0.6, 0.0]),), MpctuneError, "link 3"),
     ("jdot-vel-shape", "jacobian_dot", (np.zeros(3), np.zeros(2)), ShapeError, "velocity"),

@@ -127,7 +127,6 @@ def _bad_psd():
     "override, name",
     [
         ({"horizon": 0}, "horizon"),
-        ({"horizon": 2.0}, "horizon"),
         ({"ts": 0.0}, "ts"),
         ({"ts": np.inf}, "ts"),
         ({"qy": _bad_psd()}, "qy"),
@@ -139,11 +138,10 @@ def _bad_psd():
         ({"u_min": 1.0, "u_max": -1.0}, "u_min"),
         ({"u_max": np.ones(NU + 1)}, "u_max"),
         ({"on_invalid": "ignore"}, "on_invalid"),
-        ({"tuning": "yes"}, "tuning"),
-        ({"model": object()}, "model"),
     ],
 )
 def test_controller_validation_names_argument(override, name):
+    # Wrong types (TypeError, as in the core) are rows of tests/test_parity.py.
     kw = {"model": make_model(), "horizon": N, "ts": 0.05, "qy": np.eye(NY), "qu": 0.1 * np.eye(NU)}
     kw.update(override)
     with pytest.raises(ValueError, match=rf"^{name}:"):

@@ -108,6 +108,9 @@ def test_keyword_overrides():
 )
 @pytest.mark.parametrize("bad", [0.0, -1.0, np.nan, np.inf])
 def test_positive_parameters_validated(name, bad):
+    if name == "force_limit" and bad == np.inf:
+        assert MovingSlide(force_limit=bad).force_limit == np.inf  # inf: no limit, as the core
+        return
     with pytest.raises(ValueError, match=name):
         MovingSlide(**{name: bad})
 
@@ -548,19 +551,19 @@ def test_non_finite_arguments(robot, bad):
     p = np.array([0.0, bad, 0.0])
     x = np.array([0.0, 0.0, 0.0, bad, 0.0, 0.0])
     u = np.array([0.0, 0.0, bad, 0.0])
-    with pytest.raises(ValueError, match=r"^pose: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^pose: contains NaN or Inf"):
         robot.inverse_kinematics(p)
-    with pytest.raises(ValueError, match=r"^pose: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^pose: contains NaN or Inf"):
         robot.jacobian(p)
-    with pytest.raises(ValueError, match=r"^velocity: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^velocity: contains NaN or Inf"):
         robot.jacobian_dot(np.zeros(3), p)
-    with pytest.raises(ValueError, match=r"^x: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^x: contains NaN or Inf"):
         robot.acceleration(x, np.zeros(4))
-    with pytest.raises(ValueError, match=r"^u: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^u: contains NaN or Inf"):
         robot.acceleration(np.zeros(6), u)
-    with pytest.raises(ValueError, match=r"^x: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^x: contains NaN or Inf"):
         robot.continuous(x)
-    with pytest.raises(ValueError, match=r"^u: .*non-finite"):
+    with pytest.raises(ValueError, match=r"^u: contains NaN or Inf"):
         robot.simulate_step(np.zeros(6), u, 0.02)
     with pytest.raises(ValueError, match=r"^ts: "):
         robot.linearize(np.zeros(6), bad)

@@ -1,7 +1,7 @@
-"""Validation at the Python boundary (issue 6).
+"""Validation at the Python boundary (issue 6): what the table of ``tests/test_parity.py`` lacks.
 
-Every bad argument raises ValueError or TypeError whose message (or, for pyo3's own
-argument-conversion TypeErrors, the exception's ``__notes__``) names the argument; a
+The rejected arguments of every constructor and ``step`` are rows of ``tests/test_parity.py``, run
+on both backends; here: the boundaries the core accepts, the closed loop's arguments, and that a
 rejected ``Controller.step`` leaves the controller bit-identically as it was.
 """
 
@@ -43,78 +43,6 @@ def _lin():
     return mt.LinearModel(np.eye(2), np.ones((2, 1)), np.ones((1, 2)))
 
 
-CONTROLLER_CASES = [
-    # (id, overrides, exception, fragment)
-    ("horizon-0", dict(horizon=0), ValueError, "horizon"),
-    ("horizon-neg", dict(horizon=-3), ValueError, "horizon"),
-    ("horizon-float", dict(horizon=2.5), TypeError, "horizon"),
-    ("horizon-str", dict(horizon="10"), TypeError, "horizon"),
-    ("ts-0", dict(ts=0.0), ValueError, "ts"),
-    ("ts-neg", dict(ts=-0.02), ValueError, "ts"),
-    ("ts-nan", dict(ts=np.nan), ValueError, "ts"),
-    ("ts-inf", dict(ts=np.inf), ValueError, "ts"),
-    ("ts-str", dict(ts="0.02"), TypeError, "ts"),
-    ("qy-shape", dict(qy=np.eye(2)), ValueError, "qy"),
-    ("qy-1d", dict(qy=np.ones(3)), ValueError, "qy"),
-    ("qy-scalar", dict(qy=1.0), ValueError, "qy"),
-    ("qy-3d", dict(qy=np.ones((3, 3, 1))), ValueError, "qy"),
-    ("qy-complex", dict(qy=I3.astype(complex)), TypeError, "qy"),
-    ("qy-str", dict(qy=np.full((3, 3), "a")), TypeError, "qy"),
-    ("qy-object", dict(qy=np.full((3, 3), object())), TypeError, "qy"),
-    ("qy-none-obj", dict(qy=None), TypeError, "qy"),
-    ("qy-nan", dict(qy=I3 * np.nan), ValueError, "qy"),
-    ("qy-inf", dict(qy=np.where(I3 > 0, np.inf, 0.0)), ValueError, "qy"),
-    ("qy-not-psd", dict(qy=-I3), ValueError, "qy"),
-    ("qy-indefinite", dict(qy=np.diag([1.0, -1e-3, 1.0])), ValueError, "qy"),
-    ("qy-not-symmetric", dict(qy=NOT_SYM), ValueError, "qy"),
-    ("qu-shape", dict(qu=np.eye(3)), ValueError, "qu"),
-    ("qu-complex", dict(qu=QU.astype(complex)), TypeError, "qu"),
-    ("qu-str", dict(qu=np.full((4, 4), "x")), TypeError, "qu"),
-    ("qu-nan", dict(qu=QU * np.nan), ValueError, "qu"),
-    ("qu-zero", dict(qu=0 * QU), ValueError, "qu"),
-    ("qu-psd-singular", dict(qu=np.diag([1.0, 1.0, 1.0, 0.0])), ValueError, "qu"),
-    ("qu-neg", dict(qu=-QU), ValueError, "qu"),
-    ("qu-not-symmetric", dict(qu=np.eye(4) + np.triu(np.ones((4, 4)), 1)), ValueError, "qu"),
-    ("qf-shape", dict(qf=np.eye(5)), ValueError, "qf"),
-    ("qf-not-psd", dict(qf=-np.eye(6)), ValueError, "qf"),
-    ("qf-not-symmetric", dict(qf=np.eye(6) + np.triu(np.ones((6, 6)), 1)), ValueError, "qf"),
-    ("qf-nan", dict(qf=np.eye(6) * np.nan), ValueError, "qf"),
-    ("qf-complex", dict(qf=np.eye(6).astype(complex)), TypeError, "qf"),
-    ("u_min>u_max", dict(u_min=1.0, u_max=0.0), ValueError, "u_min"),
-    ("u_min>u_max-vec", dict(u_min=[0, 0, 2, 0], u_max=[1, 1, 1, 1]), ValueError, "u_min"),
-    ("u_min-nan", dict(u_min=np.nan), ValueError, "u_min"),
-    ("u_max-nan", dict(u_max=[0, np.nan, 0, 0]), ValueError, "u_max"),
-    ("u_min-shape", dict(u_min=np.ones(3)), ValueError, "u_min"),
-    ("u_max-shape", dict(u_max=np.ones((4, 1))), ValueError, "u_max"),
-    ("u_max-str", dict(u_max="big"), TypeError, "u_max"),
-    ("u_min-complex", dict(u_min=1j), TypeError, "u_min"),
-    ("solver", dict(solver="lu"), ValueError, "solver"),
-    ("solver-type", dict(solver=3), TypeError, "solver"),
-    ("on_invalid", dict(on_invalid="ignore"), ValueError, "on_invalid"),
-    ("on_invalid-type", dict(on_invalid=None), TypeError, "on_invalid"),
-    ("tuning-type", dict(tuning=0.93), TypeError, "tuning"),
-    ("model-type", dict(model="robot"), TypeError, "model"),
-    ("model-none", dict(model=None), TypeError, "model"),
-    ("linear-qy-shape", dict(model=_lin(), qy=I3, qu=np.eye(1)), ValueError, "qy"),
-    ("linear-qu-shape", dict(model=_lin(), qy=np.eye(1), qu=QU), ValueError, "qu"),
-    (
-        "linear-qf-shape",
-        dict(model=_lin(), qy=np.eye(1), qu=np.eye(1), qf=np.eye(3)),
-        ValueError,
-        "qf",
-    ),
-]
-
-
-@pytest.mark.parametrize(
-    "over, exc, fragment", [c[1:] for c in CONTROLLER_CASES], ids=[c[0] for c in CONTROLLER_CASES]
-)
-def test_controller_rejects(over, exc, fragment):
-    kw = _ctrl_kwargs(**over)
-    args = [kw.pop(k) for k in ("model", "horizon", "ts", "qy", "qu")]
-    check_raises(exc, fragment, mt.Controller, *args, **kw)
-
-
 def test_controller_accepts_boundaries():
     r = mt.MovingSlide()
     # horizon 1, psd singular qy, infinite limits, scalar limits, equal limits
@@ -126,55 +54,9 @@ def test_controller_accepts_boundaries():
     assert np.array_equal(c.step(np.zeros(6), [0.01, 0, 0]), np.full(4, 5.0))
 
 
-def test_huge_horizon_is_value_error_not_panic():
-    # 2**62 makes faer's Mat::from_fn overflow its capacity computation without allocating.
-    check_raises(ValueError, "horizon", mt.Controller, mt.MovingSlide(), 2**62, 0.02, I3, QU)
-
-
-def test_horizon_beyond_i64_is_value_error():
-    check_raises(ValueError, "horizon", mt.Controller, mt.MovingSlide(), 2**70, 0.02, I3, QU)
-
-
 # --------------------------------------------------------------------------- CovarianceTuning
-TUNING_CASES = [
-    ("forgetting-0", dict(forgetting=0.0), ValueError, "forgetting"),
-    ("forgetting-1", dict(forgetting=1.0), ValueError, "forgetting"),
-    ("forgetting-neg", dict(forgetting=-0.5), ValueError, "forgetting"),
-    ("forgetting-gt1", dict(forgetting=1.5), ValueError, "forgetting"),
-    ("forgetting-nan", dict(forgetting=np.nan), ValueError, "forgetting"),
-    ("forgetting-inf", dict(forgetting=np.inf), ValueError, "forgetting"),
-    ("forgetting-str", dict(forgetting="0.9"), TypeError, "forgetting"),
-    ("forgetting-complex", dict(forgetting=0.9j), TypeError, "forgetting"),
-    ("half_time-0", dict(half_time=0.0), ValueError, "half_time"),
-    ("half_time-neg", dict(half_time=-1.0), ValueError, "half_time"),
-    ("half_time-nan", dict(half_time=np.nan), ValueError, "half_time"),
-    ("half_time-inf", dict(half_time=np.inf), ValueError, "half_time"),
-    ("half_time-str", dict(half_time="9"), TypeError, "half_time"),
-    ("both", dict(forgetting=0.9, half_time=9.55), ValueError, "half_time"),
-    ("phi-0", dict(phi=0.0), ValueError, "phi"),
-    ("phi-neg", dict(phi=-1.0), ValueError, "phi"),
-    ("phi-nan", dict(phi=np.nan), ValueError, "phi"),
-    ("phi-inf", dict(phi=np.inf), ValueError, "phi"),
-    ("phi-str", dict(phi="1"), TypeError, "phi"),
-    ("d0-0", dict(initial_dispersion=0.0), ValueError, "initial_dispersion"),
-    ("d0-neg", dict(initial_dispersion=-100.0), ValueError, "initial_dispersion"),
-    ("d0-nan", dict(initial_dispersion=np.nan), ValueError, "initial_dispersion"),
-    ("d0-inf", dict(initial_dispersion=np.inf), ValueError, "initial_dispersion"),
-    ("min_dispersion-neg", dict(min_dispersion=-1e-9), ValueError, "min_dispersion"),
-    ("min_dispersion-nan", dict(min_dispersion=np.nan), ValueError, "min_dispersion"),
-    ("min_dispersion-inf", dict(min_dispersion=np.inf), ValueError, "min_dispersion"),
-    ("law", dict(law="covariance"), ValueError, "law"),
-    ("law-type", dict(law=1), TypeError, "law"),
-]
-
-
-@pytest.mark.parametrize(
-    "kw, exc, fragment", [c[1:] for c in TUNING_CASES], ids=[c[0] for c in TUNING_CASES]
-)
-def test_tuning_rejects(kw, exc, fragment):
-    check_raises(exc, fragment, mt.CovarianceTuning, **kw)
-
-
+# The rejected constructor and step arguments of every class are rows of tests/test_parity.py,
+# run on both backends; here: what the core accepts, and what a rejected call leaves behind.
 def test_both_forgetting_and_half_time_names_forgetting():
     exc = check_raises(ValueError, "forgetting", mt.CovarianceTuning, 0.9, half_time=9.55)
     assert "half_time" in str(exc)
@@ -188,66 +70,6 @@ def test_tuning_accepts_boundaries():
 
 
 # --------------------------------------------------------------------------- MovingSlide
-ROBOT_CASES = [
-    ("platform_mass-0", dict(platform_mass=0.0), "platform_mass"),
-    ("platform_mass-neg", dict(platform_mass=-6.0), "platform_mass"),
-    ("platform_mass-nan", dict(platform_mass=np.nan), "platform_mass"),
-    ("platform_mass-inf", dict(platform_mass=np.inf), "platform_mass"),
-    ("platform_inertia-0", dict(platform_inertia=0.0), "platform_inertia"),
-    ("slider_mass-neg", dict(slider_mass=-2.0), "slider_mass"),
-    ("slider_mass-0", dict(slider_mass=0.0), "slider_mass"),
-    ("slider_friction-neg", dict(slider_friction=-1.0), "slider_friction"),
-    ("slider_friction-nan", dict(slider_friction=np.nan), "slider_friction"),
-    ("force_limit-0", dict(force_limit=0.0), "force_limit"),
-    ("force_limit-neg", dict(force_limit=-300.0), "force_limit"),
-    ("force_limit-nan", dict(force_limit=np.nan), "force_limit"),
-    ("rail_y-neg", dict(rail_y=-0.45), "rail_y"),
-    ("rail_y-0", dict(rail_y=0.0), "rail_y"),
-    ("link_length-0", dict(link_length=0.0), "link_length"),
-    ("link_length-neg", dict(link_length=-0.6), "link_length"),
-    ("link_length-nan", dict(link_length=np.nan), "link_length"),
-    ("link-too-short", dict(link_length=0.30), "link 1"),
-    ("rail-too-far", dict(rail_y=2.0), "link_length"),
-    ("joints-shape", dict(joints=np.zeros((3, 2))), "joints"),
-    ("joints-nan", dict(joints=[[np.nan, 0.0]] * 4), "joints"),
-]
-
-
-@pytest.mark.parametrize(
-    "kw, fragment", [c[1:] for c in ROBOT_CASES], ids=[c[0] for c in ROBOT_CASES]
-)
-def test_robot_rejects(kw, fragment):
-    check_raises(ValueError, fragment, mt.MovingSlide, **kw)
-
-
-@pytest.mark.parametrize(
-    "kw", [dict(platform_mass="6"), dict(joints="abc"), dict(joints=np.zeros((4, 2), complex))]
-)
-def test_robot_rejects_types(kw):
-    check_raises(TypeError, next(iter(kw)), mt.MovingSlide, **kw)
-
-
-def test_robot_link_too_short_names_the_link():
-    # Only link 4's joint is moved far down: link 4 (rail −Y) is the one that fails.
-    joints = np.array([[-0.15, 0.05], [0.15, 0.05], [-0.15, -0.05], [0.15, 0.35]])
-    check_raises(ValueError, "link 4", mt.MovingSlide, joints=joints)
-
-
-UNREACHABLE = [
-    ("up", [0.0, 0.6, 0.0], "link 3"),
-    ("down", [0.0, -0.6, 0.0], "link 1"),
-    ("far-up", [0.0, 1e3, 0.0], "link"),
-]
-
-
-@pytest.mark.parametrize("method", ["inverse_kinematics", "jacobian", "mass_matrix"])
-@pytest.mark.parametrize(
-    "pose, fragment", [c[1:] for c in UNREACHABLE], ids=[c[0] for c in UNREACHABLE]
-)
-def test_unreachable_pose_names_link(method, pose, fragment):
-    check_raises(ValueError, fragment, getattr(mt.MovingSlide(), method), np.array(pose))
-
-
 def test_unreachable_pose_in_batch_names_link():
     poses = np.array([[0.0, 0.0, 0.0], [0.0, 0.6, 0.0]])
     check_raises(ValueError, "link 3", mt.MovingSlide().inverse_kinematics, poses)
@@ -260,94 +82,6 @@ def test_unreachable_state_in_dynamics_names_link():
     check_raises(ValueError, "link 3", r.linearize, x, 0.02)
     check_raises(ValueError, "link 3", r.continuous, x)
     check_raises(ValueError, "link 3", r.simulate_step, x, np.zeros(4), 0.02)
-
-
-ROBOT_METHOD_CASES = [
-    ("ik-shape", "inverse_kinematics", (np.zeros(2),), ValueError, "pose"),
-    ("ik-nan", "inverse_kinematics", (np.array([np.nan, 0, 0]),), ValueError, "pose"),
-    ("ik-complex", "inverse_kinematics", (np.zeros(3, complex),), TypeError, "pose"),
-    ("ik-str", "inverse_kinematics", ("abc",), TypeError, "pose"),
-    ("jac-shape", "jacobian", (np.zeros((2, 4)),), ValueError, "pose"),
-    ("jdot-vel-shape", "jacobian_dot", (np.zeros(3), np.zeros(2)), ValueError, "vel"),
-    ("jdot-vel-nan", "jacobian_dot", (np.zeros(3), np.full(3, np.nan)), ValueError, "vel"),
-    ("mass-shape", "mass_matrix", (np.zeros(4),), ValueError, "pose"),
-    ("acc-x-shape", "acceleration", (np.zeros(5), np.zeros(4)), ValueError, "x"),
-    ("acc-u-shape", "acceleration", (np.zeros(6), np.zeros(3)), ValueError, "u"),
-    ("acc-u-inf", "acceleration", (np.zeros(6), np.full(4, np.inf)), ValueError, "u"),
-    ("acc-batch-mismatch", "acceleration", (np.zeros((2, 6)), np.zeros((3, 4))), ValueError, "u"),
-    ("cont-shape", "continuous", (np.zeros(7),), ValueError, "x"),
-    ("lin-x-shape", "linearize", (np.zeros(5), 0.02), ValueError, "x"),
-    ("lin-ts-0", "linearize", (np.zeros(6), 0.0), ValueError, "ts"),
-    ("lin-ts-nan", "linearize", (np.zeros(6), np.nan), ValueError, "ts"),
-    ("sim-ts-0", "simulate_step", (np.zeros(6), np.zeros(4), 0.0), ValueError, "ts"),
-    ("sim-ts-neg", "simulate_step", (np.zeros(6), np.zeros(4), -0.02), ValueError, "ts"),
-    (
-        "sim-substeps-0",
-        "simulate_step",
-        (np.zeros(6), np.zeros(4), 0.02, 0),
-        ValueError,
-        "substeps",
-    ),
-    (
-        "sim-substeps-neg",
-        "simulate_step",
-        (np.zeros(6), np.zeros(4), 0.02, -1),
-        ValueError,
-        "substeps",
-    ),
-    ("sim-x-nan", "simulate_step", (np.full(6, np.nan), np.zeros(4), 0.02), ValueError, "x"),
-    ("sim-u-shape", "simulate_step", (np.zeros(6), np.zeros(5), 0.02), ValueError, "u"),
-]
-
-
-@pytest.mark.parametrize(
-    "method, args, exc, fragment",
-    [c[1:] for c in ROBOT_METHOD_CASES],
-    ids=[c[0] for c in ROBOT_METHOD_CASES],
-)
-def test_robot_methods_reject(method, args, exc, fragment):
-    check_raises(exc, fragment, getattr(mt.MovingSlide(), method), *args)
-
-
-# --------------------------------------------------------------------------- LinearModel, phi
-LINEAR_CASES = [
-    ("b-rows", (np.eye(2), np.ones((3, 1)), np.ones((1, 2))), ValueError, "b"),
-    ("c-cols", (np.eye(2), np.ones((2, 1)), np.ones((1, 3))), ValueError, "c"),
-    ("a-not-square", (np.ones((2, 3)), np.ones((2, 1)), np.ones((1, 3))), ValueError, "a"),
-    ("a-empty", (np.zeros((0, 0)), np.ones((0, 1)), np.ones((1, 0))), ValueError, "a"),
-    ("b-no-inputs", (np.eye(2), np.ones((2, 0)), np.ones((1, 2))), ValueError, "b"),
-    ("c-no-outputs", (np.eye(2), np.ones((2, 1)), np.ones((0, 2))), ValueError, "c"),
-    ("a-nan", (np.eye(2) * np.nan, np.ones((2, 1)), np.ones((1, 2))), ValueError, "a"),
-    ("b-inf", (np.eye(2), np.full((2, 1), np.inf), np.ones((1, 2))), ValueError, "b"),
-    ("c-nan", (np.eye(2), np.ones((2, 1)), np.full((1, 2), np.nan)), ValueError, "c"),
-    ("a-1d", (np.ones(2), np.ones((2, 1)), np.ones((1, 2))), ValueError, "a"),
-    ("a-complex", (np.eye(2, dtype=complex), np.ones((2, 1)), np.ones((1, 2))), TypeError, "a"),
-    ("b-str", (np.eye(2), np.full((2, 1), "b"), np.ones((1, 2))), TypeError, "b"),
-    ("c-object", (np.eye(2), np.ones((2, 1)), np.full((1, 2), object())), TypeError, "c"),
-]
-
-
-@pytest.mark.parametrize(
-    "args, exc, fragment", [c[1:] for c in LINEAR_CASES], ids=[c[0] for c in LINEAR_CASES]
-)
-def test_linear_model_rejects(args, exc, fragment):
-    check_raises(exc, fragment, mt.LinearModel, *args)
-
-
-PHI_CASES = [
-    ("zeros", np.zeros((5, 3)), ValueError),
-    ("empty", np.zeros((0, 3)), ValueError),
-    ("1d", np.ones(3), ValueError),
-    ("nan", np.full((3, 3), np.nan), ValueError),
-    ("inf", np.full((3, 3), np.inf), ValueError),
-    ("complex", np.ones((3, 3), complex), TypeError),
-    ("str", np.full((3, 3), "e"), TypeError),
-]
-
-
-@pytest.mark.parametrize("errors, exc", [c[1:] for c in PHI_CASES], ids=[c[0] for c in PHI_CASES])
-def test_calibrate_phi_rejects(errors, exc):
-    check_raises(exc, "errors", mt.calibrate_phi, errors)
 
 
 # --------------------------------------------------------------------------- closed loop
@@ -463,7 +197,9 @@ X_OK = np.array([0.01, -0.005, 0.002, 0.0, 0.0, 0.0])
 W_OK = np.tile([0.012, -0.004, 0.0], (6, 1))
 A6, B64 = mt.MovingSlide().linearize(X_OK, 0.02)
 
-# (id, kwargs of step, exception, fragment); raise-mode controller
+# (id, kwargs of step, exception, fragment); raise-mode controller. The same calls are rows of
+# tests/test_parity.py (both backends, exact classes); here they check that a rejected step
+# changes nothing and that the hold mode still raises them.
 STEP_CASES = [
     ("x-short", dict(x=np.zeros(5)), ValueError, "x"),
     ("x-2d", dict(x=np.zeros((6, 1))), ValueError, "x"),
@@ -499,16 +235,6 @@ def _bad_call(ctrl, kw):
     x = kw.pop("x", X_OK)
     w = kw.pop("w", W_OK)
     return ctrl.step(x, w, **kw)
-
-
-@pytest.mark.parametrize(
-    "kw, exc, fragment", [c[1:] for c in STEP_CASES], ids=[c[0] for c in STEP_CASES]
-)
-def test_step_rejects(kw, exc, fragment):
-    ctrl = _ctrl()
-    ctrl.step(X_OK, W_OK)
-    ctrl.step(X_OK * 1.01, W_OK)
-    check_raises(exc, fragment, _bad_call, ctrl, kw)
 
 
 HOLD_STILL_RAISES = [c for c in STEP_CASES if c[0] not in ("x-nan", "x-inf", "w-nan", "w-inf")]

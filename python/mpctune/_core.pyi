@@ -8,14 +8,29 @@ are new float64 NumPy arrays.
 """
 
 import os
+from types import MappingProxyType
 from typing import Any, ClassVar, Literal, Protocol, TypeAlias, final
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
+    "BRANCH",
+    "DEFAULT_POWER_EXPONENT",
+    "DEFAULT_SUBSTEPS",
     "DISPERSION_FLOOR",
     "FORMAT_VERSION",
+    "MAX_EXPONENT",
+    "MAX_LENGTH",
+    "MAX_MODEL_DIM",
+    "MAX_QP_ITER_PER_VARIABLE",
+    "MAX_STAGE_CONDITION",
+    "MAX_SUBSTEPS",
+    "MAX_WORKSPACE_ELEMENTS",
+    "REACH_MARGIN",
+    "SYMMETRY_TOL",
+    "SYM_TOL",
+    "WORKSPACE",
     "Controller",
     "CovarianceTuning",
     "KalmanFilter",
@@ -37,6 +52,35 @@ __version__: str
 DISPERSION_FLOOR: float
 #: Version of every pickled payload (``__reduce__``) written by this build.
 FORMAT_VERSION: int
+# The core's constants (each written once, in Rust; the twin ``mpctune.reference`` reads them):
+#: Largest exponent ``p`` of the power law (``mpc::tuning``).
+MAX_EXPONENT: float
+#: Default exponent of the ``"power"`` law (``mpc::tuning``).
+DEFAULT_POWER_EXPONENT: float
+#: Relative tolerance of the weights' symmetry/PSD checks, times ``max(1, max|Q|)``.
+SYM_TOL: float
+#: Largest ``(max L_ii / min L_ii)²`` of a Riccati stage ``Qu + BᵀPB`` (``mpc::solve::riccati``).
+MAX_STAGE_CONDITION: float
+#: The exact QP's iteration cap is ``MAX_QP_ITER_PER_VARIABLE · N · nu + 50``.
+MAX_QP_ITER_PER_VARIABLE: int
+#: Relative tolerance of the Kalman filter's symmetry/PSD checks of ``q``, ``r``, ``p0``.
+SYMMETRY_TOL: float
+#: Most ``f64`` workspace elements a controller allocates; a longer horizon is refused.
+MAX_WORKSPACE_ELEMENTS: int
+#: Largest ``nx`` or ``nu`` of a Python model.
+MAX_MODEL_DIM: int
+#: Largest ``substeps`` of one RK4 sample (``MovingSlide.simulate_step``, ``closed_loop``).
+MAX_SUBSTEPS: int
+#: RK4 sub-steps of ``MovingSlide.simulate_step`` when ``substeps`` is left out.
+DEFAULT_SUBSTEPS: int
+#: The robot's workspace half-widths ``(x̄ [m], ȳ [m], ψ̄ [rad])`` (``robot::params``, DESIGN §3).
+WORKSPACE: tuple[float, float, float]
+#: Reach margin μ: ``√(L² − (P_iy − Y_i)²) ≥ μ L`` for every link over the workspace.
+REACH_MARGIN: float
+#: Largest length [m] accepted for ``rail_y``, ``link_length`` and the joint coordinates.
+MAX_LENGTH: float
+#: Branch signs ``σ_i`` of sliders 1..4 (1, 3 outboard to the left, 2, 4 to the right).
+BRANCH: tuple[float, float, float, float]
 _Payload: TypeAlias = dict[str, Any]
 
 class MpctuneError(ValueError):
@@ -211,28 +255,34 @@ class MovingSlide:
     every step (exact zero-order hold of the state-dependent ``(A_c(x), B_c(x))``); as a plant
     :meth:`simulate_step` integrates the nonlinear dynamics (RK4).
 
+    Every parameter left out (or ``None``) takes its value from :attr:`MovingSlide.DEFAULTS`, the
+    core's ``MovingSlideParams::default()`` (the robot of DESIGN §3).
+
     Parameters
     ----------
-    rail_y : float
-        Rail ordinate ``Y`` [m] (sliders 1, 2 at ``+Y``, 3, 4 at ``−Y``); default 0.45.
+    rail_y : float, optional
+        Rail ordinate ``Y`` [m] (sliders 1, 2 at ``+Y``, 3, 4 at ``−Y``), in ``(0, MAX_LENGTH]``.
     joints : array_like, shape (4, 2), optional
-        Platform joints ``r_i`` in the platform frame [m]; default
-        ``((−0.15, 0.05), (0.15, 0.05), (−0.15, −0.05), (0.15, −0.05))``.
-    link_length : float
-        Link length ``L`` [m]; default 0.6. It must reach the rails over the whole workspace.
-    platform_mass, platform_inertia : float
-        [kg], [kg m²]; defaults 6 and 0.06.
-    slider_mass, slider_friction : float
-        ``m_s`` [kg] and viscous friction ``b`` [N s/m] of each slider; defaults 2 and 20.
-    force_limit : float
-        Drive force limit [N] (``inf``: none); default 300. Used by the scenarios' saturation,
-        not by the dynamics.
+        Platform joints ``r_i`` in the platform frame [m], finite, within ``±MAX_LENGTH``.
+    link_length : float, optional
+        Link length ``L`` [m], in ``(0, MAX_LENGTH]``. Every link must reach its rail over the
+        whole ``WORKSPACE`` with the margin ``√(L² − (P_iy − Y_i)²) ≥ REACH_MARGIN · L``.
+    platform_mass, platform_inertia : float, optional
+        [kg], [kg m²]; positive and finite.
+    slider_mass, slider_friction : float, optional
+        ``m_s`` [kg] (positive) and viscous friction ``b`` [N s/m] (``>= 0``) of each slider;
+        finite.
+    force_limit : float, optional
+        Drive force limit [N], positive (``inf``: none). Used by the scenarios' saturation, not
+        by the dynamics.
 
     Raises
     ------
     ValueError
         A parameter out of range, or links too short to reach the rails (the message gives
-        the shortest length that works).
+        the shortest length that works); the message names the argument.
+    TypeError
+        A parameter that is not a real number (``bool`` included).
 
     Examples
     --------
@@ -249,16 +299,18 @@ class MovingSlide:
     True
     """
 
+    #: The parameters a robot takes when left out: ``MovingSlideParams::default()``, read-only.
+    DEFAULTS: ClassVar[MappingProxyType[str, Any]]
     def __new__(
         cls,
-        rail_y: float = 0.45,
+        rail_y: float | None = None,
         joints: ArrayLike | None = None,
-        link_length: float = 0.6,
-        platform_mass: float = 6.0,
-        platform_inertia: float = 0.06,
-        slider_mass: float = 2.0,
-        slider_friction: float = 20.0,
-        force_limit: float = 300.0,
+        link_length: float | None = None,
+        platform_mass: float | None = None,
+        platform_inertia: float | None = None,
+        slider_mass: float | None = None,
+        slider_friction: float | None = None,
+        force_limit: float | None = None,
     ) -> MovingSlide: ...
     @property
     def rail_y(self) -> float:
@@ -313,7 +365,7 @@ class MovingSlide:
     def simulate_step(
         self, x: ArrayLike, u: ArrayLike, ts: float, substeps: int | None = None
     ) -> _Array:
-        """The nonlinear plant over one ``ts``: RK4 with ``substeps`` (default 10) steps, ZOH."""
+        """The nonlinear plant over one ``ts``: RK4, ``substeps`` sub-steps, input held (ZOH)."""
     def _params(self) -> dict[str, Any]:
         """The constructor's keyword arguments that rebuild this robot."""
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:

@@ -156,28 +156,33 @@ def _solve(m, rhs):
 class MovingSlide:
     """Moving-Slide redundantly actuated planar parallel robot (4 drives, 3 outputs).
 
+    Every parameter left out (or ``None``) takes its value from :attr:`DEFAULTS`, the core's
+    ``mpctune.MovingSlide.DEFAULTS`` (``MovingSlideParams::default``, DESIGN §3); the rules are
+    the core's, with its constants ``MAX_LENGTH``, ``WORKSPACE`` and ``REACH_MARGIN``.
+
     Parameters
     ----------
-    rail_y : float, default 0.45
+    rail_y : float, optional
         Half distance :math:`Y_r` [m] between the two rails; sliders 1, 2 run on
-        :math:`Y = +Y_r`, sliders 3, 4 on :math:`Y = -Y_r`.  Positive.
-    joints : array_like, shape (4, 2)
-        Platform joints :math:`\\mathbf{r}_i` in the platform frame [m].
-    link_length : float, default 0.60
-        Link length :math:`L` [m].  Must be long enough for every link to reach its rail
-        over the whole workspace :math:`|x| \\le 0.20` m, :math:`|y| \\le 0.15` m,
-        :math:`|\\psi| \\le 10°`.
-    platform_mass : float, default 6.0
-        Platform mass :math:`m` [kg], positive.
-    platform_inertia : float, default 0.06
-        Platform moment of inertia :math:`I` about its centre [kg m²], positive.
-    slider_mass : float, default 2.0
-        Mass :math:`m_s` of each slider [kg], positive.
-    slider_friction : float, default 20.0
-        Viscous friction :math:`b` of each slider [N s/m], non-negative.
-    force_limit : float, default 300.0
+        :math:`Y = +Y_r`, sliders 3, 4 on :math:`Y = -Y_r`.  In ``(0, MAX_LENGTH]``.
+    joints : array_like, shape (4, 2), optional
+        Platform joints :math:`\\mathbf{r}_i` in the platform frame [m], finite, within
+        ``±MAX_LENGTH``.
+    link_length : float, optional
+        Link length :math:`L` [m], in ``(0, MAX_LENGTH]``.  Every link must reach its rail over
+        the whole workspace with the margin :math:`\\sqrt{L^2 - (P_{iy} - Y_i)^2} \\ge \\mu L`,
+        :math:`\\mu` = ``REACH_MARGIN``.
+    platform_mass : float, optional
+        Platform mass :math:`m` [kg], positive and finite.
+    platform_inertia : float, optional
+        Platform moment of inertia :math:`I` about its centre [kg m²], positive and finite.
+    slider_mass : float, optional
+        Mass :math:`m_s` of each slider [kg], positive and finite.
+    slider_friction : float, optional
+        Viscous friction :math:`b` of each slider [N s/m], finite and non-negative.
+    force_limit : float, optional
         Drive force limit [N] (for saturation and constraints of a controller; the
-        plant model itself does not clip the inputs).  Positive.
+        plant model itself does not clip the inputs).  Positive; ``inf``: none.
 
     Attributes
     ----------
@@ -189,10 +194,12 @@ class MovingSlide:
 
     Raises
     ------
+    TypeError
+        A parameter that is not a real number (``bool`` included), or ``joints`` not real.
     ValueError
-        If a parameter is not a finite real number of the right sign or shape, or if
-        the links cannot reach their rails everywhere in the workspace.  The message
-        names the argument.
+        :class:`~mpctune.MpctuneError` if a parameter is out of range or the links cannot
+        reach their rails everywhere in the workspace, :class:`~mpctune.ShapeError` for
+        ``joints`` of the wrong shape.  The message names the argument.
 
     Notes
     -----

@@ -52,6 +52,21 @@ def _lin(mt):
 LIN = Make(_lin)
 
 
+class _Protocol:
+    """A Python model ``x⁺ = x + u`` (nx = 2, nu = 1, ny = 1); keywords replace an attribute
+    (``None``: the attribute is missing)."""
+
+    def __init__(self, **over):
+        attrs = {"nx": 2, "nu": 1, "c": np.ones((1, 2)), "linearize": self._linearize, **over}
+        for k, v in attrs.items():
+            if v is not None:
+                setattr(self, k, v)
+
+    @staticmethod
+    def _linearize(x, ts):
+        return np.eye(2), np.ones((2, 1))
+
+
 def _controller(mt):
     """``Controller``; defaults: the robot, horizon 5, ts 0.02, ``Qy = I``, ``Qu = 1e-8 I``."""
 
@@ -200,6 +215,26 @@ CONTROLLER = [
     ("tuning-type", dict(tuning=0.93), TypeError, "tuning"),
     ("model-type", dict(model="robot"), TypeError, "model"),
     ("model-none", dict(model=None), TypeError, "model"),
+    (
+        "model-no-linearize",
+        dict(model=Make(lambda mt: _Protocol(linearize=None))),
+        TypeError,
+        "model",
+    ),
+    ("model-nx-0", dict(model=Make(lambda mt: _Protocol(nx=0))), MpctuneError, "model.nx"),
+    ("model-nx-float", dict(model=Make(lambda mt: _Protocol(nx=2.0))), TypeError, "model.nx"),
+    (
+        "model-c-shape",
+        dict(model=Make(lambda mt: _Protocol(c=np.ones((1, 3))))),
+        ShapeError,
+        "model.c",
+    ),
+    (
+        "model-c-nan",
+        dict(model=Make(lambda mt: _Protocol(c=np.full((1, 2), np.nan)))),
+        MpctuneError,
+        "model.c",
+    ),
     ("linear-qy-shape", dict(model=LIN, qy=I3, qu=np.eye(1)), ShapeError, "qy"),
     ("linear-qu-shape", dict(model=LIN, qy=np.eye(1), qu=QU), ShapeError, "qu"),
     (
@@ -348,6 +383,9 @@ ROBOT_METHODS = [
     ("lin-x-shape", "linearize", (np.zeros(5), 0.02), ShapeError, "x"),
     ("lin-ts-0", "linearize", (np.zeros(6), 0.0), MpctuneError, "ts"),
     ("lin-ts-nan", "linearize", (np.zeros(6), np.nan), MpctuneError, "ts"),
+    ("lin-ts-str", "linearize", (np.zeros(6), "0.02"), TypeError, "ts"),
+    ("lin-ts-bool", "linearize", (np.zeros(6), True), TypeError, "ts"),
+    ("sim-ts-bool", "simulate_step", (np.zeros(6), np.zeros(4), True), TypeError, "ts"),
     ("sim-ts-0", "simulate_step", (np.zeros(6), np.zeros(4), 0.0), MpctuneError, "ts"),
     ("sim-ts-neg", "simulate_step", (np.zeros(6), np.zeros(4), -0.02), MpctuneError, "ts"),
     (

@@ -317,6 +317,9 @@ pub(crate) fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
     obj.extract::<f64>().map_err(|_| not_real())
 }
 
+/// RK4 sub-steps of `MovingSlide.simulate_step` when `substeps` is left out.
+pub(crate) const DEFAULT_SUBSTEPS: u64 = 10;
+
 /// The Moving-Slide planar parallel robot of DESIGN §3 (4 drives on two rails, 3 DOF).
 ///
 /// State `x = (x, y, ψ, ẋ, ẏ, ψ̇)` of the platform, inputs the four slider forces [N],
@@ -365,9 +368,6 @@ pub(crate) fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
 /// >>> x1 = robot.simulate_step(np.zeros(6), np.zeros(4), 0.02)
 /// >>> bool(np.allclose(x1, 0))  # at rest without force: stays at rest
 /// True
-/// RK4 sub-steps of `MovingSlide.simulate_step` when `substeps` is left out.
-pub(crate) const DEFAULT_SUBSTEPS: u64 = 10;
-
 #[pyclass(name = "MovingSlide", module = "mpctune", frozen, from_py_object)]
 #[derive(Clone)]
 pub struct PyMovingSlide {
@@ -640,9 +640,10 @@ impl PyMovingSlide {
         &self,
         py: Python<'py>,
         x: &Bound<'py, PyAny>,
-        ts: f64,
+        ts: &Bound<'py, PyAny>,
     ) -> PyResult<Bound<'py, PyTuple>> {
         let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
+        let ts = real_arg(ts, "ts")?;
         let (a, b) = self.inner.discretize(&xs, ts).map_err(to_py)?;
         pair(py, a.as_slice(), 6, b.as_slice(), 4)
     }
@@ -655,11 +656,12 @@ impl PyMovingSlide {
         py: Python<'py>,
         x: &Bound<'py, PyAny>,
         u: &Bound<'py, PyAny>,
-        ts: f64,
+        ts: &Bound<'py, PyAny>,
         substeps: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let xs = Vector6::from_column_slice(&vec_of(x, "x", 6)?);
         let us = Vector4::from_column_slice(&vec_of(u, "u", 4)?);
+        let ts = real_arg(ts, "ts")?;
         let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?
             .unwrap_or(DEFAULT_SUBSTEPS) as usize;
         let next = self

@@ -308,6 +308,43 @@ mod tests {
     }
 
     #[test]
+    fn the_reported_length_is_the_shortest_that_reaches() {
+        // The message names the worst pose of the failing link: its "at least" length passes,
+        // a length a little shorter fails (whichever joint or rail made the link short).
+        let d = MovingSlideParams::default();
+        let mut crossed = d;
+        crossed.joints = [[0.0, -0.05], [0.0, -0.05], [0.0, 0.05], [0.0, 0.05]];
+        let mut shifted = d;
+        shifted.joints[2] = [0.1, -0.2];
+        for base in [d, crossed, shifted] {
+            let p = MovingSlideParams {
+                link_length: 0.3,
+                ..base
+            };
+            let Err(Error::Invalid { name, reason }) = p.validate() else {
+                panic!("0.3 m links must be refused")
+            };
+            assert_eq!(name, "link_length");
+            let need: f64 = reason
+                .split("at least ")
+                .nth(1)
+                .and_then(|r| r.split(' ').next())
+                .and_then(|v| v.parse().ok())
+                .unwrap_or_else(|| panic!("no length in {reason}"));
+            let ok = MovingSlideParams {
+                link_length: need + 1e-6,
+                ..base
+            };
+            ok.validate().unwrap();
+            let short = MovingSlideParams {
+                link_length: need - 1e-5,
+                ..base
+            };
+            assert!(short.validate().is_err(), "{need}");
+        }
+    }
+
+    #[test]
     fn interior_psi_extremum_is_checked() {
         // Crossed links: joints below the centre go to the upper rail and vice versa. Their
         // worst height is at ψ = 0, not at ψ = ±10°.

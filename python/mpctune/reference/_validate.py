@@ -198,7 +198,7 @@ def model_sizes(model):
     """``(nx, nu, ny, c)`` of a model argument, by the core's rules for ``model=``.
 
     A model has ``nx``, ``nu`` (integers in ``[1, MAX_MODEL_DIM]``), ``c`` (``(ny, nx)``, finite)
-    and a callable ``linearize``; ``ny`` is the number of rows of ``c``.
+    and ``linearize``; ``ny`` is the number of rows of ``c``.
 
     Raises
     ------
@@ -224,6 +224,5 @@ def model_sizes(model):
         raise ShapeError(f"model.c: expected (ny, {nx}) but found {_fmt_shape(c.shape)}")
     if not np.all(np.isfinite(c)):
         raise MpctuneError("model.c: contains NaN or Inf")
-    if not callable(attr("linearize")):
-        raise TypeError("model: linearize is not callable")
+    attr("linearize")  # present (called at the first step, as by the core)
     return nx, nu, c.shape[0], c

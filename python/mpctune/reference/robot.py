@@ -706,8 +706,9 @@ class MovingSlide:
         >>> a.shape, b.shape
         ((6, 6), (6, 4))
         """
+        xs, _ = _real_array("x", x, 6, batch=False)  # x first, then ts, as the core
         ts = _positive_ts(ts)
-        a_c, b_c = self.continuous(x)
+        a_c, b_c = self.continuous(xs[0])
         aug = np.zeros((10, 10))
         aug[:6, :6] = a_c
         aug[:6, 6:] = b_c

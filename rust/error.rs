@@ -38,9 +38,16 @@ pub enum Error {
         /// Why, with numbers.
         reason: String,
     },
-    /// A numerical failure (singular or non-finite intermediate result).
-    #[error("numerical failure: {0}")]
-    Numerical(&'static str),
+    /// A numerical failure (singular, ill-conditioned or non-finite intermediate result), with
+    /// where it happened and what was found, e.g. `"numerical failure: Riccati: Qu + BᵀPB is not
+    /// positive definite at stage 3 of 40"`.
+    #[error("numerical failure: {stage}: {reason}")]
+    Numerical {
+        /// The part of the pipeline that failed, e.g. `"Riccati"`, `"tuning"`, `"model"`.
+        stage: &'static str,
+        /// What failed, with the quantity and its value where there is one.
+        reason: String,
+    },
     /// A failure at step `step` of a closed loop; it keeps the kind of `source` (see
     /// [`Error::root`]) and prefixes its message with `"{stage}: step {step} failed: "`.
     #[error("{stage}: step {step} failed: {source}")]
@@ -70,6 +77,14 @@ impl Error {
             step,
             source: Box::new(self),
         }
+    }
+}
+
+/// [`Error::Numerical`] of `stage` with `reason` (built only on failure).
+pub fn numerical(stage: &'static str, reason: impl Into<String>) -> Error {
+    Error::Numerical {
+        stage,
+        reason: reason.into(),
     }
 }
 
@@ -104,12 +119,12 @@ mod tests {
 
     #[test]
     fn at_step_keeps_the_kind_and_prefixes_the_message() {
-        let e = Error::Numerical("x").at_step("controller", 7);
+        let e = numerical("Riccati", "x = 1e300").at_step("controller", 7);
         assert_eq!(
             e.to_string(),
-            "controller: step 7 failed: numerical failure: x"
+            "controller: step 7 failed: numerical failure: Riccati: x = 1e300"
         );
-        assert_eq!(e.root(), &Error::Numerical("x"));
+        assert_eq!(e.root(), &numerical("Riccati", "x = 1e300"));
         let shape = check_len("u", 3, 4).unwrap_err();
         assert_eq!(shape.clone().at_step("plant", 0).root(), &shape);
     }

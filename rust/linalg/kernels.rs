@@ -11,6 +11,10 @@
 //! products and Cholesky factors below, `Prediction::build` and the robot's `expm` an AVX2 + FMA
 //! copy measured no faster at these sizes (BENCHMARKS.md, issue 14), so they stay portable.
 
+use faer::linalg::matmul::matmul;
+use faer::prelude::ReborrowMut;
+use faer::{Accum, MatMut, MatRef, Par};
+
 /// Run-time selection of the AVX2 + FMA code paths.
 pub mod simd {
     use std::sync::atomic::{AtomicU8, Ordering};
@@ -205,6 +209,70 @@ fn gemm_tn_impl<const FMA: bool>(
             *cij = if add { *cij + v } else { v };
         }
     }
+}
+
+/// Copies the matrix view `m` into the contiguous column-major slice `out` (`m.nrows()·m.ncols()`).
+pub fn copy_col_major(m: MatRef<'_, f64>, out: &mut [f64]) {
+    let r = m.nrows();
+    for j in 0..m.ncols() {
+        for i in 0..r {
+            out[j * r + i] = m[(i, j)];
+        }
+    }
+}
+
+/// `y = A x` (`add = false`) or `y += A x` on a column-major view `A` (m × n, any column
+/// stride): one [`axpy`] per column, so `y_r` sums `A_rj x_j` in the order `j = 0, 1, …`.
+pub fn mat_vec(a: MatRef<'_, f64>, x: &[f64], y: &mut [f64], add: bool) {
+    let a = a
+        .try_as_col_major()
+        .expect("mat_vec: A must be column-major");
+    debug_assert!(x.len() == a.ncols() && y.len() == a.nrows());
+    if !add {
+        y.fill(0.0);
+    }
+    for (j, &xj) in x.iter().enumerate() {
+        axpy(xj, a.col(j).as_slice(), y);
+    }
+}
+
+/// `dst = lhs · rhs` for the small matrices of one step (views, any column strides): [`axpy`]
+/// per column when `lhs` is column-major, [`dot`] per entry when `lhsᵀ` is; faer's `matmul`
+/// for large or row-strided operands (its dispatch costs more than the arithmetic at these
+/// sizes).
+pub fn mat_mul(mut dst: MatMut<'_, f64>, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>) {
+    let (m, k, n) = (lhs.nrows(), lhs.ncols(), rhs.ncols());
+    assert!(dst.nrows() == m && dst.ncols() == n && rhs.nrows() == k);
+    let small = m * k * n <= 32 * 32 * 32;
+    if let (true, Some(rhs), Some(mut dst)) = (
+        small,
+        rhs.try_as_col_major(),
+        dst.rb_mut().try_as_col_major_mut(),
+    ) {
+        if let Some(lhs) = lhs.try_as_col_major() {
+            // dst[:, j] = Σ_p lhs[:, p] · rhs[p, j]
+            for j in 0..n {
+                let d = dst.rb_mut().col_mut(j).as_slice_mut();
+                d.fill(0.0);
+                for (p, &rp) in rhs.col(j).as_slice().iter().enumerate() {
+                    axpy(rp, lhs.col(p).as_slice(), d);
+                }
+            }
+            return;
+        }
+        if let Some(lt) = lhs.transpose().try_as_col_major() {
+            // dst[i, j] = lhsᵀ[:, i] · rhs[:, j]
+            for j in 0..n {
+                let r = rhs.col(j).as_slice();
+                let d = dst.rb_mut().col_mut(j).as_slice_mut();
+                for (i, di) in d.iter_mut().enumerate() {
+                    *di = dot(lt.col(i).as_slice(), r);
+                }
+            }
+            return;
+        }
+    }
+    matmul(dst, Accum::Replace, lhs, rhs, 1.0, Par::Seq);
 }
 
 /// In-place Cholesky `A = L Lᵀ` of the symmetric n × n `a` (lower triangle read and written,

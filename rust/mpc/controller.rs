@@ -4,7 +4,9 @@
 
 use faer::{Mat, MatRef};
 
-use crate::error::{check_finite, Error, Result};
+use crate::error::{check_finite, numerical, Error, Result};
+use crate::linalg::kernels::{axpy, mat_vec};
+use crate::linalg::scratch::{total, Count};
 use crate::mpc::model::{check_finite_mat, check_shape, Model};
 use crate::mpc::solve::qp::{QpStatus, QpWorkspace, Row, NONE};
 use crate::mpc::solve::riccati::RiccatiWorkspace;
@@ -201,26 +203,185 @@ pub struct ControllerState {
     pub active: Vec<i64>,
 }
 
-/// Scratch buffers of one step; their content never outlives the step.
+/// The sizes every buffer of a controller derives from.
+#[derive(Clone, Copy, Debug)]
+struct Dims {
+    nx: usize,
+    nu: usize,
+    ny: usize,
+    /// Horizon `N`.
+    n: usize,
+    solver: Solver,
+    terminal: bool,
+    rate: bool,
+    /// Exact limits are in force.
+    exact: bool,
+}
+
+/// Scratch buffers of one step, by the stage that writes them; their content never outlives
+/// the step (the commit swaps the results into the state).
 #[derive(Clone, Debug)]
 struct Workspace {
+    /// Model: `A_k` (nx × nx), `B_k` (nx × nu).
     a: Mat<f64>,
     b: Mat<f64>,
-    sqrt: SqrtWorkspace,
-    riccati: RiccatiWorkspace,
-    pen: Penalisation,
-    w: Vec<f64>,
+    /// Prediction error `e_k` (ny); `xa`, `xb` (nx) are its and the roll-out's state scratch.
     e: Vec<f64>,
+    xa: Vec<f64>,
+    xb: Vec<f64>,
+    /// Penalisation: the filtered `C̃`, `Qy`, `Sy` (ny × ny each) and the eigen workspace.
     cov: Mat<f64>,
     qy: Mat<f64>,
     sy: Mat<f64>,
+    pen: Penalisation,
+    /// Reference over the horizon (N·ny).
+    w: Vec<f64>,
+    /// Solve: the input sequence (N·nu) and the chosen solver's workspace (the other is empty).
     useq: Vec<f64>,
-    xa: Vec<f64>,
-    xb: Vec<f64>,
-    yhat: Vec<f64>,
-    u0: Vec<f64>,
+    sqrt: SqrtWorkspace,
+    riccati: RiccatiWorkspace,
+    /// Exact limits: the QP and the unconstrained minimiser it starts from (N·nu).
     qp: QpWorkspace,
     useq_unc: Vec<f64>,
+    /// Roll-out: `ŷ` (N·ny) and `u_k` (nu).
+    yhat: Vec<f64>,
+    u0: Vec<f64>,
+}
+
+impl Workspace {
+    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0`: the one place they are
+    /// sized ([`Workspace::new`], [`Workspace::elements`]).
+    fn lengths<T: Count>(d: Dims) -> [T; 8] {
+        let [nx, nu, ny, n] = [d.nx, d.nu, d.ny, d.n].map(T::of);
+        [
+            ny,
+            nx,
+            nx,
+            n * ny,
+            n * nu,
+            T::when(d.exact, n * nu),
+            n * ny,
+            nu,
+        ]
+    }
+
+    /// Shapes of the matrices `a, b, cov, qy, sy`.
+    fn shapes(d: Dims) -> [(usize, usize); 5] {
+        let (nx, nu, ny) = (d.nx, d.nu, d.ny);
+        [(nx, nx), (nx, nu), (ny, ny), (ny, ny), (ny, ny)]
+    }
+
+    /// The sizes the chosen solver's workspace is built for (the other one gets `N = 0`).
+    fn solver_horizons(d: Dims) -> (usize, usize) {
+        match d.solver {
+            Solver::Qr => (d.n, 0),
+            Solver::Riccati => (0, d.n),
+        }
+    }
+
+    /// QP sizes: `N·nu` variables and `2·N·nu` rows (zero without exact limits).
+    fn qp_sizes<T: Count>(d: Dims) -> (T, T) {
+        let v = T::when(d.exact, T::of(d.n) * T::of(d.nu));
+        (v, T::of(2) * v)
+    }
+
+    /// Elements of the evolving state ([`Controller::initial_state`]): `x_prev`, `u_last`,
+    /// `a_prev`, `b_prev`, `cov`, `qy`, `prediction`, `prediction_error`, `active`.
+    fn state_elements(d: Dims) -> f64 {
+        let [nx, nu, ny, n] = [d.nx, d.nu, d.ny, d.n].map(|v| v as f64);
+        total(&[
+            nx,
+            nu,
+            nx * nx,
+            nx * nu,
+            ny * ny,
+            ny * ny,
+            n * ny,
+            ny,
+            n * nu,
+        ])
+    }
+
+    /// `f64` elements of the workspace, stage by stage, and of the state, counted in `f64` so
+    /// that no size overflows: the check [`Controller::new`] makes before allocating.
+    fn elements(d: Dims) -> f64 {
+        let (n_qr, n_ric) = Self::solver_horizons(d);
+        let (qn, qm) = Self::qp_sizes::<f64>(d);
+        let (nx, nu, ny) = (d.nx, d.nu, d.ny);
+        let matrices = Self::shapes(d).map(|(r, c)| r as f64 * c as f64);
+        total(&Self::lengths::<f64>(d))
+            + total(&matrices)
+            + Penalisation::elements(ny)
+            + SqrtWorkspace::elements(nx, nu, ny, n_qr, d.rate)
+            + RiccatiWorkspace::elements(nx, nu, ny, n_ric, d.rate)
+            + QpWorkspace::elements_f64(qn, qm)
+            + Self::state_elements(d)
+    }
+
+    /// Allocates every buffer for `d` (after [`Workspace::elements`] was checked).
+    fn new(d: Dims) -> Self {
+        let (nx, nu, ny) = (d.nx, d.nu, d.ny);
+        let (n_qr, n_ric) = Self::solver_horizons(d);
+        let (qn, qm) = Self::qp_sizes::<usize>(d);
+        let qiter = if d.exact {
+            MAX_QP_ITER_PER_VARIABLE * qn + 50
+        } else {
+            0
+        };
+        let [e, xa, xb, w, useq, useq_unc, yhat, u0] =
+            Self::lengths::<usize>(d).map(|l| vec![0.0; l]);
+        let [a, b, cov, qy, sy] = Self::shapes(d).map(|(r, c)| Mat::zeros(r, c));
+        Self {
+            a,
+            b,
+            e,
+            xa,
+            xb,
+            cov,
+            qy,
+            sy,
+            pen: Penalisation::new(ny),
+            w,
+            useq,
+            sqrt: SqrtWorkspace::new(nx, nu, ny, n_qr, d.terminal, d.rate),
+            riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric, d.rate),
+            qp: QpWorkspace::new(qn, qm, qiter),
+            useq_unc,
+            yhat,
+            u0,
+        }
+    }
+}
+
+/// Why the stages of a step stopped before the commit: a measurement the `on_invalid` policy
+/// handles (raise or hold), or a failure that is returned as it is.
+enum Stop {
+    Invalid(Error),
+    Fail(Error),
+}
+
+impl From<Error> for Stop {
+    fn from(e: Error) -> Self {
+        Stop::Fail(e)
+    }
+}
+
+/// The invalid measurement of a prediction error that overflows (`e_k` or `e_k e_kᵀ`).
+fn overflow() -> Stop {
+    Stop::Invalid(Error::Invalid {
+        name: "x",
+        reason: "the prediction error overflows: this or the previous measurement is out of \
+                 range (reset() restarts the tuning; on_invalid=\"hold\" skips the sample)"
+            .into(),
+    })
+}
+
+/// The first non-finite entry of `m`, as `(row, column, value)`.
+fn first_non_finite(m: MatRef<'_, f64>) -> Option<(usize, usize, f64)> {
+    (0..m.ncols())
+        .flat_map(|j| (0..m.nrows()).map(move |i| (i, j)))
+        .map(|(i, j)| (i, j, m[(i, j)]))
+        .find(|(_, _, v)| !v.is_finite())
 }
 
 /// MPC with on-line tuning of `Qy` (DESIGN §2): `step(x, w)` returns `u_k`.
@@ -245,46 +406,6 @@ pub const MAX_WORKSPACE_ELEMENTS: usize = 1 << 27;
 
 /// The constrained solve's iteration cap is this many iterations per input variable (plus 50).
 pub const MAX_QP_ITER_PER_VARIABLE: usize = 5;
-
-/// Elements of the dominant workspaces for the given sizes, `None` on overflow.
-fn workspace_elements(
-    nx: usize,
-    nu: usize,
-    ny: usize,
-    n: usize,
-    solver: Solver,
-    terminal: bool,
-    rate: bool,
-    exact: bool,
-) -> Option<usize> {
-    // Vectors over the horizon: f, w, ŷ (twice), u sequence (twice).
-    let vectors = n.checked_mul(4 * ny + 2 * nu)?;
-    // The QP: y (n·n), Gram and its factor (2·n²) and 2·n·nu rows of 4 values.
-    let qp = if exact {
-        n.checked_mul(nu)?.checked_pow(2)?.checked_mul(3)?
-    } else {
-        0
-    };
-    let solver = match solver {
-        Solver::Qr => {
-            // Square-root recursion: per stage a padded (rows × cols) reflector block twice.
-            let z = nx.checked_add(if rate { nu } else { 0 })?;
-            let rows_terminal = if terminal { nx } else { 0 };
-            let rows = z.checked_add(2 * nu + ny + 8 + rows_terminal)?;
-            let cols = z.checked_add(nu + 1)?;
-            n.checked_mul(rows.checked_mul(cols)?.checked_mul(2)?)?
-        }
-        Solver::Riccati => n.checked_mul(nu * (nx + 1))?,
-    };
-    // Model-sized matrices (A, B, C and their copies in state, workspaces and solvers).
-    let model = nx
-        .checked_mul(nx.checked_add(nu)?.checked_add(ny)?)?
-        .checked_mul(12)?;
-    vectors
-        .checked_add(solver)?
-        .checked_add(model)?
-        .checked_add(qp)
-}
 
 /// Input `j` of value `v` clipped into `[u_min_j, u_max_j]`.
 #[inline]
@@ -405,18 +526,25 @@ impl<M: Model> Controller<M> {
         let rate = cfg.qdu.is_some();
         let limited = cfg.u_min.is_some() || cfg.u_max.is_some() || cfg.du_max.is_some();
         let exact = limited && cfg.limits == Limits::Exact;
-        match workspace_elements(nx, nu, ny, n, cfg.solver, terminal, rate, exact) {
-            Some(e) if e <= MAX_WORKSPACE_ELEMENTS => {}
-            _ => {
-                return Err(Error::Invalid {
-                    name: "horizon",
-                    reason: format!(
-                        "{n} needs more than {MAX_WORKSPACE_ELEMENTS} workspace elements with the \
-                         {} solver (nx={nx}, nu={nu}, ny={ny})",
-                        cfg.solver.name()
-                    ),
-                })
-            }
+        let dims = Dims {
+            nx,
+            nu,
+            ny,
+            n,
+            solver: cfg.solver,
+            terminal,
+            rate,
+            exact,
+        };
+        if Workspace::elements(dims) > MAX_WORKSPACE_ELEMENTS as f64 {
+            return Err(Error::Invalid {
+                name: "horizon",
+                reason: format!(
+                    "{n} needs more than {MAX_WORKSPACE_ELEMENTS} workspace elements with the {} \
+                     solver (nx={nx}, nu={nu}, ny={ny})",
+                    cfg.solver.name()
+                ),
+            });
         }
         if !(cfg.ts.is_finite() && cfg.ts > 0.0) {
             return Err(Error::Invalid {
@@ -463,34 +591,7 @@ impl<M: Model> Controller<M> {
         let c = model.c();
         check_shape("c", c.as_ref(), ny, nx)?;
         (cfg.qy, cfg.qu, cfg.qf, cfg.qdu) = (qy, qu, qf, qdu);
-        // Only the chosen solver's buffers get their full size.
-        let (n_qr, n_ric) = match cfg.solver {
-            Solver::Qr => (n, 0),
-            Solver::Riccati => (0, n),
-        };
-        let ws = Workspace {
-            a: Mat::zeros(nx, nx),
-            b: Mat::zeros(nx, nu),
-            sqrt: SqrtWorkspace::new(nx, nu, ny, n_qr, terminal, rate),
-            riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric, rate),
-            pen: Penalisation::new(ny),
-            w: vec![0.0; n * ny],
-            e: vec![0.0; ny],
-            cov: Mat::zeros(ny, ny),
-            qy: Mat::zeros(ny, ny),
-            sy: Mat::zeros(ny, ny),
-            useq: vec![0.0; n * nu],
-            xa: vec![0.0; nx],
-            xb: vec![0.0; nx],
-            yhat: vec![0.0; n * ny],
-            u0: vec![0.0; nu],
-            qp: if exact {
-                QpWorkspace::new(n * nu, 2 * n * nu, MAX_QP_ITER_PER_VARIABLE * n * nu + 50)
-            } else {
-                QpWorkspace::new(0, 0, 0)
-            },
-            useq_unc: vec![0.0; if exact { n * nu } else { 0 }],
-        };
+        let ws = Workspace::new(dims);
         let state = Self::initial_state(&cfg, nx, nu, ny);
         Ok(Self {
             model,
@@ -722,6 +823,18 @@ impl<M: Model> Controller<M> {
     /// One control step at state `x` (nx) with reference `w` (N·ny step-major, or ny held over
     /// the horizon). `ab` overrides the model for this step; `u_prev` is the input actually
     /// applied at the previous step (default: the last returned one). Returns `u_k`.
+    ///
+    /// The data flow of one step, stage by stage; only the last writes the controller's state,
+    /// so a step that stops anywhere before it changes nothing:
+    /// 1. `check_step`: shapes of `x`, `w`, `ab`, `u_prev`, `error`; NaN/Inf → `on_invalid`;
+    /// 2. `model`: `A_k`, `B_k` (given, or the model discretised at `x_k`);
+    /// 3. `prediction_error`: `e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})` or the given one;
+    /// 4. `penalise`: `C̃` filtered with `e_k`, then `Qy`, `Sy` from it (fixed when untuned);
+    /// 5. `reference`: `w` over the horizon;
+    /// 6. `solve`: the unconstrained minimiser `u` (square-root QR or Riccati);
+    /// 7. `constrain`: with exact limits, the QP from `u`, warm-started with the last working set;
+    /// 8. `roll_out`: `ŷ` of the frozen model under `u`, and `u_k = u_0` clipped into the limits;
+    /// 9. `commit`: the results swapped into the state.
     pub fn step(
         &mut self,
         x: &[f64],
@@ -744,8 +857,28 @@ impl<M: Model> Controller<M> {
         u_prev: Option<&[f64]>,
         error: Option<&[f64]>,
     ) -> Result<&[f64]> {
+        self.check_step(x, w, ab, u_prev, error)?;
+        match self.stages(x, w, ab, u_prev, error) {
+            Ok(status) => {
+                self.commit(x, status);
+                Ok(&self.state.u_last)
+            }
+            Err(Stop::Invalid(err)) => self.invalid_measurement(err),
+            Err(Stop::Fail(err)) => Err(err),
+        }
+    }
+
+    /// Stage 1: the shapes of every argument and the finiteness of `ab` and `u_prev` (a
+    /// non-finite measurement is left to [`Controller::stages`] and `on_invalid`).
+    fn check_step(
+        &self,
+        x: &[f64],
+        w: &[f64],
+        ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+        u_prev: Option<&[f64]>,
+        error: Option<&[f64]>,
+    ) -> Result<()> {
         let (nx, nu, ny, n) = (self.nx(), self.nu(), self.ny(), self.horizon());
-        // 1. Validate everything before touching any state.
         crate::error::check_len("x", x.len(), nx)?;
         if w.len() != n * ny && w.len() != ny {
             return Err(Error::Shape {
@@ -767,173 +900,49 @@ impl<M: Model> Controller<M> {
         if let Some(e) = error {
             crate::error::check_len("prediction_error", e.len(), ny)?;
         }
-        let measurement_ok = check_finite("x", x)
+        Ok(())
+    }
+
+    /// Stages 2–8 on scratch only (`self.ws`); returns the status the commit records.
+    fn stages(
+        &mut self,
+        x: &[f64],
+        w: &[f64],
+        ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+        u_prev: Option<&[f64]>,
+        error: Option<&[f64]>,
+    ) -> std::result::Result<Status, Stop> {
+        check_finite("x", x)
             .and_then(|_| check_finite("w", w))
-            .and_then(|_| error.map_or(Ok(()), |e| check_finite("prediction_error", e)));
-        if let Err(err) = measurement_ok {
-            return self.invalid_measurement(err);
-        }
-        // 2. Model for this step, into workspace.
-        let ws = &mut self.ws;
-        match ab {
-            Some((a, b)) => {
-                ws.a.copy_from(a);
-                ws.b.copy_from(b);
-            }
-            None => {
-                self.model
-                    .discretize(x, self.cfg.ts, ws.a.as_mut(), ws.b.as_mut())?;
-                check_finite_mat("a", ws.a.as_ref())
-                    .map_err(|_| Error::Numerical("model returned a non-finite A_k"))?;
-                check_finite_mat("b", ws.b.as_ref())
-                    .map_err(|_| Error::Numerical("model returned a non-finite B_k"))?;
-            }
-        }
-        // 3. Prediction error e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1}).
-        let st = &self.state;
-        if let Some(e) = error {
-            ws.e.copy_from_slice(e);
-        } else if st.has_prev {
-            let up = u_prev.unwrap_or(&st.u_last);
-            for r in 0..nx {
-                let mut acc = 0.0;
-                for j in 0..nx {
-                    acc += st.a_prev[(r, j)] * st.x_prev[j];
-                }
-                for j in 0..nu {
-                    acc += st.b_prev[(r, j)] * up[j];
-                }
-                ws.xa[r] = x[r] - acc;
-            }
-            for r in 0..ny {
-                let mut acc = 0.0;
-                for j in 0..nx {
-                    acc += self.c[(r, j)] * ws.xa[j];
-                }
-                ws.e[r] = acc;
-            }
-        } else {
-            ws.e.fill(0.0);
-        }
-        // A finite measurement far out of range can still overflow e_k or e_k e_kᵀ: that is an
-        // invalid measurement too (this one or the stored previous one).
-        let overflow = || Error::Invalid {
-            name: "x",
-            reason: "the prediction error overflows: this or the previous measurement is out of \
-                     range (reset() restarts the tuning; on_invalid=\"hold\" skips the sample)"
-                .into(),
-        };
-        if ws.e.iter().any(|v| !v.is_finite()) {
-            return self.invalid_measurement(overflow());
-        }
-        // 4. Penalisation: filter first, then Qy from the new C̃ (§2.6 order).
-        match &self.cfg.tuning {
-            Some(t) => {
-                if st.has_prev || error.is_some() {
-                    if t.filter(st.cov.as_ref(), &ws.e, ws.cov.as_mut()).is_err() {
-                        return self.invalid_measurement(overflow());
-                    }
-                } else {
-                    ws.cov.copy_from(&st.cov);
-                }
-                ws.pen
-                    .apply(t, ws.cov.as_ref(), ws.qy.as_mut(), ws.sy.as_mut())?;
-            }
-            None => {
-                ws.qy.copy_from(&self.cfg.qy);
-                ws.sy.copy_from(&self.sy_fixed);
-            }
-        }
-        // 5. Reference over the horizon.
-        if w.len() == ny {
-            for i in 0..n {
-                ws.w[i * ny..(i + 1) * ny].copy_from_slice(w);
-            }
-        } else {
-            ws.w.copy_from_slice(w);
-        }
-        // 6. Solve.
-        match self.cfg.solver {
+            .and_then(|_| error.map_or(Ok(()), |e| check_finite("prediction_error", e)))
+            .map_err(Stop::Invalid)?;
+        let (ws, st, cfg) = (&mut self.ws, &self.state, &self.cfg);
+        let u_prev = u_prev.unwrap_or(&st.u_last);
+        ws.model(&self.model, ab, x, cfg.ts)?;
+        ws.prediction_error(st, self.c.as_ref(), x, u_prev, error)?;
+        ws.penalise(cfg, &self.sy_fixed, st, st.has_prev || error.is_some())?;
+        ws.reference(w);
+        match cfg.solver {
             Solver::Qr => {
-                let u_prev = u_prev.unwrap_or(&self.state.u_last);
-                ws.sqrt.factor(
-                    ws.a.as_ref(),
-                    ws.b.as_ref(),
-                    self.c.as_ref(),
-                    ws.sy.as_ref(),
-                    self.su.as_ref(),
-                    self.sf.as_ref().map(|m| m.as_ref()),
-                    self.sdu.as_ref().map(|m| m.as_ref()),
-                )?;
-                ws.sqrt.solve(x, &ws.w, u_prev, &mut ws.useq)?;
+                let sf = self.sf.as_ref().map(|m| m.as_ref());
+                let sdu = self.sdu.as_ref().map(|m| m.as_ref());
+                ws.solve_qr(self.c.as_ref(), self.su.as_ref(), sf, sdu, x, u_prev)?
             }
-            Solver::Riccati => {
-                let u_prev = u_prev.unwrap_or(&self.state.u_last);
-                ws.riccati.solve(
-                    ws.a.as_ref(),
-                    ws.b.as_ref(),
-                    self.c.as_ref(),
-                    ws.qy.as_ref(),
-                    self.cfg.qu.as_ref(),
-                    self.cfg.qf.as_ref().map(|q| q.as_ref()),
-                    self.cfg.qdu.as_ref().map(|q| (q.as_ref(), u_prev)),
-                    &ws.w,
-                    x,
-                    &mut ws.useq,
-                )?;
-            }
+            Solver::Riccati => ws.solve_riccati(cfg, self.c.as_ref(), x, u_prev)?,
         }
-        // 7. Exact limits: the constrained minimiser from the unconstrained one (§2.9).
-        let u_prev = u_prev.unwrap_or(&self.state.u_last);
-        let mut status = Status::Ok;
-        if self.exact {
-            let relaxed = limit_rows(&self.cfg, nu, n, u_prev, ws.qp.rows_mut());
-            ws.useq_unc.copy_from_slice(&ws.useq);
-            // Warm start: the last working set (from the state), one stage on.
-            ws.qp.set_warm_start(&self.state.active, 2 * nu);
-            let qp_status = match self.cfg.solver {
-                Solver::Qr => ws.qp.solve(&mut ws.sqrt, &ws.useq_unc, &mut ws.useq),
-                Solver::Riccati => ws.qp.solve(&mut ws.riccati, &ws.useq_unc, &mut ws.useq),
-            };
-            status = match (qp_status, relaxed) {
-                (QpStatus::MaxIter, _) => Status::MaxIter,
-                (QpStatus::Optimal, true) => Status::Relaxed,
-                (QpStatus::Optimal, false) => Status::Ok,
-            };
-        }
-        // 8. Prediction ŷ by roll-out of the frozen model, and the first input (clipped, which
-        // leaves an exactly constrained input unchanged).
-        ws.xa.copy_from_slice(x);
-        for i in 0..n {
-            for r in 0..nx {
-                let mut acc = 0.0;
-                for j in 0..nx {
-                    acc += ws.a[(r, j)] * ws.xa[j];
-                }
-                for j in 0..nu {
-                    acc += ws.b[(r, j)] * ws.useq[i * nu + j];
-                }
-                ws.xb[r] = acc;
-            }
-            std::mem::swap(&mut ws.xa, &mut ws.xb);
-            for r in 0..ny {
-                let mut acc = 0.0;
-                for j in 0..nx {
-                    acc += self.c[(r, j)] * ws.xa[j];
-                }
-                ws.yhat[i * ny + r] = acc;
-            }
-        }
-        for j in 0..nu {
-            ws.u0[j] = clip_rate(&self.cfg, j, ws.useq[j], u_prev);
-        }
-        if ws.yhat.iter().any(|v| !v.is_finite()) {
-            return Err(Error::Numerical(
-                "the predicted output overflows (model or state out of range)",
-            ));
-        }
-        // 9. Commit: nothing above touched the state, everything below cannot fail.
-        let st = &mut self.state;
+        let status = if self.exact {
+            ws.constrain(cfg, &st.active, u_prev)
+        } else {
+            Status::Ok
+        };
+        ws.roll_out(cfg, self.c.as_ref(), x, u_prev)?;
+        Ok(status)
+    }
+
+    /// Stage 9, the only one that writes the state: swaps the step's results in (nothing here
+    /// can fail).
+    fn commit(&mut self, x: &[f64], status: Status) {
+        let (st, ws) = (&mut self.state, &mut self.ws);
         std::mem::swap(&mut st.cov, &mut ws.cov);
         std::mem::swap(&mut st.qy, &mut ws.qy);
         std::mem::swap(&mut st.a_prev, &mut ws.a);
@@ -948,6 +957,200 @@ impl<M: Model> Controller<M> {
         if self.exact {
             ws.qp.export_active(&mut st.active);
         }
-        Ok(&self.state.u_last)
+    }
+}
+
+impl Workspace {
+    /// Stage 2: `A_k`, `B_k`, given (`ab`) or discretised by `model` at `x_k`; a model that
+    /// returns a non-finite entry fails the step.
+    fn model<M: Model>(
+        &mut self,
+        model: &M,
+        ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
+        x: &[f64],
+        ts: f64,
+    ) -> Result<()> {
+        if let Some((a, b)) = ab {
+            self.a.copy_from(a);
+            self.b.copy_from(b);
+            return Ok(());
+        }
+        model.discretize(x, ts, self.a.as_mut(), self.b.as_mut())?;
+        for (name, m) in [("A_k", self.a.as_ref()), ("B_k", self.b.as_ref())] {
+            if let Some((i, j, v)) = first_non_finite(m) {
+                return Err(numerical(
+                    "model",
+                    format!("discretize returned a non-finite {name}[{i}, {j}] = {v}"),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Stage 3: `e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})` from the previous sample
+    /// (zero without one), or the caller's `error`. One that overflows is an invalid
+    /// measurement (this one or the stored previous one).
+    fn prediction_error(
+        &mut self,
+        st: &ControllerState,
+        c: MatRef<'_, f64>,
+        x: &[f64],
+        u_prev: &[f64],
+        error: Option<&[f64]>,
+    ) -> std::result::Result<(), Stop> {
+        if let Some(e) = error {
+            self.e.copy_from_slice(e);
+        } else if st.has_prev {
+            mat_vec(st.a_prev.as_ref(), &st.x_prev, &mut self.xb, false);
+            mat_vec(st.b_prev.as_ref(), u_prev, &mut self.xb, true);
+            self.xa.copy_from_slice(x);
+            axpy(-1.0, &self.xb, &mut self.xa);
+            mat_vec(c, &self.xa, &mut self.e, false);
+        } else {
+            self.e.fill(0.0);
+        }
+        if self.e.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            Err(overflow())
+        }
+    }
+
+    /// Stage 4: the covariance filter with `e_k` (when `filter`), then `Qy`, `Sy` from the new
+    /// `C̃` (§2.6 order); the fixed `Qy`, `Sy` when untuned. A filter that overflows is an
+    /// invalid measurement.
+    fn penalise(
+        &mut self,
+        cfg: &ControllerConfig,
+        sy_fixed: &Mat<f64>,
+        st: &ControllerState,
+        filter: bool,
+    ) -> std::result::Result<(), Stop> {
+        let Some(t) = &cfg.tuning else {
+            self.qy.copy_from(&cfg.qy);
+            self.sy.copy_from(sy_fixed);
+            return Ok(());
+        };
+        if filter {
+            t.filter(st.cov.as_ref(), &self.e, self.cov.as_mut())
+                .map_err(|_| overflow())?;
+        } else {
+            self.cov.copy_from(&st.cov);
+        }
+        self.pen
+            .apply(t, self.cov.as_ref(), self.qy.as_mut(), self.sy.as_mut())?;
+        Ok(())
+    }
+
+    /// Stage 5: the reference over the horizon (`w` as given, or its ny values at every step).
+    fn reference(&mut self, w: &[f64]) {
+        if w.len() == self.w.len() {
+            self.w.copy_from_slice(w);
+        } else {
+            // w.len() = ny ≥ 1 here (a length differing from N·ny).
+            for wi in self.w.chunks_exact_mut(w.len()) {
+                wi.copy_from_slice(w);
+            }
+        }
+    }
+
+    /// Stage 6 with the square-root recursion: factor the criterion with the square-root
+    /// weights `Su`, `Sf`, `Sdu`, then solve for `u`.
+    fn solve_qr(
+        &mut self,
+        c: MatRef<'_, f64>,
+        su: MatRef<'_, f64>,
+        sf: Option<MatRef<'_, f64>>,
+        sdu: Option<MatRef<'_, f64>>,
+        x: &[f64],
+        u_prev: &[f64],
+    ) -> Result<()> {
+        let (a, b, sy) = (self.a.as_ref(), self.b.as_ref(), self.sy.as_ref());
+        self.sqrt.factor(a, b, c, sy, su, sf, sdu)?;
+        self.sqrt.solve(x, &self.w, u_prev, &mut self.useq)
+    }
+
+    /// Stage 6 with the backward Riccati recursion.
+    fn solve_riccati(
+        &mut self,
+        cfg: &ControllerConfig,
+        c: MatRef<'_, f64>,
+        x: &[f64],
+        u_prev: &[f64],
+    ) -> Result<()> {
+        self.riccati.solve(
+            self.a.as_ref(),
+            self.b.as_ref(),
+            c,
+            self.qy.as_ref(),
+            cfg.qu.as_ref(),
+            cfg.qf.as_ref().map(|q| q.as_ref()),
+            cfg.qdu.as_ref().map(|q| (q.as_ref(), u_prev)),
+            &self.w,
+            x,
+            &mut self.useq,
+        )
+    }
+
+    /// Stage 7 (exact limits only): the constrained minimiser from the unconstrained one
+    /// (§2.9), warm-started with the last working set `active` moved on by one stage.
+    fn constrain(&mut self, cfg: &ControllerConfig, active: &[i64], u_prev: &[f64]) -> Status {
+        let (nu, n) = (u_prev.len(), cfg.horizon);
+        let relaxed = limit_rows(cfg, nu, n, u_prev, self.qp.rows_mut());
+        self.useq_unc.copy_from_slice(&self.useq);
+        self.qp.set_warm_start(active, 2 * nu);
+        let qp_status = match cfg.solver {
+            Solver::Qr => self
+                .qp
+                .solve(&mut self.sqrt, &self.useq_unc, &mut self.useq),
+            Solver::Riccati => self
+                .qp
+                .solve(&mut self.riccati, &self.useq_unc, &mut self.useq),
+        };
+        match (qp_status, relaxed) {
+            (QpStatus::MaxIter, _) => Status::MaxIter,
+            (QpStatus::Optimal, true) => Status::Relaxed,
+            (QpStatus::Optimal, false) => Status::Ok,
+        }
+    }
+
+    /// Stage 8: `ŷ` by roll-out of the frozen model from `x_k` under `u`, and `u_k = u_0`
+    /// clipped into the limits (which leaves an exactly constrained input unchanged). A `ŷ`
+    /// that overflows fails the step.
+    fn roll_out(
+        &mut self,
+        cfg: &ControllerConfig,
+        c: MatRef<'_, f64>,
+        x: &[f64],
+        u_prev: &[f64],
+    ) -> Result<()> {
+        let (nu, ny) = (u_prev.len(), c.nrows());
+        self.xa.copy_from_slice(x);
+        for i in 0..cfg.horizon {
+            mat_vec(self.a.as_ref(), &self.xa, &mut self.xb, false);
+            mat_vec(
+                self.b.as_ref(),
+                &self.useq[i * nu..(i + 1) * nu],
+                &mut self.xb,
+                true,
+            );
+            std::mem::swap(&mut self.xa, &mut self.xb);
+            mat_vec(c, &self.xa, &mut self.yhat[i * ny..(i + 1) * ny], false);
+        }
+        for j in 0..nu {
+            self.u0[j] = clip_rate(cfg, j, self.useq[j], u_prev);
+        }
+        match self.yhat.iter().position(|v| !v.is_finite()) {
+            None => Ok(()),
+            Some(r) => Err(numerical(
+                "roll-out",
+                format!(
+                    "the predicted output ŷ[{}, {}] = {} overflows (model or state out of range)",
+                    r / ny,
+                    r % ny,
+                    self.yhat[r]
+                ),
+            )),
+        }
     }
 }

@@ -456,7 +456,7 @@ impl KalmanFilter {
             gemm(nx, nx, nx, 1.0, &ws.t1, false, &ws.a, true, 1.0, &mut ws.pp);
             symmetrise(nx, &mut ws.pp);
             if !(ws.xp.iter().all(|v| v.is_finite()) && ws.pp.iter().all(|v| v.is_finite())) {
-                return Err(Error::Numerical(OVERFLOW));
+                return Err(crate::error::numerical("Kalman filter", OVERFLOW));
             }
         } else {
             ws.xp.copy_from_slice(&st.x);
@@ -490,7 +490,8 @@ impl KalmanFilter {
             );
             symmetrise(ny, &mut ws.s);
             if !cholesky(ny, &mut ws.s) {
-                return Err(Error::Numerical(
+                return Err(crate::error::numerical(
+                    "Kalman filter",
                     "the innovation covariance C P Cᵀ + R is not positive definite",
                 ));
             }
@@ -548,7 +549,7 @@ impl KalmanFilter {
         ws.xn.copy_from_slice(&ws.xp);
         gemm(nx, 1, ny, 1.0, &ws.k, false, &ws.e, false, 1.0, &mut ws.xn);
         if !(ws.xn.iter().all(|v| v.is_finite()) && ws.pn.iter().all(|v| v.is_finite())) {
-            return Err(Error::Numerical(OVERFLOW));
+            return Err(crate::error::numerical("Kalman filter", OVERFLOW));
         }
         let st = &mut self.state;
         std::mem::swap(&mut st.x, &mut ws.xn);
@@ -641,9 +642,12 @@ fn steady_gain(
     let s = &c * &x * c.transpose() + &r;
     let kt = s
         .cholesky()
-        .ok_or(Error::Numerical(
-            "the steady innovation covariance is not positive definite",
-        ))?
+        .ok_or_else(|| {
+            crate::error::numerical(
+                "Kalman filter",
+                "the steady innovation covariance is not positive definite",
+            )
+        })?
         .solve(&(&c * &x));
     let k = kt.transpose();
     let ikc = DMatrix::<f64>::identity(nx, nx) - &k * &c;

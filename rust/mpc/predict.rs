@@ -1,69 +1,10 @@
 //! Prediction matrices of DESIGN §2.2: `ŷ = f + G u` with `f = Φ x_k`,
 //! `Φ = [CA; CA²; …; CA^N]` and `G` block lower-triangular, block `(i, j) = C A^{i-j} B`.
 
-use faer::linalg::matmul::matmul;
-use faer::prelude::{Reborrow, ReborrowMut};
-use faer::{Accum, Mat, MatMut, MatRef, Par};
+use faer::prelude::Reborrow;
+use faer::{Mat, MatRef};
 
-/// `dst = lhs · rhs` for the small matrices of one step (plain loops: faer's dispatch costs more
-/// than the arithmetic at these sizes).
-#[inline]
-pub(crate) fn mul(dst: MatMut<'_, f64>, lhs: MatRef<'_, f64>, rhs: MatRef<'_, f64>) {
-    gemm(dst, lhs, rhs, 1.0, false);
-}
-
-/// `dst = [dst +] alpha · lhs · rhs` with column-slice kernels when `lhs` or `lhsᵀ` is
-/// column-major (every matrix of a step is); faer's `matmul` for large or strided operands.
-fn gemm(
-    mut dst: MatMut<'_, f64>,
-    lhs: MatRef<'_, f64>,
-    rhs: MatRef<'_, f64>,
-    alpha: f64,
-    add: bool,
-) {
-    let (m, k, n) = (lhs.nrows(), lhs.ncols(), rhs.ncols());
-    assert!(dst.nrows() == m && dst.ncols() == n && rhs.nrows() == k);
-    let small = m * k * n <= 32 * 32 * 32;
-    if let (true, Some(rhs), Some(mut dst)) = (
-        small,
-        rhs.try_as_col_major(),
-        dst.rb_mut().try_as_col_major_mut(),
-    ) {
-        if let Some(lhs) = lhs.try_as_col_major() {
-            // dst[:, j] (+)= Σ_p lhs[:, p] · alpha rhs[p, j]
-            for j in 0..n {
-                let r = rhs.col(j).as_slice();
-                let d = dst.rb_mut().col_mut(j).as_slice_mut();
-                if !add {
-                    d.fill(0.0);
-                }
-                for (p, &rp) in r.iter().enumerate() {
-                    let b = alpha * rp;
-                    let l = lhs.col(p).as_slice();
-                    for (di, li) in d.iter_mut().zip(l) {
-                        *di += li * b;
-                    }
-                }
-            }
-            return;
-        }
-        if let Some(lt) = lhs.transpose().try_as_col_major() {
-            // dst[i, j] (+)= alpha · lhsᵀ[:, i] · rhs[:, j]
-            for j in 0..n {
-                let r = rhs.col(j).as_slice();
-                let d = dst.rb_mut().col_mut(j).as_slice_mut();
-                for (i, di) in d.iter_mut().enumerate() {
-                    let l = lt.col(i).as_slice();
-                    let dot = crate::linalg::kernels::dot(l, r);
-                    *di = if add { *di + alpha * dot } else { alpha * dot };
-                }
-            }
-            return;
-        }
-    }
-    let acc = if add { Accum::Add } else { Accum::Replace };
-    matmul(dst, acc, lhs, rhs, alpha, Par::Seq);
-}
+use crate::linalg::kernels::{mat_mul as mul, mat_vec};
 
 /// Owned buffers for `Φ`, `G` and, with a terminal weight, `A^N` and `Γ = [A^{N-1}B, …, B]`.
 #[derive(Clone, Debug)]
@@ -102,8 +43,8 @@ impl Prediction {
         self.horizon
     }
 
-    /// Fills `Φ` and the Markov parameters (and the terminal maps) from `A`, `B`, `C`;
-    /// `G` itself only on request ([`Prediction::dense_g`]).
+    /// Fills `Φ` and the Markov parameters (and the terminal maps) from `A`, `B`, `C`; `G`
+    /// itself is never formed (the solvers read the Markov parameters).
     pub fn build(&mut self, a: MatRef<'_, f64>, b: MatRef<'_, f64>, c: MatRef<'_, f64>) {
         let ny = c.nrows();
         let n = self.horizon();
@@ -120,23 +61,6 @@ impl Prediction {
         if self.terminal {
             self.build_terminal(a, b);
         }
-    }
-
-    /// The dense `G` (N·ny × N·nu) from the Markov parameters: block `(i, j) = C A^{i-j} B`
-    /// for `i ≥ j`, zero above. The solvers read the Markov parameters directly, so the hot
-    /// step never forms `G`; this allocates and is meant for inspection and tests.
-    pub fn dense_g(&self) -> Mat<f64> {
-        let n = self.horizon;
-        let nu = self.markov.ncols();
-        let ny = self.markov.nrows().checked_div(n).unwrap_or(0);
-        Mat::from_fn(n * ny, n * nu, |r, c| {
-            let (i, j) = (r / ny, c / nu);
-            if i >= j {
-                self.markov[((i - j) * ny + r % ny, c % nu)]
-            } else {
-                0.0
-            }
-        })
     }
 
     fn build_terminal(&mut self, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
@@ -165,13 +89,6 @@ impl Prediction {
 
     /// Writes the free response `f = Φ x` (N·ny).
     pub fn free_response(&self, x: &[f64], f: &mut [f64]) {
-        let nx = self.phi.ncols();
-        for (r, fr) in f.iter_mut().enumerate() {
-            let mut acc = 0.0;
-            for j in 0..nx {
-                acc += self.phi[(r, j)] * x[j];
-            }
-            *fr = acc;
-        }
+        mat_vec(self.phi.as_ref(), x, f, false);
     }
 }

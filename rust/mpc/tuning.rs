@@ -4,7 +4,7 @@
 use faer::prelude::{Reborrow, ReborrowMut};
 use faer::{Mat, MatMut, MatRef};
 
-use crate::error::{Error, Result};
+use crate::error::{numerical, Error, Result};
 use crate::mpc::weights::SymEigen;
 
 /// How the tuned penalisation follows from `C̃` (eigenvalues floored at `min_dispersion`).
@@ -390,6 +390,11 @@ pub struct Penalisation {
 }
 
 impl Penalisation {
+    /// `f64` elements [`Penalisation::new`] allocates for `ny × ny` covariances, as `f64`.
+    pub fn elements(ny: usize) -> f64 {
+        SymEigen::elements(ny)
+    }
+
     /// Workspace for `ny × ny` covariances.
     pub fn new(ny: usize) -> Self {
         Self {
@@ -409,16 +414,22 @@ impl Penalisation {
         mut sy: MatMut<'_, f64>,
     ) -> Result<()> {
         if cov.col_iter().any(|c| c.iter().any(|v| !v.is_finite())) {
-            return Err(Error::Numerical(
-                "covariance is not finite: the prediction error overflowed (measurement out of range?)",
+            return Err(numerical(
+                "tuning",
+                "covariance C̃ is not finite: the prediction error overflowed (measurement out of \
+                 range?)",
             ));
         }
         self.eig.decompose(cov)?;
         let floor = tuning.min_dispersion;
         let (lo, _) = self.eig.extremes();
         if lo.is_nan() || lo.max(floor) <= 0.0 {
-            return Err(Error::Numerical(
-                "covariance is singular and min_dispersion is 0; set min_dispersion > 0",
+            return Err(numerical(
+                "tuning",
+                format!(
+                    "covariance C̃ is singular (smallest eigenvalue {lo:e}) and min_dispersion is \
+                     0; set min_dispersion > 0"
+                ),
             ));
         }
         self.eig
@@ -429,8 +440,12 @@ impl Penalisation {
         );
         let finite = |m: MatRef<'_, f64>| m.col_iter().all(|c| c.iter().all(|v| v.is_finite()));
         if !(finite(qy.rb()) && finite(sy.rb())) {
-            return Err(Error::Numerical(
-                "tuned Qy overflows: the covariance fell too far below 1; raise min_dispersion",
+            return Err(numerical(
+                "tuning",
+                format!(
+                    "tuned Qy overflows: the covariance C̃ fell too far below 1 (smallest \
+                     eigenvalue {lo:e}, min_dispersion {floor:e}); raise min_dispersion"
+                ),
             ));
         }
         Ok(())

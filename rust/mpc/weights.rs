@@ -3,10 +3,11 @@
 
 use crate::linalg::scratch::Scratch;
 use faer::diag::Diag;
+use faer::dyn_stack::StackReq;
 use faer::linalg::evd::{self_adjoint_evd, self_adjoint_evd_scratch, ComputeEigenvectors};
 use faer::{Mat, MatMut, MatRef, Par};
 
-use crate::error::{Error, Result};
+use crate::error::{numerical, Error, Result};
 use crate::mpc::model::{check_finite_mat, check_shape};
 
 /// Workspace for the eigendecomposition `A = V Λ Vᵀ` of a small symmetric matrix.
@@ -20,20 +21,34 @@ pub struct SymEigen {
 }
 
 impl SymEigen {
+    /// faer's scratch for the decomposition of an `n × n` matrix.
+    fn scratch(n: usize) -> StackReq {
+        self_adjoint_evd_scratch::<f64>(n, ComputeEigenvectors::Yes, Par::Seq, Default::default())
+    }
+
+    /// `f64` elements [`SymEigen::new`] allocates for `n × n` matrices (`vectors`, `sym`, two
+    /// diagonals and faer's scratch), as `f64`.
+    pub fn elements(n: usize) -> f64 {
+        let n = n as f64;
+        2.0 * n * n + 2.0 * n + (Self::scratch_bytes(n) / 8.0).ceil()
+    }
+
+    /// Bytes of [`SymEigen::scratch`] (a size beyond `usize` counted as infinite).
+    fn scratch_bytes(n: f64) -> f64 {
+        if n > (u32::MAX as f64) {
+            return f64::INFINITY;
+        }
+        Self::scratch(n as usize).size_bytes() as f64
+    }
+
     /// Allocates the workspace for `n × n` matrices.
     pub fn new(n: usize) -> Self {
-        let req = self_adjoint_evd_scratch::<f64>(
-            n,
-            ComputeEigenvectors::Yes,
-            Par::Seq,
-            Default::default(),
-        );
         Self {
             vectors: Mat::zeros(n, n),
             values: Diag::zeros(n),
             mapped: Diag::zeros(n),
             sym: Mat::zeros(n, n),
-            mem: Scratch::new(req),
+            mem: Scratch::new(Self::scratch(n)),
         }
     }
 
@@ -54,7 +69,12 @@ impl SymEigen {
             stack,
             Default::default(),
         )
-        .map_err(|_| Error::Numerical("symmetric eigendecomposition did not converge"))
+        .map_err(|_| {
+            numerical(
+                "eigendecomposition",
+                format!("the symmetric {n}×{n} eigendecomposition did not converge"),
+            )
+        })
     }
 
     /// Eigenvalue `i` (ascending order) of the last decomposition.

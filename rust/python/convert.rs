@@ -34,7 +34,7 @@ pub(crate) fn to_py(err: Error) -> PyErr {
     let msg = err.to_string();
     match err.root() {
         Error::Shape { .. } => ShapeError::new_err(msg),
-        Error::Numerical(_) => NumericalError::new_err(msg),
+        Error::Numerical { .. } => NumericalError::new_err(msg),
         _ => MpctuneError::new_err(msg),
     }
 }

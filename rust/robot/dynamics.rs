@@ -34,7 +34,9 @@ impl MovingSlide {
     /// `M(y) = M_p + m_s JᵀJ` as its Cholesky factor; [`Error::Numerical`] if not SPD.
     fn factor_mass(&self, j: &Matrix4x3<f64>) -> Result<Cholesky<f64, Const<3>>> {
         let m = self.mp + j.transpose() * j * self.params.slider_mass;
-        Cholesky::new(m).ok_or(Error::Numerical("mass matrix M is not positive definite"))
+        Cholesky::new(m).ok_or_else(|| {
+            crate::error::numerical("robot", "mass matrix M is not positive definite")
+        })
     }
 
     /// `J`, `J̇`, `chol(M)` at `x = [y; ẏ]` (the pose and velocity are checked, not `x` as a whole).
@@ -75,7 +77,10 @@ impl MovingSlide {
         if acc.iter().all(|v| v.is_finite()) {
             Ok(acc)
         } else {
-            Err(Error::Numerical("acceleration is not finite"))
+            Err(crate::error::numerical(
+                "robot",
+                "acceleration is not finite",
+            ))
         }
     }
 
@@ -116,7 +121,10 @@ impl MovingSlide {
         if ac.iter().chain(bc.iter()).all(|v| v.is_finite()) {
             Ok((ac, bc))
         } else {
-            Err(Error::Numerical("continuous model is not finite"))
+            Err(crate::error::numerical(
+                "robot",
+                "continuous model is not finite",
+            ))
         }
     }
 
@@ -138,7 +146,10 @@ impl MovingSlide {
         if ad.iter().chain(bd.iter()).all(|v| v.is_finite()) {
             Ok((ad, bd))
         } else {
-            Err(Error::Numerical("discrete model is not finite"))
+            Err(crate::error::numerical(
+                "robot",
+                "discrete model is not finite",
+            ))
         }
     }
 }

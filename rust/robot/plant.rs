@@ -10,7 +10,10 @@ impl MovingSlide {
     /// State derivative `ẋ = [ẏ; ÿ]` at a stage state (no argument checks besides the pose's).
     fn state_derivative(&self, x: &Vector6<f64>, u: &Vector4<f64>) -> Result<Vector6<f64>> {
         if !x.iter().all(|v| v.is_finite()) {
-            return Err(Error::Numerical("RK4 stage state is not finite"));
+            return Err(crate::error::numerical(
+                "plant",
+                "RK4 stage state is not finite",
+            ));
         }
         let pose = x.fixed_rows::<3>(0).into_owned();
         let vel = x.fixed_rows::<3>(3).into_owned();
@@ -52,7 +55,7 @@ impl MovingSlide {
         if x.iter().all(|v| v.is_finite()) {
             Ok(x)
         } else {
-            Err(Error::Numerical("RK4 state is not finite"))
+            Err(crate::error::numerical("plant", "RK4 state is not finite"))
         }
     }
 }

@@ -196,12 +196,27 @@ struct Dense {
     d: Mat<f64>,
 }
 
+/// The dense `G` (N·ny × N·nu) from the Markov parameters of `pred`: block `(i, j) = C A^{i-j} B`
+/// for `i ≥ j`, zero above (the oracle's prediction matrix; the solvers never form it).
+fn dense_g(pred: &Prediction, n: usize) -> Mat<f64> {
+    let nu = pred.markov.ncols();
+    let ny = pred.markov.nrows() / n;
+    Mat::from_fn(n * ny, n * nu, |r, c| {
+        let (i, j) = (r / ny, c / nu);
+        if i >= j {
+            pred.markov[((i - j) * ny + r % ny, c % nu)]
+        } else {
+            0.0
+        }
+    })
+}
+
 fn dense(cs: &Case, sdu: Option<&Mat<f64>>, u_prev: &[f64], n: usize) -> Dense {
     let (nx, nu, ny) = (cs.a.nrows(), cs.b.ncols(), cs.c.nrows());
     let term = cs.sf.is_some();
     let mut pred = Prediction::new(nx, nu, ny, n, term);
     pred.build(cs.a.as_ref(), cs.b.as_ref(), cs.c.as_ref());
-    let g = pred.dense_g();
+    let g = dense_g(&pred, n);
     let mut f = vec![0.0; n * ny];
     pred.free_response(&cs.x, &mut f);
     let rows = n * ny + n * nu + if sdu.is_some() { n * nu } else { 0 } + if term { nx } else { 0 };

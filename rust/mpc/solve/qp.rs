@@ -18,6 +18,7 @@
 //! Everything is sized in [`QpWorkspace::new`]; a solve allocates nothing.
 
 use crate::linalg::kernels::{axpy, dot};
+use crate::linalg::scratch::{total, Count};
 
 /// Marker for a [`Row`] with one input only.
 pub const NONE: usize = usize::MAX;
@@ -135,21 +136,55 @@ pub struct QpWorkspace {
 }
 
 impl QpWorkspace {
+    /// Lengths of `rows`, `work`, `y`, `gram`, `chol`, `lam`, `lam_star`, `dir`, `row_g`, `rhs`,
+    /// `last` for `n` variables and `m` rows, counted in `f64` elements (a [`Row`] as 4, a
+    /// working-set entry as 2): the one place they are sized ([`QpWorkspace::new`],
+    /// [`QpWorkspace::elements`]).
+    fn lengths<T: Count>(n: T, m: T) -> [T; 11] {
+        let cap = n.least(m);
+        let (two, four) = (T::of(2), T::of(4));
+        [
+            four * m,
+            two * cap,
+            n * cap,
+            cap * cap,
+            cap * cap,
+            cap,
+            cap,
+            cap,
+            cap,
+            n,
+            two * cap,
+        ]
+    }
+
+    /// `f64` elements (see [`QpWorkspace::lengths`]) [`QpWorkspace::new`] allocates for `n`
+    /// variables and `m` rows (as `f64`: no overflow).
+    pub fn elements(n: usize, m: usize) -> f64 {
+        Self::elements_f64(n as f64, m as f64)
+    }
+
+    /// [`QpWorkspace::elements`] for sizes given as `f64` (sizes that may not fit a `usize`).
+    pub fn elements_f64(n: f64, m: f64) -> f64 {
+        total(&Self::lengths(n, m))
+    }
+
     /// Allocates for `n` variables and `m` constraint rows, at most `max_iter` iterations.
     pub fn new(n: usize, m: usize, max_iter: usize) -> Self {
         let cap = n.min(m);
+        let [_, _, y, gram, chol, lam, lam_star, dir, row_g, rhs, _] = Self::lengths(n, m);
         Self {
             n,
             rows: vec![Row::ABSENT; m],
             work: Vec::with_capacity(cap),
-            y: vec![0.0; n * cap],
-            gram: vec![0.0; cap * cap],
-            chol: vec![0.0; cap * cap],
-            lam: vec![0.0; cap],
-            lam_star: vec![0.0; cap],
-            dir: vec![0.0; cap],
-            row_g: vec![0.0; cap],
-            rhs: vec![0.0; n],
+            y: vec![0.0; y],
+            gram: vec![0.0; gram],
+            chol: vec![0.0; chol],
+            lam: vec![0.0; lam],
+            lam_star: vec![0.0; lam_star],
+            dir: vec![0.0; dir],
+            row_g: vec![0.0; row_g],
+            rhs: vec![0.0; rhs],
             last: Vec::with_capacity(cap),
             cap,
             max_iter,

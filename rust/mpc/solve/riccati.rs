@@ -15,8 +15,11 @@
 use faer::{Mat, MatRef};
 use nalgebra::{Cholesky, SMatrix, SVector};
 
-use crate::error::{Error, Result};
-use crate::linalg::kernels::{cholesky, cholesky_solve, dot, gemm_nn, gemm_tn};
+use crate::error::{numerical, Result};
+use crate::linalg::kernels::{
+    axpy, cholesky, cholesky_solve, copy_col_major, dot, gemm_nn, gemm_tn,
+};
+use crate::linalg::scratch::{total, Count};
 
 /// Workspace of the backward recursion and the forward roll-out; sized once. Every buffer is a
 /// contiguous column-major matrix for the kernels of [`crate::linalg::kernels`].
@@ -84,49 +87,83 @@ struct Problem<'a> {
     qdu: Option<&'a [f64]>,
 }
 
-/// Copies `m` into the column-major slice `out`.
-fn copy_cm(m: MatRef<'_, f64>, out: &mut [f64]) {
-    let r = m.nrows();
-    for j in 0..m.ncols() {
-        for i in 0..r {
-            out[j * r + i] = m[(i, j)];
-        }
-    }
-}
-
 impl RiccatiWorkspace {
+    /// Lengths of the buffers `a, b, c, qy, cq, qcc, s, sv, p, pv, pa, pb, h, rhs, gains, hs, lin,
+    /// xi` for the (augmented, with `rate`) state size `nx`, then of the augmented system
+    /// `a, b, c, qf, x0, qdu` (zero without `rate`): the one place they are sized
+    /// ([`RiccatiWorkspace::new`], [`RiccatiWorkspace::elements`]).
+    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> ([T; 18], [T; 6]) {
+        let one = T::of(1);
+        let two = T::of(2);
+        let g = nu * (nx + one);
+        let main = [
+            nx * nx,
+            nx * nu,
+            ny * nx,
+            ny * ny,
+            nx * ny,
+            nx * nx,
+            nx * nx,
+            nx,
+            nx * nx,
+            nx,
+            nx * nx,
+            nx * nu,
+            nu * nu,
+            g,
+            n * g,
+            n * nu * nu,
+            two * nx + nu,
+            two * nx,
+        ];
+        let aug = [nx * nx, nx * nu, ny * nx, nx * nx, nx, nu * nu].map(|l| T::when(rate, l));
+        (main, aug)
+    }
+
+    /// `f64` elements [`RiccatiWorkspace::new`] allocates for these sizes (as `f64`: no
+    /// overflow).
+    pub fn elements(nx: usize, nu: usize, ny: usize, n: usize, rate: bool) -> f64 {
+        let of = <f64 as Count>::of;
+        let nx = of(nx) + f64::when(rate, of(nu));
+        let (main, aug) = Self::lengths(nx, of(nu), of(ny), of(n), rate);
+        total(&main) + total(&aug)
+    }
+
     /// Allocates the workspace for `nx`, `nu`, `ny` and horizon `n`, with or without a rate
     /// weight.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize, rate: bool) -> Self {
         let nx0 = nx;
-        let aug = rate.then(|| Augmented {
-            a: Mat::zeros(nx + nu, nx + nu),
-            b: Mat::zeros(nx + nu, nu),
-            c: Mat::zeros(ny, nx + nu),
-            qf: Mat::zeros(nx + nu, nx + nu),
-            x0: vec![0.0; nx + nu],
-            qdu: vec![0.0; nu * nu],
-        });
         let nx = if rate { nx + nu } else { nx };
+        let (main, [_, _, _, _, x0, qdu]) = Self::lengths(nx, nu, ny, n, rate);
+        let aug = rate.then(|| Augmented {
+            a: Mat::zeros(nx, nx),
+            b: Mat::zeros(nx, nu),
+            c: Mat::zeros(ny, nx),
+            qf: Mat::zeros(nx, nx),
+            x0: vec![0.0; x0],
+            qdu: vec![0.0; qdu],
+        });
+        let [a, b, c, qy, cq, qcc, s, sv, p, pv, pa, pb, h, rhs, gains, hs, lin, xi] =
+            main.map(|len| vec![0.0; len]);
         Self {
-            a: vec![0.0; nx * nx],
-            b: vec![0.0; nx * nu],
-            c: vec![0.0; ny * nx],
-            qy: vec![0.0; ny * ny],
-            cq: vec![0.0; nx * ny],
-            qcc: vec![0.0; nx * nx],
-            s: vec![0.0; nx * nx],
-            sv: vec![0.0; nx],
-            p: vec![0.0; nx * nx],
-            pv: vec![0.0; nx],
-            pa: vec![0.0; nx * nx],
-            pb: vec![0.0; nx * nu],
-            h: vec![0.0; nu * nu],
-            rhs: vec![0.0; nu * (nx + 1)],
-            gains: vec![0.0; n * nu * (nx + 1)],
-            hs: vec![0.0; n * nu * nu],
-            lin: vec![0.0; 2 * nx + nu],
-            xi: vec![0.0; 2 * nx],
+            a,
+            b,
+            c,
+            qy,
+            cq,
+            qcc,
+            s,
+            sv,
+            p,
+            pv,
+            pa,
+            pb,
+            h,
+            rhs,
+            gains,
+            hs,
+            lin,
+            xi,
             aug,
             nx0,
             dims: (nx, nu, ny, n),
@@ -154,7 +191,8 @@ impl RiccatiWorkspace {
     ) -> Result<()> {
         if let Some(mut g) = self.aug.take() {
             let (nx, nu) = (self.nx0, self.dims.1);
-            let (qdu, u_prev) = rate.ok_or(Error::Numerical("rate weight missing"))?;
+            let (qdu, u_prev) =
+                rate.ok_or_else(|| numerical("Riccati", "rate weight Qdu missing"))?;
             for j in 0..nx {
                 for i in 0..nx {
                     g.a[(i, j)] = a[(i, j)];
@@ -228,8 +266,8 @@ impl RiccatiWorkspace {
         } = *p;
         let n = self.dims.3;
         let g = NU * (NX + 1);
-        copy_cm(a, &mut self.a);
-        copy_cm(b, &mut self.b);
+        copy_col_major(a, &mut self.a);
+        copy_col_major(b, &mut self.b);
         let am = SMatrix::<f64, NX, NX>::from_fn(|i, j| a[(i, j)]);
         let bm = SMatrix::<f64, NX, NU>::from_fn(|i, j| b[(i, j)]);
         let cm = SMatrix::<f64, NY, NX>::from_fn(|i, j| c[(i, j)]);
@@ -251,8 +289,8 @@ impl RiccatiWorkspace {
             let h = qum + bm.tr_mul(&pb);
             let r1 = bm.tr_mul(&pa);
             let r2 = bm.tr_mul(&pv);
-            let chol = Cholesky::new(h).ok_or(Error::Numerical(NOT_PD))?;
-            check_conditioning((0..NU).map(|d| chol.l_dirty()[(d, d)]))?;
+            let chol = Cholesky::new(h).ok_or_else(|| not_pd(i, n))?;
+            check_conditioning((0..NU).map(|d| chol.l_dirty()[(d, d)]), i, n)?;
             let k = chol.solve(&r1);
             let kv = chol.solve(&r2);
             s = am.tr_mul(&pa) - r1.tr_mul(&k);
@@ -291,16 +329,16 @@ impl RiccatiWorkspace {
         let (nx, nu, ny, n) = self.dims;
         let nx0 = self.nx0;
         let g = nu * (nx + 1);
-        copy_cm(a, &mut self.a);
-        copy_cm(b, &mut self.b);
-        copy_cm(c, &mut self.c);
+        copy_col_major(a, &mut self.a);
+        copy_col_major(b, &mut self.b);
+        copy_col_major(c, &mut self.c);
         // CᵀQy (nx × ny) and CᵀQyC, once per solve.
-        copy_cm(qy, &mut self.qy);
+        copy_col_major(qy, &mut self.qy);
         gemm_tn(nx, ny, ny, 1.0, &self.c, &self.qy, &mut self.cq, false);
         // CᵀQyC = (CᵀQy) C: column j is CᵀQy · C[:, j].
         gemm_nn(nx, ny, nx, &self.cq, &self.c, &mut self.qcc, false);
         match qf {
-            Some(qf) => copy_cm(qf, &mut self.s),
+            Some(qf) => copy_col_major(qf, &mut self.s),
             None => self.s.fill(0.0),
         }
         self.sv.fill(0.0);
@@ -322,7 +360,7 @@ impl RiccatiWorkspace {
             gemm_nn(nx, nx, nx, &self.p, &self.a, &mut self.pa, false);
             gemm_nn(nx, nx, nu, &self.p, &self.b, &mut self.pb, false);
             // H = Qu + BᵀPB (+ Qdu) (lower triangle is what the Cholesky reads).
-            copy_cm(qu, &mut self.h);
+            copy_col_major(qu, &mut self.h);
             gemm_tn(nu, nx, nu, 1.0, &self.b, &self.pb, &mut self.h, true);
             if let Some(qdu) = qdu {
                 self.h.iter_mut().zip(qdu).for_each(|(h, q)| *h += q);
@@ -357,9 +395,9 @@ impl RiccatiWorkspace {
                 }
             }
             if !cholesky(nu, &mut self.h) {
-                return Err(Error::Numerical(NOT_PD));
+                return Err(not_pd(i, n));
             }
-            check_conditioning((0..nu).map(|d| self.h[d * nu + d]))?;
+            check_conditioning((0..nu).map(|d| self.h[d * nu + d]), i, n)?;
             self.hs[i * nu * nu..(i + 1) * nu * nu].copy_from_slice(&self.h);
             let gi = &mut self.gains[i * g..(i + 1) * g];
             gi.copy_from_slice(&self.rhs);
@@ -390,24 +428,13 @@ impl RiccatiWorkspace {
                     - dot(&r1[ii * nu..(ii + 1) * nu], kv);
             }
         }
-        // Roll forward: u_i = −K_i x_i + k_i, x_{i+1} = A x_i + B u_i.
+        // Roll forward from x_k: u_i = −K_i x_i + k_i.
+        for i in 0..n {
+            u[i * nu..(i + 1) * nu].copy_from_slice(&self.gains[i * g + nx * nu..(i + 1) * g]);
+        }
         let (xi, xn) = self.xi.split_at_mut(nx);
         xi.copy_from_slice(x);
-        for i in 0..n {
-            let gi = &self.gains[i * g..(i + 1) * g];
-            let ui = &mut u[i * nu..(i + 1) * nu];
-            ui.copy_from_slice(&gi[nx * nu..]);
-            for (r, &xr) in xi.iter().enumerate() {
-                for q in 0..nu {
-                    ui[q] -= gi[r * nu + q] * xr;
-                }
-            }
-            if i + 1 < n {
-                gemm_nn(nx, nx, 1, &self.a, xi, xn, false);
-                gemm_nn(nx, nu, 1, &self.b, ui, xn, true);
-                xi.copy_from_slice(xn);
-            }
-        }
+        roll_forward(self.dims, &self.a, &self.b, &self.gains, xi, xn, u);
         finite(u)
     }
 }
@@ -439,24 +466,44 @@ impl crate::mpc::solve::qp::HessianSolve for RiccatiWorkspace {
         }
         // rhs now holds k_i per stage; roll forward from x_0 = 0 (sv, sn as x_i, x_{i+1}).
         sv.fill(0.0);
-        for i in 0..n {
-            let gi = &self.gains[i * g..(i + 1) * g];
-            let ui = &mut rhs[i * nu..(i + 1) * nu];
-            for (c, &xc) in sv.iter().enumerate() {
-                for q in 0..nu {
-                    ui[q] -= gi[c * nu + q] * xc;
-                }
-            }
-            if i + 1 < n {
-                gemm_nn(nx, nx, 1, &self.a, sv, sn, false);
-                gemm_nn(nx, nu, 1, &self.b, ui, sn, true);
-                sv.copy_from_slice(sn);
-            }
+        roll_forward(self.dims, &self.a, &self.b, &self.gains, sv, sn, rhs);
+    }
+}
+
+/// The forward pass of the recursion: from `x_0` (in `xi`), `u_i ← u_i − K_i x_i` (`u` holds the
+/// `k_i` on entry) and `x_{i+1} = A x_i + B u_i`, with the gains `[K_i, k_i]` of every stage;
+/// `xn` is scratch (nx).
+fn roll_forward(
+    (nx, nu, _, n): (usize, usize, usize, usize),
+    a: &[f64],
+    b: &[f64],
+    gains: &[f64],
+    xi: &mut [f64],
+    xn: &mut [f64],
+    u: &mut [f64],
+) {
+    let g = nu * (nx + 1);
+    for i in 0..n {
+        let gi = &gains[i * g..(i + 1) * g];
+        let ui = &mut u[i * nu..(i + 1) * nu];
+        for (r, &xr) in xi.iter().enumerate() {
+            axpy(-xr, &gi[r * nu..(r + 1) * nu], ui);
+        }
+        if i + 1 < n {
+            gemm_nn(nx, nx, 1, a, xi, xn, false);
+            gemm_nn(nx, nu, 1, b, ui, xn, true);
+            xi.copy_from_slice(xn);
         }
     }
 }
 
-const NOT_PD: &str = "Riccati: Qu + BᵀPB is not positive definite";
+/// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`.
+fn not_pd(i: usize, n: usize) -> crate::error::Error {
+    numerical(
+        "Riccati",
+        format!("Qu + BᵀPB is not positive definite at stage {i} of {n}"),
+    )
+}
 
 /// Largest `(max L_ii / min L_ii)²` of the Cholesky factor of `H = Qu + BᵀPB` the recursion
 /// accepts. It bounds the condition number of `H` from below; beyond it the gains lose more
@@ -464,13 +511,20 @@ const NOT_PD: &str = "Riccati: Qu + BᵀPB is not positive definite";
 /// solver works on square roots (condition ~ its square root) and goes much further.
 pub const MAX_STAGE_CONDITION: f64 = 1e12;
 
-fn check_conditioning(diag: impl Iterator<Item = f64>) -> Result<()> {
+/// Fails unless `(max L_ii / min L_ii)²` over the Cholesky diagonal `diag` of stage `i` of `n`
+/// is within [`MAX_STAGE_CONDITION`].
+fn check_conditioning(diag: impl Iterator<Item = f64>, i: usize, n: usize) -> Result<()> {
     let (lo, hi) = diag.fold((f64::INFINITY, 0.0f64), |(lo, hi), d| {
         (lo.min(d), hi.max(d))
     });
-    if (hi / lo) * (hi / lo) > MAX_STAGE_CONDITION {
-        return Err(Error::Numerical(
-            "Riccati: Qu + BᵀPB is too ill-conditioned (Qy and Qu too far apart); use the qr solver",
+    let condition = (hi / lo) * (hi / lo);
+    if condition > MAX_STAGE_CONDITION {
+        return Err(numerical(
+            "Riccati",
+            format!(
+                "Qu + BᵀPB is too ill-conditioned at stage {i} of {n} (condition ≥ {condition:.1e} \
+                 > {MAX_STAGE_CONDITION:.0e}: Qy and Qu too far apart); use the qr solver"
+            ),
         ));
     }
     Ok(())
@@ -480,8 +534,10 @@ fn finite(u: &[f64]) -> Result<()> {
     if u.iter().all(|v| v.is_finite()) {
         Ok(())
     } else {
-        Err(Error::Numerical(
-            "Riccati solve produced a non-finite input",
+        let i = u.iter().position(|v| !v.is_finite()).unwrap_or(0);
+        Err(numerical(
+            "Riccati",
+            format!("the solve produced a non-finite input u[{i}] = {}", u[i]),
         ))
     }
 }
@@ -565,7 +621,51 @@ mod tests {
             x: &x,
             qdu: None,
         };
-        assert!(ws.solve_fixed::<6, 4, 3>(&p, &mut u).is_err());
-        assert!(ws.solve_general(&p, &mut u).is_err());
+        // The recursion runs backwards: the first stage it factors is the last, i = N − 1 = 2.
+        let want = numerical(
+            "Riccati",
+            "Qu + BᵀPB is not positive definite at stage 2 of 3",
+        );
+        assert_eq!(ws.solve_fixed::<6, 4, 3>(&p, &mut u), Err(want.clone()));
+        assert_eq!(ws.solve_general(&p, &mut u), Err(want));
+    }
+
+    /// `H = Qu = diag(1, 1, 1, 1e-14)` (B = 0): condition 1e14 > 1e12 at the first stage factored.
+    #[test]
+    fn ill_conditioned_h_names_its_stage_and_condition() {
+        let (a, b) = (Mat::<f64>::identity(6, 6), Mat::<f64>::zeros(6, 4));
+        let c = Mat::<f64>::zeros(3, 6);
+        let qy = Mat::<f64>::identity(3, 3);
+        let qu = Mat::from_fn(4, 4, |i, j| match (i == j, i) {
+            (true, 3) => 1e-14,
+            (true, _) => 1.0,
+            _ => 0.0,
+        });
+        let (w, x, mut u) = (vec![0.0; 6], vec![0.0; 6], vec![0.0; 8]);
+        let mut ws = RiccatiWorkspace::new(6, 4, 3, 2, false);
+        let p = Problem {
+            a: a.as_ref(),
+            b: b.as_ref(),
+            c: c.as_ref(),
+            qy: qy.as_ref(),
+            qu: qu.as_ref(),
+            qf: None,
+            w: &w,
+            x: &x,
+            qdu: None,
+        };
+        for err in [
+            ws.solve_fixed::<6, 4, 3>(&p, &mut u).unwrap_err(),
+            ws.solve_general(&p, &mut u).unwrap_err(),
+        ] {
+            let msg = err.to_string();
+            assert!(
+                msg.starts_with(
+                    "numerical failure: Riccati: Qu + BᵀPB is too ill-conditioned at stage 1 of 2 \
+                     (condition ≥ 1.0e14 > 1e12"
+                ) && msg.ends_with("use the qr solver"),
+                "{msg}"
+            );
+        }
     }
 }

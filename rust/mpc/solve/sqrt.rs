@@ -34,8 +34,11 @@
 
 use faer::MatRef;
 
-use crate::error::{Error, Result};
-use crate::linalg::kernels::{axpy8_with, axpy_with, dot8_with, dot_with, madd, simd};
+use crate::error::{numerical, Error, Result};
+use crate::linalg::kernels::{
+    axpy8_with, axpy_with, copy_col_major, dot8_with, dot_with, madd, simd,
+};
+use crate::linalg::scratch::{total, Count};
 
 /// Smallest `min |R_uu,ii| / max |R_uu,ii|` over the stages that [`SqrtWorkspace::factor`]
 /// accepts (as for the one-shot QR solve: below it the criterion is numerically singular in u).
@@ -108,16 +111,6 @@ fn check_len(name: &'static str, v: &[f64], len: usize) -> Result<()> {
         Ok(())
     } else {
         Err(shape(name, (len, 1), (v.len(), 1)))
-    }
-}
-
-/// Copies `m` into the column-major slice `out`.
-fn copy_cm(m: MatRef<'_, f64>, out: &mut [f64]) {
-    let r = m.nrows();
-    for j in 0..m.ncols() {
-        for i in 0..r {
-            out[j * r + i] = m[(i, j)];
-        }
     }
 }
 
@@ -253,12 +246,47 @@ fn apply_qt<const FMA: bool>(mp: usize, vs: &[f64], tau: &[f64], b: &mut [f64]) 
 }
 
 impl SqrtWorkspace {
+    /// The shape of a stage for these sizes: augmented state `nz`, fixed rows `m0`, padded rows
+    /// `m`, columns `c`, padded column stride `nzp` of `R_{i+1}`.
+    fn shape<T: Count>(nx: T, nu: T, ny: T, rate: bool) -> [T; 5] {
+        let nz = nx + T::when(rate, nu);
+        let m0 = nu + T::when(rate, nu) + ny;
+        [nz, m0, (m0 + nz).pad8(), nu + nz, nz.pad8()]
+    }
+
+    /// Lengths of the buffers `a, b, sy, syc, top, bz, rnext, stages, vs, taus, rhs, zv, zt`:
+    /// the one place they are sized ([`SqrtWorkspace::new`], [`SqrtWorkspace::elements`]).
+    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 13] {
+        let [nz, m0, m, c, nzp] = Self::shape(nx, nu, ny, rate);
+        [
+            nx * nx,
+            nx * nu,
+            ny * ny,
+            ny * nx,
+            m0 * c,
+            nz * c,
+            nz * nzp,
+            n * m * c,
+            n * m * c,
+            n * c,
+            m,
+            nz,
+            nz,
+        ]
+    }
+
+    /// `f64` elements [`SqrtWorkspace::new`] allocates for these sizes (as `f64`: no overflow).
+    pub fn elements(nx: usize, nu: usize, ny: usize, n: usize, rate: bool) -> f64 {
+        let of = <f64 as Count>::of;
+        total(&Self::lengths(of(nx), of(nu), of(ny), of(n), rate))
+    }
+
     /// Allocates the workspace for `nx`, `nu`, `ny`, horizon `n` (≥ 1), with or without the
     /// terminal weight `Sf` and the rate weight `Sdu`.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool, rate: bool) -> Self {
-        let nz = nx + if rate { nu } else { 0 };
-        let m0 = nu + if rate { nu } else { 0 } + ny;
-        let (m, c) = ((m0 + nz).div_ceil(8) * 8, nu + nz);
+        let [nz, m0, m, c, nzp] = Self::shape(nx, nu, ny, rate);
+        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, rhs, zv, zt] =
+            Self::lengths(nx, nu, ny, n, rate).map(|len| vec![0.0; len]);
         Self {
             nx,
             nu,
@@ -270,20 +298,20 @@ impl SqrtWorkspace {
             m0,
             m,
             c,
-            a: vec![0.0; nx * nx],
-            b: vec![0.0; nx * nu],
-            sy: vec![0.0; ny * ny],
-            syc: vec![0.0; ny * nx],
-            top: vec![0.0; m0 * c],
-            bz: vec![0.0; nz * c],
-            rnext: vec![0.0; nz * nz.div_ceil(8) * 8],
-            nzp: nz.div_ceil(8) * 8,
-            stages: vec![0.0; n * m * c],
-            vs: vec![0.0; n * m * c],
-            taus: vec![0.0; n * c],
-            rhs: vec![0.0; m],
-            zv: vec![0.0; nz],
-            zt: vec![0.0; nz],
+            a,
+            b,
+            sy,
+            syc,
+            top,
+            bz,
+            rnext,
+            nzp,
+            stages,
+            vs,
+            taus,
+            rhs,
+            zv,
+            zt,
             factored: false,
             simd: simd::enabled(),
         }
@@ -328,26 +356,30 @@ impl SqrtWorkspace {
         match (self.terminal, sf) {
             (true, Some(sf)) => check("sf", sf, nx, nx)?,
             (false, None) => {}
-            (true, None) => return Err(Error::Numerical("terminal weight sf missing")),
+            (true, None) => {
+                return Err(numerical("square-root solve", "terminal weight Sf missing"))
+            }
             (false, Some(_)) => {
-                return Err(Error::Numerical(
-                    "sf given to a workspace built without terminal",
+                return Err(numerical(
+                    "square-root solve",
+                    "Sf given to a workspace built without terminal weight",
                 ))
             }
         }
         match (self.rate, sdu) {
             (true, Some(sdu)) => check("sdu", sdu, nu, nu)?,
             (false, None) => {}
-            (true, None) => return Err(Error::Numerical("rate weight sdu missing")),
+            (true, None) => return Err(numerical("square-root solve", "rate weight Sdu missing")),
             (false, Some(_)) => {
-                return Err(Error::Numerical(
-                    "sdu given to a workspace built without rate",
+                return Err(numerical(
+                    "square-root solve",
+                    "Sdu given to a workspace built without rate weight",
                 ))
             }
         }
-        copy_cm(a, &mut self.a);
-        copy_cm(b, &mut self.b);
-        copy_cm(sy, &mut self.sy);
+        copy_col_major(a, &mut self.a);
+        copy_col_major(b, &mut self.b);
+        copy_col_major(sy, &mut self.sy);
 
         // Fixed rows: [Su 0], [Sdu 0 −Sdu], [Sy C B̄, Sy C Ā].
         self.top.fill(0.0);
@@ -409,8 +441,12 @@ impl SqrtWorkspace {
         }
         let (dmin, dmax) = self.run_stages();
         if dmin.is_nan() || !dmax.is_finite() || dmin <= MIN_PIVOT_RATIO * dmax {
-            return Err(Error::Numerical(
-                "square-root solve: the criterion is singular in u; check qu",
+            return Err(numerical(
+                "square-root solve",
+                format!(
+                    "the criterion is singular in u (min/max |R_uu,ii| = {dmin:.1e}/{dmax:.1e} \
+                     ≤ {MIN_PIVOT_RATIO:.0e}); check qu"
+                ),
             ));
         }
         self.factored = true;
@@ -493,7 +529,7 @@ impl SqrtWorkspace {
     /// [`SqrtWorkspace::factor`].
     pub fn solve(&mut self, x: &[f64], w: &[f64], u_prev: &[f64], u: &mut [f64]) -> Result<()> {
         if !self.factored {
-            return Err(Error::Numerical("square-root solve: no valid factor"));
+            return Err(numerical("square-root solve", "no valid factor"));
         }
         check_len("x", x, self.nx)?;
         check_len("w", w, self.n * self.ny)?;
@@ -513,8 +549,10 @@ impl SqrtWorkspace {
         if u.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
-            Err(Error::Numerical(
-                "square-root solve produced a non-finite input",
+            let i = u.iter().position(|v| !v.is_finite()).unwrap_or(0);
+            Err(numerical(
+                "square-root solve",
+                format!("the solve produced a non-finite input u[{i}] = {}", u[i]),
             ))
         }
     }

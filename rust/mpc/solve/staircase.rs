@@ -14,9 +14,10 @@
 use faer::prelude::ReborrowMut;
 use faer::{Mat, MatRef};
 
-use crate::error::{Error, Result};
+use crate::error::{numerical, Result};
+use crate::linalg::kernels::mat_mul as mul;
 use crate::linalg::kernels::{axpy, dot};
-use crate::mpc::predict::{mul, Prediction};
+use crate::mpc::predict::Prediction;
 
 /// Workspace of the stacked least-squares problem; sized once, reused every step.
 #[derive(Clone, Debug)]
@@ -134,7 +135,8 @@ impl QrWorkspace {
             }
         }
         if has_terminal {
-            let (sf, x) = terminal.ok_or(Error::Numerical("terminal weight missing"))?;
+            let (sf, x) =
+                terminal.ok_or_else(|| numerical("QR solve", "terminal weight missing"))?;
             let t0 = n * group;
             mul(self.sf_gamma.as_mut(), sf, pred.gamma.as_ref());
             for j in 0..n {
@@ -214,8 +216,12 @@ impl QrWorkspace {
             rmin = rmin.min(self.stacked[(j, j)].abs());
         }
         if rmin.is_nan() || rmin <= 1e-14 * rmax || !rmax.is_finite() {
-            return Err(Error::Numerical(
-                "stacked least-squares matrix is rank deficient; check qu",
+            return Err(numerical(
+                "QR solve",
+                format!(
+                    "the stacked least-squares matrix is rank deficient (min/max |R_ii| = \
+                     {rmin:.1e}/{rmax:.1e}); check qu"
+                ),
             ));
         }
         Ok(())
@@ -259,7 +265,10 @@ impl QrWorkspace {
         if u.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
-            Err(Error::Numerical("QR solve produced a non-finite input"))
+            Err(numerical(
+                "QR solve",
+                "the solve produced a non-finite input",
+            ))
         }
     }
 }

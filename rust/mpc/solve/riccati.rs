@@ -602,13 +602,11 @@ mod tests {
         }
     }
 
-    #[test]
-    fn indefinite_h_is_an_error_in_both_paths() {
-        let n = 3;
+    /// Both paths on `A = I`, `B = 0`, `C = 0`, `Qy = I` over `n` stages, so that `H = Qu`.
+    fn solve_both_with_h(qu: &Mat<f64>, n: usize) -> [Result<()>; 2] {
         let (a, b) = (Mat::<f64>::identity(6, 6), Mat::<f64>::zeros(6, 4));
-        let c = Mat::<f64>::zeros(3, 6);
-        let (qy, qu) = (Mat::<f64>::identity(3, 3), -Mat::<f64>::identity(4, 4));
-        let (w, x, mut u) = (vec![0.0; 9], vec![0.0; 6], vec![0.0; 12]);
+        let (c, qy) = (Mat::<f64>::zeros(3, 6), Mat::<f64>::identity(3, 3));
+        let (w, x, mut u) = (vec![0.0; 3 * n], vec![0.0; 6], vec![0.0; 4 * n]);
         let mut ws = RiccatiWorkspace::new(6, 4, 3, n, false);
         let p = Problem {
             a: a.as_ref(),
@@ -621,44 +619,33 @@ mod tests {
             x: &x,
             qdu: None,
         };
+        [
+            ws.solve_fixed::<6, 4, 3>(&p, &mut u),
+            ws.solve_general(&p, &mut u),
+        ]
+    }
+
+    #[test]
+    fn indefinite_h_is_an_error_in_both_paths() {
         // The recursion runs backwards: the first stage it factors is the last, i = N − 1 = 2.
         let want = numerical(
             "Riccati",
             "Qu + BᵀPB is not positive definite at stage 2 of 3",
         );
-        assert_eq!(ws.solve_fixed::<6, 4, 3>(&p, &mut u), Err(want.clone()));
-        assert_eq!(ws.solve_general(&p, &mut u), Err(want));
+        let got = solve_both_with_h(&-Mat::<f64>::identity(4, 4), 3);
+        assert_eq!(got, [Err(want.clone()), Err(want)]);
     }
 
-    /// `H = Qu = diag(1, 1, 1, 1e-14)` (B = 0): condition 1e14 > 1e12 at the first stage factored.
+    /// `H = Qu = diag(1, 1, 1, 1e-14)`: condition 1e14 > 1e12 at the first stage factored.
     #[test]
     fn ill_conditioned_h_names_its_stage_and_condition() {
-        let (a, b) = (Mat::<f64>::identity(6, 6), Mat::<f64>::zeros(6, 4));
-        let c = Mat::<f64>::zeros(3, 6);
-        let qy = Mat::<f64>::identity(3, 3);
         let qu = Mat::from_fn(4, 4, |i, j| match (i == j, i) {
             (true, 3) => 1e-14,
             (true, _) => 1.0,
             _ => 0.0,
         });
-        let (w, x, mut u) = (vec![0.0; 6], vec![0.0; 6], vec![0.0; 8]);
-        let mut ws = RiccatiWorkspace::new(6, 4, 3, 2, false);
-        let p = Problem {
-            a: a.as_ref(),
-            b: b.as_ref(),
-            c: c.as_ref(),
-            qy: qy.as_ref(),
-            qu: qu.as_ref(),
-            qf: None,
-            w: &w,
-            x: &x,
-            qdu: None,
-        };
-        for err in [
-            ws.solve_fixed::<6, 4, 3>(&p, &mut u).unwrap_err(),
-            ws.solve_general(&p, &mut u).unwrap_err(),
-        ] {
-            let msg = err.to_string();
+        for got in solve_both_with_h(&qu, 2) {
+            let msg = got.unwrap_err().to_string();
             assert!(
                 msg.starts_with(
                     "numerical failure: Riccati: Qu + BᵀPB is too ill-conditioned at stage 1 of 2 \

@@ -5,7 +5,8 @@
 //!
 //! Groups:
 //! * `stage/*` — each stage of a step at N = 10 on one sample of the paper run (t = 2.5 s):
-//!   linearisation + ZOH discretisation, prediction build (Φ, Markov parameters, `f = Φx`),
+//!   linearisation + ZOH discretisation (and its two parts: `continuous`, the model `A_c`, `B_c`,
+//!   and `zoh`, the matrix exponential), prediction build (Φ, Markov parameters, `f = Φx`),
 //!   weighting + staircase QR solve, Riccati solve, tuning update (filter + `Qy`, `Sy`);
 //! * `step/*` — the full tuned `Controller::step` at N = 10 for both solvers, replaying the
 //!   measured states and reference windows of a 20 s closed-loop run (1000 steps, cycled);
@@ -40,6 +41,7 @@ use mpctune::mpc::solve::riccati::RiccatiWorkspace;
 use mpctune::mpc::solve::sqrt::SqrtWorkspace;
 use mpctune::mpc::solve::staircase::QrWorkspace;
 use mpctune::mpc::tuning::Penalisation;
+use mpctune::robot::expm::zoh;
 use mpctune::{AnyModel, Controller, CovarianceTuning, Law, Model, Solver};
 use nalgebra::Vector6;
 
@@ -135,6 +137,14 @@ fn stages(c: &mut Criterion, run: &Run) {
     let mut g = c.benchmark_group("stage");
     g.bench_function("discretize", |bch| {
         bch.iter(|| robot.discretize(black_box(&xs), black_box(TS)).unwrap())
+    });
+    // The two parts of `discretize`: the continuous model, and its ZOH (the expm).
+    let (ac, bc) = robot.continuous(&xs).unwrap();
+    g.bench_function("continuous", |bch| {
+        bch.iter(|| robot.continuous(black_box(&xs)).unwrap())
+    });
+    g.bench_function("zoh", |bch| {
+        bch.iter(|| zoh(black_box(&ac), black_box(&bc), black_box(TS)))
     });
     g.bench_function("prediction", |bch| {
         bch.iter(|| {

@@ -211,9 +211,172 @@ where
     r
 }
 
-/// Zero-order hold at `ts` of `ẋ = A_c x + B_c u`: `[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)`,
-/// returns `(A, B)`; fixed-size (`nx + nu` on the stack) or dynamic. The caller checks shapes,
-/// finiteness and `ts > 0`.
+/// The non-trivial block of a power (or polynomial without constant term) of the ZOH's
+/// augmented matrix `M = [[A_c, B_c], [0, 0]] ts` (`n = nx + nu`). Every such matrix has zero
+/// bottom `nu` rows (like `M`) and zero first `k` columns, where `k` counts the leading zero
+/// columns of `A_c` (like `M`; e.g. the robot's `A_c = [[0, I], [0, F]]` has `k = 3`), so it is
+/// stored as its `nx × w` block, `w = n − k`, rows `0..nx`, columns `k..n`, column-major with
+/// leading dimension `nx`. The product of two of them needs only the `h = nx − k` columns of the
+/// left factor that meet rows `k..nx` of the right one: `2·nx·h·w` flops instead of `2n³`.
+#[derive(Clone, Copy)]
+struct Blocks {
+    /// Rows of a block (`nx`).
+    nx: usize,
+    /// Leading zero columns of `A_c`.
+    k: usize,
+    /// Inner dimension of a product, `nx − k`.
+    h: usize,
+    /// Columns of a block, `nx + nu − k`.
+    w: usize,
+}
+
+impl Blocks {
+    /// `out = x · y` for two blocks (both without an identity part).
+    #[inline(always)]
+    fn mul(&self, x: &[f64], y: &[f64], out: &mut [f64]) {
+        let Blocks { nx, k, h, w } = *self;
+        for j in 0..w {
+            let oc = &mut out[j * nx..(j + 1) * nx];
+            oc.fill(0.0);
+            let yc = &y[j * nx + k..j * nx + k + h];
+            for l in 0..h {
+                let yv = yc[l];
+                for (o, &xv) in oc.iter_mut().zip(&x[l * nx..(l + 1) * nx]) {
+                    *o += xv * yv;
+                }
+            }
+        }
+    }
+
+    /// `out += c · x` over the first `w` columns.
+    #[inline(always)]
+    fn axpy(&self, c: f64, x: &[f64], out: &mut [f64]) {
+        let len = self.nx * self.w;
+        for (o, &v) in out[..len].iter_mut().zip(&x[..len]) {
+            *o += c * v;
+        }
+    }
+
+    /// `out = c · x` over the first `w` columns.
+    #[inline(always)]
+    fn scale(&self, c: f64, x: &[f64], out: &mut [f64]) {
+        let len = self.nx * self.w;
+        for (o, &v) in out[..len].iter_mut().zip(&x[..len]) {
+            *o = c * v;
+        }
+    }
+
+    /// `‖M‖₁`: the largest column sum of `|x|` (NaN-propagating), as [`one_norm`] of the whole
+    /// augmented matrix (its other entries are zeros).
+    #[inline(always)]
+    fn one_norm(&self, x: &[f64]) -> f64 {
+        let mut best = 0.0f64;
+        for c in x[..self.nx * self.w].chunks_exact(self.nx) {
+            let s: f64 = c.iter().map(|v| v.abs()).sum();
+            if s.is_nan() {
+                return f64::NAN;
+            }
+            best = best.max(s);
+        }
+        best
+    }
+
+    /// `R = (V − U)⁻¹(V + U)` from `V = b₀I + sv` and `U = su` (both as blocks). `R` has
+    /// the block structure with an identity part: its first `k` columns are those of `I` and
+    /// its bottom `nu` rows are `[0, I]`; its block (columns `k..n` of the top `nx` rows, with
+    /// the identity's ones, i.e. full values) is returned in `su`. `V − U` is block upper
+    /// triangular, `[[b₀I, D₁], [0, b₀I + D₂]]` on the top `nx` rows and columns (split at `k`),
+    /// so only the `h × h` block `b₀I + D₂` is factored (Gaussian elimination with partial
+    /// pivoting) and the first `k` rows follow by substitution. `sv` is overwritten with
+    /// `V − U`; `false` if `b₀I + D₂` is singular.
+    #[inline(always)]
+    fn pade_solve(&self, b0: f64, sv: &mut [f64], su: &mut [f64]) -> bool {
+        let Blocks { nx, k, h, w } = *self;
+        // Right-hand side: the top rows of V + U minus those of (V − U)·[0; I] on the input
+        // columns, i.e. V + U (with its b₀ on the diagonal) on the state columns and 2U on the
+        // input columns.
+        for j in 0..w {
+            for i in 0..nx {
+                let (v, u) = (sv[j * nx + i], su[j * nx + i]);
+                sv[j * nx + i] = v - u;
+                su[j * nx + i] = if j < h { v + u } else { 2.0 * u };
+            }
+            if j < h {
+                su[j * nx + k + j] += b0;
+            }
+        }
+        // `b₀I + D₂` is rows k..nx of the block's columns 0..h with b₀ on the diagonal;
+        // factored in place (row c of it at offset k + c of each column).
+        for l in 0..h {
+            sv[l * nx + k + l] += b0;
+        }
+        for c in 0..h {
+            let mut p = c;
+            for i in c + 1..h {
+                if sv[c * nx + k + i].abs() > sv[c * nx + k + p].abs() {
+                    p = i;
+                }
+            }
+            let pivot = sv[c * nx + k + p].abs();
+            if pivot == 0.0 || pivot.is_nan() {
+                return false;
+            }
+            if p != c {
+                for j in 0..h {
+                    sv.swap(j * nx + k + c, j * nx + k + p);
+                }
+                for j in 0..w {
+                    su.swap(j * nx + k + c, j * nx + k + p);
+                }
+            }
+            let d = sv[c * nx + k + c];
+            for i in c + 1..h {
+                let f = sv[c * nx + k + i] / d;
+                if f != 0.0 {
+                    for j in c..h {
+                        sv[j * nx + k + i] -= f * sv[j * nx + k + c];
+                    }
+                    for j in 0..w {
+                        su[j * nx + k + i] -= f * su[j * nx + k + c];
+                    }
+                }
+            }
+        }
+        for j in 0..w {
+            let (top, low) = su[j * nx..(j + 1) * nx].split_at_mut(k);
+            // Rows k..nx: back-substitution with the triangular factor.
+            for c in (0..h).rev() {
+                let mut v = low[c];
+                for i in c + 1..h {
+                    v -= sv[i * nx + k + c] * low[i];
+                }
+                low[c] = v / sv[c * nx + k + c];
+            }
+            // Rows 0..k: b₀ R₁ = N₁ − D₁ R₂.
+            for (r, t) in top.iter_mut().enumerate() {
+                let mut v = *t;
+                for (l, &x) in low.iter().enumerate() {
+                    v -= sv[l * nx + r] * x;
+                }
+                *t = v / b0;
+            }
+        }
+        true
+    }
+}
+
+/// Zero-order hold at `ts` of `ẋ = A_c x + B_c u`: `[[A, B], [0, I]] = exp(M)`,
+/// `M = [[A_c, B_c], [0, 0]] ts`, returns `(A, B)`; fixed-size (stack only, no allocation) or
+/// dynamic. The caller checks shapes, finiteness and `ts > 0`.
+///
+/// The same scaling and squaring with the same Padé degree as [`expm`] of `M` (chosen from
+/// the same `‖M‖₁`), evaluated on the non-trivial block only (see [`Blocks`]): the bottom `nu`
+/// rows of every power of `M` are zero, and so are its first `k` columns when `A_c` starts
+/// with `k` zero columns. For the robot (`nx = 6`, `nu = 4`, `k = 3`) a product costs 252
+/// flops instead of 2000 and the Padé solve factors a 3 × 3 matrix instead of a 10 × 10 one.
+/// The work is bounded: at most 6 products, one solve and `⌈log₂(‖M‖₁/θ₁₃)⌉` squarings
+/// (none for `‖M‖₁ ≤ θ₁₃`). All-NaN matrices if `A_c`, `B_c` or `ts` are not finite or the
+/// Padé denominator is singular.
 pub fn zoh<R, C>(
     ac: &OMatrix<f64, R, R>,
     bc: &OMatrix<f64, R, C>,
@@ -222,19 +385,133 @@ pub fn zoh<R, C>(
 where
     R: DimAdd<C>,
     C: Dim,
-    DefaultAllocator: Allocator<R, R> + Allocator<R, C> + Allocator<DimSum<R, C>, DimSum<R, C>>,
+    DefaultAllocator: Allocator<R, R> + Allocator<R, C> + Allocator<R, DimSum<R, C>>,
 {
-    let (nx, nu) = (ac.shape_generic().0, bc.shape_generic().1);
-    let n = nx.add(nu);
-    let mut aug = Sq::<DimSum<R, C>>::zeros_generic(n, n);
-    aug.generic_view_mut((0, 0), (nx, nx)).copy_from(&(ac * ts));
-    aug.generic_view_mut((0, nx.value()), (nx, nu))
-        .copy_from(&(bc * ts));
-    let e = expm(&aug);
-    (
-        e.generic_view((0, 0), (nx, nx)).into_owned(),
-        e.generic_view((0, nx.value()), (nx, nu)).into_owned(),
-    )
+    let (rx, cu) = (ac.shape_generic().0, bc.shape_generic().1);
+    let (nx, nu) = (rx.value(), cu.value());
+    let k = (0..nx)
+        .take_while(|&j| ac.column(j).iter().all(|&v| v == 0.0))
+        .count();
+    let bl = Blocks {
+        nx,
+        k,
+        h: nx - k,
+        w: nx + nu - k,
+    };
+    let blk = || OMatrix::<f64, R, DimSum<R, C>>::zeros_generic(rx, rx.add(cu));
+    let nan = (
+        OMatrix::<f64, R, R>::from_element_generic(rx, rx, f64::NAN),
+        OMatrix::<f64, R, C>::from_element_generic(rx, cu, f64::NAN),
+    );
+    // S: columns k..nx of A_c ts, then B_c ts.
+    let mut sm = blk();
+    {
+        let s = sm.as_mut_slice();
+        for c in 0..bl.h {
+            for (o, &v) in s[c * nx..(c + 1) * nx]
+                .iter_mut()
+                .zip(ac.column(k + c).iter())
+            {
+                *o = v * ts;
+            }
+        }
+        for c in 0..nu {
+            let o = &mut s[(bl.h + c) * nx..(bl.h + c + 1) * nx];
+            for (o, &v) in o.iter_mut().zip(bc.column(c).iter()) {
+                *o = v * ts;
+            }
+        }
+    }
+    let norm = bl.one_norm(sm.as_slice());
+    if !norm.is_finite() {
+        return nan;
+    }
+    let (coef, sq): (&[f64], i32) = if norm <= THETA[0] {
+        (&B3, 0)
+    } else if norm <= THETA[1] {
+        (&B5, 0)
+    } else if norm <= THETA[2] {
+        (&B7, 0)
+    } else if norm <= THETA[3] {
+        (&B9, 0)
+    } else {
+        let sq = (norm / THETA[4]).log2().ceil().max(0.0) as i32;
+        let f = 2f64.powi(-sq);
+        for v in sm.as_mut_slice() {
+            *v *= f;
+        }
+        (&B13, sq)
+    };
+    let s = sm.as_slice();
+    let (mut s2, mut p, mut t) = (blk(), blk(), blk());
+    let (mut su, mut sv) = (blk(), blk());
+    bl.mul(s, s, s2.as_mut_slice());
+    if coef.len() < 14 {
+        // u = b₁I + Σ b₂ᵢ₊₁ S²ⁱ, v = b₀I + Σ b₂ᵢ S²ⁱ (the identity parts kept apart).
+        bl.scale(coef[3], s2.as_slice(), t.as_mut_slice());
+        bl.scale(coef[2], s2.as_slice(), sv.as_mut_slice());
+        p.copy_from(&s2);
+        let mut j = 4;
+        while j + 1 < coef.len() {
+            bl.mul(p.as_slice(), s2.as_slice(), su.as_mut_slice());
+            std::mem::swap(&mut p, &mut su);
+            bl.axpy(coef[j + 1], p.as_slice(), t.as_mut_slice());
+            bl.axpy(coef[j], p.as_slice(), sv.as_mut_slice());
+            j += 2;
+        }
+    } else {
+        // Higham 2005, eq. 2.2 with S², S⁴, S⁶.
+        let b = &B13;
+        let (mut s4, mut s6) = (blk(), blk());
+        bl.mul(s2.as_slice(), s2.as_slice(), s4.as_mut_slice());
+        bl.mul(s4.as_slice(), s2.as_slice(), s6.as_mut_slice());
+        let (s2, s4, s6) = (s2.as_slice(), s4.as_slice(), s6.as_slice());
+        bl.scale(b[13], s6, p.as_mut_slice());
+        bl.axpy(b[11], s4, p.as_mut_slice());
+        bl.axpy(b[9], s2, p.as_mut_slice());
+        bl.mul(s6, p.as_slice(), t.as_mut_slice());
+        bl.axpy(b[7], s6, t.as_mut_slice());
+        bl.axpy(b[5], s4, t.as_mut_slice());
+        bl.axpy(b[3], s2, t.as_mut_slice());
+        bl.scale(b[12], s6, p.as_mut_slice());
+        bl.axpy(b[10], s4, p.as_mut_slice());
+        bl.axpy(b[8], s2, p.as_mut_slice());
+        bl.mul(s6, p.as_slice(), sv.as_mut_slice());
+        bl.axpy(b[6], s6, sv.as_mut_slice());
+        bl.axpy(b[4], s4, sv.as_mut_slice());
+        bl.axpy(b[2], s2, sv.as_mut_slice());
+    }
+    // U = M u = b₁ S + S · (u − b₁I).
+    bl.mul(s, t.as_slice(), su.as_mut_slice());
+    bl.axpy(coef[1], s, su.as_mut_slice());
+    if !bl.pade_solve(coef[0], sv.as_mut_slice(), su.as_mut_slice()) {
+        return nan;
+    }
+    // R² from R's block Z: Z·Z over the h inner columns, plus the identity columns of R
+    // (rows 0..k of Z) and, on the input columns, Z itself (the bottom-right I of R).
+    for _ in 0..sq {
+        let (z, zz) = (su.as_slice(), t.as_mut_slice());
+        bl.mul(z, z, zz);
+        for j in 0..bl.w {
+            for i in 0..k {
+                zz[j * nx + i] += z[j * nx + i];
+            }
+            if j >= bl.h {
+                for i in 0..nx {
+                    zz[j * nx + i] += z[j * nx + i];
+                }
+            }
+        }
+        std::mem::swap(&mut su, &mut t);
+    }
+    let r = su.as_slice();
+    let mut ad = OMatrix::<f64, R, R>::identity_generic(rx, rx);
+    for c in 0..bl.h {
+        ad.column_mut(k + c)
+            .copy_from_slice(&r[c * nx..(c + 1) * nx]);
+    }
+    let bd = OMatrix::<f64, R, C>::from_fn_generic(rx, cu, |i, j| r[(bl.h + j) * nx + i]);
+    (ad, bd)
 }
 
 /// A faer matrix as an nalgebra one.
@@ -412,6 +689,74 @@ mod tests {
         let mut bad = Matrix2::zeros();
         bad[(0, 1)] = f64::NAN;
         assert!(expm(&bad).iter().all(|v| v.is_nan()));
+    }
+
+    /// `exp([[A_c, B_c], [0, 0]] ts)` in full, by [`expm`] and by the Taylor reference.
+    fn augmented(ac: &DMatrix<f64>, bc: &DMatrix<f64>, ts: f64) -> DMatrix<f64> {
+        let (nx, nu) = (ac.nrows(), bc.ncols());
+        let mut m = DMatrix::zeros(nx + nu, nx + nu);
+        m.view_mut((0, 0), (nx, nx)).copy_from(&(ac * ts));
+        m.view_mut((0, nx), (nx, nu)).copy_from(&(bc * ts));
+        m
+    }
+
+    #[test]
+    fn block_zoh_equals_the_full_exponential_at_every_degree_and_zero_column_count() {
+        // Random A_c with its first k columns zero (k = 0: general; k = nx: A_c = 0), the
+        // augmented 1-norm set to hit each Padé degree and the squaring branch.
+        let mut rng = Lcg(23);
+        for (nx, nu) in [(1usize, 1usize), (2, 1), (3, 2), (6, 4), (5, 7), (9, 3)] {
+            for k in [0, 1, nx / 2, nx] {
+                for &norm in &[1e-3, 1e-2, 0.2, 0.8, 1.8, 4.0, 12.0, 40.0] {
+                    let ac = DMatrix::from_fn(nx, nx, |_, j| if j < k { 0.0 } else { rng.next() });
+                    let bc = DMatrix::from_fn(nx, nu, |_, _| rng.next());
+                    let ts = norm / one_norm(&augmented(&ac, &bc, 1.0));
+                    let full = expm(&augmented(&ac, &bc, ts));
+                    let want = taylor(&augmented(&ac, &bc, ts));
+                    let (ad, bd) = zoh(&ac, &bc, ts);
+                    let mut got = DMatrix::identity(nx + nu, nx + nu);
+                    got.view_mut((0, 0), (nx, nx)).copy_from(&ad);
+                    got.view_mut((0, nx), (nx, nu)).copy_from(&bd);
+                    let case = format!("nx {nx}, nu {nu}, k {k}, norm {norm}");
+                    assert!(rel(&got, &full) <= 1e-13, "{case}: {:e}", rel(&got, &full));
+                    assert!(rel(&got, &want) <= 1e-12, "{case}: {:e}", rel(&got, &want));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn block_zoh_keeps_the_relative_accuracy_of_fast_decaying_modes() {
+        // ‖M‖₁ up to 40: degree 13 with 3 squarings; e^{λ ts} down to 4e-18 keeps its relative
+        // accuracy (the squarings work on R itself, not on R − I).
+        let lam = [-0.5, -7.5, -20.0, -40.0];
+        let ac = SMatrix::<f64, 4, 4>::from_diagonal(&lam.into());
+        let bc = SMatrix::<f64, 4, 1>::from_element(1.0);
+        let (ad, bd) = zoh(&ac, &bc, 1.0);
+        for (i, &l) in lam.iter().enumerate() {
+            let e = l.exp();
+            assert!(
+                (ad[(i, i)] - e).abs() <= 1e-13 * e,
+                "{l}: {:e}",
+                ad[(i, i)] / e - 1.0
+            );
+            let b = (e - 1.0) / l;
+            assert!((bd[i] - b).abs() <= 1e-14 * b.abs(), "{l}");
+        }
+    }
+
+    #[test]
+    fn block_zoh_of_non_finite_input_is_nan() {
+        let ac = Matrix2::new(0.0, 1.0, 0.0, f64::INFINITY);
+        let bc = SMatrix::<f64, 2, 1>::new(0.0, 1.0);
+        let (ad, bd) = zoh(&ac, &bc, 0.1);
+        assert!(ad.iter().chain(bd.iter()).all(|v| v.is_nan()));
+        let (ad, bd) = zoh(&Matrix2::zeros(), &bc, f64::NAN);
+        assert!(ad.iter().chain(bd.iter()).all(|v| v.is_nan()));
+        // A_c = 0: e^M = I + M exactly.
+        let (ad, bd) = zoh(&Matrix2::zeros(), &bc, 0.5);
+        assert_eq!(ad, Matrix2::identity());
+        assert_eq!(bd, bc * 0.5);
     }
 
     #[test]

@@ -466,20 +466,18 @@ where
         bl.mul(s2.as_slice(), s2.as_slice(), s4.as_mut_slice());
         bl.mul(s4.as_slice(), s2.as_slice(), s6.as_mut_slice());
         let (s2, s4, s6) = (s2.as_slice(), s4.as_slice(), s6.as_slice());
-        bl.scale(b[13], s6, p.as_mut_slice());
-        bl.axpy(b[11], s4, p.as_mut_slice());
-        bl.axpy(b[9], s2, p.as_mut_slice());
-        bl.mul(s6, p.as_slice(), t.as_mut_slice());
-        bl.axpy(b[7], s6, t.as_mut_slice());
-        bl.axpy(b[5], s4, t.as_mut_slice());
-        bl.axpy(b[3], s2, t.as_mut_slice());
-        bl.scale(b[12], s6, p.as_mut_slice());
-        bl.axpy(b[10], s4, p.as_mut_slice());
-        bl.axpy(b[8], s2, p.as_mut_slice());
-        bl.mul(s6, p.as_slice(), sv.as_mut_slice());
-        bl.axpy(b[6], s6, sv.as_mut_slice());
-        bl.axpy(b[4], s4, sv.as_mut_slice());
-        bl.axpy(b[2], s2, sv.as_mut_slice());
+        // out = S⁶(c₀S⁶ + c₁S⁴ + c₂S²) + c₃S⁶ + c₄S⁴ + c₅S², p as scratch.
+        let mut half = |c: [f64; 6], out: &mut [f64]| {
+            bl.scale(c[0], s6, p.as_mut_slice());
+            bl.axpy(c[1], s4, p.as_mut_slice());
+            bl.axpy(c[2], s2, p.as_mut_slice());
+            bl.mul(s6, p.as_slice(), out);
+            bl.axpy(c[3], s6, out);
+            bl.axpy(c[4], s4, out);
+            bl.axpy(c[5], s2, out);
+        };
+        half([b[13], b[11], b[9], b[7], b[5], b[3]], t.as_mut_slice());
+        half([b[12], b[10], b[8], b[6], b[4], b[2]], sv.as_mut_slice());
     }
     // U = M u = b₁ S + S · (u − b₁I).
     bl.mul(s, t.as_slice(), su.as_mut_slice());

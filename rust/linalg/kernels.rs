@@ -8,7 +8,7 @@
 //! has both; `MPCTUNE_NO_SIMD=1` forces the portable copy. The dispatch sits at the level of a
 //! whole factorisation or solve (a `target_feature` function cannot be inlined into a portable
 //! caller), so its cost is one predictable branch. Only [`crate::mpc::solve::sqrt`] uses it: for the
-//! products and Cholesky factors below, `Prediction::build` and the robot's `expm` an AVX2 + FMA
+//! products and Cholesky factors below, `Prediction::build` and [`crate::linalg::expm`] an AVX2 + FMA
 //! copy measured no faster at these sizes (BENCHMARKS.md, issue 14), so they stay portable.
 
 use faer::linalg::matmul::matmul;

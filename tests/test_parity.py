@@ -641,6 +641,30 @@ def test_constants_are_the_core_s(name):
     assert getattr(reference, name) == getattr(core, name)
 
 
+def test_tuning_defaults_are_the_core_s():
+    """``CovarianceTuning.DEFAULTS`` is the Rust ``Default``; a tuning left to its defaults has
+    those values on both backends, and ``None`` means "the default"."""
+    d = dict(mpctune.CovarianceTuning.DEFAULTS)
+    assert dict(reference.CovarianceTuning.DEFAULTS) == d
+    assert (d["forgetting"], d["phi"], d["initial_dispersion"], d["law"]) == (
+        0.93,
+        1.0,
+        100.0,
+        "precision",
+    )  # the paper's set-up (DESIGN §4)
+    for mt in (mpctune, reference):
+        for t in (
+            mt.CovarianceTuning(),
+            mt.CovarianceTuning(**{k: None for k in d if k != "power_exponent"}),
+        ):
+            for name, value in d.items():
+                if name != "power_exponent":
+                    assert getattr(t, name) == value, (mt.__name__, name)
+        assert mt.CovarianceTuning(law="power").exponent == d["power_exponent"]
+    with pytest.raises(TypeError):
+        mpctune.CovarianceTuning.DEFAULTS["phi"] = 2.0  # read-only
+
+
 def test_robot_defaults_are_the_core_s():
     """``MovingSlide.DEFAULTS`` is the Rust ``Default``; both backends build the same robot."""
     d = dict(mpctune.MovingSlide.DEFAULTS)

@@ -396,6 +396,9 @@ class CovarianceTuning:
       (:meth:`from_errors`) is ``law="power"``, ``p = 1/4``, ``min_dispersion = 1`` (the weight
       only ever falls below ``q₀``) and ``q₀`` at the knee of a fixed-weight front.
 
+    Every value left out (or ``None``) takes its default from :attr:`CovarianceTuning.DEFAULTS`,
+    the core's ``CovarianceTuning::default()``.
+
     Parameters
     ----------
     forgetting : float, optional
@@ -444,18 +447,19 @@ class CovarianceTuning:
     """
 
     __hash__: ClassVar[None]  # type: ignore[assignment]
+    DEFAULTS: ClassVar[MappingProxyType[str, Any]]
     def __new__(
         cls,
         forgetting: float | None = None,
         *,
         half_time: float | None = None,
-        phi: float = 1.0,
-        initial_dispersion: float = 100.0,
-        law: Literal["precision", "factor", "power"] | str = "precision",
-        min_dispersion: float = 1e-9,
+        phi: float | None = None,
+        initial_dispersion: float | None = None,
+        law: Literal["precision", "factor", "power"] | str | None = None,
+        min_dispersion: float | None = None,
         exponent: float | None = None,
-        level: float = 1.0,
-        max_dispersion: float = ...,
+        level: float | None = None,
+        max_dispersion: float | None = None,
         attack: float | None = None,
         attack_half_time: float | None = None,
     ) -> CovarianceTuning: ...

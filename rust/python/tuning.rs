@@ -30,6 +30,9 @@ use crate::mpc::tuning::{
 ///   (:meth:`from_errors`) is `law="power"`, `p = 1/4`, `min_dispersion = 1` (the weight
 ///   only ever falls below `q₀`) and `q₀` at the knee of a fixed-weight front.
 ///
+/// Every value left out (or ``None``) takes its default from ``CovarianceTuning.DEFAULTS``,
+/// the core's ``CovarianceTuning::default()``.
+///
 /// Parameters
 /// ----------
 /// forgetting : float, optional
@@ -124,31 +127,36 @@ fn forgetting_arg(
 #[pymethods]
 impl PyCovarianceTuning {
     #[new]
-    #[pyo3(signature = (forgetting=None, *, half_time=None, phi=1.0, initial_dispersion=100.0, law="precision", min_dispersion=1e-9, exponent=None, level=1.0, max_dispersion=f64::INFINITY, attack=None, attack_half_time=None))]
+    #[pyo3(signature = (forgetting=None, *, half_time=None, phi=None, initial_dispersion=None, law=None, min_dispersion=None, exponent=None, level=None, max_dispersion=None, attack=None, attack_half_time=None))]
     fn new(
         forgetting: Option<f64>,
         half_time: Option<f64>,
-        phi: f64,
-        initial_dispersion: f64,
-        law: &str,
-        min_dispersion: f64,
+        phi: Option<f64>,
+        initial_dispersion: Option<f64>,
+        law: Option<&str>,
+        min_dispersion: Option<f64>,
         exponent: Option<f64>,
-        level: f64,
-        max_dispersion: f64,
+        level: Option<f64>,
+        max_dispersion: Option<f64>,
         attack: Option<f64>,
         attack_half_time: Option<f64>,
     ) -> PyResult<Self> {
+        // every value left out comes from the core's `CovarianceTuning::default()`
+        let d = CovarianceTuning::default();
         let lam = forgetting_arg(
             forgetting,
             half_time,
             ("forgetting", "half_time"),
-            CovarianceTuning::default().forgetting,
+            d.forgetting,
         )?;
         let attack = match (attack, attack_half_time) {
             (None, None) => None,
             (a, h) => Some(forgetting_arg(a, h, ("attack", "attack_half_time"), lam)?),
         };
-        let law = Law::parse(law).map_err(to_py)?;
+        let law = match law {
+            Some(name) => Law::parse(name).map_err(to_py)?,
+            None => d.law,
+        };
         let exponent = match (exponent, law.fixed_exponent()) {
             (Some(p), _) => p,
             (None, Some(p)) => p,
@@ -156,18 +164,40 @@ impl PyCovarianceTuning {
         };
         let inner = CovarianceTuning {
             forgetting: lam,
-            phi,
-            initial_dispersion,
+            phi: phi.unwrap_or(d.phi),
+            initial_dispersion: initial_dispersion.unwrap_or(d.initial_dispersion),
             law,
-            min_dispersion,
+            min_dispersion: min_dispersion.unwrap_or(d.min_dispersion),
             exponent,
-            level,
-            max_dispersion,
+            level: level.unwrap_or(d.level),
+            max_dispersion: max_dispersion.unwrap_or(d.max_dispersion),
             attack,
         }
         .validated()
         .map_err(to_py)?;
         Ok(Self { inner })
+    }
+
+    /// The values a tuning takes when they are left out: `CovarianceTuning::default()` of the
+    /// core (the paper's set-up), as a read-only mapping.
+    #[classattr]
+    #[allow(non_snake_case)]
+    fn DEFAULTS(py: Python<'_>) -> PyResult<Py<PyAny>> {
+        let t = CovarianceTuning::default();
+        let d = PyDict::new(py);
+        d.set_item("forgetting", t.forgetting)?;
+        d.set_item("phi", t.phi)?;
+        d.set_item("initial_dispersion", t.initial_dispersion)?;
+        d.set_item("law", t.law.name())?;
+        d.set_item("min_dispersion", t.min_dispersion)?;
+        d.set_item("power_exponent", DEFAULT_POWER_EXPONENT)?;
+        d.set_item("level", t.level)?;
+        d.set_item("max_dispersion", t.max_dispersion)?;
+        let proxy = py
+            .import("types")?
+            .getattr("MappingProxyType")?
+            .call1((d,))?;
+        Ok(proxy.unbind())
     }
 
     /// Forgetting factor `λ`.
@@ -259,13 +289,13 @@ impl PyCovarianceTuning {
         Self::new(
             f,
             h,
-            phi.unwrap_or(t.phi),
-            initial_dispersion.unwrap_or(t.initial_dispersion),
-            new_law,
-            min_dispersion.unwrap_or(t.min_dispersion),
+            phi.or(Some(t.phi)),
+            initial_dispersion.or(Some(t.initial_dispersion)),
+            Some(new_law),
+            min_dispersion.or(Some(t.min_dispersion)),
             exponent,
-            level.unwrap_or(t.level),
-            max_dispersion.unwrap_or(t.max_dispersion),
+            level.or(Some(t.level)),
+            max_dispersion.or(Some(t.max_dispersion)),
             a,
             ah,
         )

@@ -29,8 +29,11 @@ from mpctune._core import DISPERSION_FLOOR
 from ._state import field, open_payload, payload, restoring
 from ._validate import MpctuneError, check_array, check_choice, check_real
 
+#: The values a tuning takes when they are left out: the core's ``CovarianceTuning::default()``
+#: (the paper's set-up), read from ``mpctune._core.CovarianceTuning.DEFAULTS``.
+DEFAULTS = _core.CovarianceTuning.DEFAULTS
 #: Default forgetting factor λ (paper: 0.93 ⇔ half-time ≈ 9.55 steps).
-DEFAULT_FORGETTING = 0.93
+DEFAULT_FORGETTING = DEFAULTS["forgetting"]
 LAWS = ("precision", "factor", "power")
 #: Exponent ``p`` each law fixes; ``"power"`` takes it as a parameter.
 FIXED_EXPONENTS = {"precision": 1.0, "factor": 2.0}
@@ -93,6 +96,9 @@ def law_weight(d, law, exponent, level):
 class CovarianceTuning:
     """Parameters of the on-line ``Qy`` tuning.
 
+    Every value left out (or ``None``) takes its default from ``CovarianceTuning.DEFAULTS``,
+    the core's ``CovarianceTuning::default()``.
+
     Parameters
     ----------
     forgetting : float, optional
@@ -132,21 +138,33 @@ class CovarianceTuning:
     (0.93, 'precision', 1.0)
     """
 
+    #: The core's ``CovarianceTuning::default()`` (read-only), as ``mpctune.CovarianceTuning``.
+    DEFAULTS = DEFAULTS
+
     def __init__(
         self,
         forgetting=None,
         *,
         half_time=None,
-        phi=1.0,
-        initial_dispersion=100.0,
-        law="precision",
-        min_dispersion=1e-9,
+        phi=None,
+        initial_dispersion=None,
+        law=None,
+        min_dispersion=None,
         exponent=None,
-        level=1.0,
-        max_dispersion=math.inf,
+        level=None,
+        max_dispersion=None,
         attack=None,
         attack_half_time=None,
     ):
+        def default(value, name):
+            return DEFAULTS[name] if value is None else value
+
+        phi = default(phi, "phi")
+        initial_dispersion = default(initial_dispersion, "initial_dispersion")
+        law = default(law, "law")
+        min_dispersion = default(min_dispersion, "min_dispersion")
+        level = default(level, "level")
+        max_dispersion = default(max_dispersion, "max_dispersion")
         lam = _forgetting("forgetting", "half_time", forgetting, half_time, DEFAULT_FORGETTING)
         lam_a = (
             None

@@ -52,6 +52,34 @@ pub enum Error {
         /// The failure itself.
         source: Box<Error>,
     },
+    /// A failure inside user code plugged into the core (a custom [`crate::Model`] or plant,
+    /// e.g. a Python exception), kept whole so that the binding can raise it unchanged.
+    #[error("{0}")]
+    External(ExternalError),
+}
+
+/// A user error behind [`Error::External`]: shared, so that [`Error`] stays `Clone`; two are
+/// equal when they are the same error.
+#[derive(Clone, Debug)]
+pub struct ExternalError(pub std::sync::Arc<dyn std::error::Error + Send + Sync>);
+
+impl ExternalError {
+    /// Wraps `err`.
+    pub fn new(err: impl std::error::Error + Send + Sync + 'static) -> Self {
+        Self(std::sync::Arc::new(err))
+    }
+}
+
+impl PartialEq for ExternalError {
+    fn eq(&self, other: &Self) -> bool {
+        std::sync::Arc::ptr_eq(&self.0, &other.0)
+    }
+}
+
+impl std::fmt::Display for ExternalError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
 }
 
 impl Error {

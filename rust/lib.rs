@@ -19,11 +19,11 @@ pub mod sim;
 #[cfg(feature = "python")]
 mod python;
 
-pub use error::{Error, Result};
+pub use error::{Error, ExternalError, Result};
 pub use mpc::controller::{
     Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status,
 };
 pub use mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
-pub use mpc::model::{AnyModel, ExternalModel, LinearModel, Model};
+pub use mpc::model::{AnyModel, LinearModel, Model};
 pub use mpc::tuning::{calibrate_phi, CovarianceTuning, Law};
 pub use robot::{MovingSlide, MovingSlideParams};

@@ -402,9 +402,9 @@ impl KalmanFilter {
 
     /// One update with the measurement `y` (ny) and the input `u_prev = u_{k−1}` (nu) applied
     /// since the previous update; returns `x̂_k`. `ab` gives `(A_{k−1}, B_{k−1})` for the
-    /// prediction instead of the model's discretisation at `x̂_{k−1}` (required for an
-    /// [`crate::mpc::model::ExternalModel`]). The first update after construction or [`reset`]
-    /// corrects the prior only: `u_prev` and `ab` are checked but not used.
+    /// prediction instead of the model's discretisation at `x̂_{k−1}` (a caller-supplied
+    /// time-varying model). The first update after construction or [`reset`] corrects the
+    /// prior only: `u_prev` and `ab` are checked but not used.
     ///
     /// [`reset`]: KalmanFilter::reset
     pub fn update(

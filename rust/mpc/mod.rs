@@ -12,4 +12,4 @@ pub mod solve;
 pub mod tuning;
 pub mod weights;
 
-pub use model::{AnyModel, ExternalModel, LinearModel, Model};
+pub use model::{AnyModel, LinearModel, Model};

@@ -11,7 +11,7 @@ use super::convert::{
     as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
     to_py, MpctuneError, ShapeError,
 };
-use super::model::{any_model_of, discretize_if_continuous};
+use super::model::any_model_of;
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
 use crate::mpc::controller::{
@@ -175,7 +175,6 @@ use crate::mpc::model::AnyModel;
 pub struct PyController {
     pub(crate) inner: Controller<AnyModel>,
     model: Py<PyAny>,
-    external: bool,
     tuning: Option<PyCovarianceTuning>,
     x: Vec<f64>,
     w: Vec<f64>,
@@ -206,7 +205,7 @@ impl PyController {
         du_max: Option<&Bound<'_, PyAny>>,
         limits: &str,
     ) -> PyResult<Self> {
-        let (m, external) = any_model_of(model)?;
+        let m = any_model_of(model)?;
         use crate::mpc::model::Model;
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         let horizon = int_arg(horizon, "horizon", 1, usize::MAX as u64)? as usize;
@@ -249,7 +248,6 @@ impl PyController {
         Ok(Self {
             inner,
             model: model.clone().unbind(),
-            external,
             tuning,
             x: vec![0.0; nx],
             w: vec![0.0; horizon * ny],
@@ -344,18 +342,6 @@ impl PyController {
             (None, None) => false,
             _ => return Err(MpctuneError::new_err("a: give both a= and b=, or neither")),
         };
-        if !have_ab && this.external && this.x.iter().all(|v| v.is_finite()) {
-            let pair = this.model.bind(py).call_method1(
-                "linearize",
-                (PyArray1::from_slice(py, &this.x), this.inner.config().ts),
-            )?;
-            let (pa, pb): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
-            read_mat(&pa, "model.linearize()[0]", this.a.as_mut())?;
-            read_mat(&pb, "model.linearize()[1]", this.b.as_mut())?;
-            let ts = this.inner.config().ts;
-            discretize_if_continuous(this.model.bind(py), ts, this.a.as_mut(), this.b.as_mut())?;
-        }
-        let use_ab = have_ab || this.external;
         let up = match u_prev.filter(|o| !o.is_none()) {
             Some(u) => {
                 read_vec(u, "u_prev", &mut this.up)?;
@@ -370,7 +356,7 @@ impl PyController {
             }
             None => None,
         };
-        let ab = if use_ab {
+        let ab = if have_ab {
             Some((this.a.as_ref(), this.b.as_ref()))
         } else {
             None

@@ -30,7 +30,36 @@ pyo3::create_exception!(
 
 /// Maps a core error to the Python class of its kind ([`Error::root`]), with the core's message:
 /// `Shape` → `ShapeError`, `Numerical` → `NumericalError`, every other kind → `MpctuneError`.
+/// A Python exception raised in a Python model or plant ([`Error::External`]) is raised again
+/// as it was; inside a closed loop, one of mpctune's own classes gets the `"{stage}: step {k}
+/// failed: "` prefix (same class, the original as `__cause__`), any other keeps its message
+/// and gets that context as a note.
 pub(crate) fn to_py(err: Error) -> PyErr {
+    if let Error::External(ext) = err.root() {
+        if let Some(py_err) = ext.0.downcast_ref::<PyErr>() {
+            return Python::attach(|py| {
+                let original = py_err.clone_ref(py);
+                let Error::AtStep { stage, step, .. } = &err else {
+                    return original;
+                };
+                let context = format!("{stage}: step {step} failed");
+                if original.is_instance_of::<MpctuneError>(py) {
+                    let text = format!("{context}: {}", original.value(py));
+                    match original.get_type(py).call1((text,)) {
+                        Ok(v) => {
+                            let e = PyErr::from_value(v);
+                            e.set_cause(py, Some(original));
+                            e
+                        }
+                        Err(_) => original,
+                    }
+                } else {
+                    let _ = original.add_note(py, context);
+                    original
+                }
+            });
+        }
+    }
     let msg = err.to_string();
     match err.root() {
         Error::Shape { .. } => ShapeError::new_err(msg),

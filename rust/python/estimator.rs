@@ -96,7 +96,6 @@ use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 pub struct PyKalmanFilter {
     inner: KalmanFilter,
     model: Py<PyAny>,
-    external: bool,
     y: Vec<f64>,
     u: Vec<f64>,
     a: Mat<f64>,
@@ -121,7 +120,7 @@ impl PyKalmanFilter {
         p0: Option<&Bound<'_, PyAny>>,
         steady: bool,
     ) -> PyResult<Self> {
-        let (m, external) = any_model_of(model)?;
+        let m = any_model_of(model)?;
         use crate::mpc::model::Model;
         let (nx, nu) = (m.nx(), m.nu());
         let ts = real_arg(ts, "ts")?;
@@ -142,7 +141,6 @@ impl PyKalmanFilter {
         Ok(Self {
             inner,
             model: model.clone().unbind(),
-            external,
             y: vec![0.0; ny],
             u: vec![0.0; nu],
             a: Mat::zeros(nx, nx),
@@ -205,28 +203,7 @@ impl PyKalmanFilter {
             (None, None) => false,
             _ => return Err(MpctuneError::new_err("a: give both a= and b=, or neither")),
         };
-        let predicts = this.inner.steps() > 0;
-        if predicts && !have_ab && this.external {
-            let pair = this.model.bind(py).call_method1(
-                "linearize",
-                (
-                    PyArray1::from_slice(py, this.inner.x()),
-                    this.inner.config().ts,
-                ),
-            )?;
-            let (pa, pb): (Bound<'py, PyAny>, Bound<'py, PyAny>) = pair.extract()?;
-            read_mat(&pa, "model.linearize()[0]", this.a.as_mut())?;
-            read_mat(&pb, "model.linearize()[1]", this.b.as_mut())?;
-            let ts = this.inner.config().ts;
-            super::model::discretize_if_continuous(
-                this.model.bind(py),
-                ts,
-                this.a.as_mut(),
-                this.b.as_mut(),
-            )?;
-        }
-        let ab =
-            (have_ab || (predicts && this.external)).then(|| (this.a.as_ref(), this.b.as_ref()));
+        let ab = have_ab.then(|| (this.a.as_ref(), this.b.as_ref()));
         let x = this.inner.update(&this.y, &this.u, ab).map_err(to_py)?;
         Ok(PyArray1::from_slice(py, x))
     }

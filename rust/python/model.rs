@@ -1,5 +1,6 @@
 //! `mpctune.LinearModel` and `mpctune.MovingSlide`: the models a `Controller` uses natively.
 
+use faer::{Mat, MatMut};
 use nalgebra::{SMatrix, Vector3, Vector4, Vector6};
 use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{PyArray1, PyArray2};
@@ -8,80 +9,138 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBool, PyDict, PyTuple, PyType};
 
 use super::convert::{
-    as_f64, fmt_shape, int_arg, mat_any, mat_to_py, opt_int_arg, to_py, vec_of, MAX_MODEL_DIM,
-    MAX_SUBSTEPS,
+    as_f64, fmt_shape, int_arg, mat_any, mat_to_py, opt_int_arg, read_mat, to_py, vec_of,
+    NumericalError, MAX_MODEL_DIM, MAX_SUBSTEPS,
 };
 use super::pickle::{field, open, payload, restoring};
-use crate::mpc::model::{AnyModel, ExternalModel, LinearModel, Model};
+use crate::error::ExternalError;
+use crate::mpc::model::{check_finite_mat, AnyModel, LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
-/// The core model of a Python model argument and whether it is external (a Python object
-/// with `nx`, `nu`, `c` and `linearize(x, ts)`, whose `(A_k, B_k)` the caller supplies): the
-/// rules of `Controller(model, ...)`, shared by every class that takes a model.
-pub(crate) fn any_model_of(model: &Bound<'_, PyAny>) -> PyResult<(AnyModel, bool)> {
+/// The core model of a Python model argument: the native `MovingSlide` and `LinearModel` by
+/// value, any other object with `nx`, `nu`, `c` and `linearize(x, ts)` as a [`PyModel`]
+/// behind [`AnyModel::Custom`]: the rules of `Controller(model, ...)`, shared by every class
+/// that takes a model.
+pub(crate) fn any_model_of(model: &Bound<'_, PyAny>) -> PyResult<AnyModel> {
     if let Ok(m) = model.cast::<PyMovingSlide>() {
-        return Ok((AnyModel::MovingSlide(m.get().inner.clone()), false));
+        return Ok(AnyModel::MovingSlide(m.get().inner.clone()));
     }
     if let Ok(m) = model.cast::<PyLinearModel>() {
-        return Ok((AnyModel::Linear(m.get().inner.clone()), false));
+        return Ok(AnyModel::Linear(m.get().inner.clone()));
     }
-    // Any object with the model protocol: nx, nu, c and linearize(x, ts).
-    let attr = |n: &str| {
-        model.getattr(n).map_err(|_| {
-            PyTypeError::new_err(format!(
-                "model: expected mpctune.LinearModel, mpctune.MovingSlide or an object with nx, nu, ny, c and linearize(x, ts); {} has no {n:?}",
-                model.get_type().name().map(|s| s.to_string()).unwrap_or_default()
-            ))
-        })
-    };
-    let nx = int_arg(&attr("nx")?, "model.nx", 1, MAX_MODEL_DIM)? as usize;
-    let nu = int_arg(&attr("nu")?, "model.nu", 1, MAX_MODEL_DIM)? as usize;
-    let c = mat_any(&attr("c")?, "model.c")?;
-    attr("linearize")?;
-    Ok((
-        AnyModel::External(ExternalModel::new(nx, nu, c).map_err(to_py)?),
-        true,
-    ))
+    AnyModel::custom(PyModel::new(model)?).map_err(to_py)
 }
 
-/// For a Python model whose `continuous` attribute is `True`, `linearize(x, ts)` returns the
-/// continuous-time `(A_c, B_c)`: replaces them in `a`, `b` by their exact zero-order-hold
-/// discretisation at `ts` (the `expm` of `LinearModel.from_continuous`). Without the
-/// attribute, or with it false, `a` and `b` are discrete already and left as they are.
-pub(crate) fn discretize_if_continuous(
-    model: &Bound<'_, PyAny>,
-    ts: f64,
-    mut a: faer::MatMut<'_, f64>,
-    mut b: faer::MatMut<'_, f64>,
-) -> PyResult<()> {
-    // The bool `True` only: the robot classes have a method of that name (their continuous-time
-    // linearisation), which must not count.
-    let continuous = match model.getattr("continuous") {
-        Ok(v) => v.is_instance_of::<PyBool>() && v.is_truthy()?,
-        Err(_) => false,
-    };
-    if !continuous {
-        return Ok(());
+/// A Python object with the model protocol (`nx`, `nu`, `c`, `linearize(x, ts)`, optional
+/// `continuous = True`) as a core [`Model`]: `discretize` attaches to the interpreter, calls
+/// `linearize`, checks what it returns and, for a continuous model, applies the zero-order
+/// hold. A Python exception reaches the caller unchanged ([`crate::Error::External`]).
+pub(crate) struct PyModel {
+    obj: Py<PyAny>,
+    nx: usize,
+    nu: usize,
+    c: Mat<f64>,
+    /// `continuous is True`, read once at construction.
+    continuous: bool,
+}
+
+impl PyModel {
+    /// Reads the sizes, `C` and the `continuous` flag of `model`; a missing attribute is a
+    /// `TypeError`.
+    pub(crate) fn new(model: &Bound<'_, PyAny>) -> PyResult<Self> {
+        let attr = |n: &str| {
+            model.getattr(n).map_err(|_| {
+                PyTypeError::new_err(format!(
+                    "model: expected mpctune.LinearModel, mpctune.MovingSlide or an object with nx, nu, ny, c and linearize(x, ts); {} has no {n:?}",
+                    model.get_type().name().map(|s| s.to_string()).unwrap_or_default()
+                ))
+            })
+        };
+        let nx = int_arg(&attr("nx")?, "model.nx", 1, MAX_MODEL_DIM)? as usize;
+        let nu = int_arg(&attr("nu")?, "model.nu", 1, MAX_MODEL_DIM)? as usize;
+        let c = mat_any(&attr("c")?, "model.c")?;
+        attr("linearize")?;
+        // The bool `True` only: the robot classes have a method of that name (their
+        // continuous-time linearisation), which must not count.
+        let continuous = match model.getattr("continuous") {
+            Ok(v) => v.is_instance_of::<PyBool>() && v.is_truthy()?,
+            Err(_) => false,
+        };
+        Ok(Self {
+            obj: model.clone().unbind(),
+            nx,
+            nu,
+            c,
+            continuous,
+        })
     }
-    let ac = nalgebra::DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)]);
-    let bc = nalgebra::DMatrix::from_fn(b.nrows(), b.ncols(), |i, j| b[(i, j)]);
-    let (ad, bd) = crate::linalg::expm::zoh(&ac, &bc, ts);
-    if !(ad.iter().all(|v| v.is_finite()) && bd.iter().all(|v| v.is_finite())) {
-        return Err(super::convert::NumericalError::new_err(
-            "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts",
-        ));
-    }
-    for j in 0..a.ncols() {
-        for i in 0..a.nrows() {
-            a[(i, j)] = ad[(i, j)];
+
+    /// `linearize(x, ts)` into `a`, `b`, discretised when continuous; errors as `PyErr`.
+    fn linearize(
+        &self,
+        py: Python<'_>,
+        x: &[f64],
+        ts: f64,
+        mut a: MatMut<'_, f64>,
+        mut b: MatMut<'_, f64>,
+    ) -> PyResult<()> {
+        let pair = self
+            .obj
+            .bind(py)
+            .call_method1("linearize", (PyArray1::from_slice(py, x), ts))?;
+        let (pa, pb): (Bound<'_, PyAny>, Bound<'_, PyAny>) = pair.extract()?;
+        read_mat(&pa, "model.linearize()[0]", a.as_mut())?;
+        read_mat(&pb, "model.linearize()[1]", b.as_mut())?;
+        if self.continuous {
+            let ac = nalgebra::DMatrix::from_fn(a.nrows(), a.ncols(), |i, j| a[(i, j)]);
+            let bc = nalgebra::DMatrix::from_fn(b.nrows(), b.ncols(), |i, j| b[(i, j)]);
+            let (ad, bd) = crate::linalg::expm::zoh(&ac, &bc, ts);
+            if !(ad.iter().all(|v| v.is_finite()) && bd.iter().all(|v| v.is_finite())) {
+                return Err(NumericalError::new_err(
+                    "model.linearize: the zero-order hold of the continuous (A_c, B_c) overflows at ts",
+                ));
+            }
+            a.copy_from(faer::MatRef::from_column_major_slice(
+                ad.as_slice(),
+                ad.nrows(),
+                ad.ncols(),
+            ));
+            b.copy_from(faer::MatRef::from_column_major_slice(
+                bd.as_slice(),
+                bd.nrows(),
+                bd.ncols(),
+            ));
         }
+        Ok(())
     }
-    for j in 0..b.ncols() {
-        for i in 0..b.nrows() {
-            b[(i, j)] = bd[(i, j)];
-        }
+}
+
+impl Model for PyModel {
+    fn nx(&self) -> usize {
+        self.nx
     }
-    Ok(())
+    fn nu(&self) -> usize {
+        self.nu
+    }
+    fn ny(&self) -> usize {
+        self.c.nrows()
+    }
+    fn c(&self) -> Mat<f64> {
+        self.c.clone()
+    }
+    fn discretize(
+        &self,
+        x: &[f64],
+        ts: f64,
+        mut a: MatMut<'_, f64>,
+        mut b: MatMut<'_, f64>,
+    ) -> crate::Result<()> {
+        Python::attach(|py| self.linearize(py, x, ts, a.as_mut(), b.as_mut()))
+            .map_err(|e| crate::Error::External(ExternalError::new(e)))?;
+        // The messages of a caller's `a=`/`b=`: the matrices enter the step as those would.
+        check_finite_mat("a", a.as_ref())?;
+        check_finite_mat("b", b.as_ref())
+    }
 }
 
 /// A fixed discrete model `x_{k+1} = A x_k + B u_k`, `y_k = C x_k`.

@@ -416,7 +416,9 @@ def test_closed_loop_controller_wrong_size():
 
 def test_closed_loop_many_rejects():
     r, c, ref = _loop_setup()
-    check_raises(ValueError, "noise_std", mt.closed_loop_many, r, c, ref, np.zeros((4, 6)), [1])
+    # T is the rows of noise_std (issue 10: the core's and the twin's rule); 5 columns for 6 states
+    check_raises(ValueError, "noise_std", mt.closed_loop_many, r, c, ref, np.zeros((5, 5)), [1])
+    check_raises(ValueError, "reference", mt.closed_loop_many, r, c, ref, np.zeros((7, 6)), [1])
     check_raises(
         ValueError, "noise_std", mt.closed_loop_many, r, c, ref, np.full((5, 6), np.nan), [1]
     )

@@ -62,6 +62,12 @@ class _ModelProtocol(Protocol):
     def c(self) -> ArrayLike: ...
     def linearize(self, x: _Array, ts: float, /) -> tuple[ArrayLike, ArrayLike]: ...
 
+class _PlantProtocol(Protocol):
+    """A plant defined in Python: ``step(x, u, ts) -> x_next`` (or, without ``step``, a
+    ``simulate_step(x, u, ts, substeps)``, as the twin robot)."""
+
+    def step(self, x: _Array, u: _Array, ts: float, /) -> ArrayLike: ...
+
 @final
 class LinearModel:
     """A fixed discrete model ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k``.
@@ -993,7 +999,7 @@ def calibrate_phi(errors: ArrayLike) -> float:
     """
 
 def closed_loop(
-    plant: MovingSlide,
+    plant: MovingSlide | LinearModel | _PlantProtocol,
     controller: Controller,
     reference: ArrayLike,
     noise: ArrayLike | None = None,
@@ -1003,37 +1009,45 @@ def closed_loop(
     x0: ArrayLike | None = None,
     substeps: int | None = None,
 ) -> _Log:
-    """One closed-loop run of ``controller`` on ``plant`` with additive measurement noise.
+    """One closed-loop run of a copy of ``controller`` on ``plant``, with measurement noise.
 
-    The controller is reset first and used as given. For ``k = 0..T−1``::
+    The copy is reset first; ``controller`` itself is left untouched (its ``steps``,
+    ``covariance`` and so on are as before the call; a Python model is shared by the copy, not
+    copied). For ``k = 0..T−1``::
 
         x_meas[k] = x[k] + noise[k]
-        u[k]      = controller.step(x_meas[k], reference[k+1 : k+1+N])
-        x[k+1]    = plant.simulate_step(x[k], u[k], ts, substeps)
+        u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
+        x[k+1]    = plant step from x[k] under u[k] held over ts
 
-    with ``ts = controller.ts`` and ``N = controller.horizon``. For any other plant (a
-    ``LinearModel``, a Python plant) use :func:`mpctune.reference.closed_loop`, which takes any
-    object with ``simulate_step``.
+    with ``ts = controller.ts`` and ``N = controller.horizon``. The plant step is RK4 with
+    ``substeps`` steps for a ``MovingSlide``, the exact ``A x + B u`` for a ``LinearModel``, and
+    ``plant.step(x, u, ts)`` for any other object (or, when it has no ``step``,
+    ``plant.simulate_step(x, u, ts, substeps)``, as the twin robot).
+    :func:`mpctune.reference.closed_loop` is the same loop in NumPy.
 
     Parameters
     ----------
-    plant : MovingSlide
-        The simulated plant (may differ from the controller's model: model mismatch).
+    plant : MovingSlide, LinearModel or plant object
+        The simulated plant (may differ from the controller's model: model mismatch), with
+        the controller's ``nx`` states and ``nu`` inputs. A Python plant costs one call per step
+        and must return a finite ``(nx,)`` array.
     controller : Controller
-    reference : array_like, shape (T+N+1, ny)
-        ``reference[k]`` is the output reference at ``t_k = k·ts``; its length sets the number
-        of steps ``T = len(reference) − N − 1``.
+        Copied; the copy is driven.
+    reference : array_like, shape (>= T+N, ny)
+        ``reference[k]`` is the output reference at ``t_k = k·ts``; rows after ``T+N`` are not
+        read.
     noise : array_like, shape (T, nx), optional
-        The measurement noise. Or give ``noise_std`` and ``seed``.
+        The measurement noise; its rows set the number of steps ``T``. Or give ``noise_std``
+        and ``seed``.
     noise_std : array_like, shape (T, nx), optional
         Standard deviation of Gaussian noise drawn with ``seed`` (ChaCha8; the same draws as
         :func:`measurement_noise`).
     seed : int, optional
         Seed of the noise drawn from ``noise_std``.
     x0 : array_like, shape (nx,), optional
-        Initial true state; default ``[reference[0], 0, …]``.
+        Initial true state; default ``[reference[0], 0, …]`` (needs ``nx >= ny``).
     substeps : int, optional
-        Integrator sub-steps of the plant per sample (default 10).
+        Integrator sub-steps of a continuous-time plant per sample (default 10).
 
     Returns
     -------
@@ -1046,11 +1060,14 @@ def closed_loop(
     Raises
     ------
     ValueError
-        Shapes that do not fit the controller, both or neither of ``noise`` and
-        ``noise_std``, a missing ``seed``, a too short ``reference``, or a run that fails
-        (:class:`NumericalError`); naming the argument.
+        Naming the argument: shapes that do not fit the controller (a plant of other
+        sizes, a reference shorter than ``T+N`` rows), both or neither of ``noise`` and
+        ``noise_std``, a missing ``seed``; or a run that fails at step ``k``, of the failure's
+        class (e.g. :class:`NumericalError`), its message prefixed by
+        ``"controller: step k failed: "`` or ``"plant: step k failed: "``. Any other exception
+        of a Python model or plant propagates as it is (that context added as a note).
     TypeError
-        ``plant`` not a ``MovingSlide`` or ``controller`` not a ``Controller``.
+        ``plant`` of no kind above, or ``controller`` not a ``Controller``.
 
     Examples
     --------
@@ -1059,13 +1076,21 @@ def closed_loop(
     >>> robot = mt.MovingSlide()
     >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
     >>> std = np.full((50, 6), 1e-4)
-    >>> log = mt.closed_loop(robot, ctrl, np.zeros((61, 3)), noise_std=std, seed=0)  # T + N + 1
-    >>> sorted(log), log["x"].shape, log["u"].shape
-    (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4))
+    >>> log = mt.closed_loop(robot, ctrl, np.zeros((60, 3)), noise_std=std, seed=0)  # T + N
+    >>> sorted(log), log["x"].shape, log["u"].shape, ctrl.steps
+    (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4), 0)
+
+    A linear plant, stepped exactly:
+
+    >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+    >>> c = mt.Controller(m, 10, 0.1, np.eye(1), 1e-2 * np.eye(1))
+    >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 2)), x0=np.zeros(2))
+    >>> round(float(log["x"][-1, 0]), 3)
+    1.0
     """
 
 def closed_loop_many(
-    plant: MovingSlide,
+    plant: MovingSlide | LinearModel | _PlantProtocol,
     controller: Controller,
     reference: ArrayLike,
     noise_std: ArrayLike,
@@ -1077,16 +1102,17 @@ def closed_loop_many(
 ) -> list[_Log]:
     """One :func:`closed_loop` per seed, in parallel (rayon threads, GIL released).
 
-    Result ``i`` equals ``closed_loop(plant, controller, reference, noise_std=noise_std,
-    seed=seeds[i], ...)`` bit for bit, whatever ``threads`` is. Each run uses its own copy of
-    the controller: ``controller`` is left untouched.
+    Result ``i`` equals `closed_loop(plant, controller, reference, noise_std=noise_std,
+    seed=seeds[i], ...)`` bit for bit, whatever ``threads` is. Each run uses its own copy of
+    the controller: ``controller`` is left untouched. A Python model or plant is shared by the
+    runs (each call holds the GIL), so only a stateless one keeps the runs independent.
 
     Parameters
     ----------
     plant, controller, reference, x0, substeps
         As :func:`closed_loop`.
     noise_std : array_like, shape (T, nx)
-        Noise standard deviation per step.
+        Noise standard deviation per step; its rows set ``T``.
     seeds : list of int
         One run per seed.
     threads : int, optional
@@ -1108,7 +1134,7 @@ def closed_loop_many(
     >>> import mpctune as mt
     >>> robot = mt.MovingSlide()
     >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
-    >>> std, w = np.full((20, 6), 1e-4), np.zeros((31, 3))
+    >>> std, w = np.full((20, 6), 1e-4), np.zeros((30, 3))
     >>> logs = mt.closed_loop_many(robot, ctrl, w, std, [0, 1], threads=2)
     >>> one = mt.closed_loop(robot, ctrl, w, noise_std=std, seed=1)
     >>> len(logs), bool(np.array_equal(logs[1]["u"], one["u"]))

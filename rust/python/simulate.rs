@@ -8,32 +8,123 @@ use pyo3::types::PyDict;
 
 use super::controller::PyController;
 use super::convert::{
-    as_f64, fmt_shape, int_arg, opt_int_arg, to_py, MpctuneError, ShapeError, MAX_SUBSTEPS,
-    MAX_THREADS,
+    as_f64, fmt_shape, int_arg, opt_int_arg, read_vec, to_py, MpctuneError, ShapeError,
+    MAX_SUBSTEPS, MAX_THREADS,
 };
-use super::model::PyMovingSlide;
+use super::model::{PyLinearModel, PyMovingSlide};
+use crate::error::ExternalError;
 use crate::sim::{
     closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
-    LoopSpec,
+    LoopSpec, Plant,
 };
 
-/// A `(rows, cols)` float64 argument as `(rows, flat row-major Vec)`; `rows` must equal
-/// `steps` when given. Any other shape is a `ValueError` naming `name`.
-fn table(
-    obj: &Bound<'_, PyAny>,
-    name: &str,
-    steps: Option<usize>,
-    cols: usize,
-) -> PyResult<(usize, Vec<f64>)> {
+/// Which method of a Python plant advances it.
+#[derive(Clone, Copy)]
+enum Method {
+    /// `step(x, u, ts) -> x_next`.
+    Step,
+    /// `simulate_step(x, u, ts, substeps) -> x_next` (the twin robot's, and the robot's).
+    SimulateStep,
+}
+
+/// A Python object as the closed loop's [`Plant`]: each sample attaches to the interpreter and
+/// calls its `step(x, u, ts)` (or `simulate_step(x, u, ts, substeps)`); the result must be a
+/// finite `(nx,)` array. Its sizes are the controller's.
+struct PyPlant {
+    obj: Py<PyAny>,
+    method: Method,
+    nx: usize,
+    nu: usize,
+}
+
+impl PyPlant {
+    fn call(
+        &self,
+        py: Python<'_>,
+        x: &[f64],
+        u: &[f64],
+        ts: f64,
+        substeps: usize,
+        next: &mut [f64],
+    ) -> PyResult<()> {
+        let (xs, us) = (PyArray1::from_slice(py, x), PyArray1::from_slice(py, u));
+        let obj = self.obj.bind(py);
+        let out = match self.method {
+            Method::Step => obj.call_method1("step", (xs, us, ts))?,
+            Method::SimulateStep => obj.call_method1("simulate_step", (xs, us, ts, substeps))?,
+        };
+        read_vec(&out, self.name(), next)
+    }
+
+    fn name(&self) -> &'static str {
+        match self.method {
+            Method::Step => "plant.step()",
+            Method::SimulateStep => "plant.simulate_step()",
+        }
+    }
+}
+
+impl Plant for PyPlant {
+    fn nx(&self) -> usize {
+        self.nx
+    }
+    fn nu(&self) -> usize {
+        self.nu
+    }
+    fn step(
+        &self,
+        x: &[f64],
+        u: &[f64],
+        ts: f64,
+        substeps: usize,
+        next: &mut [f64],
+    ) -> crate::Result<()> {
+        Python::attach(|py| self.call(py, x, u, ts, substeps, next))
+            .map_err(|e| crate::Error::External(ExternalError::new(e)))?;
+        crate::error::check_finite(self.name(), next)
+    }
+}
+
+/// The core plant of a `plant` argument: `MovingSlide` (RK4) and `LinearModel` (exact) natively,
+/// any other object with `step(x, u, ts)` or `simulate_step(x, u, ts, substeps)` through Python.
+fn plant_of(
+    plant: &Bound<'_, PyAny>,
+    nx: usize,
+    nu: usize,
+) -> PyResult<Box<dyn Plant + Send + Sync>> {
+    if let Ok(p) = plant.cast::<PyMovingSlide>() {
+        return Ok(Box::new(p.get().inner.clone()));
+    }
+    if let Ok(p) = plant.cast::<PyLinearModel>() {
+        return Ok(Box::new(p.get().inner.clone()));
+    }
+    let method = if plant.hasattr("step")? {
+        Method::Step
+    } else if plant.hasattr("simulate_step")? {
+        Method::SimulateStep
+    } else {
+        return Err(PyTypeError::new_err(format!(
+            "plant: expected mpctune.MovingSlide, mpctune.LinearModel or an object with step(x, u, ts); {} has no \"step\"",
+            plant.get_type().name().map(|s| s.to_string()).unwrap_or_default()
+        )));
+    };
+    Ok(Box::new(PyPlant {
+        obj: plant.clone().unbind(),
+        method,
+        nx,
+        nu,
+    }))
+}
+
+/// A `(rows, cols)` float64 argument as `(rows, flat row-major Vec)`; any other shape is a
+/// `ShapeError` naming `name`.
+fn table(obj: &Bound<'_, PyAny>, name: &str, cols: usize) -> PyResult<(usize, Vec<f64>)> {
     let arr = as_f64(obj, name)?;
     let v = arr.as_array();
     match v.shape() {
-        [r, c] if *c == cols && steps.is_none_or(|t| t == *r) => {
-            Ok((*r, v.iter().copied().collect()))
-        }
+        [r, c] if *c == cols => Ok((*r, v.iter().copied().collect())),
         s => Err(ShapeError::new_err(format!(
-            "{name}: expected ({}, {cols}) but found {}",
-            steps.map_or("T".to_string(), |t| t.to_string()),
+            "{name}: expected (T, {cols}) but found {}",
             fmt_shape(s)
         ))),
     }
@@ -72,77 +163,81 @@ fn log_to_dict<'py>(
     Ok(d)
 }
 
+/// The reference (flat) and `x0` of a run of `steps` steps, checked against the controller.
 struct Prepared {
     reference: Vec<f64>,
     x0: Vec<f64>,
-    steps: usize,
 }
 
+/// The shape rules shared with the twin: `T` is the number of rows of `noise` (or
+/// `noise_std`); the reference needs at least `T + N` rows (the last step previews
+/// `reference[T : T+N]`; further rows are not read); `x0` defaults to `[reference[0], 0, …]`,
+/// which needs `nx >= ny`.
 fn prepare(
     ctrl: &PyController,
     reference: &Bound<'_, PyAny>,
     x0: Option<&Bound<'_, PyAny>>,
-    steps: Option<usize>,
+    steps: usize,
 ) -> PyResult<Prepared> {
-    let ny = ctrl.inner.ny();
-    let n = ctrl.inner.horizon();
-    let (rows, reference) = table(reference, "reference", None, ny)?;
-    let steps = match steps {
-        Some(s) => s,
-        None => rows.checked_sub(n + 1).ok_or_else(|| {
-            ShapeError::new_err(format!(
-                "reference: needs at least N + 1 = {} rows but found {rows}",
-                n + 1
-            ))
-        })?,
-    };
-    let nx = ctrl.inner.nx();
+    let (nx, ny, n) = (ctrl.inner.nx(), ctrl.inner.ny(), ctrl.inner.horizon());
+    let (rows, reference) = table(reference, "reference", ny)?;
+    if rows < steps + n {
+        return Err(ShapeError::new_err(format!(
+            "reference: expected at least T+N = {} rows but found {rows}",
+            steps + n
+        )));
+    }
     let x0 = match x0.filter(|o| !o.is_none()) {
         Some(x) => super::convert::vec_of(x, "x0", nx)?,
+        None if nx < ny => return Err(MpctuneError::new_err("x0: required when nx < ny")),
         None => {
             let mut v = vec![0.0; nx];
-            v[..ny.min(nx)].copy_from_slice(&reference[..ny.min(nx)]);
+            v[..ny].copy_from_slice(&reference[..ny]);
             v
         }
     };
-    Ok(Prepared {
-        reference,
-        x0,
-        steps,
-    })
+    Ok(Prepared { reference, x0 })
 }
 
-/// One closed-loop run of `controller` on `plant` with additive measurement noise.
+/// One closed-loop run of a copy of `controller` on `plant`, with measurement noise.
 ///
-/// The controller is reset first and used as given. For `k = 0..T−1`::
+/// The copy is reset first; `controller` itself is left untouched (its `steps`,
+/// `covariance` and so on are as before the call; a Python model is shared by the copy, not
+/// copied). For `k = 0..T−1`::
 ///
 ///     x_meas[k] = x[k] + noise[k]
-///     u[k]      = controller.step(x_meas[k], reference[k+1 : k+1+N])
-///     x[k+1]    = plant.simulate_step(x[k], u[k], ts, substeps)
+///     u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
+///     x[k+1]    = plant step from x[k] under u[k] held over ts
 ///
-/// with `ts = controller.ts` and `N = controller.horizon`. For any other plant (a
-/// `LinearModel`, a Python plant) use :func:`mpctune.reference.closed_loop`, which takes any
-/// object with `simulate_step`.
+/// with `ts = controller.ts` and `N = controller.horizon`. The plant step is RK4 with
+/// `substeps` steps for a `MovingSlide`, the exact `A x + B u` for a `LinearModel`, and
+/// `plant.step(x, u, ts)` for any other object (or, when it has no `step`,
+/// `plant.simulate_step(x, u, ts, substeps)`, as the twin robot).
+/// :func:`mpctune.reference.closed_loop` is the same loop in NumPy.
 ///
 /// Parameters
 /// ----------
-/// plant : MovingSlide
-///     The simulated plant (may differ from the controller's model: model mismatch).
+/// plant : MovingSlide, LinearModel or plant object
+///     The simulated plant (may differ from the controller's model: model mismatch), with
+///     the controller's `nx` states and `nu` inputs. A Python plant costs one call per step
+///     and must return a finite `(nx,)` array.
 /// controller : Controller
-/// reference : array_like, shape (T+N+1, ny)
-///     `reference[k]` is the output reference at `t_k = k·ts`; its length sets the number
-///     of steps `T = len(reference) − N − 1`.
+///     Copied; the copy is driven.
+/// reference : array_like, shape (>= T+N, ny)
+///     `reference[k]` is the output reference at `t_k = k·ts`; rows after `T+N` are not
+///     read.
 /// noise : array_like, shape (T, nx), optional
-///     The measurement noise. Or give `noise_std` and `seed`.
+///     The measurement noise; its rows set the number of steps `T`. Or give `noise_std`
+///     and `seed`.
 /// noise_std : array_like, shape (T, nx), optional
 ///     Standard deviation of Gaussian noise drawn with `seed` (ChaCha8; the same draws as
 ///     :func:`measurement_noise`).
 /// seed : int, optional
 ///     Seed of the noise drawn from `noise_std`.
 /// x0 : array_like, shape (nx,), optional
-///     Initial true state; default `[reference[0], 0, …]`.
+///     Initial true state; default `[reference[0], 0, …]` (needs `nx >= ny`).
 /// substeps : int, optional
-///     Integrator sub-steps of the plant per sample (default 10).
+///     Integrator sub-steps of a continuous-time plant per sample (default 10).
 ///
 /// Returns
 /// -------
@@ -155,11 +250,14 @@ fn prepare(
 /// Raises
 /// ------
 /// ValueError
-///     Shapes that do not fit the controller, both or neither of `noise` and
-///     `noise_std`, a missing `seed`, a too short `reference`, or a run that fails
-///     (:class:`NumericalError`); naming the argument.
+///     Naming the argument: shapes that do not fit the controller (a plant of other
+///     sizes, a reference shorter than `T+N` rows), both or neither of `noise` and
+///     `noise_std`, a missing `seed`; or a run that fails at step `k`, of the failure's
+///     class (e.g. :class:`NumericalError`), its message prefixed by
+///     `"controller: step k failed: "` or `"plant: step k failed: "`. Any other exception
+///     of a Python model or plant propagates as it is (that context added as a note).
 /// TypeError
-///     `plant` not a `MovingSlide` or `controller` not a `Controller`.
+///     `plant` of no kind above, or `controller` not a `Controller`.
 ///
 /// Examples
 /// --------
@@ -168,14 +266,22 @@ fn prepare(
 /// >>> robot = mt.MovingSlide()
 /// >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
 /// >>> std = np.full((50, 6), 1e-4)
-/// >>> log = mt.closed_loop(robot, ctrl, np.zeros((61, 3)), noise_std=std, seed=0)  # T + N + 1
-/// >>> sorted(log), log["x"].shape, log["u"].shape
-/// (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4))
+/// >>> log = mt.closed_loop(robot, ctrl, np.zeros((60, 3)), noise_std=std, seed=0)  # T + N
+/// >>> sorted(log), log["x"].shape, log["u"].shape, ctrl.steps
+/// (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4), 0)
+///
+/// A linear plant, stepped exactly:
+///
+/// >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
+/// >>> c = mt.Controller(m, 10, 0.1, np.eye(1), 1e-2 * np.eye(1))
+/// >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 2)), x0=np.zeros(2))
+/// >>> round(float(log["x"][-1, 0]), 3)
+/// 1.0
 #[pyfunction]
 #[pyo3(signature = (plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=None))]
 pub fn closed_loop<'py>(
     py: Python<'py>,
-    plant: &Bound<'py, PyMovingSlide>,
+    plant: &Bound<'py, PyAny>,
     controller: &Bound<'py, PyController>,
     reference: &Bound<'py, PyAny>,
     noise: Option<&Bound<'py, PyAny>>,
@@ -187,17 +293,17 @@ pub fn closed_loop<'py>(
     let seed = opt_int_arg(seed, "seed", 0, u64::MAX)?;
     let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
     let mut ctrl = controller.borrow().inner.clone();
-    let p = prepare(&controller.borrow(), reference, x0, None)?;
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
-    let noise = match (
+    let plant = plant_of(plant, nx, nu)?;
+    let (steps, noise) = match (
         noise.filter(|o| !o.is_none()),
         noise_std.filter(|o| !o.is_none()),
         seed,
     ) {
-        (Some(n), None, None) => table(n, "noise", Some(p.steps), nx)?.1,
+        (Some(n), None, None) => table(n, "noise", nx)?,
         (None, Some(s), Some(seed)) => {
-            let (_, v) = table(s, "noise_std", Some(p.steps), nx)?;
-            core_noise(&v, seed).map_err(to_py)?
+            let (rows, v) = table(s, "noise_std", nx)?;
+            (rows, core_noise(&v, seed).map_err(to_py)?)
         }
         _ => {
             return Err(MpctuneError::new_err(
@@ -205,13 +311,13 @@ pub fn closed_loop<'py>(
             ))
         }
     };
-    let plant = plant.get().inner.clone();
+    let p = prepare(&controller.borrow(), reference, x0, steps)?;
     let log = py
         .detach(|| {
             let spec = LoopSpec {
-                plant: &plant,
+                plant: &*plant,
                 reference: &p.reference,
-                steps: p.steps,
+                steps,
                 x0: &p.x0,
                 substeps,
             };
@@ -225,14 +331,15 @@ pub fn closed_loop<'py>(
 ///
 /// Result `i` equals `closed_loop(plant, controller, reference, noise_std=noise_std,
 /// seed=seeds[i], ...)` bit for bit, whatever `threads` is. Each run uses its own copy of
-/// the controller: `controller` is left untouched.
+/// the controller: `controller` is left untouched. A Python model or plant is shared by the
+/// runs (each call holds the GIL), so only a stateless one keeps the runs independent.
 ///
 /// Parameters
 /// ----------
 /// plant, controller, reference, x0, substeps
 ///     As :func:`closed_loop`.
 /// noise_std : array_like, shape (T, nx)
-///     Noise standard deviation per step.
+///     Noise standard deviation per step; its rows set `T`.
 /// seeds : list of int
 ///     One run per seed.
 /// threads : int, optional
@@ -254,7 +361,7 @@ pub fn closed_loop<'py>(
 /// >>> import mpctune as mt
 /// >>> robot = mt.MovingSlide()
 /// >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
-/// >>> std, w = np.full((20, 6), 1e-4), np.zeros((31, 3))
+/// >>> std, w = np.full((20, 6), 1e-4), np.zeros((30, 3))
 /// >>> logs = mt.closed_loop_many(robot, ctrl, w, std, [0, 1], threads=2)
 /// >>> one = mt.closed_loop(robot, ctrl, w, noise_std=std, seed=1)
 /// >>> len(logs), bool(np.array_equal(logs[1]["u"], one["u"]))
@@ -263,7 +370,7 @@ pub fn closed_loop<'py>(
 #[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, x0=None, substeps=None, threads=None))]
 pub fn closed_loop_many<'py>(
     py: Python<'py>,
-    plant: &Bound<'py, PyMovingSlide>,
+    plant: &Bound<'py, PyAny>,
     controller: &Bound<'py, PyController>,
     reference: &Bound<'py, PyAny>,
     noise_std: &Bound<'py, PyAny>,
@@ -280,16 +387,16 @@ pub fn closed_loop_many<'py>(
     let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
     let threads = opt_int_arg(threads, "threads", 1, MAX_THREADS)?.map(|t| t as usize);
     let ctrl = controller.borrow().inner.clone();
-    let p = prepare(&controller.borrow(), reference, x0, None)?;
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
-    let (_, std) = table(noise_std, "noise_std", Some(p.steps), nx)?;
-    let plant = plant.get().inner.clone();
+    let plant = plant_of(plant, nx, nu)?;
+    let (steps, std) = table(noise_std, "noise_std", nx)?;
+    let p = prepare(&controller.borrow(), reference, x0, steps)?;
     let logs = py
         .detach(|| {
             let spec = LoopSpec {
-                plant: &plant,
+                plant: &*plant,
                 reference: &p.reference,
-                steps: p.steps,
+                steps,
                 x0: &p.x0,
                 substeps,
             };

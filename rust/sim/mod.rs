@@ -1,8 +1,9 @@
-//! The closed loop of DESIGN §4: nonlinear plant (RK4, ZOH input) → noisy full-state measurement
-//! → controller step, logged every step. Seeded noise makes every run bit-reproducible; seeds run
-//! in parallel without changing any result.
+//! The closed loop of DESIGN §4: plant (the robot by RK4, a linear model, or any [`Plant`]) →
+//! noisy full-state measurement → controller step, logged every step. Seeded noise makes every
+//! run bit-reproducible; seeds run in parallel without changing any result.
 
-use nalgebra::{Vector4, Vector6};
+mod plant;
+
 use rand_chacha::rand_core::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -11,6 +12,8 @@ use crate::error::{check_finite, Error, Result};
 use crate::mpc::controller::Controller;
 use crate::mpc::model::AnyModel;
 use crate::robot::MovingSlide;
+
+pub use plant::Plant;
 
 /// Everything logged by one closed-loop run of `T` steps (flat, row-major arrays).
 #[derive(Clone, Debug, PartialEq)]
@@ -71,28 +74,29 @@ pub fn measurement_noise(noise_std: &[f64], seed: u64) -> Result<Vec<f64>> {
 
 /// Inputs of a closed-loop run shared by every seed.
 #[derive(Clone, Copy, Debug)]
-pub struct LoopSpec<'a> {
-    /// The "real robot".
-    pub plant: &'a MovingSlide,
-    /// Pose reference, `reference[k]` at `t_k` ((T+N+1) × ny or longer, row-major).
+pub struct LoopSpec<'a, P: Plant + ?Sized = MovingSlide> {
+    /// The "real" plant: the robot, a [`crate::LinearModel`] or any [`Plant`].
+    pub plant: &'a P,
+    /// Output reference, `reference[k]` at `t_k` (at least (T+N) × ny, row-major; further rows
+    /// are not read).
     pub reference: &'a [f64],
     /// Number of steps `T`.
     pub steps: usize,
     /// Initial true state `x_0` (nx).
     pub x0: &'a [f64],
-    /// RK4 sub-steps per `Ts`.
+    /// Integrator sub-steps per `Ts` of a continuous-time plant (the robot's RK4).
     pub substeps: usize,
 }
 
-impl LoopSpec<'_> {
+impl<P: Plant + ?Sized> LoopSpec<'_, P> {
     fn check(&self, ctrl: &Controller<AnyModel>) -> Result<()> {
-        let (nx, ny, n) = (ctrl.nx(), ctrl.ny(), ctrl.horizon());
-        if nx != 6 || ctrl.nu() != 4 {
+        let (nx, nu, ny, n) = (ctrl.nx(), ctrl.nu(), ctrl.ny(), ctrl.horizon());
+        let (pnx, pnu) = (self.plant.nx(), self.plant.nu());
+        if (pnx, pnu) != (nx, nu) {
             return Err(Error::Invalid {
-                name: "controller",
+                name: "plant",
                 reason: format!(
-                    "must control the robot's 6 states and 4 inputs but has {nx} and {}",
-                    ctrl.nu()
+                    "has {pnx} states and {pnu} inputs but the controller {nx} and {nu}"
                 ),
             });
         }
@@ -104,7 +108,7 @@ impl LoopSpec<'_> {
                 found: format!("{} elements", self.reference.len()),
             });
         }
-        check_finite("reference", self.reference)?;
+        check_finite("reference", &self.reference[..rows * ny])?;
         crate::error::check_len("x0", self.x0.len(), nx)?;
         check_finite("x0", self.x0)?;
         if self.substeps == 0 {
@@ -118,12 +122,13 @@ impl LoopSpec<'_> {
 }
 
 /// Runs `spec.steps` steps with the given additive measurement noise (T × nx). The controller
-/// is reset first and used as is (so the caller can read its final state). Noise that overflows
-/// the measured state `x_k + v_k` is rejected as `noise`, whatever the controller's `on_invalid`.
-/// A failure of the controller or the plant at step `k` is an [`Error::AtStep`] that keeps the
-/// failure's kind (a numerical failure stays [`Error::Numerical`] under it).
-pub fn closed_loop(
-    spec: &LoopSpec<'_>,
+/// is reset first and used as is (so the caller can read its final state; the Python
+/// `closed_loop` passes a copy). Noise that overflows the measured state `x_k + v_k` is rejected
+/// as `noise`, whatever the controller's `on_invalid`. A failure of the controller or the plant
+/// at step `k` is an [`Error::AtStep`] that keeps the failure's kind (a numerical failure stays
+/// [`Error::Numerical`] under it).
+pub fn closed_loop<P: Plant + ?Sized>(
+    spec: &LoopSpec<'_, P>,
     ctrl: &mut Controller<AnyModel>,
     noise: &[f64],
 ) -> Result<Log> {
@@ -147,7 +152,7 @@ pub fn closed_loop(
     log.x[..nx].copy_from_slice(spec.x0);
     let mut xm = vec![0.0; nx];
     for k in 0..t_steps {
-        let xk = Vector6::from_column_slice(&log.x[k * nx..(k + 1) * nx]);
+        let xk = &log.x[k * nx..(k + 1) * nx];
         for i in 0..nx {
             xm[i] = xk[i] + noise[k * nx + i];
         }
@@ -164,7 +169,6 @@ pub fn closed_loop(
         let u = ctrl
             .step(&xm, w, None, None)
             .map_err(|e| e.at_step("controller", k))?;
-        let uk = Vector4::from_column_slice(u);
         log.u[k * nu..(k + 1) * nu].copy_from_slice(u);
         log.x_meas[k * nx..(k + 1) * nx].copy_from_slice(&xm);
         let qy = ctrl.qy();
@@ -181,19 +185,24 @@ pub fn closed_loop(
             }
         }
         log.prediction_error[k * ny..(k + 1) * ny].copy_from_slice(ctrl.prediction_error());
-        let next = spec
-            .plant
-            .simulate_step(&xk, &uk, ts, spec.substeps)
+        let (past, next) = log.x.split_at_mut((k + 1) * nx);
+        spec.plant
+            .step(
+                &past[k * nx..],
+                &log.u[k * nu..(k + 1) * nu],
+                ts,
+                spec.substeps,
+                &mut next[..nx],
+            )
             .map_err(|e| e.at_step("plant", k))?;
-        log.x[(k + 1) * nx..(k + 2) * nx].copy_from_slice(next.as_slice());
     }
     Ok(log)
 }
 
 /// Runs one closed loop per seed in parallel, each with its own copy of `template` and the noise
 /// `measurement_noise(noise_std, seed)`; result `i` does not depend on the thread count.
-pub fn closed_loop_many(
-    spec: &LoopSpec<'_>,
+pub fn closed_loop_many<P: Plant + Sync + ?Sized>(
+    spec: &LoopSpec<'_, P>,
     template: &Controller<AnyModel>,
     noise_std: &[f64],
     seeds: &[u64],
@@ -208,4 +217,177 @@ pub fn closed_loop_many(
             closed_loop(spec, &mut ctrl, &noise)
         })
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mpc::controller::{ControllerConfig, Limits, OnInvalid, Solver};
+    use crate::mpc::model::LinearModel;
+    use faer::Mat;
+
+    /// A double integrator at `Ts = 0.1`.
+    fn model() -> LinearModel {
+        let a = Mat::from_fn(2, 2, |i, j| [[1.0, 0.1], [0.0, 1.0]][i][j]);
+        let b = Mat::from_fn(2, 1, |i, _| [0.005, 0.1][i]);
+        let c = Mat::from_fn(1, 2, |_, j| [1.0, 0.0][j]);
+        LinearModel::new(a, b, c).unwrap()
+    }
+
+    fn cfg(horizon: usize, qu: f64) -> ControllerConfig {
+        ControllerConfig {
+            horizon,
+            ts: 0.1,
+            qy: Mat::identity(1, 1),
+            qu: Mat::from_fn(1, 1, |_, _| qu),
+            qf: None,
+            qdu: None,
+            tuning: None,
+            solver: Solver::Qr,
+            u_min: None,
+            u_max: None,
+            du_max: None,
+            limits: Limits::Clip,
+            on_invalid: OnInvalid::Raise,
+        }
+    }
+
+    fn controller(m: &LinearModel) -> Controller<AnyModel> {
+        Controller::new(AnyModel::Linear(m.clone()), cfg(5, 1e-2)).unwrap()
+    }
+
+    /// The same plant as a user type whose step counts its calls.
+    struct Counting(LinearModel, std::sync::atomic::AtomicUsize);
+
+    impl Plant for Counting {
+        fn nx(&self) -> usize {
+            2
+        }
+        fn nu(&self) -> usize {
+            1
+        }
+        fn step(&self, x: &[f64], u: &[f64], ts: f64, sub: usize, next: &mut [f64]) -> Result<()> {
+            self.1.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            self.0.step(x, u, ts, sub, next)
+        }
+    }
+
+    #[test]
+    fn a_linear_plant_is_stepped_exactly_and_replays_by_hand() {
+        let m = model();
+        let (steps, reference) = (12, vec![1.0; 12 + 5]);
+        let noise: Vec<f64> = (0..steps * 2)
+            .map(|i| 1e-3 * ((i * 7 % 5) as f64 - 2.0))
+            .collect();
+        let spec = LoopSpec {
+            plant: &m,
+            reference: &reference,
+            steps,
+            x0: &[0.2, 0.0],
+            substeps: 1,
+        };
+        let log = closed_loop(&spec, &mut controller(&m), &noise).unwrap();
+        let mut twin = controller(&m);
+        let mut x = [0.2, 0.0];
+        for k in 0..steps {
+            let xm = [x[0] + noise[2 * k], x[1] + noise[2 * k + 1]];
+            let u = twin
+                .step(&xm, &reference[k + 1..k + 6], None, None)
+                .unwrap()[0];
+            assert_eq!(log.u[k], u, "step {k}");
+            x = [x[0] + 0.1 * x[1] + 0.005 * u, x[1] + 0.1 * u];
+            assert_eq!(&log.x[2 * (k + 1)..2 * (k + 2)], &x, "step {k}");
+        }
+        // A user plant of the same dynamics gives the same log, one call per step.
+        let user = Counting(m.clone(), Default::default());
+        let plant: &(dyn Plant + Sync) = &user;
+        let spec = LoopSpec {
+            plant,
+            reference: &reference,
+            steps,
+            x0: &[0.2, 0.0],
+            substeps: 1,
+        };
+        let again = closed_loop(&spec, &mut controller(&m), &noise).unwrap();
+        assert_eq!(again, log);
+        assert_eq!(user.1.load(std::sync::atomic::Ordering::Relaxed), steps);
+    }
+
+    #[test]
+    fn a_plant_of_other_sizes_or_a_short_reference_is_rejected() {
+        let m = model();
+        let robot = MovingSlide::new(Default::default()).unwrap();
+        let reference = vec![0.0; 20];
+        let spec = LoopSpec {
+            plant: &robot,
+            reference: &reference,
+            steps: 3,
+            x0: &[0.0; 2],
+            substeps: 1,
+        };
+        let e = closed_loop(&spec, &mut controller(&m), &[0.0; 6]).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("plant: has 6 states and 4 inputs"),
+            "{e}"
+        );
+        let short = vec![0.0; 7];
+        let spec = LoopSpec {
+            plant: &m,
+            reference: &short,
+            steps: 3,
+            x0: &[0.0; 2],
+            substeps: 1,
+        };
+        let e = closed_loop(&spec, &mut controller(&m), &[0.0; 6]).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                Error::Shape {
+                    name: "reference",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        // T + N rows are enough: the last step previews reference[T..T+N].
+        let exact = vec![0.0; 8];
+        let spec = LoopSpec {
+            plant: &m,
+            reference: &exact,
+            steps: 3,
+            x0: &[0.0; 2],
+            substeps: 1,
+        };
+        assert!(closed_loop(&spec, &mut controller(&m), &[0.0; 6]).is_ok());
+    }
+
+    #[test]
+    fn a_diverging_linear_plant_fails_at_its_step() {
+        let a = Mat::from_fn(1, 1, |_, _| 1e200);
+        let m = LinearModel::new(a, Mat::identity(1, 1), Mat::identity(1, 1)).unwrap();
+        let mut ctrl = Controller::new(AnyModel::Linear(model_of_one()), cfg(2, 1.0)).unwrap();
+        let reference = vec![0.0; 10];
+        let spec = LoopSpec {
+            plant: &m,
+            reference: &reference,
+            steps: 5,
+            x0: &[1.0],
+            substeps: 1,
+        };
+        let e = closed_loop(&spec, &mut ctrl, &[0.0; 5]).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "plant: step 1 failed: numerical failure: linear plant state is not finite"
+        );
+    }
+
+    fn model_of_one() -> LinearModel {
+        LinearModel::new(
+            Mat::identity(1, 1),
+            Mat::identity(1, 1),
+            Mat::identity(1, 1),
+        )
+        .unwrap()
+    }
 }

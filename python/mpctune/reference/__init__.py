@@ -19,7 +19,8 @@ Modules, in data-flow order:
 * :mod:`.qp` — exact input limits: the condensed QP and a primal active-set method (§2.9);
 * :mod:`.controller` — :class:`Controller`, the receding-horizon loop;
 * :mod:`.estimate` — :class:`KalmanFilter`, output feedback (``x̂`` from ``y = C x + v``);
-* :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
+* :mod:`.simulate` — :func:`closed_loop`, :func:`closed_loop_many`, plant + controller +
+  noise (:func:`measurement_noise`, the core's ChaCha8 draws).
 """
 
 from ._validate import MpctuneError, NumericalError, ShapeError
@@ -28,7 +29,7 @@ from .estimate import KalmanFilter
 from .model import LinearModel
 from .predict import prediction_matrices, terminal_matrices
 from .robot import MovingSlide
-from .simulate import closed_loop
+from .simulate import closed_loop, closed_loop_many, measurement_noise
 from .solve import solve_qr, solve_riccati
 from .tuning import CovarianceTuning, calibrate_phi, filter_covariance, penalisation
 
@@ -43,7 +44,9 @@ __all__ = [
     "ShapeError",
     "calibrate_phi",
     "closed_loop",
+    "closed_loop_many",
     "filter_covariance",
+    "measurement_noise",
     "penalisation",
     "prediction_matrices",
     "solve_qr",

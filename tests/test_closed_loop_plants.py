@@ -347,10 +347,6 @@ def test_a_plant_exception_propagates_as_it_is(mt):
 
 @BACKENDS
 def test_a_model_exception_in_the_loop_propagates_as_it_is(mt):
-    class Down(PyModel):
-        def linearize(self, x, ts):
-            raise Boom("the model is down")
-
     with pytest.raises(Boom, match=r"^the model is down") as info:
         mt.closed_loop(model(mt), controller(mt, Down()), reference(), STD, x0=X0)
     assert "controller: step 0 failed" in info.value.__notes__
@@ -400,3 +396,32 @@ def test_the_noise_is_standard_normal_scaled():
 def test_measurement_noise_errors(mt, args, cls, match):
     with pytest.raises(cls, match=match):
         mt.measurement_noise(*args)
+
+
+# ------------------------------------------------------------------ the model seam
+class Down(PyModel):
+    """``linearize`` raises an exception of the user's own type."""
+
+    def linearize(self, x, ts):
+        raise Boom("the model is down")
+
+
+@BACKENDS
+def test_a_model_exception_reaches_step_and_update_unchanged(mt):
+    """The core calls the Python model through its Model seam; what ``linearize`` raises comes
+    back as it was (type, message, no added note), and the rejected call changes nothing."""
+    ctrl = controller(mt, Down())
+    before = snapshot(ctrl)
+    with pytest.raises(Boom) as info:
+        ctrl.step(X0, np.zeros(2))
+    assert str(info.value) == "the model is down" and not getattr(info.value, "__notes__", [])
+    assert snapshot(ctrl) == before
+    kf = mt.KalmanFilter(Down(), TS, 1e-4 * np.eye(3), 1e-2 * np.eye(2))
+    kf.update(np.zeros(2), np.zeros(2))  # the first update corrects the prior only
+    with pytest.raises(Boom, match=r"^the model is down$"):
+        kf.update(np.zeros(2), np.zeros(2))
+    assert kf.steps == 1
+    # a= and b= still override the model, which is then not called
+    u = ctrl.step(X0, np.zeros(2), a=A, b=B)
+    same = controller(mt).step(X0, np.zeros(2))
+    assert np.allclose(u, same, rtol=1e-12, atol=1e-15)

@@ -624,12 +624,8 @@ def test_controller_counts_steps_and_keeps_its_model():
         assert ctrl.steps == 0
 
 
-#: The core's module names the twin does not have yet: helper ``seam`` adds them (issue 10).
-NOT_YET = {"closed_loop_many", "measurement_noise"}
-
-
 def test_the_twin_has_the_core_module_names():
-    missing = public(core) - public(reference) - NOT_YET - {"__version__"}
+    missing = public(core) - public(reference) - {"__version__"}
     assert not missing, sorted(missing)
 
 

@@ -26,6 +26,7 @@ __all__ = [
     "MAX_QP_ITER_PER_VARIABLE",
     "MAX_STAGE_CONDITION",
     "MAX_SUBSTEPS",
+    "MAX_THREADS",
     "MAX_WORKSPACE_ELEMENTS",
     "REACH_MARGIN",
     "SYMMETRY_TOL",
@@ -71,8 +72,11 @@ MAX_WORKSPACE_ELEMENTS: int
 MAX_MODEL_DIM: int
 #: Largest ``substeps`` of one RK4 sample (``MovingSlide.simulate_step``, ``closed_loop``).
 MAX_SUBSTEPS: int
-#: RK4 sub-steps of ``MovingSlide.simulate_step`` when ``substeps`` is left out.
+#: RK4 sub-steps of ``MovingSlide.simulate_step`` (and ``closed_loop``) when ``substeps`` is
+#: left out.
 DEFAULT_SUBSTEPS: int
+#: Largest ``threads`` of ``closed_loop_many``.
+MAX_THREADS: int
 #: The robot's workspace half-widths ``(x̄ [m], ȳ [m], ψ̄ [rad])`` (``robot::params``, DESIGN §3).
 WORKSPACE: tuple[float, float, float]
 #: Reach margin μ: ``√(L² − (P_iy − Y_i)²) ≥ μ L`` for every link over the workspace.

@@ -75,6 +75,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_MODEL_DIM", convert::MAX_MODEL_DIM)?;
     m.add("MAX_SUBSTEPS", convert::MAX_SUBSTEPS)?;
     m.add("DEFAULT_SUBSTEPS", model::DEFAULT_SUBSTEPS)?;
+    m.add("MAX_THREADS", convert::MAX_THREADS)?;
     m.add("FORMAT_VERSION", pickle::FORMAT_VERSION)?;
     Ok(())
 }

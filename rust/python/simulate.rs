@@ -11,7 +11,7 @@ use super::convert::{
     as_f64, fmt_shape, int_arg, opt_int_arg, read_vec, to_py, MpctuneError, ShapeError,
     MAX_SUBSTEPS, MAX_THREADS,
 };
-use super::model::{PyLinearModel, PyMovingSlide};
+use super::model::{PyLinearModel, PyMovingSlide, DEFAULT_SUBSTEPS};
 use crate::error::ExternalError;
 use crate::sim::{
     closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
@@ -291,7 +291,8 @@ pub fn closed_loop<'py>(
     substeps: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let seed = opt_int_arg(seed, "seed", 0, u64::MAX)?;
-    let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
+    let substeps =
+        opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(DEFAULT_SUBSTEPS) as usize;
     let mut ctrl = controller.borrow().inner.clone();
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
     let plant = plant_of(plant, nx, nu)?;
@@ -384,7 +385,8 @@ pub fn closed_loop_many<'py>(
         .map_err(|_| PyTypeError::new_err("seeds: expected an iterable of integers"))?
         .map(|s| int_arg(&s?, "seeds", 0, u64::MAX))
         .collect::<PyResult<Vec<u64>>>()?;
-    let substeps = opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(10) as usize;
+    let substeps =
+        opt_int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)?.unwrap_or(DEFAULT_SUBSTEPS) as usize;
     let threads = opt_int_arg(threads, "threads", 1, MAX_THREADS)?.map(|t| t as usize);
     let ctrl = controller.borrow().inner.clone();
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());

@@ -15,16 +15,26 @@ import math
 
 import numpy as np
 
-from ._validate import MpctuneError, NumericalError, ShapeError
+from mpctune import _core
+
+from ._validate import (
+    MpctuneError,
+    NumericalError,
+    ShapeError,
+    as_real_array,
+    check_positive_int,
+)
 from .model import LinearModel
 from .robot import MovingSlide
 
 __all__ = ["closed_loop", "closed_loop_many", "measurement_noise"]
 
-#: Largest ``substeps`` the core accepts for one sample (its ``MAX_SUBSTEPS``).
-MAX_SUBSTEPS = 1 << 20
-#: Largest ``threads`` the core's ``closed_loop_many`` accepts (its ``MAX_THREADS``).
-MAX_THREADS = 1024
+#: The core's limits and default (``mpctune._core``).
+MAX_SUBSTEPS, MAX_THREADS, DEFAULT_SUBSTEPS = (
+    _core.MAX_SUBSTEPS,
+    _core.MAX_THREADS,
+    _core.DEFAULT_SUBSTEPS,
+)
 _U64_MAX = (1 << 64) - 1
 _MASK64 = (1 << 64) - 1
 
@@ -32,26 +42,12 @@ _MASK64 = (1 << 64) - 1
 # ------------------------------------------------------------------ argument rules of the core
 def _int_arg(value, name, lo, hi):
     """An integer (``__index__``, not ``bool``) in ``[lo, hi]``, with the core's messages."""
-    if isinstance(value, bool):
-        raise TypeError(f"{name}: expected an integer, found bool")
-    try:
-        index = value.__index__() if not isinstance(value, int) else value
-    except (AttributeError, TypeError):
-        raise TypeError(f"{name}: expected an integer, found {type(value).__name__}") from None
-    if not lo <= index <= hi:
-        raise MpctuneError(f"{name}: must be an integer in [{lo}, {hi}] but found {index}")
-    return int(index)
+    return check_positive_int(name, value, lo, hi)
 
 
 def _as_f64(value, name):
     """Any real array-like as a float64 array (``TypeError`` otherwise), as the core reads it."""
-    try:
-        arr = np.asarray(value)
-    except (TypeError, ValueError):
-        raise TypeError(f"{name}: expected a real array, found {type(value).__name__}") from None
-    if arr.dtype.kind not in "biuf":
-        raise TypeError(f"{name}: expected a real (float64) array, found dtype {arr.dtype}")
-    return arr.astype(np.float64)
+    return as_real_array(name, value)
 
 
 def _table(value, name, cols):
@@ -354,7 +350,8 @@ def closed_loop(
         Initial true state; default ``[reference[0], 0, .., 0]`` (outputs are assumed to
         be the first ``ny`` states, as for ``C = [I 0]``; needs ``nx >= ny``).
     substeps : int, optional
-        Integrator sub-steps per sampling period of a continuous-time plant (default 10).
+        Integrator sub-steps per sampling period of a continuous-time plant (default
+        ``DEFAULT_SUBSTEPS``, 10).
 
     Returns
     -------
@@ -392,7 +389,9 @@ def closed_loop(
     """
     if seed is not None:
         seed = _int_arg(seed, "seed", 0, _U64_MAX)
-    substeps = 10 if substeps is None else _int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)
+    substeps = (
+        DEFAULT_SUBSTEPS if substeps is None else _int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)
+    )
     nx, nu = controller.nx, controller.nu
     plant = _plant_of(plant, nx, nu)
     if noise is not None and noise_std is None and seed is None:
@@ -454,7 +453,9 @@ def closed_loop_many(
     except TypeError:
         raise TypeError("seeds: expected an iterable of integers") from None
     seeds = [_int_arg(s, "seeds", 0, _U64_MAX) for s in items]
-    substeps = 10 if substeps is None else _int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)
+    substeps = (
+        DEFAULT_SUBSTEPS if substeps is None else _int_arg(substeps, "substeps", 1, MAX_SUBSTEPS)
+    )
     if threads is not None:
         _int_arg(threads, "threads", 1, MAX_THREADS)
     nx, nu = controller.nx, controller.nu

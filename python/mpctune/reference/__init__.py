@@ -22,7 +22,8 @@ Modules, in data-flow order:
 * :mod:`.qp` — exact input limits: the condensed QP and a primal active-set method (§2.9);
 * :mod:`.controller` — :class:`Controller`, the receding-horizon loop;
 * :mod:`.estimate` — :class:`KalmanFilter`, output feedback (``x̂`` from ``y = C x + v``);
-* :mod:`.simulate` — :func:`closed_loop`, plant + controller + noise.
+* :mod:`.simulate` — :func:`closed_loop`, :func:`closed_loop_many`, plant + controller +
+  noise (:func:`measurement_noise`, the core's ChaCha8 draws).
 """
 
 from mpctune._core import (
@@ -37,6 +38,7 @@ from mpctune._core import (
     MAX_QP_ITER_PER_VARIABLE,
     MAX_STAGE_CONDITION,
     MAX_SUBSTEPS,
+    MAX_THREADS,
     MAX_WORKSPACE_ELEMENTS,
     REACH_MARGIN,
     SYM_TOL,
@@ -50,7 +52,7 @@ from .estimate import KalmanFilter
 from .model import LinearModel
 from .predict import prediction_matrices, terminal_matrices
 from .robot import MovingSlide
-from .simulate import closed_loop
+from .simulate import closed_loop, closed_loop_many, measurement_noise
 from .solve import solve_qr, solve_riccati
 from .tuning import CovarianceTuning, calibrate_phi, filter_covariance, penalisation
 
@@ -66,6 +68,7 @@ __all__ = [
     "MAX_QP_ITER_PER_VARIABLE",
     "MAX_STAGE_CONDITION",
     "MAX_SUBSTEPS",
+    "MAX_THREADS",
     "MAX_WORKSPACE_ELEMENTS",
     "REACH_MARGIN",
     "SYMMETRY_TOL",
@@ -81,7 +84,9 @@ __all__ = [
     "ShapeError",
     "calibrate_phi",
     "closed_loop",
+    "closed_loop_many",
     "filter_covariance",
+    "measurement_noise",
     "penalisation",
     "prediction_matrices",
     "solve_qr",

@@ -283,7 +283,7 @@ ERRORS = {
             x0=1e10 * X0,
         ),
         mpctune.NumericalError,
-        "^plant: step 0 failed: numerical failure: linear plant state is not finite",
+        "^plant: step 0 failed: numerical failure: linear plant: the state is not finite",
     ),
     "substeps": (
         lambda mt: mt.closed_loop(model(mt), controller(mt), reference(), STD, substeps=0),

@@ -378,7 +378,7 @@ mod tests {
         let e = closed_loop(&spec, &mut ctrl, &[0.0; 5]).unwrap_err();
         assert_eq!(
             e.to_string(),
-            "plant: step 1 failed: numerical failure: linear plant state is not finite"
+            "plant: step 1 failed: numerical failure: linear plant: the state is not finite"
         );
     }
 

@@ -2,7 +2,7 @@
 //! `x_{k+1} = f(x_k, u_k)` with `u_k` held over `Ts`. The robot (RK4, in `robot/`), a
 //! [`LinearModel`] (exact), or a user type (a Python object through the binding).
 
-use crate::error::{check_finite, check_len, Error, Result};
+use crate::error::{check_finite, check_len, numerical, Result};
 use crate::mpc::model::{LinearModel, Model};
 
 /// A simulated plant of `nx` states and `nu` inputs.
@@ -51,7 +51,7 @@ impl Plant for LinearModel {
         if next.iter().all(|v| v.is_finite()) {
             Ok(())
         } else {
-            Err(Error::Numerical("linear plant state is not finite"))
+            Err(numerical("linear plant", "the state is not finite"))
         }
     }
 }

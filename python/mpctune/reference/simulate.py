@@ -196,7 +196,7 @@ def _plant_of(plant, nx, nu):
             with np.errstate(over="ignore", invalid="ignore"):
                 x_next = a @ x + b @ u
             if not np.all(np.isfinite(x_next)):
-                raise NumericalError("numerical failure: linear plant state is not finite")
+                raise NumericalError("numerical failure: linear plant: the state is not finite")
             return x_next
 
         return linear, (plant.nx, plant.nu)

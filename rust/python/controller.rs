@@ -11,7 +11,7 @@ use super::convert::{
     as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
     to_py, MpctuneError, ShapeError,
 };
-use super::model::any_model_of;
+use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
 use crate::mpc::controller::{
@@ -192,7 +192,7 @@ impl PyController {
     fn new(
         model: &Bound<'_, PyAny>,
         horizon: &Bound<'_, PyAny>,
-        ts: f64,
+        ts: &Bound<'_, PyAny>,
         qy: &Bound<'_, PyAny>,
         qu: &Bound<'_, PyAny>,
         tuning: Option<&Bound<'_, PyAny>>,
@@ -205,6 +205,7 @@ impl PyController {
         du_max: Option<&Bound<'_, PyAny>>,
         limits: &str,
     ) -> PyResult<Self> {
+        let ts = real_arg(ts, "ts")?;
         let m = any_model_of(model)?;
         use crate::mpc::model::Model;
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
@@ -574,7 +575,7 @@ impl PyController {
             let mut ctrl = Self::new(
                 &model,
                 &get("horizon")?,
-                get("ts")?.extract()?,
+                &get("ts")?,
                 &get("qy")?,
                 &get("qu")?,
                 tuning.as_ref(),

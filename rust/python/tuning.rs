@@ -4,6 +4,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 
 use super::convert::{mat_any, to_py, MpctuneError};
+use super::model::real_arg;
 use super::pickle::{field, open, payload, restoring};
 use crate::mpc::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
@@ -124,11 +125,9 @@ fn forgetting_arg(
     }
 }
 
-#[pymethods]
 impl PyCovarianceTuning {
-    #[new]
-    #[pyo3(signature = (forgetting=None, *, half_time=None, phi=None, initial_dispersion=None, law=None, min_dispersion=None, exponent=None, level=None, max_dispersion=None, attack=None, attack_half_time=None))]
-    fn new(
+    /// The constructor's work on converted arguments (`None`: the core's default).
+    fn build(
         forgetting: Option<f64>,
         half_time: Option<f64>,
         phi: Option<f64>,
@@ -176,6 +175,67 @@ impl PyCovarianceTuning {
         .validated()
         .map_err(to_py)?;
         Ok(Self { inner })
+    }
+}
+
+/// Real numbers from optional Python arguments, each checked by [`real_arg`] (a bool is a
+/// `TypeError` naming the argument, as in the twin).
+fn real_args<const K: usize>(
+    args: [(Option<&Bound<'_, PyAny>>, &str); K],
+) -> PyResult<[Option<f64>; K]> {
+    let mut out = [None; K];
+    for (slot, (arg, name)) in out.iter_mut().zip(args) {
+        *slot = match arg {
+            Some(v) if !v.is_none() => Some(real_arg(v, name)?),
+            _ => None,
+        };
+    }
+    Ok(out)
+}
+
+#[pymethods]
+impl PyCovarianceTuning {
+    #[new]
+    #[pyo3(signature = (forgetting=None, *, half_time=None, phi=None, initial_dispersion=None, law=None, min_dispersion=None, exponent=None, level=None, max_dispersion=None, attack=None, attack_half_time=None))]
+    fn new(
+        forgetting: Option<&Bound<'_, PyAny>>,
+        half_time: Option<&Bound<'_, PyAny>>,
+        phi: Option<&Bound<'_, PyAny>>,
+        initial_dispersion: Option<&Bound<'_, PyAny>>,
+        law: Option<&str>,
+        min_dispersion: Option<&Bound<'_, PyAny>>,
+        exponent: Option<&Bound<'_, PyAny>>,
+        level: Option<&Bound<'_, PyAny>>,
+        max_dispersion: Option<&Bound<'_, PyAny>>,
+        attack: Option<&Bound<'_, PyAny>>,
+        attack_half_time: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Self> {
+        let [forgetting, half_time, phi, initial_dispersion, min_dispersion, exponent, level, max_dispersion, attack, attack_half_time] =
+            real_args([
+                (forgetting, "forgetting"),
+                (half_time, "half_time"),
+                (phi, "phi"),
+                (initial_dispersion, "initial_dispersion"),
+                (min_dispersion, "min_dispersion"),
+                (exponent, "exponent"),
+                (level, "level"),
+                (max_dispersion, "max_dispersion"),
+                (attack, "attack"),
+                (attack_half_time, "attack_half_time"),
+            ])?;
+        Self::build(
+            forgetting,
+            half_time,
+            phi,
+            initial_dispersion,
+            law,
+            min_dispersion,
+            exponent,
+            level,
+            max_dispersion,
+            attack,
+            attack_half_time,
+        )
     }
 
     /// The values a tuning takes when they are left out: `CovarianceTuning::default()` of the
@@ -261,18 +321,31 @@ impl PyCovarianceTuning {
     #[pyo3(signature = (*, forgetting=None, half_time=None, phi=None, initial_dispersion=None, law=None, min_dispersion=None, exponent=None, level=None, max_dispersion=None, attack=None, attack_half_time=None))]
     fn replace(
         &self,
-        forgetting: Option<f64>,
-        half_time: Option<f64>,
-        phi: Option<f64>,
-        initial_dispersion: Option<f64>,
+        forgetting: Option<&Bound<'_, PyAny>>,
+        half_time: Option<&Bound<'_, PyAny>>,
+        phi: Option<&Bound<'_, PyAny>>,
+        initial_dispersion: Option<&Bound<'_, PyAny>>,
         law: Option<&str>,
-        min_dispersion: Option<f64>,
-        exponent: Option<f64>,
-        level: Option<f64>,
-        max_dispersion: Option<f64>,
-        attack: Option<f64>,
-        attack_half_time: Option<f64>,
+        min_dispersion: Option<&Bound<'_, PyAny>>,
+        exponent: Option<&Bound<'_, PyAny>>,
+        level: Option<&Bound<'_, PyAny>>,
+        max_dispersion: Option<&Bound<'_, PyAny>>,
+        attack: Option<&Bound<'_, PyAny>>,
+        attack_half_time: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
+        let [forgetting, half_time, phi, initial_dispersion, min_dispersion, exponent, level, max_dispersion, attack, attack_half_time] =
+            real_args([
+                (forgetting, "forgetting"),
+                (half_time, "half_time"),
+                (phi, "phi"),
+                (initial_dispersion, "initial_dispersion"),
+                (min_dispersion, "min_dispersion"),
+                (exponent, "exponent"),
+                (level, "level"),
+                (max_dispersion, "max_dispersion"),
+                (attack, "attack"),
+                (attack_half_time, "attack_half_time"),
+            ])?;
         let t = &self.inner;
         let (f, h) = match (forgetting, half_time) {
             (None, None) => (Some(t.forgetting), None),
@@ -286,7 +359,7 @@ impl PyCovarianceTuning {
         let new_law = law.unwrap_or(t.law.name());
         // A law change resets the exponent to that law's unless one is given.
         let exponent = exponent.or((new_law == t.law.name()).then_some(t.exponent));
-        Self::new(
+        Self::build(
             f,
             h,
             phi.or(Some(t.phi)),

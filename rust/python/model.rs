@@ -376,6 +376,23 @@ pub(crate) fn real_arg(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<f64> {
     obj.extract::<f64>().map_err(|_| not_real())
 }
 
+/// An optional real argument: `None` (left out or passed as `None`), else [`real_arg`].
+pub(crate) fn opt_real_arg(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<f64>> {
+    match obj {
+        Some(o) if !o.is_none() => real_arg(o, name).map(Some),
+        _ => Ok(None),
+    }
+}
+
+/// `d` as a read-only mapping (`types.MappingProxyType`), for the classes' `DEFAULTS`.
+pub(crate) fn read_only_mapping(py: Python<'_>, d: Bound<'_, PyDict>) -> PyResult<Py<PyAny>> {
+    let proxy = py
+        .import("types")?
+        .getattr("MappingProxyType")?
+        .call1((d,))?;
+    Ok(proxy.unbind())
+}
+
 /// RK4 sub-steps of `MovingSlide.simulate_step` when `substeps` is left out.
 pub(crate) const DEFAULT_SUBSTEPS: u64 = 10;
 
@@ -475,9 +492,8 @@ impl PyMovingSlide {
     ) -> PyResult<Self> {
         let d = MovingSlideParams::default();
         // A real number given and not `None`, else the core's default.
-        let real = |v: Option<&Bound<'_, PyAny>>, name: &str, default: f64| match v {
-            Some(o) if !o.is_none() => real_arg(o, name),
-            _ => Ok(default),
+        let real = |v: Option<&Bound<'_, PyAny>>, name: &str, default: f64| {
+            opt_real_arg(v, name).map(|r| r.unwrap_or(default))
         };
         let mut p = MovingSlideParams {
             rail_y: real(rail_y, "rail_y", d.rail_y)?,
@@ -523,11 +539,7 @@ impl PyMovingSlide {
         d.set_item("slider_mass", p.slider_mass)?;
         d.set_item("slider_friction", p.slider_friction)?;
         d.set_item("force_limit", p.force_limit)?;
-        let proxy = py
-            .import("types")?
-            .getattr("MappingProxyType")?
-            .call1((d,))?;
-        Ok(proxy.unbind())
+        read_only_mapping(py, d)
     }
 
     /// Rail ordinate `Y` [m] (sliders 1, 2 at +Y, sliders 3, 4 at −Y).

@@ -4,7 +4,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 
 use super::convert::{mat_any, to_py, MpctuneError};
-use super::model::real_arg;
+use super::model::{opt_real_arg, read_only_mapping};
 use super::pickle::{field, open, payload, restoring};
 use crate::mpc::tuning::{
     calibrate_phi as core_calibrate_phi, forgetting_from_half_time, CovarianceTuning, Law,
@@ -178,17 +178,26 @@ impl PyCovarianceTuning {
     }
 }
 
-/// Real numbers from optional Python arguments, each checked by [`real_arg`] (a bool is a
-/// `TypeError` naming the argument, as in the twin).
-fn real_args<const K: usize>(
-    args: [(Option<&Bound<'_, PyAny>>, &str); K],
-) -> PyResult<[Option<f64>; K]> {
-    let mut out = [None; K];
-    for (slot, (arg, name)) in out.iter_mut().zip(args) {
-        *slot = match arg {
-            Some(v) if !v.is_none() => Some(real_arg(v, name)?),
-            _ => None,
-        };
+/// The constructor's numeric keywords, in the order [`real_args`] takes and returns them.
+const REAL_KEYWORDS: [&str; 10] = [
+    "forgetting",
+    "half_time",
+    "phi",
+    "initial_dispersion",
+    "min_dispersion",
+    "exponent",
+    "level",
+    "max_dispersion",
+    "attack",
+    "attack_half_time",
+];
+
+/// The numeric keywords (in [`REAL_KEYWORDS`] order) through [`opt_real_arg`]: a bool or a
+/// non-number is a `TypeError` naming the argument, as in the twin.
+fn real_args(args: [Option<&Bound<'_, PyAny>>; 10]) -> PyResult<[Option<f64>; 10]> {
+    let mut out = [None; 10];
+    for ((slot, arg), name) in out.iter_mut().zip(args).zip(REAL_KEYWORDS) {
+        *slot = opt_real_arg(arg, name)?;
     }
     Ok(out)
 }
@@ -212,16 +221,16 @@ impl PyCovarianceTuning {
     ) -> PyResult<Self> {
         let [forgetting, half_time, phi, initial_dispersion, min_dispersion, exponent, level, max_dispersion, attack, attack_half_time] =
             real_args([
-                (forgetting, "forgetting"),
-                (half_time, "half_time"),
-                (phi, "phi"),
-                (initial_dispersion, "initial_dispersion"),
-                (min_dispersion, "min_dispersion"),
-                (exponent, "exponent"),
-                (level, "level"),
-                (max_dispersion, "max_dispersion"),
-                (attack, "attack"),
-                (attack_half_time, "attack_half_time"),
+                forgetting,
+                half_time,
+                phi,
+                initial_dispersion,
+                min_dispersion,
+                exponent,
+                level,
+                max_dispersion,
+                attack,
+                attack_half_time,
             ])?;
         Self::build(
             forgetting,
@@ -253,11 +262,7 @@ impl PyCovarianceTuning {
         d.set_item("power_exponent", DEFAULT_POWER_EXPONENT)?;
         d.set_item("level", t.level)?;
         d.set_item("max_dispersion", t.max_dispersion)?;
-        let proxy = py
-            .import("types")?
-            .getattr("MappingProxyType")?
-            .call1((d,))?;
-        Ok(proxy.unbind())
+        read_only_mapping(py, d)
     }
 
     /// Forgetting factor `λ`.
@@ -335,16 +340,16 @@ impl PyCovarianceTuning {
     ) -> PyResult<Self> {
         let [forgetting, half_time, phi, initial_dispersion, min_dispersion, exponent, level, max_dispersion, attack, attack_half_time] =
             real_args([
-                (forgetting, "forgetting"),
-                (half_time, "half_time"),
-                (phi, "phi"),
-                (initial_dispersion, "initial_dispersion"),
-                (min_dispersion, "min_dispersion"),
-                (exponent, "exponent"),
-                (level, "level"),
-                (max_dispersion, "max_dispersion"),
-                (attack, "attack"),
-                (attack_half_time, "attack_half_time"),
+                forgetting,
+                half_time,
+                phi,
+                initial_dispersion,
+                min_dispersion,
+                exponent,
+                level,
+                max_dispersion,
+                attack,
+                attack_half_time,
             ])?;
         let t = &self.inner;
         let (f, h) = match (forgetting, half_time) {

@@ -8,8 +8,12 @@
 //!   linearisation + ZOH discretisation (and its two parts: `continuous`, the model `A_c`, `B_c`,
 //!   and `zoh`, the matrix exponential), prediction build (Φ, Markov parameters, `f = Φx`),
 //!   weighting + staircase QR solve, Riccati solve, tuning update (filter + `Qy`, `Sy`);
+//! * `stage/plant_step` — one sample time of the nonlinear plant (RK4, `SUBSTEPS` = 10
+//!   sub-steps, 40 evaluations of the dynamics) at the same sample;
 //! * `step/*` — the full tuned `Controller::step` at N = 10 for both solvers, replaying the
 //!   measured states and reference windows of a 20 s closed-loop run (1000 steps, cycled);
+//! * `loop/{qr,riccati}` — the whole 20 s paper run in Rust (`sim::closed_loop`: 1000 tuned
+//!   steps, RK4 plant, noise with bursts, the log), the Rust side of compare.py's loop row;
 //! * `scaling/{qr,riccati}/N` — the same full step for N ∈ {5, 10, 20, 50, 100, 200};
 //! * `riccati_solve/N` — the Riccati solve alone for the same N (the O(N) claim);
 //! * `solve/{qr,riccati,sqrt,sqrt_rate}/N` — the solver stage alone, from the same frozen
@@ -42,8 +46,9 @@ use mpctune::mpc::solve::sqrt::SqrtWorkspace;
 use mpctune::mpc::solve::staircase::QrWorkspace;
 use mpctune::mpc::tuning::Penalisation;
 use mpctune::robot::expm::zoh;
+use mpctune::sim::{closed_loop, measurement_noise, LoopSpec};
 use mpctune::{AnyModel, Controller, CovarianceTuning, Law, Model, Solver};
-use nalgebra::Vector6;
+use nalgebra::{Vector4, Vector6};
 
 #[path = "../rust/tests/soak_cases/mod.rs"]
 mod soak_cases;
@@ -190,6 +195,14 @@ fn stages(c: &mut Criterion, run: &Run) {
             u[0]
         })
     });
+    let uk = Vector4::from_column_slice(&run.u[k * 4..(k + 1) * 4]);
+    g.bench_function("plant_step", |bch| {
+        bch.iter(|| {
+            robot
+                .simulate_step(black_box(&xs), black_box(&uk), TS, paper::SUBSTEPS)
+                .unwrap()
+        })
+    });
     g.bench_function("tuning_update", |bch| {
         bch.iter(|| {
             tun.filter(black_box(cov_prev.as_ref()), black_box(&e), cov.as_mut())
@@ -209,6 +222,30 @@ fn full_step(c: &mut Criterion, run: &Run) {
         g.bench_function(solver.name(), |bch| {
             let (mut ctrl, mut rp) = warm(run, 10, solver);
             bch.iter(|| rp.step(&mut ctrl))
+        });
+    }
+    g.finish();
+}
+
+/// The 20 s paper run (1000 steps) in Rust, as compare.py times `mpctune.closed_loop`.
+fn closed_loops(c: &mut Criterion, run: &Run) {
+    let mut g = c.benchmark_group("loop");
+    g.sampling_mode(SamplingMode::Flat);
+    g.sample_size(10);
+    let plant = robot();
+    let rows = paper::steps() + paper::HORIZON + 1;
+    let noise = measurement_noise(&paper::noise_std(true), 0).unwrap();
+    let spec = LoopSpec {
+        plant: &plant,
+        reference: &run.reference[..rows * 3],
+        steps: paper::steps(),
+        x0: &[0.0; 6],
+        substeps: paper::SUBSTEPS,
+    };
+    for solver in [Solver::Qr, Solver::Riccati] {
+        g.bench_function(solver.name(), |bch| {
+            let mut ctrl = controller(run, paper::HORIZON, solver);
+            bch.iter(|| closed_loop(&spec, &mut ctrl, black_box(&noise)).unwrap().u[0])
         });
     }
     g.finish();
@@ -506,6 +543,7 @@ fn benches(c: &mut Criterion) {
     let run = paper::run(N_MAX);
     stages(c, &run);
     full_step(c, &run);
+    closed_loops(c, &run);
     scaling(c, &run);
     solvers(c, &run);
     soak(c);

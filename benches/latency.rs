@@ -4,10 +4,11 @@
 //!
 //! Rows:
 //! * `step/qr`, `step/riccati` — the full tuned `Controller::step` (N = 10), replaying the
-//!   measured states and reference windows of the recorded 20 s run, cycled (1000 steps);
-//! * `solve/sqrt` — what the square-root solver does per step outside the controller: robot
+//!   measured states and reference windows of the recorded 20 s run, cycled (1000 steps); `qr`
+//!   is the square-root recursion (`SqrtWorkspace`);
+//! * `solve/sqrt` — the model and solver part of a `qr` step without the controller: robot
 //!   `discretize` at the replayed state + `SqrtWorkspace::factor` + `solve` (`Sy = I`, `Su` of
-//!   the paper), not wired into `Controller` yet.
+//!   the paper), so that the controller's own share of the tail can be told apart.
 //!
 //! `cargo bench --bench latency` (release `bench` profile). Environment: `MPCTUNE_LATENCY_STEPS`
 //! (default 100000), `MPCTUNE_PIN_CPU` (CPU index, default the last CPU the process may use;

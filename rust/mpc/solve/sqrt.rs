@@ -67,21 +67,25 @@ pub struct SqrtWorkspace {
     sy: Vec<f64>,
     /// `Sy C` (ny × nx).
     syc: Vec<f64>,
-    /// The fixed rows of every stage (m0 × c).
+    /// The fixed rows of every stage, zero-padded to a full stage (m × c).
     top: Vec<f64>,
     /// `[B̄ Ā]` (nz × c).
     bz: Vec<f64>,
-    /// `R_{i+1}` during the backward sweep (nz × nz, column stride `nzp`).
+    /// `R_{i+1}` during the backward sweep, in rows `m0..m0 + nz` of m-row columns (m × nz,
+    /// zero elsewhere), so that a stage column is `top + rnext · [B̄ Ā]` on full columns.
     rnext: Vec<f64>,
-    /// Column stride of `rnext` (`nz` rounded up to a multiple of 8, padding zero).
-    nzp: usize,
     /// Every stage's `R` (on and above the diagonal, zero below), stage `i` at `i·m·c`,
-    /// column-major m × c; its Householder vectors (same layout) and factors (stage `i` at `i·c`).
+    /// column-major m × c; its unnormalised Householder vectors `u_j` (same layout), factors
+    /// `g_j` (stage `i` at `i·c`) and scaled Gram entries `g_j u_jᵀ u_l` (stage `i` at `i·c·c`,
+    /// see [`stage_qr`]).
     stages: Vec<f64>,
     vs: Vec<f64>,
     taus: Vec<f64>,
-    /// Right-hand side of a stage (m), the carried vector (nz) and a second one (nz).
+    gram: Vec<f64>,
+    /// Right-hand side of a stage (m) and scratch (m).
     rhs: Vec<f64>,
+    scratch: Vec<f64>,
+    /// The carried vector (nz) and a second one (nz).
     zv: Vec<f64>,
     zt: Vec<f64>,
     factored: bool,
@@ -114,161 +118,367 @@ fn check_len(name: &'static str, v: &[f64], len: usize) -> Result<()> {
     }
 }
 
-/// Householder QR of the column-major `mp × c` matrix `st` (`mp` a multiple of 8; rows past the
-/// true row count are zero): `R` on and above the diagonal, zeros below; the reflectors
-/// `H_j = I − τ_j v_j v_jᵀ` as full-length columns of `vs` (zero above row `j`, 1 at row `j`), so
-/// that every update is one fixed-length, fully vectorised dot and axpy.
+/// Rows of a stage: the compile-time `MP` when non-zero (the robot's shapes, so that every
+/// column operation is straight-line vector code), else the run-time `m`.
 #[inline(always)]
-fn householder_qr<const FMA: bool>(
-    mp: usize,
+fn rows<const MP: usize>(m: usize) -> usize {
+    if MP > 0 {
+        MP
+    } else {
+        m
+    }
+}
+
+/// Householder QR of one stage, the column-major `m × c` matrix `st` (`m` a multiple of 8, rows
+/// past the true row count zero): `R` on and above the diagonal, zeros below. The reflectors
+/// `H_j = I − g_j u_j u_jᵀ` are kept unnormalised (`u_j` = the column below the diagonal with
+/// `α − β` at row `j`, `g_j = 1/(β(β − α))`), as full-length columns of `us` (zero above row `j`),
+/// so that no division sits between a column's norm and the update of the next column, and the
+/// dots of column `j` with the trailing columns run beside its norm. `f` receives the scaled
+/// Gram entries `f[l·c + j] = g_j u_jᵀ u_l` (`l < j`) that [`apply_stage`] needs; `d` is
+/// scratch of length ≥ `c`.
+#[inline(always)]
+fn stage_qr<const FMA: bool, const MP: usize>(
+    m: usize,
     c: usize,
     st: &mut [f64],
-    vs: &mut [f64],
-    tau: &mut [f64],
+    us: &mut [f64],
+    g: &mut [f64],
+    f: &mut [f64],
+    d: &mut [f64],
 ) {
+    let m = rows::<MP>(m);
     for j in 0..c {
-        let v = &mut vs[j * mp..(j + 1) * mp];
-        let col = &mut st[j * mp..(j + 1) * mp];
-        v[..=j].fill(0.0);
-        v[j + 1..].copy_from_slice(&col[j + 1..]);
-        let sq = dot8_with::<FMA>(v, v);
+        let (done, rest) = us.split_at_mut(j * m);
+        let u = &mut rest[..m];
+        let (head, tail) = st.split_at_mut((j + 1) * m);
+        let col = &mut head[j * m..];
+        for r in 0..m {
+            u[r] = if r > j { col[r] } else { 0.0 };
+        }
+        let sq = dot8_with::<FMA>(u, u);
+        for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
+            *dk = dot8_with::<FMA>(u, ck);
+        }
         if sq == 0.0 {
-            tau[j] = 0.0;
+            g[j] = 0.0;
+            for l in 0..j {
+                f[l * c + j] = 0.0;
+            }
             continue;
         }
         let alpha = col[j];
         let norm = (alpha * alpha + sq).sqrt();
         let beta = if alpha > 0.0 { -norm } else { norm };
-        let t = (beta - alpha) / beta;
-        tau[j] = t;
-        let scale = 1.0 / (alpha - beta);
-        v.iter_mut().for_each(|x| *x *= scale);
-        v[j] = 1.0;
-        col[j] = beta;
-        col[j + 1..].fill(0.0);
-        let v: &[f64] = v;
-        for ck in st[(j + 1) * mp..c * mp].chunks_exact_mut(mp) {
-            let s = t * dot8_with::<FMA>(v, ck);
-            axpy8_with::<FMA>(-s, v, ck);
-        }
-    }
-}
-
-/// `Σ a_i b_i` on fixed-length columns (`L` a multiple of 8): fully unrolled.
-#[inline(always)]
-fn dot_fixed<const FMA: bool, const L: usize>(a: &[f64; L], b: &[f64; L]) -> f64 {
-    let mut acc = [0.0f64; 8];
-    for i in 0..L / 8 {
-        for l in 0..8 {
-            acc[l] = madd::<FMA>(a[i * 8 + l], b[i * 8 + l], acc[l]);
-        }
-    }
-    ((acc[0] + acc[4]) + (acc[2] + acc[6])) + ((acc[1] + acc[5]) + (acc[3] + acc[7]))
-}
-
-/// `y += alpha x` on fixed-length columns.
-#[inline(always)]
-fn axpy_fixed<const FMA: bool, const L: usize>(alpha: f64, x: &[f64; L], y: &mut [f64; L]) {
-    for i in 0..L {
-        y[i] = madd::<FMA>(alpha, x[i], y[i]);
-    }
-}
-
-/// [`householder_qr`] with the row count `MP` known at compile time (the robot's stages), so
-/// that every column operation is straight-line vector code.
-#[inline(always)]
-fn householder_fixed<const FMA: bool, const MP: usize>(
-    c: usize,
-    st: &mut [f64],
-    vs: &mut [f64],
-    tau: &mut [f64],
-) {
-    for j in 0..c {
-        let v: &mut [f64; MP] = (&mut vs[j * MP..(j + 1) * MP]).try_into().unwrap();
-        let col: &mut [f64; MP] = (&mut st[j * MP..(j + 1) * MP]).try_into().unwrap();
-        for r in 0..MP {
-            v[r] = if r > j { col[r] } else { 0.0 };
-        }
-        let sq = dot_fixed::<FMA, MP>(v, v);
-        if sq == 0.0 {
-            tau[j] = 0.0;
-            continue;
-        }
-        let alpha = col[j];
-        let norm = (alpha * alpha + sq).sqrt();
-        let beta = if alpha > 0.0 { -norm } else { norm };
-        let t = (beta - alpha) / beta;
-        tau[j] = t;
-        let scale = 1.0 / (alpha - beta);
-        for x in v.iter_mut() {
-            *x *= scale;
-        }
-        v[j] = 1.0;
-        for r in 0..MP {
+        let uj = alpha - beta;
+        let gj = -1.0 / (beta * uj);
+        u[j] = uj;
+        g[j] = gj;
+        for r in 0..m {
             if r > j {
                 col[r] = 0.0;
             }
         }
         col[j] = beta;
-        let v: &[f64; MP] = v;
-        for ck in st[(j + 1) * MP..c * MP].chunks_exact_mut(MP) {
-            let ck: &mut [f64; MP] = ck.try_into().unwrap();
-            let s = t * dot_fixed::<FMA, MP>(v, ck);
-            axpy_fixed::<FMA, MP>(-s, v, ck);
+        let u: &[f64] = u;
+        for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
+            let s = gj * madd::<FMA>(uj, ck[j], *dk);
+            axpy8_with::<FMA>(-s, u, ck);
+        }
+        for (l, ul) in done.chunks_exact(m).enumerate() {
+            f[l * c + j] = gj * dot8_with::<FMA>(u, ul);
         }
     }
 }
 
-/// [`apply_qt`] with `MP` known at compile time.
-#[inline(always)]
-fn apply_qt_fixed<const FMA: bool, const MP: usize>(vs: &[f64], tau: &[f64], b: &mut [f64]) {
-    let b: &mut [f64; MP] = b.try_into().unwrap();
-    for (v, &t) in vs.chunks_exact(MP).zip(tau) {
-        if t == 0.0 {
-            continue;
+/// Four lanes of `f64`: AVX2 registers in the `FMA` instantiation (its methods are only ever
+/// inlined into the `#[target_feature(enable = "avx2,fma")]` wrappers), plain lane loops in the
+/// portable one, with the same order of operations (so the two differ by FMA rounding only).
+#[derive(Clone, Copy)]
+struct V4([f64; 4]);
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::{
+    __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
+    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd,
+    _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_GT_OQ,
+};
+
+impl V4 {
+    #[inline(always)]
+    fn load(s: &[f64]) -> Self {
+        V4([s[0], s[1], s[2], s[3]])
+    }
+    #[inline(always)]
+    fn store(self, s: &mut [f64]) {
+        s[..4].copy_from_slice(&self.0);
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn m(self) -> __m256d {
+        // SAFETY: only reached from the AVX2 + FMA instantiation (see the type's doc).
+        unsafe { _mm256_loadu_pd(self.0.as_ptr()) }
+    }
+    #[cfg(target_arch = "x86_64")]
+    #[inline(always)]
+    fn of(v: __m256d) -> Self {
+        let mut o = [0.0; 4];
+        // SAFETY: as in `m`.
+        unsafe { _mm256_storeu_pd(o.as_mut_ptr(), v) };
+        V4(o)
+    }
+    /// `a · b + c`, lane by lane.
+    #[inline(always)]
+    fn fma<const FMA: bool>(a: Self, b: Self, c: Self) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            return Self::of(unsafe { _mm256_fmadd_pd(a.m(), b.m(), c.m()) });
         }
-        let v: &[f64; MP] = v.try_into().unwrap();
-        let s = t * dot_fixed::<FMA, MP>(v, b);
-        axpy_fixed::<FMA, MP>(-s, v, b);
+        V4(std::array::from_fn(|l| madd::<FMA>(a.0[l], b.0[l], c.0[l])))
+    }
+    /// `s · b + c`.
+    #[inline(always)]
+    fn fms<const FMA: bool>(s: f64, b: Self, c: Self) -> Self {
+        Self::fma::<FMA>(V4([s; 4]), b, c)
+    }
+    #[inline(always)]
+    fn mul<const FMA: bool>(a: Self, b: Self) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            return Self::of(unsafe { _mm256_mul_pd(a.m(), b.m()) });
+        }
+        V4(std::array::from_fn(|l| a.0[l] * b.0[l]))
+    }
+    #[inline(always)]
+    fn add<const FMA: bool>(a: Self, b: Self) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            return Self::of(unsafe { _mm256_add_pd(a.m(), b.m()) });
+        }
+        V4(std::array::from_fn(|l| a.0[l] + b.0[l]))
+    }
+    /// `(a0 + a2) + (a1 + a3)`.
+    #[inline(always)]
+    fn sum<const FMA: bool>(self) -> f64 {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            unsafe {
+                let v = self.m();
+                let h = _mm_add_pd(_mm256_castpd256_pd128(v), _mm256_extractf128_pd(v, 1));
+                return _mm_cvtsd_f64(_mm_add_sd(h, _mm_unpackhi_pd(h, h)));
+            }
+        }
+        let a = self.0;
+        (a[0] + a[2]) + (a[1] + a[3])
+    }
+    /// The lanes of `self` whose row `base + l` is below row `j`, zero elsewhere.
+    #[inline(always)]
+    fn below<const FMA: bool>(self, base: usize, j: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            let b = base as f64;
+            // SAFETY: as in `m`.
+            return Self::of(unsafe {
+                let idx = V4([b, b + 1.0, b + 2.0, b + 3.0]).m();
+                let mask = _mm256_cmp_pd::<_CMP_GT_OQ>(idx, _mm256_set1_pd(j as f64));
+                _mm256_and_pd(mask, self.m())
+            });
+        }
+        V4(std::array::from_fn(|l| {
+            if base + l > j {
+                self.0[l]
+            } else {
+                0.0
+            }
+        }))
     }
 }
 
-/// `b ← Qᵀ b` (`b` of length `mp`, zero-padded) with the reflectors of [`householder_qr`].
+/// `Σ_v a_v · b_v` over `NV` lane groups, summed as a pairwise tree, then across lanes.
 #[inline(always)]
-fn apply_qt<const FMA: bool>(mp: usize, vs: &[f64], tau: &[f64], b: &mut [f64]) {
-    for (v, &t) in vs.chunks_exact(mp).zip(tau) {
-        if t == 0.0 {
+fn vdot<const FMA: bool, const NV: usize>(a: &[V4; NV], b: &[V4; NV]) -> f64 {
+    let mut p = V4::mul::<FMA>(a[0], b[0]);
+    let mut q = V4::mul::<FMA>(a[1], b[1]);
+    let mut v = 2;
+    while v + 1 < NV {
+        p = V4::fma::<FMA>(a[v], b[v], p);
+        q = V4::fma::<FMA>(a[v + 1], b[v + 1], q);
+        v += 2;
+    }
+    if v < NV {
+        p = V4::fma::<FMA>(a[v], b[v], p);
+    }
+    V4::add::<FMA>(p, q).sum::<FMA>()
+}
+
+#[inline(always)]
+fn vload<const NV: usize>(s: &[f64]) -> [V4; NV] {
+    std::array::from_fn(|v| V4::load(&s[4 * v..4 * v + 4]))
+}
+
+#[inline(always)]
+fn vstore<const NV: usize>(x: &[V4; NV], s: &mut [f64]) {
+    for (v, xv) in x.iter().enumerate() {
+        xv.store(&mut s[4 * v..4 * v + 4]);
+    }
+}
+
+/// `col = top + Σ_k b_k r_k` on `NV` lane groups (`r_k` the m-row columns of `r`).
+#[inline(always)]
+fn build_col<const FMA: bool, const NV: usize>(top: &[f64], b: &[f64], r: &[f64], col: &mut [f64]) {
+    let m = 4 * NV;
+    let mut acc: [V4; NV] = vload(top);
+    for (&bk, rk) in b.iter().zip(r.chunks_exact(m)) {
+        let rv: [V4; NV] = vload(rk);
+        acc = std::array::from_fn(|v| V4::fms::<FMA>(bk, rv[v], acc[v]));
+    }
+    vstore(&acc, col);
+}
+
+/// [`stage_qr`] on `NV = m/4` lane groups known at compile time.
+#[inline(always)]
+fn stage_qr_v<const FMA: bool, const NV: usize>(
+    c: usize,
+    st: &mut [f64],
+    us: &mut [f64],
+    g: &mut [f64],
+    f: &mut [f64],
+    d: &mut [f64],
+) {
+    let m = 4 * NV;
+    for j in 0..c {
+        let (done, rest) = us.split_at_mut(j * m);
+        let (head, tail) = st.split_at_mut((j + 1) * m);
+        let col = &mut head[j * m..];
+        let cv: [V4; NV] = vload(col);
+        let mut u: [V4; NV] = std::array::from_fn(|v| cv[v].below::<FMA>(4 * v, j));
+        let sq = vdot::<FMA, NV>(&u, &u);
+        for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
+            *dk = vdot::<FMA, NV>(&u, &vload(ck));
+        }
+        if sq == 0.0 {
+            vstore(&u, &mut rest[..m]);
+            g[j] = 0.0;
+            for l in 0..j {
+                f[l * c + j] = 0.0;
+            }
             continue;
         }
-        let s = t * dot8_with::<FMA>(v, b);
-        axpy8_with::<FMA>(-s, v, b);
+        let alpha = col[j];
+        let norm = (alpha * alpha + sq).sqrt();
+        let beta = if alpha > 0.0 { -norm } else { norm };
+        let uj = alpha - beta;
+        let gj = -1.0 / (beta * uj);
+        u[j / 4].0[j % 4] = uj;
+        g[j] = gj;
+        for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
+            let s = gj * madd::<FMA>(uj, ck[j], *dk);
+            let cv: [V4; NV] = vload(ck);
+            let nv: [V4; NV] = std::array::from_fn(|v| V4::fms::<FMA>(-s, u[v], cv[v]));
+            vstore(&nv, ck);
+        }
+        vstore(&u, &mut rest[..m]);
+        for r in j + 1..m {
+            col[r] = 0.0;
+        }
+        col[j] = beta;
+        for (l, ul) in done.chunks_exact(m).enumerate() {
+            f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
+        }
+    }
+}
+
+/// [`apply_stage`] on `NV = m/4` lane groups known at compile time.
+#[inline(always)]
+fn apply_stage_v<const FMA: bool, const NV: usize>(
+    c: usize,
+    us: &[f64],
+    g: &[f64],
+    f: &[f64],
+    b: &mut [f64],
+    s: &mut [f64],
+) {
+    let m = 4 * NV;
+    let s = &mut s[..c];
+    let mut bv: [V4; NV] = vload(b);
+    for ((sj, uj), &gj) in s.iter_mut().zip(us.chunks_exact(m)).zip(g) {
+        *sj = gj * vdot::<FMA, NV>(&vload(uj), &bv);
+    }
+    for l in 0..c {
+        let sl = s[l];
+        for j in l + 1..c {
+            s[j] = madd::<FMA>(-f[l * c + j], sl, s[j]);
+        }
+    }
+    for (&sl, ul) in s.iter().zip(us.chunks_exact(m)) {
+        let uv: [V4; NV] = vload(ul);
+        bv = std::array::from_fn(|v| V4::fms::<FMA>(-sl, uv[v], bv[v]));
+    }
+    vstore(&bv, b);
+}
+
+/// `b ← Qᵀ b = H_{c−1} ⋯ H_0 b` (`b` of length `m`, zero-padded) with the reflectors of
+/// [`stage_qr`], in the compact form: all `c` dots with `b` at once, then the short triangular
+/// recurrence `s_j = g_j u_jᵀ b − Σ_{l<j} f_lj s_l` on scalars, then `b −= Σ s_j u_j`, instead of
+/// `c` dependent dot → axpy pairs. `s` is scratch of length ≥ `c`.
+#[inline(always)]
+fn apply_stage<const FMA: bool, const MP: usize>(
+    m: usize,
+    c: usize,
+    us: &[f64],
+    g: &[f64],
+    f: &[f64],
+    b: &mut [f64],
+    s: &mut [f64],
+) {
+    let m = rows::<MP>(m);
+    let b = &mut b[..m];
+    let s = &mut s[..c];
+    for ((sj, uj), &gj) in s.iter_mut().zip(us.chunks_exact(m)).zip(g) {
+        *sj = gj * dot8_with::<FMA>(uj, b);
+    }
+    for l in 0..c {
+        let sl = s[l];
+        for j in l + 1..c {
+            s[j] = madd::<FMA>(-f[l * c + j], sl, s[j]);
+        }
+    }
+    for (&sl, ul) in s.iter().zip(us.chunks_exact(m)) {
+        axpy8_with::<FMA>(-sl, ul, b);
     }
 }
 
 impl SqrtWorkspace {
     /// The shape of a stage for these sizes: augmented state `nz`, fixed rows `m0`, padded rows
-    /// `m`, columns `c`, padded column stride `nzp` of `R_{i+1}`.
-    fn shape<T: Count>(nx: T, nu: T, ny: T, rate: bool) -> [T; 5] {
+    /// `m`, columns `c`.
+    fn shape<T: Count>(nx: T, nu: T, ny: T, rate: bool) -> [T; 4] {
         let nz = nx + T::when(rate, nu);
         let m0 = nu + T::when(rate, nu) + ny;
-        [nz, m0, (m0 + nz).pad8(), nu + nz, nz.pad8()]
+        [nz, m0, (m0 + nz).pad8(), nu + nz]
     }
 
-    /// Lengths of the buffers `a, b, sy, syc, top, bz, rnext, stages, vs, taus, rhs, zv, zt`:
-    /// the one place they are sized ([`SqrtWorkspace::new`], [`SqrtWorkspace::elements`]).
-    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 13] {
-        let [nz, m0, m, c, nzp] = Self::shape(nx, nu, ny, rate);
+    /// Lengths of the buffers `a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rhs,
+    /// scratch, zv, zt`: the one place they are sized ([`SqrtWorkspace::new`],
+    /// [`SqrtWorkspace::elements`]).
+    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 15] {
+        let [nz, _, m, c] = Self::shape(nx, nu, ny, rate);
         [
             nx * nx,
             nx * nu,
             ny * ny,
             ny * nx,
-            m0 * c,
+            m * c,
             nz * c,
-            nz * nzp,
+            m * nz,
             n * m * c,
             n * m * c,
             n * c,
+            n * c * c,
+            m,
             m,
             nz,
             nz,
@@ -284,8 +494,8 @@ impl SqrtWorkspace {
     /// Allocates the workspace for `nx`, `nu`, `ny`, horizon `n` (≥ 1), with or without the
     /// terminal weight `Sf` and the rate weight `Sdu`.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool, rate: bool) -> Self {
-        let [nz, m0, m, c, nzp] = Self::shape(nx, nu, ny, rate);
-        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, rhs, zv, zt] =
+        let [nz, m0, m, c] = Self::shape(nx, nu, ny, rate);
+        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rhs, scratch, zv, zt] =
             Self::lengths(nx, nu, ny, n, rate).map(|len| vec![0.0; len]);
         Self {
             nx,
@@ -305,11 +515,12 @@ impl SqrtWorkspace {
             top,
             bz,
             rnext,
-            nzp,
             stages,
             vs,
             taus,
+            gram,
             rhs,
+            scratch,
             zv,
             zt,
             factored: false,
@@ -345,7 +556,7 @@ impl SqrtWorkspace {
         sf: Option<MatRef<'_, f64>>,
         sdu: Option<MatRef<'_, f64>>,
     ) -> Result<()> {
-        let (nx, nu, ny, nz, m0) = (self.nx, self.nu, self.ny, self.nz, self.m0);
+        let (nx, nu, ny, nz, m0, m) = (self.nx, self.nu, self.ny, self.nz, self.m0, self.m);
 
         self.factored = false;
         check("a", a, nx, nx)?;
@@ -386,14 +597,14 @@ impl SqrtWorkspace {
         let ry = m0 - ny;
         for q in 0..nu {
             for p in 0..nu {
-                self.top[q * m0 + p] = su[(p, q)];
+                self.top[q * m + p] = su[(p, q)];
             }
         }
         if let Some(sdu) = sdu {
             for q in 0..nu {
                 for p in 0..nu {
-                    self.top[q * m0 + nu + p] = sdu[(p, q)];
-                    self.top[(nu + nx + q) * m0 + nu + p] = -sdu[(p, q)];
+                    self.top[q * m + nu + p] = sdu[(p, q)];
+                    self.top[(nu + nx + q) * m + nu + p] = -sdu[(p, q)];
                 }
             }
         }
@@ -413,7 +624,7 @@ impl SqrtWorkspace {
             } else {
                 &self.a[(q - nu) * nx..(q - nu + 1) * nx]
             };
-            let out = &mut self.top[q * m0 + ry..q * m0 + ry + ny];
+            let out = &mut self.top[q * m + ry..q * m + ry + ny];
             for (k, &sk) in src.iter().enumerate() {
                 axpy_with::<false>(sk, &self.syc[k * ny..(k + 1) * ny], out);
             }
@@ -435,7 +646,7 @@ impl SqrtWorkspace {
         if let Some(sf) = sf {
             for q in 0..nx {
                 for p in 0..nx {
-                    self.rnext[q * self.nzp + p] = sf[(p, q)];
+                    self.rnext[q * m + m0 + p] = sf[(p, q)];
                 }
             }
         }
@@ -454,56 +665,61 @@ impl SqrtWorkspace {
     }
 
     /// The backward sweep of [`SqrtWorkspace::factor`] over the stages, from `R_N` in `rnext`;
-    /// returns the smallest and largest
-    /// `|R_uu,ii|`.
+    /// returns the smallest and largest `|R_uu,ii|`.
     #[inline(always)]
-    fn stages<const FMA: bool>(&mut self) -> (f64, f64) {
-        let (nu, nz, nzp, m0, m, cc) = (self.nu, self.nz, self.nzp, self.m0, self.m, self.c);
+    fn stages<const FMA: bool, const MP: usize>(&mut self) -> (f64, f64) {
+        let (nu, nz, m0, cc) = (self.nu, self.nz, self.m0, self.c);
+        let m = rows::<MP>(self.m);
         let (mut dmin, mut dmax) = (f64::INFINITY, 0.0f64);
         for i in (0..self.n).rev() {
             let st = &mut self.stages[i * m * cc..(i + 1) * m * cc];
-            for q in 0..cc {
-                let col = &mut st[q * m..(q + 1) * m];
-                col[..m0].copy_from_slice(&self.top[q * m0..(q + 1) * m0]);
-                // R_{i+1} [B̄ Ā] column q = Σ_k bz[k, q] R_{i+1}[:, k], eight rows at a time
-                // in registers.
-                let bq = &self.bz[q * nz..(q + 1) * nz];
-                for r0 in (0..nz).step_by(8) {
-                    let mut acc = [0.0f64; 8];
-                    for (k, &bkq) in bq.iter().enumerate() {
-                        let rk = &self.rnext[k * nzp + r0..k * nzp + r0 + 8];
-                        for l in 0..8 {
-                            acc[l] = madd::<FMA>(bkq, rk[l], acc[l]);
+            // Column q = top[:, q] + Σ_k bz[k, q] R_{i+1}[:, k] (R_{i+1} already in rows m0..).
+            for ((col, tq), bq) in st
+                .chunks_exact_mut(m)
+                .zip(self.top.chunks_exact(m))
+                .zip(self.bz.chunks_exact(nz))
+            {
+                match MP {
+                    16 => build_col::<FMA, 4>(tq, bq, &self.rnext, col),
+                    24 => build_col::<FMA, 6>(tq, bq, &self.rnext, col),
+                    _ => {
+                        col.copy_from_slice(tq);
+                        for (&bkq, rk) in bq.iter().zip(self.rnext.chunks_exact(m)) {
+                            axpy8_with::<FMA>(bkq, rk, col);
                         }
                     }
-                    let len = (nz - r0).min(8);
-                    col[m0 + r0..m0 + r0 + len].copy_from_slice(&acc[..len]);
                 }
             }
-            let vs = &mut self.vs[i * m * cc..(i + 1) * m * cc];
-            let tau = &mut self.taus[i * cc..(i + 1) * cc];
-            match m {
-                16 => householder_fixed::<FMA, 16>(cc, st, vs, tau),
-                24 => householder_fixed::<FMA, 24>(cc, st, vs, tau),
-                _ => householder_qr::<FMA>(m, cc, st, vs, tau),
+            let us = &mut self.vs[i * m * cc..(i + 1) * m * cc];
+            let g = &mut self.taus[i * cc..(i + 1) * cc];
+            let f = &mut self.gram[i * cc * cc..(i + 1) * cc * cc];
+            match MP {
+                16 => stage_qr_v::<FMA, 4>(cc, st, us, g, f, &mut self.scratch),
+                24 => stage_qr_v::<FMA, 6>(cc, st, us, g, f, &mut self.scratch),
+                _ => stage_qr::<FMA, MP>(m, cc, st, us, g, f, &mut self.scratch),
             }
             for d in 0..nu {
                 let v = st[d * m + d].abs();
                 dmin = dmin.min(v);
                 dmax = dmax.max(v);
             }
-            // R_i = the trailing nz × nz triangle.
-            for k in 0..nz {
-                for p in 0..nz {
-                    self.rnext[k * nzp + p] = if p <= k {
-                        st[(nu + k) * m + nu + p]
-                    } else {
-                        0.0
-                    };
-                }
+            // R_i = the trailing nz × nz triangle (zero below its diagonal), into rows m0...
+            for (k, rk) in self.rnext.chunks_exact_mut(m).enumerate() {
+                let src = &st[(nu + k) * m + nu..(nu + k) * m + nu + nz];
+                rk[m0..m0 + nz].copy_from_slice(src);
             }
         }
         (dmin, dmax)
+    }
+
+    /// [`SqrtWorkspace::stages`] with the row count fixed at compile time where it is common.
+    #[inline(always)]
+    fn stages_any<const FMA: bool>(&mut self) -> (f64, f64) {
+        match self.m {
+            16 => self.stages::<FMA, 16>(),
+            24 => self.stages::<FMA, 24>(),
+            _ => self.stages::<FMA, 0>(),
+        }
     }
 
     fn run_stages(&mut self) -> (f64, f64) {
@@ -512,7 +728,7 @@ impl SqrtWorkspace {
             // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
             return unsafe { self.stages_avx2() };
         }
-        self.stages::<false>()
+        self.stages_any::<false>()
     }
 
     /// # Safety
@@ -520,7 +736,7 @@ impl SqrtWorkspace {
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn stages_avx2(&mut self) -> (f64, f64) {
-        self.stages::<true>()
+        self.stages_any::<true>()
     }
 
     /// The unconstrained minimiser `u` (N·nu, time order `u_0..u_{N−1}`) for the state `x`
@@ -568,37 +784,47 @@ impl SqrtWorkspace {
     /// The sweeps of [`SqrtWorkspace::solve`] on checked arguments.
     #[inline(always)]
     fn solve_impl<const FMA: bool>(&mut self, x: &[f64], w: &[f64], u_prev: &[f64], u: &mut [f64]) {
-        let (nx, nu, ny, n, nz, m0, m, cc) = (
-            self.nx, self.nu, self.ny, self.n, self.nz, self.m0, self.m, self.c,
-        );
-        // Backward: rhs_i = [0; Sy w_{i+1}; r_{i+1}] → [ζ_i; r_i; ·].
-        self.zv.fill(0.0);
-        let ry = m0 - ny;
-        for i in (0..n).rev() {
-            let rhs = &mut self.rhs;
-            rhs[..ry].fill(0.0);
-            let wi = &w[i * ny..(i + 1) * ny];
-            rhs[ry..m0].fill(0.0);
-            for k in 0..ny {
-                axpy_with::<FMA>(wi[k], &self.sy[k * ny..(k + 1) * ny], &mut rhs[ry..m0]);
-            }
-            rhs[m0..m0 + nz].copy_from_slice(&self.zv);
-            let vs = &self.vs[i * m * cc..(i + 1) * m * cc];
-            let tau = &self.taus[i * cc..(i + 1) * cc];
-            match m {
-                16 => apply_qt_fixed::<FMA, 16>(vs, tau, rhs),
-                24 => apply_qt_fixed::<FMA, 24>(vs, tau, rhs),
-                _ => apply_qt::<FMA>(m, vs, tau, rhs),
-            }
-            u[i * nu..(i + 1) * nu].copy_from_slice(&rhs[..nu]);
-            self.zv.copy_from_slice(&rhs[nu..nu + nz]);
+        match self.m {
+            16 => self.backward::<FMA, 16>(w, u),
+            24 => self.backward::<FMA, 24>(w, u),
+            _ => self.backward::<FMA, 0>(w, u),
         }
+        let nx = self.nx;
         // Forward from z_0 = [x; u_prev].
         self.zv[..nx].copy_from_slice(x);
         if self.rate {
             self.zv[nx..].copy_from_slice(u_prev);
         }
         self.forward::<FMA>(u);
+    }
+
+    /// The backward sweep of [`SqrtWorkspace::solve`]: per stage
+    /// `[0; Sy w_{i+1}; r_{i+1}] → Qᵀ(·) = [ζ_i; r_i; ·]`, `ζ_i` into `u`, from `r_N = 0`.
+    #[inline(always)]
+    fn backward<const FMA: bool, const MP: usize>(&mut self, w: &[f64], u: &mut [f64]) {
+        let (nu, ny, n, nz, m0, cc) = (self.nu, self.ny, self.n, self.nz, self.m0, self.c);
+        let m = rows::<MP>(self.m);
+        let ry = m0 - ny;
+        self.zv.fill(0.0);
+        for i in (0..n).rev() {
+            let rhs = &mut self.rhs[..m];
+            rhs.fill(0.0);
+            let wi = &w[i * ny..(i + 1) * ny];
+            for k in 0..ny {
+                axpy_with::<FMA>(wi[k], &self.sy[k * ny..(k + 1) * ny], &mut rhs[ry..m0]);
+            }
+            rhs[m0..m0 + nz].copy_from_slice(&self.zv);
+            let us = &self.vs[i * m * cc..(i + 1) * m * cc];
+            let g = &self.taus[i * cc..(i + 1) * cc];
+            let f = &self.gram[i * cc * cc..(i + 1) * cc * cc];
+            match MP {
+                16 => apply_stage_v::<FMA, 4>(cc, us, g, f, rhs, &mut self.scratch),
+                24 => apply_stage_v::<FMA, 6>(cc, us, g, f, rhs, &mut self.scratch),
+                _ => apply_stage::<FMA, MP>(m, cc, us, g, f, rhs, &mut self.scratch),
+            }
+            u[i * nu..(i + 1) * nu].copy_from_slice(&rhs[..nu]);
+            self.zv.copy_from_slice(&rhs[nu..nu + nz]);
+        }
     }
 
     /// `u ← L⁻¹ u` from `z_0` in `self.zv`: per stage `u_i = R_uu⁻¹ (u_i − R_uz z_i)`, then

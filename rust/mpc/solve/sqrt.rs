@@ -199,9 +199,10 @@ struct V4([f64; 4]);
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
-    __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
+    __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
     _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd,
-    _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_GT_OQ,
+    _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ,
+    _CMP_GT_OQ, _CMP_LT_OQ,
 };
 
 impl V4 {
@@ -235,7 +236,11 @@ impl V4 {
             // SAFETY: as in `m`.
             return Self::of(unsafe { _mm256_fmadd_pd(a.m(), b.m(), c.m()) });
         }
-        V4(std::array::from_fn(|l| madd::<FMA>(a.0[l], b.0[l], c.0[l])))
+        let mut o = c.0;
+        for l in 0..4 {
+            o[l] = madd::<FMA>(a.0[l], b.0[l], o[l]);
+        }
+        V4(o)
     }
     /// `s · b + c`.
     #[inline(always)]
@@ -249,7 +254,11 @@ impl V4 {
             // SAFETY: as in `m`.
             return Self::of(unsafe { _mm256_mul_pd(a.m(), b.m()) });
         }
-        V4(std::array::from_fn(|l| a.0[l] * b.0[l]))
+        let mut o = a.0;
+        for l in 0..4 {
+            o[l] *= b.0[l];
+        }
+        V4(o)
     }
     #[inline(always)]
     fn add<const FMA: bool>(a: Self, b: Self) -> Self {
@@ -258,7 +267,11 @@ impl V4 {
             // SAFETY: as in `m`.
             return Self::of(unsafe { _mm256_add_pd(a.m(), b.m()) });
         }
-        V4(std::array::from_fn(|l| a.0[l] + b.0[l]))
+        let mut o = a.0;
+        for l in 0..4 {
+            o[l] += b.0[l];
+        }
+        V4(o)
     }
     /// `(a0 + a2) + (a1 + a3)`.
     #[inline(always)]
@@ -275,6 +288,36 @@ impl V4 {
         let a = self.0;
         (a[0] + a[2]) + (a[1] + a[3])
     }
+    /// `self` with the lane of row `j` (rows `base..base + 4`) replaced by `x` and, with `upper`,
+    /// the lanes below row `j` zeroed: selects, no memory round trip on the critical path.
+    #[inline(always)]
+    fn put<const FMA: bool>(self, base: usize, j: usize, x: f64, upper: bool) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            let b = base as f64;
+            // SAFETY: as in `m`.
+            return Self::of(unsafe {
+                let idx = V4([b, b + 1.0, b + 2.0, b + 3.0]).m();
+                let jv = _mm256_set1_pd(j as f64);
+                let mut v = self.m();
+                if upper {
+                    v = _mm256_and_pd(_mm256_cmp_pd::<_CMP_LT_OQ>(idx, jv), v);
+                }
+                let eq = _mm256_cmp_pd::<_CMP_EQ_OQ>(idx, jv);
+                _mm256_blendv_pd(v, _mm256_set1_pd(x), eq)
+            });
+        }
+        let mut o = self.0;
+        for (l, ol) in o.iter_mut().enumerate() {
+            let r = base + l;
+            if r == j {
+                *ol = x;
+            } else if upper && r > j {
+                *ol = 0.0;
+            }
+        }
+        V4(o)
+    }
     /// The lanes of `self` whose row `base + l` is below row `j`, zero elsewhere.
     #[inline(always)]
     fn below<const FMA: bool>(self, base: usize, j: usize) -> Self {
@@ -288,13 +331,13 @@ impl V4 {
                 _mm256_and_pd(mask, self.m())
             });
         }
-        V4(std::array::from_fn(|l| {
-            if base + l > j {
-                self.0[l]
-            } else {
-                0.0
+        let mut o = self.0;
+        for (l, ol) in o.iter_mut().enumerate() {
+            if base + l <= j {
+                *ol = 0.0;
             }
-        }))
+        }
+        V4(o)
     }
 }
 
@@ -317,7 +360,11 @@ fn vdot<const FMA: bool, const NV: usize>(a: &[V4; NV], b: &[V4; NV]) -> f64 {
 
 #[inline(always)]
 fn vload<const NV: usize>(s: &[f64]) -> [V4; NV] {
-    std::array::from_fn(|v| V4::load(&s[4 * v..4 * v + 4]))
+    let mut o = [V4([0.0; 4]); NV];
+    for (v, ov) in o.iter_mut().enumerate() {
+        *ov = V4::load(&s[4 * v..4 * v + 4]);
+    }
+    o
 }
 
 #[inline(always)]
@@ -334,7 +381,9 @@ fn build_col<const FMA: bool, const NV: usize>(top: &[f64], b: &[f64], r: &[f64]
     let mut acc: [V4; NV] = vload(top);
     for (&bk, rk) in b.iter().zip(r.chunks_exact(m)) {
         let rv: [V4; NV] = vload(rk);
-        acc = std::array::from_fn(|v| V4::fms::<FMA>(bk, rv[v], acc[v]));
+        for v in 0..NV {
+            acc[v] = V4::fms::<FMA>(bk, rv[v], acc[v]);
+        }
     }
     vstore(&acc, col);
 }
@@ -355,7 +404,10 @@ fn stage_qr_v<const FMA: bool, const NV: usize>(
         let (head, tail) = st.split_at_mut((j + 1) * m);
         let col = &mut head[j * m..];
         let cv: [V4; NV] = vload(col);
-        let mut u: [V4; NV] = std::array::from_fn(|v| cv[v].below::<FMA>(4 * v, j));
+        let mut u = cv;
+        for (v, uv) in u.iter_mut().enumerate() {
+            *uv = uv.below::<FMA>(4 * v, j);
+        }
         let sq = vdot::<FMA, NV>(&u, &u);
         for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
             *dk = vdot::<FMA, NV>(&u, &vload(ck));
@@ -373,19 +425,24 @@ fn stage_qr_v<const FMA: bool, const NV: usize>(
         let beta = if alpha > 0.0 { -norm } else { norm };
         let uj = alpha - beta;
         let gj = -1.0 / (beta * uj);
-        u[j / 4].0[j % 4] = uj;
+        for (v, uv) in u.iter_mut().enumerate() {
+            *uv = uv.put::<FMA>(4 * v, j, uj, false);
+        }
         g[j] = gj;
         for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
             let s = gj * madd::<FMA>(uj, ck[j], *dk);
-            let cv: [V4; NV] = vload(ck);
-            let nv: [V4; NV] = std::array::from_fn(|v| V4::fms::<FMA>(-s, u[v], cv[v]));
-            vstore(&nv, ck);
+            let mut cv: [V4; NV] = vload(ck);
+            for v in 0..NV {
+                cv[v] = V4::fms::<FMA>(-s, u[v], cv[v]);
+            }
+            vstore(&cv, ck);
         }
         vstore(&u, &mut rest[..m]);
-        for r in j + 1..m {
-            col[r] = 0.0;
+        let mut rv = cv;
+        for (v, x) in rv.iter_mut().enumerate() {
+            *x = x.put::<FMA>(4 * v, j, beta, true);
         }
-        col[j] = beta;
+        vstore(&rv, col);
         for (l, ul) in done.chunks_exact(m).enumerate() {
             f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
         }
@@ -416,7 +473,9 @@ fn apply_stage_v<const FMA: bool, const NV: usize>(
     }
     for (&sl, ul) in s.iter().zip(us.chunks_exact(m)) {
         let uv: [V4; NV] = vload(ul);
-        bv = std::array::from_fn(|v| V4::fms::<FMA>(-sl, uv[v], bv[v]));
+        for v in 0..NV {
+            bv[v] = V4::fms::<FMA>(-sl, uv[v], bv[v]);
+        }
     }
     vstore(&bv, b);
 }

@@ -82,6 +82,8 @@ pub struct SqrtWorkspace {
     vs: Vec<f64>,
     taus: Vec<f64>,
     gram: Vec<f64>,
+    /// `1 / R_uu,pp` of every stage (stage `i` at `i·nu`).
+    rinv: Vec<f64>,
     /// Right-hand side of a stage (m) and scratch (m).
     rhs: Vec<f64>,
     scratch: Vec<f64>,
@@ -520,10 +522,10 @@ impl SqrtWorkspace {
         [nz, m0, (m0 + nz).pad8(), nu + nz]
     }
 
-    /// Lengths of the buffers `a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rhs,
-    /// scratch, zv, zt`: the one place they are sized ([`SqrtWorkspace::new`],
+    /// Lengths of the buffers `a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv,
+    /// rhs, scratch, zv, zt`: the one place they are sized ([`SqrtWorkspace::new`],
     /// [`SqrtWorkspace::elements`]).
-    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 15] {
+    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 16] {
         let [nz, _, m, c] = Self::shape(nx, nu, ny, rate);
         [
             nx * nx,
@@ -537,6 +539,7 @@ impl SqrtWorkspace {
             n * m * c,
             n * c,
             n * c * c,
+            n * nu,
             m,
             m,
             nz,
@@ -554,7 +557,7 @@ impl SqrtWorkspace {
     /// terminal weight `Sf` and the rate weight `Sdu`.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool, rate: bool) -> Self {
         let [nz, m0, m, c] = Self::shape(nx, nu, ny, rate);
-        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rhs, scratch, zv, zt] =
+        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv, rhs, scratch, zv, zt] =
             Self::lengths(nx, nu, ny, n, rate).map(|len| vec![0.0; len]);
         Self {
             nx,
@@ -578,6 +581,7 @@ impl SqrtWorkspace {
             vs,
             taus,
             gram,
+            rinv,
             rhs,
             scratch,
             zv,
@@ -758,9 +762,10 @@ impl SqrtWorkspace {
                 _ => stage_qr::<FMA, MP>(m, cc, st, us, g, f, &mut self.scratch),
             }
             for d in 0..nu {
-                let v = st[d * m + d].abs();
-                dmin = dmin.min(v);
-                dmax = dmax.max(v);
+                let v = st[d * m + d];
+                self.rinv[i * nu + d] = 1.0 / v;
+                dmin = dmin.min(v.abs());
+                dmax = dmax.max(v.abs());
             }
             // R_i = the trailing nz × nz triangle (zero below its diagonal), into rows m0...
             for (k, rk) in self.rnext.chunks_exact_mut(m).enumerate() {
@@ -890,33 +895,40 @@ impl SqrtWorkspace {
     /// `z_{i+1} = Ā z_i + B̄ u_i`.
     #[inline(always)]
     fn forward<const FMA: bool>(&mut self, u: &mut [f64]) {
-        let (nx, nu, n, nz, m, cc) = (self.nx, self.nu, self.n, self.nz, self.m, self.c);
+        let (nu, n, nz, m, cc) = (self.nu, self.n, self.nz, self.m, self.c);
         for i in 0..n {
             let st = &self.stages[i * m * cc..(i + 1) * m * cc];
+            let rinv = &self.rinv[i * nu..(i + 1) * nu];
             let ui = &mut u[i * nu..(i + 1) * nu];
-            for k in 0..nz {
-                let zk = self.zv[k];
+            let (zv, zt) = (&self.zv[..nz], &mut self.zt[..nz]);
+            // Ā z_i first (it does not wait for u_i), then B̄ u_i: z_{i+1} = [B̄ Ā] [u_i; z_i].
+            zt.fill(0.0);
+            for (k, &zk) in zv.iter().enumerate() {
+                let col = &self.bz[(nu + k) * nz..(nu + k + 1) * nz];
+                for (t, &a) in zt.iter_mut().zip(col) {
+                    *t = madd::<FMA>(zk, a, *t);
+                }
+            }
+            for (k, &zk) in zv.iter().enumerate() {
                 let col = &st[(nu + k) * m..(nu + k) * m + nu];
-                axpy_with::<FMA>(-zk, col, ui);
+                for (x, &r) in ui.iter_mut().zip(col) {
+                    *x = madd::<FMA>(-zk, r, *x);
+                }
             }
             for p in (0..nu).rev() {
-                let v = ui[p] / st[p * m + p];
+                let v = ui[p] * rinv[p];
                 ui[p] = v;
-                axpy_with::<FMA>(-v, &st[p * m..p * m + p], &mut ui[..p]);
+                for (x, &r) in ui[..p].iter_mut().zip(&st[p * m..p * m + p]) {
+                    *x = madd::<FMA>(-v, r, *x);
+                }
             }
-            // z_{i+1} = [A x_i + B u_i; u_i].
-            let xt = &mut self.zt[..nx];
-            xt.fill(0.0);
-            for k in 0..nx {
-                axpy_with::<FMA>(self.zv[k], &self.a[k * nx..(k + 1) * nx], xt);
+            for (q, &uq) in ui.iter().enumerate() {
+                let col = &self.bz[q * nz..(q + 1) * nz];
+                for (t, &b) in zt.iter_mut().zip(col) {
+                    *t = madd::<FMA>(uq, b, *t);
+                }
             }
-            for q in 0..nu {
-                axpy_with::<FMA>(ui[q], &self.b[q * nx..(q + 1) * nx], xt);
-            }
-            self.zv[..nx].copy_from_slice(xt);
-            if self.rate {
-                self.zv[nx..].copy_from_slice(ui);
-            }
+            std::mem::swap(&mut self.zv, &mut self.zt);
         }
     }
 
@@ -961,6 +973,7 @@ impl SqrtWorkspace {
         self.zv.fill(0.0);
         for j in (0..n).rev() {
             let st = &self.stages[j * m * cc..(j + 1) * m * cc];
+            let rinv = &self.rinv[j * nu..(j + 1) * nu];
             let yj = &mut rhs[j * nu..(j + 1) * nu];
             let lam = &self.zv;
             for q in 0..nu {
@@ -971,7 +984,7 @@ impl SqrtWorkspace {
                 yj[q] -= t;
             }
             for p in 0..nu {
-                let v = (yj[p] - dot_with::<FMA>(&st[p * m..p * m + p], &yj[..p])) / st[p * m + p];
+                let v = (yj[p] - dot_with::<FMA>(&st[p * m..p * m + p], &yj[..p])) * rinv[p];
                 yj[p] = v;
             }
             // λ_j: Aᵀλ_x into zt (zeros in the u part), plus R_uzᵀ y_j.

@@ -18,6 +18,8 @@ pub struct SymEigen {
     mapped: Diag<f64>,
     sym: Mat<f64>,
     mem: Scratch,
+    /// Jacobi sweeps of the last decomposition (0 for faer's).
+    sweeps: usize,
 }
 
 impl SymEigen {
@@ -49,12 +51,21 @@ impl SymEigen {
             mapped: Diag::zeros(n),
             sym: Mat::zeros(n, n),
             mem: Scratch::new(Self::scratch(n)),
+            sweeps: 0,
         }
     }
 
-    /// Decomposes the symmetric part `(A + Aᵀ)/2` of `a`; eigenvalues ascending.
+    /// Decomposes the symmetric part `(A + Aᵀ)/2` of `a`; eigenvalues ascending. Up to
+    /// [`JACOBI_MAX_N`] rows by cyclic Jacobi in at most [`JACOBI_SWEEPS`] sweeps (a fixed bound
+    /// on the work, and high relative accuracy for definite matrices), larger ones by faer's
+    /// tridiagonal QR algorithm.
     pub fn decompose(&mut self, a: MatRef<'_, f64>) -> Result<()> {
         let n = a.nrows();
+        if n <= JACOBI_MAX_N {
+            self.decompose_jacobi(a);
+            return Ok(());
+        }
+        self.sweeps = 0;
         for j in 0..n {
             for i in 0..n {
                 self.sym[(i, j)] = 0.5 * a[(i, j)] + 0.5 * a[(j, i)];
@@ -75,6 +86,45 @@ impl SymEigen {
                 format!("the symmetric {n}×{n} eigendecomposition did not converge"),
             )
         })
+    }
+
+    /// [`SymEigen::decompose`] for `n ≤ JACOBI_MAX_N` on fixed-size arrays: cyclic Jacobi
+    /// (Golub & Van Loan, Algorithm 8.5.3 with the threshold of Demmel & Veselić), then the
+    /// eigenpairs sorted ascending (ties in their order on the diagonal).
+    fn decompose_jacobi(&mut self, a: MatRef<'_, f64>) {
+        const M: usize = JACOBI_MAX_N;
+        let n = a.nrows();
+        let mut s = [[0.0f64; M]; M];
+        let mut v = [[0.0f64; M]; M];
+        for i in 0..n {
+            for j in 0..n {
+                s[i][j] = 0.5 * a[(i, j)] + 0.5 * a[(j, i)];
+            }
+            v[i][i] = 1.0;
+        }
+        self.sweeps = jacobi_sweeps(&mut s, &mut v, n);
+        let mut order = [0usize, 1, 2, 3];
+        // Insertion sort of at most four indices by eigenvalue (stable).
+        for k in 1..n {
+            let mut m = k;
+            while m > 0 && s[order[m]][order[m]] < s[order[m - 1]][order[m - 1]] {
+                order.swap(m, m - 1);
+                m -= 1;
+            }
+        }
+        let mut values = self.values.column_vector_mut();
+        for (k, &o) in order[..n].iter().enumerate() {
+            values[k] = s[o][o];
+            for i in 0..n {
+                self.vectors[(i, k)] = v[i][o];
+            }
+        }
+    }
+
+    /// Jacobi sweeps that rotated in the last decomposition (at most [`JACOBI_SWEEPS`]; 0 for
+    /// a matrix above [`JACOBI_MAX_N`] rows, decomposed by faer).
+    pub fn sweeps(&self) -> usize {
+        self.sweeps
     }
 
     /// Eigenvalue `i` (ascending order) of the last decomposition.
@@ -116,6 +166,138 @@ impl SymEigen {
                 out[(j, i)] = acc;
             }
         }
+    }
+}
+
+/// Largest matrix [`SymEigen::decompose`] diagonalises by Jacobi rotations.
+pub const JACOBI_MAX_N: usize = 4;
+
+/// Most cyclic Jacobi sweeps of [`SymEigen::decompose`]: convergence is quadratic, so a
+/// 3 × 3 matrix is diagonal to rounding after three or four; the bound caps the work of a step
+/// whatever the data (a sweep without a rotation ends the loop earlier).
+pub const JACOBI_SWEEPS: usize = 8;
+
+/// Cyclic Jacobi on the leading `n × n` block of the symmetric `s`, accumulating the rotations
+/// into `v` (`s_in = v s_out vᵀ`). The block is first scaled by a power of two (exact) so that
+/// its largest entry lies in `[1, 2)`, and scaled back at the end. An off-diagonal entry is
+/// annihilated unless it is below half an ulp of the geometric mean of its diagonal pair (then
+/// it is set to zero: the eigenvalues move by less than their rounding). Returns the sweeps made.
+fn jacobi_sweeps(
+    s: &mut [[f64; JACOBI_MAX_N]; JACOBI_MAX_N],
+    v: &mut [[f64; JACOBI_MAX_N]; JACOBI_MAX_N],
+    n: usize,
+) -> usize {
+    let mut big = 0.0f64;
+    for row in s.iter().take(n) {
+        for x in row.iter().take(n) {
+            big = big.max(x.abs());
+        }
+    }
+    // 2^-e with 2^e ≤ big < 2^(e+1); none for zero, subnormal or non-finite blocks.
+    let scale = if big.is_normal() {
+        let e = (((big.to_bits() >> 52) & 0x7ff) as i64 - 1023).clamp(-1022, 1022);
+        let pow2 = |k: i64| f64::from_bits(((1023 + k) as u64) << 52);
+        (e != 0).then(|| (pow2(-e), pow2(e)))
+    } else {
+        None
+    };
+    if let Some((down, _)) = scale {
+        for row in s.iter_mut().take(n) {
+            for x in row.iter_mut().take(n) {
+                *x *= down;
+            }
+        }
+    }
+    let tol2 = 0.25 * f64::EPSILON * f64::EPSILON;
+    let mut sweeps = JACOBI_SWEEPS;
+    for sweep in 0..JACOBI_SWEEPS {
+        let mut rotated = false;
+        for p in 0..n {
+            for q in p + 1..n {
+                let apq = s[p][q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let (app, aqq) = (s[p][p], s[q][q]);
+                if apq * apq <= tol2 * (app * aqq).abs() {
+                    s[p][q] = 0.0;
+                    s[q][p] = 0.0;
+                    continue;
+                }
+                rotated = true;
+                let (c, sn, t) = schur2(app, aqq, apq);
+                s[p][p] = app - t * apq;
+                s[q][q] = aqq + t * apq;
+                s[p][q] = 0.0;
+                s[q][p] = 0.0;
+                for k in 0..n {
+                    if k != p && k != q {
+                        let (skp, skq) = (s[k][p], s[k][q]);
+                        let np = c * skp - sn * skq;
+                        let nq = sn * skp + c * skq;
+                        s[k][p] = np;
+                        s[p][k] = np;
+                        s[k][q] = nq;
+                        s[q][k] = nq;
+                    }
+                    let (vkp, vkq) = (v[k][p], v[k][q]);
+                    v[k][p] = c * vkp - sn * vkq;
+                    v[k][q] = sn * vkp + c * vkq;
+                }
+            }
+        }
+        if !rotated {
+            sweeps = sweep;
+            break;
+        }
+    }
+    if let Some((_, up)) = scale {
+        for i in 0..n {
+            s[i][i] *= up;
+        }
+    }
+    sweeps
+}
+
+/// `(c, s, t)` of the rotation `[[c, s], [−s, c]]` that diagonalises `[[app, apq], [apq, aqq]]`
+/// (`apq ≠ 0`, entries at most 2 in magnitude), `t = s / c = tan θ`, `|θ| ≤ π/4` (Golub & Van
+/// Loan's `sym.schur2`): with `d = aqq − app`, `h = 2 apq`, `r = √(d² + h²)`,
+/// `t = ±h / (|d| + r)` and `c = √((|d| + r) / 2r)` (from `1 + t² = 2r / (|d| + r)`), so the two
+/// square roots are not chained through a division.
+/// `(h/d)²` below which `√(d² + h²)` is `|d|` to rounding (`ε/4`; then `1 + t² = 1` too).
+const SMALL_ANGLE: f64 = 0.25 * f64::EPSILON;
+
+#[inline(always)]
+fn schur2(app: f64, aqq: f64, apq: f64) -> (f64, f64, f64) {
+    let (d, h) = (aqq - app, 2.0 * apq);
+    let (d2, h2) = (d * d, h * h);
+    if h2 <= SMALL_ANGLE * d2 && d2 >= f64::MIN_POSITIVE {
+        // r = |d| to rounding: t = ±h / 2|d| and c = 1 (the late rotations of a sweep).
+        let t = h / (2.0 * d);
+        return (1.0, t, t);
+    }
+    let r2 = d2 + h2;
+    if r2 >= f64::MIN_POSITIVE {
+        let r = r2.sqrt();
+        let m = d.abs() + r;
+        let t = if d >= 0.0 { h / m } else { -h / m };
+        let c = (m / (2.0 * r)).sqrt();
+        (c, t * c, t)
+    } else {
+        // Entries near the underflow threshold: the textbook form, without squares of them.
+        let tau = d / h;
+        let t = if tau.is_finite() {
+            let r = 1.0 / (tau.abs() + (1.0 + tau * tau).sqrt());
+            if tau >= 0.0 {
+                r
+            } else {
+                -r
+            }
+        } else {
+            0.0
+        };
+        let c = 1.0 / (1.0 + t * t).sqrt();
+        (c, t * c, t)
     }
 }
 

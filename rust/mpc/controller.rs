@@ -243,15 +243,17 @@ struct Workspace {
     /// Exact limits: the QP and the unconstrained minimiser it starts from (N·nu).
     qp: QpWorkspace,
     useq_unc: Vec<f64>,
-    /// Roll-out: `ŷ` (N·ny) and `u_k` (nu).
+    /// Roll-out: `ŷ` (N·ny) and `u_k` (nu); `ab` is `[A_k B_k]` column-major with the column
+    /// stride [`rows_stride`] (padding rows zero), copied once per step for the roll-out.
     yhat: Vec<f64>,
     u0: Vec<f64>,
+    ab: Vec<f64>,
 }
 
 impl Workspace {
-    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0`: the one place they are
-    /// sized ([`Workspace::new`], [`Workspace::elements`]).
-    fn lengths<T: Count>(d: Dims) -> [T; 8] {
+    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0, ab`: the one place they
+    /// are sized ([`Workspace::new`], [`Workspace::elements`]).
+    fn lengths<T: Count>(d: Dims) -> [T; 9] {
         let [nx, nu, ny, n] = [d.nx, d.nu, d.ny, d.n].map(T::of);
         [
             ny,
@@ -262,6 +264,7 @@ impl Workspace {
             T::when(d.exact, n * nu),
             n * ny,
             nu,
+            T::of(rows_stride(d.nx, d.ny)) * (nx + nu),
         ]
     }
 
@@ -328,7 +331,7 @@ impl Workspace {
         } else {
             0
         };
-        let [e, xa, xb, w, useq, useq_unc, yhat, u0] =
+        let [e, xa, xb, w, useq, useq_unc, yhat, u0, ab] =
             Self::lengths::<usize>(d).map(|l| vec![0.0; l]);
         let [a, b, cov, qy, sy] = Self::shapes(d).map(|(r, c)| Mat::zeros(r, c));
         Self {
@@ -349,6 +352,7 @@ impl Workspace {
             useq_unc,
             yhat,
             u0,
+            ab,
         }
     }
 }
@@ -376,6 +380,76 @@ fn overflow() -> Stop {
     })
 }
 
+/// `y = M z` (`add = false`) or `y += M z` for `M` contiguous column-major with `y.len()` rows:
+/// [`mat_vec`]'s arithmetic (`y_r` sums `M_rj z_j` in the order `j = 0, 1, …`), on slices
+/// whose layout is known, so that it inlines into the roll-out.
+#[inline(always)]
+fn cols_mul(m: &[f64], z: &[f64], y: &mut [f64], add: bool) {
+    if !add {
+        y.fill(0.0);
+    }
+    for (col, &zj) in m.chunks_exact(y.len()).zip(z) {
+        for (yi, mij) in y.iter_mut().zip(col) {
+            *yi += zj * mij;
+        }
+    }
+}
+
+/// Rows of the roll-out's register-sized path: `A_k`, `B_k` and `C` stored with this column
+/// stride when `nx ≤ PAD` and `ny ≤ PAD`.
+const PAD: usize = 8;
+
+/// The column stride of `ab` and of `C` in the roll-out: [`PAD`] for `nx, ny ≤ PAD` (zero
+/// padding rows), else `nx` for `ab` (`C` then has its `ny` rows).
+fn rows_stride(nx: usize, ny: usize) -> usize {
+    if nx <= PAD && ny <= PAD {
+        PAD
+    } else {
+        nx
+    }
+}
+
+/// The roll-out `x_{i+1} = A x_i + B u_i`, `ŷ_{i+1} = C x_{i+1}` on `PAD`-row columns (`a`:
+/// nx, `b`: nu, `c`: nx columns of [`PAD`] rows, zero below `nx` resp. `ny`), the state in
+/// registers: [`cols_mul`]'s arithmetic, entry by entry, so the same values.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn roll_out_padded(
+    a: &[f64],
+    b: &[f64],
+    c: &[f64],
+    x: &[f64],
+    useq: &[f64],
+    yhat: &mut [f64],
+    nu: usize,
+    ny: usize,
+) {
+    let nx = x.len();
+    let mut xs = [0.0f64; PAD];
+    xs[..nx].copy_from_slice(x);
+    for (ui, yi) in useq.chunks_exact(nu).zip(yhat.chunks_exact_mut(ny)) {
+        let mut acc = [0.0f64; PAD];
+        for (col, &xj) in a.chunks_exact(PAD).zip(&xs[..nx]) {
+            for l in 0..PAD {
+                acc[l] += xj * col[l];
+            }
+        }
+        for (col, &uj) in b.chunks_exact(PAD).zip(ui) {
+            for l in 0..PAD {
+                acc[l] += uj * col[l];
+            }
+        }
+        xs = acc;
+        let mut y = [0.0f64; PAD];
+        for (col, &xj) in c.chunks_exact(PAD).zip(&xs[..nx]) {
+            for l in 0..PAD {
+                y[l] += xj * col[l];
+            }
+        }
+        yi.copy_from_slice(&y[..ny]);
+    }
+}
+
 /// The first non-finite entry of `m`, as `(row, column, value)`.
 fn first_non_finite(m: MatRef<'_, f64>) -> Option<(usize, usize, f64)> {
     (0..m.ncols())
@@ -390,6 +464,8 @@ pub struct Controller<M: Model> {
     model: M,
     cfg: ControllerConfig,
     c: Mat<f64>,
+    /// `C` column-major with the roll-out's column stride (`PAD` or `ny`, see [`rows_stride`]).
+    c_cols: Vec<f64>,
     sy_fixed: Mat<f64>,
     su: Mat<f64>,
     sf: Option<Mat<f64>>,
@@ -593,10 +669,18 @@ impl<M: Model> Controller<M> {
         (cfg.qy, cfg.qu, cfg.qf, cfg.qdu) = (qy, qu, qf, qdu);
         let ws = Workspace::new(dims);
         let state = Self::initial_state(&cfg, nx, nu, ny);
+        let c_stride = if rows_stride(nx, ny) == PAD { PAD } else { ny };
+        let mut c_cols = vec![0.0; c_stride * nx];
+        for (out, col) in c_cols.chunks_exact_mut(c_stride).zip(c.col_iter()) {
+            for (o, &v) in out.iter_mut().zip(col.iter()) {
+                *o = v;
+            }
+        }
         Ok(Self {
             model,
             cfg,
             c,
+            c_cols,
             sy_fixed,
             su,
             sf,
@@ -935,7 +1019,7 @@ impl<M: Model> Controller<M> {
         } else {
             Status::Ok
         };
-        ws.roll_out(cfg, self.c.as_ref(), x, u_prev)?;
+        ws.roll_out(cfg, &self.c_cols, x, u_prev)?;
         Ok(status)
     }
 
@@ -973,18 +1057,35 @@ impl Workspace {
         if let Some((a, b)) = ab {
             self.a.copy_from(a);
             self.b.copy_from(b);
+            self.copy_ab();
             return Ok(());
         }
         model.discretize(x, ts, self.a.as_mut(), self.b.as_mut())?;
-        for (name, m) in [("A_k", self.a.as_ref()), ("B_k", self.b.as_ref())] {
-            if let Some((i, j, v)) = first_non_finite(m) {
-                return Err(numerical(
-                    "model",
-                    format!("discretize returned a non-finite {name}[{i}, {j}] = {v}"),
-                ));
+        if !self.copy_ab() {
+            for (name, m) in [("A_k", self.a.as_ref()), ("B_k", self.b.as_ref())] {
+                if let Some((i, j, v)) = first_non_finite(m) {
+                    return Err(numerical(
+                        "model",
+                        format!("discretize returned a non-finite {name}[{i}, {j}] = {v}"),
+                    ));
+                }
             }
         }
         Ok(())
+    }
+
+    /// Copies `A_k`, `B_k` into `ab` (`[A_k B_k]`); whether every entry is finite.
+    fn copy_ab(&mut self) -> bool {
+        let stride = rows_stride(self.a.nrows(), self.e.len());
+        let mut finite = true;
+        let cols = self.a.col_iter().chain(self.b.col_iter());
+        for (out, col) in self.ab.chunks_exact_mut(stride).zip(cols) {
+            for (o, &v) in out.iter_mut().zip(col.iter()) {
+                *o = v;
+                finite &= v.is_finite();
+            }
+        }
+        finite
     }
 
     /// Stage 3: `e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})` from the previous sample
@@ -1120,22 +1221,27 @@ impl Workspace {
     fn roll_out(
         &mut self,
         cfg: &ControllerConfig,
-        c: MatRef<'_, f64>,
+        c: &[f64],
         x: &[f64],
         u_prev: &[f64],
     ) -> Result<()> {
-        let (nu, ny) = (u_prev.len(), c.nrows());
-        self.xa.copy_from_slice(x);
-        for i in 0..cfg.horizon {
-            mat_vec(self.a.as_ref(), &self.xa, &mut self.xb, false);
-            mat_vec(
-                self.b.as_ref(),
-                &self.useq[i * nu..(i + 1) * nu],
-                &mut self.xb,
-                true,
-            );
-            std::mem::swap(&mut self.xa, &mut self.xb);
-            mat_vec(c, &self.xa, &mut self.yhat[i * ny..(i + 1) * ny], false);
+        let (nx, nu, ny) = (x.len(), u_prev.len(), self.e.len());
+        let stride = rows_stride(nx, ny);
+        let (a, b) = self.ab.split_at(stride * nx);
+        if stride == PAD {
+            roll_out_padded(a, b, c, x, &self.useq, &mut self.yhat, nu, ny);
+        } else {
+            self.xa.copy_from_slice(x);
+            for (ui, yi) in self
+                .useq
+                .chunks_exact(nu)
+                .zip(self.yhat.chunks_exact_mut(ny))
+            {
+                cols_mul(a, &self.xa, &mut self.xb, false);
+                cols_mul(b, ui, &mut self.xb, true);
+                std::mem::swap(&mut self.xa, &mut self.xb);
+                cols_mul(c, &self.xa, yi, false);
+            }
         }
         for j in 0..nu {
             self.u0[j] = clip_rate(cfg, j, self.useq[j], u_prev);

@@ -9,7 +9,7 @@ use pyo3::types::{PyDict, PyType};
 
 use super::convert::{
     as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
-    to_py, MpctuneError, ShapeError,
+    to_py, with_c_f64, MpctuneError, ShapeError,
 };
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
@@ -317,21 +317,33 @@ impl PyController {
         let this = &mut *guard;
         let (n, ny) = (this.inner.horizon(), this.inner.ny());
         read_vec(x, "x", &mut this.x)?;
-        let warr = as_f64(w, "w")?;
-        let wv = warr.as_array();
-        let wlen = match wv.shape() {
-            [m] if *m == ny => ny,
-            [r, c] if *r == n && *c == ny => n * ny,
-            s => {
-                return Err(ShapeError::new_err(format!(
-                    "w: expected ({n}, {ny}) or ({ny},) but found {}",
-                    fmt_shape(s)
-                )))
+        let wlen_of = |shape: &[usize]| match shape {
+            [m] if *m == ny => Ok(ny),
+            [r, c] if *r == n && *c == ny => Ok(n * ny),
+            s => Err(ShapeError::new_err(format!(
+                "w: expected ({n}, {ny}) or ({ny},) but found {}",
+                fmt_shape(s)
+            ))),
+        };
+        // A C-contiguous float64 `w` is read in place (row-major = step-major), any other
+        // array-like through `as_f64`.
+        let fast = with_c_f64(w, |shape, data| {
+            let len = wlen_of(shape)?;
+            this.w[..len].copy_from_slice(data);
+            Ok::<usize, PyErr>(len)
+        });
+        let wlen = match fast {
+            Some(r) => r?,
+            None => {
+                let warr = as_f64(w, "w")?;
+                let wv = warr.as_array();
+                let len = wlen_of(wv.shape())?;
+                for (o, v) in this.w.iter_mut().zip(wv.iter()) {
+                    *o = *v;
+                }
+                len
             }
         };
-        for (o, v) in this.w.iter_mut().zip(wv.iter()) {
-            *o = *v;
-        }
         let a = a.filter(|o| !o.is_none());
         let b = b.filter(|o| !o.is_none());
         let have_ab = match (a, b) {

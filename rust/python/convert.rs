@@ -128,8 +128,38 @@ fn type_name(obj: &Bound<'_, PyAny>) -> String {
         .unwrap_or_else(|_| "?".into())
 }
 
+/// Calls `f` with the shape and the values (row-major) of `obj` when it is an aligned,
+/// C-contiguous float64 NumPy array, reading it in place without numpy's borrow tracking (the
+/// common case of a step, and the cheapest read); `None` for anything else, which takes the
+/// general path ([`as_f64`]) and gets its checks and errors there.
+pub(crate) fn with_c_f64<R>(
+    obj: &Bound<'_, PyAny>,
+    f: impl FnOnce(&[usize], &[f64]) -> R,
+) -> Option<R> {
+    use numpy::PyUntypedArrayMethods;
+    let arr = obj.cast::<PyArrayDyn<f64>>().ok()?;
+    if !arr.is_c_contiguous() {
+        return None;
+    }
+    // SAFETY: `as_slice` checks alignment and contiguity. The data is only read, by `f`, which
+    // copies it out before anything else runs: the GIL is held and no Python code (nor any
+    // other Rust borrow of the array) runs meanwhile, so nothing modifies or mutably aliases it.
+    let data = unsafe { arr.as_slice() }.ok()?;
+    Some(f(arr.shape(), data))
+}
+
 /// Copies a `(n,)` array into `out`.
 pub(crate) fn read_vec(obj: &Bound<'_, PyAny>, name: &str, out: &mut [f64]) -> PyResult<()> {
+    let fast = with_c_f64(obj, |shape, data| {
+        let fits = shape == [out.len()];
+        if fits {
+            out.copy_from_slice(data);
+        }
+        fits
+    });
+    if fast == Some(true) {
+        return Ok(());
+    }
     let arr = as_f64(obj, name)?;
     let view = arr.as_array();
     if view.shape() != [out.len()] {

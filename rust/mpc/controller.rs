@@ -409,6 +409,32 @@ fn rows_stride(nx: usize, ny: usize) -> usize {
     }
 }
 
+/// Copies `[a b]` into `out`, columns `stride` apart (the padding rows are left as they are:
+/// zero); whether every entry is finite.
+fn fill_ab(a: MatRef<'_, f64>, b: MatRef<'_, f64>, stride: usize, out: &mut [f64]) -> bool {
+    let mut finite = true;
+    for (o, col) in out
+        .chunks_exact_mut(stride)
+        .zip(a.col_iter().chain(b.col_iter()))
+    {
+        for (o, &v) in o.iter_mut().zip(col.iter()) {
+            *o = v;
+            finite &= v.is_finite();
+        }
+    }
+    finite
+}
+
+/// `y += M z` for `M` of [`PAD`]-row columns (one per entry of `z`): [`cols_mul`]'s arithmetic.
+#[inline(always)]
+fn padded_acc(m: &[f64], z: &[f64], y: &mut [f64; PAD]) {
+    for (col, &zj) in m.chunks_exact(PAD).zip(z) {
+        for l in 0..PAD {
+            y[l] += zj * col[l];
+        }
+    }
+}
+
 /// The roll-out `x_{i+1} = A x_i + B u_i`, `ŷ_{i+1} = C x_{i+1}` on `PAD`-row columns (`a`:
 /// nx, `b`: nu, `c`: nx columns of [`PAD`] rows, zero below `nx` resp. `ny`), the state in
 /// registers: [`cols_mul`]'s arithmetic, entry by entry, so the same values.
@@ -429,23 +455,11 @@ fn roll_out_padded(
     xs[..nx].copy_from_slice(x);
     for (ui, yi) in useq.chunks_exact(nu).zip(yhat.chunks_exact_mut(ny)) {
         let mut acc = [0.0f64; PAD];
-        for (col, &xj) in a.chunks_exact(PAD).zip(&xs[..nx]) {
-            for l in 0..PAD {
-                acc[l] += xj * col[l];
-            }
-        }
-        for (col, &uj) in b.chunks_exact(PAD).zip(ui) {
-            for l in 0..PAD {
-                acc[l] += uj * col[l];
-            }
-        }
+        padded_acc(a, &xs[..nx], &mut acc);
+        padded_acc(b, ui, &mut acc);
         xs = acc;
         let mut y = [0.0f64; PAD];
-        for (col, &xj) in c.chunks_exact(PAD).zip(&xs[..nx]) {
-            for l in 0..PAD {
-                y[l] += xj * col[l];
-            }
-        }
+        padded_acc(c, &xs[..nx], &mut y);
         yi.copy_from_slice(&y[..ny]);
     }
 }
@@ -466,6 +480,9 @@ pub struct Controller<M: Model> {
     c: Mat<f64>,
     /// `C` column-major with the roll-out's column stride (`PAD` or `ny`, see [`rows_stride`]).
     c_cols: Vec<f64>,
+    /// `[A_{k−1} B_{k−1}]` of the state (`a_prev`, `b_prev`) in the layout of `Workspace::ab`,
+    /// for the prediction error: swapped in by the commit, rebuilt by `set_state` and `reset`.
+    ab_prev: Vec<f64>,
     sy_fixed: Mat<f64>,
     su: Mat<f64>,
     sf: Option<Mat<f64>>,
@@ -676,11 +693,13 @@ impl<M: Model> Controller<M> {
                 *o = v;
             }
         }
+        let ab_prev = vec![0.0; ws.ab.len()];
         Ok(Self {
             model,
             cfg,
             c,
             c_cols,
+            ab_prev,
             sy_fixed,
             su,
             sf,
@@ -718,6 +737,7 @@ impl<M: Model> Controller<M> {
     pub fn reset(&mut self) {
         let (nx, nu, ny) = (self.nx(), self.nu(), self.ny());
         self.state = Self::initial_state(&self.cfg, nx, nu, ny);
+        self.ab_prev.fill(0.0);
     }
 
     /// The model.
@@ -885,6 +905,12 @@ impl<M: Model> Controller<M> {
         }
         let mut state = state;
         state.active.reserve(n * nu - state.active.len());
+        fill_ab(
+            state.a_prev.as_ref(),
+            state.b_prev.as_ref(),
+            rows_stride(nx, ny),
+            &mut self.ab_prev,
+        );
         self.state = state;
         Ok(())
     }
@@ -1003,7 +1029,15 @@ impl<M: Model> Controller<M> {
         let (ws, st, cfg) = (&mut self.ws, &self.state, &self.cfg);
         let u_prev = u_prev.unwrap_or(&st.u_last);
         ws.model(&self.model, ab, x, cfg.ts)?;
-        ws.prediction_error(st, self.c.as_ref(), x, u_prev, error)?;
+        ws.prediction_error(
+            st,
+            self.c.as_ref(),
+            &self.c_cols,
+            &self.ab_prev,
+            x,
+            u_prev,
+            error,
+        )?;
         ws.penalise(cfg, &self.sy_fixed, st, st.has_prev || error.is_some())?;
         ws.reference(w);
         match cfg.solver {
@@ -1027,6 +1061,7 @@ impl<M: Model> Controller<M> {
     /// can fail).
     fn commit(&mut self, x: &[f64], status: Status) {
         let (st, ws) = (&mut self.state, &mut self.ws);
+        std::mem::swap(&mut self.ab_prev, &mut ws.ab);
         std::mem::swap(&mut st.cov, &mut ws.cov);
         std::mem::swap(&mut st.qy, &mut ws.qy);
         std::mem::swap(&mut st.a_prev, &mut ws.a);
@@ -1077,30 +1112,40 @@ impl Workspace {
     /// Copies `A_k`, `B_k` into `ab` (`[A_k B_k]`); whether every entry is finite.
     fn copy_ab(&mut self) -> bool {
         let stride = rows_stride(self.a.nrows(), self.e.len());
-        let mut finite = true;
-        let cols = self.a.col_iter().chain(self.b.col_iter());
-        for (out, col) in self.ab.chunks_exact_mut(stride).zip(cols) {
-            for (o, &v) in out.iter_mut().zip(col.iter()) {
-                *o = v;
-                finite &= v.is_finite();
-            }
-        }
-        finite
+        fill_ab(self.a.as_ref(), self.b.as_ref(), stride, &mut self.ab)
     }
 
     /// Stage 3: `e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})` from the previous sample
     /// (zero without one), or the caller's `error`. One that overflows is an invalid
     /// measurement (this one or the stored previous one).
+    #[allow(clippy::too_many_arguments)]
     fn prediction_error(
         &mut self,
         st: &ControllerState,
         c: MatRef<'_, f64>,
+        c_cols: &[f64],
+        ab_prev: &[f64],
         x: &[f64],
         u_prev: &[f64],
         error: Option<&[f64]>,
     ) -> std::result::Result<(), Stop> {
+        let nx = x.len();
         if let Some(e) = error {
             self.e.copy_from_slice(e);
+        } else if st.has_prev && rows_stride(nx, self.e.len()) == PAD {
+            // The arithmetic of the general branch below, on the padded copies.
+            let (a, b) = ab_prev.split_at(PAD * nx);
+            let mut xb = [0.0f64; PAD];
+            padded_acc(a, &st.x_prev, &mut xb);
+            padded_acc(b, u_prev, &mut xb);
+            let mut xa = [0.0f64; PAD];
+            for j in 0..nx {
+                xa[j] = x[j] + -xb[j];
+            }
+            let mut e = [0.0f64; PAD];
+            padded_acc(c_cols, &xa[..nx], &mut e);
+            let ny = self.e.len();
+            self.e.copy_from_slice(&e[..ny]);
         } else if st.has_prev {
             mat_vec(st.a_prev.as_ref(), &st.x_prev, &mut self.xb, false);
             mat_vec(st.b_prev.as_ref(), u_prev, &mut self.xb, true);

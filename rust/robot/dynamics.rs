@@ -7,7 +7,7 @@ use nalgebra::{
 };
 
 use super::expm::zoh;
-use super::kinematics::MovingSlide;
+use super::kinematics::{MovingSlide, REACH_TOL};
 use crate::error::{check_finite, Error, Result};
 
 /// Everything the dynamics need at one state: `J`, `J̇`, the Cholesky factor of `M` and `ẏ`.
@@ -30,7 +30,160 @@ fn split(x: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
     )
 }
 
+/// The dynamics' terms at one state in closed form (the hot path of the plant and of
+/// [`MovingSlide::continuous`]): columns 1, 2 of `J` (its column 0 is all ones), of `J̇` (its
+/// column 0 is zero) and `M⁻¹` by cofactors (one division), straight-line code on stack arrays.
+/// `ok` is false if a link is not reachable ([`MovingSlide::geometry`]'s test) or `M` did not
+/// factor; the values are then meaningless and the caller falls back to the checked path,
+/// which reports the error.
+#[derive(Clone, Copy)]
+pub(super) struct Closed {
+    /// `J_i1 = −σ_i k_i`.
+    pub j1: [f64; 4],
+    /// `J_i2 = −r̃_iy − σ_i k_i r̃_ix`.
+    pub j2: [f64; 4],
+    /// `J̇_i1`.
+    pub jd1: [f64; 4],
+    /// `J̇_i2`.
+    pub jd2: [f64; 4],
+    /// `M⁻¹` (symmetric) as its entries `[00, 01, 02, 11, 12, 22]`, by cofactors.
+    pub inv: [f64; 6],
+    /// Every link reachable and `det M > 0`.
+    pub ok: bool,
+}
+
+impl Closed {
+    /// `M⁻¹ r`.
+    #[inline(always)]
+    pub fn solve(&self, r: [f64; 3]) -> [f64; 3] {
+        let [a, b, c, d, e, f] = self.inv;
+        [
+            a * r[0] + b * r[1] + c * r[2],
+            b * r[0] + d * r[1] + e * r[2],
+            c * r[0] + e * r[1] + f * r[2],
+        ]
+    }
+}
+
+/// Largest `|ψ − ψ₀|` for which [`sin_cos_near`] uses its series.
+const NEAR: f64 = 1.0 / 32.0;
+
+/// `(sin ψ, cos ψ)` from those of a nearby `ψ₀` (`base = (ψ₀, sin ψ₀, cos ψ₀)`) by the angle
+/// sum with the Taylor series of `sin δ`, `cos δ − 1` at `δ = ψ − ψ₀`, `|δ| ≤ 1/32` (truncation
+/// below 3e-17, i.e. within an ulp or two of `sin_cos`); `ψ.sin_cos()` farther away. The
+/// integrator's stages move `ψ` by `h ψ̇` only, and this keeps the library call off the
+/// critical path of the RK4 chain.
+#[inline(always)]
+pub(super) fn sin_cos_near(psi: f64, base: (f64, f64, f64)) -> (f64, f64) {
+    let (p0, s0, c0) = base;
+    let d = psi - p0;
+    if d.abs() <= NEAR {
+        let z = d * d;
+        let sd = d + d * z * (-1.0 / 6.0 + z * (1.0 / 120.0 - z * (1.0 / 5040.0)));
+        let cm1 = z * (-0.5 + z * (1.0 / 24.0 - z * (1.0 / 720.0)));
+        (s0 + (s0 * cm1 + c0 * sd), c0 + (c0 * cm1 - s0 * sd))
+    } else {
+        psi.sin_cos()
+    }
+}
+
 impl MovingSlide {
+    /// [`Closed`] at pose `p` and velocity `v` (no argument checks).
+    #[inline(always)]
+    pub(super) fn closed(&self, p: &[f64; 3], v: &[f64; 3]) -> Closed {
+        let (s, c) = p[2].sin_cos();
+        self.closed_sc(p, v, s, c)
+    }
+
+    /// [`Closed`] at pose `p` and velocity `v` given `(s, c) = (sin ψ, cos ψ)`.
+    #[inline(always)]
+    pub(super) fn closed_sc(&self, p: &[f64; 3], v: &[f64; 3], s: f64, c: f64) -> Closed {
+        let l2 = self.link_sq;
+        let tol = REACH_TOL * l2;
+        let mut ok = true;
+        let (mut j1, mut j2, mut jd1, mut jd2) = ([0.0; 4], [0.0; 4], [0.0; 4], [0.0; 4]);
+        for i in 0..4 {
+            let [a, b] = self.joints[i];
+            let sigma = self.sigma[i];
+            let rx = c * a - s * b;
+            let ry = s * a + c * b;
+            let d = (p[1] + ry) - self.rail[i];
+            let w2 = l2 - d * d;
+            ok &= w2 > tol;
+            let iw = 1.0 / w2.sqrt();
+            let k = d * iw;
+            let sk = sigma * k;
+            j1[i] = -sk;
+            j2[i] = -ry - sk * rx;
+            // ḋ_i = ẏ + r̃_ix ψ̇, k̇_i = L² ḋ_i / w_i³ (see `jacobian_dot_of`).
+            let kd = l2 * (v[1] + rx * v[2]) * (iw * iw * iw);
+            jd1[i] = -sigma * kd;
+            jd2[i] = -rx * v[2] - sigma * (kd * rx - k * ry * v[2]);
+        }
+        // M = M_p + m_s JᵀJ with J_i0 = 1.
+        let ms = self.params.slider_mass;
+        let (mut s1, mut s2, mut s11, mut s12, mut s22) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in 0..4 {
+            s1 += j1[i];
+            s2 += j2[i];
+            s11 += j1[i] * j1[i];
+            s12 += j1[i] * j2[i];
+            s22 += j2[i] * j2[i];
+        }
+        let m00 = self.mp[(0, 0)] + 4.0 * ms;
+        let (m01, m02) = (ms * s1, ms * s2);
+        let (m11, m12, m22) = (
+            self.mp[(1, 1)] + ms * s11,
+            ms * s12,
+            self.mp[(2, 2)] + ms * s22,
+        );
+        let c00 = m11 * m22 - m12 * m12;
+        let c01 = m02 * m12 - m01 * m22;
+        let c02 = m01 * m12 - m11 * m02;
+        let c11 = m00 * m22 - m02 * m02;
+        let c12 = m01 * m02 - m00 * m12;
+        let c22 = m00 * m11 - m01 * m01;
+        let det = m00 * c00 + m01 * c01 + m02 * c02;
+        ok &= det > 0.0;
+        let id = 1.0 / det;
+        Closed {
+            j1,
+            j2,
+            jd1,
+            jd2,
+            inv: [c00 * id, c01 * id, c02 * id, c11 * id, c12 * id, c22 * id],
+            ok,
+        }
+    }
+
+    /// Acceleration `ÿ = M⁻¹Jᵀ(u − (bJ + m_s J̇)ẏ)` at `x = [y; ẏ]` in closed form, no checks;
+    /// `(s, c) = (sin ψ, cos ψ)`; `ok` is cleared as [`Closed::ok`] says (see `simulate_step`).
+    #[inline(always)]
+    pub(super) fn acceleration_closed(
+        &self,
+        x: &[f64; 6],
+        u: &[f64; 4],
+        (s, c): (f64, f64),
+        ok: &mut bool,
+    ) -> [f64; 3] {
+        let p = [x[0], x[1], x[2]];
+        let v = [x[3], x[4], x[5]];
+        let t = self.closed_sc(&p, &v, s, c);
+        *ok &= t.ok;
+        let (b, ms) = (self.params.slider_friction, self.params.slider_mass);
+        let mut r = [0.0; 3];
+        for i in 0..4 {
+            // ṡ_i = (J ẏ)_i, (J̇ ẏ)_i.
+            let sd = v[0] + t.j1[i] * v[1] + t.j2[i] * v[2];
+            let jdv = t.jd1[i] * v[1] + t.jd2[i] * v[2];
+            let q = u[i] - (b * sd + ms * jdv);
+            r[0] += q;
+            r[1] += t.j1[i] * q;
+            r[2] += t.j2[i] * q;
+        }
+        t.solve(r)
+    }
+
     /// `M(y) = M_p + m_s JᵀJ` as its Cholesky factor; [`Error::Numerical`] if not SPD.
     fn factor_mass(&self, j: &Matrix4x3<f64>) -> Result<Cholesky<f64, Const<3>>> {
         let m = self.mp + j.transpose() * j * self.params.slider_mass;
@@ -107,6 +260,52 @@ impl MovingSlide {
     /// State-dependent factorisation `A_c = [[0, I], [0, F]]`, `F = −M⁻¹Jᵀ(bJ + m_s J̇)`,
     /// `B_c = [[0], [g]]`, `g = M⁻¹Jᵀ`, so that `ẋ = A_c(x) x + B_c(x) u`.
     pub fn continuous(&self, x: &Vector6<f64>) -> Result<(Matrix6<f64>, SMatrix<f64, 6, 4>)> {
+        check_finite("x", x.as_slice())?;
+        let t = self.closed(&[x[0], x[1], x[2]], &[x[3], x[4], x[5]]);
+        let (b, ms) = (self.params.slider_friction, self.params.slider_mass);
+        // P = Jᵀ(bJ + m_s J̇) (3×3) with J_i0 = 1, J̇_i0 = 0.
+        let mut p = [[0.0; 3]; 3];
+        for i in 0..4 {
+            let dr = [b, b * t.j1[i] + ms * t.jd1[i], b * t.j2[i] + ms * t.jd2[i]];
+            for c in 0..3 {
+                p[0][c] += dr[c];
+                p[1][c] += t.j1[i] * dr[c];
+                p[2][c] += t.j2[i] * dr[c];
+            }
+        }
+        let mut ac = Matrix6::zeros();
+        let mut bc = SMatrix::<f64, 6, 4>::zeros();
+        let mut sum = 0.0;
+        for c in 0..3 {
+            ac[(c, 3 + c)] = 1.0;
+            let f = t.solve([p[0][c], p[1][c], p[2][c]]);
+            for r in 0..3 {
+                ac[(3 + r, 3 + c)] = -f[r];
+                sum += f[r];
+            }
+        }
+        for c in 0..4 {
+            let g = t.solve([1.0, t.j1[c], t.j2[c]]);
+            for r in 0..3 {
+                bc[(3 + r, c)] = g[r];
+                sum += g[r];
+            }
+        }
+        // A sum of values one of which is not finite is not finite (an overflowing sum of
+        // finite ones only sends us to the checked path, which decides).
+        if t.ok && sum.is_finite() {
+            Ok((ac, bc))
+        } else {
+            self.continuous_checked(x)
+        }
+    }
+
+    /// [`Self::continuous`] by the general route (`J`, `J̇`, a Cholesky factor of `M`, every
+    /// failure reported): the fallback of the closed form, and its reference in the tests.
+    pub(super) fn continuous_checked(
+        &self,
+        x: &Vector6<f64>,
+    ) -> Result<(Matrix6<f64>, SMatrix<f64, 6, 4>)> {
         check_finite("x", x.as_slice())?;
         let (pose, vel) = split(x);
         let t = self.terms(&pose, &vel)?;
@@ -262,6 +461,52 @@ mod tests {
             let bq = integral * (h / 3.0) * bc;
             assert!((bd - bq).amax() < 1e-12 * bd.amax(), "{}", (bd - bq).amax());
         }
+    }
+
+    #[test]
+    fn sin_cos_near_is_sin_cos_to_an_ulp_or_two() {
+        // Bases over ±π, offsets up to the series' limit and beyond (the library call).
+        let mut worst = 0.0f64;
+        for i in -40..=40 {
+            let p0 = i as f64 * 0.0785;
+            let (s0, c0) = p0.sin_cos();
+            for j in -50..=50 {
+                let psi = p0 + j as f64 * (1.2 * NEAR / 50.0);
+                let (s, c) = sin_cos_near(psi, (p0, s0, c0));
+                let (sw, cw) = psi.sin_cos();
+                worst = worst.max((s - sw).abs()).max((c - cw).abs());
+            }
+        }
+        println!("sin_cos_near: worst absolute error {worst:e}");
+        assert!(worst <= 4.5e-16, "{worst:e}");
+        assert!(sin_cos_near(f64::NAN, (0.0, 0.0, 1.0)).0.is_nan());
+    }
+
+    #[test]
+    fn closed_form_continuous_equals_the_checked_route() {
+        // The closed form (LDLᵀ of M) against J, J̇ and a Cholesky factor by nalgebra.
+        let r = robot();
+        let [xw, yw, pw] = WORKSPACE;
+        let mut worst = 0.0f64;
+        for sx in [-1.0, -0.4, 0.0, 1.0] {
+            for sy in [-1.0, 0.3, 1.0] {
+                for sp in [-1.0, 0.0, 0.7, 1.0] {
+                    let x = Vector6::new(sx * xw, sy * yw, sp * pw, -0.2 * sp, 0.25 * sx, 2.0 * sy);
+                    let (ac, bc) = r.continuous(&x).unwrap();
+                    let (ac0, bc0) = r.continuous_checked(&x).unwrap();
+                    let ra = (ac - ac0).amax() / ac0.amax();
+                    let rb = (bc - bc0).amax() / bc0.amax();
+                    worst = worst.max(ra).max(rb);
+                    assert!(ra <= 1e-13 && rb <= 1e-13, "{x}: {ra:e} {rb:e}");
+                    assert_eq!(ac.fixed_view::<3, 6>(0, 0), ac0.fixed_view::<3, 6>(0, 0));
+                    assert_eq!(
+                        ac.fixed_view::<6, 3>(0, 0),
+                        Matrix6::zeros().fixed_view::<6, 3>(0, 0)
+                    );
+                }
+            }
+        }
+        println!("closed form vs checked continuous: worst relative {worst:e}");
     }
 
     #[test]

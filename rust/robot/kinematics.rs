@@ -7,7 +7,7 @@ use super::params::{MovingSlideParams, BRANCH};
 use crate::error::{check_finite, Error, Result};
 
 /// Relative reach tolerance τ: link i is unreachable when `L² − (P_iy − Y_i)² ≤ τ L²`.
-const REACH_TOL: f64 = 1e-12;
+pub(super) const REACH_TOL: f64 = 1e-12;
 
 /// The Moving-Slide robot: validated parameters plus precomputed constants `Y_i`, `σ_i`, `r_i`, `M_p`.
 #[derive(Clone, Debug)]

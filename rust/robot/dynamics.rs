@@ -6,7 +6,7 @@ use nalgebra::{
     Cholesky, Const, Matrix3, Matrix3x4, Matrix4x3, Matrix6, SMatrix, Vector3, Vector4, Vector6,
 };
 
-use super::expm::zoh;
+use super::expm::{zoh, zoh_structured};
 use super::kinematics::{MovingSlide, REACH_TOL};
 use crate::error::{check_finite, Error, Result};
 
@@ -20,6 +20,17 @@ struct Terms {
     chol: Cholesky<f64, Const<3>>,
     /// `ẏ`.
     vel: Vector3<f64>,
+}
+
+/// A row-major 3 × 3 block.
+type Block3 = [[f64; 3]; 3];
+/// A row-major 3 × 4 block.
+type Block34 = [[f64; 4]; 3];
+
+/// Every value finite (no early exit: a branch-free reduction).
+#[inline(always)]
+fn all_finite(v: &[f64]) -> bool {
+    v.iter().fold(true, |ok, x| ok & x.is_finite())
 }
 
 /// Splits `x = [y; ẏ]`.
@@ -46,21 +57,23 @@ pub(super) struct Closed {
     pub jd1: [f64; 4],
     /// `J̇_i2`.
     pub jd2: [f64; 4],
-    /// `M⁻¹` (symmetric) as its entries `[00, 01, 02, 11, 12, 22]`, by cofactors.
-    pub inv: [f64; 6],
+    /// The adjugate of `M` (symmetric) as its entries `[00, 01, 02, 11, 12, 22]`.
+    pub adj: [f64; 6],
+    /// `1 / det M`.
+    pub inv_det: f64,
     /// Every link reachable and `det M > 0`.
     pub ok: bool,
 }
 
 impl Closed {
-    /// `M⁻¹ r`.
+    /// `M⁻¹ r = adj(M) r / det M`.
     #[inline(always)]
     pub fn solve(&self, r: [f64; 3]) -> [f64; 3] {
-        let [a, b, c, d, e, f] = self.inv;
+        let [a, b, c, d, e, f] = self.adj;
         [
-            a * r[0] + b * r[1] + c * r[2],
-            b * r[0] + d * r[1] + e * r[2],
-            c * r[0] + e * r[1] + f * r[2],
+            (a * r[0] + b * r[1] + c * r[2]) * self.inv_det,
+            (b * r[0] + d * r[1] + e * r[2]) * self.inv_det,
+            (c * r[0] + e * r[1] + f * r[2]) * self.inv_det,
         ]
     }
 }
@@ -111,25 +124,25 @@ impl MovingSlide {
             let w2 = l2 - d * d;
             ok &= w2 > tol;
             let iw = 1.0 / w2.sqrt();
+            let iw2 = iw * iw;
             let k = d * iw;
             let sk = sigma * k;
             j1[i] = -sk;
             j2[i] = -ry - sk * rx;
             // ḋ_i = ẏ + r̃_ix ψ̇, k̇_i = L² ḋ_i / w_i³ (see `jacobian_dot_of`).
-            let kd = l2 * (v[1] + rx * v[2]) * (iw * iw * iw);
+            let kd = l2 * (v[1] + rx * v[2]) * (iw * iw2);
             jd1[i] = -sigma * kd;
             jd2[i] = -rx * v[2] - sigma * (kd * rx - k * ry * v[2]);
         }
         // M = M_p + m_s JᵀJ with J_i0 = 1.
         let ms = self.params.slider_mass;
-        let (mut s1, mut s2, mut s11, mut s12, mut s22) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for i in 0..4 {
-            s1 += j1[i];
-            s2 += j2[i];
-            s11 += j1[i] * j1[i];
-            s12 += j1[i] * j2[i];
-            s22 += j2[i] * j2[i];
-        }
+        // Pairwise sums (short dependency chains).
+        let sum4 = |f: [f64; 4]| (f[0] + f[1]) + (f[2] + f[3]);
+        let s1 = sum4(j1);
+        let s2 = sum4(j2);
+        let s11 = sum4(std::array::from_fn(|i| j1[i] * j1[i]));
+        let s12 = sum4(std::array::from_fn(|i| j1[i] * j2[i]));
+        let s22 = sum4(std::array::from_fn(|i| j2[i] * j2[i]));
         let m00 = self.mp[(0, 0)] + 4.0 * ms;
         let (m01, m02) = (ms * s1, ms * s2);
         let (m11, m12, m22) = (
@@ -145,13 +158,13 @@ impl MovingSlide {
         let c22 = m00 * m11 - m01 * m01;
         let det = m00 * c00 + m01 * c01 + m02 * c02;
         ok &= det > 0.0;
-        let id = 1.0 / det;
         Closed {
             j1,
             j2,
             jd1,
             jd2,
-            inv: [c00 * id, c01 * id, c02 * id, c11 * id, c12 * id, c22 * id],
+            adj: [c00, c01, c02, c11, c12, c22],
+            inv_det: 1.0 / det,
             ok,
         }
     }
@@ -171,16 +184,17 @@ impl MovingSlide {
         let t = self.closed_sc(&p, &v, s, c);
         *ok &= t.ok;
         let (b, ms) = (self.params.slider_friction, self.params.slider_mass);
-        let mut r = [0.0; 3];
-        for i in 0..4 {
-            // ṡ_i = (J ẏ)_i, (J̇ ẏ)_i.
-            let sd = v[0] + t.j1[i] * v[1] + t.j2[i] * v[2];
+        // q = u − (bJ + m_s J̇) ẏ, with ṡ_i = (J ẏ)_i and (J̇ ẏ)_i.
+        let q: [f64; 4] = std::array::from_fn(|i| {
+            let sd = v[0] + (t.j1[i] * v[1] + t.j2[i] * v[2]);
             let jdv = t.jd1[i] * v[1] + t.jd2[i] * v[2];
-            let q = u[i] - (b * sd + ms * jdv);
-            r[0] += q;
-            r[1] += t.j1[i] * q;
-            r[2] += t.j2[i] * q;
-        }
+            u[i] - (b * sd + ms * jdv)
+        });
+        let r = [
+            (q[0] + q[1]) + (q[2] + q[3]),
+            (t.j1[0] * q[0] + t.j1[1] * q[1]) + (t.j1[2] * q[2] + t.j1[3] * q[3]),
+            (t.j2[0] * q[0] + t.j2[1] * q[1]) + (t.j2[2] * q[2] + t.j2[3] * q[3]),
+        ];
         t.solve(r)
     }
 
@@ -257,10 +271,10 @@ impl MovingSlide {
         Ok(chol.solve(&j.transpose()))
     }
 
-    /// State-dependent factorisation `A_c = [[0, I], [0, F]]`, `F = −M⁻¹Jᵀ(bJ + m_s J̇)`,
-    /// `B_c = [[0], [g]]`, `g = M⁻¹Jᵀ`, so that `ẋ = A_c(x) x + B_c(x) u`.
-    pub fn continuous(&self, x: &Vector6<f64>) -> Result<(Matrix6<f64>, SMatrix<f64, 6, 4>)> {
-        check_finite("x", x.as_slice())?;
+    /// The blocks `F` (3×3) and `g` (3×4) of [`Self::continuous`] in closed form at a finite
+    /// `x`, row-major; `None` if the closed form failed (the checked route then decides).
+    #[inline(always)]
+    fn continuous_closed(&self, x: &Vector6<f64>) -> Option<(Block3, Block34)> {
         let t = self.closed(&[x[0], x[1], x[2]], &[x[3], x[4], x[5]]);
         let (b, ms) = (self.params.slider_friction, self.params.slider_mass);
         // P = Jᵀ(bJ + m_s J̇) (3×3) with J_i0 = 1, J̇_i0 = 0.
@@ -273,30 +287,43 @@ impl MovingSlide {
                 p[2][c] += t.j2[i] * dr[c];
             }
         }
-        let mut ac = Matrix6::zeros();
-        let mut bc = SMatrix::<f64, 6, 4>::zeros();
-        let mut sum = 0.0;
+        let mut f = [[0.0; 3]; 3];
+        let mut g = [[0.0; 4]; 3];
         for c in 0..3 {
-            ac[(c, 3 + c)] = 1.0;
-            let f = t.solve([p[0][c], p[1][c], p[2][c]]);
+            let fc = t.solve([p[0][c], p[1][c], p[2][c]]);
             for r in 0..3 {
-                ac[(3 + r, 3 + c)] = -f[r];
-                sum += f[r];
+                f[r][c] = -fc[r];
             }
         }
         for c in 0..4 {
-            let g = t.solve([1.0, t.j1[c], t.j2[c]]);
+            let gc = t.solve([1.0, t.j1[c], t.j2[c]]);
             for r in 0..3 {
-                bc[(3 + r, c)] = g[r];
-                sum += g[r];
+                g[r][c] = gc[r];
             }
         }
-        // A sum of values one of which is not finite is not finite (an overflowing sum of
-        // finite ones only sends us to the checked path, which decides).
-        if t.ok && sum.is_finite() {
-            Ok((ac, bc))
-        } else {
-            self.continuous_checked(x)
+        (t.ok && all_finite(f.as_flattened()) && all_finite(g.as_flattened())).then_some((f, g))
+    }
+
+    /// State-dependent factorisation `A_c = [[0, I], [0, F]]`, `F = −M⁻¹Jᵀ(bJ + m_s J̇)`,
+    /// `B_c = [[0], [g]]`, `g = M⁻¹Jᵀ`, so that `ẋ = A_c(x) x + B_c(x) u`.
+    pub fn continuous(&self, x: &Vector6<f64>) -> Result<(Matrix6<f64>, SMatrix<f64, 6, 4>)> {
+        check_finite("x", x.as_slice())?;
+        match self.continuous_closed(x) {
+            Some((f, g)) => {
+                let mut ac = Matrix6::zeros();
+                let mut bc = SMatrix::<f64, 6, 4>::zeros();
+                for r in 0..3 {
+                    ac[(r, 3 + r)] = 1.0;
+                    for c in 0..3 {
+                        ac[(3 + r, 3 + c)] = f[r][c];
+                    }
+                    for c in 0..4 {
+                        bc[(3 + r, c)] = g[r][c];
+                    }
+                }
+                Ok((ac, bc))
+            }
+            None => self.continuous_checked(x),
         }
     }
 
@@ -340,9 +367,17 @@ impl MovingSlide {
                 reason: format!("must be positive and finite, found {ts}"),
             });
         }
-        let (ac, bc) = self.continuous(x)?;
-        let (ad, bd) = zoh(&ac, &bc, ts);
-        if ad.iter().chain(bd.iter()).all(|v| v.is_finite()) {
+        check_finite("x", x.as_slice())?;
+        // The closed form's blocks go straight to the structured ZOH (the same values `zoh`
+        // would take out of `A_c`, `B_c`: the same bits).
+        let (ad, bd) = match self.continuous_closed(x) {
+            Some((f, g)) => zoh_structured(&f, &g, ts),
+            None => {
+                let (ac, bc) = self.continuous_checked(x)?;
+                zoh(&ac, &bc, ts)
+            }
+        };
+        if all_finite(ad.as_slice()) && all_finite(bd.as_slice()) {
             Ok((ad, bd))
         } else {
             Err(crate::error::numerical(
@@ -507,6 +542,18 @@ mod tests {
             }
         }
         println!("closed form vs checked continuous: worst relative {worst:e}");
+    }
+
+    #[test]
+    fn discretize_is_the_zoh_of_continuous_bit_for_bit() {
+        // discretize hands the closed form's blocks to the structured ZOH directly.
+        let r = robot();
+        for x in states() {
+            let (ac, bc) = r.continuous(&x).unwrap();
+            for ts in [1e-3, 0.02, 0.5] {
+                assert_eq!(r.discretize(&x, ts).unwrap(), zoh(&ac, &bc, ts), "{x} {ts}");
+            }
+        }
     }
 
     #[test]

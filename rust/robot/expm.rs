@@ -39,11 +39,12 @@ fn shift(c: f64, mut x: M3) -> M3 {
 #[inline(always)]
 fn horner(x: &M3, c: &[f64]) -> M3 {
     let n = c.len();
-    let mut p: M3 = [[0.0; 3]; 3];
-    for i in 0..3 {
-        p[i][i] = c[n - 1];
+    if n == 1 {
+        return shift(c[0], [[0.0; 3]; 3]);
     }
-    for &cj in c[..n - 1].iter().rev() {
+    let mut p: M3 = std::array::from_fn(|i| std::array::from_fn(|j| c[n - 1] * x[i][j]));
+    p = shift(c[n - 2], p);
+    for &cj in c[..n - 2].iter().rev() {
         p = shift(cj, mul3(x, &p));
     }
     p
@@ -85,7 +86,7 @@ pub fn zoh(
 /// products. The degree m ∈ {3, 5, 7, 9, 13} and the squarings `s = ⌈log₂(‖M‖₁/θ₁₃)⌉` (none
 /// for `‖M‖₁ ≤ θ₁₃`) are those of the general `zoh`; the work is bounded by degree 13 and `s`.
 /// All-NaN matrices if the input is not finite or `V − U` is singular.
-fn zoh_structured(f: &M3, g: &M34, ts: f64) -> (Matrix6<f64>, SMatrix<f64, 6, 4>) {
+pub(super) fn zoh_structured(f: &M3, g: &M34, ts: f64) -> (Matrix6<f64>, SMatrix<f64, 6, 4>) {
     let nan = (
         Matrix6::from_element(f64::NAN),
         SMatrix::<f64, 6, 4>::from_element(f64::NAN),

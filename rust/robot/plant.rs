@@ -62,7 +62,7 @@ impl MovingSlide {
         // sin ψ, cos ψ of the stages from those of the sub-step's start (`sin_cos_near`), and
         // those of the start from the previous start's, anchored by `sin_cos` every
         // `ANCHOR` sub-steps (the error of the chain stays within a few ulps).
-        const ANCHOR: usize = 8;
+        const ANCHOR: usize = 16;
         let mut ok = true;
         let mut base = (s[2], 0.0, 0.0);
         for n in 0..substeps {

@@ -8,6 +8,7 @@ use nalgebra::{
 
 use super::expm::{zoh, zoh_structured};
 use super::kinematics::{MovingSlide, REACH_TOL};
+use super::params::BRANCH;
 use crate::error::{check_finite, Error, Result};
 
 /// Everything the dynamics need at one state: `J`, `J̇`, the Cholesky factor of `M` and `ẏ`.
@@ -57,6 +58,8 @@ pub(super) struct Closed {
     pub jd1: [f64; 4],
     /// `J̇_i2`.
     pub jd2: [f64; 4],
+    /// `(J̇ẏ)_i` at the `ẏ` given (the plant's need, fewer operations than from `J̇`).
+    pub jdv: [f64; 4],
     /// The adjugate of `M` (symmetric) as its entries `[00, 01, 02, 11, 12, 22]`.
     pub adj: [f64; 6],
     /// `1 / det M`.
@@ -115,9 +118,11 @@ impl MovingSlide {
         let tol = REACH_TOL * l2;
         let mut ok = true;
         let (mut j1, mut j2, mut jd1, mut jd2) = ([0.0; 4], [0.0; 4], [0.0; 4], [0.0; 4]);
+        let mut jdv = [0.0; 4];
         for i in 0..4 {
             let [a, b] = self.joints[i];
-            let sigma = self.sigma[i];
+            // σ_i is always `BRANCH` (`MovingSlide::new`): a constant lets the compiler fold it.
+            let sigma = BRANCH[i];
             let rx = c * a - s * b;
             let ry = s * a + c * b;
             let d = (p[1] + ry) - self.rail[i];
@@ -130,9 +135,12 @@ impl MovingSlide {
             j1[i] = -sk;
             j2[i] = -ry - sk * rx;
             // ḋ_i = ẏ + r̃_ix ψ̇, k̇_i = L² ḋ_i / w_i³ (see `jacobian_dot_of`).
-            let kd = l2 * (v[1] + rx * v[2]) * (iw * iw2);
+            let dd = v[1] + rx * v[2];
+            let kd = l2 * dd * (iw * iw2);
             jd1[i] = -sigma * kd;
             jd2[i] = -rx * v[2] - sigma * (kd * rx - k * ry * v[2]);
+            // (J̇ẏ)_i = −σ k̇ ḋ − (r̃_x − σ k r̃_y) ψ̇².
+            jdv[i] = -sigma * (kd * dd) - (rx - sk * ry) * (v[2] * v[2]);
         }
         // M = M_p + m_s JᵀJ with J_i0 = 1.
         let ms = self.params.slider_mass;
@@ -163,6 +171,7 @@ impl MovingSlide {
             j2,
             jd1,
             jd2,
+            jdv,
             adj: [c00, c01, c02, c11, c12, c22],
             inv_det: 1.0 / det,
             ok,
@@ -187,8 +196,7 @@ impl MovingSlide {
         // q = u − (bJ + m_s J̇) ẏ, with ṡ_i = (J ẏ)_i and (J̇ ẏ)_i.
         let q: [f64; 4] = std::array::from_fn(|i| {
             let sd = v[0] + (t.j1[i] * v[1] + t.j2[i] * v[2]);
-            let jdv = t.jd1[i] * v[1] + t.jd2[i] * v[2];
-            u[i] - (b * sd + ms * jdv)
+            u[i] - (b * sd + ms * t.jdv[i])
         });
         let r = [
             (q[0] + q[1]) + (q[2] + q[3]),

@@ -13,11 +13,10 @@
 //! matrices (run-time sizes path).
 
 use faer::{Mat, MatRef};
-use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::error::{numerical, Result};
 use crate::linalg::kernels::{
-    axpy, cholesky, cholesky_solve, copy_col_major, dot, gemm_nn, gemm_tn,
+    axpy, cholesky, cholesky_solve, copy_col_major, dot, gemm_nn, gemm_tn, madd, simd,
 };
 use crate::linalg::scratch::{total, Count};
 
@@ -59,6 +58,8 @@ pub struct RiccatiWorkspace {
     /// Size of the plant state (`dims.0` is the augmented size with a rate weight).
     nx0: usize,
     dims: (usize, usize, usize, usize),
+    /// Use the AVX2 + FMA instantiation of the fixed-size path.
+    simd: bool,
 }
 
 /// The augmented system of a rate weight (see the module documentation).
@@ -167,7 +168,16 @@ impl RiccatiWorkspace {
             aug,
             nx0,
             dims: (nx, nu, ny, n),
+            simd: simd::enabled(),
         }
+    }
+
+    /// Selects the AVX2 + FMA code path (`true`, honoured only if the CPU has it) or the
+    /// portable one; returns whether the SIMD path is now in use. The default follows
+    /// [`simd::enabled`]. For comparing the two paths.
+    pub fn set_simd(&mut self, on: bool) -> bool {
+        self.simd = on && simd::detected();
+        self.simd
     }
 
     /// Solves for the whole input sequence `u` (N·nu) given the frozen model, quadratic weights,
@@ -247,70 +257,31 @@ impl RiccatiWorkspace {
         }
     }
 
-    /// The recursion with nalgebra's fixed-size matrices; the gains go to the workspace.
+    /// The recursion on stack arrays of the fixed sizes, fully unrolled; the gains go to the
+    /// workspace. The AVX2 + FMA copy when [`RiccatiWorkspace::set_simd`] allows it.
     fn solve_fixed<const NX: usize, const NU: usize, const NY: usize>(
         &mut self,
         p: &Problem<'_>,
         u: &mut [f64],
     ) -> Result<()> {
-        let Problem {
-            a,
-            b,
-            c,
-            qy,
-            qu,
-            qf,
-            w,
-            x,
-            ..
-        } = *p;
-        let n = self.dims.3;
-        let g = NU * (NX + 1);
-        copy_col_major(a, &mut self.a);
-        copy_col_major(b, &mut self.b);
-        let am = SMatrix::<f64, NX, NX>::from_fn(|i, j| a[(i, j)]);
-        let bm = SMatrix::<f64, NX, NU>::from_fn(|i, j| b[(i, j)]);
-        let cm = SMatrix::<f64, NY, NX>::from_fn(|i, j| c[(i, j)]);
-        let qym = SMatrix::<f64, NY, NY>::from_fn(|i, j| qy[(i, j)]);
-        let qum = SMatrix::<f64, NU, NU>::from_fn(|i, j| qu[(i, j)]);
-        let cq = cm.tr_mul(&qym);
-        let qcc = cq * cm;
-        let mut s = match qf {
-            Some(qf) => SMatrix::<f64, NX, NX>::from_fn(|i, j| qf[(i, j)]),
-            None => SMatrix::<f64, NX, NX>::zeros(),
-        };
-        let mut sv = SVector::<f64, NX>::zeros();
-        for i in (0..n).rev() {
-            let wi = SVector::<f64, NY>::from_column_slice(&w[i * NY..(i + 1) * NY]);
-            let p = qcc + s;
-            let pv = cq * wi + sv;
-            let pa = p * am;
-            let pb = p * bm;
-            let h = qum + bm.tr_mul(&pb);
-            let r1 = bm.tr_mul(&pa);
-            let r2 = bm.tr_mul(&pv);
-            let chol = Cholesky::new(h).ok_or_else(|| not_pd(i, n))?;
-            check_conditioning((0..NU).map(|d| chol.l_dirty()[(d, d)]), i, n)?;
-            let k = chol.solve(&r1);
-            let kv = chol.solve(&r2);
-            s = am.tr_mul(&pa) - r1.tr_mul(&k);
-            s = (s + s.transpose()) * 0.5;
-            sv = am.tr_mul(&pv) - r1.tr_mul(&kv);
-            let gi = &mut self.gains[i * g..(i + 1) * g];
-            gi[..NU * NX].copy_from_slice(k.as_slice());
-            gi[NU * NX..].copy_from_slice(kv.as_slice());
-            self.hs[i * NU * NU..(i + 1) * NU * NU].copy_from_slice(chol.l_dirty().as_slice());
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
+            return unsafe { self.solve_fixed_avx2::<NX, NU, NY>(p, u) };
         }
-        let mut xi = SVector::<f64, NX>::from_column_slice(x);
-        for i in 0..n {
-            let gi = &self.gains[i * g..(i + 1) * g];
-            let k = SMatrix::<f64, NU, NX>::from_column_slice(&gi[..NU * NX]);
-            let kv = SVector::<f64, NU>::from_column_slice(&gi[NU * NX..]);
-            let ui = kv - k * xi;
-            u[i * NU..(i + 1) * NU].copy_from_slice(ui.as_slice());
-            xi = am * xi + bm * ui;
-        }
-        finite(u)
+        riccati_fixed::<false, NX, NU, NY>(self, p, u)
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn solve_fixed_avx2<const NX: usize, const NU: usize, const NY: usize>(
+        &mut self,
+        p: &Problem<'_>,
+        u: &mut [f64],
+    ) -> Result<()> {
+        riccati_fixed::<true, NX, NU, NY>(self, p, u)
     }
 
     /// The recursion on run-time sizes with the kernels of [`crate::linalg::kernels`].
@@ -495,6 +466,249 @@ fn roll_forward(
             xi.copy_from_slice(xn);
         }
     }
+}
+
+/// A fixed-size column-major matrix of `R` rows and `C` columns: `m[j][i]` is entry `(i, j)`.
+type Fx<const R: usize, const C: usize> = [[f64; R]; C];
+
+/// `m` copied out of a faer matrix of (checked by the caller) `R × C`.
+#[inline(always)]
+fn load<const R: usize, const C: usize>(m: MatRef<'_, f64>) -> Fx<R, C> {
+    let mut out = [[0.0; R]; C];
+    for (j, col) in out.iter_mut().enumerate() {
+        for (i, v) in col.iter_mut().enumerate() {
+            *v = m[(i, j)];
+        }
+    }
+    out
+}
+
+/// `mᵀ`.
+#[inline(always)]
+fn transpose<const R: usize, const C: usize>(m: &Fx<R, C>) -> Fx<C, R> {
+    let mut out = [[0.0; C]; R];
+    for (j, col) in m.iter().enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            out[i][j] = v;
+        }
+    }
+    out
+}
+
+/// `y + M x` for `M` (`R × K`, as columns) and `x` (`K`): one axpy per column.
+#[inline(always)]
+fn gemv_acc<const FMA: bool, const R: usize, const K: usize>(
+    m: &Fx<R, K>,
+    x: &[f64; K],
+    mut y: [f64; R],
+) -> [f64; R] {
+    for (col, &xk) in m.iter().zip(x) {
+        for (yi, &mik) in y.iter_mut().zip(col) {
+            *yi = madd::<FMA>(mik, xk, *yi);
+        }
+    }
+    y
+}
+
+/// `M X` for `M` (`R × K`) and `X` (`K × C`).
+#[inline(always)]
+fn gemm<const FMA: bool, const R: usize, const K: usize, const C: usize>(
+    m: &Fx<R, K>,
+    x: &Fx<K, C>,
+) -> Fx<R, C> {
+    let mut out = [[0.0; R]; C];
+    for (o, xj) in out.iter_mut().zip(x) {
+        *o = gemv_acc::<FMA, R, K>(m, xj, [0.0; R]);
+    }
+    out
+}
+
+/// The lower Cholesky factor of the (lower triangle of the) `U × U` matrix `h` and the
+/// reciprocals of its diagonal; `None` unless every pivot is positive (as nalgebra's
+/// `Cholesky::new`, which the fixed path used before).
+#[inline(always)]
+fn cholesky_fixed<const FMA: bool, const U: usize>(h: &Fx<U, U>) -> Option<(Fx<U, U>, [f64; U])> {
+    let mut l = [[0.0; U]; U];
+    let mut inv = [0.0; U];
+    for j in 0..U {
+        let mut d = h[j][j];
+        for p in 0..j {
+            d = madd::<FMA>(-l[p][j], l[p][j], d);
+        }
+        if !(d > 0.0) {
+            return None;
+        }
+        let d = d.sqrt();
+        l[j][j] = d;
+        inv[j] = 1.0 / d;
+        for i in j + 1..U {
+            let mut v = h[j][i];
+            for p in 0..j {
+                v = madd::<FMA>(-l[p][i], l[p][j], v);
+            }
+            l[j][i] = v * inv[j];
+        }
+    }
+    Some((l, inv))
+}
+
+/// Forward substitution `L⁻¹ Z` on the rows of `Z` (`U × C`), given as the columns of
+/// `zt = Zᵀ` (`C × U`), in place.
+#[inline(always)]
+fn lower_solve_rows<const FMA: bool, const U: usize, const C: usize>(
+    l: &Fx<U, U>,
+    inv: &[f64; U],
+    zt: &mut Fx<C, U>,
+) {
+    for q in 0..U {
+        let mut row = zt[q];
+        for p in 0..q {
+            let lqp = l[p][q];
+            for (v, &y) in row.iter_mut().zip(&zt[p]) {
+                *v = madd::<FMA>(-lqp, y, *v);
+            }
+        }
+        zt[q] = row.map(|v| v * inv[q]);
+    }
+}
+
+/// Backward substitution `L⁻ᵀ Z` on the rows of `Z`, given as the columns of `zt = Zᵀ`.
+#[inline(always)]
+fn upper_solve_rows<const FMA: bool, const U: usize, const C: usize>(
+    l: &Fx<U, U>,
+    inv: &[f64; U],
+    zt: &mut Fx<C, U>,
+) {
+    for q in (0..U).rev() {
+        let mut row = zt[q];
+        for p in q + 1..U {
+            let lpq = l[q][p];
+            for (v, &y) in row.iter_mut().zip(&zt[p]) {
+                *v = madd::<FMA>(-lpq, y, *v);
+            }
+        }
+        zt[q] = row.map(|v| v * inv[q]);
+    }
+}
+
+/// The fixed-size recursion (see [`RiccatiWorkspace::solve_fixed`]): per stage
+/// `P = CᵀQyC + S`, `p = CᵀQy w + s`, `PA`, `PB`, then `AᵀPA`, `AᵀPB = (BᵀPA)ᵀ`,
+/// `H = Qu + BᵀPB`, `Aᵀp`, `Bᵀp`; `H = LLᵀ`, `Y = L⁻¹[BᵀPA | Bᵀp]`, `S = AᵀPA − YᵀY`
+/// (symmetrised), `s = Aᵀp − Yᵀy`, `[K k] = L⁻ᵀY`. Every matrix is a stack array.
+#[inline(always)]
+fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: usize>(
+    ws: &mut RiccatiWorkspace,
+    pr: &Problem<'_>,
+    u: &mut [f64],
+) -> Result<()> {
+    let n = ws.dims.3;
+    let g = NU * (NX + 1);
+    let am: Fx<NX, NX> = load(pr.a);
+    let bm: Fx<NX, NU> = load(pr.b);
+    let cm: Fx<NY, NX> = load(pr.c);
+    let qy: Fx<NY, NY> = load(pr.qy);
+    let qu: Fx<NU, NU> = load(pr.qu);
+    for (dst, col) in ws.a.chunks_exact_mut(NX).zip(&am) {
+        dst.copy_from_slice(col);
+    }
+    for (dst, col) in ws.b.chunks_exact_mut(NX).zip(&bm) {
+        dst.copy_from_slice(col);
+    }
+    let at = transpose(&am);
+    let bt = transpose(&bm);
+    // CᵀQy (NX × NY) and CᵀQyC, once per solve.
+    let cq = gemm::<FMA, NX, NY, NY>(&transpose(&cm), &qy);
+    let qcc = gemm::<FMA, NX, NY, NX>(&cq, &cm);
+    let mut s: Fx<NX, NX> = match pr.qf {
+        Some(qf) => load(qf),
+        None => [[0.0; NX]; NX],
+    };
+    let mut sv = [0.0; NX];
+    for i in (0..n).rev() {
+        let mut wi = [0.0; NY];
+        wi.copy_from_slice(&pr.w[i * NY..(i + 1) * NY]);
+        let mut p = s;
+        for (pj, qj) in p.iter_mut().zip(&qcc) {
+            for (v, &q) in pj.iter_mut().zip(qj) {
+                *v += q;
+            }
+        }
+        let pv = gemv_acc::<FMA, NX, NY>(&cq, &wi, sv);
+        let pa = gemm::<FMA, NX, NX, NX>(&p, &am);
+        let pb = gemm::<FMA, NX, NX, NU>(&p, &bm);
+        let apa = gemm::<FMA, NX, NX, NX>(&at, &pa);
+        // Yᵀ = (BᵀPA)ᵀ = AᵀPB, solved in place below.
+        let mut yt = gemm::<FMA, NX, NX, NU>(&at, &pb);
+        let mut h = gemm::<FMA, NU, NX, NU>(&bt, &pb);
+        for (hj, qj) in h.iter_mut().zip(&qu) {
+            for (v, &q) in hj.iter_mut().zip(qj) {
+                *v += q;
+            }
+        }
+        let apv = gemv_acc::<FMA, NX, NX>(&at, &pv, [0.0; NX]);
+        let mut yv = [gemv_acc::<FMA, NU, NX>(&bt, &pv, [0.0; NU])];
+        let (l, inv) = cholesky_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(i, n))?;
+        check_conditioning((0..NU).map(|d| l[d][d]), i, n)?;
+        // Yᵀ ← (L⁻¹ BᵀPA)ᵀ, y ← L⁻¹ Bᵀp (y as a 1 × NU "transposed" row set).
+        lower_solve_rows::<FMA, NU, NX>(&l, &inv, &mut yt);
+        let mut ytv: Fx<1, NU> = transpose(&yv);
+        lower_solve_rows::<FMA, NU, 1>(&l, &inv, &mut ytv);
+        yv = transpose(&ytv);
+        // S = AᵀPA − YᵀY (column j of YᵀY is Σ_q Y[q, :]ᵀ Y[q, j]), symmetrised;
+        // s = Aᵀp − Yᵀy.
+        for j in 0..NX {
+            for r in 0..NX {
+                s[j][r] = 0.5 * (apa[j][r] + apa[r][j]);
+            }
+            for q in 0..NU {
+                let yqj = yt[q][j];
+                for (v, &y) in s[j].iter_mut().zip(&yt[q]) {
+                    *v = madd::<FMA>(-y, yqj, *v);
+                }
+            }
+        }
+        sv = apv;
+        for q in 0..NU {
+            for (v, &y) in sv.iter_mut().zip(&yt[q]) {
+                *v = madd::<FMA>(-y, yv[0][q], *v);
+            }
+        }
+        // [K k] = L⁻ᵀ [Y y], stored as today: K (NU × NX column-major), then k.
+        upper_solve_rows::<FMA, NU, NX>(&l, &inv, &mut yt);
+        upper_solve_rows::<FMA, NU, 1>(&l, &inv, &mut ytv);
+        let gi = &mut ws.gains[i * g..(i + 1) * g];
+        for (q, row) in yt.iter().enumerate() {
+            for (c, &v) in row.iter().enumerate() {
+                gi[c * NU + q] = v;
+            }
+        }
+        for (q, v) in ytv.iter().enumerate() {
+            gi[NX * NU + q] = v[0];
+        }
+        for (dst, col) in ws.hs[i * NU * NU..(i + 1) * NU * NU]
+            .chunks_exact_mut(NU)
+            .zip(&l)
+        {
+            dst.copy_from_slice(col);
+        }
+    }
+    let mut xi = [0.0; NX];
+    xi.copy_from_slice(pr.x);
+    for i in 0..n {
+        let gi = &ws.gains[i * g..(i + 1) * g];
+        let mut ui = [0.0; NU];
+        ui.copy_from_slice(&gi[NX * NU..]);
+        for (c, &xc) in xi.iter().enumerate() {
+            for (v, &k) in ui.iter_mut().zip(&gi[c * NU..(c + 1) * NU]) {
+                *v = madd::<FMA>(-k, xc, *v);
+            }
+        }
+        u[i * NU..(i + 1) * NU].copy_from_slice(&ui);
+        if i + 1 < n {
+            xi = gemv_acc::<FMA, NX, NU>(&bm, &ui, gemv_acc::<FMA, NX, NX>(&am, &xi, [0.0; NX]));
+        }
+    }
+    finite(u)
 }
 
 /// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`.

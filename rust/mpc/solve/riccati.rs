@@ -523,71 +523,79 @@ fn gemm<const FMA: bool, const R: usize, const K: usize, const C: usize>(
     out
 }
 
-/// The lower Cholesky factor of the (lower triangle of the) `U × U` matrix `h` and the
-/// reciprocals of its diagonal; `None` unless every pivot is positive (as nalgebra's
-/// `Cholesky::new`, which the fixed path used before).
+/// `H = L̃ D L̃ᵀ` of the (lower triangle of the) `U × U` matrix `h`, `L̃` unit lower (its strict
+/// lower part in `lt`), `D` positive; returns `lt`, `1/D`, `√D` and `1/√D`, or `None` unless
+/// every pivot is positive (as nalgebra's `Cholesky::new`, which the fixed path used before).
+/// The Cholesky factor is `L = L̃ √D`; unlike it, this needs no square root and one division
+/// per pivot on the chain from one pivot to the next (the square roots run beside it).
 #[inline(always)]
-fn cholesky_fixed<const FMA: bool, const U: usize>(h: &Fx<U, U>) -> Option<(Fx<U, U>, [f64; U])> {
-    let mut l = [[0.0; U]; U];
-    let mut inv = [0.0; U];
+#[allow(clippy::type_complexity)]
+fn ldl_fixed<const FMA: bool, const U: usize>(
+    h: &Fx<U, U>,
+) -> Option<(Fx<U, U>, [f64; U], [f64; U], [f64; U])> {
+    // w: the unscaled columns `L̃[:, j] D_j`; lt: `L̃`.
+    let mut w = [[0.0; U]; U];
+    let mut lt = [[0.0; U]; U];
+    let mut invd = [0.0; U];
+    let (mut sd, mut rs) = ([0.0; U], [0.0; U]);
     for j in 0..U {
         let mut d = h[j][j];
         for p in 0..j {
-            d = madd::<FMA>(-l[p][j], l[p][j], d);
+            d = madd::<FMA>(-w[p][j], lt[p][j], d);
         }
         if !(d > 0.0) {
             return None;
         }
-        let d = d.sqrt();
-        l[j][j] = d;
-        inv[j] = 1.0 / d;
+        invd[j] = 1.0 / d;
+        sd[j] = d.sqrt();
+        rs[j] = invd[j].sqrt();
         for i in j + 1..U {
             let mut v = h[j][i];
             for p in 0..j {
-                v = madd::<FMA>(-l[p][i], l[p][j], v);
+                v = madd::<FMA>(-w[p][i], lt[p][j], v);
             }
-            l[j][i] = v * inv[j];
+            w[j][i] = v;
+            lt[j][i] = v * invd[j];
         }
     }
-    Some((l, inv))
+    Some((lt, invd, sd, rs))
 }
 
-/// Forward substitution `L⁻¹ Z` on the rows of `Z` (`U × C`), given as the columns of
-/// `zt = Zᵀ` (`C × U`), in place.
+/// `L̃⁻¹ Z` for the unit lower `L̃` (strict lower part in `lt`), on the rows of `Z` (`U × C`),
+/// given as the columns of `zt = Zᵀ` (`C × U`), in place.
 #[inline(always)]
-fn lower_solve_rows<const FMA: bool, const U: usize, const C: usize>(
-    l: &Fx<U, U>,
-    inv: &[f64; U],
+fn unit_lower_solve_rows<const FMA: bool, const U: usize, const C: usize>(
+    lt: &Fx<U, U>,
     zt: &mut Fx<C, U>,
 ) {
-    for q in 0..U {
+    for q in 1..U {
         let mut row = zt[q];
         for p in 0..q {
-            let lqp = l[p][q];
+            let lqp = lt[p][q];
             for (v, &y) in row.iter_mut().zip(&zt[p]) {
                 *v = madd::<FMA>(-lqp, y, *v);
             }
         }
-        zt[q] = row.map(|v| v * inv[q]);
+        zt[q] = row;
     }
 }
 
-/// Backward substitution `L⁻ᵀ Z` on the rows of `Z`, given as the columns of `zt = Zᵀ`.
+/// `L̃⁻ᵀ (D⁻¹ Z)` on the rows of `Z`, given as the columns of `zt = Zᵀ`, in place.
 #[inline(always)]
-fn upper_solve_rows<const FMA: bool, const U: usize, const C: usize>(
-    l: &Fx<U, U>,
-    inv: &[f64; U],
+fn unit_upper_solve_rows<const FMA: bool, const U: usize, const C: usize>(
+    lt: &Fx<U, U>,
+    invd: &[f64; U],
     zt: &mut Fx<C, U>,
 ) {
     for q in (0..U).rev() {
-        let mut row = zt[q];
+        let mut row = zt[q].map(|v| v * invd[q]);
         for p in q + 1..U {
-            let lpq = l[q][p];
+            let lpq = lt[q][p];
             for (v, &y) in row.iter_mut().zip(&zt[p]) {
                 *v = madd::<FMA>(-lpq, y, *v);
             }
         }
-        zt[q] = row.map(|v| v * inv[q]);
+        zt[q] = row;
     }
 }
 
@@ -646,50 +654,63 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
             }
         }
         let apv = gemv_acc::<FMA, NX, NX>(&at, &pv, [0.0; NX]);
-        let mut yv = [gemv_acc::<FMA, NU, NX>(&bt, &pv, [0.0; NU])];
-        let (l, inv) = cholesky_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(i, n))?;
-        check_conditioning((0..NU).map(|d| l[d][d]), i, n)?;
-        // Yᵀ ← (L⁻¹ BᵀPA)ᵀ, y ← L⁻¹ Bᵀp (y as a 1 × NU "transposed" row set).
-        lower_solve_rows::<FMA, NU, NX>(&l, &inv, &mut yt);
-        let mut ytv: Fx<1, NU> = transpose(&yv);
-        lower_solve_rows::<FMA, NU, 1>(&l, &inv, &mut ytv);
-        yv = transpose(&ytv);
-        // S = AᵀPA − YᵀY (column j of YᵀY is Σ_q Y[q, :]ᵀ Y[q, j]), symmetrised;
-        // s = Aᵀp − Yᵀy.
+        let bpv = gemv_acc::<FMA, NU, NX>(&bt, &pv, [0.0; NU]);
+        let (lt, invd, sd, rs) = ldl_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(i, n))?;
+        check_conditioning(sd.into_iter(), i, n)?;
+        // Z = L̃⁻¹[BᵀPA | Bᵀp] (rows, as the columns of Zᵀ); Y = D^{-1/2} Z = L⁻¹[BᵀPA | Bᵀp].
+        let mut zv: Fx<1, NU> = bpv.map(|v| [v]);
+        unit_lower_solve_rows::<FMA, NU, NX>(&lt, &mut yt);
+        unit_lower_solve_rows::<FMA, NU, 1>(&lt, &mut zv);
+        // S = AᵀPA − YᵀY (column j of YᵀY is Σ_q Y[q, :]ᵀ Y[q, j]; exactly symmetric),
+        // symmetric by its lower triangle; s = Aᵀp − Yᵀy.
+        let mut y = yt;
+        for (yq, r) in y.iter_mut().zip(rs) {
+            *yq = yq.map(|v| v * r);
+        }
         for j in 0..NX {
-            for r in 0..NX {
-                s[j][r] = 0.5 * (apa[j][r] + apa[r][j]);
-            }
-            for q in 0..NU {
-                let yqj = yt[q][j];
-                for (v, &y) in s[j].iter_mut().zip(&yt[q]) {
-                    *v = madd::<FMA>(-y, yqj, *v);
+            s[j] = apa[j];
+            for yq in &y {
+                let yqj = yq[j];
+                for (v, &t) in s[j].iter_mut().zip(yq) {
+                    *v = madd::<FMA>(-t, yqj, *v);
                 }
             }
         }
-        sv = apv;
-        for q in 0..NU {
-            for (v, &y) in sv.iter_mut().zip(&yt[q]) {
-                *v = madd::<FMA>(-y, yv[0][q], *v);
+        // The upper triangle from the lower one: S exactly symmetric.
+        for j in 1..NX {
+            for r in 0..j {
+                s[j][r] = s[r][j];
             }
         }
-        // [K k] = L⁻ᵀ [Y y], stored as today: K (NU × NX column-major), then k.
-        upper_solve_rows::<FMA, NU, NX>(&l, &inv, &mut yt);
-        upper_solve_rows::<FMA, NU, 1>(&l, &inv, &mut ytv);
+        sv = apv;
+        for (yq, (zq, r)) in y.iter().zip(zv.iter().zip(rs)) {
+            let yvq = zq[0] * r;
+            for (v, &t) in sv.iter_mut().zip(yq) {
+                *v = madd::<FMA>(-t, yvq, *v);
+            }
+        }
+        // [K k] = L⁻ᵀY = L̃⁻ᵀ D⁻¹ Z, stored as today: K (NU × NX column-major), then k; and the
+        // Cholesky factor L = L̃ √D of H.
+        unit_upper_solve_rows::<FMA, NU, NX>(&lt, &invd, &mut yt);
+        unit_upper_solve_rows::<FMA, NU, 1>(&lt, &invd, &mut zv);
         let gi = &mut ws.gains[i * g..(i + 1) * g];
         for (q, row) in yt.iter().enumerate() {
             for (c, &v) in row.iter().enumerate() {
                 gi[c * NU + q] = v;
             }
         }
-        for (q, v) in ytv.iter().enumerate() {
+        for (q, v) in zv.iter().enumerate() {
             gi[NX * NU + q] = v[0];
         }
-        for (dst, col) in ws.hs[i * NU * NU..(i + 1) * NU * NU]
-            .chunks_exact_mut(NU)
-            .zip(&l)
-        {
-            dst.copy_from_slice(col);
+        let hs = &mut ws.hs[i * NU * NU..(i + 1) * NU * NU];
+        for (j, col) in hs.chunks_exact_mut(NU).enumerate() {
+            for (r, v) in col.iter_mut().enumerate() {
+                *v = match r.cmp(&j) {
+                    std::cmp::Ordering::Less => 0.0,
+                    std::cmp::Ordering::Equal => sd[j],
+                    std::cmp::Ordering::Greater => lt[j][r] * sd[j],
+                };
+            }
         }
     }
     let mut xi = [0.0; NX];

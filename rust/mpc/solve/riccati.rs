@@ -417,6 +417,30 @@ impl crate::mpc::solve::qp::HessianSolve for RiccatiWorkspace {
     /// `s_i = Aᵀs_{i+1} − K_iᵀ(Bᵀs_{i+1} + r_i)`, `s_N = 0`; forward `u_i = −K_i x_i + k_i`
     /// from `x_0 = 0`. O(N), nothing allocated.
     fn hessian_solve(&mut self, rhs: &mut [f64]) {
+        let (nx, nu, ny, _) = self.dims;
+        if self.aug.is_none() && (nx, nu, ny) == (6, 4, 3) {
+            #[cfg(target_arch = "x86_64")]
+            if self.simd {
+                // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
+                return unsafe { self.hessian_fixed_avx2::<6, 4>(rhs) };
+            }
+            return hessian_fixed::<false, 6, 4>(self, rhs);
+        }
+        self.hessian_general(rhs);
+    }
+}
+
+impl RiccatiWorkspace {
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hessian_fixed_avx2<const NX: usize, const NU: usize>(&mut self, rhs: &mut [f64]) {
+        hessian_fixed::<true, NX, NU>(self, rhs)
+    }
+
+    /// [`crate::mpc::solve::qp::HessianSolve::hessian_solve`] on run-time sizes.
+    fn hessian_general(&mut self, rhs: &mut [f64]) {
         let (nx, nu, _, n) = self.dims;
         let g = nu * (nx + 1);
         let (sv, rest) = self.lin.split_at_mut(nx);
@@ -732,6 +756,76 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
     finite(u)
 }
 
+/// [`crate::mpc::solve::qp::HessianSolve::hessian_solve`] on stack arrays of the fixed sizes:
+/// the same sweeps as the general path, on the gains and Cholesky factors of the last solve.
+#[inline(always)]
+fn hessian_fixed<const FMA: bool, const NX: usize, const NU: usize>(
+    ws: &RiccatiWorkspace,
+    rhs: &mut [f64],
+) {
+    let n = ws.dims.3;
+    let g = NU * (NX + 1);
+    let mut am = [[0.0; NX]; NX];
+    for (col, src) in am.iter_mut().zip(ws.a.chunks_exact(NX)) {
+        col.copy_from_slice(src);
+    }
+    let mut bm = [[0.0; NX]; NU];
+    for (col, src) in bm.iter_mut().zip(ws.b.chunks_exact(NX)) {
+        col.copy_from_slice(src);
+    }
+    let (at, bt) = (transpose(&am), transpose(&bm));
+    let mut sv = [0.0; NX];
+    for i in (0..n).rev() {
+        let gi = &ws.gains[i * g..(i + 1) * g];
+        let li = &ws.hs[i * NU * NU..(i + 1) * NU * NU];
+        let ri = &mut rhs[i * NU..(i + 1) * NU];
+        // r = r_i + Bᵀs, s ← Aᵀs − Kᵀr, r_i ← H⁻¹r.
+        let mut r = [0.0; NU];
+        r.copy_from_slice(ri);
+        let r = gemv_acc::<FMA, NU, NX>(&bt, &sv, r);
+        let mut sn = gemv_acc::<FMA, NX, NX>(&at, &sv, [0.0; NX]);
+        for (c, v) in sn.iter_mut().enumerate() {
+            for (&k, &rq) in gi[c * NU..(c + 1) * NU].iter().zip(&r) {
+                *v = madd::<FMA>(-k, rq, *v);
+            }
+        }
+        sv = sn;
+        let mut y = r;
+        for q in 0..NU {
+            let mut v = y[q];
+            for p in 0..q {
+                v = madd::<FMA>(-li[p * NU + q], y[p], v);
+            }
+            y[q] = v / li[q * NU + q];
+        }
+        for q in (0..NU).rev() {
+            let mut v = y[q];
+            for p in q + 1..NU {
+                v = madd::<FMA>(-li[q * NU + p], y[p], v);
+            }
+            y[q] = v / li[q * NU + q];
+        }
+        ri.copy_from_slice(&y);
+    }
+    // rhs now holds k_i per stage; roll forward from x_0 = 0.
+    let mut xi = [0.0; NX];
+    for i in 0..n {
+        let gi = &ws.gains[i * g..(i + 1) * g];
+        let ui = &mut rhs[i * NU..(i + 1) * NU];
+        let mut u = [0.0; NU];
+        u.copy_from_slice(ui);
+        for (c, &xc) in xi.iter().enumerate() {
+            for (v, &k) in u.iter_mut().zip(&gi[c * NU..(c + 1) * NU]) {
+                *v = madd::<FMA>(-k, xc, *v);
+            }
+        }
+        ui.copy_from_slice(&u);
+        if i + 1 < n {
+            xi = gemv_acc::<FMA, NX, NU>(&bm, &u, gemv_acc::<FMA, NX, NX>(&am, &xi, [0.0; NX]));
+        }
+    }
+}
+
 /// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`.
 fn not_pd(i: usize, n: usize) -> crate::error::Error {
     numerical(
@@ -834,6 +928,51 @@ mod tests {
                 .zip(&u2)
                 .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
             assert!(err <= 1e-11 * scale, "n = {n}: {err:e} vs scale {scale:e}");
+        }
+    }
+
+    /// The AVX2 + FMA copy of the fixed-size path and the portable one solve the same
+    /// recursion, to rounding (and are the same code where the CPU has no AVX2 + FMA).
+    #[test]
+    fn simd_and_portable_fixed_paths_agree() {
+        let mut st = 11u64;
+        for (trial, n) in [1usize, 3, 10, 40].into_iter().enumerate() {
+            let a = Mat::from_fn(6, 6, |i, j| {
+                0.3 * rnd(&mut st) + if i == j { 1.0 } else { 0.0 }
+            });
+            let b = Mat::from_fn(6, 4, |_, _| rnd(&mut st));
+            let c = Mat::from_fn(3, 6, |_, _| rnd(&mut st));
+            let (qy, qu) = (spd(3, &mut st, 0.1), spd(4, &mut st, 0.01));
+            let qf = spd(6, &mut st, 0.0);
+            let w: Vec<f64> = (0..n * 3).map(|_| rnd(&mut st)).collect();
+            let x: Vec<f64> = (0..6).map(|_| rnd(&mut st)).collect();
+            let r: Vec<f64> = (0..4 * n).map(|_| rnd(&mut st)).collect();
+            let qf = (trial % 2 == 0).then_some(qf.as_ref());
+            let p = Problem {
+                a: a.as_ref(),
+                b: b.as_ref(),
+                c: c.as_ref(),
+                qy: qy.as_ref(),
+                qu: qu.as_ref(),
+                qf,
+                w: &w,
+                x: &x,
+                qdu: None,
+            };
+            let mut ws = RiccatiWorkspace::new(6, 4, 3, n, false);
+            let mut out = [vec![0.0; 4 * n], vec![0.0; 4 * n]];
+            let mut hinv = [vec![0.0; 4 * n], vec![0.0; 4 * n]];
+            for (k, on) in [false, true].into_iter().enumerate() {
+                assert_eq!(ws.set_simd(on), on && simd::detected());
+                ws.solve_fixed::<6, 4, 3>(&p, &mut out[k]).unwrap();
+                hinv[k].copy_from_slice(&r);
+                crate::mpc::solve::qp::HessianSolve::hessian_solve(&mut ws, &mut hinv[k]);
+            }
+            for (what, [p, q]) in [("u", &out), ("H⁻¹r", &hinv)] {
+                let scale = q.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let err = p.iter().zip(q).fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+                assert!(err <= 1e-13 * scale, "{what}, n = {n}: {err:e} vs scale {scale:e}");
+            }
         }
     }
 

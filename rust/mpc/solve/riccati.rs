@@ -499,6 +499,14 @@ type Fx<const R: usize, const C: usize> = [[f64; R]; C];
 #[inline(always)]
 fn load<const R: usize, const C: usize>(m: MatRef<'_, f64>) -> Fx<R, C> {
     let mut out = [[0.0; R]; C];
+    if let Some(mc) = m.try_as_col_major() {
+        if (mc.nrows(), mc.ncols()) == (R, C) {
+            for (j, col) in out.iter_mut().enumerate() {
+                col.copy_from_slice(mc.col(j).as_slice());
+            }
+            return out;
+        }
+    }
     for (j, col) in out.iter_mut().enumerate() {
         for (i, v) in col.iter_mut().enumerate() {
             *v = m[(i, j)];
@@ -567,7 +575,7 @@ fn ldl_fixed<const FMA: bool, const U: usize>(
         for p in 0..j {
             d = madd::<FMA>(-w[p][j], lt[p][j], d);
         }
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             return None;
         }
         invd[j] = 1.0 / d;
@@ -860,7 +868,12 @@ fn check_conditioning(diag: impl Iterator<Item = f64>, i: usize, n: usize) -> Re
 }
 
 fn finite(u: &[f64]) -> Result<()> {
-    if u.iter().all(|v| v.is_finite()) {
+    // Exponent all ones = infinite or NaN; an OR over the lanes (vectorised, no early exit).
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    if u.iter()
+        .fold(0u64, |m, v| m | u64::from(v.to_bits() & EXP == EXP))
+        == 0
+    {
         Ok(())
     } else {
         let i = u.iter().position(|v| !v.is_finite()).unwrap_or(0);
@@ -970,8 +983,14 @@ mod tests {
             }
             for (what, [p, q]) in [("u", &out), ("H⁻¹r", &hinv)] {
                 let scale = q.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-                let err = p.iter().zip(q).fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
-                assert!(err <= 1e-13 * scale, "{what}, n = {n}: {err:e} vs scale {scale:e}");
+                let err = p
+                    .iter()
+                    .zip(q)
+                    .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+                assert!(
+                    err <= 1e-13 * scale,
+                    "{what}, n = {n}: {err:e} vs scale {scale:e}"
+                );
             }
         }
     }

@@ -44,7 +44,8 @@ pub struct RiccatiWorkspace {
     h: Vec<f64>,
     /// `[BᵀPA, Bᵀp]` (nu × (nx + 1)).
     rhs: Vec<f64>,
-    /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)`.
+    /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)` (`K_iᵀ` in place of `K_i` after
+    /// the fixed-size path: `gains_t`).
     gains: Vec<f64>,
     /// Cholesky factor of `H_i = Qu + BᵀP_iB` for every stage (nu × nu each, lower, as
     /// [`crate::linalg::kernels::cholesky`] leaves it), for [`RiccatiWorkspace::hessian_solve`].
@@ -60,6 +61,9 @@ pub struct RiccatiWorkspace {
     dims: (usize, usize, usize, usize),
     /// Use the AVX2 + FMA instantiation of the fixed-size path.
     simd: bool,
+    /// The gains were written by the fixed-size path, which stores `Kᵀ` (nx × nu column-major)
+    /// in place of `K`, then `k`.
+    gains_t: bool,
 }
 
 /// The augmented system of a rate weight (see the module documentation).
@@ -169,6 +173,7 @@ impl RiccatiWorkspace {
             nx0,
             dims: (nx, nu, ny, n),
             simd: simd::enabled(),
+            gains_t: false,
         }
     }
 
@@ -299,6 +304,7 @@ impl RiccatiWorkspace {
         } = *p;
         let (nx, nu, ny, n) = self.dims;
         let nx0 = self.nx0;
+        self.gains_t = false;
         let g = nu * (nx + 1);
         copy_col_major(a, &mut self.a);
         copy_col_major(b, &mut self.b);
@@ -417,8 +423,7 @@ impl crate::mpc::solve::qp::HessianSolve for RiccatiWorkspace {
     /// `s_i = Aᵀs_{i+1} − K_iᵀ(Bᵀs_{i+1} + r_i)`, `s_N = 0`; forward `u_i = −K_i x_i + k_i`
     /// from `x_0 = 0`. O(N), nothing allocated.
     fn hessian_solve(&mut self, rhs: &mut [f64]) {
-        let (nx, nu, ny, _) = self.dims;
-        if self.aug.is_none() && (nx, nu, ny) == (6, 4, 3) {
+        if self.gains_t {
             #[cfg(target_arch = "x86_64")]
             if self.simd {
                 // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
@@ -643,6 +648,7 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
 ) -> Result<()> {
     let n = ws.dims.3;
     let g = NU * (NX + 1);
+    ws.gains_t = true;
     let am: Fx<NX, NX> = load(pr.a);
     let bm: Fx<NX, NU> = load(pr.b);
     let cm: Fx<NY, NX> = load(pr.c);
@@ -721,15 +727,14 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
                 *v = madd::<FMA>(-t, yvq, *v);
             }
         }
-        // [K k] = L⁻ᵀY = L̃⁻ᵀ D⁻¹ Z, stored as today: K (NU × NX column-major), then k; and the
+        // [K k] = L⁻ᵀY = L̃⁻ᵀ D⁻¹ Z, stored as Kᵀ (NX × NU column-major: the rows of K), then k;
+        // and the
         // Cholesky factor L = L̃ √D of H.
         unit_upper_solve_rows::<FMA, NU, NX>(&lt, &invd, &mut yt);
         unit_upper_solve_rows::<FMA, NU, 1>(&lt, &invd, &mut zv);
         let gi = &mut ws.gains[i * g..(i + 1) * g];
-        for (q, row) in yt.iter().enumerate() {
-            for (c, &v) in row.iter().enumerate() {
-                gi[c * NU + q] = v;
-            }
+        for (dst, row) in gi[..NX * NU].chunks_exact_mut(NX).zip(&yt) {
+            dst.copy_from_slice(row);
         }
         for (q, v) in zv.iter().enumerate() {
             gi[NX * NU + q] = v[0];
@@ -751,8 +756,8 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
         let gi = &ws.gains[i * g..(i + 1) * g];
         let mut ui = [0.0; NU];
         ui.copy_from_slice(&gi[NX * NU..]);
-        for (c, &xc) in xi.iter().enumerate() {
-            for (v, &k) in ui.iter_mut().zip(&gi[c * NU..(c + 1) * NU]) {
+        for (q, v) in ui.iter_mut().enumerate() {
+            for (&k, &xc) in gi[q * NX..(q + 1) * NX].iter().zip(&xi) {
                 *v = madd::<FMA>(-k, xc, *v);
             }
         }
@@ -792,8 +797,8 @@ fn hessian_fixed<const FMA: bool, const NX: usize, const NU: usize>(
         r.copy_from_slice(ri);
         let r = gemv_acc::<FMA, NU, NX>(&bt, &sv, r);
         let mut sn = gemv_acc::<FMA, NX, NX>(&at, &sv, [0.0; NX]);
-        for (c, v) in sn.iter_mut().enumerate() {
-            for (&k, &rq) in gi[c * NU..(c + 1) * NU].iter().zip(&r) {
+        for (kq, &rq) in gi[..NX * NU].chunks_exact(NX).zip(&r) {
+            for (v, &k) in sn.iter_mut().zip(kq) {
                 *v = madd::<FMA>(-k, rq, *v);
             }
         }
@@ -822,8 +827,8 @@ fn hessian_fixed<const FMA: bool, const NX: usize, const NU: usize>(
         let ui = &mut rhs[i * NU..(i + 1) * NU];
         let mut u = [0.0; NU];
         u.copy_from_slice(ui);
-        for (c, &xc) in xi.iter().enumerate() {
-            for (v, &k) in u.iter_mut().zip(&gi[c * NU..(c + 1) * NU]) {
+        for (q, v) in u.iter_mut().enumerate() {
+            for (&k, &xc) in gi[q * NX..(q + 1) * NX].iter().zip(&xi) {
                 *v = madd::<FMA>(-k, xc, *v);
             }
         }

@@ -562,36 +562,36 @@ fn gemm<const FMA: bool, const R: usize, const K: usize, const C: usize>(
 
 /// `H = L̃ D L̃ᵀ` of the (lower triangle of the) `U × U` matrix `h`, `L̃` unit lower (its strict
 /// lower part in `lt`), `D` positive; returns `lt`, `1/D`, `√D` and `1/√D`, or `None` unless
-/// every pivot is positive (as nalgebra's `Cholesky::new`, which the fixed path used before).
-/// The Cholesky factor is `L = L̃ √D`; unlike it, this needs no square root and one division
-/// per pivot on the chain from one pivot to the next (the square roots run beside it).
+/// every pivot is positive. The pivots come from the Cholesky factor `L = L̃ √D`, formed in
+/// the order (and with the rounding) of nalgebra's `Cholesky::new`, which the fixed path used
+/// before: a pivot that is rounding noise (a numerically singular `H`) keeps the verdict it had.
 #[inline(always)]
 #[allow(clippy::type_complexity)]
 fn ldl_fixed<const FMA: bool, const U: usize>(
     h: &Fx<U, U>,
 ) -> Option<(Fx<U, U>, [f64; U], [f64; U], [f64; U])> {
-    // w: the unscaled columns `L̃[:, j] D_j`; lt: `L̃`.
-    let mut w = [[0.0; U]; U];
+    // l: the Cholesky factor (strict lower part); lt: `L̃`.
+    let mut l = [[0.0; U]; U];
     let mut lt = [[0.0; U]; U];
     let mut invd = [0.0; U];
     let (mut sd, mut rs) = ([0.0; U], [0.0; U]);
     for j in 0..U {
         let mut d = h[j][j];
         for p in 0..j {
-            d = madd::<FMA>(-w[p][j], lt[p][j], d);
+            d = madd::<FMA>(-l[p][j], l[p][j], d);
         }
         if d.is_nan() || d <= 0.0 {
             return None;
         }
         invd[j] = 1.0 / d;
         sd[j] = d.sqrt();
-        rs[j] = invd[j].sqrt();
+        rs[j] = 1.0 / sd[j];
         for i in j + 1..U {
             let mut v = h[j][i];
             for p in 0..j {
-                v = madd::<FMA>(-w[p][i], lt[p][j], v);
+                v = madd::<FMA>(-l[p][j], l[p][i], v);
             }
-            w[j][i] = v;
+            l[j][i] = v / sd[j];
             lt[j][i] = v * invd[j];
         }
     }

@@ -13,11 +13,10 @@
 //! matrices (run-time sizes path).
 
 use faer::{Mat, MatRef};
-use nalgebra::{Cholesky, SMatrix, SVector};
 
 use crate::error::{numerical, Result};
 use crate::linalg::kernels::{
-    axpy, cholesky, cholesky_solve, copy_col_major, dot, gemm_nn, gemm_tn,
+    axpy, cholesky, cholesky_solve, copy_col_major, dot, gemm_nn, gemm_tn, madd, simd,
 };
 use crate::linalg::scratch::{total, Count};
 
@@ -45,7 +44,8 @@ pub struct RiccatiWorkspace {
     h: Vec<f64>,
     /// `[BᵀPA, Bᵀp]` (nu × (nx + 1)).
     rhs: Vec<f64>,
-    /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)`.
+    /// `[K_i, k_i]` for every stage, stage `i` at `i·nu·(nx+1)` (`K_iᵀ` in place of `K_i` after
+    /// the fixed-size path: `gains_t`).
     gains: Vec<f64>,
     /// Cholesky factor of `H_i = Qu + BᵀP_iB` for every stage (nu × nu each, lower, as
     /// [`crate::linalg::kernels::cholesky`] leaves it), for [`RiccatiWorkspace::hessian_solve`].
@@ -59,6 +59,11 @@ pub struct RiccatiWorkspace {
     /// Size of the plant state (`dims.0` is the augmented size with a rate weight).
     nx0: usize,
     dims: (usize, usize, usize, usize),
+    /// Use the AVX2 + FMA instantiation of the fixed-size path.
+    simd: bool,
+    /// The gains were written by the fixed-size path, which stores `Kᵀ` (nx × nu column-major)
+    /// in place of `K`, then `k`.
+    gains_t: bool,
 }
 
 /// The augmented system of a rate weight (see the module documentation).
@@ -167,7 +172,17 @@ impl RiccatiWorkspace {
             aug,
             nx0,
             dims: (nx, nu, ny, n),
+            simd: simd::enabled(),
+            gains_t: false,
         }
+    }
+
+    /// Selects the AVX2 + FMA code path (`true`, honoured only if the CPU has it) or the
+    /// portable one; returns whether the SIMD path is now in use. The default follows
+    /// [`simd::enabled`]. For comparing the two paths.
+    pub fn set_simd(&mut self, on: bool) -> bool {
+        self.simd = on && simd::detected();
+        self.simd
     }
 
     /// Solves for the whole input sequence `u` (N·nu) given the frozen model, quadratic weights,
@@ -247,70 +262,31 @@ impl RiccatiWorkspace {
         }
     }
 
-    /// The recursion with nalgebra's fixed-size matrices; the gains go to the workspace.
+    /// The recursion on stack arrays of the fixed sizes, fully unrolled; the gains go to the
+    /// workspace. The AVX2 + FMA copy when [`RiccatiWorkspace::set_simd`] allows it.
     fn solve_fixed<const NX: usize, const NU: usize, const NY: usize>(
         &mut self,
         p: &Problem<'_>,
         u: &mut [f64],
     ) -> Result<()> {
-        let Problem {
-            a,
-            b,
-            c,
-            qy,
-            qu,
-            qf,
-            w,
-            x,
-            ..
-        } = *p;
-        let n = self.dims.3;
-        let g = NU * (NX + 1);
-        copy_col_major(a, &mut self.a);
-        copy_col_major(b, &mut self.b);
-        let am = SMatrix::<f64, NX, NX>::from_fn(|i, j| a[(i, j)]);
-        let bm = SMatrix::<f64, NX, NU>::from_fn(|i, j| b[(i, j)]);
-        let cm = SMatrix::<f64, NY, NX>::from_fn(|i, j| c[(i, j)]);
-        let qym = SMatrix::<f64, NY, NY>::from_fn(|i, j| qy[(i, j)]);
-        let qum = SMatrix::<f64, NU, NU>::from_fn(|i, j| qu[(i, j)]);
-        let cq = cm.tr_mul(&qym);
-        let qcc = cq * cm;
-        let mut s = match qf {
-            Some(qf) => SMatrix::<f64, NX, NX>::from_fn(|i, j| qf[(i, j)]),
-            None => SMatrix::<f64, NX, NX>::zeros(),
-        };
-        let mut sv = SVector::<f64, NX>::zeros();
-        for i in (0..n).rev() {
-            let wi = SVector::<f64, NY>::from_column_slice(&w[i * NY..(i + 1) * NY]);
-            let p = qcc + s;
-            let pv = cq * wi + sv;
-            let pa = p * am;
-            let pb = p * bm;
-            let h = qum + bm.tr_mul(&pb);
-            let r1 = bm.tr_mul(&pa);
-            let r2 = bm.tr_mul(&pv);
-            let chol = Cholesky::new(h).ok_or_else(|| not_pd(i, n))?;
-            check_conditioning((0..NU).map(|d| chol.l_dirty()[(d, d)]), i, n)?;
-            let k = chol.solve(&r1);
-            let kv = chol.solve(&r2);
-            s = am.tr_mul(&pa) - r1.tr_mul(&k);
-            s = (s + s.transpose()) * 0.5;
-            sv = am.tr_mul(&pv) - r1.tr_mul(&kv);
-            let gi = &mut self.gains[i * g..(i + 1) * g];
-            gi[..NU * NX].copy_from_slice(k.as_slice());
-            gi[NU * NX..].copy_from_slice(kv.as_slice());
-            self.hs[i * NU * NU..(i + 1) * NU * NU].copy_from_slice(chol.l_dirty().as_slice());
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
+            return unsafe { self.solve_fixed_avx2::<NX, NU, NY>(p, u) };
         }
-        let mut xi = SVector::<f64, NX>::from_column_slice(x);
-        for i in 0..n {
-            let gi = &self.gains[i * g..(i + 1) * g];
-            let k = SMatrix::<f64, NU, NX>::from_column_slice(&gi[..NU * NX]);
-            let kv = SVector::<f64, NU>::from_column_slice(&gi[NU * NX..]);
-            let ui = kv - k * xi;
-            u[i * NU..(i + 1) * NU].copy_from_slice(ui.as_slice());
-            xi = am * xi + bm * ui;
-        }
-        finite(u)
+        riccati_fixed::<false, NX, NU, NY>(self, p, u)
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn solve_fixed_avx2<const NX: usize, const NU: usize, const NY: usize>(
+        &mut self,
+        p: &Problem<'_>,
+        u: &mut [f64],
+    ) -> Result<()> {
+        riccati_fixed::<true, NX, NU, NY>(self, p, u)
     }
 
     /// The recursion on run-time sizes with the kernels of [`crate::linalg::kernels`].
@@ -328,6 +304,7 @@ impl RiccatiWorkspace {
         } = *p;
         let (nx, nu, ny, n) = self.dims;
         let nx0 = self.nx0;
+        self.gains_t = false;
         let g = nu * (nx + 1);
         copy_col_major(a, &mut self.a);
         copy_col_major(b, &mut self.b);
@@ -446,6 +423,29 @@ impl crate::mpc::solve::qp::HessianSolve for RiccatiWorkspace {
     /// `s_i = Aᵀs_{i+1} − K_iᵀ(Bᵀs_{i+1} + r_i)`, `s_N = 0`; forward `u_i = −K_i x_i + k_i`
     /// from `x_0 = 0`. O(N), nothing allocated.
     fn hessian_solve(&mut self, rhs: &mut [f64]) {
+        if self.gains_t {
+            #[cfg(target_arch = "x86_64")]
+            if self.simd {
+                // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
+                return unsafe { self.hessian_fixed_avx2::<6, 4>(rhs) };
+            }
+            return hessian_fixed::<false, 6, 4>(self, rhs);
+        }
+        self.hessian_general(rhs);
+    }
+}
+
+impl RiccatiWorkspace {
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn hessian_fixed_avx2<const NX: usize, const NU: usize>(&mut self, rhs: &mut [f64]) {
+        hessian_fixed::<true, NX, NU>(self, rhs)
+    }
+
+    /// [`crate::mpc::solve::qp::HessianSolve::hessian_solve`] on run-time sizes.
+    fn hessian_general(&mut self, rhs: &mut [f64]) {
         let (nx, nu, _, n) = self.dims;
         let g = nu * (nx + 1);
         let (sv, rest) = self.lin.split_at_mut(nx);
@@ -497,6 +497,348 @@ fn roll_forward(
     }
 }
 
+/// A fixed-size column-major matrix of `R` rows and `C` columns: `m[j][i]` is entry `(i, j)`.
+type Fx<const R: usize, const C: usize> = [[f64; R]; C];
+
+/// `m` copied out of a faer matrix of (checked by the caller) `R × C`.
+#[inline(always)]
+fn load<const R: usize, const C: usize>(m: MatRef<'_, f64>) -> Fx<R, C> {
+    let mut out = [[0.0; R]; C];
+    if let Some(mc) = m.try_as_col_major() {
+        if (mc.nrows(), mc.ncols()) == (R, C) {
+            for (j, col) in out.iter_mut().enumerate() {
+                col.copy_from_slice(mc.col(j).as_slice());
+            }
+            return out;
+        }
+    }
+    for (j, col) in out.iter_mut().enumerate() {
+        for (i, v) in col.iter_mut().enumerate() {
+            *v = m[(i, j)];
+        }
+    }
+    out
+}
+
+/// `mᵀ`.
+#[inline(always)]
+fn transpose<const R: usize, const C: usize>(m: &Fx<R, C>) -> Fx<C, R> {
+    let mut out = [[0.0; C]; R];
+    for (j, col) in m.iter().enumerate() {
+        for (i, &v) in col.iter().enumerate() {
+            out[i][j] = v;
+        }
+    }
+    out
+}
+
+/// `y + M x` for `M` (`R × K`, as columns) and `x` (`K`): one axpy per column.
+#[inline(always)]
+fn gemv_acc<const FMA: bool, const R: usize, const K: usize>(
+    m: &Fx<R, K>,
+    x: &[f64; K],
+    mut y: [f64; R],
+) -> [f64; R] {
+    for (col, &xk) in m.iter().zip(x) {
+        for (yi, &mik) in y.iter_mut().zip(col) {
+            *yi = madd::<FMA>(mik, xk, *yi);
+        }
+    }
+    y
+}
+
+/// `M X` for `M` (`R × K`) and `X` (`K × C`).
+#[inline(always)]
+fn gemm<const FMA: bool, const R: usize, const K: usize, const C: usize>(
+    m: &Fx<R, K>,
+    x: &Fx<K, C>,
+) -> Fx<R, C> {
+    let mut out = [[0.0; R]; C];
+    for (o, xj) in out.iter_mut().zip(x) {
+        *o = gemv_acc::<FMA, R, K>(m, xj, [0.0; R]);
+    }
+    out
+}
+
+/// `H = L̃ D L̃ᵀ` of the (lower triangle of the) `U × U` matrix `h`, `L̃` unit lower (its strict
+/// lower part in `lt`), `D` positive; returns `lt`, `1/D`, `√D` and `1/√D`, or `None` unless
+/// every pivot is positive. The pivots come from the Cholesky factor `L = L̃ √D`, formed in
+/// the order (and with the rounding) of nalgebra's `Cholesky::new`, which the fixed path used
+/// before: a pivot that is rounding noise (a numerically singular `H`) keeps the verdict it had.
+#[inline(always)]
+#[allow(clippy::type_complexity)]
+fn ldl_fixed<const FMA: bool, const U: usize>(
+    h: &Fx<U, U>,
+) -> Option<(Fx<U, U>, [f64; U], [f64; U], [f64; U])> {
+    // l: the Cholesky factor (strict lower part); lt: `L̃`.
+    let mut l = [[0.0; U]; U];
+    let mut lt = [[0.0; U]; U];
+    let mut invd = [0.0; U];
+    let (mut sd, mut rs) = ([0.0; U], [0.0; U]);
+    for j in 0..U {
+        let mut d = h[j][j];
+        for p in 0..j {
+            d = madd::<FMA>(-l[p][j], l[p][j], d);
+        }
+        if d.is_nan() || d <= 0.0 {
+            return None;
+        }
+        invd[j] = 1.0 / d;
+        sd[j] = d.sqrt();
+        rs[j] = 1.0 / sd[j];
+        for i in j + 1..U {
+            let mut v = h[j][i];
+            for p in 0..j {
+                v = madd::<FMA>(-l[p][j], l[p][i], v);
+            }
+            l[j][i] = v / sd[j];
+            lt[j][i] = v * invd[j];
+        }
+    }
+    Some((lt, invd, sd, rs))
+}
+
+/// `L̃⁻¹ Z` for the unit lower `L̃` (strict lower part in `lt`), on the rows of `Z` (`U × C`),
+/// given as the columns of `zt = Zᵀ` (`C × U`), in place.
+#[inline(always)]
+fn unit_lower_solve_rows<const FMA: bool, const U: usize, const C: usize>(
+    lt: &Fx<U, U>,
+    zt: &mut Fx<C, U>,
+) {
+    for q in 1..U {
+        let mut row = zt[q];
+        for p in 0..q {
+            let lqp = lt[p][q];
+            for (v, &y) in row.iter_mut().zip(&zt[p]) {
+                *v = madd::<FMA>(-lqp, y, *v);
+            }
+        }
+        zt[q] = row;
+    }
+}
+
+/// `L̃⁻ᵀ (D⁻¹ Z)` on the rows of `Z`, given as the columns of `zt = Zᵀ`, in place.
+#[inline(always)]
+fn unit_upper_solve_rows<const FMA: bool, const U: usize, const C: usize>(
+    lt: &Fx<U, U>,
+    invd: &[f64; U],
+    zt: &mut Fx<C, U>,
+) {
+    for q in (0..U).rev() {
+        let mut row = zt[q].map(|v| v * invd[q]);
+        for p in q + 1..U {
+            let lpq = lt[q][p];
+            for (v, &y) in row.iter_mut().zip(&zt[p]) {
+                *v = madd::<FMA>(-lpq, y, *v);
+            }
+        }
+        zt[q] = row;
+    }
+}
+
+/// The fixed-size recursion (see [`RiccatiWorkspace::solve_fixed`]): per stage
+/// `P = CᵀQyC + S`, `p = CᵀQy w + s`, `PA`, `PB`, then `AᵀPA`, `AᵀPB = (BᵀPA)ᵀ`,
+/// `H = Qu + BᵀPB`, `Aᵀp`, `Bᵀp`; `H = LLᵀ`, `Y = L⁻¹[BᵀPA | Bᵀp]`, `S = AᵀPA − YᵀY`
+/// (symmetrised), `s = Aᵀp − Yᵀy`, `[K k] = L⁻ᵀY`. Every matrix is a stack array.
+#[inline(always)]
+fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: usize>(
+    ws: &mut RiccatiWorkspace,
+    pr: &Problem<'_>,
+    u: &mut [f64],
+) -> Result<()> {
+    let n = ws.dims.3;
+    let g = NU * (NX + 1);
+    ws.gains_t = true;
+    let am: Fx<NX, NX> = load(pr.a);
+    let bm: Fx<NX, NU> = load(pr.b);
+    let cm: Fx<NY, NX> = load(pr.c);
+    let qy: Fx<NY, NY> = load(pr.qy);
+    let qu: Fx<NU, NU> = load(pr.qu);
+    for (dst, col) in ws.a.chunks_exact_mut(NX).zip(&am) {
+        dst.copy_from_slice(col);
+    }
+    for (dst, col) in ws.b.chunks_exact_mut(NX).zip(&bm) {
+        dst.copy_from_slice(col);
+    }
+    let at = transpose(&am);
+    let bt = transpose(&bm);
+    // CᵀQy (NX × NY) and CᵀQyC, once per solve.
+    let cq = gemm::<FMA, NX, NY, NY>(&transpose(&cm), &qy);
+    let qcc = gemm::<FMA, NX, NY, NX>(&cq, &cm);
+    let mut s: Fx<NX, NX> = match pr.qf {
+        Some(qf) => load(qf),
+        None => [[0.0; NX]; NX],
+    };
+    let mut sv = [0.0; NX];
+    for i in (0..n).rev() {
+        let mut wi = [0.0; NY];
+        wi.copy_from_slice(&pr.w[i * NY..(i + 1) * NY]);
+        let mut p = s;
+        for (pj, qj) in p.iter_mut().zip(&qcc) {
+            for (v, &q) in pj.iter_mut().zip(qj) {
+                *v += q;
+            }
+        }
+        let pv = gemv_acc::<FMA, NX, NY>(&cq, &wi, sv);
+        let pa = gemm::<FMA, NX, NX, NX>(&p, &am);
+        let pb = gemm::<FMA, NX, NX, NU>(&p, &bm);
+        let apa = gemm::<FMA, NX, NX, NX>(&at, &pa);
+        // Yᵀ = (BᵀPA)ᵀ = AᵀPB, solved in place below.
+        let mut yt = gemm::<FMA, NX, NX, NU>(&at, &pb);
+        let mut h = gemm::<FMA, NU, NX, NU>(&bt, &pb);
+        for (hj, qj) in h.iter_mut().zip(&qu) {
+            for (v, &q) in hj.iter_mut().zip(qj) {
+                *v += q;
+            }
+        }
+        let apv = gemv_acc::<FMA, NX, NX>(&at, &pv, [0.0; NX]);
+        let bpv = gemv_acc::<FMA, NU, NX>(&bt, &pv, [0.0; NU]);
+        let (lt, invd, sd, rs) = ldl_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(i, n))?;
+        check_conditioning(sd.into_iter(), i, n)?;
+        // Z = L̃⁻¹[BᵀPA | Bᵀp] (rows, as the columns of Zᵀ); Y = D^{-1/2} Z = L⁻¹[BᵀPA | Bᵀp].
+        let mut zv: Fx<1, NU> = bpv.map(|v| [v]);
+        unit_lower_solve_rows::<FMA, NU, NX>(&lt, &mut yt);
+        unit_lower_solve_rows::<FMA, NU, 1>(&lt, &mut zv);
+        // S = AᵀPA − YᵀY (column j of YᵀY is Σ_q Y[q, :]ᵀ Y[q, j]; exactly symmetric),
+        // symmetric by its lower triangle; s = Aᵀp − Yᵀy.
+        let mut y = yt;
+        for (yq, r) in y.iter_mut().zip(rs) {
+            *yq = yq.map(|v| v * r);
+        }
+        for j in 0..NX {
+            s[j] = apa[j];
+            for yq in &y {
+                let yqj = yq[j];
+                for (v, &t) in s[j].iter_mut().zip(yq) {
+                    *v = madd::<FMA>(-t, yqj, *v);
+                }
+            }
+        }
+        // The upper triangle from the lower one: S exactly symmetric.
+        for j in 1..NX {
+            for r in 0..j {
+                s[j][r] = s[r][j];
+            }
+        }
+        sv = apv;
+        for (yq, (zq, r)) in y.iter().zip(zv.iter().zip(rs)) {
+            let yvq = zq[0] * r;
+            for (v, &t) in sv.iter_mut().zip(yq) {
+                *v = madd::<FMA>(-t, yvq, *v);
+            }
+        }
+        // [K k] = L⁻ᵀY = L̃⁻ᵀ D⁻¹ Z, stored as Kᵀ (NX × NU column-major: the rows of K), then k;
+        // and the
+        // Cholesky factor L = L̃ √D of H.
+        unit_upper_solve_rows::<FMA, NU, NX>(&lt, &invd, &mut yt);
+        unit_upper_solve_rows::<FMA, NU, 1>(&lt, &invd, &mut zv);
+        let gi = &mut ws.gains[i * g..(i + 1) * g];
+        for (dst, row) in gi[..NX * NU].chunks_exact_mut(NX).zip(&yt) {
+            dst.copy_from_slice(row);
+        }
+        for (q, v) in zv.iter().enumerate() {
+            gi[NX * NU + q] = v[0];
+        }
+        let hs = &mut ws.hs[i * NU * NU..(i + 1) * NU * NU];
+        for (j, col) in hs.chunks_exact_mut(NU).enumerate() {
+            for (r, v) in col.iter_mut().enumerate() {
+                *v = match r.cmp(&j) {
+                    std::cmp::Ordering::Less => 0.0,
+                    std::cmp::Ordering::Equal => sd[j],
+                    std::cmp::Ordering::Greater => lt[j][r] * sd[j],
+                };
+            }
+        }
+    }
+    let mut xi = [0.0; NX];
+    xi.copy_from_slice(pr.x);
+    for i in 0..n {
+        let gi = &ws.gains[i * g..(i + 1) * g];
+        let mut ui = [0.0; NU];
+        ui.copy_from_slice(&gi[NX * NU..]);
+        for (q, v) in ui.iter_mut().enumerate() {
+            for (&k, &xc) in gi[q * NX..(q + 1) * NX].iter().zip(&xi) {
+                *v = madd::<FMA>(-k, xc, *v);
+            }
+        }
+        u[i * NU..(i + 1) * NU].copy_from_slice(&ui);
+        if i + 1 < n {
+            xi = gemv_acc::<FMA, NX, NU>(&bm, &ui, gemv_acc::<FMA, NX, NX>(&am, &xi, [0.0; NX]));
+        }
+    }
+    finite(u)
+}
+
+/// [`crate::mpc::solve::qp::HessianSolve::hessian_solve`] on stack arrays of the fixed sizes:
+/// the same sweeps as the general path, on the gains and Cholesky factors of the last solve.
+#[inline(always)]
+fn hessian_fixed<const FMA: bool, const NX: usize, const NU: usize>(
+    ws: &RiccatiWorkspace,
+    rhs: &mut [f64],
+) {
+    let n = ws.dims.3;
+    let g = NU * (NX + 1);
+    let mut am = [[0.0; NX]; NX];
+    for (col, src) in am.iter_mut().zip(ws.a.chunks_exact(NX)) {
+        col.copy_from_slice(src);
+    }
+    let mut bm = [[0.0; NX]; NU];
+    for (col, src) in bm.iter_mut().zip(ws.b.chunks_exact(NX)) {
+        col.copy_from_slice(src);
+    }
+    let (at, bt) = (transpose(&am), transpose(&bm));
+    let mut sv = [0.0; NX];
+    for i in (0..n).rev() {
+        let gi = &ws.gains[i * g..(i + 1) * g];
+        let li = &ws.hs[i * NU * NU..(i + 1) * NU * NU];
+        let ri = &mut rhs[i * NU..(i + 1) * NU];
+        // r = r_i + Bᵀs, s ← Aᵀs − Kᵀr, r_i ← H⁻¹r.
+        let mut r = [0.0; NU];
+        r.copy_from_slice(ri);
+        let r = gemv_acc::<FMA, NU, NX>(&bt, &sv, r);
+        let mut sn = gemv_acc::<FMA, NX, NX>(&at, &sv, [0.0; NX]);
+        for (kq, &rq) in gi[..NX * NU].chunks_exact(NX).zip(&r) {
+            for (v, &k) in sn.iter_mut().zip(kq) {
+                *v = madd::<FMA>(-k, rq, *v);
+            }
+        }
+        sv = sn;
+        let mut y = r;
+        for q in 0..NU {
+            let mut v = y[q];
+            for p in 0..q {
+                v = madd::<FMA>(-li[p * NU + q], y[p], v);
+            }
+            y[q] = v / li[q * NU + q];
+        }
+        for q in (0..NU).rev() {
+            let mut v = y[q];
+            for p in q + 1..NU {
+                v = madd::<FMA>(-li[q * NU + p], y[p], v);
+            }
+            y[q] = v / li[q * NU + q];
+        }
+        ri.copy_from_slice(&y);
+    }
+    // rhs now holds k_i per stage; roll forward from x_0 = 0.
+    let mut xi = [0.0; NX];
+    for i in 0..n {
+        let gi = &ws.gains[i * g..(i + 1) * g];
+        let ui = &mut rhs[i * NU..(i + 1) * NU];
+        let mut u = [0.0; NU];
+        u.copy_from_slice(ui);
+        for (q, v) in u.iter_mut().enumerate() {
+            for (&k, &xc) in gi[q * NX..(q + 1) * NX].iter().zip(&xi) {
+                *v = madd::<FMA>(-k, xc, *v);
+            }
+        }
+        ui.copy_from_slice(&u);
+        if i + 1 < n {
+            xi = gemv_acc::<FMA, NX, NU>(&bm, &u, gemv_acc::<FMA, NX, NX>(&am, &xi, [0.0; NX]));
+        }
+    }
+}
+
 /// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`.
 fn not_pd(i: usize, n: usize) -> crate::error::Error {
     numerical(
@@ -531,7 +873,12 @@ fn check_conditioning(diag: impl Iterator<Item = f64>, i: usize, n: usize) -> Re
 }
 
 fn finite(u: &[f64]) -> Result<()> {
-    if u.iter().all(|v| v.is_finite()) {
+    // Exponent all ones = infinite or NaN; an OR over the lanes (vectorised, no early exit).
+    const EXP: u64 = 0x7ff0_0000_0000_0000;
+    if u.iter()
+        .fold(0u64, |m, v| m | u64::from(v.to_bits() & EXP == EXP))
+        == 0
+    {
         Ok(())
     } else {
         let i = u.iter().position(|v| !v.is_finite()).unwrap_or(0);
@@ -599,6 +946,57 @@ mod tests {
                 .zip(&u2)
                 .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
             assert!(err <= 1e-11 * scale, "n = {n}: {err:e} vs scale {scale:e}");
+        }
+    }
+
+    /// The AVX2 + FMA copy of the fixed-size path and the portable one solve the same
+    /// recursion, to rounding (and are the same code where the CPU has no AVX2 + FMA).
+    #[test]
+    fn simd_and_portable_fixed_paths_agree() {
+        let mut st = 11u64;
+        for (trial, n) in [1usize, 3, 10, 40].into_iter().enumerate() {
+            let a = Mat::from_fn(6, 6, |i, j| {
+                0.3 * rnd(&mut st) + if i == j { 1.0 } else { 0.0 }
+            });
+            let b = Mat::from_fn(6, 4, |_, _| rnd(&mut st));
+            let c = Mat::from_fn(3, 6, |_, _| rnd(&mut st));
+            let (qy, qu) = (spd(3, &mut st, 0.1), spd(4, &mut st, 0.01));
+            let qf = spd(6, &mut st, 0.0);
+            let w: Vec<f64> = (0..n * 3).map(|_| rnd(&mut st)).collect();
+            let x: Vec<f64> = (0..6).map(|_| rnd(&mut st)).collect();
+            let r: Vec<f64> = (0..4 * n).map(|_| rnd(&mut st)).collect();
+            let qf = (trial % 2 == 0).then_some(qf.as_ref());
+            let p = Problem {
+                a: a.as_ref(),
+                b: b.as_ref(),
+                c: c.as_ref(),
+                qy: qy.as_ref(),
+                qu: qu.as_ref(),
+                qf,
+                w: &w,
+                x: &x,
+                qdu: None,
+            };
+            let mut ws = RiccatiWorkspace::new(6, 4, 3, n, false);
+            let mut out = [vec![0.0; 4 * n], vec![0.0; 4 * n]];
+            let mut hinv = [vec![0.0; 4 * n], vec![0.0; 4 * n]];
+            for (k, on) in [false, true].into_iter().enumerate() {
+                assert_eq!(ws.set_simd(on), on && simd::detected());
+                ws.solve_fixed::<6, 4, 3>(&p, &mut out[k]).unwrap();
+                hinv[k].copy_from_slice(&r);
+                crate::mpc::solve::qp::HessianSolve::hessian_solve(&mut ws, &mut hinv[k]);
+            }
+            for (what, [p, q]) in [("u", &out), ("H⁻¹r", &hinv)] {
+                let scale = q.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+                let err = p
+                    .iter()
+                    .zip(q)
+                    .fold(0.0f64, |m, (p, q)| m.max((p - q).abs()));
+                assert!(
+                    err <= 1e-13 * scale,
+                    "{what}, n = {n}: {err:e} vs scale {scale:e}"
+                );
+            }
         }
     }
 

@@ -7,9 +7,11 @@
 //! below, and calls the copy compiled with `#[target_feature(enable = "avx2,fma")]` when the CPU
 //! has both; `MPCTUNE_NO_SIMD=1` forces the portable copy. The dispatch sits at the level of a
 //! whole factorisation or solve (a `target_feature` function cannot be inlined into a portable
-//! caller), so its cost is one predictable branch. Only [`crate::mpc::solve::sqrt`] uses it: for the
-//! products and Cholesky factors below, `Prediction::build` and [`crate::linalg::expm`] an AVX2 + FMA
-//! copy measured no faster at these sizes (BENCHMARKS.md, issue 14), so they stay portable.
+//! caller), so its cost is one predictable branch. The square-root recursion
+//! ([`crate::mpc::solve::sqrt`]) and the Riccati recursion's fixed-size path
+//! ([`crate::mpc::solve::riccati`]) use it; for the products and Cholesky factors below,
+//! `Prediction::build` and [`crate::linalg::expm`] an AVX2 + FMA copy measured no faster at these
+//! sizes (BENCHMARKS.md, issue 14), so they stay portable.
 
 use faer::linalg::matmul::matmul;
 use faer::prelude::ReborrowMut;

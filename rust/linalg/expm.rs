@@ -169,6 +169,25 @@ where
     (a * u_in, v)
 }
 
+/// The Padé approximant of Higham's (2005) scaling and squaring for `‖A‖₁ = norm` (finite):
+/// the coefficients of degree m ∈ {3, 5, 7, 9, 13} and the number of squarings `s` (the
+/// argument is scaled by `2^−s` first; `s > 0` only with degree 13). The one choice behind
+/// [`expm`], [`zoh`] and the robot's structured ZOH, so that they evaluate the same
+/// approximant.
+pub(crate) fn pade_choice(norm: f64) -> (&'static [f64], i32) {
+    if norm <= THETA[0] {
+        (&B3, 0)
+    } else if norm <= THETA[1] {
+        (&B5, 0)
+    } else if norm <= THETA[2] {
+        (&B7, 0)
+    } else if norm <= THETA[3] {
+        (&B9, 0)
+    } else {
+        (&B13, (norm / THETA[4]).log2().ceil().max(0.0) as i32)
+    }
+}
+
 /// Matrix exponential `e^A` of a square matrix, fixed-size (on the stack, no allocation) or
 /// dynamic, by scaling and squaring with the [m/m] Padé approximant, m ∈ {3, 5, 7, 9, 13}
 /// chosen from `‖A‖₁` (Higham 2005); an all-NaN matrix if `A` is not finite or the Padé
@@ -184,23 +203,16 @@ where
     if !norm.is_finite() {
         return nan;
     }
-    let (u, v, s) = if norm <= THETA[0] {
-        let (u, v) = pade_low(a, &(a * a), &B3);
-        (u, v, 0)
-    } else if norm <= THETA[1] {
-        let (u, v) = pade_low(a, &(a * a), &B5);
-        (u, v, 0)
-    } else if norm <= THETA[2] {
-        let (u, v) = pade_low(a, &(a * a), &B7);
-        (u, v, 0)
-    } else if norm <= THETA[3] {
-        let (u, v) = pade_low(a, &(a * a), &B9);
-        (u, v, 0)
-    } else {
-        let s = (norm / THETA[4]).log2().ceil().max(0.0) as i32;
-        let scaled = a * 2f64.powi(-s);
-        let (u, v) = pade13(&scaled);
-        (u, v, s)
+    let (u, v, s) = match pade_choice(norm) {
+        (b, 0) if b.len() < 14 => {
+            let (u, v) = pade_low(a, &(a * a), b);
+            (u, v, 0)
+        }
+        (_, s) => {
+            let scaled = a * 2f64.powi(-s);
+            let (u, v) = pade13(&scaled);
+            (u, v, s)
+        }
     };
     let Some(mut r) = solve(&v - &u, &v + &u) else {
         return nan;
@@ -426,22 +438,13 @@ where
     if !norm.is_finite() {
         return nan;
     }
-    let (coef, sq): (&[f64], i32) = if norm <= THETA[0] {
-        (&B3, 0)
-    } else if norm <= THETA[1] {
-        (&B5, 0)
-    } else if norm <= THETA[2] {
-        (&B7, 0)
-    } else if norm <= THETA[3] {
-        (&B9, 0)
-    } else {
-        let sq = (norm / THETA[4]).log2().ceil().max(0.0) as i32;
+    let (coef, sq) = pade_choice(norm);
+    if sq > 0 {
         let f = 2f64.powi(-sq);
         for v in sm.as_mut_slice() {
             *v *= f;
         }
-        (&B13, sq)
-    };
+    }
     let s = sm.as_slice();
     let (mut s2, mut p, mut t) = (blk(), blk(), blk());
     let (mut su, mut sv) = (blk(), blk());

@@ -5,7 +5,7 @@
 use nalgebra::{Matrix6, SMatrix};
 
 pub use crate::linalg::expm::expm;
-use crate::linalg::expm::{B13, B3, B5, B7, B9, THETA};
+use crate::linalg::expm::pade_choice;
 
 /// A 3 × 3 block, row-major.
 type M3 = [[f64; 3]; 3];
@@ -113,16 +113,8 @@ pub(super) fn zoh_structured(f: &M3, g: &M34, ts: f64) -> (Matrix6<f64>, SMatrix
     if !norm.is_finite() {
         return nan;
     }
-    let (b, sq): (&[f64], i32) = if norm <= THETA[0] {
-        (&B3, 0)
-    } else if norm <= THETA[1] {
-        (&B5, 0)
-    } else if norm <= THETA[2] {
-        (&B7, 0)
-    } else if norm <= THETA[3] {
-        (&B9, 0)
-    } else {
-        let sq = (norm / THETA[4]).log2().ceil().max(0.0) as i32;
+    let (b, sq) = pade_choice(norm);
+    if sq > 0 {
         let c = 2f64.powi(-sq);
         t *= c;
         for r in phi.iter_mut() {
@@ -135,8 +127,7 @@ pub(super) fn zoh_structured(f: &M3, g: &M34, ts: f64) -> (Matrix6<f64>, SMatrix
                 *v *= c;
             }
         }
-        (&B13, sq)
-    };
+    }
     let m = b.len();
     let even: [f64; 7] = std::array::from_fn(|j| if 2 * j + 2 < m { b[2 * j + 2] } else { 0.0 });
     let odd: [f64; 7] = std::array::from_fn(|j| if 2 * j + 3 < m { b[2 * j + 3] } else { 0.0 });
@@ -242,6 +233,7 @@ pub(super) fn zoh_structured(f: &M3, g: &M34, ts: f64) -> (Matrix6<f64>, SMatrix
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::linalg::expm::THETA;
 
     /// Deterministic pseudo-random numbers in [−1, 1] (64-bit LCG).
     struct Lcg(u64);

@@ -1201,7 +1201,7 @@ impl Workspace {
     }
 
     /// Stage 6 with the square-root recursion: factor the criterion with the square-root
-    /// weights `Su`, `Sf`, `Sdu`, then solve for `u`.
+    /// weights `Su`, `Sf`, `Sdu` and solve for `u` in the same backward sweep.
     fn solve_qr(
         &mut self,
         c: MatRef<'_, f64>,
@@ -1212,8 +1212,8 @@ impl Workspace {
         u_prev: &[f64],
     ) -> Result<()> {
         let (a, b, sy) = (self.a.as_ref(), self.b.as_ref(), self.sy.as_ref());
-        self.sqrt.factor(a, b, c, sy, su, sf, sdu)?;
-        self.sqrt.solve(x, &self.w, u_prev, &mut self.useq)
+        self.sqrt
+            .factor_solve(a, b, c, sy, su, sf, sdu, x, &self.w, u_prev, &mut self.useq)
     }
 
     /// Stage 6 with the backward Riccati recursion.

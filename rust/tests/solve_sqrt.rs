@@ -6,7 +6,7 @@
 //! `cargo test --release --test solve_sqrt`
 
 use faer::prelude::*;
-use faer::Mat;
+use faer::{Mat, MatRef};
 use mpctune::mpc::predict::Prediction;
 use mpctune::mpc::solve::riccati::RiccatiWorkspace;
 use mpctune::mpc::solve::sqrt::SqrtWorkspace;
@@ -563,14 +563,226 @@ fn simd_and_portable_paths_agree() {
                 ws.solve(&cs.x, &cs.w, &u_prev, &mut u).unwrap();
                 let mut v = rhs.clone();
                 ws.hessian_solve(&mut v);
-                out.push((u, v));
+                // The fused entry point on the same workspace (a fresh factor).
+                let mut uf = vec![0.0; n * nu];
+                ws.factor_solve(
+                    cs.a.as_ref(),
+                    cs.b.as_ref(),
+                    cs.c.as_ref(),
+                    cs.sy.as_ref(),
+                    cs.su.as_ref(),
+                    cs.sf.as_ref().map(|m| m.as_ref()),
+                    sdu.as_ref().map(|m| m.as_ref()),
+                    &cs.x,
+                    &cs.w,
+                    &u_prev,
+                    &mut uf,
+                )
+                .unwrap();
+                out.push((u, v, uf));
             }
             let (eu, ev) = (rel_err(&out[1].0, &out[0].0), rel_err(&out[1].1, &out[0].1));
+            let ef = rel_err(&out[1].2, &out[0].2);
             assert!(
-                eu <= 1e-13 && ev <= 1e-13,
-                "dims {:?}: {eu:e} {ev:e}",
+                eu <= 1e-13 && ev <= 1e-13 && ef <= 1e-13,
+                "dims {:?}: {eu:e} {ev:e} {ef:e}",
                 (nx, nu, ny)
             );
         }
     }
+}
+
+/// `factor` + `solve` on a fresh workspace for the case (the reference for `factor_solve`).
+fn factor_then_solve(
+    cs: &Case,
+    sdu: Option<&Mat<f64>>,
+    u_prev: &[f64],
+    n: usize,
+) -> (SqrtWorkspace, Vec<f64>) {
+    let (nx, nu, ny) = (cs.a.nrows(), cs.b.ncols(), cs.c.nrows());
+    let mut ws = SqrtWorkspace::new(nx, nu, ny, n, cs.sf.is_some(), sdu.is_some());
+    ws.factor(
+        cs.a.as_ref(),
+        cs.b.as_ref(),
+        cs.c.as_ref(),
+        cs.sy.as_ref(),
+        cs.su.as_ref(),
+        cs.sf.as_ref().map(|m| m.as_ref()),
+        sdu.map(|m| m.as_ref()),
+    )
+    .unwrap();
+    let mut u = vec![0.0; n * nu];
+    ws.solve(&cs.x, &cs.w, u_prev, &mut u).unwrap();
+    (ws, u)
+}
+
+#[test]
+fn factor_solve_equals_factor_then_solve() {
+    // The fused sweep against the two calls, and the factor it leaves against factor's: a later
+    // solve (new data) and hessian_solve. Both paths of the workspace's default SIMD choice.
+    let mut rng = Rng(1415);
+    let mut worst = 0.0f64;
+    for (nx, nu, ny) in DIMS {
+        for eig in [STABLE, UNSTABLE] {
+            for (term, rate) in [(false, false), (true, false), (false, true), (true, true)] {
+                for n in [1, 2, 10, 33] {
+                    let cs = case(&mut rng, (nx, nu, ny, n), eig, term);
+                    let sdu = rate.then(|| rng.weight(nu, 0.3));
+                    let u_prev = rng.vec(nu);
+                    let (mut wref, uref) = factor_then_solve(&cs, sdu.as_ref(), &u_prev, n);
+                    let mut ws = SqrtWorkspace::new(nx, nu, ny, n, term, rate);
+                    let mut u = vec![f64::NAN; n * nu];
+                    ws.factor_solve(
+                        cs.a.as_ref(),
+                        cs.b.as_ref(),
+                        cs.c.as_ref(),
+                        cs.sy.as_ref(),
+                        cs.su.as_ref(),
+                        cs.sf.as_ref().map(|m| m.as_ref()),
+                        sdu.as_ref().map(|m| m.as_ref()),
+                        &cs.x,
+                        &cs.w,
+                        if rate { &u_prev } else { &[] },
+                        &mut u,
+                    )
+                    .unwrap();
+                    let label = format!(
+                        "dims {:?} eig {eig:?} terminal {term} rate {rate} N {n}",
+                        (nx, nu, ny)
+                    );
+                    let e = rel_err(&u, &uref);
+                    // Two backward-stable solves differ by about ε·cond(M): 1e-13 on the stable
+                    // plants, on the unstable ones (cond(M) up to ~1e6 at N = 33) 1e-14·cond(M).
+                    let tol = if eig == STABLE {
+                        1e-13
+                    } else {
+                        let sv = dense(&cs, sdu.as_ref(), &u_prev, n)
+                            .m
+                            .singular_values()
+                            .unwrap();
+                        1e-13f64.max(1e-14 * sv[0] / sv[sv.len() - 1])
+                    };
+                    assert!(
+                        e <= tol,
+                        "{label}: factor_solve vs factor + solve {e:e} > {tol:e}"
+                    );
+                    // A later solve with other data from the fused factor.
+                    let (x2, w2, up2) = (rng.vec(nx), rng.vec(n * ny), rng.vec(nu));
+                    let (mut a2, mut b2) = (vec![0.0; n * nu], vec![0.0; n * nu]);
+                    ws.solve(&x2, &w2, &up2, &mut a2).unwrap();
+                    wref.solve(&x2, &w2, &up2, &mut b2).unwrap();
+                    let es = rel_err(&a2, &b2);
+                    assert!(es <= 1e-13, "{label}: solve after factor_solve {es:e}");
+                    let rhs = rng.vec(n * nu);
+                    let (mut h1, mut h2) = (rhs.clone(), rhs);
+                    ws.hessian_solve(&mut h1);
+                    wref.hessian_solve(&mut h2);
+                    let eh = rel_err(&h1, &h2);
+                    assert!(
+                        eh <= 1e-13,
+                        "{label}: hessian_solve after factor_solve {eh:e}"
+                    );
+                    worst = worst.max(e).max(es).max(eh);
+                }
+            }
+        }
+    }
+    println!("worst relative difference {worst:e}");
+}
+
+#[test]
+fn factor_solve_rejects_what_factor_and_solve_reject() {
+    let (a, b, c, x) = robot_model();
+    let n = 5;
+    let (sy, su, zero) = (diag(3, 1.0), diag(4, 1e-4), Mat::<f64>::zeros(4, 4));
+    let w = vec![0.1; n * 3];
+    let mut ws = SqrtWorkspace::new(6, 4, 3, n, false, false);
+    let mut u = vec![0.0; n * 4];
+    // Bad factor arguments: the error factor gives, word for word.
+    let cases: [(MatRef<'_, f64>, MatRef<'_, f64>, Option<MatRef<'_, f64>>); 3] = [
+        (c.as_ref(), su.as_ref(), None),
+        (b.as_ref(), zero.as_ref(), None),
+        (b.as_ref(), su.as_ref(), Some(su.as_ref())),
+    ];
+    for (bb, suu, sdu) in cases {
+        let want = ws
+            .factor(a.as_ref(), bb, c.as_ref(), sy.as_ref(), suu, None, sdu)
+            .unwrap_err();
+        let got = ws
+            .factor_solve(
+                a.as_ref(),
+                bb,
+                c.as_ref(),
+                sy.as_ref(),
+                suu,
+                None,
+                sdu,
+                &x,
+                &w,
+                &[],
+                &mut u,
+            )
+            .unwrap_err();
+        assert_eq!(got.to_string(), want.to_string());
+        // No usable factor is left behind.
+        assert!(ws.solve(&x, &w, &[], &mut u).is_err());
+        let mut v = vec![1.0; n * 4];
+        ws.hessian_solve(&mut v);
+        assert!(v.iter().all(|v| v.is_nan()));
+    }
+    // Bad data: the error solve gives.
+    let mut call = |x: &[f64], w: &[f64], u: &mut [f64]| {
+        ws.factor_solve(
+            a.as_ref(),
+            b.as_ref(),
+            c.as_ref(),
+            sy.as_ref(),
+            su.as_ref(),
+            None,
+            None,
+            x,
+            w,
+            &[],
+            u,
+        )
+    };
+    let short = call(&x[..5], &w, &mut u);
+    assert!(
+        matches!(short, Err(mpctune::Error::Shape { name: "x", .. })),
+        "{short:?}"
+    );
+    let short = call(&x, &w[1..], &mut u);
+    assert!(
+        matches!(short, Err(mpctune::Error::Shape { name: "w", .. })),
+        "{short:?}"
+    );
+    let short = call(&x, &w, &mut u[1..]);
+    assert!(
+        matches!(short, Err(mpctune::Error::Shape { name: "u", .. })),
+        "{short:?}"
+    );
+    let mut wr = SqrtWorkspace::new(6, 4, 3, n, false, true);
+    let sdu = diag(4, 1e-2);
+    let short = wr.factor_solve(
+        a.as_ref(),
+        b.as_ref(),
+        c.as_ref(),
+        sy.as_ref(),
+        su.as_ref(),
+        None,
+        Some(sdu.as_ref()),
+        &x,
+        &w,
+        &[0.0; 3],
+        &mut u,
+    );
+    assert!(
+        matches!(short, Err(mpctune::Error::Shape { name: "u_prev", .. })),
+        "{short:?}"
+    );
+    // A non-finite reference: the solve's message.
+    let mut bad = w.clone();
+    bad[4] = f64::INFINITY;
+    let e = call(&x, &bad, &mut u).unwrap_err().to_string();
+    assert!(e.contains("non-finite input"), "{e}");
 }

@@ -30,7 +30,12 @@
 //!
 //! [`SqrtWorkspace::factor`] does everything that depends on the model and the weights only;
 //! [`SqrtWorkspace::solve`] applies the stored reflectors to the data (`x`, `w`, `u_prev`).
-//! All buffers are sized in [`SqrtWorkspace::new`]; neither call allocates.
+//! [`SqrtWorkspace::factor_solve`] (the control step's call) does both in one backward sweep:
+//! the right-hand side column `[0; Sy w_{i+1}; r_{i+1}]` is appended to every stage matrix and
+//! transformed by the QR's own trailing-column updates (the augmented least-squares QR), so
+//! that `[ζ_i; r_i]` falls out of the factorisation, no reflector is applied afterwards and the
+//! Gram entries of [`SqrtWorkspace::solve`]'s compact apply are only formed should a `solve`
+//! follow. All buffers are sized in [`SqrtWorkspace::new`]; no call allocates.
 
 use faer::MatRef;
 
@@ -91,6 +96,9 @@ pub struct SqrtWorkspace {
     zv: Vec<f64>,
     zt: Vec<f64>,
     factored: bool,
+    /// `gram` holds the Gram entries of the current factor ([`SqrtWorkspace::factor`] forms
+    /// them, [`SqrtWorkspace::factor_solve`] does not; [`SqrtWorkspace::solve`] forms them then).
+    gram_ready: bool,
     /// Use the AVX2 + FMA instantiation.
     simd: bool,
 }
@@ -138,9 +146,12 @@ fn rows<const MP: usize>(m: usize) -> usize {
 /// so that no division sits between a column's norm and the update of the next column, and the
 /// dots of column `j` with the trailing columns run beside its norm. `f` receives the scaled
 /// Gram entries `f[l·c + j] = g_j u_jᵀ u_l` (`l < j`) that [`apply_stage`] needs; `d` is
-/// scratch of length ≥ `c`.
+/// scratch of length ≥ `c`. With `FUSED` the Gram entries are not formed (`f` untouched) and
+/// the reflectors are applied to the extra column `rhs` (length `m`) as to the trailing
+/// columns, so that it leaves as `Qᵀ rhs` (the augmented least-squares QR).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
-fn stage_qr<const FMA: bool, const MP: usize>(
+fn stage_qr<const FMA: bool, const MP: usize, const FUSED: bool>(
     m: usize,
     c: usize,
     st: &mut [f64],
@@ -148,6 +159,7 @@ fn stage_qr<const FMA: bool, const MP: usize>(
     g: &mut [f64],
     f: &mut [f64],
     d: &mut [f64],
+    rhs: &mut [f64],
 ) {
     let m = rows::<MP>(m);
     for j in 0..c {
@@ -162,10 +174,17 @@ fn stage_qr<const FMA: bool, const MP: usize>(
         for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
             *dk = dot8_with::<FMA>(u, ck);
         }
+        let db = if FUSED {
+            dot8_with::<FMA>(u, &rhs[..m])
+        } else {
+            0.0
+        };
         if sq == 0.0 {
             g[j] = 0.0;
-            for l in 0..j {
-                f[l * c + j] = 0.0;
+            if !FUSED {
+                for l in 0..j {
+                    f[l * c + j] = 0.0;
+                }
             }
             continue;
         }
@@ -187,8 +206,42 @@ fn stage_qr<const FMA: bool, const MP: usize>(
             let s = gj * madd::<FMA>(uj, ck[j], *dk);
             axpy8_with::<FMA>(-s, u, ck);
         }
+        if FUSED {
+            let s = gj * madd::<FMA>(uj, rhs[j], db);
+            axpy8_with::<FMA>(-s, u, &mut rhs[..m]);
+        } else {
+            for (l, ul) in done.chunks_exact(m).enumerate() {
+                f[l * c + j] = gj * dot8_with::<FMA>(u, ul);
+            }
+        }
+    }
+}
+
+/// The scaled Gram entries `f[l·c + j] = g_j u_jᵀ u_l` (`l < j`) of one stage from its stored
+/// reflectors, exactly as [`stage_qr`] forms them (same dots, so the same bits): for a
+/// [`SqrtWorkspace::solve`] after a [`SqrtWorkspace::factor_solve`].
+#[inline(always)]
+fn stage_gram<const FMA: bool, const MP: usize>(
+    m: usize,
+    c: usize,
+    us: &[f64],
+    g: &[f64],
+    f: &mut [f64],
+) {
+    let m = rows::<MP>(m);
+    for j in 0..c {
+        let (done, rest) = us.split_at(j * m);
+        let u = &rest[..m];
         for (l, ul) in done.chunks_exact(m).enumerate() {
-            f[l * c + j] = gj * dot8_with::<FMA>(u, ul);
+            f[l * c + j] = if g[j] == 0.0 {
+                0.0
+            } else {
+                match m {
+                    16 => g[j] * vdot::<FMA, 4>(&vload(u), &vload(ul)),
+                    24 => g[j] * vdot::<FMA, 6>(&vload(u), &vload(ul)),
+                    _ => g[j] * dot8_with::<FMA>(u, ul),
+                }
+            };
         }
     }
 }
@@ -392,13 +445,14 @@ fn build_col<const FMA: bool, const NV: usize>(top: &[f64], b: &[f64], r: &[f64]
 
 /// [`stage_qr`] on `NV = m/4` lane groups known at compile time.
 #[inline(always)]
-fn stage_qr_v<const FMA: bool, const NV: usize>(
+fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     c: usize,
     st: &mut [f64],
     us: &mut [f64],
     g: &mut [f64],
     f: &mut [f64],
     d: &mut [f64],
+    rhs: &mut [f64],
 ) {
     let m = 4 * NV;
     for j in 0..c {
@@ -414,11 +468,18 @@ fn stage_qr_v<const FMA: bool, const NV: usize>(
         for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
             *dk = vdot::<FMA, NV>(&u, &vload(ck));
         }
+        let db = if FUSED {
+            vdot::<FMA, NV>(&u, &vload(rhs))
+        } else {
+            0.0
+        };
         if sq == 0.0 {
             vstore(&u, &mut rest[..m]);
             g[j] = 0.0;
-            for l in 0..j {
-                f[l * c + j] = 0.0;
+            if !FUSED {
+                for l in 0..j {
+                    f[l * c + j] = 0.0;
+                }
             }
             continue;
         }
@@ -439,14 +500,24 @@ fn stage_qr_v<const FMA: bool, const NV: usize>(
             }
             vstore(&cv, ck);
         }
+        if FUSED {
+            let s = gj * madd::<FMA>(uj, rhs[j], db);
+            let mut bv: [V4; NV] = vload(rhs);
+            for v in 0..NV {
+                bv[v] = V4::fms::<FMA>(-s, u[v], bv[v]);
+            }
+            vstore(&bv, rhs);
+        }
         vstore(&u, &mut rest[..m]);
         let mut rv = cv;
         for (v, x) in rv.iter_mut().enumerate() {
             *x = x.put::<FMA>(4 * v, j, beta, true);
         }
         vstore(&rv, col);
-        for (l, ul) in done.chunks_exact(m).enumerate() {
-            f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
+        if !FUSED {
+            for (l, ul) in done.chunks_exact(m).enumerate() {
+                f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
+            }
         }
     }
 }
@@ -587,6 +658,7 @@ impl SqrtWorkspace {
             zv,
             zt,
             factored: false,
+            gram_ready: false,
             simd: simd::enabled(),
         }
     }
@@ -619,9 +691,153 @@ impl SqrtWorkspace {
         sf: Option<MatRef<'_, f64>>,
         sdu: Option<MatRef<'_, f64>>,
     ) -> Result<()> {
-        let (nx, nu, ny, nz, m0, m) = (self.nx, self.nu, self.ny, self.nz, self.m0, self.m);
-
         self.factored = false;
+        self.check_factor(a, b, c, sy, su, sf, sdu)?;
+        self.prepare(a, b, c, sy, su, sf, sdu);
+        let (dmin, dmax) = self.run_stages();
+        Self::pivots(dmin, dmax)?;
+        self.factored = true;
+        self.gram_ready = true;
+        Ok(())
+    }
+
+    /// [`SqrtWorkspace::factor`] followed by [`SqrtWorkspace::solve`] on the same data, in one
+    /// backward sweep: the right-hand side `[0; Sy w_{i+1}; r_{i+1}]` rides along as one more
+    /// column of every stage QR, so that `[ζ_i; r_i]` falls out of the factorisation (the
+    /// augmented least-squares QR) and no reflector is applied afterwards. The same arguments,
+    /// checks (all of them before any work) and errors as the two calls; on success the factor
+    /// serves later [`SqrtWorkspace::solve`] and [`SqrtWorkspace::hessian_solve`] calls as one
+    /// from `factor` would. On error `u` is unspecified.
+    #[allow(clippy::too_many_arguments)]
+    pub fn factor_solve(
+        &mut self,
+        a: MatRef<'_, f64>,
+        b: MatRef<'_, f64>,
+        c: MatRef<'_, f64>,
+        sy: MatRef<'_, f64>,
+        su: MatRef<'_, f64>,
+        sf: Option<MatRef<'_, f64>>,
+        sdu: Option<MatRef<'_, f64>>,
+        x: &[f64],
+        w: &[f64],
+        u_prev: &[f64],
+        u: &mut [f64],
+    ) -> Result<()> {
+        self.factored = false;
+        self.check_factor(a, b, c, sy, su, sf, sdu)?;
+        self.check_solve(x, w, u_prev, u)?;
+        self.prepare(a, b, c, sy, su, sf, sdu);
+        #[cfg(target_arch = "x86_64")]
+        let (dmin, dmax) = if self.simd {
+            // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
+            unsafe { self.fused_avx2(x, w, u_prev, u) }
+        } else {
+            self.fused_impl::<false>(x, w, u_prev, u)
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let (dmin, dmax) = self.fused_impl::<false>(x, w, u_prev, u);
+        Self::pivots(dmin, dmax)?;
+        self.factored = true;
+        self.gram_ready = false;
+        Self::finite(u)
+    }
+
+    /// # Safety
+    /// The CPU must support AVX2 and FMA.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn fused_avx2(
+        &mut self,
+        x: &[f64],
+        w: &[f64],
+        u_prev: &[f64],
+        u: &mut [f64],
+    ) -> (f64, f64) {
+        self.fused_impl::<true>(x, w, u_prev, u)
+    }
+
+    /// The fused backward sweep, then (with acceptable pivots) the forward sweep of
+    /// [`SqrtWorkspace::solve`]; returns the smallest and largest `|R_uu,ii|`.
+    #[inline(always)]
+    fn fused_impl<const FMA: bool>(
+        &mut self,
+        x: &[f64],
+        w: &[f64],
+        u_prev: &[f64],
+        u: &mut [f64],
+    ) -> (f64, f64) {
+        let (dmin, dmax) = match self.m {
+            16 => self.stages::<FMA, 16, true>(w, u),
+            24 => self.stages::<FMA, 24, true>(w, u),
+            _ => self.stages::<FMA, 0, true>(w, u),
+        };
+        if Self::pivots(dmin, dmax).is_ok() {
+            self.start(x, u_prev);
+            self.forward::<FMA>(u);
+        }
+        (dmin, dmax)
+    }
+
+    /// `z_0 = [x; u_prev]` into `zv`.
+    fn start(&mut self, x: &[f64], u_prev: &[f64]) {
+        let nx = self.nx;
+        self.zv[..nx].copy_from_slice(x);
+        if self.rate {
+            self.zv[nx..].copy_from_slice(u_prev);
+        }
+    }
+
+    /// The singularity test of [`SqrtWorkspace::factor`] on the pivot range.
+    fn pivots(dmin: f64, dmax: f64) -> Result<()> {
+        if dmin.is_nan() || !dmax.is_finite() || dmin <= MIN_PIVOT_RATIO * dmax {
+            return Err(numerical(
+                "square-root solve",
+                format!(
+                    "the criterion is singular in u (min/max |R_uu,ii| = {dmin:.1e}/{dmax:.1e} \
+                     ≤ {MIN_PIVOT_RATIO:.0e}); check qu"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The non-finite test of [`SqrtWorkspace::solve`] on its result.
+    fn finite(u: &[f64]) -> Result<()> {
+        if u.iter().all(|v| v.is_finite()) {
+            Ok(())
+        } else {
+            let i = u.iter().position(|v| !v.is_finite()).unwrap_or(0);
+            Err(numerical(
+                "square-root solve",
+                format!("the solve produced a non-finite input u[{i}] = {}", u[i]),
+            ))
+        }
+    }
+
+    /// The argument checks of [`SqrtWorkspace::solve`].
+    fn check_solve(&self, x: &[f64], w: &[f64], u_prev: &[f64], u: &[f64]) -> Result<()> {
+        check_len("x", x, self.nx)?;
+        check_len("w", w, self.n * self.ny)?;
+        check_len("u", u, self.n * self.nu)?;
+        if self.rate {
+            check_len("u_prev", u_prev, self.nu)?;
+        }
+        Ok(())
+    }
+
+    /// The argument checks of [`SqrtWorkspace::factor`].
+    #[allow(clippy::too_many_arguments)]
+    fn check_factor(
+        &self,
+        a: MatRef<'_, f64>,
+        b: MatRef<'_, f64>,
+        c: MatRef<'_, f64>,
+        sy: MatRef<'_, f64>,
+        su: MatRef<'_, f64>,
+        sf: Option<MatRef<'_, f64>>,
+        sdu: Option<MatRef<'_, f64>>,
+    ) -> Result<()> {
+        let (nx, nu, ny) = (self.nx, self.nu, self.ny);
         check("a", a, nx, nx)?;
         check("b", b, nx, nu)?;
         check("c", c, ny, nx)?;
@@ -651,6 +867,23 @@ impl SqrtWorkspace {
                 ))
             }
         }
+        Ok(())
+    }
+
+    /// Sets up, from checked arguments of [`SqrtWorkspace::factor`], everything its backward
+    /// sweep starts from: the copies of `A`, `B`, `Sy`, the fixed rows, `[B̄ Ā]`, `R_N`.
+    #[allow(clippy::too_many_arguments)]
+    fn prepare(
+        &mut self,
+        a: MatRef<'_, f64>,
+        b: MatRef<'_, f64>,
+        c: MatRef<'_, f64>,
+        sy: MatRef<'_, f64>,
+        su: MatRef<'_, f64>,
+        sf: Option<MatRef<'_, f64>>,
+        sdu: Option<MatRef<'_, f64>>,
+    ) {
+        let (nx, nu, ny, nz, m0, m) = (self.nx, self.nu, self.ny, self.nz, self.m0, self.m);
         copy_col_major(a, &mut self.a);
         copy_col_major(b, &mut self.b);
         copy_col_major(sy, &mut self.sy);
@@ -713,28 +946,36 @@ impl SqrtWorkspace {
                 }
             }
         }
-        let (dmin, dmax) = self.run_stages();
-        if dmin.is_nan() || !dmax.is_finite() || dmin <= MIN_PIVOT_RATIO * dmax {
-            return Err(numerical(
-                "square-root solve",
-                format!(
-                    "the criterion is singular in u (min/max |R_uu,ii| = {dmin:.1e}/{dmax:.1e} \
-                     ≤ {MIN_PIVOT_RATIO:.0e}); check qu"
-                ),
-            ));
-        }
-        self.factored = true;
-        Ok(())
     }
 
     /// The backward sweep of [`SqrtWorkspace::factor`] over the stages, from `R_N` in `rnext`;
-    /// returns the smallest and largest `|R_uu,ii|`.
+    /// returns the smallest and largest `|R_uu,ii|`. With `FUSED` (for
+    /// [`SqrtWorkspace::factor_solve`]) the right-hand side `[0; Sy w_{i+1}; r_{i+1}]` is the
+    /// extra column of every stage QR, `ζ_i` goes into `u` (N·nu) and `r_i` is carried in `zv`
+    /// (from `r_N = 0`); the Gram entries are not formed. Without it `w`, `u` are not read.
     #[inline(always)]
-    fn stages<const FMA: bool, const MP: usize>(&mut self) -> (f64, f64) {
-        let (nu, nz, m0, cc) = (self.nu, self.nz, self.m0, self.c);
+    fn stages<const FMA: bool, const MP: usize, const FUSED: bool>(
+        &mut self,
+        w: &[f64],
+        u: &mut [f64],
+    ) -> (f64, f64) {
+        let (nu, ny, nz, m0, cc) = (self.nu, self.ny, self.nz, self.m0, self.c);
         let m = rows::<MP>(self.m);
+        let ry = m0 - ny;
         let (mut dmin, mut dmax) = (f64::INFINITY, 0.0f64);
+        if FUSED {
+            self.zv.fill(0.0);
+        }
         for i in (0..self.n).rev() {
+            let rhs = &mut self.rhs[..m];
+            if FUSED {
+                rhs.fill(0.0);
+                let wi = &w[i * ny..(i + 1) * ny];
+                for k in 0..ny {
+                    axpy_with::<FMA>(wi[k], &self.sy[k * ny..(k + 1) * ny], &mut rhs[ry..m0]);
+                }
+                rhs[m0..m0 + nz].copy_from_slice(&self.zv);
+            }
             let st = &mut self.stages[i * m * cc..(i + 1) * m * cc];
             // Column q = top[:, q] + Σ_k bz[k, q] R_{i+1}[:, k] (R_{i+1} already in rows m0..).
             for ((col, tq), bq) in st
@@ -756,10 +997,15 @@ impl SqrtWorkspace {
             let us = &mut self.vs[i * m * cc..(i + 1) * m * cc];
             let g = &mut self.taus[i * cc..(i + 1) * cc];
             let f = &mut self.gram[i * cc * cc..(i + 1) * cc * cc];
+            let d = &mut self.scratch;
             match MP {
-                16 => stage_qr_v::<FMA, 4>(cc, st, us, g, f, &mut self.scratch),
-                24 => stage_qr_v::<FMA, 6>(cc, st, us, g, f, &mut self.scratch),
-                _ => stage_qr::<FMA, MP>(m, cc, st, us, g, f, &mut self.scratch),
+                16 => stage_qr_v::<FMA, 4, FUSED>(cc, st, us, g, f, d, rhs),
+                24 => stage_qr_v::<FMA, 6, FUSED>(cc, st, us, g, f, d, rhs),
+                _ => stage_qr::<FMA, MP, FUSED>(m, cc, st, us, g, f, d, rhs),
+            }
+            if FUSED {
+                u[i * nu..(i + 1) * nu].copy_from_slice(&rhs[..nu]);
+                self.zv.copy_from_slice(&rhs[nu..nu + nz]);
             }
             for d in 0..nu {
                 let v = st[d * m + d];
@@ -780,9 +1026,9 @@ impl SqrtWorkspace {
     #[inline(always)]
     fn stages_any<const FMA: bool>(&mut self) -> (f64, f64) {
         match self.m {
-            16 => self.stages::<FMA, 16>(),
-            24 => self.stages::<FMA, 24>(),
-            _ => self.stages::<FMA, 0>(),
+            16 => self.stages::<FMA, 16, false>(&[], &mut []),
+            24 => self.stages::<FMA, 24, false>(&[], &mut []),
+            _ => self.stages::<FMA, 0, false>(&[], &mut []),
         }
     }
 
@@ -811,12 +1057,7 @@ impl SqrtWorkspace {
         if !self.factored {
             return Err(numerical("square-root solve", "no valid factor"));
         }
-        check_len("x", x, self.nx)?;
-        check_len("w", w, self.n * self.ny)?;
-        check_len("u", u, self.n * self.nu)?;
-        if self.rate {
-            check_len("u_prev", u_prev, self.nu)?;
-        }
+        self.check_solve(x, w, u_prev, u)?;
         #[cfg(target_arch = "x86_64")]
         if self.simd {
             // SAFETY: `simd` is only set when AVX2 and FMA were detected on this CPU.
@@ -826,15 +1067,7 @@ impl SqrtWorkspace {
         }
         #[cfg(not(target_arch = "x86_64"))]
         self.solve_impl::<false>(x, w, u_prev, u);
-        if u.iter().all(|v| v.is_finite()) {
-            Ok(())
-        } else {
-            let i = u.iter().position(|v| !v.is_finite()).unwrap_or(0);
-            Err(numerical(
-                "square-root solve",
-                format!("the solve produced a non-finite input u[{i}] = {}", u[i]),
-            ))
-        }
+        Self::finite(u)
     }
 
     /// # Safety
@@ -848,18 +1081,34 @@ impl SqrtWorkspace {
     /// The sweeps of [`SqrtWorkspace::solve`] on checked arguments.
     #[inline(always)]
     fn solve_impl<const FMA: bool>(&mut self, x: &[f64], w: &[f64], u_prev: &[f64], u: &mut [f64]) {
+        if !self.gram_ready {
+            self.grams::<FMA>();
+            self.gram_ready = true;
+        }
         match self.m {
             16 => self.backward::<FMA, 16>(w, u),
             24 => self.backward::<FMA, 24>(w, u),
             _ => self.backward::<FMA, 0>(w, u),
         }
-        let nx = self.nx;
         // Forward from z_0 = [x; u_prev].
-        self.zv[..nx].copy_from_slice(x);
-        if self.rate {
-            self.zv[nx..].copy_from_slice(u_prev);
-        }
+        self.start(x, u_prev);
         self.forward::<FMA>(u);
+    }
+
+    /// Every stage's Gram entries from its stored reflectors ([`stage_gram`]).
+    #[inline(always)]
+    fn grams<const FMA: bool>(&mut self) {
+        let (m, cc) = (self.m, self.c);
+        for i in 0..self.n {
+            let us = &self.vs[i * m * cc..(i + 1) * m * cc];
+            let g = &self.taus[i * cc..(i + 1) * cc];
+            let f = &mut self.gram[i * cc * cc..(i + 1) * cc * cc];
+            match m {
+                16 => stage_gram::<FMA, 16>(m, cc, us, g, f),
+                24 => stage_gram::<FMA, 24>(m, cc, us, g, f),
+                _ => stage_gram::<FMA, 0>(m, cc, us, g, f),
+            }
+        }
     }
 
     /// The backward sweep of [`SqrtWorkspace::solve`]: per stage

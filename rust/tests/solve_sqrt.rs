@@ -690,6 +690,8 @@ fn factor_solve_equals_factor_then_solve() {
     println!("worst relative difference {worst:e}");
 }
 
+type Mr<'a> = MatRef<'a, f64>;
+
 #[test]
 fn factor_solve_rejects_what_factor_and_solve_reject() {
     let (a, b, c, x) = robot_model();
@@ -699,7 +701,8 @@ fn factor_solve_rejects_what_factor_and_solve_reject() {
     let mut ws = SqrtWorkspace::new(6, 4, 3, n, false, false);
     let mut u = vec![0.0; n * 4];
     // Bad factor arguments: the error factor gives, word for word.
-    let cases: [(MatRef<'_, f64>, MatRef<'_, f64>, Option<MatRef<'_, f64>>); 3] = [
+    // (B, Su, Sdu): B of the wrong shape, Su = 0 (singular), Sdu to a workspace without rate.
+    let cases: [(Mr, Mr, Option<Mr>); 3] = [
         (c.as_ref(), su.as_ref(), None),
         (b.as_ref(), zero.as_ref(), None),
         (b.as_ref(), su.as_ref(), Some(su.as_ref())),

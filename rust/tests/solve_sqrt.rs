@@ -565,20 +565,7 @@ fn simd_and_portable_paths_agree() {
                 ws.hessian_solve(&mut v);
                 // The fused entry point on the same workspace (a fresh factor).
                 let mut uf = vec![0.0; n * nu];
-                ws.factor_solve(
-                    cs.a.as_ref(),
-                    cs.b.as_ref(),
-                    cs.c.as_ref(),
-                    cs.sy.as_ref(),
-                    cs.su.as_ref(),
-                    cs.sf.as_ref().map(|m| m.as_ref()),
-                    sdu.as_ref().map(|m| m.as_ref()),
-                    &cs.x,
-                    &cs.w,
-                    &u_prev,
-                    &mut uf,
-                )
-                .unwrap();
+                fused(&mut ws, &cs, sdu.as_ref(), &u_prev, &mut uf).unwrap();
                 out.push((u, v, uf));
             }
             let (eu, ev) = (rel_err(&out[1].0, &out[0].0), rel_err(&out[1].1, &out[0].1));
@@ -590,6 +577,29 @@ fn simd_and_portable_paths_agree() {
             );
         }
     }
+}
+
+/// `factor_solve` of the case on `ws`, with the rate weight `sdu` and `u_prev`.
+fn fused(
+    ws: &mut SqrtWorkspace,
+    cs: &Case,
+    sdu: Option<&Mat<f64>>,
+    u_prev: &[f64],
+    u: &mut [f64],
+) -> mpctune::Result<()> {
+    ws.factor_solve(
+        cs.a.as_ref(),
+        cs.b.as_ref(),
+        cs.c.as_ref(),
+        cs.sy.as_ref(),
+        cs.su.as_ref(),
+        cs.sf.as_ref().map(|m| m.as_ref()),
+        sdu.map(|m| m.as_ref()),
+        &cs.x,
+        &cs.w,
+        u_prev,
+        u,
+    )
 }
 
 /// `factor` + `solve` on a fresh workspace for the case (the reference for `factor_solve`).
@@ -632,20 +642,8 @@ fn factor_solve_equals_factor_then_solve() {
                     let (mut wref, uref) = factor_then_solve(&cs, sdu.as_ref(), &u_prev, n);
                     let mut ws = SqrtWorkspace::new(nx, nu, ny, n, term, rate);
                     let mut u = vec![f64::NAN; n * nu];
-                    ws.factor_solve(
-                        cs.a.as_ref(),
-                        cs.b.as_ref(),
-                        cs.c.as_ref(),
-                        cs.sy.as_ref(),
-                        cs.su.as_ref(),
-                        cs.sf.as_ref().map(|m| m.as_ref()),
-                        sdu.as_ref().map(|m| m.as_ref()),
-                        &cs.x,
-                        &cs.w,
-                        if rate { &u_prev } else { &[] },
-                        &mut u,
-                    )
-                    .unwrap();
+                    let up: &[f64] = if rate { &u_prev } else { &[] };
+                    fused(&mut ws, &cs, sdu.as_ref(), up, &mut u).unwrap();
                     let label = format!(
                         "dims {:?} eig {eig:?} terminal {term} rate {rate} N {n}",
                         (nx, nu, ny)

@@ -522,6 +522,18 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     }
 }
 
+/// The scalar middle of [`apply_stage`]: `s_j −= Σ_{l<j} f_lj s_l` in place, in order `l`, then
+/// `j` (`f` the stage's c × c Gram block, row-major by `l`).
+#[inline(always)]
+fn gram_recurrence<const FMA: bool>(c: usize, f: &[f64], s: &mut [f64]) {
+    for l in 0..c {
+        let sl = s[l];
+        for j in l + 1..c {
+            s[j] = madd::<FMA>(-f[l * c + j], sl, s[j]);
+        }
+    }
+}
+
 /// [`apply_stage`] on `NV = m/4` lane groups known at compile time.
 #[inline(always)]
 fn apply_stage_v<const FMA: bool, const NV: usize>(
@@ -538,12 +550,7 @@ fn apply_stage_v<const FMA: bool, const NV: usize>(
     for ((sj, uj), &gj) in s.iter_mut().zip(us.chunks_exact(m)).zip(g) {
         *sj = gj * vdot::<FMA, NV>(&vload(uj), &bv);
     }
-    for l in 0..c {
-        let sl = s[l];
-        for j in l + 1..c {
-            s[j] = madd::<FMA>(-f[l * c + j], sl, s[j]);
-        }
-    }
+    gram_recurrence::<FMA>(c, f, s);
     for (&sl, ul) in s.iter().zip(us.chunks_exact(m)) {
         let uv: [V4; NV] = vload(ul);
         for v in 0..NV {
@@ -573,12 +580,7 @@ fn apply_stage<const FMA: bool, const MP: usize>(
     for ((sj, uj), &gj) in s.iter_mut().zip(us.chunks_exact(m)).zip(g) {
         *sj = gj * dot8_with::<FMA>(uj, b);
     }
-    for l in 0..c {
-        let sl = s[l];
-        for j in l + 1..c {
-            s[j] = madd::<FMA>(-f[l * c + j], sl, s[j]);
-        }
-    }
+    gram_recurrence::<FMA>(c, f, s);
     for (&sl, ul) in s.iter().zip(us.chunks_exact(m)) {
         axpy8_with::<FMA>(-sl, ul, b);
     }

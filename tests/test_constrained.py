@@ -788,9 +788,10 @@ def test_pickle_and_deepcopy_continue_bit_identically(backend, how):
     ws = 2.0 * rng.standard_normal((30, 8, 2))
     for k in range(10):
         ctrl.step(xs[k], ws[k])
-    assert ctrl.active_constraints
+    assert ctrl.active_constraints and ctrl.qp_iterations > 0
     other = pickle.loads(pickle.dumps(ctrl)) if how == "pickle" else copy.deepcopy(ctrl)
-    for attr in ("limits", "qdu", "du_max", "u_min", "u_max", "active_constraints", "status"):
+    attrs = ("limits", "qdu", "du_max", "u_min", "u_max", "active_constraints", "status")
+    for attr in (*attrs, "qp_iterations"):
         va, vb = getattr(ctrl, attr), getattr(other, attr)
         assert np.array_equal(va, vb) if isinstance(va, np.ndarray) else va == vb, attr
     for k in range(10, 30):
@@ -799,6 +800,35 @@ def test_pickle_and_deepcopy_continue_bit_identically(backend, how):
         assert np.array_equal(ctrl.prediction, other.prediction), k
         assert ctrl.active_constraints == other.active_constraints, k
         assert ctrl.qp_iterations == other.qp_iterations, k
+
+
+@pytest.mark.parametrize("backend", [mt, ref], ids=["core", "twin"])
+def test_qp_iterations_are_state(backend):
+    """The count of the last constrained solve is part of the state: ``reset`` clears it and a
+    payload written before it was (no ``"qp_iterations"`` key) restores it as 0."""
+    ctrl = _small(backend, u_min=-0.2, u_max=0.3, du_max=0.05)
+    for k in range(4):
+        ctrl.step([1.0 - 0.1 * k, 0.0], [2.0])
+    assert ctrl.qp_iterations > 0
+    func, args = ctrl.__reduce__()[:2]
+    payload = copy.deepcopy(args[0])
+    assert payload["state"]["qp_iterations"] == ctrl.qp_iterations
+    del payload["state"]["qp_iterations"]
+    assert func(payload).qp_iterations == 0
+    ctrl.reset()
+    assert ctrl.qp_iterations == 0
+
+
+def test_a_step_failing_after_its_qp_keeps_the_last_count():
+    """The roll-out after the QP overflows: the step is rejected and ``qp_iterations`` still
+    reports the last committed solve, not the rejected one's."""
+    ctrl = _small(mt, u_min=-0.2, u_max=0.3, du_max=0.05)
+    for k in range(4):
+        ctrl.step([1.0 - 0.1 * k, 0.0], [2.0])
+    before, count = pickle.dumps(ctrl), ctrl.qp_iterations
+    with pytest.raises(mt.NumericalError, match="roll-out"):
+        ctrl.step([1e307, 1e307], [2.0])
+    assert ctrl.qp_iterations == count and pickle.dumps(ctrl) == before
 
 
 @pytest.mark.parametrize("backend", [mt, ref], ids=["core", "twin"])

@@ -201,6 +201,8 @@ pub struct ControllerState {
     /// Working set of the last constrained solve (the next one's warm start): `(row, side)`
     /// encoded as `±(row + 1)`, `+` for an upper bound; empty without exact limits.
     pub active: Vec<i64>,
+    /// Iterations of the last constrained solve (0 without exact limits).
+    pub qp_iterations: usize,
 }
 
 /// The sizes every buffer of a controller derives from.
@@ -726,6 +728,7 @@ impl<M: Model> Controller<M> {
             status: Status::Ok,
             steps: 0,
             active: Vec::with_capacity(n * nu),
+            qp_iterations: 0,
         };
         if let Some(t) = &cfg.tuning {
             st.cov = initial_covariance(t, ny);
@@ -802,7 +805,7 @@ impl<M: Model> Controller<M> {
     }
     /// Iterations of the last constrained solve (0 when unconstrained or nothing was active).
     pub fn qp_iterations(&self) -> usize {
-        self.ws.qp.iterations()
+        self.state.qp_iterations
     }
     /// Limits active at the last constrained solve, as `(stage, input, kind)` with kind
     /// `"upper"`/`"lower"` of the box (stage 0: box or rate interval) or `"rate_up"`/`"rate_down"`.
@@ -861,6 +864,15 @@ impl<M: Model> Controller<M> {
                 reason: format!(
                     "expected at most {} entries ±(row + 1) with row < {rows}",
                     n * nu
+                ),
+            });
+        }
+        if !self.exact && state.qp_iterations != 0 {
+            return Err(Error::Invalid {
+                name: "qp_iterations",
+                reason: format!(
+                    "expected 0 without exact limits, found {}",
+                    state.qp_iterations
                 ),
             });
         }
@@ -1075,6 +1087,7 @@ impl<M: Model> Controller<M> {
         st.steps += 1;
         if self.exact {
             ws.qp.export_active(&mut st.active);
+            st.qp_iterations = ws.qp.iterations();
         }
     }
 }

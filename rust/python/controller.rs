@@ -616,6 +616,11 @@ impl PyController {
                 Some(v) => v.extract()?,
                 None => Vec::new(),
             };
+            // Payloads written before the count was part of the state carry none: 0.
+            let qp_iterations = match st.get_item("qp_iterations")? {
+                Some(v) => int_arg(&v, "qp_iterations", 0, u32::MAX as u64)? as usize,
+                None => 0,
+            };
             let has_prev = s("has_prev")?;
             if !has_prev.is_instance_of::<pyo3::types::PyBool>() {
                 return Err(corrupt(FORMAT, "has_prev is not a bool"));
@@ -633,6 +638,7 @@ impl PyController {
                 status,
                 steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
                 active,
+                qp_iterations,
             };
             ctrl.inner.set_state(state).map_err(to_py)?;
             Ok(ctrl)
@@ -765,6 +771,7 @@ impl PyController {
         st.set_item("status", s.status.name())?;
         st.set_item("steps", s.steps)?;
         st.set_item("active", s.active.clone())?;
+        st.set_item("qp_iterations", s.qp_iterations)?;
         d.set_item("model", self.model.clone_ref(py))?;
         d.set_item("config", cfg)?;
         d.set_item("state", st)?;

@@ -41,6 +41,18 @@ def _closed_loop_numerical(lib):
     )
 
 
+def _overflowing_step(lib, solver, robot=False):
+    """A step whose given model ``A = 1e200 I`` makes the criterion overflow (robot: the Riccati
+    fixed-size path of (6, 4, 3); linear: the general one)."""
+    if robot:
+        model, a, b = lib.MovingSlide(), 1e200 * np.eye(6), np.ones((6, 4))
+    else:
+        model, a, b = _linear(lib), 1e200 * np.eye(2), np.eye(2)
+    ny, nu = (3, 4) if robot else (2, 2)
+    ctrl = lib.Controller(model, 3, 0.02, np.eye(ny), 1e-8 * np.eye(nu), solver=solver)
+    return ctrl.step(np.ones(a.shape[0]), np.zeros(ny), a=a, b=b)
+
+
 # name -> (failing call, class raised, a fragment of the message both backends share); the
 # rejected arguments (ShapeError, MpctuneError, TypeError) are rows of tests/test_parity.py.
 CASES = {
@@ -48,6 +60,16 @@ CASES = {
         lambda lib: _ill_conditioned(lib).step(np.zeros(2), np.zeros(2)),
         "NumericalError",
         "ill-conditioned",
+    ),
+    "riccati-overflow": (
+        lambda lib: _overflowing_step(lib, "riccati"),
+        "NumericalError",
+        "Riccati: the criterion overflows at stage 1 of 3",
+    ),
+    "riccati-overflow-robot": (
+        lambda lib: _overflowing_step(lib, "riccati", robot=True),
+        "NumericalError",
+        "Riccati: the criterion overflows at stage 1 of 3",
     ),
     "closed-loop-controller-numerical": (
         _closed_loop_numerical,

@@ -80,6 +80,8 @@ def _check_problem(a, b, c, x, w, qy, qu, qf):
     return a, b, c, x, w, qy, qu, qf
 
 
+# Overflow in the products is not warned about: it is detected and raised as NumericalError.
+@np.errstate(over="ignore", invalid="ignore")
 def solve_qr(a, b, c, x, w, qy, qu, qf=None):
     """Minimise ``J`` by the stacked least squares of DESIGN §2.4.
 
@@ -116,6 +118,11 @@ def solve_qr(a, b, c, x, w, qy, qu, qf=None):
     u : ndarray, shape (N, nu)
         The optimal sequence ``u_k..u_{k+N-1}``.
 
+    Raises
+    ------
+    NumericalError
+        The stacked problem overflows (a model, state or weight out of range).
+
     Examples
     --------
     >>> import numpy as np
@@ -141,11 +148,16 @@ def solve_qr(a, b, c, x, w, qy, qu, qf=None):
         blocks_r.append(-sf @ (a_n @ x))
     m = np.vstack(blocks_m)
     r = np.concatenate(blocks_r)
+    if not (np.all(np.isfinite(m)) and np.all(np.isfinite(r))):
+        raise NumericalError(
+            "qr solve: the criterion overflows (model, state or weights out of range)"
+        )
     q_fac, r_fac = np.linalg.qr(m, mode="reduced")
     u = scipy.linalg.solve_triangular(r_fac, q_fac.T @ r, lower=False)
     return u.reshape(n, nu)
 
 
+@np.errstate(over="ignore", invalid="ignore")
 def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
     """Minimise ``J`` by the backward Riccati recursion of DESIGN §2.5.
 
@@ -173,8 +185,8 @@ def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
     Raises
     ------
     NumericalError
-        ``Qu + BᵀPB`` is not positive definite or too ill-conditioned at some stage (the QR
-        solver goes further: use it).
+        ``Qu + BᵀPB`` is not finite (overflow), not positive definite or too ill-conditioned
+        at some stage (the QR solver goes further: use it).
     ShapeError
         As :func:`solve_qr`.
 
@@ -198,6 +210,11 @@ def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
         p_vec = c.T @ qy @ w[i] + s_vec  # w[i] = w_{k+i+1}
         bp = b.T @ p_mat
         h = qu + bp @ b
+        if not np.all(np.isfinite(h)):
+            raise NumericalError(
+                f"Riccati: the criterion overflows at stage {i} of {n} (Qu + BᵀPB is not finite: "
+                "model, state or weights out of range)"
+            )
         try:
             h_fac = scipy.linalg.cho_factor(0.5 * (h + h.T))
         except np.linalg.LinAlgError:
@@ -217,4 +234,8 @@ def solve_riccati(a, b, c, x, w, qy, qu, qf=None):
     for i, (k_fb, k_ff) in enumerate(gains):
         u[i] = -k_fb @ xi + k_ff
         xi = a @ xi + b @ u[i]
+    bad = np.flatnonzero(~np.isfinite(u))
+    if bad.size:
+        i = int(bad[0])
+        raise NumericalError(f"Riccati: the solve produced a non-finite input u[{i}] = {u.flat[i]}")
     return u

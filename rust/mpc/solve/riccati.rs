@@ -372,7 +372,7 @@ impl RiccatiWorkspace {
                 }
             }
             if !cholesky(nu, &mut self.h) {
-                return Err(not_pd(i, n));
+                return Err(not_pd(&self.h, i, n));
             }
             check_conditioning((0..nu).map(|d| self.h[d * nu + d]), i, n)?;
             self.hs[i * nu * nu..(i + 1) * nu * nu].copy_from_slice(&self.h);
@@ -693,7 +693,8 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
         }
         let apv = gemv_acc::<FMA, NX, NX>(&at, &pv, [0.0; NX]);
         let bpv = gemv_acc::<FMA, NU, NX>(&bt, &pv, [0.0; NU]);
-        let (lt, invd, sd, rs) = ldl_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(i, n))?;
+        let (lt, invd, sd, rs) =
+            ldl_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(h.as_flattened(), i, n))?;
         check_conditioning(sd.into_iter(), i, n)?;
         // Z = L̃⁻¹[BᵀPA | Bᵀp] (rows, as the columns of Zᵀ); Y = D^{-1/2} Z = L⁻¹[BᵀPA | Bᵀp].
         let mut zv: Fx<1, NU> = bpv.map(|v| [v]);
@@ -839,8 +840,19 @@ fn hessian_fixed<const FMA: bool, const NX: usize, const NU: usize>(
     }
 }
 
-/// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`.
-fn not_pd(i: usize, n: usize) -> crate::error::Error {
+/// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`; `h` is `H_i` or
+/// the factorisation's partial result. A finite `H` gives finite partial results up to the
+/// failing pivot, so a non-finite entry means the stage overflowed, which is said as such.
+fn not_pd(h: &[f64], i: usize, n: usize) -> crate::error::Error {
+    if h.iter().any(|v| !v.is_finite()) {
+        return numerical(
+            "Riccati",
+            format!(
+                "the criterion overflows at stage {i} of {n} (Qu + BᵀPB is not finite: model, \
+                 state or weights out of range)"
+            ),
+        );
+    }
     numerical(
         "Riccati",
         format!("Qu + BᵀPB is not positive definite at stage {i} of {n}"),

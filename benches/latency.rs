@@ -10,16 +10,38 @@
 //!   `discretize` at the replayed state + `SqrtWorkspace::factor` + `solve` (`Sy = I`, `Su` of
 //!   the paper), so that the controller's own share of the tail can be told apart.
 //!
+//! A second table separates the code's own step-to-step variation from the machine's
+//! interruptions (on a shared VM every row gains tens of µs at p99.9 whatever its work). For
+//! every step `k` of the run (the 1000 states the `step/*` rows cycle through) it keeps the
+//! *minimum* of R timings of that same step, so that an interruption must hit all R to show;
+//! the distribution of these per-`k` minima over `k` is the code's own latency on the run:
+//! * `raw/*` — all 10⁵ samples of the `step/*` row above (for reading side by side);
+//! * `seq min/*` — the `step/*` row's per-`k` minimum over its first R cycles: real loop steps,
+//!   no restore (the states of step `k` in different cycles agree to rounding, not bit for bit:
+//!   printed below the table as the relative difference of `C̃` after one and two cycles);
+//! * `replay set_state/*` — a live controller advanced untimed through the run (after one
+//!   untimed cycle, as the `step/*` rows); before every `k` its `state()` is recorded; then R
+//!   passes over `k = 0..T`, each restoring a scratch controller with `set_state(state_k)`
+//!   (untimed; it keeps the scratch's workspace memory) and timing its `step`, checked to return
+//!   the live run's input bit for bit;
+//! * `replay clone/*` — the same with the scratch restored by `clone_from` of a full snapshot of
+//!   the live controller (untimed; fresh heap copies, no controller code run before the step).
+//!
+//! The columns add the number of `k` (or samples) above 1.5 × p50; then the worst `k` of each
+//! replay with all R timings, and the medians that tell whether the restore makes a step faster
+//! or slower than a loop step.
+//!
 //! `cargo bench --bench latency` (release `bench` profile). Environment: `MPCTUNE_LATENCY_STEPS`
-//! (default 100000), `MPCTUNE_PIN_CPU` (CPU index, default the last CPU the process may use;
-//! `none` to leave the thread unpinned), `MPCTUNE_NO_SIMD=1` for the portable code paths.
+//! (default 100000), `MPCTUNE_REPLAY_REPS` (R, default 7), `MPCTUNE_PIN_CPU` (CPU index,
+//! default the last CPU the process may use; `none` to leave the thread unpinned),
+//! `MPCTUNE_NO_SIMD=1` for the portable code paths.
 
 use std::hint::black_box;
 use std::time::Instant;
 
 use faer::Mat;
 use mpctune::mpc::solve::sqrt::SqrtWorkspace;
-use mpctune::{Model, Solver};
+use mpctune::{AnyModel, Controller, ControllerState, Model, Solver};
 
 #[path = "../rust/tests/paper/mod.rs"]
 mod paper;
@@ -83,11 +105,108 @@ fn measure(steps: usize, cycle: usize, mut f: impl FnMut(usize) -> f64) -> Vec<u
     ns
 }
 
+/// The `[u32]` per-`k` minimum over the first `reps` cycles of a [`measure`] result.
+fn seq_min(ns: &[u32], cycle: usize, reps: usize) -> Vec<u32> {
+    (0..cycle)
+        .map(|k| (0..reps).map(|r| ns[r * cycle + k]).min().unwrap())
+        .collect()
+}
+
+/// How the scratch controller of a replay is put into the state before step `k`.
+#[derive(Clone, Copy)]
+enum Restore {
+    /// `set_state` of the recorded `ControllerState` (the scratch keeps its workspaces).
+    SetState,
+    /// `clone_from` of a full snapshot of the live controller.
+    Clone,
+}
+
+/// A replay of the run: `times[r * T + k]` [ns] of pass `r`, step `k`; how many replayed
+/// steps did not return the live run's input bit for bit; the largest relative difference of
+/// the filtered covariance `C̃` before `k = 0` after two cycles and after one (how far apart the
+/// states are that the cycles of the `step/*` rows, hence `seq min`, run).
+struct Replay {
+    times: Vec<u32>,
+    mismatches: usize,
+    drift: f64,
+}
+
+impl Replay {
+    /// Per-`k` minimum over the passes.
+    fn min(&self, cycle: usize) -> Vec<u32> {
+        seq_min(&self.times, cycle, self.times.len() / cycle)
+    }
+}
+
+/// `reps` passes over the run's steps, each step timed once per pass from the state the live
+/// controller had before it (restored untimed by `how`); see the module doc.
+fn replay(run: &paper::Run, solver: Solver, reps: usize, how: Restore) -> Replay {
+    let (n, cycle) = (paper::HORIZON, paper::steps());
+    let x = |k: usize| &run.x_meas[k * 6..(k + 1) * 6];
+    let w = |k: usize| &run.reference[(k + 1) * 3..(k + 1 + n) * 3];
+    let mut live = paper::controller(n, solver, Some(run.phi), false);
+    // One untimed cycle, as `measure` does for the `step/*` rows.
+    for k in 0..cycle {
+        live.step(x(k), w(k), None, None).unwrap();
+    }
+    let mut states: Vec<ControllerState> = Vec::new();
+    let mut snaps: Vec<Controller<AnyModel>> = Vec::new();
+    let mut u_live = Vec::with_capacity(cycle * 4);
+    for k in 0..cycle {
+        match how {
+            Restore::SetState => states.push(live.state().clone()),
+            Restore::Clone => snaps.push(live.clone()),
+        }
+        u_live.extend_from_slice(live.step(x(k), w(k), None, None).unwrap());
+    }
+    let first = match how {
+        Restore::SetState => &states[0],
+        Restore::Clone => snaps[0].state(),
+    };
+    let (c1, c2) = (&first.cov, &live.state().cov);
+    let drift = (0..c1.ncols())
+        .flat_map(|j| (0..c1.nrows()).map(move |i| (i, j)))
+        .map(|(i, j)| (c2[(i, j)] - c1[(i, j)]).abs() / c1[(i, j)].abs())
+        .fold(0.0, f64::max);
+    let mut scratch = live.clone();
+    let mut times = Vec::with_capacity(reps * cycle);
+    let mut mismatches = 0;
+    for _ in 0..reps {
+        for k in 0..cycle {
+            match how {
+                Restore::SetState => scratch.set_state(states[k].clone()).unwrap(),
+                Restore::Clone => scratch.clone_from(&snaps[k]),
+            }
+            let t = Instant::now();
+            let u = scratch
+                .step(black_box(x(k)), black_box(w(k)), None, None)
+                .unwrap();
+            let dt = t.elapsed();
+            let same = u
+                .iter()
+                .zip(&u_live[k * 4..(k + 1) * 4])
+                .all(|(a, b)| a.to_bits() == b.to_bits());
+            mismatches += usize::from(!same);
+            times.push(dt.as_nanos().min(u32::MAX as u128) as u32);
+        }
+    }
+    Replay {
+        times,
+        mismatches,
+        drift,
+    }
+}
+
 fn main() {
     let steps = std::env::var("MPCTUNE_LATENCY_STEPS")
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(100_000usize);
+    let reps = std::env::var("MPCTUNE_REPLAY_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&r: &usize| r >= 1)
+        .unwrap_or(7);
     let pin_arg = std::env::var("MPCTUNE_PIN_CPU").ok();
     let pinned = match pin_arg.as_deref() {
         Some("none") => Err("not requested (MPCTUNE_PIN_CPU=none)".to_string()),
@@ -118,6 +237,7 @@ fn main() {
             p999 / p50
         );
     };
+    let mut raw = Vec::new();
     for solver in [Solver::Qr, Solver::Riccati] {
         let mut ctrl = paper::controller(n, solver, Some(run.phi), false);
         let ns = measure(steps, cycle, |k| {
@@ -125,6 +245,7 @@ fn main() {
             let w = &run.reference[(k + 1) * 3..(k + 1 + n) * 3];
             ctrl.step(black_box(x), black_box(w), None, None).unwrap()[0]
         });
+        raw.push((solver, ns.clone()));
         report(&format!("step/{}", solver.name()), ns);
     }
     let robot = paper::robot();
@@ -152,4 +273,107 @@ fn main() {
         u[0]
     });
     report("solve/sqrt (discretize + factor + solve)", ns);
+
+    // The code's own latency: per-`k` minima (module doc).
+    let seq_reps = reps.min(steps / cycle).max(1);
+    println!();
+    println!(
+        "Per-step minimum of R = {reps} timings of each of the run's {cycle} steps \
+         (seq min: of the first {seq_reps} cycles above):"
+    );
+    println!();
+    println!("| row | p50 µs | p99 µs | p99.9 µs | max µs | p99.9 / p50 | > 1.5 × p50 |");
+    println!("|---|---|---|---|---|---|---|");
+    let report_min = |name: &str, ns: &[u32]| {
+        let mut sorted = ns.to_vec();
+        let [p50, p99, p999, max] = percentiles(&mut sorted);
+        let above = ns.iter().filter(|&&t| t as f64 / 1e3 > 1.5 * p50).count();
+        println!(
+            "| {name} | {p50:.2} | {p99:.2} | {p999:.2} | {max:.1} | {:.2} | {above} of {} |",
+            p999 / p50,
+            ns.len()
+        );
+        p50
+    };
+    let median = |ns: &[u32]| {
+        let mut v = ns.to_vec();
+        percentiles(&mut v)[0]
+    };
+    let mut notes = Vec::new();
+    for (solver, ns) in &raw {
+        let name = solver.name();
+        let cycles = ns.len() / cycle;
+        let seq = seq_min(ns, cycle, seq_reps);
+        let seq_all = seq_min(ns, cycle, cycles);
+        let set = replay(&run, *solver, reps, Restore::SetState);
+        let cl = replay(&run, *solver, reps, Restore::Clone);
+        let (set_min, cl_min) = (set.min(cycle), cl.min(cycle));
+        report_min(&format!("raw/{name} (all samples)"), ns);
+        report_min(&format!("seq min/{name}"), &seq);
+        let p50 = report_min(&format!("replay set_state/{name}"), &set_min);
+        report_min(&format!("replay clone/{name}"), &cl_min);
+        let mut worst: Vec<usize> = (0..cycle).collect();
+        worst.sort_by_key(|&k| std::cmp::Reverse(set_min[k]));
+        let interrupted = |r: &Replay| {
+            r.times
+                .iter()
+                .filter(|&&t| t as f64 / 1e3 > 1.5 * p50)
+                .count()
+        };
+        let mut lines = vec![
+            format!(
+                "{name}: medians of all timings: loop {:.2} µs, replay set_state {:.2}, \
+                 replay clone {:.2}",
+                median(ns),
+                median(&set.times),
+                median(&cl.times)
+            ),
+            format!(
+                "{name}: medians of the per-k minima: seq {:.2} µs (of all {cycles} cycles \
+                 {:.2}), replay set_state {p50:.2}, replay clone {:.2}",
+                median(&seq),
+                median(&seq_all),
+                median(&cl_min)
+            ),
+            format!(
+                "{name}: replay timings above 1.5 × p50 (interrupted): {} (set_state), {} \
+                 (clone) of {}; replayed inputs not bit-identical to the live run: {}, {}; \
+                 C̃ before k = 0 after two cycles against one: relative difference ≤ {:.0e}",
+                interrupted(&set),
+                interrupted(&cl),
+                set.times.len(),
+                set.mismatches,
+                cl.mismatches,
+                set.drift
+            ),
+        ];
+        lines.push(format!(
+            "{name}: worst k of replay set_state (µs; burst = noise burst window; R timings \
+             in pass order):"
+        ));
+        for &k in worst.iter().take(6) {
+            let all: Vec<String> = (0..reps)
+                .map(|r| format!("{:.1}", set.times[r * cycle + k] as f64 / 1e3))
+                .collect();
+            lines.push(format!(
+                "  k {k:4} (t {:5.2} s{}): set_state min {:.2} [{}], clone min {:.2}, seq min \
+                 {:.2}, seq min of all cycles {:.2}, ratio to p50 {:.2}",
+                k as f64 * paper::TS,
+                if paper::in_burst(k) { ", burst" } else { "" },
+                set_min[k] as f64 / 1e3,
+                all.join(" "),
+                cl_min[k] as f64 / 1e3,
+                seq[k] as f64 / 1e3,
+                seq_all[k] as f64 / 1e3,
+                set_min[k] as f64 / 1e3 / p50
+            ));
+        }
+        notes.push(lines);
+    }
+    for lines in notes {
+        println!();
+        for line in lines {
+            println!("{line}");
+        }
+    }
 }

@@ -14,22 +14,26 @@
 //! interruptions (on a shared VM every row gains tens of µs at p99.9 whatever its work). For
 //! every step `k` of the run (the 1000 states the `step/*` rows cycle through) it keeps the
 //! *minimum* of R timings of that same step, so that an interruption must hit all R to show;
-//! the distribution of these per-`k` minima over `k` is the code's own latency on the run:
-//! * `raw/*` — all 10⁵ samples of the `step/*` row above (for reading side by side);
-//! * `seq min/*` — the `step/*` row's per-`k` minimum over its first R cycles: real loop steps,
-//!   no restore (the states of step `k` in different cycles agree to rounding, not bit for bit:
-//!   printed below the table as the relative difference of `C̃` after one and two cycles);
-//! * `replay set_state/*` — a live controller advanced untimed through the run (after one
-//!   untimed cycle, as the `step/*` rows); before every `k` its `state()` is recorded; then R
-//!   passes over `k = 0..T`, each restoring a scratch controller with `set_state(state_k)`
-//!   (untimed; it keeps the scratch's workspace memory) and timing its `step`, checked to return
-//!   the live run's input bit for bit;
-//! * `replay clone/*` — the same with the scratch restored by `clone_from` of a full snapshot of
-//!   the live controller (untimed; fresh heap copies, no controller code run before the step).
+//! the distribution of these per-`k` minima over `k` is the code's own latency on the run
+//! (each `k` weighs the same in the cycled 10⁵ steps, so p99.9 of 1000 minima is the run's
+//! second-slowest step). A live controller is advanced untimed through one cycle (as the
+//! `step/*` rows), then through a second one recording before every `k` its `state()`, a full
+//! clone, and the input it returns; then three kinds of pass over `k = 0..T`, alternated R
+//! times in one run so that they share the machine's phases, each after one untimed warm-up
+//! step (the previous pass left its controller cold in the caches):
+//! * `loop min/*` — the live controller steps on through the run: plain loop steps, no restore
+//!   (the states of step `k` in different cycles agree to rounding, not bit for bit: printed
+//!   below the table as the relative difference of `C̃` after one and two cycles);
+//! * `replay set_state/*` — a scratch controller restored before every step with
+//!   `set_state(state_k)` (untimed; it keeps the scratch's workspace memory);
+//! * `replay clone/*` — a scratch controller restored by `clone_from` of the snapshot (untimed;
+//!   fresh heap copies of every buffer, no controller code run before the step).
 //!
-//! The columns add the number of `k` (or samples) above 1.5 × p50; then the worst `k` of each
-//! replay with all R timings, and the medians that tell whether the restore makes a step faster
-//! or slower than a loop step.
+//! The replays are checked to return the recorded input bit for bit. `raw/*` repeats the
+//! `step/*` row (all 10⁵ samples) for reading side by side. The last column counts the `k` (or
+//! samples) above 1.5 × p50; below the table, the medians of all timings and of the minima per
+//! kind (whether a restore makes a step faster or slower than a loop step), the timings hit by
+//! interruptions, and the worst `k` of the `set_state` replay with its R timings.
 //!
 //! `cargo bench --bench latency` (release `bench` profile). Environment: `MPCTUNE_LATENCY_STEPS`
 //! (default 100000), `MPCTUNE_REPLAY_REPS` (R, default 7), `MPCTUNE_PIN_CPU` (CPU index,
@@ -105,96 +109,115 @@ fn measure(steps: usize, cycle: usize, mut f: impl FnMut(usize) -> f64) -> Vec<u
     ns
 }
 
-/// The `[u32]` per-`k` minimum over the first `reps` cycles of a [`measure`] result.
+/// The per-`k` minimum over the first `reps` cycles of per-step timings (`ns[r * T + k]`).
 fn seq_min(ns: &[u32], cycle: usize, reps: usize) -> Vec<u32> {
     (0..cycle)
         .map(|k| (0..reps).map(|r| ns[r * cycle + k]).min().unwrap())
         .collect()
 }
 
-/// How the scratch controller of a replay is put into the state before step `k`.
-#[derive(Clone, Copy)]
+/// How a pass of [`alternated`] puts its controller into the state before step `k`.
+#[derive(Clone, Copy, PartialEq)]
 enum Restore {
+    /// Not at all: the live controller steps on through the run (a plain loop).
+    Loop,
     /// `set_state` of the recorded `ControllerState` (the scratch keeps its workspaces).
     SetState,
     /// `clone_from` of a full snapshot of the live controller.
     Clone,
 }
 
-/// A replay of the run: `times[r * T + k]` [ns] of pass `r`, step `k`; how many replayed
-/// steps did not return the live run's input bit for bit; the largest relative difference of
-/// the filtered covariance `C̃` before `k = 0` after two cycles and after one (how far apart the
-/// states are that the cycles of the `step/*` rows, hence `seq min`, run).
-struct Replay {
+/// One kind of pass: `times[r * T + k]` [ns] of pass `r`, step `k`, and how many steps did not
+/// return the recorded run's input bit for bit.
+struct Passes {
     times: Vec<u32>,
     mismatches: usize,
-    drift: f64,
 }
 
-impl Replay {
+impl Passes {
     /// Per-`k` minimum over the passes.
     fn min(&self, cycle: usize) -> Vec<u32> {
         seq_min(&self.times, cycle, self.times.len() / cycle)
     }
 }
 
-/// `reps` passes over the run's steps, each step timed once per pass from the state the live
-/// controller had before it (restored untimed by `how`); see the module doc.
-fn replay(run: &paper::Run, solver: Solver, reps: usize, how: Restore) -> Replay {
+/// The passes of the module doc for `solver`, [`Restore::Loop`], `SetState`, `Clone` in turn,
+/// `reps` times, each timing every step of the run once. Also returns the largest relative
+/// difference of the filtered covariance `C̃` before `k = 0` after two cycles against one (how
+/// far apart the states are that the cycles of a plain loop run).
+fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 3], f64) {
     let (n, cycle) = (paper::HORIZON, paper::steps());
     let x = |k: usize| &run.x_meas[k * 6..(k + 1) * 6];
     let w = |k: usize| &run.reference[(k + 1) * 3..(k + 1 + n) * 3];
     let mut live = paper::controller(n, solver, Some(run.phi), false);
-    // One untimed cycle, as `measure` does for the `step/*` rows.
+    // One untimed cycle, as `measure` does for the `step/*` rows; then one recorded.
     for k in 0..cycle {
         live.step(x(k), w(k), None, None).unwrap();
     }
-    let mut states: Vec<ControllerState> = Vec::new();
-    let mut snaps: Vec<Controller<AnyModel>> = Vec::new();
+    let mut states: Vec<ControllerState> = Vec::with_capacity(cycle);
+    let mut snaps: Vec<Controller<AnyModel>> = Vec::with_capacity(cycle);
     let mut u_live = Vec::with_capacity(cycle * 4);
     for k in 0..cycle {
-        match how {
-            Restore::SetState => states.push(live.state().clone()),
-            Restore::Clone => snaps.push(live.clone()),
-        }
+        states.push(live.state().clone());
+        snaps.push(live.clone());
         u_live.extend_from_slice(live.step(x(k), w(k), None, None).unwrap());
     }
-    let first = match how {
-        Restore::SetState => &states[0],
-        Restore::Clone => snaps[0].state(),
-    };
-    let (c1, c2) = (&first.cov, &live.state().cov);
+    let (c1, c2) = (&states[0].cov, &live.state().cov);
     let drift = (0..c1.ncols())
         .flat_map(|j| (0..c1.nrows()).map(move |i| (i, j)))
         .map(|(i, j)| (c2[(i, j)] - c1[(i, j)]).abs() / c1[(i, j)].abs())
         .fold(0.0, f64::max);
-    let mut scratch = live.clone();
-    let mut times = Vec::with_capacity(reps * cycle);
-    let mut mismatches = 0;
+    let mut scratch = [live.clone(), live.clone()];
+    let kinds = [Restore::Loop, Restore::SetState, Restore::Clone];
+    let mut out = kinds.map(|_| Passes {
+        times: Vec::with_capacity(reps * cycle),
+        mismatches: 0,
+    });
     for _ in 0..reps {
-        for k in 0..cycle {
+        for (how, pass) in kinds.into_iter().zip(&mut out) {
+            // Untimed warm-up: the previous pass (the clone pass streams ≈ 50 MB of snapshots)
+            // left this pass's controller cold in the caches, which no loop step sees. The
+            // restoring kinds step from the state before the run's last step (as the loop came
+            // from it); the loop's controller is read by a clone that takes that step.
+            let last = cycle - 1;
             match how {
-                Restore::SetState => scratch.set_state(states[k].clone()).unwrap(),
-                Restore::Clone => scratch.clone_from(&snaps[k]),
+                Restore::Loop => drop(live.clone().step(x(last), w(last), None, None)),
+                Restore::SetState => {
+                    scratch[0].set_state(states[last].clone()).unwrap();
+                    drop(scratch[0].step(x(last), w(last), None, None));
+                }
+                Restore::Clone => {
+                    scratch[1].clone_from(&snaps[last]);
+                    drop(scratch[1].step(x(last), w(last), None, None));
+                }
             }
-            let t = Instant::now();
-            let u = scratch
-                .step(black_box(x(k)), black_box(w(k)), None, None)
-                .unwrap();
-            let dt = t.elapsed();
-            let same = u
-                .iter()
-                .zip(&u_live[k * 4..(k + 1) * 4])
-                .all(|(a, b)| a.to_bits() == b.to_bits());
-            mismatches += usize::from(!same);
-            times.push(dt.as_nanos().min(u32::MAX as u128) as u32);
+            for k in 0..cycle {
+                let ctrl = match how {
+                    Restore::Loop => &mut live,
+                    Restore::SetState => {
+                        scratch[0].set_state(states[k].clone()).unwrap();
+                        &mut scratch[0]
+                    }
+                    Restore::Clone => {
+                        scratch[1].clone_from(&snaps[k]);
+                        &mut scratch[1]
+                    }
+                };
+                let t = Instant::now();
+                let u = ctrl
+                    .step(black_box(x(k)), black_box(w(k)), None, None)
+                    .unwrap();
+                let dt = t.elapsed();
+                let same = u
+                    .iter()
+                    .zip(&u_live[k * 4..(k + 1) * 4])
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                pass.mismatches += usize::from(!same);
+                pass.times.push(dt.as_nanos().min(u32::MAX as u128) as u32);
+            }
         }
     }
-    Replay {
-        times,
-        mismatches,
-        drift,
-    }
+    (out, drift)
 }
 
 fn main() {
@@ -275,11 +298,10 @@ fn main() {
     report("solve/sqrt (discretize + factor + solve)", ns);
 
     // The code's own latency: per-`k` minima (module doc).
-    let seq_reps = reps.min(steps / cycle).max(1);
     println!();
     println!(
-        "Per-step minimum of R = {reps} timings of each of the run's {cycle} steps \
-         (seq min: of the first {seq_reps} cycles above):"
+        "Per-step minimum of R = {reps} timings of each of the run's {cycle} steps (loop, \
+         set_state, clone passes alternated):"
     );
     println!();
     println!("| row | p50 µs | p99 µs | p99.9 µs | max µs | p99.9 / p50 | > 1.5 × p50 |");
@@ -299,73 +321,70 @@ fn main() {
         let mut v = ns.to_vec();
         percentiles(&mut v)[0]
     };
+    let us = |t: u32| t as f64 / 1e3;
     let mut notes = Vec::new();
     for (solver, ns) in &raw {
         let name = solver.name();
         let cycles = ns.len() / cycle;
-        let seq = seq_min(ns, cycle, seq_reps);
-        let seq_all = seq_min(ns, cycle, cycles);
-        let set = replay(&run, *solver, reps, Restore::SetState);
-        let cl = replay(&run, *solver, reps, Restore::Clone);
-        let (set_min, cl_min) = (set.min(cycle), cl.min(cycle));
+        let row_min = seq_min(ns, cycle, cycles);
+        let ([lp, set, cl], drift) = alternated(&run, *solver, reps);
+        let (lp_min, set_min, cl_min) = (lp.min(cycle), set.min(cycle), cl.min(cycle));
         report_min(&format!("raw/{name} (all samples)"), ns);
-        report_min(&format!("seq min/{name}"), &seq);
+        report_min(&format!("loop min/{name}"), &lp_min);
         let p50 = report_min(&format!("replay set_state/{name}"), &set_min);
         report_min(&format!("replay clone/{name}"), &cl_min);
         let mut worst: Vec<usize> = (0..cycle).collect();
         worst.sort_by_key(|&k| std::cmp::Reverse(set_min[k]));
-        let interrupted = |r: &Replay| {
-            r.times
-                .iter()
-                .filter(|&&t| t as f64 / 1e3 > 1.5 * p50)
-                .count()
-        };
+        let interrupted = |p: &Passes| p.times.iter().filter(|&&t| us(t) > 1.5 * p50).count();
         let mut lines = vec![
             format!(
-                "{name}: medians of all timings: loop {:.2} µs, replay set_state {:.2}, \
-                 replay clone {:.2}",
+                "{name}: medians of all timings: step/{name} row {:.2} µs, loop passes {:.2}, \
+                 set_state {:.2}, clone {:.2}",
                 median(ns),
+                median(&lp.times),
                 median(&set.times),
                 median(&cl.times)
             ),
             format!(
-                "{name}: medians of the per-k minima: seq {:.2} µs (of all {cycles} cycles \
-                 {:.2}), replay set_state {p50:.2}, replay clone {:.2}",
-                median(&seq),
-                median(&seq_all),
-                median(&cl_min)
+                "{name}: medians of the per-k minima: loop {:.2} µs, set_state {p50:.2}, clone \
+                 {:.2}; of the step/{name} row over all its {cycles} cycles {:.2}",
+                median(&lp_min),
+                median(&cl_min),
+                median(&row_min)
             ),
             format!(
-                "{name}: replay timings above 1.5 × p50 (interrupted): {} (set_state), {} \
-                 (clone) of {}; replayed inputs not bit-identical to the live run: {}, {}; \
-                 C̃ before k = 0 after two cycles against one: relative difference ≤ {:.0e}",
+                "{name}: timings above 1.5 × the set_state p50 (interrupted): loop {}, \
+                 set_state {}, clone {} of {} each; replayed inputs not bit-identical to the \
+                 recorded run: set_state {}, clone {} (loop {}); C̃ before k = 0 after two \
+                 cycles against one: relative difference ≤ {drift:.0e}",
+                interrupted(&lp),
                 interrupted(&set),
                 interrupted(&cl),
                 set.times.len(),
                 set.mismatches,
                 cl.mismatches,
-                set.drift
+                lp.mismatches
+            ),
+            format!(
+                "{name}: worst k of replay set_state (µs; burst = noise burst window; its R \
+                 timings in pass order):"
             ),
         ];
-        lines.push(format!(
-            "{name}: worst k of replay set_state (µs; burst = noise burst window; R timings \
-             in pass order):"
-        ));
         for &k in worst.iter().take(6) {
             let all: Vec<String> = (0..reps)
-                .map(|r| format!("{:.1}", set.times[r * cycle + k] as f64 / 1e3))
+                .map(|r| format!("{:.1}", us(set.times[r * cycle + k])))
                 .collect();
             lines.push(format!(
-                "  k {k:4} (t {:5.2} s{}): set_state min {:.2} [{}], clone min {:.2}, seq min \
-                 {:.2}, seq min of all cycles {:.2}, ratio to p50 {:.2}",
+                "  k {k:4} (t {:5.2} s{}): set_state min {:.2} [{}] = {:.2} × p50; loop min \
+                 {:.2}, clone min {:.2}, step/{name} row min {:.2}",
                 k as f64 * paper::TS,
                 if paper::in_burst(k) { ", burst" } else { "" },
-                set_min[k] as f64 / 1e3,
+                us(set_min[k]),
                 all.join(" "),
-                cl_min[k] as f64 / 1e3,
-                seq[k] as f64 / 1e3,
-                seq_all[k] as f64 / 1e3,
-                set_min[k] as f64 / 1e3 / p50
+                us(set_min[k]) / p50,
+                us(lp_min[k]),
+                us(cl_min[k]),
+                us(row_min[k])
             ));
         }
         notes.push(lines);

@@ -116,6 +116,20 @@ fn seq_min(ns: &[u32], cycle: usize, reps: usize) -> Vec<u32> {
         .collect()
 }
 
+/// Pearson correlation of two series of timings.
+fn correlation(a: &[u32], b: &[u32]) -> f64 {
+    let mean = |v: &[u32]| v.iter().map(|&t| t as f64).sum::<f64>() / v.len() as f64;
+    let (ma, mb) = (mean(a), mean(b));
+    let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+    for (&x, &y) in a.iter().zip(b) {
+        let (dx, dy) = (x as f64 - ma, y as f64 - mb);
+        ab += dx * dy;
+        aa += dx * dx;
+        bb += dy * dy;
+    }
+    ab / (aa * bb).sqrt()
+}
+
 /// How a pass of [`alternated`] puts its controller into the state before step `k`.
 #[derive(Clone, Copy, PartialEq)]
 enum Restore {
@@ -351,6 +365,14 @@ fn main() {
                 median(&lp_min),
                 median(&cl_min),
                 median(&row_min)
+            ),
+            format!(
+                "{name}: correlation over k of the per-k minima (1: the same data-dependent \
+                 shape, 0: noise): set_state with loop {:.2}, with clone {:.2}; loop with the \
+                 step/{name} row {:.2}",
+                correlation(&set_min, &lp_min),
+                correlation(&set_min, &cl_min),
+                correlation(&lp_min, &row_min)
             ),
             format!(
                 "{name}: timings above 1.5 × the set_state p50 (interrupted): loop {}, \

@@ -18,7 +18,7 @@
 //! (each `k` weighs the same in the cycled 10⁵ steps, so p99.9 of 1000 minima is the run's
 //! second-slowest step). A live controller is advanced untimed through one cycle (as the
 //! `step/*` rows), then through a second one recording before every `k` its `state()`, a full
-//! clone, and the input it returns; then three kinds of pass over `k = 0..T`, alternated R
+//! clone, and the input it returns; then four kinds of pass over `k = 0..T`, alternated R
 //! times in one run so that they share the machine's phases, each after one untimed warm-up
 //! step (the previous pass left its controller cold in the caches):
 //! * `loop min/*` — the live controller steps on through the run: plain loop steps, no restore
@@ -27,7 +27,10 @@
 //! * `replay set_state/*` — a scratch controller restored before every step with
 //!   `set_state(state_k)` (untimed; it keeps the scratch's workspace memory);
 //! * `replay clone/*` — a scratch controller restored by `clone_from` of the snapshot (untimed;
-//!   fresh heap copies of every buffer, no controller code run before the step).
+//!   fresh heap copies of every buffer, no controller code run before the step);
+//! * `replay evicted/*` — as `set_state`, then 4 MiB written (untimed) before the step, so that
+//!   its data come from L3 instead of L1/L2: not a filter but a bound on what other work
+//!   between two steps of a real loop costs, which the hot loops above never see.
 //!
 //! The replays are checked to return the recorded input bit for bit. `raw/*` repeats the
 //! `step/*` row (all 10⁵ samples) for reading side by side. The last column counts the `k` (or
@@ -139,7 +142,14 @@ enum Restore {
     SetState,
     /// `clone_from` of a full snapshot of the live controller.
     Clone,
+    /// `SetState`, then [`EVICT_BYTES`] written, so that the step starts with its data evicted
+    /// from L1 and L2 (what other work between two steps of a real loop does).
+    Evicted,
 }
+
+/// Bytes written between the restore and the step of a [`Restore::Evicted`] pass: twice the
+/// per-core L2 of the machine of BENCHMARKS.md (2 MiB).
+const EVICT_BYTES: usize = 4 << 20;
 
 /// One kind of pass: `times[r * T + k]` [ns] of pass `r`, step `k`, and how many steps did not
 /// return the recorded run's input bit for bit.
@@ -155,11 +165,11 @@ impl Passes {
     }
 }
 
-/// The passes of the module doc for `solver`, [`Restore::Loop`], `SetState`, `Clone` in turn,
+/// The passes of the module doc for `solver`, the kinds of [`Restore`] in turn,
 /// `reps` times, each timing every step of the run once. Also returns the largest relative
 /// difference of the filtered covariance `C̃` before `k = 0` after two cycles against one (how
 /// far apart the states are that the cycles of a plain loop run).
-fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 3], f64) {
+fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 4], f64) {
     let (n, cycle) = (paper::HORIZON, paper::steps());
     let x = |k: usize| &run.x_meas[k * 6..(k + 1) * 6];
     let w = |k: usize| &run.reference[(k + 1) * 3..(k + 1 + n) * 3];
@@ -181,8 +191,14 @@ fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 3], f6
         .flat_map(|j| (0..c1.nrows()).map(move |i| (i, j)))
         .map(|(i, j)| (c2[(i, j)] - c1[(i, j)]).abs() / c1[(i, j)].abs())
         .fold(0.0, f64::max);
-    let mut scratch = [live.clone(), live.clone()];
-    let kinds = [Restore::Loop, Restore::SetState, Restore::Clone];
+    let mut scratch = [live.clone(), live.clone(), live.clone()];
+    let mut evict = vec![0u8; EVICT_BYTES];
+    let kinds = [
+        Restore::Loop,
+        Restore::SetState,
+        Restore::Clone,
+        Restore::Evicted,
+    ];
     let mut out = kinds.map(|_| Passes {
         times: Vec::with_capacity(reps * cycle),
         mismatches: 0,
@@ -204,6 +220,10 @@ fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 3], f6
                     scratch[1].clone_from(&snaps[last]);
                     drop(scratch[1].step(x(last), w(last), None, None));
                 }
+                Restore::Evicted => {
+                    scratch[2].set_state(states[last].clone()).unwrap();
+                    drop(scratch[2].step(x(last), w(last), None, None));
+                }
             }
             for k in 0..cycle {
                 let ctrl = match how {
@@ -215,6 +235,14 @@ fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 3], f6
                     Restore::Clone => {
                         scratch[1].clone_from(&snaps[k]);
                         &mut scratch[1]
+                    }
+                    Restore::Evicted => {
+                        scratch[2].set_state(states[k].clone()).unwrap();
+                        for line in evict.chunks_mut(64) {
+                            line[0] = line[0].wrapping_add(1);
+                        }
+                        black_box(&mut evict);
+                        &mut scratch[2]
                     }
                 };
                 let t = Instant::now();
@@ -315,7 +343,7 @@ fn main() {
     println!();
     println!(
         "Per-step minimum of R = {reps} timings of each of the run's {cycle} steps (loop, \
-         set_state, clone passes alternated):"
+         set_state, clone, evicted passes alternated):"
     );
     println!();
     println!("| row | p50 µs | p99 µs | p99.9 µs | max µs | p99.9 / p50 | > 1.5 × p50 |");
@@ -341,23 +369,25 @@ fn main() {
         let name = solver.name();
         let cycles = ns.len() / cycle;
         let row_min = seq_min(ns, cycle, cycles);
-        let ([lp, set, cl], drift) = alternated(&run, *solver, reps);
+        let ([lp, set, cl, ev], drift) = alternated(&run, *solver, reps);
         let (lp_min, set_min, cl_min) = (lp.min(cycle), set.min(cycle), cl.min(cycle));
         report_min(&format!("raw/{name} (all samples)"), ns);
         report_min(&format!("loop min/{name}"), &lp_min);
         let p50 = report_min(&format!("replay set_state/{name}"), &set_min);
         report_min(&format!("replay clone/{name}"), &cl_min);
+        report_min(&format!("replay evicted/{name}"), &ev.min(cycle));
         let mut worst: Vec<usize> = (0..cycle).collect();
         worst.sort_by_key(|&k| std::cmp::Reverse(set_min[k]));
         let interrupted = |p: &Passes| p.times.iter().filter(|&&t| us(t) > 1.5 * p50).count();
         let mut lines = vec![
             format!(
                 "{name}: medians of all timings: step/{name} row {:.2} µs, loop passes {:.2}, \
-                 set_state {:.2}, clone {:.2}",
+                 set_state {:.2}, clone {:.2}, evicted {:.2}",
                 median(ns),
                 median(&lp.times),
                 median(&set.times),
-                median(&cl.times)
+                median(&cl.times),
+                median(&ev.times)
             ),
             format!(
                 "{name}: medians of the per-k minima: loop {:.2} µs, set_state {p50:.2}, clone \
@@ -377,7 +407,7 @@ fn main() {
             format!(
                 "{name}: timings above 1.5 × the set_state p50 (interrupted): loop {}, \
                  set_state {}, clone {} of {} each; replayed inputs not bit-identical to the \
-                 recorded run: set_state {}, clone {} (loop {}); C̃ before k = 0 after two \
+                 recorded run: set_state {}, clone {}, evicted {} (loop {}); C̃ before k = 0 after two \
                  cycles against one: relative difference ≤ {drift:.0e}",
                 interrupted(&lp),
                 interrupted(&set),
@@ -385,6 +415,7 @@ fn main() {
                 set.times.len(),
                 set.mismatches,
                 cl.mismatches,
+                ev.mismatches,
                 lp.mismatches
             ),
             format!(

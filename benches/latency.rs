@@ -340,6 +340,11 @@ fn main() {
     report("solve/sqrt (discretize + factor + solve)", ns);
 
     // The code's own latency: per-`k` minima (module doc).
+    if steps < cycle {
+        println!();
+        println!("(per-step minima need MPCTUNE_LATENCY_STEPS ≥ {cycle}: skipped)");
+        return;
+    }
     println!();
     println!(
         "Per-step minimum of R = {reps} timings of each of the run's {cycle} steps (loop, \

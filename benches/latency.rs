@@ -208,10 +208,16 @@ fn alternated(run: &paper::Run, solver: Solver, reps: usize) -> ([Passes; 4], f6
             // Untimed warm-up: the previous pass (the clone pass streams ≈ 50 MB of snapshots)
             // left this pass's controller cold in the caches, which no loop step sees. The
             // restoring kinds step from the state before the run's last step (as the loop came
-            // from it); the loop's controller is read by a clone that takes that step.
+            // from it); the loop's controller takes that step and gets its state back. The
+            // first step's inputs are read too (cold after the evicted pass: ≈ 0.7 µs).
             let last = cycle - 1;
+            black_box(x(0).iter().chain(w(0)).sum::<f64>());
             match how {
-                Restore::Loop => drop(live.clone().step(x(last), w(last), None, None)),
+                Restore::Loop => {
+                    let keep = live.state().clone();
+                    drop(live.step(x(last), w(last), None, None));
+                    live.set_state(keep).unwrap();
+                }
                 Restore::SetState => {
                     scratch[0].set_state(states[last].clone()).unwrap();
                     drop(scratch[0].step(x(last), w(last), None, None));

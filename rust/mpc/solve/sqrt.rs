@@ -40,9 +40,7 @@
 use faer::MatRef;
 
 use crate::error::{numerical, Error, Result};
-use crate::linalg::kernels::{
-    axpy8_with, axpy_with, copy_col_major, dot8_with, dot_with, madd, simd,
-};
+use crate::linalg::kernels::{axpy8_with, axpy_with, dot8_with, dot_with, madd, simd};
 use crate::linalg::scratch::{total, Count};
 
 /// Smallest `min |R_uu,ii| / max |R_uu,ii|` over the stages that [`SqrtWorkspace::factor`]
@@ -117,6 +115,22 @@ fn check(name: &'static str, m: MatRef<'_, f64>, rows: usize, cols: usize) -> Re
         Ok(())
     } else {
         Err(shape(name, (rows, cols), (m.nrows(), m.ncols())))
+    }
+}
+
+/// `m` (r × c) into `out[j·ld + off + i] = m[(i, j)]`: whole columns from a column-major view.
+fn copy_block(m: MatRef<'_, f64>, out: &mut [f64], ld: usize, off: usize) {
+    let r = m.nrows();
+    if let Some(mc) = m.try_as_col_major() {
+        for j in 0..m.ncols() {
+            out[j * ld + off..j * ld + off + r].copy_from_slice(mc.col(j).as_slice());
+        }
+    } else {
+        for j in 0..m.ncols() {
+            for i in 0..r {
+                out[j * ld + off + i] = m[(i, j)];
+            }
+        }
     }
 }
 
@@ -632,6 +646,13 @@ impl SqrtWorkspace {
         let [nz, m0, m, c] = Self::shape(nx, nu, ny, rate);
         let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv, rhs, scratch, zv, zt] =
             Self::lengths(nx, nu, ny, n, rate).map(|len| vec![0.0; len]);
+        // The constant part of [B̄ Ā]: the identity of B̄ (rate only); `prepare` writes the rest.
+        let mut bz = bz;
+        if rate {
+            for q in 0..nu {
+                bz[q * nz + nx + q] = 1.0;
+            }
+        }
         Self {
             nx,
             nu,
@@ -874,6 +895,12 @@ impl SqrtWorkspace {
 
     /// Sets up, from checked arguments of [`SqrtWorkspace::factor`], everything its backward
     /// sweep starts from: the copies of `A`, `B`, `Sy`, the fixed rows, `[B̄ Ā]`, `R_N`.
+    ///
+    /// Only the entries that depend on the arguments are written: the zeros of `top`, `bz`
+    /// and `rnext` outside their blocks (and the identity of `B̄`) are those of
+    /// [`SqrtWorkspace::new`], and no stage writes there. `Sy C` skips the exact zeros of `C`
+    /// and `Sy C [B A]` the all-zero columns of `Sy C` (a selection `C = [I 0]` halves it):
+    /// a skipped term is an exact `+ 0` of the generic loop, so the entries are the same.
     #[allow(clippy::too_many_arguments)]
     fn prepare(
         &mut self,
@@ -886,36 +913,42 @@ impl SqrtWorkspace {
         sdu: Option<MatRef<'_, f64>>,
     ) {
         let (nx, nu, ny, nz, m0, m) = (self.nx, self.nu, self.ny, self.nz, self.m0, self.m);
-        copy_col_major(a, &mut self.a);
-        copy_col_major(b, &mut self.b);
-        copy_col_major(sy, &mut self.sy);
+        copy_block(a, &mut self.a, nx, 0);
+        copy_block(b, &mut self.b, nx, 0);
+        copy_block(sy, &mut self.sy, ny, 0);
 
         // Fixed rows: [Su 0], [Sdu 0 −Sdu], [Sy C B̄, Sy C Ā].
-        self.top.fill(0.0);
         let ry = m0 - ny;
-        for q in 0..nu {
-            for p in 0..nu {
-                self.top[q * m + p] = su[(p, q)];
-            }
-        }
+        copy_block(su, &mut self.top, m, 0);
         if let Some(sdu) = sdu {
+            copy_block(sdu, &mut self.top, m, nu);
+            let neg = &mut self.top[(nu + nx) * m..];
+            copy_block(sdu, neg, m, nu);
             for q in 0..nu {
-                for p in 0..nu {
-                    self.top[q * m + nu + p] = sdu[(p, q)];
-                    self.top[(nu + nx + q) * m + nu + p] = -sdu[(p, q)];
+                for v in &mut neg[q * m + nu..q * m + 2 * nu] {
+                    *v = -*v;
                 }
             }
         }
-        // Sy C (ny × nx), then Sy C [B A] column by column.
+        // Sy C (ny × nx), the columns of Sy summed in the order r = 0, 1, … over the non-zero
+        // C[r, k]; `live` marks the columns of Sy C that are not all zero (k < 64).
+        let mut live = 0u64;
         for k in 0..nx {
-            for p in 0..ny {
-                let mut acc = 0.0;
-                for r in 0..ny {
-                    acc += sy[(p, r)] * c[(r, k)];
+            let out = &mut self.syc[k * ny..(k + 1) * ny];
+            out.fill(0.0);
+            for r in 0..ny {
+                let crk = c[(r, k)];
+                if crk != 0.0 {
+                    for (o, &s) in out.iter_mut().zip(&self.sy[r * ny..(r + 1) * ny]) {
+                        *o += s * crk;
+                    }
                 }
-                self.syc[k * ny + p] = acc;
+            }
+            if k >= 64 || out.iter().any(|&v| v != 0.0) {
+                live |= 1 << k.min(63);
             }
         }
+        // Sy C [B A] column by column.
         for q in 0..nu + nx {
             let src = if q < nu {
                 &self.b[q * nx..(q + 1) * nx]
@@ -923,30 +956,27 @@ impl SqrtWorkspace {
                 &self.a[(q - nu) * nx..(q - nu + 1) * nx]
             };
             let out = &mut self.top[q * m + ry..q * m + ry + ny];
+            out.fill(0.0);
             for (k, &sk) in src.iter().enumerate() {
-                axpy_with::<false>(sk, &self.syc[k * ny..(k + 1) * ny], out);
+                if (live >> k.min(63)) & 1 != 0 {
+                    axpy_with::<false>(sk, &self.syc[k * ny..(k + 1) * ny], out);
+                }
             }
         }
-        // [B̄ Ā] = [[B, A, 0]; [I, 0, 0]].
-        self.bz.fill(0.0);
+        // [B̄ Ā] = [[B, A, 0]; [I, 0, 0]]: the B and A blocks.
         for q in 0..nu {
             self.bz[q * nz..q * nz + nx].copy_from_slice(&self.b[q * nx..(q + 1) * nx]);
-            if self.rate {
-                self.bz[q * nz + nx + q] = 1.0;
-            }
         }
         for q in 0..nx {
             self.bz[(nu + q) * nz..(nu + q) * nz + nx]
                 .copy_from_slice(&self.a[q * nx..(q + 1) * nx]);
         }
-        // R_N = [Sf 0] (full; the later R_i are triangular).
-        self.rnext.fill(0.0);
+        // R_N = [Sf 0] (full; the later R_i are triangular), in rows m0..m0 + nz.
+        for rk in self.rnext.chunks_exact_mut(m) {
+            rk[m0..m0 + nz].fill(0.0);
+        }
         if let Some(sf) = sf {
-            for q in 0..nx {
-                for p in 0..nx {
-                    self.rnext[q * m + m0 + p] = sf[(p, q)];
-                }
-            }
+            copy_block(sf, &mut self.rnext, m, m0);
         }
     }
 

@@ -99,6 +99,9 @@ pub struct SqrtWorkspace {
     gram_ready: bool,
     /// Use the AVX2 + FMA instantiation.
     simd: bool,
+    /// `nu` when the current `Su` is upper triangular (below their pivots the reflectors of the
+    /// u-columns are then zero in rows `..nu`, see [`stage_qr_v`]), else `0`.
+    lo_u: usize,
 }
 
 /// Shape error for argument `name` (only built on failure).
@@ -269,9 +272,9 @@ struct V4([f64; 4]);
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
     __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
-    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd,
-    _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ,
-    _CMP_GT_OQ, _CMP_LT_OQ,
+    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_hadd_pd, _mm256_loadu_pd, _mm256_mul_pd,
+    _mm256_permute2f128_pd, _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd, _mm_add_sd,
+    _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
 };
 
 impl V4 {
@@ -356,6 +359,34 @@ impl V4 {
         }
         let a = self.0;
         (a[0] + a[2]) + (a[1] + a[3])
+    }
+    /// `[a.sum(), b.sum(), c.sum(), d.sum()]`, each in the order of [`V4::sum`]: four
+    /// horizontal sums as one transpose-and-add (two lane swaps, two adds, one pairwise add).
+    #[inline(always)]
+    fn sum4<const FMA: bool>(a: Self, b: Self, c: Self, d: Self) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            return Self::of(unsafe {
+                let (a, b, c, d) = (a.m(), b.m(), c.m(), d.m());
+                // [a0 + a2, a1 + a3, c0 + c2, c1 + c3], likewise for b, d.
+                let x = _mm256_add_pd(
+                    _mm256_permute2f128_pd::<0x20>(a, c),
+                    _mm256_permute2f128_pd::<0x31>(a, c),
+                );
+                let y = _mm256_add_pd(
+                    _mm256_permute2f128_pd::<0x20>(b, d),
+                    _mm256_permute2f128_pd::<0x31>(b, d),
+                );
+                _mm256_hadd_pd(x, y)
+            });
+        }
+        V4([
+            a.sum::<FMA>(),
+            b.sum::<FMA>(),
+            c.sum::<FMA>(),
+            d.sum::<FMA>(),
+        ])
     }
     /// `self` with the lane of row `j` (rows `base..base + 4`) replaced by `x` and, with `upper`,
     /// the lanes below row `j` zeroed: selects, no memory round trip on the critical path.
@@ -443,23 +474,112 @@ fn vstore<const NV: usize>(x: &[V4; NV], s: &mut [f64]) {
     }
 }
 
-/// `col = top + Σ_k b_k r_k` on `NV` lane groups (`r_k` the m-row columns of `r`).
+/// `col = top + Σ_k b_k r_k` on `NV` lane groups (`r_k` the m-row columns of `r`), the
+/// groups `..LO` of every `r_k` zero (`R_{i+1}` lives in rows `m0..`): there `col = top`.
 #[inline(always)]
-fn build_col<const FMA: bool, const NV: usize>(top: &[f64], b: &[f64], r: &[f64], col: &mut [f64]) {
+fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
+    top: &[f64],
+    b: &[f64],
+    r: &[f64],
+    col: &mut [f64],
+) {
     let m = 4 * NV;
     let mut acc: [V4; NV] = vload(top);
     for (&bk, rk) in b.iter().zip(r.chunks_exact(m)) {
-        let rv: [V4; NV] = vload(rk);
-        for v in 0..NV {
-            acc[v] = V4::fms::<FMA>(bk, rv[v], acc[v]);
+        for (v, av) in acc.iter_mut().enumerate().skip(LO) {
+            *av = V4::fms::<FMA>(bk, V4::load(&rk[4 * v..4 * v + 4]), *av);
         }
     }
     vstore(&acc, col);
 }
 
-/// [`stage_qr`] on `NV = m/4` lane groups known at compile time.
+/// The two accumulators of [`vdot`] added, before the sum across lanes, over the lane groups
+/// `G0..NV` only (the groups below are zero in `a`): every dropped term is an exact `0 · b`, so
+/// `acc_from::<_, NV, G0>(a, b).sum()` is [`vdot`]`(a, b)` up to the sign of a zero.
+#[inline(always)]
+fn acc_from<const FMA: bool, const NV: usize, const G0: usize>(a: &[V4; NV], b: &[f64]) -> V4 {
+    let zero = V4([0.0; 4]);
+    let (mut p, mut q) = (zero, zero);
+    for (v, av) in a.iter().enumerate().skip(G0) {
+        let bv = V4::load(&b[4 * v..4 * v + 4]);
+        if v % 2 == 0 {
+            p = V4::fma::<FMA>(*av, bv, p);
+        } else {
+            q = V4::fma::<FMA>(*av, bv, q);
+        }
+    }
+    V4::add::<FMA>(p, q)
+}
+
+/// Column `k` of the `nt` trailing columns in `tail`, or the right-hand side for `k = nt`.
+#[inline(always)]
+fn trailing<'a>(tail: &'a [f64], rhs: &'a [f64], k: usize, nt: usize, m: usize) -> &'a [f64] {
+    if k < nt {
+        &tail[k * m..(k + 1) * m]
+    } else {
+        &rhs[..m]
+    }
+}
+
+/// `ck −= s · u` on the lane groups `G0..NV` and, when the pivot row `j` lies in a group below
+/// them (`piv`), on that group with `upiv` (zero but for the pivot): the other groups of `u`
+/// are zero, so this is the full-column update of [`stage_qr`] to the bit.
+#[inline(always)]
+fn update_from<const FMA: bool, const NV: usize, const G0: usize>(
+    s: f64,
+    u: &[V4; NV],
+    piv: Option<(usize, V4)>,
+    ck: &mut [f64],
+) {
+    if let Some((pg, upiv)) = piv {
+        let x = &mut ck[4 * pg..4 * pg + 4];
+        V4::fms::<FMA>(-s, upiv, V4::load(x)).store(x);
+    }
+    for (v, uv) in u.iter().enumerate().skip(G0) {
+        let x = &mut ck[4 * v..4 * v + 4];
+        V4::fms::<FMA>(-s, *uv, V4::load(x)).store(x);
+    }
+}
+
+/// [`stage_qr`] on `NV = m/4` lane groups known at compile time, with the zero structure of
+/// the stage exploited: below its pivot the reflector of column `j` is zero in the rows
+/// `j + 1..lo_u` (`lo_u = nu` when `Su` is upper triangular: those rows of a u-column are the
+/// zeros below `Su`'s diagonal, which no earlier reflector touches; else `0`), so its dots and
+/// updates run on the lane groups from the one of row `max(j + 1, lo_u)` only, the pivot row
+/// apart. The dots of a column with the trailing columns (and the right-hand side) are summed
+/// across lanes four at a time ([`V4::sum4`]). Same operations on the non-zero lanes in the
+/// same order as the full-column loop, so the same bits (up to the sign of zeros).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
+    c: usize,
+    lo_u: usize,
+    st: &mut [f64],
+    us: &mut [f64],
+    g: &mut [f64],
+    f: &mut [f64],
+    d: &mut [f64],
+    rhs: &mut [f64],
+) {
+    for j in 0..c {
+        let lo = if j < lo_u { lo_u } else { j + 1 };
+        match lo / 4 {
+            0 => stage_col::<FMA, NV, FUSED, 0>(j, c, st, us, g, f, d, rhs),
+            1 => stage_col::<FMA, NV, FUSED, 1>(j, c, st, us, g, f, d, rhs),
+            2 => stage_col::<FMA, NV, FUSED, 2>(j, c, st, us, g, f, d, rhs),
+            3 => stage_col::<FMA, NV, FUSED, 3>(j, c, st, us, g, f, d, rhs),
+            4 => stage_col::<FMA, NV, FUSED, 4>(j, c, st, us, g, f, d, rhs),
+            _ => stage_col::<FMA, NV, FUSED, 5>(j, c, st, us, g, f, d, rhs),
+        }
+    }
+}
+
+/// Column `j` of [`stage_qr_v`], its reflector's below-pivot part in the lane groups
+/// `G0..NV` (`G0 ≥ j / 4`, the pivot's group).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn stage_col<const FMA: bool, const NV: usize, const FUSED: bool, const G0: usize>(
+    j: usize,
     c: usize,
     st: &mut [f64],
     us: &mut [f64],
@@ -469,69 +589,94 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     rhs: &mut [f64],
 ) {
     let m = 4 * NV;
-    for j in 0..c {
-        let (done, rest) = us.split_at_mut(j * m);
-        let (head, tail) = st.split_at_mut((j + 1) * m);
-        let col = &mut head[j * m..];
-        let cv: [V4; NV] = vload(col);
-        let mut u = cv;
-        for (v, uv) in u.iter_mut().enumerate() {
-            *uv = uv.below::<FMA>(4 * v, j);
-        }
-        let sq = vdot::<FMA, NV>(&u, &u);
-        for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
-            *dk = vdot::<FMA, NV>(&u, &vload(ck));
-        }
-        let db = if FUSED {
-            vdot::<FMA, NV>(&u, &vload(rhs))
-        } else {
-            0.0
+    let zero = V4([0.0; 4]);
+    let (done, rest) = us.split_at_mut(j * m);
+    let (head, tail) = st.split_at_mut((j + 1) * m);
+    let col = &mut head[j * m..];
+    let cv: [V4; NV] = vload(col);
+    let mut u = cv;
+    for (v, uv) in u.iter_mut().enumerate() {
+        *uv = match v.cmp(&G0) {
+            std::cmp::Ordering::Less => zero,
+            std::cmp::Ordering::Equal => uv.below::<FMA>(4 * v, j),
+            std::cmp::Ordering::Greater => *uv,
         };
-        if sq == 0.0 {
-            vstore(&u, &mut rest[..m]);
-            g[j] = 0.0;
-            if !FUSED {
-                for l in 0..j {
-                    f[l * c + j] = 0.0;
-                }
-            }
-            continue;
+    }
+    let sq = acc_from::<FMA, NV, G0>(&u, col).sum::<FMA>();
+    // The dots with the nt trailing columns and (FUSED) the right-hand side, into d[..nd].
+    let nt = c - j - 1;
+    let nd = nt + usize::from(FUSED);
+    let mut k = 0;
+    while k + 2 <= nd {
+        let a0 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k, nt, m));
+        let a1 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 1, nt, m));
+        if k + 4 <= nd {
+            let a2 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 2, nt, m));
+            let a3 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 3, nt, m));
+            V4::sum4::<FMA>(a0, a1, a2, a3).store(&mut d[k..k + 4]);
+            k += 4;
+        } else {
+            let a2 = if k + 3 <= nd {
+                acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 2, nt, m))
+            } else {
+                zero
+            };
+            let r = V4::sum4::<FMA>(a0, a1, a2, zero);
+            d[k..(k + 3).min(nd)].copy_from_slice(&r.0[..(k + 3).min(nd) - k]);
+            k = nd;
         }
-        let alpha = col[j];
-        let norm = (alpha * alpha + sq).sqrt();
-        let beta = if alpha > 0.0 { -norm } else { norm };
-        let uj = alpha - beta;
-        let gj = -1.0 / (beta * uj);
-        for (v, uv) in u.iter_mut().enumerate() {
-            *uv = uv.put::<FMA>(4 * v, j, uj, false);
-        }
-        g[j] = gj;
-        for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
-            let s = gj * madd::<FMA>(uj, ck[j], *dk);
-            let mut cv: [V4; NV] = vload(ck);
-            for v in 0..NV {
-                cv[v] = V4::fms::<FMA>(-s, u[v], cv[v]);
-            }
-            vstore(&cv, ck);
-        }
-        if FUSED {
-            let s = gj * madd::<FMA>(uj, rhs[j], db);
-            let mut bv: [V4; NV] = vload(rhs);
-            for v in 0..NV {
-                bv[v] = V4::fms::<FMA>(-s, u[v], bv[v]);
-            }
-            vstore(&bv, rhs);
-        }
+    }
+    if k < nd {
+        d[k] = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k, nt, m)).sum::<FMA>();
+    }
+    if sq == 0.0 {
         vstore(&u, &mut rest[..m]);
-        let mut rv = cv;
-        for (v, x) in rv.iter_mut().enumerate() {
-            *x = x.put::<FMA>(4 * v, j, beta, true);
-        }
-        vstore(&rv, col);
+        g[j] = 0.0;
         if !FUSED {
-            for (l, ul) in done.chunks_exact(m).enumerate() {
-                f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
+            for l in 0..j {
+                f[l * c + j] = 0.0;
             }
+        }
+        return;
+    }
+    let alpha = col[j];
+    let norm = (alpha * alpha + sq).sqrt();
+    let beta = if alpha > 0.0 { -norm } else { norm };
+    let uj = alpha - beta;
+    let gj = -1.0 / (beta * uj);
+    // The pivot: in group G0 of `u`, or alone in its own group `pg < G0`.
+    let pg = j / 4;
+    let piv = if pg < G0 {
+        Some((pg, zero.put::<FMA>(4 * pg, j, uj, false)))
+    } else {
+        if G0 < NV {
+            u[G0] = u[G0].put::<FMA>(4 * G0, j, uj, false);
+        }
+        None
+    };
+    g[j] = gj;
+    for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
+        let s = gj * madd::<FMA>(uj, ck[j], *dk);
+        update_from::<FMA, NV, G0>(s, &u, piv, ck);
+    }
+    if FUSED {
+        let s = gj * madd::<FMA>(uj, rhs[j], d[nt]);
+        update_from::<FMA, NV, G0>(s, &u, piv, &mut rhs[..m]);
+    }
+    // The stored reflector: zero below group G0 but for the pivot.
+    let mut uf = u;
+    for (v, x) in uf.iter_mut().enumerate().take(G0.min(NV)) {
+        *x = zero.put::<FMA>(4 * v, j, uj, false);
+    }
+    vstore(&uf, &mut rest[..m]);
+    let mut rv = cv;
+    for (v, x) in rv.iter_mut().enumerate() {
+        *x = x.put::<FMA>(4 * v, j, beta, true);
+    }
+    vstore(&rv, col);
+    if !FUSED {
+        for (l, ul) in done.chunks_exact(m).enumerate() {
+            f[l * c + j] = gj * vdot::<FMA, NV>(&uf, &vload(ul));
         }
     }
 }
@@ -683,6 +828,7 @@ impl SqrtWorkspace {
             factored: false,
             gram_ready: false,
             simd: simd::enabled(),
+            lo_u: 0,
         }
     }
 
@@ -920,6 +1066,8 @@ impl SqrtWorkspace {
         // Fixed rows: [Su 0], [Sdu 0 −Sdu], [Sy C B̄, Sy C Ā].
         let ry = m0 - ny;
         copy_block(su, &mut self.top, m, 0);
+        let upper = (0..nu).all(|q| (q + 1..nu).all(|p| self.top[q * m + p] == 0.0));
+        self.lo_u = if upper { nu } else { 0 };
         if let Some(sdu) = sdu {
             copy_block(sdu, &mut self.top, m, nu);
             let neg = &mut self.top[(nu + nx) * m..];
@@ -991,7 +1139,7 @@ impl SqrtWorkspace {
         w: &[f64],
         u: &mut [f64],
     ) -> (f64, f64) {
-        let (nu, ny, nz, m0, cc) = (self.nu, self.ny, self.nz, self.m0, self.c);
+        let (nu, ny, nz, m0, cc, lo_u) = (self.nu, self.ny, self.nz, self.m0, self.c, self.lo_u);
         let m = rows::<MP>(self.m);
         let ry = m0 - ny;
         let (mut dmin, mut dmax) = (f64::INFINITY, 0.0f64);
@@ -1015,9 +1163,13 @@ impl SqrtWorkspace {
                 .zip(self.top.chunks_exact(m))
                 .zip(self.bz.chunks_exact(nz))
             {
-                match MP {
-                    16 => build_col::<FMA, 4>(tq, bq, &self.rnext, col),
-                    24 => build_col::<FMA, 6>(tq, bq, &self.rnext, col),
+                match (MP, m0 / 4) {
+                    (16, 0) => build_col::<FMA, 4, 0>(tq, bq, &self.rnext, col),
+                    (16, 1) => build_col::<FMA, 4, 1>(tq, bq, &self.rnext, col),
+                    (16, _) => build_col::<FMA, 4, 2>(tq, bq, &self.rnext, col),
+                    (24, 0) => build_col::<FMA, 6, 0>(tq, bq, &self.rnext, col),
+                    (24, 1) => build_col::<FMA, 6, 1>(tq, bq, &self.rnext, col),
+                    (24, _) => build_col::<FMA, 6, 2>(tq, bq, &self.rnext, col),
                     _ => {
                         col.copy_from_slice(tq);
                         for (&bkq, rk) in bq.iter().zip(self.rnext.chunks_exact(m)) {
@@ -1031,8 +1183,8 @@ impl SqrtWorkspace {
             let f = &mut self.gram[i * cc * cc..(i + 1) * cc * cc];
             let d = &mut self.scratch;
             match MP {
-                16 => stage_qr_v::<FMA, 4, FUSED>(cc, st, us, g, f, d, rhs),
-                24 => stage_qr_v::<FMA, 6, FUSED>(cc, st, us, g, f, d, rhs),
+                16 => stage_qr_v::<FMA, 4, FUSED>(cc, lo_u, st, us, g, f, d, rhs),
+                24 => stage_qr_v::<FMA, 6, FUSED>(cc, lo_u, st, us, g, f, d, rhs),
                 _ => stage_qr::<FMA, MP, FUSED>(m, cc, st, us, g, f, d, rhs),
             }
             if FUSED {

@@ -272,9 +272,9 @@ struct V4([f64; 4]);
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
     __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
-    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_hadd_pd, _mm256_loadu_pd, _mm256_mul_pd,
-    _mm256_permute2f128_pd, _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd, _mm_add_sd,
-    _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
+    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_hadd_pd, _mm256_loadu_pd,
+    _mm256_mul_pd, _mm256_permute2f128_pd, _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd,
+    _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
 };
 
 impl V4 {
@@ -418,6 +418,37 @@ impl V4 {
         }
         V4(o)
     }
+    /// `c − s · b` (the same bits as `fms(−s, b, c)`).
+    #[inline(always)]
+    fn fnma<const FMA: bool>(s: f64, b: Self, c: Self) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            return Self::of(unsafe { _mm256_fnmadd_pd(_mm256_set1_pd(s), b.m(), c.m()) });
+        }
+        Self::fms::<FMA>(-s, b, c)
+    }
+    /// The lanes of `self` whose row `base + l` is at or below row `j`, zero elsewhere.
+    #[inline(always)]
+    fn from_row<const FMA: bool>(self, base: usize, j: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            let b = base as f64;
+            // SAFETY: as in `m`.
+            return Self::of(unsafe {
+                let idx = V4([b, b + 1.0, b + 2.0, b + 3.0]).m();
+                let mask = _mm256_cmp_pd::<_CMP_GE_OQ>(idx, _mm256_set1_pd(j as f64));
+                _mm256_and_pd(mask, self.m())
+            });
+        }
+        let mut o = self.0;
+        for (l, ol) in o.iter_mut().enumerate() {
+            if base + l < j {
+                *ol = 0.0;
+            }
+        }
+        V4(o)
+    }
     /// The lanes of `self` whose row `base + l` is below row `j`, zero elsewhere.
     #[inline(always)]
     fn below<const FMA: bool>(self, base: usize, j: usize) -> Self {
@@ -533,11 +564,11 @@ fn update_from<const FMA: bool, const NV: usize, const G0: usize>(
 ) {
     if let Some((pg, upiv)) = piv {
         let x = &mut ck[4 * pg..4 * pg + 4];
-        V4::fms::<FMA>(-s, upiv, V4::load(x)).store(x);
+        V4::fnma::<FMA>(s, upiv, V4::load(x)).store(x);
     }
     for (v, uv) in u.iter().enumerate().skip(G0) {
         let x = &mut ck[4 * v..4 * v + 4];
-        V4::fms::<FMA>(-s, *uv, V4::load(x)).store(x);
+        V4::fnma::<FMA>(s, *uv, V4::load(x)).store(x);
     }
 }
 
@@ -561,15 +592,75 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     d: &mut [f64],
     rhs: &mut [f64],
 ) {
+    let _ = lo_u;
+    let m = 4 * NV;
     for j in 0..c {
-        let lo = if j < lo_u { lo_u } else { j + 1 };
-        match lo / 4 {
-            0 => stage_col::<FMA, NV, FUSED, 0>(j, c, st, us, g, f, d, rhs),
-            1 => stage_col::<FMA, NV, FUSED, 1>(j, c, st, us, g, f, d, rhs),
-            2 => stage_col::<FMA, NV, FUSED, 2>(j, c, st, us, g, f, d, rhs),
-            3 => stage_col::<FMA, NV, FUSED, 3>(j, c, st, us, g, f, d, rhs),
-            4 => stage_col::<FMA, NV, FUSED, 4>(j, c, st, us, g, f, d, rhs),
-            _ => stage_col::<FMA, NV, FUSED, 5>(j, c, st, us, g, f, d, rhs),
+        let (done, rest) = us.split_at_mut(j * m);
+        let (head, tail) = st.split_at_mut((j + 1) * m);
+        let col = &mut head[j * m..];
+        let cv: [V4; NV] = vload(col);
+        let mut u = cv;
+        let mut w = cv;
+        for (v, uv) in u.iter_mut().enumerate() {
+            *uv = uv.below::<FMA>(4 * v, j);
+        }
+        for (v, wv) in w.iter_mut().enumerate() {
+            *wv = wv.from_row::<FMA>(4 * v, j);
+        }
+        let alpha = col[j];
+        let n2 = vdot::<FMA, NV>(&w, &w);
+        let norm = n2.sqrt();
+        let beta = if alpha > 0.0 { -norm } else { norm };
+        let uj = alpha - beta;
+        let gj = 1.0 / madd::<FMA>(alpha.abs(), norm, n2);
+        for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
+            *dk = vdot::<FMA, NV>(&u, &vload(ck));
+        }
+        let db = if FUSED {
+            vdot::<FMA, NV>(&u, &vload(rhs))
+        } else {
+            0.0
+        };
+        if u.iter().all(|v| v.0 == [0.0; 4]) {
+            vstore(&u, &mut rest[..m]);
+            g[j] = 0.0;
+            if !FUSED {
+                for l in 0..j {
+                    f[l * c + j] = 0.0;
+                }
+            }
+            continue;
+        }
+        for (v, uv) in u.iter_mut().enumerate() {
+            *uv = uv.put::<FMA>(4 * v, j, uj, false);
+        }
+        g[j] = gj;
+        for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
+            let s = gj * madd::<FMA>(uj, ck[j], *dk);
+            let mut cv: [V4; NV] = vload(ck);
+            for v in 0..NV {
+                cv[v] = V4::fnma::<FMA>(s, u[v], cv[v]);
+            }
+            vstore(&cv, ck);
+        }
+        if FUSED {
+            let s = gj * madd::<FMA>(uj, rhs[j], db);
+            let mut bv: [V4; NV] = vload(rhs);
+            for v in 0..NV {
+                bv[v] = V4::fnma::<FMA>(s, u[v], bv[v]);
+            }
+            vstore(&bv, rhs);
+        }
+        vstore(&u, &mut rest[..m]);
+        let mut rv = cv;
+        for (v, x) in rv.iter_mut().enumerate() {
+            *x = x.put::<FMA>(4 * v, j, beta, true);
+        }
+        vstore(&rv, col);
+        if !FUSED {
+            for (l, ul) in done.chunks_exact(m).enumerate() {
+                f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
+            }
         }
     }
 }
@@ -602,7 +693,27 @@ fn stage_col<const FMA: bool, const NV: usize, const FUSED: bool, const G0: usiz
             std::cmp::Ordering::Greater => *uv,
         };
     }
-    let sq = acc_from::<FMA, NV, G0>(&u, col).sum::<FMA>();
+    // The chain of the column first (the compiler keeps the order, so that the sqrt and the
+    // division are issued before the trailing dots): ‖col[j..]‖² with the pivot in its lanes,
+    // the norm, and g_j = −1/(β(α − β)) = 1/(‖col[j..]‖² + |α| ‖col[j..]‖).
+    let pg = j / 4;
+    let alpha = col[j];
+    let n2 = {
+        let mut w = u;
+        if pg == G0 {
+            w[G0] = cv[G0].from_row::<FMA>(4 * G0, j);
+        }
+        let t = acc_from::<FMA, NV, G0>(&w, col).sum::<FMA>();
+        if pg < G0 {
+            madd::<FMA>(alpha, alpha, t)
+        } else {
+            t
+        }
+    };
+    let norm = n2.sqrt();
+    let beta = if alpha > 0.0 { -norm } else { norm };
+    let uj = alpha - beta;
+    let gj = 1.0 / madd::<FMA>(alpha.abs(), norm, n2);
     // The dots with the nt trailing columns and (FUSED) the right-hand side, into d[..nd].
     let nt = c - j - 1;
     let nd = nt + usize::from(FUSED);
@@ -616,20 +727,26 @@ fn stage_col<const FMA: bool, const NV: usize, const FUSED: bool, const G0: usiz
             V4::sum4::<FMA>(a0, a1, a2, a3).store(&mut d[k..k + 4]);
             k += 4;
         } else {
-            let a2 = if k + 3 <= nd {
+            let three = k + 3 <= nd;
+            let a2 = if three {
                 acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 2, nt, m))
             } else {
                 zero
             };
             let r = V4::sum4::<FMA>(a0, a1, a2, zero);
-            d[k..(k + 3).min(nd)].copy_from_slice(&r.0[..(k + 3).min(nd) - k]);
+            d[k] = r.0[0];
+            d[k + 1] = r.0[1];
+            if three {
+                d[k + 2] = r.0[2];
+            }
             k = nd;
         }
     }
     if k < nd {
         d[k] = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k, nt, m)).sum::<FMA>();
     }
-    if sq == 0.0 {
+    // Below the pivot the column is zero already: no reflector.
+    if u.iter().skip(G0).all(|v| v.0 == [0.0; 4]) {
         vstore(&u, &mut rest[..m]);
         g[j] = 0.0;
         if !FUSED {
@@ -639,13 +756,7 @@ fn stage_col<const FMA: bool, const NV: usize, const FUSED: bool, const G0: usiz
         }
         return;
     }
-    let alpha = col[j];
-    let norm = (alpha * alpha + sq).sqrt();
-    let beta = if alpha > 0.0 { -norm } else { norm };
-    let uj = alpha - beta;
-    let gj = -1.0 / (beta * uj);
     // The pivot: in group G0 of `u`, or alone in its own group `pg < G0`.
-    let pg = j / 4;
     let piv = if pg < G0 {
         Some((pg, zero.put::<FMA>(4 * pg, j, uj, false)))
     } else {

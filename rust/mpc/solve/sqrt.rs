@@ -272,9 +272,9 @@ struct V4([f64; 4]);
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
     __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
-    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_hadd_pd, _mm256_loadu_pd,
-    _mm256_mul_pd, _mm256_permute2f128_pd, _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd,
-    _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
+    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_mul_pd,
+    _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd,
+    _CMP_EQ_OQ, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
 };
 
 impl V4 {
@@ -359,34 +359,6 @@ impl V4 {
         }
         let a = self.0;
         (a[0] + a[2]) + (a[1] + a[3])
-    }
-    /// `[a.sum(), b.sum(), c.sum(), d.sum()]`, each in the order of [`V4::sum`]: four
-    /// horizontal sums as one transpose-and-add (two lane swaps, two adds, one pairwise add).
-    #[inline(always)]
-    fn sum4<const FMA: bool>(a: Self, b: Self, c: Self, d: Self) -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if FMA {
-            // SAFETY: as in `m`.
-            return Self::of(unsafe {
-                let (a, b, c, d) = (a.m(), b.m(), c.m(), d.m());
-                // [a0 + a2, a1 + a3, c0 + c2, c1 + c3], likewise for b, d.
-                let x = _mm256_add_pd(
-                    _mm256_permute2f128_pd::<0x20>(a, c),
-                    _mm256_permute2f128_pd::<0x31>(a, c),
-                );
-                let y = _mm256_add_pd(
-                    _mm256_permute2f128_pd::<0x20>(b, d),
-                    _mm256_permute2f128_pd::<0x31>(b, d),
-                );
-                _mm256_hadd_pd(x, y)
-            });
-        }
-        V4([
-            a.sum::<FMA>(),
-            b.sum::<FMA>(),
-            c.sum::<FMA>(),
-            d.sum::<FMA>(),
-        ])
     }
     /// `self` with the lane of row `j` (rows `base..base + 4`) replaced by `x` and, with `upper`,
     /// the lanes below row `j` zeroed: selects, no memory round trip on the critical path.
@@ -524,54 +496,6 @@ fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
     vstore(&acc, col);
 }
 
-/// The two accumulators of [`vdot`] added, before the sum across lanes, over the lane groups
-/// `G0..NV` only (the groups below are zero in `a`): every dropped term is an exact `0 · b`, so
-/// `acc_from::<_, NV, G0>(a, b).sum()` is [`vdot`]`(a, b)` up to the sign of a zero.
-#[inline(always)]
-fn acc_from<const FMA: bool, const NV: usize, const G0: usize>(a: &[V4; NV], b: &[f64]) -> V4 {
-    let zero = V4([0.0; 4]);
-    let (mut p, mut q) = (zero, zero);
-    for (v, av) in a.iter().enumerate().skip(G0) {
-        let bv = V4::load(&b[4 * v..4 * v + 4]);
-        if v % 2 == 0 {
-            p = V4::fma::<FMA>(*av, bv, p);
-        } else {
-            q = V4::fma::<FMA>(*av, bv, q);
-        }
-    }
-    V4::add::<FMA>(p, q)
-}
-
-/// Column `k` of the `nt` trailing columns in `tail`, or the right-hand side for `k = nt`.
-#[inline(always)]
-fn trailing<'a>(tail: &'a [f64], rhs: &'a [f64], k: usize, nt: usize, m: usize) -> &'a [f64] {
-    if k < nt {
-        &tail[k * m..(k + 1) * m]
-    } else {
-        &rhs[..m]
-    }
-}
-
-/// `ck −= s · u` on the lane groups `G0..NV` and, when the pivot row `j` lies in a group below
-/// them (`piv`), on that group with `upiv` (zero but for the pivot): the other groups of `u`
-/// are zero, so this is the full-column update of [`stage_qr`] to the bit.
-#[inline(always)]
-fn update_from<const FMA: bool, const NV: usize, const G0: usize>(
-    s: f64,
-    u: &[V4; NV],
-    piv: Option<(usize, V4)>,
-    ck: &mut [f64],
-) {
-    if let Some((pg, upiv)) = piv {
-        let x = &mut ck[4 * pg..4 * pg + 4];
-        V4::fnma::<FMA>(s, upiv, V4::load(x)).store(x);
-    }
-    for (v, uv) in u.iter().enumerate().skip(G0) {
-        let x = &mut ck[4 * v..4 * v + 4];
-        V4::fnma::<FMA>(s, *uv, V4::load(x)).store(x);
-    }
-}
-
 /// [`stage_qr`] on `NV = m/4` lane groups known at compile time, with the zero structure of
 /// the stage exploited: below its pivot the reflector of column `j` is zero in the rows
 /// `j + 1..lo_u` (`lo_u = nu` when `Su` is upper triangular: those rows of a u-column are the
@@ -661,133 +585,6 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
             for (l, ul) in done.chunks_exact(m).enumerate() {
                 f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
             }
-        }
-    }
-}
-
-/// Column `j` of [`stage_qr_v`], its reflector's below-pivot part in the lane groups
-/// `G0..NV` (`G0 ≥ j / 4`, the pivot's group).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn stage_col<const FMA: bool, const NV: usize, const FUSED: bool, const G0: usize>(
-    j: usize,
-    c: usize,
-    st: &mut [f64],
-    us: &mut [f64],
-    g: &mut [f64],
-    f: &mut [f64],
-    d: &mut [f64],
-    rhs: &mut [f64],
-) {
-    let m = 4 * NV;
-    let zero = V4([0.0; 4]);
-    let (done, rest) = us.split_at_mut(j * m);
-    let (head, tail) = st.split_at_mut((j + 1) * m);
-    let col = &mut head[j * m..];
-    let cv: [V4; NV] = vload(col);
-    let mut u = cv;
-    for (v, uv) in u.iter_mut().enumerate() {
-        *uv = match v.cmp(&G0) {
-            std::cmp::Ordering::Less => zero,
-            std::cmp::Ordering::Equal => uv.below::<FMA>(4 * v, j),
-            std::cmp::Ordering::Greater => *uv,
-        };
-    }
-    // The chain of the column first (the compiler keeps the order, so that the sqrt and the
-    // division are issued before the trailing dots): ‖col[j..]‖² with the pivot in its lanes,
-    // the norm, and g_j = −1/(β(α − β)) = 1/(‖col[j..]‖² + |α| ‖col[j..]‖).
-    let pg = j / 4;
-    let alpha = col[j];
-    let n2 = {
-        let mut w = u;
-        if pg == G0 {
-            w[G0] = cv[G0].from_row::<FMA>(4 * G0, j);
-        }
-        let t = acc_from::<FMA, NV, G0>(&w, col).sum::<FMA>();
-        if pg < G0 {
-            madd::<FMA>(alpha, alpha, t)
-        } else {
-            t
-        }
-    };
-    let norm = n2.sqrt();
-    let beta = if alpha > 0.0 { -norm } else { norm };
-    let uj = alpha - beta;
-    let gj = 1.0 / madd::<FMA>(alpha.abs(), norm, n2);
-    // The dots with the nt trailing columns and (FUSED) the right-hand side, into d[..nd].
-    let nt = c - j - 1;
-    let nd = nt + usize::from(FUSED);
-    let mut k = 0;
-    while k + 2 <= nd {
-        let a0 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k, nt, m));
-        let a1 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 1, nt, m));
-        if k + 4 <= nd {
-            let a2 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 2, nt, m));
-            let a3 = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 3, nt, m));
-            V4::sum4::<FMA>(a0, a1, a2, a3).store(&mut d[k..k + 4]);
-            k += 4;
-        } else {
-            let three = k + 3 <= nd;
-            let a2 = if three {
-                acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k + 2, nt, m))
-            } else {
-                zero
-            };
-            let r = V4::sum4::<FMA>(a0, a1, a2, zero);
-            d[k] = r.0[0];
-            d[k + 1] = r.0[1];
-            if three {
-                d[k + 2] = r.0[2];
-            }
-            k = nd;
-        }
-    }
-    if k < nd {
-        d[k] = acc_from::<FMA, NV, G0>(&u, trailing(tail, rhs, k, nt, m)).sum::<FMA>();
-    }
-    // Below the pivot the column is zero already: no reflector.
-    if u.iter().skip(G0).all(|v| v.0 == [0.0; 4]) {
-        vstore(&u, &mut rest[..m]);
-        g[j] = 0.0;
-        if !FUSED {
-            for l in 0..j {
-                f[l * c + j] = 0.0;
-            }
-        }
-        return;
-    }
-    // The pivot: in group G0 of `u`, or alone in its own group `pg < G0`.
-    let piv = if pg < G0 {
-        Some((pg, zero.put::<FMA>(4 * pg, j, uj, false)))
-    } else {
-        if G0 < NV {
-            u[G0] = u[G0].put::<FMA>(4 * G0, j, uj, false);
-        }
-        None
-    };
-    g[j] = gj;
-    for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
-        let s = gj * madd::<FMA>(uj, ck[j], *dk);
-        update_from::<FMA, NV, G0>(s, &u, piv, ck);
-    }
-    if FUSED {
-        let s = gj * madd::<FMA>(uj, rhs[j], d[nt]);
-        update_from::<FMA, NV, G0>(s, &u, piv, &mut rhs[..m]);
-    }
-    // The stored reflector: zero below group G0 but for the pivot.
-    let mut uf = u;
-    for (v, x) in uf.iter_mut().enumerate().take(G0.min(NV)) {
-        *x = zero.put::<FMA>(4 * v, j, uj, false);
-    }
-    vstore(&uf, &mut rest[..m]);
-    let mut rv = cv;
-    for (v, x) in rv.iter_mut().enumerate() {
-        *x = x.put::<FMA>(4 * v, j, beta, true);
-    }
-    vstore(&rv, col);
-    if !FUSED {
-        for (l, ul) in done.chunks_exact(m).enumerate() {
-            f[l * c + j] = gj * vdot::<FMA, NV>(&uf, &vload(ul));
         }
     }
 }
@@ -1309,9 +1106,18 @@ impl SqrtWorkspace {
                 dmax = dmax.max(v.abs());
             }
             // R_i = the trailing nz × nz triangle (zero below its diagonal), into rows m0...
+            // With the fixed row counts as eight rows per column (two lane groups, no call):
+            // the rows past nu + nz of the source are below R_i's diagonal and those of the
+            // destination padding, zero both.
+            let wide = MP > 0 && nz <= 8 && m0 + 8 <= m && nu + 8 <= m;
             for (k, rk) in self.rnext.chunks_exact_mut(m).enumerate() {
-                let src = &st[(nu + k) * m + nu..(nu + k) * m + nu + nz];
-                rk[m0..m0 + nz].copy_from_slice(src);
+                let src = &st[(nu + k) * m + nu..];
+                if wide {
+                    V4::load(&src[..4]).store(&mut rk[m0..m0 + 4]);
+                    V4::load(&src[4..8]).store(&mut rk[m0 + 4..m0 + 8]);
+                } else {
+                    rk[m0..m0 + nz].copy_from_slice(&src[..nz]);
+                }
             }
         }
         (dmin, dmax)

@@ -99,9 +99,6 @@ pub struct SqrtWorkspace {
     gram_ready: bool,
     /// Use the AVX2 + FMA instantiation.
     simd: bool,
-    /// `nu` when the current `Su` is upper triangular (below their pivots the reflectors of the
-    /// u-columns are then zero in rows `..nu`, see [`stage_qr_v`]), else `0`.
-    lo_u: usize,
 }
 
 /// Shape error for argument `name` (only built on failure).
@@ -496,19 +493,45 @@ fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
     vstore(&acc, col);
 }
 
-/// [`stage_qr`] on `NV = m/4` lane groups known at compile time, with the zero structure of
-/// the stage exploited: below its pivot the reflector of column `j` is zero in the rows
-/// `j + 1..lo_u` (`lo_u = nu` when `Su` is upper triangular: those rows of a u-column are the
-/// zeros below `Su`'s diagonal, which no earlier reflector touches; else `0`), so its dots and
-/// updates run on the lane groups from the one of row `max(j + 1, lo_u)` only, the pivot row
-/// apart. The dots of a column with the trailing columns (and the right-hand side) are summed
-/// across lanes four at a time ([`V4::sum4`]). Same operations on the non-zero lanes in the
-/// same order as the full-column loop, so the same bits (up to the sign of zeros).
+/// The serial part of column `j` of [`stage_qr_v`], from the column `cv` (its row `j` is
+/// `alpha`): `β`, `u_j = α − β` and `g_j = −1/(β u_j) = 1/(‖col[j..]‖² + |α| ‖col[j..]‖)`.
+/// It ends in [`issue`], so that the compiler emits the square root and the division where
+/// this is called, before the trailing work of the previous column that follows it in the
+/// source: the out-of-order core overlaps that work with them.
+#[inline(always)]
+fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) -> [f64; 3] {
+    let mut w = *cv;
+    for (v, wv) in w.iter_mut().enumerate() {
+        *wv = wv.from_row::<FMA>(4 * v, j);
+    }
+    let n2 = vdot::<FMA, NV>(&w, &w);
+    let norm = n2.sqrt();
+    let beta = if alpha > 0.0 { -norm } else { norm };
+    let uj = alpha - beta;
+    let gj = issue(1.0 / madd::<FMA>(alpha.abs(), norm, n2));
+    [beta, uj, gj]
+}
+
+/// `x`, after an empty `asm` block that takes it in a register and may touch memory: the
+/// computation of `x` is emitted before the loads and stores that follow (no instruction).
+#[inline(always)]
+fn issue(mut x: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the block is empty: it leaves every register, the stack and memory as they are.
+    unsafe {
+        std::arch::asm!("/* {0} */", inout(xmm_reg) x, options(nostack, preserves_flags));
+    }
+    x
+}
+
+/// [`stage_qr`] on `NV = m/4` lane groups known at compile time, pipelined along the chain
+/// of the columns: reflector `j` updates column `j + 1` first, and that column's [`pivot`]
+/// (norm, square root, division) is issued right away, before the other trailing updates of
+/// reflector `j` and the trailing dots of reflector `j + 1`, which overlap it.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     c: usize,
-    lo_u: usize,
     st: &mut [f64],
     us: &mut [f64],
     g: &mut [f64],
@@ -516,27 +539,17 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     d: &mut [f64],
     rhs: &mut [f64],
 ) {
-    let _ = lo_u;
     let m = 4 * NV;
+    let [mut beta, mut uj, mut gj] = pivot::<FMA, NV>(&vload(&st[..m]), st[0], 0);
     for j in 0..c {
         let (done, rest) = us.split_at_mut(j * m);
         let (head, tail) = st.split_at_mut((j + 1) * m);
         let col = &mut head[j * m..];
         let cv: [V4; NV] = vload(col);
         let mut u = cv;
-        let mut w = cv;
         for (v, uv) in u.iter_mut().enumerate() {
             *uv = uv.below::<FMA>(4 * v, j);
         }
-        for (v, wv) in w.iter_mut().enumerate() {
-            *wv = wv.from_row::<FMA>(4 * v, j);
-        }
-        let alpha = col[j];
-        let n2 = vdot::<FMA, NV>(&w, &w);
-        let norm = n2.sqrt();
-        let beta = if alpha > 0.0 { -norm } else { norm };
-        let uj = alpha - beta;
-        let gj = 1.0 / madd::<FMA>(alpha.abs(), norm, n2);
         for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
             *dk = vdot::<FMA, NV>(&u, &vload(ck));
         }
@@ -545,7 +558,8 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
         } else {
             0.0
         };
-        if u.iter().all(|v| v.0 == [0.0; 4]) {
+        // No reflector where the part below the pivot is zero (in its squares, as stage_qr).
+        if vdot::<FMA, NV>(&u, &u) == 0.0 {
             vstore(&u, &mut rest[..m]);
             g[j] = 0.0;
             if !FUSED {
@@ -553,19 +567,33 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
                     f[l * c + j] = 0.0;
                 }
             }
+            if j + 1 < c {
+                [beta, uj, gj] = pivot::<FMA, NV>(&vload(&tail[..m]), tail[j + 1], j + 1);
+            }
             continue;
         }
         for (v, uv) in u.iter_mut().enumerate() {
             *uv = uv.put::<FMA>(4 * v, j, uj, false);
         }
         g[j] = gj;
-        for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
+        let mut upd = d.iter().zip(tail.chunks_exact_mut(m));
+        let mut nextp = [beta, uj, gj];
+        if let Some((dk, ck)) = upd.next() {
             let s = gj * madd::<FMA>(uj, ck[j], *dk);
-            let mut cv: [V4; NV] = vload(ck);
+            let mut x: [V4; NV] = vload(ck);
             for v in 0..NV {
-                cv[v] = V4::fnma::<FMA>(s, u[v], cv[v]);
+                x[v] = V4::fnma::<FMA>(s, u[v], x[v]);
             }
-            vstore(&cv, ck);
+            vstore(&x, ck);
+            nextp = pivot::<FMA, NV>(&x, ck[j + 1], j + 1);
+        }
+        for (dk, ck) in upd {
+            let s = gj * madd::<FMA>(uj, ck[j], *dk);
+            let mut x: [V4; NV] = vload(ck);
+            for v in 0..NV {
+                x[v] = V4::fnma::<FMA>(s, u[v], x[v]);
+            }
+            vstore(&x, ck);
         }
         if FUSED {
             let s = gj * madd::<FMA>(uj, rhs[j], db);
@@ -586,6 +614,7 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
                 f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
             }
         }
+        [beta, uj, gj] = nextp;
     }
 }
 
@@ -736,7 +765,6 @@ impl SqrtWorkspace {
             factored: false,
             gram_ready: false,
             simd: simd::enabled(),
-            lo_u: 0,
         }
     }
 
@@ -974,8 +1002,6 @@ impl SqrtWorkspace {
         // Fixed rows: [Su 0], [Sdu 0 −Sdu], [Sy C B̄, Sy C Ā].
         let ry = m0 - ny;
         copy_block(su, &mut self.top, m, 0);
-        let upper = (0..nu).all(|q| (q + 1..nu).all(|p| self.top[q * m + p] == 0.0));
-        self.lo_u = if upper { nu } else { 0 };
         if let Some(sdu) = sdu {
             copy_block(sdu, &mut self.top, m, nu);
             let neg = &mut self.top[(nu + nx) * m..];
@@ -1047,7 +1073,7 @@ impl SqrtWorkspace {
         w: &[f64],
         u: &mut [f64],
     ) -> (f64, f64) {
-        let (nu, ny, nz, m0, cc, lo_u) = (self.nu, self.ny, self.nz, self.m0, self.c, self.lo_u);
+        let (nu, ny, nz, m0, cc) = (self.nu, self.ny, self.nz, self.m0, self.c);
         let m = rows::<MP>(self.m);
         let ry = m0 - ny;
         let (mut dmin, mut dmax) = (f64::INFINITY, 0.0f64);
@@ -1091,8 +1117,8 @@ impl SqrtWorkspace {
             let f = &mut self.gram[i * cc * cc..(i + 1) * cc * cc];
             let d = &mut self.scratch;
             match MP {
-                16 => stage_qr_v::<FMA, 4, FUSED>(cc, lo_u, st, us, g, f, d, rhs),
-                24 => stage_qr_v::<FMA, 6, FUSED>(cc, lo_u, st, us, g, f, d, rhs),
+                16 => stage_qr_v::<FMA, 4, FUSED>(cc, st, us, g, f, d, rhs),
+                24 => stage_qr_v::<FMA, 6, FUSED>(cc, st, us, g, f, d, rhs),
                 _ => stage_qr::<FMA, MP, FUSED>(m, cc, st, us, g, f, d, rhs),
             }
             if FUSED {

@@ -787,3 +787,48 @@ fn factor_solve_rejects_what_factor_and_solve_reject() {
     let e = call(&x, &bad, &mut u).unwrap_err().to_string();
     assert!(e.contains("non-finite input"), "{e}");
 }
+
+#[test]
+fn sparse_and_dense_c_on_one_reused_workspace() {
+    // `prepare` skips C's zeros and the zero columns of Sy C and writes only the entries that
+    // depend on the arguments: one workspace fed dense, selection ([I 0]), zero-row (ny > 1)
+    // and zero-entry, and dense C
+    // again (dense Sy, all weights changing) must give what a fresh workspace gives, and,
+    // without the rate weight, what the one-shot QR gives.
+    let mut rng = Rng(1416);
+    for (nx, nu, ny) in [(6, 4, 3), (4, 2, 2), (5, 3, 1)] {
+        for (term, rate) in [(false, false), (true, false), (false, true), (true, true)] {
+            let n = 7;
+            let mut ws = SqrtWorkspace::new(nx, nu, ny, n, term, rate);
+            for kind in 0..4 {
+                let mut cs = case(&mut rng, (nx, nu, ny, n), STABLE, term);
+                match kind {
+                    1 => cs.c = Mat::from_fn(ny, nx, |i, j| f64::from(u8::from(i == j))),
+                    2 => cs.c[(ny - 1, 0)] = 0.0,
+                    _ => {}
+                }
+                if kind == 2 && ny > 1 {
+                    for j in 0..nx {
+                        cs.c[(0, j)] = 0.0;
+                    }
+                }
+                let sdu = rate.then(|| rng.weight(nu, 0.3));
+                let u_prev = rng.vec(nu);
+                let up: &[f64] = if rate { &u_prev } else { &[] };
+                let mut u = vec![f64::NAN; n * nu];
+                fused(&mut ws, &cs, sdu.as_ref(), up, &mut u).unwrap();
+                let (_, uref) = factor_then_solve(&cs, sdu.as_ref(), up, n);
+                let label = format!(
+                    "dims {:?} terminal {term} rate {rate} C kind {kind}",
+                    (nx, nu, ny)
+                );
+                let e = rel_err(&u, &uref);
+                assert!(e <= 1e-13, "{label}: reused vs fresh workspace {e:e}");
+                if !rate {
+                    let eq = rel_err(&u, &qr_solution(&cs, n));
+                    assert!(eq <= 1e-10, "{label}: vs the one-shot QR {eq:e}");
+                }
+            }
+        }
+    }
+}

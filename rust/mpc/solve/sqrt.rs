@@ -1014,35 +1014,46 @@ impl SqrtWorkspace {
         }
         // Sy C (ny × nx), the columns of Sy summed in the order r = 0, 1, … over the non-zero
         // C[r, k]; `live` marks the columns of Sy C that are not all zero (k < 64).
-        let mut live = 0u64;
+        // The non-zero columns of Sy C in `live[..nlive]` (all of them past 64 columns).
+        let (mut live, mut nlive, every) = ([0usize; 64], 0, nx > 64);
         for k in 0..nx {
-            let out = &mut self.syc[k * ny..(k + 1) * ny];
-            out.fill(0.0);
-            for r in 0..ny {
-                let crk = c[(r, k)];
-                if crk != 0.0 {
-                    for (o, &s) in out.iter_mut().zip(&self.sy[r * ny..(r + 1) * ny]) {
-                        *o += s * crk;
+            let mut any = false;
+            for p in 0..ny {
+                let mut acc = 0.0;
+                for r in 0..ny {
+                    let crk = c[(r, k)];
+                    if crk != 0.0 {
+                        acc += self.sy[r * ny + p] * crk;
                     }
                 }
+                self.syc[k * ny + p] = acc;
+                any |= acc != 0.0;
             }
-            if k >= 64 || out.iter().any(|&v| v != 0.0) {
-                live |= 1 << k.min(63);
+            if any && !every {
+                live[nlive] = k;
+                nlive += 1;
             }
         }
-        // Sy C [B A] column by column.
+        // Sy C [B A] column by column, each entry summed in a register in the order
+        // k = 0, 1, … of an axpy per column of Sy C.
         for q in 0..nu + nx {
             let src = if q < nu {
                 &self.b[q * nx..(q + 1) * nx]
             } else {
                 &self.a[(q - nu) * nx..(q - nu + 1) * nx]
             };
-            let out = &mut self.top[q * m + ry..q * m + ry + ny];
-            out.fill(0.0);
-            for (k, &sk) in src.iter().enumerate() {
-                if (live >> k.min(63)) & 1 != 0 {
-                    axpy_with::<false>(sk, &self.syc[k * ny..(k + 1) * ny], out);
+            for p in 0..ny {
+                let mut acc = 0.0;
+                if every {
+                    for (k, &sk) in src.iter().enumerate() {
+                        acc = madd::<false>(sk, self.syc[k * ny + p], acc);
+                    }
+                } else {
+                    for &k in &live[..nlive] {
+                        acc = madd::<false>(src[k], self.syc[k * ny + p], acc);
+                    }
                 }
+                self.top[q * m + ry + p] = acc;
             }
         }
         // [B̄ Ā] = [[B, A, 0]; [I, 0, 0]]: the B and A blocks.

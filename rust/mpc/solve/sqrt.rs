@@ -399,7 +399,7 @@ impl V4 {
     }
     /// The lanes of `self` whose row `base + l` is at or below row `j`, zero elsewhere.
     #[inline(always)]
-    fn from_row<const FMA: bool>(self, base: usize, j: usize) -> Self {
+    fn at_or_below<const FMA: bool>(self, base: usize, j: usize) -> Self {
         #[cfg(target_arch = "x86_64")]
         if FMA {
             let b = base as f64;
@@ -502,7 +502,7 @@ fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
 fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) -> [f64; 3] {
     let mut w = *cv;
     for (v, wv) in w.iter_mut().enumerate() {
-        *wv = wv.from_row::<FMA>(4 * v, j);
+        *wv = wv.at_or_below::<FMA>(4 * v, j);
     }
     let n2 = vdot::<FMA, NV>(&w, &w);
     let norm = n2.sqrt();

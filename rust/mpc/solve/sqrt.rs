@@ -40,9 +40,7 @@
 use faer::MatRef;
 
 use crate::error::{numerical, Error, Result};
-use crate::linalg::kernels::{
-    axpy8_with, axpy_with, copy_col_major, dot8_with, dot_with, madd, simd,
-};
+use crate::linalg::kernels::{axpy8_with, axpy_with, dot8_with, dot_with, madd, simd};
 use crate::linalg::scratch::{total, Count};
 
 /// Smallest `min |R_uu,ii| / max |R_uu,ii|` over the stages that [`SqrtWorkspace::factor`]
@@ -117,6 +115,22 @@ fn check(name: &'static str, m: MatRef<'_, f64>, rows: usize, cols: usize) -> Re
         Ok(())
     } else {
         Err(shape(name, (rows, cols), (m.nrows(), m.ncols())))
+    }
+}
+
+/// `m` (r × c) into `out[j·ld + off + i] = m[(i, j)]`: whole columns from a column-major view.
+fn copy_block(m: MatRef<'_, f64>, out: &mut [f64], ld: usize, off: usize) {
+    let r = m.nrows();
+    if let Some(mc) = m.try_as_col_major() {
+        for j in 0..m.ncols() {
+            out[j * ld + off..j * ld + off + r].copy_from_slice(mc.col(j).as_slice());
+        }
+    } else {
+        for j in 0..m.ncols() {
+            for i in 0..r {
+                out[j * ld + off + i] = m[(i, j)];
+            }
+        }
     }
 }
 
@@ -255,9 +269,9 @@ struct V4([f64; 4]);
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::{
     __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
-    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_set1_pd,
-    _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd, _CMP_EQ_OQ,
-    _CMP_GT_OQ, _CMP_LT_OQ,
+    _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_mul_pd,
+    _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd,
+    _CMP_EQ_OQ, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
 };
 
 impl V4 {
@@ -373,6 +387,37 @@ impl V4 {
         }
         V4(o)
     }
+    /// `c − s · b` (the same bits as `fms(−s, b, c)`).
+    #[inline(always)]
+    fn fnma<const FMA: bool>(s: f64, b: Self, c: Self) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            // SAFETY: as in `m`.
+            return Self::of(unsafe { _mm256_fnmadd_pd(_mm256_set1_pd(s), b.m(), c.m()) });
+        }
+        Self::fms::<FMA>(-s, b, c)
+    }
+    /// The lanes of `self` whose row `base + l` is at or below row `j`, zero elsewhere.
+    #[inline(always)]
+    fn at_or_below<const FMA: bool>(self, base: usize, j: usize) -> Self {
+        #[cfg(target_arch = "x86_64")]
+        if FMA {
+            let b = base as f64;
+            // SAFETY: as in `m`.
+            return Self::of(unsafe {
+                let idx = V4([b, b + 1.0, b + 2.0, b + 3.0]).m();
+                let mask = _mm256_cmp_pd::<_CMP_GE_OQ>(idx, _mm256_set1_pd(j as f64));
+                _mm256_and_pd(mask, self.m())
+            });
+        }
+        let mut o = self.0;
+        for (l, ol) in o.iter_mut().enumerate() {
+            if base + l < j {
+                *ol = 0.0;
+            }
+        }
+        V4(o)
+    }
     /// The lanes of `self` whose row `base + l` is below row `j`, zero elsewhere.
     #[inline(always)]
     fn below<const FMA: bool>(self, base: usize, j: usize) -> Self {
@@ -429,21 +474,61 @@ fn vstore<const NV: usize>(x: &[V4; NV], s: &mut [f64]) {
     }
 }
 
-/// `col = top + Σ_k b_k r_k` on `NV` lane groups (`r_k` the m-row columns of `r`).
+/// `col = top + Σ_k b_k r_k` on `NV` lane groups (`r_k` the m-row columns of `r`), the
+/// groups `..LO` of every `r_k` zero (`R_{i+1}` lives in rows `m0..`): there `col = top`.
 #[inline(always)]
-fn build_col<const FMA: bool, const NV: usize>(top: &[f64], b: &[f64], r: &[f64], col: &mut [f64]) {
+fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
+    top: &[f64],
+    b: &[f64],
+    r: &[f64],
+    col: &mut [f64],
+) {
     let m = 4 * NV;
     let mut acc: [V4; NV] = vload(top);
     for (&bk, rk) in b.iter().zip(r.chunks_exact(m)) {
-        let rv: [V4; NV] = vload(rk);
-        for v in 0..NV {
-            acc[v] = V4::fms::<FMA>(bk, rv[v], acc[v]);
+        for (v, av) in acc.iter_mut().enumerate().skip(LO) {
+            *av = V4::fms::<FMA>(bk, V4::load(&rk[4 * v..4 * v + 4]), *av);
         }
     }
     vstore(&acc, col);
 }
 
-/// [`stage_qr`] on `NV = m/4` lane groups known at compile time.
+/// The serial part of column `j` of [`stage_qr_v`], from the column `cv` (its row `j` is
+/// `alpha`): `β`, `u_j = α − β` and `g_j = −1/(β u_j) = 1/(‖col[j..]‖² + |α| ‖col[j..]‖)`.
+/// It ends in [`issue`], so that the compiler emits the square root and the division where
+/// this is called, before the trailing work of the previous column that follows it in the
+/// source: the out-of-order core overlaps that work with them.
+#[inline(always)]
+fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) -> [f64; 3] {
+    let mut w = *cv;
+    for (v, wv) in w.iter_mut().enumerate() {
+        *wv = wv.at_or_below::<FMA>(4 * v, j);
+    }
+    let n2 = vdot::<FMA, NV>(&w, &w);
+    let norm = n2.sqrt();
+    let beta = if alpha > 0.0 { -norm } else { norm };
+    let uj = alpha - beta;
+    let gj = issue(1.0 / madd::<FMA>(alpha.abs(), norm, n2));
+    [beta, uj, gj]
+}
+
+/// `x`, after an empty `asm` block that takes it in a register and may touch memory: the
+/// computation of `x` is emitted before the loads and stores that follow (no instruction).
+#[inline(always)]
+fn issue(mut x: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the block is empty: it leaves every register, the stack and memory as they are.
+    unsafe {
+        std::arch::asm!("/* {0} */", inout(xmm_reg) x, options(nostack, preserves_flags));
+    }
+    x
+}
+
+/// [`stage_qr`] on `NV = m/4` lane groups known at compile time, pipelined along the chain
+/// of the columns: reflector `j` updates column `j + 1` first, and that column's [`pivot`]
+/// (norm, square root, division) is issued right away, before the other trailing updates of
+/// reflector `j` and the trailing dots of reflector `j + 1`, which overlap it.
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     c: usize,
@@ -455,6 +540,7 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     rhs: &mut [f64],
 ) {
     let m = 4 * NV;
+    let [mut beta, mut uj, mut gj] = pivot::<FMA, NV>(&vload(&st[..m]), st[0], 0);
     for j in 0..c {
         let (done, rest) = us.split_at_mut(j * m);
         let (head, tail) = st.split_at_mut((j + 1) * m);
@@ -464,7 +550,6 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
         for (v, uv) in u.iter_mut().enumerate() {
             *uv = uv.below::<FMA>(4 * v, j);
         }
-        let sq = vdot::<FMA, NV>(&u, &u);
         for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
             *dk = vdot::<FMA, NV>(&u, &vload(ck));
         }
@@ -473,7 +558,8 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
         } else {
             0.0
         };
-        if sq == 0.0 {
+        // No reflector where the part below the pivot is zero (in its squares, as stage_qr).
+        if vdot::<FMA, NV>(&u, &u) == 0.0 {
             vstore(&u, &mut rest[..m]);
             g[j] = 0.0;
             if !FUSED {
@@ -481,30 +567,39 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
                     f[l * c + j] = 0.0;
                 }
             }
+            if j + 1 < c {
+                [beta, uj, gj] = pivot::<FMA, NV>(&vload(&tail[..m]), tail[j + 1], j + 1);
+            }
             continue;
         }
-        let alpha = col[j];
-        let norm = (alpha * alpha + sq).sqrt();
-        let beta = if alpha > 0.0 { -norm } else { norm };
-        let uj = alpha - beta;
-        let gj = -1.0 / (beta * uj);
         for (v, uv) in u.iter_mut().enumerate() {
             *uv = uv.put::<FMA>(4 * v, j, uj, false);
         }
         g[j] = gj;
-        for (dk, ck) in d.iter().zip(tail.chunks_exact_mut(m)) {
+        let mut upd = d.iter().zip(tail.chunks_exact_mut(m));
+        let mut nextp = [beta, uj, gj];
+        if let Some((dk, ck)) = upd.next() {
             let s = gj * madd::<FMA>(uj, ck[j], *dk);
-            let mut cv: [V4; NV] = vload(ck);
+            let mut x: [V4; NV] = vload(ck);
             for v in 0..NV {
-                cv[v] = V4::fms::<FMA>(-s, u[v], cv[v]);
+                x[v] = V4::fnma::<FMA>(s, u[v], x[v]);
             }
-            vstore(&cv, ck);
+            vstore(&x, ck);
+            nextp = pivot::<FMA, NV>(&x, ck[j + 1], j + 1);
+        }
+        for (dk, ck) in upd {
+            let s = gj * madd::<FMA>(uj, ck[j], *dk);
+            let mut x: [V4; NV] = vload(ck);
+            for v in 0..NV {
+                x[v] = V4::fnma::<FMA>(s, u[v], x[v]);
+            }
+            vstore(&x, ck);
         }
         if FUSED {
             let s = gj * madd::<FMA>(uj, rhs[j], db);
             let mut bv: [V4; NV] = vload(rhs);
             for v in 0..NV {
-                bv[v] = V4::fms::<FMA>(-s, u[v], bv[v]);
+                bv[v] = V4::fnma::<FMA>(s, u[v], bv[v]);
             }
             vstore(&bv, rhs);
         }
@@ -519,6 +614,7 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
                 f[l * c + j] = gj * vdot::<FMA, NV>(&u, &vload(ul));
             }
         }
+        [beta, uj, gj] = nextp;
     }
 }
 
@@ -632,6 +728,13 @@ impl SqrtWorkspace {
         let [nz, m0, m, c] = Self::shape(nx, nu, ny, rate);
         let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv, rhs, scratch, zv, zt] =
             Self::lengths(nx, nu, ny, n, rate).map(|len| vec![0.0; len]);
+        // The constant part of [B̄ Ā]: the identity of B̄ (rate only); `prepare` writes the rest.
+        let mut bz = bz;
+        if rate {
+            for q in 0..nu {
+                bz[q * nz + nx + q] = 1.0;
+            }
+        }
         Self {
             nx,
             nu,
@@ -874,6 +977,12 @@ impl SqrtWorkspace {
 
     /// Sets up, from checked arguments of [`SqrtWorkspace::factor`], everything its backward
     /// sweep starts from: the copies of `A`, `B`, `Sy`, the fixed rows, `[B̄ Ā]`, `R_N`.
+    ///
+    /// Only the entries that depend on the arguments are written: the zeros of `top`, `bz`
+    /// and `rnext` outside their blocks (and the identity of `B̄`) are those of
+    /// [`SqrtWorkspace::new`], and no stage writes there. `Sy C` skips the exact zeros of `C`
+    /// and `Sy C [B A]` the all-zero columns of `Sy C` (a selection `C = [I 0]` halves it):
+    /// a skipped term is an exact `+ 0` of the generic loop, so the entries are the same.
     #[allow(clippy::too_many_arguments)]
     fn prepare(
         &mut self,
@@ -886,67 +995,81 @@ impl SqrtWorkspace {
         sdu: Option<MatRef<'_, f64>>,
     ) {
         let (nx, nu, ny, nz, m0, m) = (self.nx, self.nu, self.ny, self.nz, self.m0, self.m);
-        copy_col_major(a, &mut self.a);
-        copy_col_major(b, &mut self.b);
-        copy_col_major(sy, &mut self.sy);
+        copy_block(a, &mut self.a, nx, 0);
+        copy_block(b, &mut self.b, nx, 0);
+        copy_block(sy, &mut self.sy, ny, 0);
 
         // Fixed rows: [Su 0], [Sdu 0 −Sdu], [Sy C B̄, Sy C Ā].
-        self.top.fill(0.0);
         let ry = m0 - ny;
-        for q in 0..nu {
-            for p in 0..nu {
-                self.top[q * m + p] = su[(p, q)];
-            }
-        }
+        copy_block(su, &mut self.top, m, 0);
         if let Some(sdu) = sdu {
+            copy_block(sdu, &mut self.top, m, nu);
+            let neg = &mut self.top[(nu + nx) * m..];
+            copy_block(sdu, neg, m, nu);
             for q in 0..nu {
-                for p in 0..nu {
-                    self.top[q * m + nu + p] = sdu[(p, q)];
-                    self.top[(nu + nx + q) * m + nu + p] = -sdu[(p, q)];
+                for v in &mut neg[q * m + nu..q * m + 2 * nu] {
+                    *v = -*v;
                 }
             }
         }
-        // Sy C (ny × nx), then Sy C [B A] column by column.
+        // Sy C (ny × nx), the columns of Sy summed in the order r = 0, 1, … over the non-zero
+        // C[r, k]; `live` marks the columns of Sy C that are not all zero (k < 64).
+        // The non-zero columns of Sy C in `live[..nlive]` (all of them past 64 columns).
+        let (mut live, mut nlive, every) = ([0usize; 64], 0, nx > 64);
         for k in 0..nx {
+            let mut any = false;
             for p in 0..ny {
                 let mut acc = 0.0;
                 for r in 0..ny {
-                    acc += sy[(p, r)] * c[(r, k)];
+                    let crk = c[(r, k)];
+                    if crk != 0.0 {
+                        acc += self.sy[r * ny + p] * crk;
+                    }
                 }
                 self.syc[k * ny + p] = acc;
+                any |= acc != 0.0;
+            }
+            if any && !every {
+                live[nlive] = k;
+                nlive += 1;
             }
         }
+        // Sy C [B A] column by column, each entry summed in a register in the order
+        // k = 0, 1, … of an axpy per column of Sy C.
         for q in 0..nu + nx {
             let src = if q < nu {
                 &self.b[q * nx..(q + 1) * nx]
             } else {
                 &self.a[(q - nu) * nx..(q - nu + 1) * nx]
             };
-            let out = &mut self.top[q * m + ry..q * m + ry + ny];
-            for (k, &sk) in src.iter().enumerate() {
-                axpy_with::<false>(sk, &self.syc[k * ny..(k + 1) * ny], out);
+            for p in 0..ny {
+                let mut acc = 0.0;
+                if every {
+                    for (k, &sk) in src.iter().enumerate() {
+                        acc = madd::<false>(sk, self.syc[k * ny + p], acc);
+                    }
+                } else {
+                    for &k in &live[..nlive] {
+                        acc = madd::<false>(src[k], self.syc[k * ny + p], acc);
+                    }
+                }
+                self.top[q * m + ry + p] = acc;
             }
         }
-        // [B̄ Ā] = [[B, A, 0]; [I, 0, 0]].
-        self.bz.fill(0.0);
+        // [B̄ Ā] = [[B, A, 0]; [I, 0, 0]]: the B and A blocks.
         for q in 0..nu {
             self.bz[q * nz..q * nz + nx].copy_from_slice(&self.b[q * nx..(q + 1) * nx]);
-            if self.rate {
-                self.bz[q * nz + nx + q] = 1.0;
-            }
         }
         for q in 0..nx {
             self.bz[(nu + q) * nz..(nu + q) * nz + nx]
                 .copy_from_slice(&self.a[q * nx..(q + 1) * nx]);
         }
-        // R_N = [Sf 0] (full; the later R_i are triangular).
-        self.rnext.fill(0.0);
+        // R_N = [Sf 0] (full; the later R_i are triangular), in rows m0..m0 + nz.
+        for rk in self.rnext.chunks_exact_mut(m) {
+            rk[m0..m0 + nz].fill(0.0);
+        }
         if let Some(sf) = sf {
-            for q in 0..nx {
-                for p in 0..nx {
-                    self.rnext[q * m + m0 + p] = sf[(p, q)];
-                }
-            }
+            copy_block(sf, &mut self.rnext, m, m0);
         }
     }
 
@@ -985,9 +1108,13 @@ impl SqrtWorkspace {
                 .zip(self.top.chunks_exact(m))
                 .zip(self.bz.chunks_exact(nz))
             {
-                match MP {
-                    16 => build_col::<FMA, 4>(tq, bq, &self.rnext, col),
-                    24 => build_col::<FMA, 6>(tq, bq, &self.rnext, col),
+                match (MP, m0 / 4) {
+                    (16, 0) => build_col::<FMA, 4, 0>(tq, bq, &self.rnext, col),
+                    (16, 1) => build_col::<FMA, 4, 1>(tq, bq, &self.rnext, col),
+                    (16, _) => build_col::<FMA, 4, 2>(tq, bq, &self.rnext, col),
+                    (24, 0) => build_col::<FMA, 6, 0>(tq, bq, &self.rnext, col),
+                    (24, 1) => build_col::<FMA, 6, 1>(tq, bq, &self.rnext, col),
+                    (24, _) => build_col::<FMA, 6, 2>(tq, bq, &self.rnext, col),
                     _ => {
                         col.copy_from_slice(tq);
                         for (&bkq, rk) in bq.iter().zip(self.rnext.chunks_exact(m)) {
@@ -1016,9 +1143,18 @@ impl SqrtWorkspace {
                 dmax = dmax.max(v.abs());
             }
             // R_i = the trailing nz × nz triangle (zero below its diagonal), into rows m0...
+            // With the fixed row counts as eight rows per column (two lane groups, no call):
+            // the rows past nu + nz of the source are below R_i's diagonal and those of the
+            // destination padding, zero both.
+            let wide = MP > 0 && nz <= 8 && m0 + 8 <= m && nu + 8 <= m;
             for (k, rk) in self.rnext.chunks_exact_mut(m).enumerate() {
-                let src = &st[(nu + k) * m + nu..(nu + k) * m + nu + nz];
-                rk[m0..m0 + nz].copy_from_slice(src);
+                let src = &st[(nu + k) * m + nu..];
+                if wide {
+                    V4::load(&src[..4]).store(&mut rk[m0..m0 + 4]);
+                    V4::load(&src[4..8]).store(&mut rk[m0 + 4..m0 + 8]);
+                } else {
+                    rk[m0..m0 + nz].copy_from_slice(&src[..nz]);
+                }
             }
         }
         (dmin, dmax)

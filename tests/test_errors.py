@@ -61,6 +61,16 @@ CASES = {
         "NumericalError",
         "ill-conditioned",
     ),
+    "qr-overflow": (
+        lambda lib: _overflowing_step(lib, "qr"),
+        "NumericalError",
+        "the criterion overflows",
+    ),
+    "qr-overflow-robot": (
+        lambda lib: _overflowing_step(lib, "qr", robot=True),
+        "NumericalError",
+        "the criterion overflows",
+    ),
     "riccati-overflow": (
         lambda lib: _overflowing_step(lib, "riccati"),
         "NumericalError",

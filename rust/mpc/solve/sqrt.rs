@@ -495,9 +495,8 @@ fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
 
 /// The serial part of column `j` of [`stage_qr_v`], from the column `cv` (its row `j` is
 /// `alpha`): `β`, `u_j = α − β` and `g_j = −1/(β u_j) = 1/(‖col[j..]‖² + |α| ‖col[j..]‖)`.
-/// It ends in [`issue`], so that the compiler emits the square root and the division where
-/// this is called, before the trailing work of the previous column that follows it in the
-/// source: the out-of-order core overlaps that work with them.
+/// [`stage_qr_v`] calls it as soon as column `j` is updated, ahead of the previous column's
+/// other trailing work, which the out-of-order core overlaps with its square root and division.
 #[inline(always)]
 fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) -> [f64; 3] {
     let mut w = *cv;
@@ -508,20 +507,8 @@ fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) 
     let norm = n2.sqrt();
     let beta = if alpha > 0.0 { -norm } else { norm };
     let uj = alpha - beta;
-    let gj = issue(1.0 / madd::<FMA>(alpha.abs(), norm, n2));
+    let gj = 1.0 / madd::<FMA>(alpha.abs(), norm, n2);
     [beta, uj, gj]
-}
-
-/// `x`, after an empty `asm` block that takes it in a register and may touch memory: the
-/// computation of `x` is emitted before the loads and stores that follow (no instruction).
-#[inline(always)]
-fn issue(mut x: f64) -> f64 {
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: the block is empty: it leaves every register, the stack and memory as they are.
-    unsafe {
-        std::arch::asm!("/* {0} */", inout(xmm_reg) x, options(nostack, preserves_flags));
-    }
-    x
 }
 
 /// [`stage_qr`] on `NV = m/4` lane groups known at compile time, pipelined along the chain
@@ -894,7 +881,16 @@ impl SqrtWorkspace {
 
     /// The singularity test of [`SqrtWorkspace::factor`] on the pivot range.
     fn pivots(dmin: f64, dmax: f64) -> Result<()> {
-        if dmin.is_nan() || !dmax.is_finite() || dmin <= MIN_PIVOT_RATIO * dmax {
+        if dmin.is_nan() || !dmax.is_finite() {
+            return Err(numerical(
+                "square-root solve",
+                format!(
+                    "the criterion overflows (|R_uu,ii| up to {dmax:.1e}, smallest {dmin:.1e}: \
+                     model or weights out of range)"
+                ),
+            ));
+        }
+        if dmin <= MIN_PIVOT_RATIO * dmax {
             return Err(numerical(
                 "square-root solve",
                 format!(
@@ -1139,8 +1135,10 @@ impl SqrtWorkspace {
             for d in 0..nu {
                 let v = st[d * m + d];
                 self.rinv[i * nu + d] = 1.0 / v;
-                dmin = dmin.min(v.abs());
-                dmax = dmax.max(v.abs());
+                // A NaN pivot sticks (`f64::min`/`max` would drop it): `pivots` reports it.
+                let a = v.abs();
+                dmin = if a < dmin || a.is_nan() { a } else { dmin };
+                dmax = if a > dmax || a.is_nan() { a } else { dmax };
             }
             // R_i = the trailing nz × nz triangle (zero below its diagonal), into rows m0...
             // With the fixed row counts as eight rows per column (two lane groups, no call):

@@ -561,15 +561,15 @@ fn gemm<const FMA: bool, const R: usize, const K: usize, const C: usize>(
 }
 
 /// `H = L̃ D L̃ᵀ` of the (lower triangle of the) `U × U` matrix `h`, `L̃` unit lower (its strict
-/// lower part in `lt`), `D` positive; returns `lt`, `1/D`, `√D` and `1/√D`, or `None` unless
-/// every pivot is positive. The pivots come from the Cholesky factor `L = L̃ √D`, formed in
+/// lower part in `lt`), `D` positive; returns `lt`, `1/D`, `√D` and `1/√D`, or the first pivot
+/// that is not positive (or NaN). The pivots come from the Cholesky factor `L = L̃ √D`, formed in
 /// the order (and with the rounding) of nalgebra's `Cholesky::new`, which the fixed path used
 /// before: a pivot that is rounding noise (a numerically singular `H`) keeps the verdict it had.
 #[inline(always)]
 #[allow(clippy::type_complexity)]
 fn ldl_fixed<const FMA: bool, const U: usize>(
     h: &Fx<U, U>,
-) -> Option<(Fx<U, U>, [f64; U], [f64; U], [f64; U])> {
+) -> std::result::Result<(Fx<U, U>, [f64; U], [f64; U], [f64; U]), f64> {
     // l: the Cholesky factor (strict lower part); lt: `L̃`.
     let mut l = [[0.0; U]; U];
     let mut lt = [[0.0; U]; U];
@@ -581,7 +581,7 @@ fn ldl_fixed<const FMA: bool, const U: usize>(
             d = madd::<FMA>(-l[p][j], l[p][j], d);
         }
         if d.is_nan() || d <= 0.0 {
-            return None;
+            return Err(d);
         }
         invd[j] = 1.0 / d;
         sd[j] = d.sqrt();
@@ -595,7 +595,7 @@ fn ldl_fixed<const FMA: bool, const U: usize>(
             lt[j][i] = v * invd[j];
         }
     }
-    Some((lt, invd, sd, rs))
+    Ok((lt, invd, sd, rs))
 }
 
 /// `L̃⁻¹ Z` for the unit lower `L̃` (strict lower part in `lt`), on the rows of `Z` (`U × C`),
@@ -693,8 +693,7 @@ fn riccati_fixed<const FMA: bool, const NX: usize, const NU: usize, const NY: us
         }
         let apv = gemv_acc::<FMA, NX, NX>(&at, &pv, [0.0; NX]);
         let bpv = gemv_acc::<FMA, NU, NX>(&bt, &pv, [0.0; NU]);
-        let (lt, invd, sd, rs) =
-            ldl_fixed::<FMA, NU>(&h).ok_or_else(|| not_pd(h.as_flattened(), i, n))?;
+        let (lt, invd, sd, rs) = ldl_fixed::<FMA, NU>(&h).map_err(|d| not_pd(&[d], i, n))?;
         check_conditioning(sd.into_iter(), i, n)?;
         // Z = L̃⁻¹[BᵀPA | Bᵀp] (rows, as the columns of Zᵀ); Y = D^{-1/2} Z = L⁻¹[BᵀPA | Bᵀp].
         let mut zv: Fx<1, NU> = bpv.map(|v| [v]);
@@ -840,9 +839,11 @@ fn hessian_fixed<const FMA: bool, const NX: usize, const NU: usize>(
     }
 }
 
-/// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`; `h` is `H_i` or
-/// the factorisation's partial result. A finite `H` gives finite partial results up to the
-/// failing pivot, so a non-finite entry means the stage overflowed, which is said as such.
+/// `H_i = Qu + BᵀP_iB` failed its Cholesky factorisation at stage `i` of `n`; `h` holds `H_i`,
+/// the factorisation's partial result or its failing pivot. A finite `H` gives finite values up
+/// to the failing pivot, so a non-finite one means the stage overflowed, which is said as such.
+#[cold]
+#[inline(never)]
 fn not_pd(h: &[f64], i: usize, n: usize) -> crate::error::Error {
     if h.iter().any(|v| !v.is_finite()) {
         return numerical(

@@ -21,6 +21,14 @@
 //! difference is ever formed: the numerics are those of the one-shot QR of
 //! [`crate::mpc::solve::staircase`], at O(N) cost.
 //!
+//! `R_i` need not be triangular: any matrix with the same `R_iᵀR_i` (and `r_i` to match) is a
+//! square root of the same cost-to-go. So a stage whose rows below its u-pivots still fit the
+//! next stage's `m` rows eliminates its u-columns only and hands those rows on as `R_i`
+//! ([`SqrtWorkspace::plan`]); the next stage, with more rows, triangularises again. The
+//! reflectors form one dependent chain over the whole sweep (each stage needs all of
+//! `R_{i+1}`; each column the previous reflector), so this is what the sweep's time follows:
+//! for the robot at N = 10 it has 58 reflectors instead of 100.
+//!
 //! Summing the identity over the stages gives the condensed criterion as
 //! `J(u) = ‖L u − ζ(x, w, u_prev)‖² + const`, with `L` block lower triangular (diagonal blocks
 //! `R_uu,i`, block `(i, j<i)` = `R_uz,i Ā^{i−1−j} B̄`). Hence the condensed Hessian is
@@ -77,7 +85,9 @@ pub struct SqrtWorkspace {
     /// `R_{i+1}` during the backward sweep, in rows `m0..m0 + nz` of m-row columns (m × nz,
     /// zero elsewhere), so that a stage column is `top + rnext · [B̄ Ā]` on full columns.
     rnext: Vec<f64>,
-    /// Every stage's `R` (on and above the diagonal, zero below), stage `i` at `i·m·c`,
+    /// Every stage's `R` (on and above the diagonal, zero below; after a u-only stage, see
+    /// [`SqrtWorkspace::plan`], its z-columns below row `nu` hold the `R_i` handed on), stage
+    /// `i` at `i·m·c`,
     /// column-major m × c; its unnormalised Householder vectors `u_j` (same layout), factors
     /// `g_j` (stage `i` at `i·c`) and scaled Gram entries `g_j u_jᵀ u_l` (stage `i` at `i·c·c`,
     /// see [`stage_qr`]).
@@ -93,6 +103,8 @@ pub struct SqrtWorkspace {
     /// The carried vector (nz) and a second one (nz).
     zv: Vec<f64>,
     zt: Vec<f64>,
+    /// The backward sweeps' carried right-hand side `r_{i+1}` (its first `h` of m entries).
+    carry: Vec<f64>,
     factored: bool,
     /// `gram` holds the Gram entries of the current factor ([`SqrtWorkspace::factor`] forms
     /// them, [`SqrtWorkspace::factor_solve`] does not; [`SqrtWorkspace::solve`] forms them then).
@@ -153,7 +165,30 @@ fn rows<const MP: usize>(m: usize) -> usize {
     }
 }
 
-/// Householder QR of one stage, the column-major `m × c` matrix `st` (`m` a multiple of 8, rows
+/// The columns `cnt..c` of a stage that gets no reflector (a stage that eliminates its u-columns
+/// only, see [`SqrtWorkspace::plan`]): `g_j = 0`, `u_j = 0` and their Gram entries zero, so
+/// that every later application of the stage's reflectors leaves those rows as they are.
+#[inline(always)]
+fn no_reflectors<const FUSED: bool>(
+    m: usize,
+    cnt: usize,
+    c: usize,
+    us: &mut [f64],
+    g: &mut [f64],
+    f: &mut [f64],
+) {
+    for j in cnt..c {
+        g[j] = 0.0;
+        us[j * m..(j + 1) * m].fill(0.0);
+        if !FUSED {
+            for l in 0..j {
+                f[l * c + j] = 0.0;
+            }
+        }
+    }
+}
+
+/// Householder QR of the first `cnt` columns of one stage, the column-major `m × c` matrix `st` (`m` a multiple of 8, rows
 /// past the true row count zero): `R` on and above the diagonal, zeros below. The reflectors
 /// `H_j = I − g_j u_j u_jᵀ` are kept unnormalised (`u_j` = the column below the diagonal with
 /// `α − β` at row `j`, `g_j = 1/(β(β − α))`), as full-length columns of `us` (zero above row `j`),
@@ -168,6 +203,7 @@ fn rows<const MP: usize>(m: usize) -> usize {
 fn stage_qr<const FMA: bool, const MP: usize, const FUSED: bool>(
     m: usize,
     c: usize,
+    cnt: usize,
     st: &mut [f64],
     us: &mut [f64],
     g: &mut [f64],
@@ -176,7 +212,8 @@ fn stage_qr<const FMA: bool, const MP: usize, const FUSED: bool>(
     rhs: &mut [f64],
 ) {
     let m = rows::<MP>(m);
-    for j in 0..c {
+    no_reflectors::<FUSED>(m, cnt, c, us, g, f);
+    for j in 0..cnt {
         let (done, rest) = us.split_at_mut(j * m);
         let u = &mut rest[..m];
         let (head, tail) = st.split_at_mut((j + 1) * m);
@@ -519,6 +556,7 @@ fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) 
 #[inline(always)]
 fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     c: usize,
+    cnt: usize,
     st: &mut [f64],
     us: &mut [f64],
     g: &mut [f64],
@@ -527,8 +565,9 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
     rhs: &mut [f64],
 ) {
     let m = 4 * NV;
+    no_reflectors::<FUSED>(m, cnt, c, us, g, f);
     let [mut beta, mut uj, mut gj] = pivot::<FMA, NV>(&vload(&st[..m]), st[0], 0);
-    for j in 0..c {
+    for j in 0..cnt {
         let (done, rest) = us.split_at_mut(j * m);
         let (head, tail) = st.split_at_mut((j + 1) * m);
         let col = &mut head[j * m..];
@@ -554,7 +593,7 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
                     f[l * c + j] = 0.0;
                 }
             }
-            if j + 1 < c {
+            if j + 1 < cnt {
                 [beta, uj, gj] = pivot::<FMA, NV>(&vload(&tail[..m]), tail[j + 1], j + 1);
             }
             continue;
@@ -572,7 +611,9 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
                 x[v] = V4::fnma::<FMA>(s, u[v], x[v]);
             }
             vstore(&x, ck);
-            nextp = pivot::<FMA, NV>(&x, ck[j + 1], j + 1);
+            if j + 1 < cnt {
+                nextp = pivot::<FMA, NV>(&x, ck[j + 1], j + 1);
+            }
         }
         for (dk, ck) in upd {
             let s = gj * madd::<FMA>(uj, ck[j], *dk);
@@ -679,9 +720,9 @@ impl SqrtWorkspace {
     }
 
     /// Lengths of the buffers `a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv,
-    /// rhs, scratch, zv, zt`: the one place they are sized ([`SqrtWorkspace::new`],
+    /// rhs, scratch, zv, zt, carry`: the one place they are sized ([`SqrtWorkspace::new`],
     /// [`SqrtWorkspace::elements`]).
-    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 16] {
+    fn lengths<T: Count>(nx: T, nu: T, ny: T, n: T, rate: bool) -> [T; 17] {
         let [nz, _, m, c] = Self::shape(nx, nu, ny, rate);
         [
             nx * nx,
@@ -700,6 +741,7 @@ impl SqrtWorkspace {
             m,
             nz,
             nz,
+            m,
         ]
     }
 
@@ -713,7 +755,7 @@ impl SqrtWorkspace {
     /// terminal weight `Sf` and the rate weight `Sdu`.
     pub fn new(nx: usize, nu: usize, ny: usize, n: usize, terminal: bool, rate: bool) -> Self {
         let [nz, m0, m, c] = Self::shape(nx, nu, ny, rate);
-        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv, rhs, scratch, zv, zt] =
+        let [a, b, sy, syc, top, bz, rnext, stages, vs, taus, gram, rinv, rhs, scratch, zv, zt, carry] =
             Self::lengths(nx, nu, ny, n, rate).map(|len| vec![0.0; len]);
         // The constant part of [B̄ Ā]: the identity of B̄ (rate only); `prepare` writes the rest.
         let mut bz = bz;
@@ -749,6 +791,7 @@ impl SqrtWorkspace {
             scratch,
             zv,
             zt,
+            carry,
             factored: false,
             gram_ready: false,
             simd: simd::enabled(),
@@ -1060,9 +1103,9 @@ impl SqrtWorkspace {
             self.bz[(nu + q) * nz..(nu + q) * nz + nx]
                 .copy_from_slice(&self.a[q * nx..(q + 1) * nx]);
         }
-        // R_N = [Sf 0] (full; the later R_i are triangular), in rows m0..m0 + nz.
+        // R_N = [Sf 0] (full; see `plan` for the later ones), in rows m0..m0 + nz; zeros below.
         for rk in self.rnext.chunks_exact_mut(m) {
-            rk[m0..m0 + nz].fill(0.0);
+            rk[m0..].fill(0.0);
         }
         if let Some(sf) = sf {
             copy_block(sf, &mut self.rnext, m, m0);
@@ -1084,10 +1127,12 @@ impl SqrtWorkspace {
         let m = rows::<MP>(self.m);
         let ry = m0 - ny;
         let (mut dmin, mut dmax) = (f64::INFINITY, 0.0f64);
+        let mut h = self.rows_n();
         if FUSED {
-            self.zv.fill(0.0);
+            self.carry.fill(0.0);
         }
         for i in (0..self.n).rev() {
+            let (cnt, hi) = self.plan(i, h);
             let rhs = &mut self.rhs[..m];
             if FUSED {
                 rhs.fill(0.0);
@@ -1095,7 +1140,7 @@ impl SqrtWorkspace {
                 for k in 0..ny {
                     axpy_with::<FMA>(wi[k], &self.sy[k * ny..(k + 1) * ny], &mut rhs[ry..m0]);
                 }
-                rhs[m0..m0 + nz].copy_from_slice(&self.zv);
+                rhs[m0..m0 + h].copy_from_slice(&self.carry[..h]);
             }
             let st = &mut self.stages[i * m * cc..(i + 1) * m * cc];
             // Column q = top[:, q] + Σ_k bz[k, q] R_{i+1}[:, k] (R_{i+1} already in rows m0..).
@@ -1124,13 +1169,13 @@ impl SqrtWorkspace {
             let f = &mut self.gram[i * cc * cc..(i + 1) * cc * cc];
             let d = &mut self.scratch;
             match MP {
-                16 => stage_qr_v::<FMA, 4, FUSED>(cc, st, us, g, f, d, rhs),
-                24 => stage_qr_v::<FMA, 6, FUSED>(cc, st, us, g, f, d, rhs),
-                _ => stage_qr::<FMA, MP, FUSED>(m, cc, st, us, g, f, d, rhs),
+                16 => stage_qr_v::<FMA, 4, FUSED>(cc, cnt, st, us, g, f, d, rhs),
+                24 => stage_qr_v::<FMA, 6, FUSED>(cc, cnt, st, us, g, f, d, rhs),
+                _ => stage_qr::<FMA, MP, FUSED>(m, cc, cnt, st, us, g, f, d, rhs),
             }
             if FUSED {
                 u[i * nu..(i + 1) * nu].copy_from_slice(&rhs[..nu]);
-                self.zv.copy_from_slice(&rhs[nu..nu + nz]);
+                self.carry[..hi].copy_from_slice(&rhs[nu..nu + hi]);
             }
             for d in 0..nu {
                 let v = st[d * m + d];
@@ -1140,22 +1185,51 @@ impl SqrtWorkspace {
                 dmin = if a < dmin || a.is_nan() { a } else { dmin };
                 dmax = if a > dmax || a.is_nan() { a } else { dmax };
             }
-            // R_i = the trailing nz × nz triangle (zero below its diagonal), into rows m0...
-            // With the fixed row counts as eight rows per column (two lane groups, no call):
-            // the rows past nu + nz of the source are below R_i's diagonal and those of the
-            // destination padding, zero both.
-            let wide = MP > 0 && nz <= 8 && m0 + 8 <= m && nu + 8 <= m;
+            // R_i, the `hi` rows below the u-pivots of the z-columns (the triangle after a
+            // full stage), into rows m0.. of `rnext`: all m − m0 rows, the ones past `hi` being
+            // zero in both (below the triangle, or padding), by lane groups (no call).
+            let len = m - m0;
             for (k, rk) in self.rnext.chunks_exact_mut(m).enumerate() {
-                let src = &st[(nu + k) * m + nu..];
-                if wide {
-                    V4::load(&src[..4]).store(&mut rk[m0..m0 + 4]);
-                    V4::load(&src[4..8]).store(&mut rk[m0 + 4..m0 + 8]);
-                } else {
-                    rk[m0..m0 + nz].copy_from_slice(&src[..nz]);
+                let src = &st[(nu + k) * m + nu..(nu + k) * m + nu + len];
+                let dst = &mut rk[m0..];
+                let mut r = 0;
+                while r + 4 <= len {
+                    V4::load(&src[r..r + 4]).store(&mut dst[r..r + 4]);
+                    r += 4;
+                }
+                for (d, &v) in dst[r..len].iter_mut().zip(&src[r..len]) {
+                    *d = v;
                 }
             }
+            h = hi;
         }
         (dmin, dmax)
+    }
+
+    /// Rows of `R_N` the first stage receives: `nz` with the terminal weight, else none.
+    fn rows_n(&self) -> usize {
+        if self.terminal {
+            self.nz
+        } else {
+            0
+        }
+    }
+
+    /// Stage `i` of the backward sweeps, handed `R_{i+1}` as `h_next` rows: `(cnt, h)`, the
+    /// number of its columns that get a reflector and the rows of the `R_i` it hands on. The
+    /// cost-to-go needs a square root of `R_iᵀR_i`, not a triangular one, so a stage whose
+    /// rows below its u-pivots (`h = m0 + h_next − nu`) still fit the next stage (`m0 + h ≤ m`),
+    /// or the last one (`i = 0`: nothing follows), eliminates its `nu` u-columns only and hands
+    /// those rows on as they are; otherwise it triangularises its z-columns too (`cnt = c`,
+    /// `h = nz`). For the robot (`m0 = 7`, `nz = 6`, `m = 16`) every other stage is
+    /// u-only, and the chain of dependent reflectors shrinks by ≈ 40 %.
+    fn plan(&self, i: usize, h_next: usize) -> (usize, usize) {
+        let h = self.m0 + h_next - self.nu;
+        if i == 0 || self.m0 + h <= self.m {
+            (self.nu, h)
+        } else {
+            (self.c, self.nz)
+        }
     }
 
     /// [`SqrtWorkspace::stages`] with the row count fixed at compile time where it is common.
@@ -1251,18 +1325,20 @@ impl SqrtWorkspace {
     /// `[0; Sy w_{i+1}; r_{i+1}] → Qᵀ(·) = [ζ_i; r_i; ·]`, `ζ_i` into `u`, from `r_N = 0`.
     #[inline(always)]
     fn backward<const FMA: bool, const MP: usize>(&mut self, w: &[f64], u: &mut [f64]) {
-        let (nu, ny, n, nz, m0, cc) = (self.nu, self.ny, self.n, self.nz, self.m0, self.c);
+        let (nu, ny, n, m0, cc) = (self.nu, self.ny, self.n, self.m0, self.c);
         let m = rows::<MP>(self.m);
         let ry = m0 - ny;
-        self.zv.fill(0.0);
+        self.carry.fill(0.0);
+        let mut h = self.rows_n();
         for i in (0..n).rev() {
+            let (_, hi) = self.plan(i, h);
             let rhs = &mut self.rhs[..m];
             rhs.fill(0.0);
             let wi = &w[i * ny..(i + 1) * ny];
             for k in 0..ny {
                 axpy_with::<FMA>(wi[k], &self.sy[k * ny..(k + 1) * ny], &mut rhs[ry..m0]);
             }
-            rhs[m0..m0 + nz].copy_from_slice(&self.zv);
+            rhs[m0..m0 + h].copy_from_slice(&self.carry[..h]);
             let us = &self.vs[i * m * cc..(i + 1) * m * cc];
             let g = &self.taus[i * cc..(i + 1) * cc];
             let f = &self.gram[i * cc * cc..(i + 1) * cc * cc];
@@ -1272,7 +1348,8 @@ impl SqrtWorkspace {
                 _ => apply_stage::<FMA, MP>(m, cc, us, g, f, rhs, &mut self.scratch),
             }
             u[i * nu..(i + 1) * nu].copy_from_slice(&rhs[..nu]);
-            self.zv.copy_from_slice(&rhs[nu..nu + nz]);
+            self.carry[..hi].copy_from_slice(&rhs[nu..nu + hi]);
+            h = hi;
         }
     }
 
@@ -1392,5 +1469,50 @@ impl crate::mpc::solve::qp::HessianSolve for SqrtWorkspace {
     /// [`SqrtWorkspace::hessian_solve`]: O(N) per constrained-QP normal.
     fn hessian_solve(&mut self, rhs: &mut [f64]) {
         SqrtWorkspace::hessian_solve(self, rhs);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SqrtWorkspace;
+
+    /// Reflector count and rows handed on per stage, from `i = n − 1` down to 0.
+    fn schedule(ws: &SqrtWorkspace) -> Vec<(usize, usize)> {
+        let mut h = ws.rows_n();
+        (0..ws.n)
+            .rev()
+            .map(|i| {
+                let (cnt, hi) = ws.plan(i, h);
+                h = hi;
+                (cnt, hi)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_robot_triangularises_every_other_stage() {
+        // Robot, no terminal weight (the paper): R_N is empty, rows 7 + h ≤ 16.
+        let ws = SqrtWorkspace::new(6, 4, 3, 10, false, false);
+        let s = schedule(&ws);
+        let full: Vec<usize> = (0..10).rev().filter(|&i| s[9 - i].0 == 10).collect();
+        assert_eq!(full, [6, 4, 2], "{s:?}");
+        assert_eq!(s.iter().map(|&(c, _)| c).sum::<usize>(), 58);
+        assert_eq!(&s[..4], &[(4, 3), (4, 6), (4, 9), (10, 6)]);
+        // With Sf, R_N has nz = 6 rows: u-only, full, u-only, ...; stage 0 always u-only.
+        let s = schedule(&SqrtWorkspace::new(6, 4, 3, 10, true, false));
+        assert_eq!(s.iter().map(|&(c, _)| c).sum::<usize>(), 64, "{s:?}");
+        // Every block handed on fits the next stage's rows (stage 0 hands nothing on).
+        for ws in [
+            SqrtWorkspace::new(6, 4, 3, 33, true, true),
+            SqrtWorkspace::new(5, 3, 1, 33, false, true),
+            SqrtWorkspace::new(2, 1, 1, 33, false, false),
+        ] {
+            let s = schedule(&ws);
+            for &(cnt, h) in &s[..s.len() - 1] {
+                assert!(ws.m0 + h <= ws.m, "{s:?}");
+                assert!(cnt == ws.nu || cnt == ws.c, "{s:?}");
+            }
+            assert_eq!(s[s.len() - 1].0, ws.nu, "{s:?}");
+        }
     }
 }

@@ -100,7 +100,7 @@ pub struct SqrtWorkspace {
     /// Right-hand side of a stage (m) and scratch (m).
     rhs: Vec<f64>,
     scratch: Vec<f64>,
-    /// The carried vector (nz) and a second one (nz).
+    /// `z_i` (or `λ_i`) of the forward and Hessian sweeps (nz) and a second one (nz).
     zv: Vec<f64>,
     zt: Vec<f64>,
     /// The backward sweeps' carried right-hand side `r_{i+1}` (its first `h` of m entries).
@@ -1115,7 +1115,7 @@ impl SqrtWorkspace {
     /// The backward sweep of [`SqrtWorkspace::factor`] over the stages, from `R_N` in `rnext`;
     /// returns the smallest and largest `|R_uu,ii|`. With `FUSED` (for
     /// [`SqrtWorkspace::factor_solve`]) the right-hand side `[0; Sy w_{i+1}; r_{i+1}]` is the
-    /// extra column of every stage QR, `ζ_i` goes into `u` (N·nu) and `r_i` is carried in `zv`
+    /// extra column of every stage QR, `ζ_i` goes into `u` (N·nu) and `r_i` is carried in `carry`
     /// (from `r_N = 0`); the Gram entries are not formed. Without it `w`, `u` are not read.
     #[inline(always)]
     fn stages<const FMA: bool, const MP: usize, const FUSED: bool>(

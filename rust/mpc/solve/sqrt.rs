@@ -1115,8 +1115,9 @@ impl SqrtWorkspace {
     /// The backward sweep of [`SqrtWorkspace::factor`] over the stages, from `R_N` in `rnext`;
     /// returns the smallest and largest `|R_uu,ii|`. With `FUSED` (for
     /// [`SqrtWorkspace::factor_solve`]) the right-hand side `[0; Sy w_{i+1}; r_{i+1}]` is the
-    /// extra column of every stage QR, `ζ_i` goes into `u` (N·nu) and `r_i` is carried in `carry`
-    /// (from `r_N = 0`); the Gram entries are not formed. Without it `w`, `u` are not read.
+    /// extra column of every stage QR, `ζ_i` goes into `u` (N·nu) and `r_i` is carried in
+    /// `carry` (from `r_N = 0`); the Gram entries are not formed. Without it `w`, `u` are not
+    /// read.
     #[inline(always)]
     fn stages<const FMA: bool, const MP: usize, const FUSED: bool>(
         &mut self,

@@ -308,7 +308,7 @@ use std::arch::x86_64::{
     __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_blendv_pd, _mm256_castpd256_pd128, _mm256_cmp_pd,
     _mm256_extractf128_pd, _mm256_fmadd_pd, _mm256_fnmadd_pd, _mm256_loadu_pd, _mm256_mul_pd,
     _mm256_set1_pd, _mm256_storeu_pd, _mm_add_pd, _mm_add_sd, _mm_cvtsd_f64, _mm_unpackhi_pd,
-    _CMP_EQ_OQ, _CMP_GE_OQ, _CMP_GT_OQ, _CMP_LT_OQ,
+    _CMP_EQ_OQ, _CMP_GE_OQ, _CMP_LT_OQ,
 };
 
 impl V4 {
@@ -434,43 +434,23 @@ impl V4 {
         }
         Self::fms::<FMA>(-s, b, c)
     }
-    /// The lanes of `self` whose row `base + l` is at or below row `j`, zero elsewhere.
+    /// The lanes of `self` whose row `base + l` is `first` or later (at or below row `first`),
+    /// zero elsewhere.
     #[inline(always)]
-    fn at_or_below<const FMA: bool>(self, base: usize, j: usize) -> Self {
+    fn rows_from<const FMA: bool>(self, base: usize, first: usize) -> Self {
         #[cfg(target_arch = "x86_64")]
         if FMA {
             let b = base as f64;
             // SAFETY: as in `m`.
             return Self::of(unsafe {
                 let idx = V4([b, b + 1.0, b + 2.0, b + 3.0]).m();
-                let mask = _mm256_cmp_pd::<_CMP_GE_OQ>(idx, _mm256_set1_pd(j as f64));
+                let mask = _mm256_cmp_pd::<_CMP_GE_OQ>(idx, _mm256_set1_pd(first as f64));
                 _mm256_and_pd(mask, self.m())
             });
         }
         let mut o = self.0;
         for (l, ol) in o.iter_mut().enumerate() {
-            if base + l < j {
-                *ol = 0.0;
-            }
-        }
-        V4(o)
-    }
-    /// The lanes of `self` whose row `base + l` is below row `j`, zero elsewhere.
-    #[inline(always)]
-    fn below<const FMA: bool>(self, base: usize, j: usize) -> Self {
-        #[cfg(target_arch = "x86_64")]
-        if FMA {
-            let b = base as f64;
-            // SAFETY: as in `m`.
-            return Self::of(unsafe {
-                let idx = V4([b, b + 1.0, b + 2.0, b + 3.0]).m();
-                let mask = _mm256_cmp_pd::<_CMP_GT_OQ>(idx, _mm256_set1_pd(j as f64));
-                _mm256_and_pd(mask, self.m())
-            });
-        }
-        let mut o = self.0;
-        for (l, ol) in o.iter_mut().enumerate() {
-            if base + l <= j {
+            if base + l < first {
                 *ol = 0.0;
             }
         }
@@ -538,7 +518,7 @@ fn build_col<const FMA: bool, const NV: usize, const LO: usize>(
 fn pivot<const FMA: bool, const NV: usize>(cv: &[V4; NV], alpha: f64, j: usize) -> [f64; 3] {
     let mut w = *cv;
     for (v, wv) in w.iter_mut().enumerate() {
-        *wv = wv.at_or_below::<FMA>(4 * v, j);
+        *wv = wv.rows_from::<FMA>(4 * v, j);
     }
     let n2 = vdot::<FMA, NV>(&w, &w);
     let norm = n2.sqrt();
@@ -574,7 +554,7 @@ fn stage_qr_v<const FMA: bool, const NV: usize, const FUSED: bool>(
         let cv: [V4; NV] = vload(col);
         let mut u = cv;
         for (v, uv) in u.iter_mut().enumerate() {
-            *uv = uv.below::<FMA>(4 * v, j);
+            *uv = uv.rows_from::<FMA>(4 * v, j + 1);
         }
         for (dk, ck) in d.iter_mut().zip(tail.chunks_exact(m)) {
             *dk = vdot::<FMA, NV>(&u, &vload(ck));
@@ -1052,8 +1032,8 @@ impl SqrtWorkspace {
             }
         }
         // Sy C (ny × nx), the columns of Sy summed in the order r = 0, 1, … over the non-zero
-        // C[r, k]; `live` marks the columns of Sy C that are not all zero (k < 64).
-        // The non-zero columns of Sy C in `live[..nlive]` (all of them past 64 columns).
+        // C[r, k]; the columns of Sy C that are not all zero go to `live[..nlive]` (with more
+        // than 64 columns, `every`: all of them are used).
         let (mut live, mut nlive, every) = ([0usize; 64], 0, nx > 64);
         for k in 0..nx {
             let mut any = false;

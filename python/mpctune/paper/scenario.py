@@ -10,12 +10,12 @@ module (compiled core or NumPy twin) the other functions of :mod:`mpctune.paper`
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from types import ModuleType
 from typing import Any
+
+from mpctune._backend import resolve_backend
 
 __all__ = ["PaperScenario", "resolve_backend", "steps"]
 
@@ -218,43 +218,6 @@ class PaperScenario:
         d["robot"] = dict(self.robot)
         d["plant"] = dict(self.plant)
         return d
-
-
-def resolve_backend(backend: ModuleType | str | None = None) -> ModuleType:
-    """Return the module providing ``Controller``, ``MovingSlide``, ... .
-
-    Parameters
-    ----------
-    backend : module, {"rust", "mpctune", "reference"} or None
-        ``None``/``"rust"``/``"mpctune"``: the compiled core (the ``mpctune`` package if
-        it exports ``closed_loop_many``, else ``mpctune._core``); ``"reference"``: the
-        NumPy twin ``mpctune.reference``; a module is returned unchanged.
-
-    Returns
-    -------
-    module
-
-    Raises
-    ------
-    ValueError
-        ``backend`` is none of these.
-
-    Examples
-    --------
-    >>> from mpctune.paper import resolve_backend
-    >>> resolve_backend().__name__, resolve_backend("reference").__name__
-    ('mpctune', 'mpctune.reference')
-    """
-    if isinstance(backend, ModuleType):
-        return backend
-    if backend in (None, "rust", "mpctune"):
-        pkg = importlib.import_module("mpctune")
-        if hasattr(pkg, "closed_loop_many") and hasattr(pkg, "Controller"):
-            return pkg
-        return importlib.import_module("mpctune._core")
-    if backend == "reference":
-        return importlib.import_module("mpctune.reference")
-    raise ValueError(f"backend: must be a module, 'rust' or 'reference' but found {backend!r}")
 
 
 def steps(s: PaperScenario) -> int:

@@ -44,6 +44,7 @@ __all__ = [
     "E_METRIC",
     "analyse",
     "front_indices",
+    "judge",
     "medians",
     "regret",
     "robust_fixed",
@@ -205,8 +206,13 @@ def regret(
     }
 
 
-def analyse(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+def analyse(
+    rows: Iterable[Mapping[str, Any]], e_metric: str = E_METRIC, du_metric: str = DU_METRIC
+) -> list[dict[str, Any]]:
     """Medians, front membership and regret of every (scenario, setting).
+
+    ``e_metric`` and ``du_metric`` name the rows' error and input-motion columns (default the
+    robot's ``rms_pos_mm`` and ``rms_du``).
 
     Returns
     -------
@@ -227,7 +233,7 @@ def analyse(rows: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
     >>> [(t["setting"], t["kind"]) for t in table]
     [('fixed-0.01', 'fixed'), ('fixed-1', 'fixed'), ('precision', 'tuned')]
     """
-    med = medians(rows)
+    med = medians(rows, e_metric, du_metric)
     out = []
     for scen in dict.fromkeys(m["scenario"] for m in med):
         ms = [m for m in med if m["scenario"] == scen]
@@ -344,3 +350,46 @@ def robust_fixed(table: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
         "worst_scenario": best["worst_e_excess_scenario"],
         "per_scenario": per,
     }
+
+
+def judge(table: Sequence[Mapping[str, Any]], names: Sequence[str], tol: float) -> list[str]:
+    """Why each of ``names`` fails to be on or beyond the front, one line per scenario.
+
+    A setting fails a scenario if it has failed runs, a regret above ``tol``, fixed weights
+    that dominate it, a regret taken below the front's cheapest end (``e_clamped``: it moves
+    the inputs less than any fixed weight tried, so the front cannot vouch for it), or, where
+    the table knows the do-nothing error (``controls`` is False), if it does not control.
+
+    Examples
+    --------
+    >>> from mpctune.sweep.pareto import judge
+    >>> t = [{"setting": "r", "scenario": "s", "n_failed": 0, "e_regret": -0.1,
+    ...       "du_regret": -0.2, "n_dominating": 0, "e_clamped": True}]
+    >>> judge(t, ["r"], 0.03)
+    ["r in s: below the front's cheapest end (Δu smaller than any fixed weight's)"]
+    """
+    out = []
+    for name in names:
+        entries = [t for t in table if t["setting"] == name]
+        if not entries:
+            out.append(f"{name}: not in the sweep")
+        for t in entries:
+            why = []
+            if t.get("n_failed"):
+                why.append(f"{t['n_failed']} failed run(s)")
+            for col in ("e_regret", "du_regret"):
+                v = t.get(col)
+                if v is None or not v <= tol:
+                    why.append(f"{col} {v:+.3f} > {tol}" if v is not None else f"{col} missing")
+            if t.get("n_dominating"):
+                why.append(f"{t['n_dominating']} fixed weight(s) dominate it")
+            if t.get("e_clamped"):
+                why.append("below the front's cheapest end (Δu smaller than any fixed weight's)")
+            if t.get("controls") is False:
+                why.append(
+                    f"does not control (error {t.get('e_ratio', math.nan):.2f} of the "
+                    "do-nothing error)"
+                )
+            if why:
+                out.append(f"{name} in {t['scenario']}: " + "; ".join(why))
+    return out

@@ -1,0 +1,147 @@
+"""The closed loop a user runs on a linear plant, measured state or output feedback.
+
+:func:`mpctune.closed_loop` measures the whole state and has no disturbance input; the set-up
+(:mod:`mpctune.autosetup`) and the plant study (:mod:`mpctune.plants`) need the loop a user
+actually runs: outputs measured with noise through the user's :class:`~mpctune.KalmanFilter`
+(whose innovation then feeds the tuning), an input load, a plant that differs from the model.
+This is that loop, in Python around the compiled (or twin) controller: one ``step`` and at most
+one ``update`` per sample. For ``k = 0..T−1``::
+
+    measured[k] = x[k] + noise[k]                        (state feedback), or
+    y[k] = C_p x[k] + noise[k];  x̂[k] = kf.update(y[k], u[k−1])   (output feedback)
+    u[k]   = ctrl.step(x̂[k], reference[k+1 : k+1+N], prediction_error=kf.innovation)
+    x[k+1] = A_p x[k] + B_p (u[k] + load[k])
+
+The innovation is passed only to a tuned controller (an untuned one ignores it anyway).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+__all__ = ["feedback_loop", "loop_metrics"]
+
+
+def feedback_loop(
+    plant: tuple[np.ndarray, np.ndarray, np.ndarray],
+    controller: Any,
+    reference: np.ndarray,
+    noise: np.ndarray,
+    *,
+    estimator: Any = None,
+    load: np.ndarray | None = None,
+    x0: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """One closed-loop run of ``controller`` (reset first, driven in place) on a linear plant.
+
+    Parameters
+    ----------
+    plant : tuple (A_p, B_p, C_p)
+        The simulated plant ``x⁺ = A_p x + B_p u``, ``y = C_p x`` (may differ from the model).
+    controller : Controller
+        Core or twin; reset, then stepped ``T`` times.
+    reference : ndarray, shape (>= T + N + 1, ny)
+        ``reference[k]`` is the output reference at step ``k``.
+    noise : ndarray, shape (T, nx) or (T, ny)
+        Measurement noise samples: of the state (no estimator) or of the outputs (with one).
+    estimator : KalmanFilter, optional
+        Output feedback: reset, then updated once per step with the noisy outputs.
+    load : ndarray, shape (T, nu), optional
+        Input disturbance added to ``u`` at the plant.
+    x0 : ndarray, shape (nx,), optional
+        Initial plant state (default zeros).
+
+    Returns
+    -------
+    dict of ndarray
+        ``"x"`` (T+1, nx) plant states, ``"y"`` (T, ny) true outputs ``C_p x``, ``"w"`` (T, ny)
+        ``= reference[:T]``, ``"u"`` (T, nu), ``"qy"`` (T, ny) the diagonal of the ``Qy`` used,
+        ``"prediction_error"`` (T, ny) (the controller's, or the filter's innovation).
+
+    Raises
+    ------
+    ValueError
+        From the controller or the filter (shapes, a failed solve), or ``"plant: the state
+        diverged at step k"`` when the state is no longer finite.
+    """
+    a, b, c = (np.asarray(m, dtype=float) for m in plant)
+    nx, nu, ny = a.shape[0], b.shape[1], c.shape[0]
+    n = int(controller.horizon)
+    t_len = int(noise.shape[0])
+    if reference.shape[0] < t_len + n + 1:
+        raise ValueError(
+            f"reference: needs T + N + 1 = {t_len + n + 1} rows but found {reference.shape[0]}"
+        )
+    tuned = controller.tuning is not None
+    controller.reset()
+    if estimator is not None:
+        estimator.reset()
+    x = np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float).copy()
+    xs = np.empty((t_len + 1, nx))
+    us = np.empty((t_len, nu))
+    qy = np.empty((t_len, ny))
+    pe = np.empty((t_len, ny))
+    xs[0] = x
+    u_prev = np.zeros(nu)
+    for k in range(t_len):
+        w = reference[k + 1 : k + 1 + n]
+        if estimator is None:
+            u = controller.step(x + noise[k], w)
+            pe[k] = controller.prediction_error
+        else:
+            x_hat = estimator.update(c @ x + noise[k], u_prev)
+            innov = estimator.innovation
+            u = (
+                controller.step(x_hat, w, prediction_error=innov)
+                if tuned
+                else controller.step(x_hat, w)
+            )
+            pe[k] = innov
+        u = np.asarray(u, dtype=float)
+        us[k] = u
+        qy[k] = np.diag(controller.qy)
+        applied = u if load is None else u + load[k]
+        with np.errstate(over="ignore", invalid="ignore"):
+            x = a @ x + b @ applied
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e150:
+            raise ValueError(f"plant: the state diverged at step {k}")
+        xs[k + 1] = x
+        u_prev = u
+    return {
+        "x": xs,
+        "y": xs[:t_len] @ c.T,
+        "w": np.array(reference[:t_len], dtype=float),
+        "u": us,
+        "qy": qy,
+        "prediction_error": pe,
+    }
+
+
+def loop_metrics(log: dict[str, np.ndarray], c: np.ndarray | None = None) -> tuple[float, float]:
+    """``(RMS ‖y − w‖, RMS Δu)`` of a run: the tracking error and the input motion.
+
+    ``y`` is the log's ``"y"``, or ``x @ cᵀ`` when ``c`` is given (logs of
+    :func:`mpctune.closed_loop`). ``RMS Δu`` is over every input and step.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune._loop import loop_metrics
+    >>> log = {"y": np.ones((4, 1)), "w": np.zeros((4, 1)), "u": np.array([[0.], [1.], [1.], [0.]])}
+    >>> tuple(round(v, 6) for v in loop_metrics(log))
+    (1.0, 0.816497)
+    """
+    w = np.asarray(log["w"], dtype=float)
+    t = w.shape[0]
+    if c is None:
+        y = np.asarray(log["y"], dtype=float)[:t]
+    else:
+        y = np.asarray(log["x"], dtype=float)[:t] @ np.asarray(c, dtype=float).T
+    err = y - w
+    e = float(np.sqrt(np.mean(np.sum(err * err, axis=1))))
+    u = np.asarray(log["u"], dtype=float)
+    du = float(np.sqrt(np.mean(np.square(np.diff(u, axis=0))))) if t > 1 else math.nan
+    return e, du

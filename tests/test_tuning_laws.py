@@ -179,8 +179,8 @@ def test_knee_on_hand_made_fronts():
     c = [1, 2, 3, 4, 5, 6]
     du = [1.0, 1.1, 1.3, 1.6, 2.0, 2.5]
     e = [10.0, 9.9, 4.0, 3.0, 2.9, 3.5]
-    # slopes (log-log): 1→2 -0.1, 2→3 -5.4, 3→4 -1.39, 4→5 -0.15: the knee is the upper end
-    # of the last segment with slope <= -1, c = 4
+    # e·Δu along the front: 10, 10.89, 5.2, 4.8, 5.8 (c = 6 is dominated): the knee is c = 4,
+    # where the log-log slope passes -1 (3→4: -1.39, 4→5: -0.15)
     assert autosetup.knee(c, e, du) == 4
     assert autosetup.knee(c[::-1], e[::-1], du[::-1]) == 4  # order does not matter
     # flat everywhere: the cheapest point; steep everywhere: the most accurate one
@@ -192,12 +192,26 @@ def test_knee_on_hand_made_fronts():
         autosetup.knee([1], [math.nan], [1.0])
 
 
+def test_knee_only_counts_weights_that_control():
+    # A front flatter than -1 everywhere (slope ~ -0.58): alone, e·Δu falls to the cheap end,
+    # where the controller does nothing (the failure on the DC servo and the tanks). With the
+    # do-nothing error 1, only points with e <= controls compete: the cheapest of them wins.
+    c = [1, 2, 3, 4, 5]
+    e = [0.99, 0.6, 0.4, 0.2, 0.1]
+    du = [1.0, 2.0, 4.0, 13.0, 40.0]
+    assert autosetup.knee(c, e, du) == 1
+    assert autosetup.knee(c, e, du, e_nothing=1.0, controls=0.5) == 3
+    assert autosetup.knee(c, e, du, e_nothing=1.0, controls=0.25) == 4
+    # none controls: the most accurate
+    assert autosetup.knee(c, e, du, e_nothing=0.1, controls=0.5) == 5
+
+
 @BACKENDS
 def test_from_errors_phi_and_given_level(lib):
     e = np.random.default_rng(0).normal(0.0, 1e-3, (400, 3))
     t = lib.CovarianceTuning.from_errors(e, level=0.05)
     assert t.phi == pytest.approx(3 / np.mean(np.sum(e * e, axis=1)), rel=1e-12)
-    assert (t.law, t.level, t.exponent, t.min_dispersion) == ("power", 0.05, 0.25, 1.0)
+    assert (t.law, t.level, t.exponent, t.min_dispersion) == ("power", 0.05, 0.125, 1.0)
     assert t.half_time == pytest.approx(1.0, rel=1e-12) and t.attack == t.forgetting
     assert lib.CovarianceTuning.from_errors(e, level=0.05, exponent=0.5).exponent == 0.5
 
@@ -214,8 +228,9 @@ def test_from_errors_names_what_the_sweep_misses():
 
 def test_from_errors_sweep_picks_the_knee_of_its_own_front():
     # Double integrator tracking a smooth reference with noisy measurement: the level the
-    # set-up returns is the knee of the front measured here independently, in the twin. The
-    # output mixes position and velocity, so the score must be C x − w, not x[:ny] − w.
+    # set-up returns is, of the weights measured here independently (in the twin) that cut the
+    # do-nothing error by 3/4, the one of least e·Δu. The output mixes position and velocity,
+    # so the score must be C x − w, not x[:ny] − w.
     _, a, b, _ = double_integrator(mt)
     c = np.array([[1.0, 0.5]])
     model = mt.LinearModel(a, b, c)
@@ -243,21 +258,25 @@ def test_from_errors_sweep_picks_the_knee_of_its_own_front():
         m = []
         for seed in (0, 1):
             noise = np.asarray(mt.measurement_noise(np.tile(std, (steps, 1)), seed))
-            log = ref.closed_loop(plant, ctrl, reference, noise)
+            log = ref.closed_loop(plant, ctrl, reference, noise, x0=np.zeros(2))
             err = log["x"][:steps] @ c[0] - log["w"][:, 0]
             m.append((np.sqrt(np.mean(err**2)), np.sqrt(np.mean(np.diff(log["u"], axis=0) ** 2))))
         pts.append(np.median(np.array(m), axis=0))
     pts = np.array(pts)
-    assert tuning.level == autosetup.knee(levels, pts[:, 0], pts[:, 1])
+    e_nothing = np.sqrt(np.mean(reference[:steps, 0] ** 2))  # zero input from rest
+    good = np.flatnonzero(pts[:, 0] <= 0.25 * e_nothing)
+    assert good.size > 0
+    expected = levels[good[np.argmin(pts[good, 0] * pts[good, 1])]]
+    assert tuning.level == expected
     assert tuning.level in levels[1:-1]  # an interior knee: the grid brackets it
 
 
-def test_knee_merges_segments_too_short_to_trust():
+def test_knee_is_not_fooled_by_two_nearly_equal_points():
     # The top two points differ by 0.1 % in Δu: their slope (−50) is noise, not a knee.
     c = [1, 2, 3, 4]
     du = [1.0, 2.0, 4.0, 4.004]
     e = [8.0, 2.0, 1.9, 1.7]
-    # merged: 2 → 4 (slope ln(1.7/2)/ln(2.002) ≈ −0.23), 1 → 2 (−2): the knee is c = 2
+    # e·Δu: 8, 4, 7.6, 6.807: the knee is c = 2
     assert autosetup.knee(c, e, du) == 2
 
 

@@ -403,7 +403,7 @@ class CovarianceTuning:
     * ``initial_dispersion`` ``d₀``: the start ``C̃_0 = d₀ I``; ``Qy`` starts at ``q₀ d₀^{−p}``
       and rises, doubling (for ``p = 1``) every half-time while the errors are small.
     * ``law``, ``exponent``, ``level``, ``min_dispersion``: the recommended set-up
-      (:meth:`from_errors`) is ``law="power"``, ``p = 1/4``, ``min_dispersion = 1`` (the weight
+      (:meth:`from_errors`) is ``law="power"``, ``p = 1/8``, ``min_dispersion = 1`` (the weight
       only ever falls below ``q₀``) and ``q₀`` at the knee of a fixed-weight front.
 
     Every value left out (or ``None``) takes its default from :attr:`CovarianceTuning.DEFAULTS`,
@@ -508,13 +508,14 @@ class CovarianceTuning:
     def attack_half_time(self) -> float:
         """Half-time of the attack, ``−ln 2 / ln λ_a`` [steps]."""
     @staticmethod
-    def from_errors(errors: ArrayLike, **kwargs: Any) -> CovarianceTuning:
+    def from_errors(errors: ArrayLike | None, **kwargs: Any) -> CovarianceTuning:
         """The recommended tuning from nominal prediction errors.
 
-        ``φ`` from the errors, the level ``q₀`` from an internal fixed-weight sweep on the model
-        (24 weights × 3 seeds of closed loops on ``model`` as the plant, on ``reference``, with
-        ``noise_std``), and the power law ``p = 1/4`` with a one-step half-time around it. Give
-        ``level=`` to skip the sweep. Parameters, returns and errors: see
+        ``φ`` from the errors, the level ``q₀`` from an internal fixed-weight sweep of the loop the
+        user will run (about 24 weights × 3 seeds of closed loops of the ``controller=`` prototype,
+        or the keyword form's, on its model as the plant, on ``reference``, with ``noise_std``, and
+        through ``estimator=`` if given), and the power law ``p = 1/8`` with a one-step half-time
+        around it. Give ``level=`` to skip the sweep. Parameters, returns and errors: see
         :func:`mpctune.autosetup.from_errors`.
 
         Examples
@@ -524,7 +525,7 @@ class CovarianceTuning:
         >>> e = np.random.default_rng(0).normal(0, 1e-3, (500, 2))
         >>> t = mt.CovarianceTuning.from_errors(e, level=0.05)
         >>> t.law, t.exponent, t.half_time, t.level
-        ('power', 0.25, 1.0, 0.05)
+        ('power', 0.125, 1.0, 0.05)
         """
     def replace(
         self,

@@ -13,7 +13,7 @@ first run:
    user's Kalman filter (``estimator=``). ``q₀`` is the knee of that front (:func:`knee`): of
    the weights that cut the do-nothing error by 3/4 (:data:`SETUP_CONTROLS`), the one with the
    smallest product ``e·Δu`` (where the front's log–log slope passes −1);
-3. the law that adapts around it (the study of DESIGN §2.8): ``Qy = q₀ C̃ₙ^{-1/4}`` with the
+3. the law that adapts around it (the studies of DESIGN §2.8, §2.10): ``Qy = q₀ C̃ₙ^{-1/8}`` with the
    eigenvalues of ``C̃ₙ`` floored at 1 (the weight only ever falls below ``q₀``, when the
    prediction errors grow) and a filter half-time of one step (λ = 1/2).
 
@@ -67,7 +67,7 @@ CONTROLLER_KEYWORDS = ("solver", "qf", "u_min", "u_max", "du_max", "qdu", "limit
 #: by :func:`from_errors`.
 RECOMMENDED: dict[str, Any] = {
     "law": "power",
-    "exponent": 0.25,
+    "exponent": 0.125,
     "half_time": 1.0,
     "initial_dispersion": 100.0,
     "min_dispersion": 1.0,
@@ -183,6 +183,11 @@ class LevelChoice:
         i.e. its cheap end).
     warning : str
         Why the set-up warned (empty if it did not).
+    failed : list of float
+        The weights whose loops failed.
+    errors : ndarray (M, ny)
+        The prediction errors (innovations, with a filter) of the first seed's run at the
+        chosen level, the first tenth dropped: nominal errors for ``φ``.
     """
 
     level: float
@@ -193,6 +198,7 @@ class LevelChoice:
     reason: str
     warning: str = ""
     failed: list[float] = field(default_factory=list)
+    errors: np.ndarray | None = None
 
     @property
     def e_ratio(self) -> float:
@@ -386,7 +392,7 @@ def sweep_levels(
             raise ValueError(f"x0: expected ({nx},) but found {x0_arr.shape}")
     core = __import__("mpctune")
     noises = [np.asarray(core.measurement_noise(std, k)) for k in seeds]
-    from mpctune._loop import feedback_loop, loop_metrics
+    from mpctune.loop import feedback_loop, loop_metrics
 
     failed: list[float] = []
     cache: dict[float, tuple[float, float]] = {}
@@ -507,6 +513,8 @@ def sweep_levels(
         )
     if msg:
         warnings.warn(SetupWarning(msg), stacklevel=3)
+    ctrl = be.Controller(model, horizon, float(ts), q0 * np.eye(ny), qu, **controller_kw)
+    pe = np.asarray(runs(ctrl)[0]["prediction_error"], dtype=float)
     return LevelChoice(
         level=float(q0),
         levels=g,
@@ -516,6 +524,7 @@ def sweep_levels(
         reason=reason,
         warning=msg,
         failed=sorted(failed),
+        errors=pe[max(1, pe.shape[0] // 10) :],
     )
 
 
@@ -584,9 +593,11 @@ def from_errors(
 
     Parameters
     ----------
-    errors : array_like, shape (M, ny)
+    errors : array_like, shape (M, ny), or None
         One-step prediction errors ``e_k`` recorded in nominal operation (a closed-loop log's
         ``"prediction_error"``, or the filter's innovations, start-up dropped). They set ``φ``.
+        ``None``: the set-up sweep's own run at the chosen level on the model records them
+        (:attr:`LevelChoice.errors`): errors of the nominal noise only, no model error.
     controller : Controller, optional
         The controller that will use the tuning: its model, horizon, sample time, ``Qu`` and
         every other setting (limits, rate weight, solver) make the loop of the set-up sweep.
@@ -619,7 +630,7 @@ def from_errors(
     Returns
     -------
     CovarianceTuning
-        ``law="power"``, ``exponent=0.25``, ``half_time=1``, ``min_dispersion=1``,
+        ``law="power"``, ``exponent=0.125``, ``half_time=1``, ``min_dispersion=1``,
         ``phi`` from ``errors`` and ``level`` from the sweep (or as given).
 
     Raises
@@ -651,7 +662,14 @@ def from_errors(
         params.pop("half_time")  # λ given instead of the recommended half-time
     if "law" in overrides and "exponent" not in overrides:
         params.pop("exponent")  # the law's own exponent (precision 1, factor 2, power 0.5)
-    phi = float(be.calibrate_phi(errors))
+    if errors is None:
+        if level is not None:
+            raise ValueError(
+                "errors: give errors= with level=, or let the set-up sweep record them"
+            )
+        phi = 1.0
+    else:
+        phi = float(be.calibrate_phi(errors))
     be.CovarianceTuning(phi=phi, **params)  # bad overrides fail here, before the sweep
     if level is None:
         needed = [("reference", reference), ("noise_std", noise_std)]
@@ -663,7 +681,7 @@ def from_errors(
                 "level: give level=, or everything the set-up sweep needs; missing: "
                 + ", ".join(missing)
             )
-        level = sweep_levels(
+        choice = sweep_levels(
             model,
             horizon,
             ts,
@@ -678,7 +696,10 @@ def from_errors(
             x0=x0,
             backend=be,
             **controller_kw,
-        ).level
+        )
+        level = choice.level
+        if errors is None:
+            phi = float(be.calibrate_phi(choice.errors))
     elif levels is not None:
         raise ValueError("levels: give level= or levels=, not both")
     return be.CovarianceTuning(phi=phi, level=float(level), **params)

@@ -352,13 +352,21 @@ def robust_fixed(table: Sequence[Mapping[str, Any]]) -> dict[str, Any] | None:
     }
 
 
-def judge(table: Sequence[Mapping[str, Any]], names: Sequence[str], tol: float) -> list[str]:
+def judge(
+    table: Sequence[Mapping[str, Any]],
+    names: Sequence[str],
+    tol: float,
+    *,
+    count_dominating: bool = True,
+) -> list[str]:
     """Why each of ``names`` fails to be on or beyond the front, one line per scenario.
 
     A setting fails a scenario if it has failed runs, a regret above ``tol``, fixed weights
     that dominate it, a regret taken below the front's cheapest end (``e_clamped``: it moves
     the inputs less than any fixed weight tried, so the front cannot vouch for it), or, where
     the table knows the do-nothing error (``controls`` is False), if it does not control.
+    ``count_dominating=False`` leaves the dominating fixed points to the regret and its
+    tolerance (a fixed point better by 0.1 % in both no longer fails the setting).
 
     Examples
     --------
@@ -381,7 +389,7 @@ def judge(table: Sequence[Mapping[str, Any]], names: Sequence[str], tol: float) 
                 v = t.get(col)
                 if v is None or not v <= tol:
                     why.append(f"{col} {v:+.3f} > {tol}" if v is not None else f"{col} missing")
-            if t.get("n_dominating"):
+            if count_dominating and t.get("n_dominating"):
                 why.append(f"{t['n_dominating']} fixed weight(s) dominate it")
             if t.get("e_clamped"):
                 why.append("below the front's cheapest end (Δu smaller than any fixed weight's)")

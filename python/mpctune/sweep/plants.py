@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from mpctune import plants as _plants
-from mpctune._loop import feedback_loop, loop_metrics
 from mpctune.autosetup import CONTROLS, SetupWarning, from_errors, sweep_levels
+from mpctune.loop import feedback_loop, loop_metrics
 from mpctune.sweep import pareto
 
 __all__ = ["analyse", "format_report", "main", "run_study", "setup"]
@@ -78,7 +78,7 @@ def _e_nothing(p: _plants.Plant) -> float:
     return float(np.sqrt(np.mean(np.sum(w * w, axis=1))))
 
 
-def _tuning(p: _plants.Plant, kind: str, level: float):
+def _tuning(p: _plants.Plant, kind: str, level: float, overrides: dict[str, Any] | None = None):
     """The recommended tuning for plant ``p`` under ``kind``: φ from a calm run at ``q₀``."""
     s = _plants.scenario_inputs(p, kind)
     calm = s.noise_std[:1].repeat(p.steps, axis=0)
@@ -89,7 +89,7 @@ def _tuning(p: _plants.Plant, kind: str, level: float):
     noise = np.asarray(mt.measurement_noise(calm, PHI_SEED))
     log = feedback_loop(s.plant, p.controller(level), p.reference(), noise, estimator=p.estimator())
     skip = max(1, p.steps // 10)
-    return from_errors(log["prediction_error"][skip:], level=level)
+    return from_errors(log["prediction_error"][skip:], level=level, **(overrides or {}))
 
 
 def _run(args: tuple[str, str, str, float, Sequence[int], Any]) -> list[dict[str, Any]]:
@@ -135,14 +135,20 @@ def run_study(
     seeds: Sequence[int] = tuple(range(100, 108)),
     workers: int | None = None,
     progress=None,
+    overrides: dict[str, Any] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
-    """Run the study; returns ``(rows, setups)`` (``setups`` per plant, see :func:`setup`)."""
+    """Run the study; returns ``(rows, setups)`` (``setups`` per plant, see :func:`setup`).
+
+    ``overrides`` are :class:`~mpctune.CovarianceTuning` keywords replacing the recommended
+    law's (as ``from_errors(..., **overrides)``), to study other laws around the level.
+    """
     setups = {name: setup(_plants.get(name)) for name in plant_names}
     tasks = []
     for name in plant_names:
         p, q0 = _plants.get(name), setups[name]["level"]
         for kind in kinds:
-            tasks.append((name, kind, "recommended", q0, list(seeds), _tuning(p, kind, q0)))
+            tuning = _tuning(p, kind, q0, overrides)
+            tasks.append((name, kind, "recommended", q0, list(seeds), tuning))
             for k in GRID_STEPS:
                 c = q0 * 10.0 ** (k / 4)
                 tasks.append((name, kind, f"fixed-{c:.4g}", c, list(seeds), None))
@@ -277,6 +283,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=None, metavar="N")
     ap.add_argument("--require-front", default=None, metavar="SETTINGS")
     ap.add_argument("--tolerance", type=float, default=0.03)
+    ap.add_argument(
+        "--tuning",
+        default="",
+        metavar="K=V,...",
+        help="CovarianceTuning keywords replacing the recommended law's (a study of laws)",
+    )
     ap.add_argument("--list", action="store_true", help="list the plants and exit")
     args = ap.parse_args(argv)
     if args.list:
@@ -291,12 +303,19 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ValueError(f"--kinds: unknown {k!r}; known: {', '.join(_plants.KINDS)}")
         if args.seeds < 1:
             raise ValueError("--seeds: expected at least 1")
+        overrides: dict[str, Any] = {}
+        for item in filter(None, args.tuning.split(",")):
+            key, _, val = item.partition("=")
+            try:
+                overrides[key.strip()] = float(val)
+            except ValueError:
+                overrides[key.strip()] = val.strip()
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     seeds = list(range(args.seed0, args.seed0 + args.seeds))
     t0 = time.perf_counter()
-    rows, setups = run_study(names, kinds, seeds, workers=args.workers)
+    rows, setups = run_study(names, kinds, seeds, workers=args.workers, overrides=overrides)
     table = analyse(rows)
     report = format_report(table, setups, seeds)
     try:
@@ -304,13 +323,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    print(report.split("\n\n")[-2] if "\n\n" in report else report)
+    summary = report[report.index("Controls and not dominated") :]
+    print(summary.rstrip())
     print(
         f"{len(rows)} runs in {time.perf_counter() - t0:.0f} s; wrote {args.out}/rows.csv, "
         f"{args.out}/regret.csv, {args.out}/report.md"
     )
     if args.require_front:
-        bad = pareto.judge(table, args.require_front.split(","), args.tolerance)
+        bad = pareto.judge(
+            table, args.require_front.split(","), args.tolerance, count_dominating=False
+        )
         for line in bad:
             print(f"dominated: {line}", file=sys.stderr)
         if bad:

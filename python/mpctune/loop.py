@@ -1,11 +1,12 @@
 """The closed loop a user runs on a linear plant, measured state or output feedback.
 
 :func:`mpctune.closed_loop` measures the whole state and has no disturbance input; the set-up
-(:mod:`mpctune.autosetup`) and the plant study (:mod:`mpctune.plants`) need the loop a user
-actually runs: outputs measured with noise through the user's :class:`~mpctune.KalmanFilter`
+(:mod:`mpctune.autosetup`), the plant study (:mod:`mpctune.plants`) and a user's own study need
+the loop actually run: outputs measured with noise through a :class:`~mpctune.KalmanFilter`
 (whose innovation then feeds the tuning), an input load, a plant that differs from the model.
-This is that loop, in Python around the compiled (or twin) controller: one ``step`` and at most
-one ``update`` per sample. For ``k = 0..T−1``::
+:func:`feedback_loop` is that loop, in Python around the compiled (or twin) controller and
+filter: one ``step`` and at most one ``update`` per sample (a few tens of µs). For
+``k = 0..T−1``::
 
     measured[k] = x[k] + noise[k]                        (state feedback), or
     y[k] = C_p x[k] + noise[k];  x̂[k] = kf.update(y[k], u[k−1])   (output feedback)
@@ -26,7 +27,7 @@ __all__ = ["feedback_loop", "loop_metrics"]
 
 
 def feedback_loop(
-    plant: tuple[np.ndarray, np.ndarray, np.ndarray],
+    plant: Any,
     controller: Any,
     reference: np.ndarray,
     noise: np.ndarray,
@@ -39,7 +40,7 @@ def feedback_loop(
 
     Parameters
     ----------
-    plant : tuple (A_p, B_p, C_p)
+    plant : LinearModel or tuple (A_p, B_p, C_p)
         The simulated plant ``x⁺ = A_p x + B_p u``, ``y = C_p x`` (may differ from the model).
     controller : Controller
         Core or twin; reset, then stepped ``T`` times.
@@ -57,9 +58,11 @@ def feedback_loop(
     Returns
     -------
     dict of ndarray
-        ``"x"`` (T+1, nx) plant states, ``"y"`` (T, ny) true outputs ``C_p x``, ``"w"`` (T, ny)
-        ``= reference[:T]``, ``"u"`` (T, nu), ``"qy"`` (T, ny) the diagonal of the ``Qy`` used,
-        ``"prediction_error"`` (T, ny) (the controller's, or the filter's innovation).
+        As :func:`mpctune.closed_loop`'s log (so :func:`mpctune.plot_run` draws it): ``"t"``
+        (T,), ``"x"`` (T+1, nx) plant states, ``"y"`` (T, ny) true outputs ``C_p x``, ``"w"``
+        (T, ny) ``= reference[:T]``, ``"u"`` (T, nu), ``"qy"`` and ``"covariance"``
+        (T, ny, ny), ``"prediction_error"`` (T, ny) (the controller's, or the filter's
+        innovation), and ``"x_hat"`` (T, nx) what was fed back (measured or estimated state).
 
     Raises
     ------
@@ -67,10 +70,30 @@ def feedback_loop(
         From the controller or the filter (shapes, a failed solve), or ``"plant: the state
         diverged at step k"`` when the state is no longer finite.
     """
+    if hasattr(plant, "a") and hasattr(plant, "b") and hasattr(plant, "c"):
+        plant = (plant.a, plant.b, plant.c)
     a, b, c = (np.asarray(m, dtype=float) for m in plant)
+    noise = np.asarray(noise, dtype=float)
+    reference = np.asarray(reference, dtype=float)
     nx, nu, ny = a.shape[0], b.shape[1], c.shape[0]
+    if a.shape != (nx, nx) or b.shape[0] != nx or c.shape[1] != nx:
+        raise ValueError(f"plant: A {a.shape}, B {b.shape}, C {c.shape} do not fit together")
+    if (int(controller.nx), int(controller.nu), int(controller.ny)) != (nx, nu, ny):
+        raise ValueError(
+            f"plant: has nx, nu, ny = {nx}, {nu}, {ny}, the controller "
+            f"{controller.nx}, {controller.nu}, {controller.ny}"
+        )
+    n_meas, what = (ny, "outputs") if estimator is not None else (nx, "states")
+    if noise.ndim != 2 or noise.shape[1] != n_meas:
+        raise ValueError(f"noise: expected (T, {n_meas}) (measured {what}) but found {noise.shape}")
     n = int(controller.horizon)
     t_len = int(noise.shape[0])
+    if load is not None:
+        load = np.asarray(load, dtype=float)
+        if load.shape != (t_len, nu):
+            raise ValueError(f"load: expected ({t_len}, {nu}) but found {load.shape}")
+    if x0 is not None and np.shape(x0) != (nx,):
+        raise ValueError(f"x0: expected ({nx},) but found {np.shape(x0)}")
     if reference.shape[0] < t_len + n + 1:
         raise ValueError(
             f"reference: needs T + N + 1 = {t_len + n + 1} rows but found {reference.shape[0]}"
@@ -82,17 +105,21 @@ def feedback_loop(
     x = np.zeros(nx) if x0 is None else np.asarray(x0, dtype=float).copy()
     xs = np.empty((t_len + 1, nx))
     us = np.empty((t_len, nu))
-    qy = np.empty((t_len, ny))
+    qy = np.empty((t_len, ny, ny))
+    cov = np.zeros((t_len, ny, ny))
     pe = np.empty((t_len, ny))
+    fed = np.empty((t_len, nx))
     xs[0] = x
     u_prev = np.zeros(nu)
     for k in range(t_len):
         w = reference[k + 1 : k + 1 + n]
         if estimator is None:
-            u = controller.step(x + noise[k], w)
+            fed[k] = x + noise[k]
+            u = controller.step(fed[k], w)
             pe[k] = controller.prediction_error
         else:
             x_hat = estimator.update(c @ x + noise[k], u_prev)
+            fed[k] = x_hat
             innov = estimator.innovation
             u = (
                 controller.step(x_hat, w, prediction_error=innov)
@@ -102,7 +129,9 @@ def feedback_loop(
             pe[k] = innov
         u = np.asarray(u, dtype=float)
         us[k] = u
-        qy[k] = np.diag(controller.qy)
+        qy[k] = controller.qy
+        if tuned:
+            cov[k] = controller.covariance
         applied = u if load is None else u + load[k]
         with np.errstate(over="ignore", invalid="ignore"):
             x = a @ x + b @ applied
@@ -111,12 +140,15 @@ def feedback_loop(
         xs[k + 1] = x
         u_prev = u
     return {
+        "t": float(controller.ts) * np.arange(t_len, dtype=float),
         "x": xs,
         "y": xs[:t_len] @ c.T,
         "w": np.array(reference[:t_len], dtype=float),
         "u": us,
         "qy": qy,
+        "covariance": cov,
         "prediction_error": pe,
+        "x_hat": fed,
     }
 
 
@@ -129,7 +161,7 @@ def loop_metrics(log: dict[str, np.ndarray], c: np.ndarray | None = None) -> tup
     Examples
     --------
     >>> import numpy as np
-    >>> from mpctune._loop import loop_metrics
+    >>> from mpctune.loop import loop_metrics
     >>> log = {"y": np.ones((4, 1)), "w": np.zeros((4, 1)), "u": np.array([[0.], [1.], [1.], [0.]])}
     >>> tuple(round(v, 6) for v in loop_metrics(log))
     (1.0, 0.816497)

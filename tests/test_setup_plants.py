@@ -1,0 +1,298 @@
+"""The recommended set-up on plants it was not fitted to, and the plant suite (issue 23).
+
+The first tests are the failures reported on main: a DC servo and a quadruple tank whose
+set-up returned a controller that does nothing, a voltage-limited servo whose limits could not
+reach the set-up, and a filter the set-up's sweep did not run. Oracles: hand-written closed
+loops in the twin, the do-nothing error ``RMS ‖w‖`` (zero input from rest), SciPy's
+zero-order hold.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import mpctune as mt
+import numpy as np
+import pytest
+import scipy.signal
+from mpctune import autosetup, plants
+from mpctune import reference as ref
+from mpctune.autosetup import SetupWarning
+from mpctune.sweep import pareto
+from mpctune.sweep import plants as study
+
+
+def square(t, period, amp=1.0):
+    return np.where(np.floor(t / (0.5 * period)) % 2 == 0, amp, -amp)
+
+
+def servo(ts=0.01):
+    # A DC-motor position servo of our own (J = 0.01, b = 0.1, R = 1 as the CTMS
+    # speed-control motor, K = 0.1, L = 5 mH, a position integrator): states θ, ω, i.
+    j, b, k, r, ind = 0.01, 0.1, 0.1, 1.0, 0.005
+    a = [[0, 1, 0], [0, -b / j, k / j], [0, -k / ind, -r / ind]]
+    return mt.LinearModel.from_continuous(a, [[0], [0], [1 / ind]], [[1, 0, 0]], ts)
+
+
+def run_fixed(model, n, ts, level, qu, w, std, seeds, **kw):
+    """Hand loop, measured state: medians of RMS ‖Cx − w‖ and RMS Δu."""
+    a, b, c = np.asarray(model.a), np.asarray(model.b), np.asarray(model.c)
+    steps = w.shape[0] - n - 1
+    out = []
+    for seed in seeds:
+        noise = np.asarray(mt.measurement_noise(np.tile(std, (steps, 1)), seed))
+        ctrl = mt.Controller(mt.LinearModel(a, b, c), n, ts, level * np.eye(c.shape[0]), qu, **kw)
+        x, us, err = np.zeros(a.shape[0]), [], []
+        for k in range(steps):
+            u = ctrl.step(x + noise[k], w[k + 1 : k + 1 + n])
+            err.append(c @ x - w[k])
+            us.append(u)
+            x = a @ x + b @ u
+        err, us = np.array(err), np.array(us)
+        out.append(
+            (np.sqrt(np.mean(np.sum(err**2, 1))), np.sqrt(np.mean(np.diff(us, axis=0) ** 2)))
+        )
+    return np.median(np.array(out), axis=0)
+
+
+def calm_errors(model, n, ts, qu, w, std):
+    log = mt.closed_loop(
+        model,
+        mt.Controller(model, n, ts, np.eye(model.ny), qu),
+        w,
+        noise_std=np.tile(std, (w.shape[0] - n - 1, 1)),
+        seed=5,
+        x0=np.zeros(model.nx),
+    )
+    return log["prediction_error"][20:]
+
+
+# ----------------------------------------------------------------- the reported failures
+def test_a_dc_servo_gets_a_controller_that_controls():
+    # main returned the cheapest weight of its grid here (RMS error 0.997 of the reference)
+    model, n, ts = servo(), 20, 0.01
+    t = ts * np.arange(1000 + n + 1)
+    w = square(t, 4.0)[:, None]
+    qu, std = np.eye(1), np.array([1e-3, 1e-2, 1e-3])
+    tuning = mt.CovarianceTuning.from_errors(
+        calm_errors(model, n, ts, qu, w, std),
+        model=model, horizon=n, ts=ts, qu=qu, reference=w, noise_std=std,
+    )  # fmt: skip
+    e, _du = run_fixed(model, n, ts, tuning.level, qu, w, std, seeds=[7, 8])
+    e_nothing = np.sqrt(np.mean(w[:1000, 0] ** 2))
+    assert e <= 0.5 * e_nothing, (tuning.level, e / e_nothing)
+    # and the tuned controller itself, on held-out noise, controls too
+    ctrl = mt.Controller(model, n, ts, np.eye(1), qu, tuning=tuning)
+    log = mt.closed_loop(model, ctrl, w, noise_std=np.tile(std, (1000, 1)), seed=9, x0=np.zeros(3))
+    err = log["x"][:1000, 0] - w[:1000, 0]
+    assert np.sqrt(np.mean(err**2)) <= 0.5 * e_nothing
+
+
+def test_a_quadruple_tank_gets_a_controller_that_controls():
+    # Johansson's minimum-phase tank, state measured, steps on one level and a sine on the other
+    p = plants.get("quad-tank")
+    a, b, c = p.discrete_abc()
+    model, n, ts = mt.LinearModel(a, b, c), 20, p.ts
+    t = ts * np.arange(300 + n + 1)
+    w = np.column_stack([square(t, 600.0), 0.5 * np.sin(2 * np.pi * t / 500.0)])
+    qu, std = np.eye(2), np.full(4, 0.02)
+    tuning = mt.CovarianceTuning.from_errors(
+        calm_errors(model, n, ts, qu, w, std),
+        model=model, horizon=n, ts=ts, qu=qu, reference=w, noise_std=std,
+    )  # fmt: skip
+    e, _ = run_fixed(model, n, ts, tuning.level, qu, w, std, seeds=[7, 8])
+    e_nothing = np.sqrt(np.mean(np.sum(w[:300] ** 2, 1)))
+    assert e <= 0.5 * e_nothing, (tuning.level, e / e_nothing)
+
+
+def test_a_voltage_limited_servo_passes_its_limits_and_does_not_chatter():
+    # main: from_errors(..., u_min=) was a TypeError; without the limits the set-up chose the
+    # grid's top (bang-bang), with them (through choose_level) a weight that did nothing.
+    model, n, ts = servo(), 20, 0.01
+    t = ts * np.arange(600 + n + 1)
+    w = square(t, 3.0)[:, None]
+    qu, std = np.eye(1), np.array([1e-3, 1e-2, 1e-3])
+    kw = {"u_min": -12.0, "u_max": 12.0}
+    tuning = mt.CovarianceTuning.from_errors(
+        calm_errors(model, n, ts, qu, w, std),
+        model=model, horizon=n, ts=ts, qu=qu, reference=w, noise_std=std, **kw,
+    )  # fmt: skip
+    e, du = run_fixed(model, n, ts, tuning.level, qu, w, std, seeds=[7, 8], **kw)
+    e_top, du_top = run_fixed(model, n, ts, 1e8, qu, w, std, seeds=[7, 8], **kw)
+    e_nothing = np.sqrt(np.mean(w[:600, 0] ** 2))
+    assert e <= 0.5 * e_nothing
+    # at most 10 % more error than the bang-bang weight, at a small fraction of its input motion
+    assert e <= 1.1 * e_top and du <= 0.2 * du_top, (tuning.level, e, e_top, du, du_top)
+
+
+def test_the_setup_sweep_runs_the_users_kalman_filter():
+    # position measured, velocity from the filter: the sweep's front is that of this hand
+    # loop (twin controller and twin filter), not of a measured-state loop
+    model, n, ts = servo(), 10, 0.01
+    a, b, c = np.asarray(model.a), np.asarray(model.b), np.asarray(model.c)
+    t = ts * np.arange(150 + n + 1)
+    w = np.minimum(t, 0.5)[:, None]  # a ramp to 0.5 rad, then held
+    q, r = 1e-2 * (b @ b.T) + 1e-12 * np.eye(3), np.array([[1e-6]])
+    proto = mt.Controller(model, n, ts, np.eye(1), np.eye(1), u_min=-12.0, u_max=12.0)
+    kf = mt.KalmanFilter(model, ts, q, r, steady=True)
+    levels = [0.1, 10.0, 1000.0]
+    ch = autosetup.sweep_levels(
+        controller=proto, estimator=kf, reference=w, noise_std=[1e-3], levels=levels, seeds=[0, 1]
+    )
+    for i, lv in enumerate(levels):
+        m = []
+        for seed in (0, 1):
+            noise = np.asarray(mt.measurement_noise(np.full((150, 1), 1e-3), seed))
+            rm = ref.LinearModel(a, b, c)
+            ctrl = ref.Controller(rm, n, ts, lv * np.eye(1), np.eye(1), u_min=-12.0, u_max=12.0)
+            f = ref.KalmanFilter(rm, ts, q, r, steady=True)
+            x, u_prev, us, err = np.zeros(3), np.zeros(1), [], []
+            for k in range(150):
+                x_hat = f.update(c @ x + noise[k], u_prev)
+                u = ctrl.step(x_hat, w[k + 1 : k + 1 + n])
+                err.append(c @ x - w[k])
+                us.append(u)
+                x, u_prev = a @ x + b @ u, u
+            m.append((np.sqrt(np.mean(np.square(err))), np.sqrt(np.mean(np.diff(us, axis=0) ** 2))))
+        np.testing.assert_allclose([ch.e[i], ch.du[i]], np.median(m, axis=0), rtol=1e-8)
+    assert kf.steps == 0  # the user's filter is left as it was
+    with pytest.raises(
+        ValueError, match="noise_std: expected one standard deviation per measured output"
+    ):
+        autosetup.sweep_levels(controller=proto, estimator=kf, reference=w, noise_std=[1e-3] * 3)
+
+
+# ----------------------------------------------------------------- the set-up's forms
+@pytest.mark.parametrize("lib", [mt, ref], ids=["core", "reference"])
+@pytest.mark.filterwarnings("ignore::mpctune.autosetup.SetupWarning")
+def test_the_controller_form_equals_the_keyword_form(lib):
+    # (the ±3 V limits keep this short task from being halved: the set-up warns, as it should)
+    model = lib.LinearModel(*(np.asarray(m) for m in (servo().a, servo().b, servo().c)))
+    n, ts = 10, 0.01
+    w = square(ts * np.arange(100 + n + 1), 2.0)[:, None]
+    std = np.array([1e-3, 1e-2, 1e-3])
+    kw = {"u_min": -3.0, "u_max": 3.0, "qdu": 1e-3 * np.eye(1)}
+    proto = lib.Controller(model, n, ts, np.eye(1), np.eye(1), **kw)
+    levels = [1.0, 100.0, 10000.0]
+    by_proto = autosetup.sweep_levels(controller=proto, reference=w, noise_std=std, levels=levels)
+    by_kw = autosetup.sweep_levels(
+        model, n, ts, np.eye(1), w, std, levels=levels, backend=lib, **kw
+    )
+    np.testing.assert_array_equal(by_proto.e, by_kw.e)
+    assert by_proto.level == by_kw.level
+    # the limits are the loop's: without them the front differs
+    free = autosetup.sweep_levels(model, n, ts, np.eye(1), w, std, levels=levels, backend=lib)
+    assert not np.allclose(free.e, by_kw.e)
+
+
+def test_bad_set_up_calls_name_the_argument():
+    model, w = servo(), np.ones((40, 1))
+    proto = mt.Controller(model, 5, 0.01, np.eye(1), np.eye(1))
+    with pytest.raises(ValueError, match=r"^controller: give controller= or the keyword form"):
+        autosetup.sweep_levels(model, controller=proto, reference=w, noise_std=np.ones(3))
+    with pytest.raises(TypeError, match=r"^controller: expected a Controller"):
+        autosetup.sweep_levels(controller=object(), reference=w, noise_std=np.ones(3))
+    with pytest.raises(
+        ValueError, match=r"^noise_std: expected one standard deviation per measured state"
+    ):
+        autosetup.sweep_levels(controller=proto, reference=w, noise_std=np.ones(2))
+    with pytest.raises(TypeError, match="unexpected keyword"):
+        autosetup.sweep_levels(model, 5, 0.01, np.eye(1), w, np.ones(3), u_minimum=1.0)
+
+
+def test_an_unreachable_task_warns_and_says_why():
+    # ±0.01 V cannot move this servo by a radian in time: no weight halves the error
+    model, n, ts = servo(), 10, 0.01
+    w = square(ts * np.arange(100 + n + 1), 1.0)[:, None]
+    with pytest.warns(SetupWarning, match="no fixed weight cuts the do-nothing error by 50 %"):
+        ch = autosetup.sweep_levels(
+            model, n, ts, np.eye(1), w, np.full(3, 1e-3), u_min=-0.01, u_max=0.01,
+            levels=[0.1, 10.0, 1000.0],
+        )  # fmt: skip
+    assert ch.reason == "most accurate" and ch.level == ch.levels[np.nanargmin(ch.e)]
+
+
+def test_a_reference_that_never_moves_warns():
+    model, n, ts = servo(), 10, 0.01
+    with pytest.warns(SetupWarning, match="never moves the output"):
+        ch = autosetup.sweep_levels(
+            model, n, ts, np.eye(1), np.zeros((60, 1)), np.full(3, 1e-3), levels=[0.1, 10.0]
+        )
+    assert ch.reason == "static"
+
+
+# ----------------------------------------------------------------- the plant suite
+def test_the_suite_is_cited_varied_and_discretised_exactly():
+    assert len(plants.PLANTS) >= 9
+    kinds = set()
+    for p in plants.PLANTS.values():
+        assert len(p.source) > 20, p.name
+        kinds |= set(p.kind)
+        a, b, c = p.discrete_abc()
+        if not p.discrete:
+            ad, bd, *_ = scipy.signal.cont2discrete(
+                (np.asarray(p.a, float), np.asarray(p.b, float), np.asarray(p.c, float), 0), p.ts
+            )
+            np.testing.assert_allclose(a, ad, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(b, bd, rtol=1e-9, atol=1e-14)
+        assert p.reference().shape == (p.steps + p.horizon + 1, c.shape[0])
+        n_meas = c.shape[0] if p.feedback == "output" else a.shape[0]
+        assert len(p.noise) == n_meas
+        for kind in plants.KINDS:
+            s = plants.scenario_inputs(p, kind)
+            assert s.noise_std.shape == (p.steps, n_meas)
+    assert {"unstable", "stable", "integrator", "MIMO", "SISO", "non-minimum-phase"} <= kinds
+    assert {"lightly damped", "limits", "slow", "fast"} <= kinds
+    eig = [np.max(np.abs(np.linalg.eigvals(p.discrete_abc()[0]))) for p in plants.PLANTS.values()]
+    assert max(eig) > 1.01 and min(eig) < 0.999  # unstable and stable ones
+    with pytest.raises(ValueError, match="plant: unknown 'nope'"):
+        plants.get("nope")
+    with pytest.raises(ValueError, match="kind: expected one of"):
+        plants.scenario_inputs(plants.get("double-int"), "windy")
+
+
+def test_a_setting_below_the_cheapest_end_or_that_does_not_control_fails_the_front():
+    base = {"n_failed": 0, "e_regret": -0.2, "du_regret": -0.4, "n_dominating": 0}
+    table = [
+        {**base, "setting": "r", "scenario": "a", "e_clamped": True},
+        {**base, "setting": "r", "scenario": "b", "controls": False, "e_ratio": 0.97},
+        {**base, "setting": "r", "scenario": "c", "controls": True, "e_ratio": 0.2},
+    ]
+    why = pareto.judge(table, ["r"], 0.03)
+    assert len(why) == 2
+    assert "r in a: below the front's cheapest end" in why[0]
+    assert "r in b: does not control (error 0.97" in why[1]
+
+
+def test_a_small_study_runs_and_judges():
+    rows, setups = study.run_study(["double-int"], ["calm", "bursts"], [100, 101], workers=0)
+    table = study.analyse(rows)
+    rec = [t for t in table if t["setting"] == "recommended"]
+    assert [t["scenario"] for t in rec] == ["double-int:calm", "double-int:bursts"]
+    assert setups["double-int"]["reason"] == "knee"
+    for t in rec:
+        assert t["controls"] and t["e_ratio"] <= 0.5
+    report = study.format_report(table, setups, [100, 101])
+    assert "| double-int |" in report and "Controls and not dominated" in report
+
+
+def test_the_study_folder_is_refused_when_foreign(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rc = study.main(
+            [
+                "--out",
+                str(tmp_path),
+                "--plants",
+                "double-int",
+                "--kinds",
+                "calm",
+                "--seeds",
+                "1",
+                "--workers",
+                "0",
+            ]
+        )
+    assert rc == 2 and (tmp_path / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]

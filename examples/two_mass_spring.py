@@ -1,6 +1,7 @@
 """Two masses joined by a spring, one force on each (2 inputs), positions measured; noise bursts.
 
-The tuned controller (``CovarianceTuning.from_errors``) against its level ``q₀`` held fixed.
+The tuned controller (``CovarianceTuning.from_errors``) against its level ``q₀`` held fixed and
+against nine fixed weights around it, all on the same noise: the tuned point is beyond that front.
 Run ``python examples/two_mass_spring.py [--plot FILE]``.
 """
 
@@ -25,18 +26,31 @@ bursts = std * np.where(np.isin(np.arange(300) // 20, [3, 4, 10, 11]), 20.0, 1.0
 plant = SimpleNamespace(simulate_step=lambda x, u, *_: model.a @ x + model.b @ u)  # x⁺ = Ax + Bu
 
 
-def run(sigma, tuning=None, level=1.0):  # 300 steps; fixed Qy = level I unless tuned
+def run(sigma, tuning=None, level=1.0, seed=None):  # 300 steps; fixed Qy = level I unless tuned
     ctrl = mt.Controller(model, n, ts, level * np.eye(2), qu, tuning=tuning)
-    return closed_loop(plant, ctrl, w, rng.normal(0.0, sigma))
+    noise = (rng if seed is None else np.random.default_rng(seed)).normal(0.0, sigma)
+    return closed_loop(plant, ctrl, w, noise)
+
+
+def score(log):  # RMS position error, RMS Δu
+    e, du = log["x"][:-1, :2] - log["w"], np.diff(log["u"], axis=0)
+    return np.sqrt(np.mean(e**2)), np.sqrt(np.mean(du**2))
 
 
 calm = run(std)["prediction_error"][10:]  # nominal prediction errors, start-up dropped
 tuning = mt.CovarianceTuning.from_errors(
     calm, model=model, horizon=n, ts=ts, qu=qu, reference=w, noise_std=std[0]
 )
-for name, log in (("fixed q0", run(bursts, level=tuning.level)), ("tuned", run(bursts, tuning))):
-    e, du = log["x"][:-1, :2] - log["w"], np.diff(log["u"], axis=0)
-    print(f"{name:8s} RMS error {np.sqrt(np.mean(e**2)):.4g}, RMS du {np.sqrt(np.mean(du**2)):.4g}")
+log = run(bursts, tuning, seed=5)
+for name, (e, du) in (
+    ("fixed q0", score(run(bursts, level=tuning.level, seed=5))),
+    ("tuned", score(log)),
+):
+    print(f"{name:8s} RMS error {e:.4g}, RMS du {du:.4g}")
+e_t, du_t = score(log)
+fixed = [score(run(bursts, level=tuning.level * 10**k, seed=5)) for k in np.linspace(-1, 1, 9)]
+better = sum(e <= e_t and d <= du_t for e, d in fixed)
+print(f"fixed weights q0·10^(-1..1) better in both: {better} of 9")
 if plot:
     ax_y, ax_q = Figure(figsize=(7, 4)).subplots(2, 1, sharex=True)
     ax_y.plot(log["t"], log["x"][:-1, :2], log["t"], log["w"], "--")

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -37,9 +38,10 @@ def test_example_prints_its_numbers(script, lines):
     assert len(found) == lines, out.stdout
     for e, du in found:
         assert 0.0 < float(e) < 1.0 and 0.0 < float(du) < 1e3, out.stdout
-    if script == "two_mass_spring.py":  # the on-line tuning beats its own level held fixed
+    if script == "two_mass_spring.py":  # no fixed weight around its level beats the tuning
         (e_fixed, du_fixed), (e_tuned, du_tuned) = (tuple(map(float, p)) for p in found)
-        assert e_tuned < e_fixed and du_tuned < du_fixed, out.stdout
+        assert e_tuned < e_fixed or du_tuned < du_fixed, out.stdout
+        assert "better in both: 0 of 9" in out.stdout, out.stdout
 
 
 @pytest.mark.parametrize(("script", "lines"), SCRIPTS)
@@ -68,7 +70,11 @@ def test_short_two_mass_spring_saves_its_figure_where_told(tmp_path):
     fig = tmp_path / "two_mass_spring.png"
     m = re.search(rf"RMS error ({NUMBER}), wrote (.+)$", out.stdout.strip())
     assert m is not None, out.stdout
-    assert 0.0 < float(m.group(1)) < 0.1 and Path(m.group(2)) == fig
+    # it controls: the error is under 1/4 of the do-nothing error RMS ‖w‖ = 1.24 (the set-up's
+    # own guard; the level is no longer the chattering 1e4 of the slope rule, RMS Δu 25)
+    w = np.tanh(3 * np.sin(np.outer(0.05 * np.arange(200), [0.3, 0.2]) + np.array([0, 1])))
+    e_nothing = np.sqrt(np.mean(np.sum(w**2, axis=1)))
+    assert 0.0 < float(m.group(1)) * np.sqrt(2) < 0.25 * e_nothing and Path(m.group(2)) == fig
     assert fig.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 

@@ -269,7 +269,7 @@ def test_a_small_study_runs_and_judges():
     table = study.analyse(rows)
     rec = [t for t in table if t["setting"] == "recommended"]
     assert [t["scenario"] for t in rec] == ["double-int:calm", "double-int:bursts"]
-    assert setups["double-int"]["reason"] == "knee"
+    assert setups["double-int"]["reason"] in ("knee", "guard")
     for t in rec:
         assert t["controls"] and t["e_ratio"] <= 0.5
     report = study.format_report(table, setups, [100, 101])
@@ -296,3 +296,119 @@ def test_the_study_folder_is_refused_when_foreign(tmp_path):
         )
     assert rc == 2 and (tmp_path / "notes.txt").read_text() == "mine"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+# ----------------------------------------------------------------- the rule's edges (review)
+@pytest.mark.parametrize("scale", [1e-5, 1e-7])
+def test_a_badly_scaled_plant_extends_the_grid_until_it_controls(scale):
+    # B ×1e-5 / ×1e-7 (other units): the default grid q̄·1e-2…1e12 is far too small; the
+    # sweep looks beyond its top (twice at most) and finds weights that control
+    m = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [scale]], [[1, 0]], 0.1)
+    w = np.sign(np.sin(2 * np.pi * 0.1 * np.arange(1, 222) / 20))[:, None]
+    ch = autosetup.sweep_levels(m, 20, 0.1, np.eye(1), w, np.full(2, 0.01))
+    assert ch.levels.max() > 1e12  # the grid was extended
+    assert ch.reason in ("knee", "guard") and ch.e_ratio <= 0.25
+    assert ch.level * scale**2 > 1e-4  # the weight that acts scales with 1/B²
+
+
+def test_weights_past_a_loop_that_breaks_do_not_compete():
+    # c, e (e_nothing = 1): works from c = 2 on, breaks at c = 4 (worse than nothing); the
+    # huge-c points beyond it track well again but are not in the healthy range
+    c = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    e = np.array([0.95, 0.4, 0.2, 3.0, 0.01, 0.01])
+    du = np.array([0.1, 0.2, 0.3, 1e3, 1e4, 1e5])
+    np.testing.assert_array_equal(autosetup._healthy(c, e, 1.0), [1, 1, 1, 0, 0, 0])
+    assert autosetup._guarded(c, e, du, 1.0) == (3.0, "guard")
+    # nothing within 1/4: the knee among those within sqrt(best * 1/2) = sqrt(0.3 * 0.5) ≈ 0.387
+    e2 = np.array([0.95, 0.45, 0.38, 0.3, 0.01, 0.01])
+    du2 = np.array([0.1, 0.2, 0.3, 0.5, 1e4, 1e5])
+    ok = autosetup._healthy(c, e2, 1.0)
+    assert ok.tolist() == [1, 1, 1, 1, 1, 1]  # never worse than nothing: all healthy
+    assert autosetup._guarded(c[:4], e2[:4], du2[:4], 1.0) == (3.0, "halves")  # 0.38·0.3 < 0.3·0.5
+
+
+def test_the_do_nothing_error_is_the_output_left_where_it_starts():
+    model, n, ts = servo(), 10, 0.01
+    w = np.ones((60 + n + 1, 1))
+    x0 = np.array([0.25, 0.0, 0.0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SetupWarning)
+        ch = autosetup.sweep_levels(
+            model, n, ts, np.eye(1), w, np.full(3, 1e-3), x0=x0, levels=[1.0, 100.0]
+        )
+    assert ch.e_nothing == pytest.approx(0.75, rel=1e-12)
+
+
+def test_errors_none_takes_phi_from_the_sweeps_own_run_at_its_level():
+    model, n, ts = servo(), 10, 0.01
+    w = square(ts * np.arange(300 + n + 1), 2.0)[:, None]
+    std = np.array([1e-3, 1e-2, 1e-3])
+    levels = [10.0, 100.0, 1000.0]
+    tuning = mt.CovarianceTuning.from_errors(
+        None, model=model, horizon=n, ts=ts, qu=np.eye(1), reference=w, noise_std=std,
+        levels=levels, seeds=[4, 5],
+    )  # fmt: skip
+    ctrl = mt.Controller(model, n, ts, tuning.level * np.eye(1), np.eye(1))
+    log = mt.closed_loop(model, ctrl, w, noise_std=np.tile(std, (300, 1)), seed=4, x0=np.zeros(3))
+    pe = log["prediction_error"][30:]
+    assert tuning.phi == pytest.approx(1.0 / np.mean(np.sum(pe * pe, axis=1)), rel=1e-12)
+    with pytest.raises(ValueError, match=r"^errors: give errors= with level="):
+        mt.CovarianceTuning.from_errors(None, level=1.0)
+    with pytest.raises(ValueError, match=r"^level: given, so the set-up sweep does not run"):
+        mt.CovarianceTuning.from_errors(np.ones((5, 1)), level=1.0, reference=w)
+    with pytest.raises(ValueError, match=r"^errors: has 3 columns, the model 1 outputs"):
+        mt.CovarianceTuning.from_errors(
+            np.ones((5, 3)), model=model, horizon=n, ts=ts, qu=np.eye(1), reference=w, noise_std=std
+        )
+
+
+def test_the_twin_backend_takes_a_core_model_and_gives_the_same_front():
+    model, n, ts = servo(), 5, 0.01
+    w = square(ts * np.arange(60 + n + 1), 0.6)[:, None]
+    std = np.array([1e-3, 1e-2, 1e-3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", SetupWarning)
+        core = autosetup.sweep_levels(model, n, ts, np.eye(1), w, std, levels=[1.0, 100.0])
+        twin = autosetup.sweep_levels(
+            model, n, ts, np.eye(1), w, std, levels=[1.0, 100.0], backend="reference"
+        )
+    np.testing.assert_allclose(twin.e, core.e, rtol=1e-9)
+    with pytest.raises(ValueError, match=r"^reference: has 2 columns, the model 1 outputs"):
+        autosetup.sweep_levels(model, n, ts, np.eye(1), np.ones((30, 2)), std)
+    with pytest.raises(ValueError, match=r"^qu"):
+        autosetup.sweep_levels(model, n, ts, -np.eye(1), w, std)
+
+
+def test_a_study_folder_is_replaced_whole_and_require_front_fails_with_3(tmp_path, capsys):
+    out = tmp_path / "study"
+    argv = [
+        "--out",
+        str(out),
+        "--plants",
+        "double-int",
+        "--kinds",
+        "calm",
+        "--seeds",
+        "1",
+        "--workers",
+        "0",
+    ]
+    assert study.main(argv) == 0
+    (out / "stale.txt").write_text("from an older study")
+    assert study.main(argv) == 0 and not (out / "stale.txt").exists()
+    assert sorted(p.name for p in out.iterdir()) == [
+        study.MARKER,
+        "regret.csv",
+        "report.md",
+        "rows.csv",
+    ]
+    # a robot sweep's folder (it has a report.md too) is not a plant study's
+    sweep_dir = tmp_path / "sweep"
+    sweep_dir.mkdir()
+    (sweep_dir / "report.md").write_text("# Sweep")
+    assert study.main(["--out", str(sweep_dir), *argv[2:]]) == 2
+    assert (sweep_dir / "report.md").read_text() == "# Sweep"
+    assert study.main([*argv, "--tuning", "expnent=0.3"]) == 2
+    assert "expnent" in capsys.readouterr().err
+    # a setting that is not in the study fails --require-front
+    assert study.main([*argv, "--require-front", "nope"]) == 3

@@ -7,6 +7,7 @@ the core in tests/test_twin_controller.py (the ``power`` entry of its tuning tab
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import mpctune as mt
 import numpy as np
@@ -252,7 +253,7 @@ def test_from_errors_sweep_picks_the_knee_of_its_own_front():
         seeds=(0, 1),
     )
     pts = []
-    plant = autosetup._LinearPlant(a, b)
+    plant = SimpleNamespace(simulate_step=lambda x, u, *_: a @ x + b @ u)
     for lv in levels:
         ctrl = ref.Controller(ref.LinearModel(a, b, c), n, 0.1, lv * np.eye(1), 1e-2 * np.eye(1))
         m = []
@@ -287,7 +288,10 @@ def test_choose_level_skips_a_diverging_weight_and_names_them_when_all_fail():
     kw = {"seeds": (0,), "backend": mt}
     args = (model, 5, 0.1, 1e-2 * np.eye(1), ref_path, np.array([0.01]))
     assert autosetup.choose_level(*args, levels=[1e-30, 1.0, 10.0], **kw) in (1.0, 10.0)
-    with pytest.raises(ValueError, match=r"levels: every closed loop .* failed \(c = 1e-30\)"):
+    with pytest.raises(
+        ValueError,
+        match=r"levels: every closed loop .* failed \(c = 1e-30; the first: controller: step",
+    ):
         autosetup.choose_level(*args, levels=[1e-30], **kw)
     with pytest.raises(ValueError, match="seeds"):
         autosetup.choose_level(*args, levels=[1.0], seeds=(), backend=mt)

@@ -18,7 +18,8 @@ first run:
    prediction errors grow) and a filter half-time of one step (λ = 1/2).
 
 The cost is about ``len(levels)`` × ``len(seeds)`` closed loops of ``len(reference) − N − 1``
-steps (default 24 × 3; a few more when the grid must be extended). :func:`sweep_levels` returns
+steps (default 23 × 3; 4 more weights per extension of the grid), plus one run at the chosen
+level for its errors. :func:`sweep_levels` returns
 the whole front and the reason for the choice; :class:`SetupWarning` says when the set-up
 cannot give a controller that controls.
 """
@@ -58,6 +59,10 @@ CONTROLS = 0.5
 #: do-nothing error by 3/4 on the model, so that the tuned weight, which only ever falls
 #: below it, still controls when the noise jumps or the model is off.
 SETUP_CONTROLS = 0.25
+
+#: A weight "works" once its error is at most this fraction of the do-nothing error; above
+#: the first working weight, a loop that fails or does worse than nothing ends the usable range.
+WORKS = 0.9
 
 #: Keywords of :class:`~mpctune.Controller` that ``from_errors``/``choose_level`` pass to the
 #: controllers of the set-up sweep (besides model, horizon, ts, Qy and Qu).
@@ -177,10 +182,12 @@ class LevelChoice:
     e_nothing : float
         The do-nothing error: RMS ``‖C x − w‖`` with zero input (noise-free).
     reason : str
-        ``"knee"``, ``"halves"`` (no weight cuts the do-nothing error by 3/4: the knee of
-        those that halve it), ``"most accurate"`` (none halves it: the most accurate one) or
-        ``"static"`` (the reference never moves the output: the knee of the whole front,
-        i.e. its cheap end).
+        ``"knee"`` (least ``e·Δu`` among the weights that cut the do-nothing error by 3/4),
+        ``"guard"`` (the same, and it is the cheapest of them: the 3/4 guard binds),
+        ``"halves"`` (none cuts it by 3/4: the knee of those at most the geometric mean of the
+        best error and half the do-nothing error), ``"most accurate"`` (none halves it) or
+        ``"static"`` (the reference never moves the output: the knee of the whole front, i.e.
+        its cheap end).
     warning : str
         Why the set-up warned (empty if it did not).
     failed : list of float
@@ -210,33 +217,47 @@ class LevelChoice:
 def _healthy(c: np.ndarray, e: np.ndarray, e_nothing: float) -> np.ndarray:
     """Mask of the weights below the first that breaks a working loop.
 
-    In ascending ``c``: once a weight tracks better than doing nothing, the first larger weight
-    whose loop fails or whose error exceeds the do-nothing error (a loop driven unstable, e.g.
-    by inverting a non-minimum-phase zero) ends the usable range, whatever larger weights do.
+    In ascending ``c``: once a weight works (its error at most :data:`WORKS` times the
+    do-nothing error), the first larger weight whose loop fails or whose error exceeds the
+    do-nothing error (a loop driven unstable, e.g. by inverting a non-minimum-phase zero) ends
+    the usable range, whatever larger weights do.
     """
     order = np.argsort(c)
     ok = np.zeros(c.size, dtype=bool)
     working = False
     for i in order:
-        bad = not (math.isfinite(e[i]) and e[i] <= e_nothing)
-        if working and bad:
+        finite = math.isfinite(e[i])
+        if working and not (finite and e[i] <= e_nothing):
             break
-        working = working or not bad
+        working = working or (finite and e[i] <= WORKS * e_nothing)
         ok[i] = True
     return ok
 
 
 def _guarded(c, e, du, e_nothing: float) -> tuple[float, str]:
-    """The level and why: :func:`knee` among the weights that cut the do-nothing error by
-    3/4 (:data:`SETUP_CONTROLS`), else among those that halve it (:data:`CONTROLS`), else
-    the most accurate; only weights of the healthy range (:func:`_healthy`) compete."""
+    """The level and why; only weights of the healthy range (:func:`_healthy`) compete.
+
+    :func:`knee` among the weights that cut the do-nothing error by 3/4
+    (:data:`SETUP_CONTROLS`): reason ``"knee"``, or ``"guard"`` when it is the cheapest of them
+    (the front is flatter than −1 there, the guard decides). If none does but some halve it
+    (:data:`CONTROLS`), the knee among those within the geometric mean of the best error and
+    half the do-nothing error (a margin for the tuned weight, which only falls): ``"halves"``.
+    Otherwise the most accurate: ``"most accurate"``.
+    """
     if not (e_nothing > 0):
         return knee(c, e, du), "static"
     ok = _healthy(c, e, e_nothing)
     cs, es, dus = c[ok], e[ok], du[ok]
-    for frac, reason in ((SETUP_CONTROLS, "knee"), (CONTROLS, "halves")):
-        if np.any(es <= frac * e_nothing):
-            return knee(cs, es, dus, e_nothing=e_nothing, controls=frac), reason
+    finite = np.isfinite(es)
+    e_best = float(np.min(es[finite])) if finite.any() else math.inf
+    if e_best <= SETUP_CONTROLS * e_nothing:
+        q0 = knee(cs, es, dus, e_nothing=e_nothing, controls=SETUP_CONTROLS)
+        good = cs[finite & (es <= SETUP_CONTROLS * e_nothing)]
+        cheapest = min(good, key=lambda v: float(dus[cs == v][0]))
+        return q0, ("guard" if q0 == cheapest else "knee")
+    if e_best <= CONTROLS * e_nothing:
+        frac = math.sqrt(e_best / e_nothing * CONTROLS)
+        return knee(cs, es, dus, e_nothing=e_nothing, controls=frac), "halves"
     return knee(cs, es, dus, e_nothing=e_nothing, controls=CONTROLS), "most accurate"
 
 
@@ -253,10 +274,22 @@ def _config(proto: Any) -> dict[str, Any]:
     return {"model": model, **cfg}
 
 
-def _backend_of(obj: Any, backend: ModuleType | str | None) -> ModuleType:
-    if backend is None and obj is not None and type(obj).__module__.startswith("mpctune.reference"):
-        return resolve_backend("reference")
+def _backend_of(*objs: Any, backend: ModuleType | str | None = None) -> ModuleType:
+    """``backend``, or that of the first of ``objs`` given (a twin object: the twin)."""
+    if backend is None:
+        for obj in objs:
+            if obj is not None:
+                if type(obj).__module__.startswith("mpctune.reference"):
+                    return resolve_backend("reference")
+                break
     return resolve_backend(backend)
+
+
+def _as_backend_model(model: Any, be: ModuleType) -> Any:
+    """A ``LinearModel`` of the other backend converted to ``be``'s; any other model as is."""
+    if type(model).__name__ == "LinearModel" and not isinstance(model, be.LinearModel):
+        return be.LinearModel(np.asarray(model.a), np.asarray(model.b), np.asarray(model.c))
+    return model
 
 
 def sweep_levels(
@@ -307,15 +340,18 @@ def sweep_levels(
         The filter the user will run: the outputs ``C x + noise`` are measured and the filter's
         estimate fed back (copied; the one passed is left untouched).
     levels : sequence of float, optional
-        The fixed weights ``c``. Default: ``q̄ · 10^{-2 … 12}`` in 15 decade steps (``q̄`` the
-        mean diagonal of ``Qu``), then 8 points over ±½ decade around the choice.
+        The fixed weights ``c``, used as given (no extension, no end warning). Default:
+        ``q̄ · 10^{-2 … 12}`` in 15 decade steps (``q̄`` the mean diagonal of ``Qu``), extended
+        by 4 decades beyond a chosen end (or beyond the top while no weight cuts the error by
+        3/4 and the top is the most accurate, or no weight acts at all), twice at most, then 8
+        points over ±½ decade around the choice.
     seeds : sequence of int
         Noise seeds (default 0, 1, 2).
     substeps : int
         Plant sub-steps of the robot (default 10).
     x0 : array_like (nx,), optional
         Initial state of the runs (default zeros for a linear model; for the robot, the
-        reference's first pose).
+        reference's first pose). The do-nothing error is ``RMS ‖w − C x₀‖``.
     backend : module or {"rust", "reference"}, optional
         Which ``Controller`` to use (default that of ``controller``, else the compiled core).
 
@@ -330,7 +366,7 @@ def sweep_levels(
     TypeError
         ``controller`` that is not a ``Controller``.
     """
-    be = _backend_of(controller, backend)
+    be = _backend_of(controller, model, backend=backend)
     if controller is not None:
         given = [
             n
@@ -353,6 +389,22 @@ def sweep_levels(
         unknown = sorted(set(controller_kw) - set(CONTROLLER_KEYWORDS))
         if unknown:
             raise TypeError(f"unexpected keyword argument(s): {', '.join(unknown)}")
+        missing = [
+            n
+            for n, v in (("model", model), ("horizon", horizon), ("ts", ts), ("qu", qu))
+            if v is None
+        ]
+        if missing:
+            raise ValueError(
+                "controller: give controller=, or model, horizon, ts and qu; missing: "
+                + ", ".join(missing)
+            )
+    for name, v in (("reference", reference), ("noise_std", noise_std)):
+        if v is None:
+            raise ValueError(f"{name}: required by the set-up sweep")
+    model = _as_backend_model(model, be)
+    if isinstance(horizon, bool) or not isinstance(horizon, (int, np.integer, float)):
+        raise ValueError(f"horizon: expected an integer >= 1 but found {horizon!r}")
     if isinstance(horizon, bool) or int(horizon) != horizon or horizon < 1:
         raise ValueError(f"horizon: expected an integer >= 1 but found {horizon!r}")
     horizon = int(horizon)
@@ -380,10 +432,21 @@ def sweep_levels(
         )
     if not np.all(np.isfinite(std)) or np.any(std < 0):
         raise ValueError("noise_std: expected finite values >= 0")
-    if estimator is not None and int(estimator.ny) != ny:
-        raise ValueError(f"estimator: measures {estimator.ny} outputs, the model has {ny}")
-    qu = np.asarray(qu, dtype=float)
+    if reference.shape[1] != ny:
+        raise ValueError(f"reference: has {reference.shape[1]} columns, the model {ny} outputs")
     is_robot = hasattr(model, "simulate_step")
+    if estimator is not None:
+        if not (hasattr(estimator, "update") and hasattr(estimator, "innovation")):
+            raise TypeError(
+                f"estimator: expected a KalmanFilter but found {type(estimator).__name__}"
+            )
+        if int(estimator.ny) != ny:
+            raise ValueError(f"estimator: measures {estimator.ny} outputs, the model has {ny}")
+        if is_robot or not hasattr(model, "a"):
+            raise ValueError("estimator: output feedback in the set-up needs a LinearModel")
+    qu = np.asarray(qu, dtype=float)
+    # one controller first: bad weights or keywords are the user's error, not a failed loop
+    be.Controller(model, horizon, float(ts), np.eye(ny), qu, **controller_kw)
     if x0 is None:
         x0_arr = None if is_robot else np.zeros(nx)
     else:
@@ -395,6 +458,7 @@ def sweep_levels(
     from mpctune.loop import feedback_loop, loop_metrics
 
     failed: list[float] = []
+    first_failure: list[str] = []
     cache: dict[float, tuple[float, float]] = {}
 
     def runs(ctrl) -> list[dict]:
@@ -406,18 +470,8 @@ def sweep_levels(
                 for n in noises
             ]
         kw = {} if x0_arr is None else {"x0": x0_arr}
-        if hasattr(be, "closed_loop_many"):
-            plant = model
-            return [
-                dict(g)
-                for g in be.closed_loop_many(
-                    plant, ctrl, reference, std, seeds, substeps=substeps, **kw
-                )
-            ]
-        plant = model if is_robot else _LinearPlant(model.a, model.b)
-        return [
-            dict(be.closed_loop(plant, ctrl, reference, n, substeps=substeps, **kw)) for n in noises
-        ]
+        logs = be.closed_loop_many(model, ctrl, reference, std, seeds, substeps=substeps, **kw)
+        return [dict(g) for g in logs]
 
     def point(c: float) -> tuple[float, float]:
         if c in cache:
@@ -425,29 +479,18 @@ def sweep_levels(
         try:
             ctrl = be.Controller(model, horizon, float(ts), c * np.eye(ny), qu, **controller_kw)
             logs = runs(ctrl)
-        except (ValueError, ArithmeticError):  # e.g. the loop diverges at this weight
+        except (ValueError, ArithmeticError) as exc:  # e.g. the loop diverges at this weight
             failed.append(c)
+            first_failure.append(str(exc))
             cache[c] = (math.nan, math.nan)
             return cache[c]
         m = np.array([loop_metrics(log, None if "y" in log else c_out) for log in logs])
         cache[c] = (float(np.median(m[:, 0])), float(np.median(m[:, 1])))
         return cache[c]
 
-    # the do-nothing error: zero input from x0, no noise
-    if is_robot:
-        # the robot rests where it starts (the reference's first pose, or x0's outputs)
-        x_still = reference[0] if x0_arr is None else c_out @ x0_arr
-        e_nothing = float(np.sqrt(np.mean(np.sum((reference[:steps] - x_still) ** 2, axis=1))))
-    else:
-        a = np.asarray(model.a, dtype=float)
-        x = np.zeros(nx) if x0_arr is None else x0_arr.copy()
-        acc = 0.0
-        with np.errstate(over="ignore", invalid="ignore"):
-            for k in range(steps):
-                d = c_out @ x - reference[k]
-                acc += float(d @ d)
-                x = a @ x
-        e_nothing = math.sqrt(acc / steps) if math.isfinite(acc) else math.inf
+    # the do-nothing error: the output left where it starts (the robot's first pose, C x0)
+    y_still = reference[0] if x0_arr is None else c_out @ x0_arr
+    e_nothing = float(np.sqrt(np.mean(np.sum((reference[:steps] - y_still) ** 2, axis=1))))
 
     def choose(grid: list[float]) -> tuple[float, str]:
         pts = [point(c) for c in grid]
@@ -455,7 +498,7 @@ def sweep_levels(
             raise ValueError(
                 "levels: every closed loop of the set-up sweep failed (c = "
                 + ", ".join(f"{c:.3g}" for c in failed)
-                + ")"
+                + f"; the first: {first_failure[0]})"
             )
         arr = np.array(pts)
         return _guarded(np.asarray(grid), arr[:, 0], arr[:, 1], e_nothing)
@@ -473,11 +516,14 @@ def sweep_levels(
         q0, reason = choose(grid)
         extend = True
     if extend:
-        for _ in range(2):  # a choice at a grid end: look beyond it
+        for _ in range(2):  # look beyond a grid end that is chosen or still improving
             lo, hi = min(grid), max(grid)
-            if q0 == hi:
+            ok = [c for c in grid if math.isfinite(point(c)[0])]
+            best = min(ok, key=lambda c: point(c)[0])
+            idle = all(point(c)[0] > WORKS * e_nothing for c in ok)  # no weight acts yet
+            if q0 == hi or (reason in ("halves", "most accurate") and (best == hi or idle)):
                 grid += [hi * 10.0**k for k in range(1, 5)]
-            elif q0 == lo:
+            elif q0 == lo and reason not in ("halves", "most accurate"):
                 grid += [lo * 10.0**-k for k in range(1, 5)]
             else:
                 break
@@ -502,8 +548,8 @@ def sweep_levels(
         msg = (
             f"no fixed weight cuts the do-nothing error by {100 * (1 - CONTROLS):.0f} % (the "
             f"best reaches {e_q0 / e_nothing:.2f} of it at c = {q0:.3g}): the loop cannot follow "
-            "this reference (limits, horizon, a non-minimum-phase or unstable plant); the most "
-            "accurate weight is returned"
+            "this reference (input limits, a short horizon, a non-minimum-phase or unstable "
+            "plant, or sensor noise as large as the task); the most accurate weight is returned"
         )
     elif levels is None and finite.size and q0 in (finite.min(), finite.max()):
         end = "cheapest" if q0 == finite.min() else "largest"
@@ -558,16 +604,6 @@ def choose_level(
     True
     """
     return sweep_levels(model, horizon, ts, qu, reference, noise_std, **kwargs).level
-
-
-class _LinearPlant:
-    """``x⁺ = A x + B u`` with the ``simulate_step`` signature of the robot."""
-
-    def __init__(self, a: np.ndarray, b: np.ndarray) -> None:
-        self.a, self.b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
-
-    def simulate_step(self, x, u, ts, substeps):
-        return self.a @ np.asarray(x, dtype=float) + self.b @ np.asarray(u, dtype=float)
 
 
 def from_errors(
@@ -652,7 +688,7 @@ def from_errors(
     >>> t.law, t.level, round(float(t.phi * np.mean(np.sum(e * e, 1)) / 2), 12)  # φ = ny / mean eᵀe
     ('power', 0.05, 1.0)
     """
-    be = _backend_of(controller, backend)
+    be = _backend_of(controller, model, backend=backend)
     for name in ("phi", "level"):
         if name in overrides:
             raise ValueError(f"{name}: chosen by the set-up; give level= (not phi) to fix it")
@@ -662,6 +698,24 @@ def from_errors(
         params.pop("half_time")  # λ given instead of the recommended half-time
     if "law" in overrides and "exponent" not in overrides:
         params.pop("exponent")  # the law's own exponent (precision 1, factor 2, power 0.5)
+    sweep_args = {
+        "controller": controller,
+        "estimator": estimator,
+        "model": model,
+        "horizon": horizon,
+        "ts": ts,
+        "qu": qu,
+        "reference": reference,
+        "noise_std": noise_std,
+        **controller_kw,
+    }
+    if level is not None:
+        unused = [k for k, v in sweep_args.items() if v is not None]
+        if unused:
+            raise ValueError(
+                "level: given, so the set-up sweep does not run and these would be ignored: "
+                + ", ".join(unused)
+            )
     if errors is None:
         if level is not None:
             raise ValueError(
@@ -669,6 +723,14 @@ def from_errors(
             )
         phi = 1.0
     else:
+        ny_model = None
+        for m in (model, getattr(controller, "model", None)):
+            if m is not None and hasattr(m, "ny"):
+                ny_model = int(m.ny)
+                break
+        shape = np.shape(errors)
+        if ny_model is not None and len(shape) == 2 and shape[1] != ny_model:
+            raise ValueError(f"errors: has {shape[1]} columns, the model {ny_model} outputs")
         phi = float(be.calibrate_phi(errors))
     be.CovarianceTuning(phi=phi, **params)  # bad overrides fail here, before the sweep
     if level is None:

@@ -113,20 +113,20 @@ def feedback_loop(
     u_prev = np.zeros(nu)
     for k in range(t_len):
         w = reference[k + 1 : k + 1 + n]
-        if estimator is None:
-            fed[k] = x + noise[k]
-            u = controller.step(fed[k], w)
-            pe[k] = controller.prediction_error
-        else:
-            x_hat = estimator.update(c @ x + noise[k], u_prev)
-            fed[k] = x_hat
-            innov = estimator.innovation
-            u = (
-                controller.step(x_hat, w, prediction_error=innov)
-                if tuned
-                else controller.step(x_hat, w)
-            )
-            pe[k] = innov
+        try:
+            if estimator is None:
+                fed[k] = x + noise[k]
+                u = controller.step(fed[k], w)
+                pe[k] = controller.prediction_error
+            else:
+                x_hat = estimator.update(c @ x + noise[k], u_prev)
+                fed[k] = x_hat
+                innov = estimator.innovation
+                kw = {"prediction_error": innov} if tuned else {}
+                u = controller.step(x_hat, w, **kw)
+                pe[k] = innov
+        except ValueError as exc:
+            raise type(exc)(f"controller: step {k} failed: {exc}") from exc
         u = np.asarray(u, dtype=float)
         us[k] = u
         qy[k] = controller.qy
@@ -155,8 +155,18 @@ def feedback_loop(
 def loop_metrics(log: dict[str, np.ndarray], c: np.ndarray | None = None) -> tuple[float, float]:
     """``(RMS ‖y − w‖, RMS Δu)`` of a run: the tracking error and the input motion.
 
-    ``y`` is the log's ``"y"``, or ``x @ cᵀ`` when ``c`` is given (logs of
-    :func:`mpctune.closed_loop`). ``RMS Δu`` is over every input and step.
+    Parameters
+    ----------
+    log : dict
+        A closed-loop log with ``"w"``, ``"u"`` and ``"y"`` (or ``"x"`` with ``c``).
+    c : array_like (ny, nx), optional
+        Output matrix: ``y = x @ cᵀ`` (logs of :func:`mpctune.closed_loop`, which have no
+        ``"y"``).
+
+    Returns
+    -------
+    (float, float)
+        RMS over the steps of the output-error norm, RMS of ``Δu`` over every input and step.
 
     Examples
     --------

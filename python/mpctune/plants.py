@@ -41,7 +41,16 @@ import numpy as np
 
 from mpctune._backend import resolve_backend
 
-__all__ = ["KINDS", "PLANTS", "Plant", "ScenarioInputs", "get", "names", "scenario_inputs"]
+__all__ = [
+    "KINDS",
+    "PLANTS",
+    "Plant",
+    "ScenarioInputs",
+    "get",
+    "names",
+    "scenario_inputs",
+    "select",
+]
 
 #: The scenario kinds every plant runs under.
 KINDS = ("calm", "bursts", "drift", "load", "model-error")
@@ -146,7 +155,23 @@ class Plant:
         return kw
 
     def controller(self, qy: float = 1.0, *, tuning=None, backend=None, model=None):
-        """``Controller(model, N, ts, qy·I, qu·I, tuning=, limits)``."""
+        """The plant's controller, ``Controller(model, N, ts, qy·I, qu·I, tuning=, limits)``.
+
+        Parameters
+        ----------
+        qy : float
+            The output weight scale (``Qy = qy·I``).
+        tuning : CovarianceTuning, optional
+            On-line tuning (default none).
+        backend : module or str, optional
+            Core (default) or ``"reference"``.
+        model : LinearModel, optional
+            The model to use (default :meth:`model`).
+
+        Returns
+        -------
+        Controller
+        """
         be = resolve_backend(backend)
         model = self.model(be) if model is None else model
         ny, nu = int(model.ny), int(model.nu)
@@ -161,7 +186,22 @@ class Plant:
         )
 
     def estimator(self, backend=None, model=None):
-        """The steady :class:`~mpctune.KalmanFilter` of an output-feedback plant, else ``None``."""
+        """The steady :class:`~mpctune.KalmanFilter` of an output-feedback plant, else ``None``.
+
+        ``q = σ² B Bᵀ + 1e-9 σ² I`` (``σ`` = :attr:`process_std`, input noise), ``r`` the
+        nominal sensor noise variances, the DARE gain (``steady=True``).
+
+        Parameters
+        ----------
+        backend : module or str, optional
+            Core (default) or ``"reference"``.
+        model : LinearModel, optional
+            The model to use (default :meth:`model`).
+
+        Returns
+        -------
+        KalmanFilter or None
+        """
         if self.feedback != "output":
             return None
         be = resolve_backend(backend)
@@ -188,6 +228,21 @@ class ScenarioInputs:
 
 def scenario_inputs(p: Plant, kind: str) -> ScenarioInputs:
     """The plant, noise profile and load of plant ``p`` under scenario ``kind``.
+
+    Parameters
+    ----------
+    p : Plant
+    kind : str
+        One of :data:`KINDS`.
+
+    Returns
+    -------
+    ScenarioInputs
+
+    Raises
+    ------
+    ValueError
+        An unknown ``kind``.
 
     Examples
     --------
@@ -529,7 +584,19 @@ def names() -> list[str]:
 
 
 def get(name: str) -> Plant:
-    """The plant called ``name``; ``ValueError`` naming the known ones otherwise."""
+    """The plant called ``name``.
+
+    Raises
+    ------
+    ValueError
+        Naming the known plants, if there is none of that name.
+
+    Examples
+    --------
+    >>> from mpctune.plants import get
+    >>> get("quad-tank-nmp").kind
+    ('stable', 'MIMO', 'slow', 'non-minimum-phase')
+    """
     try:
         return PLANTS[name]
     except KeyError:
@@ -537,7 +604,19 @@ def get(name: str) -> Plant:
 
 
 def select(spec: str | Sequence[str]) -> list[Plant]:
-    """Plants by comma-separated names or a list; ``"all"`` is the whole suite."""
+    """Plants by comma-separated names or a list; ``"all"`` is the whole suite.
+
+    Raises
+    ------
+    ValueError
+        An unknown name (see :func:`get`).
+
+    Examples
+    --------
+    >>> from mpctune.plants import select
+    >>> [p.name for p in select("afti16, two-mass")], len(select("all"))
+    (['afti16', 'two-mass'], 10)
+    """
     items = [s.strip() for s in spec.split(",")] if isinstance(spec, str) else list(spec)
     if items == ["all"]:
         return list(PLANTS.values())

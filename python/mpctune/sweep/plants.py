@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import csv
 import math
 import os
 import shutil
@@ -31,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+import mpctune as mt
 from mpctune import plants as _plants
 from mpctune.autosetup import CONTROLS, SetupWarning, from_errors, sweep_levels
 from mpctune.loop import feedback_loop, loop_metrics
@@ -43,11 +45,17 @@ GRID_STEPS = range(-12, 13)
 #: Seed of the calm run that records the errors for ``φ``.
 PHI_SEED = 999
 #: The file that marks a folder as a plant study's (so that it may be replaced).
-MARKER = "report.md"
+MARKER = ".mpctune-plant-study"
 
 
 def setup(p: _plants.Plant, backend=None) -> dict[str, Any]:
     """The set-up of plant ``p``: ``q₀`` on the model, its time, and what it measured.
+
+    Parameters
+    ----------
+    p : Plant
+    backend : module or str, optional
+        See :func:`mpctune._backend.resolve_backend`.
 
     Returns
     -------
@@ -84,8 +92,6 @@ def _tuning(p: _plants.Plant, kind: str, level: float, overrides: dict[str, Any]
     calm = s.noise_std[:1].repeat(p.steps, axis=0)
     if kind in ("bursts", "drift"):
         calm = np.tile(np.asarray(p.noise, dtype=float), (p.steps, 1))
-    import mpctune as mt
-
     noise = np.asarray(mt.measurement_noise(calm, PHI_SEED))
     log = feedback_loop(s.plant, p.controller(level), p.reference(), noise, estimator=p.estimator())
     skip = max(1, p.steps // 10)
@@ -94,8 +100,6 @@ def _tuning(p: _plants.Plant, kind: str, level: float, overrides: dict[str, Any]
 
 def _run(args: tuple[str, str, str, float, Sequence[int], Any]) -> list[dict[str, Any]]:
     """One task: plant × kind × setting over its seeds (a worker's unit)."""
-    import mpctune as mt
-
     name, kind, setting, c, seeds, tuning = args
     p = _plants.get(name)
     s = _plants.scenario_inputs(p, kind)
@@ -137,10 +141,30 @@ def run_study(
     progress=None,
     overrides: dict[str, Any] | None = None,
 ) -> tuple[list[dict[str, Any]], dict[str, dict[str, Any]]]:
-    """Run the study; returns ``(rows, setups)`` (``setups`` per plant, see :func:`setup`).
+    """Run the study: the set-up per plant, then every plant × kind × setting over ``seeds``.
 
-    ``overrides`` are :class:`~mpctune.CovarianceTuning` keywords replacing the recommended
-    law's (as ``from_errors(..., **overrides)``), to study other laws around the level.
+    Parameters
+    ----------
+    plant_names : sequence of str
+        Plants of :data:`mpctune.plants.PLANTS`.
+    kinds : sequence of str
+        Scenario kinds (:data:`mpctune.plants.KINDS`).
+    seeds : sequence of int
+        Noise seeds of the runs (default 100..107, none of the set-up's).
+    workers : int, optional
+        Worker processes (default the CPUs; 0 or 1: in this process).
+    progress : callable, optional
+        ``progress(done, total)`` after each task.
+    overrides : dict, optional
+        :class:`~mpctune.CovarianceTuning` keywords replacing the recommended law's (as
+        ``from_errors(..., **overrides)``), to study other laws around the level.
+
+    Returns
+    -------
+    (list of dict, dict)
+        One row per closed loop (``scenario`` = ``plant:kind``, ``setting``, ``kind``,
+        ``qy``, ``seed``, ``status``, ``e``, ``du``, ``e_nothing``) and the set-up per plant
+        (:func:`setup`).
     """
     setups = {name: setup(_plants.get(name)) for name in plant_names}
     tasks = []
@@ -169,7 +193,20 @@ def run_study(
 
 
 def analyse(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """:func:`mpctune.sweep.pareto.analyse` plus ``e_ratio`` and ``controls`` per entry."""
+    """Medians, front and regret per cell, and whether each setting controls.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        :func:`run_study`'s rows.
+
+    Returns
+    -------
+    list of dict
+        :func:`mpctune.sweep.pareto.analyse`'s entries with ``e_ratio`` (the median error
+        over the do-nothing error), ``controls`` (``e_ratio`` ≤
+        :data:`mpctune.autosetup.CONTROLS`), ``plant`` and ``scenario_kind``.
+    """
     table = pareto.analyse(rows, e_metric="e", du_metric="du")
     e0 = {r["scenario"]: r["e_nothing"] for r in rows}
     for t in table:
@@ -187,7 +224,21 @@ def _pct(v: float) -> str:
 def format_report(
     table: Sequence[dict[str, Any]], setups: dict[str, dict[str, Any]], seeds: Sequence[int]
 ) -> str:
-    """The study's ``report.md``: set-up per plant, then the regret table plant × scenario."""
+    """The study's ``report.md``: set-up per plant, then the regret table plant × scenario.
+
+    Parameters
+    ----------
+    table : sequence of dict
+        :func:`analyse`'s entries.
+    setups : dict
+        :func:`run_study`'s set-ups per plant.
+    seeds : sequence of int
+        The seeds of the runs (named in the report).
+
+    Returns
+    -------
+    str
+    """
     kinds = list(dict.fromkeys(t["scenario_kind"] for t in table))
     names = list(dict.fromkeys(t["plant"] for t in table))
     rec = {t["scenario"]: t for t in table if t["setting"] == "recommended"}
@@ -233,15 +284,29 @@ def format_report(
     return "\n".join(lines) + "\n"
 
 
-def _write(out: Path, rows, table, report: str) -> None:
-    """Write the results folder whole: into a temporary sibling, then swapped in."""
-    import csv
+def check_out(out: Path) -> None:
+    """Refuse an ``--out`` that is a file, or a folder holding anything but a plant study.
 
+    Raises
+    ------
+    ValueError
+        Naming ``--out`` and why.
+    """
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out: {out} is a file, not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / MARKER).exists():
         raise ValueError(f"--out: {out} holds files that are not a plant study's; choose another")
+
+
+def _write(out: Path, rows, table, report: str) -> None:
+    """Write the results folder whole: into a temporary sibling, then swapped in.
+
+    An earlier study in ``out`` is moved aside first and put back if the swap fails, so the
+    folder holds either the old results or the new ones, never a part.
+    """
+    out = Path(out)
+    check_out(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -259,12 +324,18 @@ def _write(out: Path, rows, table, report: str) -> None:
             f.write(",".join(cols) + "\n")
             for t in table:
                 f.write(",".join(str(t.get(c, "")) for c in cols) + "\n")
-        (tmp / MARKER).write_text(report, encoding="utf-8")
+        (tmp / "report.md").write_text(report, encoding="utf-8")
+        (tmp / MARKER).write_text("written by python -m mpctune.sweep.plants\n", encoding="utf-8")
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old.", dir=out.parent))
             os.replace(out, old / "x")
-            os.replace(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
+            try:
+                os.replace(tmp, out)
+            except OSError:
+                os.replace(old / "x", out)  # the old results back, whole
+                raise
+            finally:
+                shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, out)
     finally:
@@ -310,7 +381,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                 overrides[key.strip()] = float(val)
             except ValueError:
                 overrides[key.strip()] = val.strip()
-    except ValueError as exc:
+        if not names:
+            raise ValueError("--plants: no plant named")
+        if overrides:
+            from_errors(np.ones((4, 1)), level=1.0, **overrides)  # bad keywords fail here
+        check_out(args.out)
+    except (ValueError, TypeError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     seeds = list(range(args.seed0, args.seed0 + args.seeds))

@@ -5,13 +5,13 @@ controller's own model, with the plant's controller (limits included) and its se
 Kalman filter of an output-feedback plant), nominal noise, seeds 0..2 (:func:`setup`). ``φ``
 comes from one calm run of the scenario's plant at ``Qy = q₀ I`` (seed 999), the errors a
 user records before switching the tuning on. Then, per plant × scenario kind
-(:data:`mpctune.plants.KINDS`) on the study's seeds (default 100..107, never used by the
-set-up): fixed weights ``Qy = c I`` over ``q₀·10^{−3…3}`` (4 per decade) make the front, and
-the recommended tuning is judged against it (:func:`mpctune.sweep.pareto.analyse`), with two
-more verdicts: **controls** (median error at most :data:`mpctune.autosetup.CONTROLS` of the
-do-nothing error, zero input: ``RMS ‖w − C x₀‖``) and the clamped flag (below the front's
-cheapest end). ``python -m mpctune.sweep.plants --out DIR`` writes ``rows.csv``,
-``regret.csv`` and ``report.md``.
+(:data:`mpctune.plants.KINDS`) on the study's seeds (default 300..307, never used by the
+set-up nor by the choice of the rule and the law): fixed weights ``Qy = c I`` over
+``q₀·10^{−3…3}`` (4 per decade) make the front, and the recommended tuning is judged against
+it (:func:`mpctune.sweep.pareto.analyse`), with two more verdicts: **controls** (median error
+at most :data:`mpctune.autosetup.CONTROLS` of the do-nothing error ``RMS ‖w − C x₀‖``) and the
+clamped flag (below the front's cheapest end). ``python -m mpctune.sweep.plants --out DIR``
+writes ``rows.csv``, ``regret.csv`` and ``report.md``.
 """
 
 from __future__ import annotations
@@ -136,7 +136,7 @@ def _run(args: tuple[str, str, str, float, Sequence[int], Any]) -> list[dict[str
 def run_study(
     plant_names: Sequence[str],
     kinds: Sequence[str] = _plants.KINDS,
-    seeds: Sequence[int] = tuple(range(100, 108)),
+    seeds: Sequence[int] = tuple(range(300, 308)),
     workers: int | None = None,
     progress=None,
     overrides: dict[str, Any] | None = None,
@@ -150,7 +150,7 @@ def run_study(
     kinds : sequence of str
         Scenario kinds (:data:`mpctune.plants.KINDS`).
     seeds : sequence of int
-        Noise seeds of the runs (default 100..107, none of the set-up's).
+        Noise seeds of the runs (default 300..307, none of the set-up's).
     workers : int, optional
         Worker processes (default the CPUs; 0 or 1: in this process).
     progress : callable, optional
@@ -350,7 +350,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--plants", default="all", help="comma-separated plant names, or 'all'")
     ap.add_argument("--kinds", default="all", help="comma-separated scenario kinds, or 'all'")
     ap.add_argument("--seeds", type=int, default=8, metavar="K")
-    ap.add_argument("--seed0", type=int, default=100, metavar="S")
+    ap.add_argument("--seed0", type=int, default=300, metavar="S")
     ap.add_argument("--workers", type=int, default=None, metavar="N")
     ap.add_argument("--require-front", default=None, metavar="SETTINGS")
     ap.add_argument("--tolerance", type=float, default=0.03)

@@ -54,7 +54,7 @@ pub(crate) fn to_py(err: Error) -> PyErr {
                         Err(_) => original,
                     }
                 } else {
-                    let _ = original.add_note(py, context);
+                    add_note(py, &original, context);
                     original
                 }
             });
@@ -65,6 +65,24 @@ pub(crate) fn to_py(err: Error) -> PyErr {
         Error::Shape { .. } => ShapeError::new_err(msg),
         Error::Numerical { .. } => NumericalError::new_err(msg),
         _ => MpctuneError::new_err(msg),
+    }
+}
+
+/// `exc.add_note(note)` (PEP 678). Called through the object: the stable ABI of CPython 3.10
+/// (the wheel's `abi3-py310`) has no `PyErr::add_note`, and 3.10's exceptions no `add_note`
+/// method; there the note is appended to `__notes__` by hand, which is what `add_note` does.
+fn add_note(py: Python<'_>, err: &PyErr, note: String) {
+    let value = err.value(py);
+    if value.hasattr("add_note").unwrap_or(false) {
+        let _ = value.call_method1("add_note", (note,));
+        return;
+    }
+    let notes = match value.getattr("__notes__") {
+        Ok(n) => n,
+        Err(_) => pyo3::types::PyList::empty(py).into_any(),
+    };
+    if notes.call_method1("append", (note,)).is_ok() {
+        let _ = value.setattr("__notes__", notes);
     }
 }
 

@@ -292,7 +292,7 @@ def _run(step, controller, reference, noise, x0, substeps):
         except MpctuneError as exc:
             raise type(exc)(f"controller: step {k} failed: {exc}") from exc
         except Exception as exc:
-            exc.add_note(f"controller: step {k} failed")
+            _add_note(exc, f"controller: step {k} failed")
             raise
         out["x_meas"][k] = x_meas
         out["u"][k] = u
@@ -306,9 +306,18 @@ def _run(step, controller, reference, noise, x0, substeps):
         except MpctuneError as exc:
             raise type(exc)(f"plant: step {k} failed: {exc}") from exc
         except Exception as exc:
-            exc.add_note(f"plant: step {k} failed")
+            _add_note(exc, f"plant: step {k} failed")
             raise
     return out
+
+
+def _add_note(exc: BaseException, note: str) -> None:
+    """``exc.add_note(note)`` (PEP 678); on Python 3.10, which has no ``add_note``, the same
+    ``__notes__`` list by hand (as the core does)."""
+    if hasattr(exc, "add_note"):
+        exc.add_note(note)
+    else:
+        exc.__notes__ = [*getattr(exc, "__notes__", []), note]  # type: ignore[attr-defined]
 
 
 def closed_loop(

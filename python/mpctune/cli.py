@@ -346,8 +346,15 @@ def check_output_folder(out: str | os.PathLike) -> Path:
                 f"{label}: the folder holds files that are not mpctune results ({shown}); "
                 "its results are replaced as a whole, so choose a new or empty folder"
             )
-    # the nearest existing ancestor must be a writable folder
-    anc = path.parent
+    _check_ancestor(path, label, start=path.parent)
+    return path
+
+
+def _check_ancestor(path: Path, label: str, *, start: Path) -> None:
+    """The nearest existing folder at or above ``start`` must be a writable folder (the
+    results folder, or its staging sibling, is created there); else :class:`OutputFolderError`
+    naming it."""
+    anc = start
     while not anc.exists():
         if anc.is_symlink():  # dangling link
             raise OutputFolderError(f"{label}: {anc} is a broken symbolic link")
@@ -359,7 +366,6 @@ def check_output_folder(out: str | os.PathLike) -> Path:
         raise OutputFolderError(
             f"{label}: cannot {what} in {anc}: that folder is read-only (no write permission)"
         )
-    return path
 
 
 @contextlib.contextmanager

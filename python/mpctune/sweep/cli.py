@@ -13,16 +13,28 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-# argparse value types shared with the main command
-from mpctune.cli import _nonneg_float, _nonneg_int, _positive_float, _positive_int
+# argparse value types and the --out checks shared with the main command
+from mpctune.cli import (
+    OutputFolderError,
+    _check_ancestor,
+    _nonneg_float,
+    _nonneg_int,
+    _positive_float,
+    _positive_int,
+    _writable,
+)
 
-__all__ = ["add_arguments", "main", "run"]
+__all__ = ["SWEEP_FILES", "add_arguments", "check_sweep_folder", "main", "run"]
+
+#: Files a sweep writes into its folder, besides ``front_<scenario>.png`` and ``parts/``.
+SWEEP_FILES = ("rows.csv", "regret.csv", "summary.csv", "report.md", "fronts.png")
 
 #: One line for ``mpctune --help``.
 SUMMARY = "compare tuned settings with the best fixed weight: sweeps, Pareto fronts, regret"
@@ -57,7 +69,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     2
     """
     parser.add_argument(
-        "--out", required=True, type=Path, metavar="DIR", help="sweep directory (created)"
+        "--out",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="sweep folder (required, except with --list): created if missing; a sweep's own "
+        "folder is resumed (its finished cells are kept); it must hold nothing but a sweep's "
+        "files",
     )
     parser.add_argument(
         "--scenarios",
@@ -137,8 +155,96 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="progress bar ('auto': on a TTY)",
     )
     parser.add_argument(
-        "--list", action="store_true", help="list the grid's scenarios and settings and exit"
+        "--list",
+        action="store_true",
+        help="list the grid's scenarios and settings and exit (no --out needed)",
     )
+    parser.set_defaults(_sweep_parser=parser)  # for run()'s "--out is required" usage error
+
+
+def _own_name(name: str, *, in_parts: bool) -> bool:
+    """Whether ``name`` is a file a sweep writes (``in_parts``: inside ``parts/``), or the
+    temporary file of one (:func:`mpctune.metrics.atomic_write`'s ``.NAME.XXXXXXXX.tmp``,
+    left behind only by a killed process)."""
+    if name.startswith(".") and name.endswith(".tmp") and name.count(".") >= 3:
+        name = name[1:-4].rsplit(".", 1)[0]
+    if in_parts:
+        return name.endswith(".json")
+    return name in SWEEP_FILES or (name.startswith("front_") and name.endswith(".png"))
+
+
+def check_sweep_folder(out: str | os.PathLike) -> Path:
+    """Check, before any work, that ``out`` can be a sweep's folder; return it, absolute.
+
+    ``out`` may be missing (it is created, with its parents, in a writable folder), empty,
+    or a sweep's own folder (:data:`SWEEP_FILES`, ``front_<scenario>.png`` and ``parts/``
+    of finished cells), which the sweep resumes. Anything else is refused, as ``mpctune
+    paper`` refuses it (:func:`mpctune.cli.check_output_folder`): a file, a read-only
+    folder, a folder holding other files. Unlike ``paper``, a sweep writes into the folder
+    itself (nothing is swapped), so the current folder and a link to a folder are allowed.
+
+    Parameters
+    ----------
+    out : path-like
+        The ``--out`` argument.
+
+    Returns
+    -------
+    Path
+        ``out``, absolute.
+
+    Raises
+    ------
+    OutputFolderError
+        Naming the path and what is wrong with it, in words (a ``ValueError``).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from mpctune.sweep.cli import check_sweep_folder
+    >>> base = tempfile.mkdtemp()
+    >>> check_sweep_folder(base) == check_sweep_folder(os.path.join(base, "."))
+    True
+    >>> with open(os.path.join(base, "notes.txt"), "w") as f:
+    ...     _ = f.write("mine")
+    >>> check_sweep_folder(base)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    mpctune.cli.OutputFolderError: --out ...: ... not a sweep's (notes.txt); ...
+    """
+    given = Path(out)
+    path = Path(os.path.abspath(given))
+    label = f"--out {given}"
+    if not path.exists():  # also a broken link: _check_ancestor names it
+        _check_ancestor(path, label, start=path)
+        return path
+    if not path.is_dir():
+        raise OutputFolderError(f"{label}: is a file, not a folder; choose another name")
+    if not _writable(path):
+        raise OutputFolderError(f"{label}: the folder is read-only (no write permission)")
+    try:
+        names = sorted(os.listdir(path))
+        foreign = [n for n in names if n != "parts" and not _own_name(n, in_parts=False)]
+        parts = path / "parts"
+        if "parts" in names:
+            if not parts.is_dir():
+                foreign.append("parts (a file)")
+            else:
+                foreign += [
+                    f"parts/{n}"
+                    for n in sorted(os.listdir(parts))
+                    if not _own_name(n, in_parts=True)
+                ]
+    except OSError as exc:
+        raise OutputFolderError(f"{label}: cannot list the folder: {exc.strerror}") from None
+    if foreign:
+        shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+        raise OutputFolderError(
+            f"{label}: the folder holds files that are not a sweep's ({shown}); a sweep "
+            "writes into its folder, so choose a new or empty folder, or a sweep's folder "
+            "to resume it"
+        )
+    return path
 
 
 @contextlib.contextmanager
@@ -204,14 +310,18 @@ def _build_grid(args: argparse.Namespace):
 def run(args: argparse.Namespace) -> int:
     """Execute parsed arguments (see :func:`add_arguments`); returns the exit code.
 
+    Prints a short summary (:func:`mpctune.sweep.report.format_summary`) and the names of
+    the files written; the full report is ``report.md``. ``--out`` is checked first
+    (:func:`check_sweep_folder`; refused: exit 1, nothing written).
+
     Examples
     --------
-    >>> import argparse, contextlib, io, tempfile
+    >>> import argparse, contextlib, io
     >>> from mpctune.sweep.cli import add_arguments, run
     >>> p = argparse.ArgumentParser()
     >>> add_arguments(p)
     >>> with contextlib.redirect_stdout(io.StringIO()) as printed:
-    ...     rc = run(p.parse_args(["--out", tempfile.mkdtemp(), "--list"]))
+    ...     rc = run(p.parse_args(["--list"]))
     >>> rc, printed.getvalue().split()[:2]
     (0, ['scenario', 'paper'])
     """
@@ -229,7 +339,20 @@ def run(args: argparse.Namespace) -> int:
             what = f"tuning={st.tuning}" if st.tuned else f"Qy = {st.qy:.4g} I"
             print(f"setting   {st.name:20s} {what}")
         return 0
+    if args.out is None:
+        parser = getattr(args, "_sweep_parser", None)
+        if parser is not None:
+            parser.error("the following arguments are required: --out (except with --list)")
+        print("error: --out DIR is required (except with --list)", file=sys.stderr)
+        return 2
+    try:
+        out = check_sweep_folder(args.out)
+    except OutputFolderError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    created, had_parts = not out.exists(), (out / "parts").exists()
     show = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty())
+    figures: list[Path] = []
     try:
         with _terminate_as_interrupt(), _executor(args.scheduler) as (ex, n_remote):
             bar = None
@@ -240,7 +363,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 res = engine.run_sweep(
                     g,
-                    args.out,
+                    out,
                     executor=ex,
                     workers=args.workers,
                     progress=None if bar is None else bar.update,
@@ -249,15 +372,11 @@ def run(args: argparse.Namespace) -> int:
                 if bar is not None:
                     bar.close()
         table = pareto.analyse(res.rows)
-        report.write_tables(args.out, table)
+        report.write_tables(out, table)
         if not args.no_plots:
-            report.write_figures(args.out, table)
+            figures = report.write_figures(out, table)
     except KeyboardInterrupt:
-        print(
-            f"interrupted: the finished cells are kept in {Path(args.out) / 'parts'}; "
-            "the same command resumes",
-            file=sys.stderr,
-        )
+        print(_interrupted(args.out, out, g, created=created, had_parts=had_parts), file=sys.stderr)
         return 130
     except (ValueError, RuntimeError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -269,7 +388,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         workers = max(1, args.workers)
     oh = engine.overhead_per_cell(res, max(1, workers))
-    print(report.format_report(table, title=f"Sweep: {args.out}"))
+    grid_size = (
+        f"{len(g.scenarios)} scenario(s) × {len(g.settings)} setting(s) × {len(g.seeds)} seed(s)"
+    )
+    print(report.format_summary(table, title=f"Sweep {args.out}: {grid_size}"), end="")
     msg = (
         f"{res.ran_cells} run(s), {res.skipped_cells} already done, "
         f"{res.wall_s:.1f} s wall on {workers} worker(s)"
@@ -282,7 +404,8 @@ def run(args: argparse.Namespace) -> int:
             f"(in task {oh['task_overhead_ms_per_cell']:.1f} ms)"
         )
     print(msg)
-    print(f"wrote {Path(args.out) / 'rows.csv'}, regret.csv, summary.csv, report.md")
+    names = ["rows.csv", "regret.csv", "summary.csv", "report.md", *(p.name for p in figures)]
+    print(f"wrote {args.out}: " + ", ".join(names) + " (finished cells in parts/)")
     if args.require_front:
         names = [n.strip() for n in args.require_front.split(",") if n.strip()]
         bad = _dominated(table, names, args.tolerance)
@@ -292,6 +415,39 @@ def run(args: argparse.Namespace) -> int:
             return 3
         print(f"on or beyond the fixed-weight front everywhere: {args.require_front}")
     return 0
+
+
+def _interrupted(given: Path, out: Path, grid: Any, *, created: bool, had_parts: bool) -> str:
+    """What an interrupted sweep leaves in ``out``, in words (true of the folder as it is).
+
+    Cells of ``grid`` already in ``out/parts`` are kept and the same command resumes; if
+    there are none, the folders this run made (``out`` itself, ``out/parts``) are removed
+    again when empty.
+    """
+    from mpctune.sweep import engine
+    from mpctune.sweep import results as _res
+
+    parts = _res.parts_dir(out)
+    done, _ = _res.load_parts(out)
+    kept = grid.n_cells - sum(len(p[2]) for p in engine.plan(grid, set(done)))
+    if kept == grid.n_cells:
+        return (
+            f"interrupted after every cell had finished ({kept} kept in {parts}), while "
+            "writing the tables or figures; the same command writes them without running a "
+            "cell again"
+        )
+    if kept:
+        return (
+            f"interrupted: {kept} of the {grid.n_cells} cells are finished and kept in "
+            f"{parts}; the same command resumes"
+        )
+    for d, made in ((parts, not had_parts), (out, created)):
+        if made:
+            with contextlib.suppress(OSError):
+                d.rmdir()  # only if empty
+    if created and not out.exists():
+        return f"interrupted before the first cell finished; nothing was written ({given})"
+    return f"interrupted before the first cell finished; no cell of this sweep is kept in {given}"
 
 
 def _dominated(table: Sequence[dict[str, Any]], names: Sequence[str], tol: float) -> list[str]:

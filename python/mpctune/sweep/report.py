@@ -14,7 +14,7 @@ from typing import Any
 from mpctune.metrics import atomic_write
 from mpctune.sweep import pareto
 
-__all__ = ["format_report", "plot_front", "write_figures", "write_tables"]
+__all__ = ["format_report", "format_summary", "plot_front", "write_figures", "write_tables"]
 
 _TABLE_COLUMNS = (
     "scenario",
@@ -156,6 +156,69 @@ def format_report(table: Sequence[Mapping[str, Any]], *, title: str = "Sweep") -
             f"Robust fixed weight: **{rob['setting']}** (worst e_excess "
             f"{_pct(rob['worst_e_excess'])}, in {rob['worst_scenario']}).",
         ]
+    return "\n".join(lines) + "\n"
+
+
+def format_summary(table: Sequence[Mapping[str, Any]], *, title: str = "Sweep") -> str:
+    """A few lines for the screen: each tuned setting's worst case and the robust fixed weight.
+
+    The whole report (:func:`format_report`) goes to ``report.md``; this is what
+    ``mpctune sweep`` prints: one line per tuned setting (worst regret over the scenarios,
+    in how many scenarios a fixed weight dominates it, in how many a run failed), then the
+    best single fixed weight for the suite.
+
+    Parameters
+    ----------
+    table : sequence of dict
+        :func:`mpctune.sweep.pareto.analyse` output.
+    title : str
+        First line.
+
+    Returns
+    -------
+    str
+        Lines ending in a newline; as many as tuned settings plus four.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from mpctune.sweep import default_grid, run_sweep
+    >>> names = ["fixed-0.01", "fixed-1", "precision"]
+    >>> grid = default_grid(1).select(scenarios=["paper"], settings=names)
+    >>> result = run_sweep(grid.with_overrides(duration=0.5), tempfile.mkdtemp(), workers=0)
+    >>> from mpctune.sweep import pareto, report
+    >>> text = report.format_summary(pareto.analyse(result.rows), title="Small sweep")
+    >>> lines = text.splitlines()
+    >>> lines[0], lines[3].split()[0], lines[-1].split(":")[0]
+    ('Small sweep', 'precision', 'robust fixed weight')
+    """
+    summ = pareto.suite_summary(table)
+    tuned = [x for x in summ if x["kind"] == "tuned"]
+    width = max([len("tuned setting"), *(len(x["setting"]) for x in tuned)])
+    lines = [title]
+    if tuned:
+        lines.append(
+            "regret against the fixed weights' Pareto front, medians over seeds "
+            "(negative: beyond the front)"
+        )
+        lines.append(f"{'tuned setting':{width}s}  worst e / Δu regret  dominated in  failed in")
+        for x in tuned:
+            worst = f"{_pct(x['worst_e_regret'])} / {_pct(x['worst_du_regret'])}"
+            n = x["n_scenarios"]
+            lines.append(
+                f"{x['setting']:{width}s}  {worst:19s}  {x['n_dominated']}/{n:<11d} "
+                f"{x['n_failed']}/{n}"
+            )
+    else:
+        lines.append("no tuned settings in this sweep (regret: see report.md)")
+    rob = pareto.robust_fixed(table)
+    if rob is None:
+        lines.append("robust fixed weight: none (no fixed setting ran in every scenario)")
+    else:
+        lines.append(
+            f"robust fixed weight: {rob['setting']} (worst e_excess "
+            f"{_pct(rob['worst_e_excess'])}, in {rob['worst_scenario']})"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -42,7 +42,15 @@ plugins:
             show_root_full_path: true
             show_symbol_type_heading: true
             members_order: source
-            merge_init_into_class: false
+            # the class heading shows its constructor: `Controller(model, horizon, ts, ...)`
+            # (the compiled classes' `__new__` from the stub, via the extension below)
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            signature_crossrefs: true
+            extensions:
+              - docs/api/griffe_new_signature.py
+            allow_inspection: false  # the sources and the stub, never the built extension
             show_if_no_docstring: false
             filters: ["!^_"]
             heading_level: 2

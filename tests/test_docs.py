@@ -29,3 +29,22 @@ def test_docs_example_runs(page, i, code, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # anything an example writes lands here, not in the repository
     exec(compile(code, str(page), "exec"), {"__name__": "docs"})
     assert capsys.readouterr().out  # every example prints what it computed
+
+
+def test_api_pages_get_the_constructor_signatures_from_the_stub():
+    """The mkdocs extension (docs/api/griffe_new_signature.py) turns the stub's ``__new__``
+    into the class signature the API pages show (CI also greps the built site)."""
+    griffe = pytest.importorskip("griffe")  # the docs extra
+    root = DOCS.parent
+    ext = griffe.load_extensions(str(root / "docs" / "api" / "griffe_new_signature.py"))
+    pkg = griffe.load(
+        "mpctune", search_paths=[str(root / "python")], extensions=ext, allow_inspection=False
+    )
+    sig = pkg["Controller"].final_target.signature()
+    assert sig.startswith("Controller(model: ") and ", horizon: int, ts: float, " in sig
+    assert "self" not in sig and "cls" not in sig
+    lin = pkg["LinearModel"].final_target.signature()
+    assert lin == "LinearModel(a: ArrayLike, b: ArrayLike, c: ArrayLike)"
+    # a class with its own __init__ keeps it
+    ref = pkg["reference"]["Controller"].final_target.signature()
+    assert ref.startswith("Controller(") and "self" not in ref

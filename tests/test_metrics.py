@@ -88,7 +88,26 @@ def test_format_table():
     for m in mx.METRICS:
         assert m in text
     assert text.count("\n") == 2 + 1 + 2 * len(mx.METRICS)
-    assert "0.6 ± 0.1414" in text  # max_abs_u ratio: mean of 0.5, 0.7
+    assert "0.60 ± 0.14" in text  # max_abs_u ratio: mean of 0.5, 0.7, sd 0.1414
+
+
+@pytest.mark.parametrize(
+    ("mean", "sd", "text"),
+    [
+        (0.41099, 0.06829, "0.411 ± 0.068"),  # the row: sd to 2 digits, mean alike
+        (2.904, 0.821, "2.90 ± 0.82"),
+        (39.9, 4.31, "39.9 ± 4.3"),
+        (0.2218, 0.006075, "0.2218 ± 0.0061"),
+        (1.484, 1e-9, "1.484 ± 0.000"),  # a tiny sd: the mean keeps 4 significant digits
+        (1234.5, 567.0, "1234 ± 567"),  # never fewer than 0 decimals
+        (-0.5, 0.25, "-0.50 ± 0.25"),
+        (0.0, 0.0, "0.000 ± 0.000"),
+        (2.5e-5, 1.23e-6, "2.500e-05 ± 1.2e-06"),
+        (float("nan"), float("nan"), "nan ± nan"),
+    ],
+)
+def test_format_mean_sd_gives_both_the_same_decimals(mean, sd, text):
+    assert mx.format_mean_sd(mean, sd) == text
 
 
 def test_write_csv_and_json(tmp_path):

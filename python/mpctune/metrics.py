@@ -34,6 +34,7 @@ __all__ = [
     "SCOPES",
     "atomic_write",
     "compare",
+    "format_mean_sd",
     "format_table",
     "run_metrics",
     "summarize",
@@ -267,6 +268,46 @@ def _num(v: float) -> str:
     return f"{v:.4g}"
 
 
+def format_mean_sd(mean: float, sd: float) -> str:
+    """``"mean ± sd"`` with both numbers to the same decimal place.
+
+    The standard deviation is shown to two significant digits and the mean to the same
+    decimal place (but never beyond its fourth significant digit), so ``0.41099 ± 0.06829``
+    prints ``0.411 ± 0.068``. Magnitudes the table prints in scientific notation
+    (``|mean| ≥ 1e5`` or ``< 1e-3``) keep it: four significant digits for the mean, two for
+    the sd.
+
+    Parameters
+    ----------
+    mean, sd : float
+        A mean and its standard deviation (``sd >= 0``; NaN prints ``nan``).
+
+    Returns
+    -------
+    str
+
+    Examples
+    --------
+    >>> from mpctune.metrics import format_mean_sd
+    >>> format_mean_sd(0.41099, 0.06829), format_mean_sd(39.9, 4.31), format_mean_sd(2.5, 0.0)
+    ('0.411 ± 0.068', '39.9 ± 4.3', '2.500 ± 0.000')
+    >>> format_mean_sd(1.234e-5, 5.67e-7)
+    '1.234e-05 ± 5.7e-07'
+    """
+    mean, sd = float(mean), float(sd)
+    if not (math.isfinite(mean) and math.isfinite(sd)):
+        return f"{_num(mean)} ± {_num(sd)}"
+    a = abs(mean)
+    if a != 0 and (a >= 1e5 or a < 1e-3):
+        return f"{mean:.3e} ± {sd:.1e}"
+    # decimal places of the mean's 4th significant digit, and of the sd's 2nd
+    places = 3 - math.floor(math.log10(a)) if a != 0 else 3
+    if sd > 0:
+        places = min(places, 1 - math.floor(math.log10(sd)))
+    places = max(places, 0)
+    return f"{mean:.{places}f} ± {sd:.{places}f}"
+
+
 def format_table(summary: Mapping[str, Any], *, n_seeds: int | None = None) -> str:
     """Plain-text table: untuned, tuned (mean ± sd) and ratio (mean ± sd, median).
 
@@ -303,7 +344,7 @@ def format_table(summary: Mapping[str, Any], *, n_seeds: int | None = None) -> s
     def cell(r: Mapping[str, Any], setting: str) -> str:
         if single:
             return _num(r[f"{setting}_mean"])
-        return f"{_num(r[f'{setting}_mean'])} ± {_num(r[f'{setting}_sd'])}"
+        return format_mean_sd(r[f"{setting}_mean"], r[f"{setting}_sd"])
 
     body = []
     for r in summary_rows(summary):

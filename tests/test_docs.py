@@ -28,7 +28,11 @@ def test_docs_have_examples():
 def test_docs_example_runs(page, i, code, capsys, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # anything an example writes lands here, not in the repository
     exec(compile(code, str(page), "exec"), {"__name__": "docs"})
-    assert capsys.readouterr().out  # every example prints what it computed
+    out = capsys.readouterr().out
+    assert out  # every example prints what it computed
+    # ... rounded: no binary round-off on the page's reader's screen (0.020000000000000004)
+    noise = re.findall(r"\d\.\d*(?:0{6,}|9{6,})[1-9]\d*", out)
+    assert not noise, f"an example prints round-off: {noise}"
 
 
 def test_api_pages_get_the_constructor_signatures_from_the_stub():

@@ -252,3 +252,53 @@ def test_the_paper_package_imports_neither_scipy_nor_matplotlib():
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
     assert out.returncode == 0, out.stderr
+
+
+def _figures(result):
+    """The paper's figures as plot_all draws them (captioned), unsaved."""
+    win = plots._windows(np.asarray(result.logs["untuned"]["t"]), np.asarray(result.burst))
+    figs = {
+        "xy": plots._fig_xy(result.logs),
+        "kinematics": plots._fig_kinematics(result.logs, win),
+        "errors": plots._fig_errors(result.logs, win),
+        "qy": plots._fig_qy(result.logs, win),
+    }
+    for fig in figs.values():
+        plots._caption(fig, result.figure_caption())
+        fig.draw_without_rendering()
+    return figs
+
+
+def test_xy_path_panels_fill_their_boxes():
+    # equal aspect: the figure's height is fitted to the whole figure-eight (wider than tall),
+    # no empty band above/below the panels
+    full = paper.run_paper(sc.PaperScenario(phi=1e7), seeds=[0], backend=BACKEND)
+    fig = _figures(full)["xy"]
+    h = fig.get_figheight()
+    for ax in fig.axes:
+        box, drawn = ax.get_position(original=True), ax.get_position(original=False)
+        assert ax.get_aspect() == 1.0
+        assert (box.height - drawn.height) * h < 0.05  # no band above and below
+        assert drawn.width > 0.38  # and not narrowed instead: two panels fill the width
+    caption = fig._suptitle.get_window_extent()
+    title = fig.axes[0].title.get_window_extent()
+    assert 0 < (caption.y0 - title.y1) / fig.dpi < 0.3  # inches between caption and panels
+
+
+def test_qy_legends_sit_beside_the_curves(short_result):
+    fig = _figures(short_result)["qy"]
+    right = [ax for ax in fig.axes if ax.get_legend() is not None]
+    assert len(right) == 2
+    for ax in right:
+        legend = ax.get_legend().get_window_extent()
+        assert legend.x0 >= ax.get_window_extent().x1  # outside the panel, to its right
+        assert legend.x1 <= fig.bbox.x1  # and inside the figure
+
+
+def test_every_shaded_figure_says_what_the_shading_is(short_result):
+    assert short_result.burst.any()
+    for name, fig in _figures(short_result).items():
+        texts = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().texts]
+        shaded = any(ax.patches for ax in fig.axes)
+        assert (plots.BURST_LABEL in texts) == shaded, name
+        assert shaded == (name != "xy"), name

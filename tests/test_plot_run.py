@@ -56,7 +56,7 @@ def test_tuned_robot_run_has_every_panel(robot_logs):
     log = logs["tuned"]
     fig = mt.plot_run(log, burst=burst, u_min=-300.0, u_max=300.0, output_names=["x", "y", "ψ"])
     assert isinstance(fig, Figure)
-    assert _ylabels(fig) == ["y", "u", "Qy (diagonal)", "C̃ (diagonal)"]
+    assert _ylabels(fig) == ["x, y, ψ", "u", "Qy (diagonal)", "C̃ (diagonal)"]
     assert fig.axes[-1].get_xlabel() == "t [s]"
     outputs, inputs, qy, cov = fig.axes
     labels = [ln.get_label() for ln in outputs.lines]
@@ -76,6 +76,27 @@ def test_tuned_robot_run_has_every_panel(robot_logs):
         assert len(ax.patches) == 1
         x0, x1 = ax.patches[0].get_bbox().x0, ax.patches[0].get_bbox().x1
         assert (x0, x1) == pytest.approx((0.4, 0.6))
+
+
+def test_output_names_label_the_axis_and_lose_their_units_in_qy(robot_logs):
+    logs, _ = robot_logs
+    names = ["x [mm]", "y [mm]", "ψ [mrad]"]
+    panels = ["outputs", "errors", "qy", "qy_offdiag", "covariance"]
+    fig = mt.plot_run(logs["tuned"], panels=panels, output_names=names)
+    out, err, qy, off, cov = fig.axes
+    assert out.get_ylabel() == "x [mm], y [mm], ψ [mrad]"  # two units: the names as given
+    assert err.get_ylabel() == "error: x [mm], y [mm], ψ [mrad]"
+    assert [ln.get_label() for ln in qy.lines] == ["Qy[x,x]", "Qy[y,y]", "Qy[ψ,ψ]"]
+    assert [ln.get_label() for ln in off.lines] == ["Qy[x,y]", "Qy[x,ψ]", "Qy[y,ψ]"]
+    assert [ln.get_label() for ln in cov.lines] == ["C̃[x,x]", "C̃[y,y]", "C̃[ψ,ψ]"]
+    legend = [t.get_text() for t in qy.get_legend().get_texts()]
+    assert legend == ["Qy[x,x]", "Qy[y,y]", "Qy[ψ,ψ]"] and not any("[mm" in t for t in legend)
+    one_unit = mt.plot_run(
+        logs["tuned"], panels=["outputs", "errors"], output_names=[*names[:2], "z [mm]"]
+    )
+    assert _ylabels(one_unit) == ["x, y, z [mm]", "error: x, y, z [mm]"]
+    given = mt.plot_run(logs["tuned"], panels=["outputs"], output_names=names, output_label="pose")
+    assert _ylabels(given) == ["pose"]
 
 
 def test_untuned_run_has_no_tuning_panels(robot_logs):

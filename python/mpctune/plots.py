@@ -1,7 +1,7 @@
 """Figures of the paper's experiment (matplotlib, Agg backend, PNG), written atomically.
 
 Each figure shows the untuned run (left) next to the tuned run (right) of one seed,
-with the burst windows shaded:
+with the burst windows shaded (the legends say so: :data:`BURST_LABEL`):
 
 * ``fig2_xy_path.png`` — the xy path against the reference (paper Fig. 2);
 * ``fig3_6_kinematics.png`` — poses and velocities over time (Figs. 3 and 6);
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -29,6 +30,7 @@ from matplotlib.figure import Figure  # no pyplot: no backend, no global state
 from .metrics import atomic_write
 
 __all__ = [
+    "BURST_LABEL",
     "FIGURES",
     "MONTE_CARLO",
     "PANELS",
@@ -117,9 +119,25 @@ def _windows(t: np.ndarray, burst: np.ndarray) -> list[tuple[float, float]]:
     return out
 
 
+_SHADE = {"color": "tab:red", "alpha": 0.12, "lw": 0}
+#: Legend text of the shaded windows in the paper's figures.
+BURST_LABEL = "noise burst (shaded)"
+
+
 def _shade(ax: Any, windows: list[tuple[float, float]]) -> None:
     for a, b in windows:
-        ax.axvspan(a, b, color="tab:red", alpha=0.12, lw=0)
+        ax.axvspan(a, b, **_SHADE)
+
+
+def _legend(ax: Any, win: list, **kw: Any) -> None:
+    """``ax.legend(**kw)`` of the lines drawn, plus what the shading means if any is drawn."""
+    from matplotlib.patches import Patch
+
+    handles, labels = ax.get_legend_handles_labels()
+    if win:
+        handles.append(Patch(**_SHADE, label=BURST_LABEL))
+        labels.append(BURST_LABEL)
+    ax.legend(handles, labels, **kw)
 
 
 def _fig_xy(logs: Mapping[str, Mapping[str, np.ndarray]]) -> Any:
@@ -161,7 +179,7 @@ def _fig_kinematics(logs: Mapping[str, Mapping[str, np.ndarray]], win: list) -> 
                 ax.set_ylabel(labels[i])
         axes[0, col].set_title(f"Figs. 3/6 — poses and velocities, {title}")
         axes[-1, col].set_xlabel("t [s]")
-    axes[0, 0].legend(loc="upper right", fontsize=7)
+    _legend(axes[0, 0], win, loc="upper right", fontsize=7)
     fig.tight_layout()
     return fig
 
@@ -183,7 +201,8 @@ def _fig_errors(logs: Mapping[str, Mapping[str, np.ndarray]], win: list) -> Any:
         )
     for ax in axes[:, 1]:
         ax.set_ylabel("")
-    axes[3, 0].legend(loc="upper right", fontsize=7, ncol=4)
+    # on the tuned run's panel: its forces stay small, the legend covers none of them
+    _legend(axes[3, 1], win, loc="upper right", fontsize=7, ncol=5)
     fig.tight_layout()
     return fig
 
@@ -206,18 +225,56 @@ def _fig_qy(logs: Mapping[str, Mapping[str, np.ndarray]], win: list) -> Any:
     axes[1, 0].set_ylabel("off-diagonal of Qy")
     for ax in axes[:, 1]:
         ax.set_ylabel("")
-    axes[0, 1].legend(loc="lower right", fontsize=7)
-    axes[1, 1].legend(loc="lower right", fontsize=7)
+    # beside the panels, not on them: the tuned weights move everywhere over the run
+    for ax in axes[:, 1]:
+        _legend(ax, win, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, borderaxespad=0)
     fig.tight_layout()
     return fig
 
 
 def _caption(fig: Any, caption: str | None) -> None:
-    """Put ``caption`` above the panels (after ``tight_layout``, leaving room for it)."""
-    if not caption:
+    """Put ``caption`` above the panels and redo the layout (``tight_layout`` leaves room for a
+    figure's suptitle, matplotlib >= 3.3); then fit the height to panels of fixed aspect
+    (:func:`_fit_height`)."""
+    if caption:
+        fig.suptitle(caption, fontsize=10)
+        fig.tight_layout()
+    _fit_height(fig)
+
+
+def _fit_height(fig: Any) -> None:
+    """Shrink the figure to the height that panels of fixed aspect (Fig. 2) fill.
+
+    Such a panel keeps its aspect inside the box ``tight_layout`` gives it: a box too tall
+    leaves an empty band above and below it, a box too short narrows it. The height at which
+    it fills its box is found by bisection (a few layouts and draws, no rendering).
+    """
+    fixed = [ax for ax in fig.axes if ax.get_aspect() != "auto"]
+    if not fixed:
         return
-    fig.suptitle(caption, fontsize=10)
-    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.35 / fig.get_figheight()))
+
+    def band(height: float) -> float:
+        """Empty height [in] in the panels' boxes after a layout at ``height``."""
+        fig.set_size_inches(fig.get_figwidth(), height)
+        fig.tight_layout()
+        fig.draw_without_rendering()  # applies the aspects
+        return height * min(
+            ax.get_position(original=True).height - ax.get_position(original=False).height
+            for ax in fixed
+        )
+
+    hi = fig.get_figheight()
+    empty = band(hi)
+    if empty < 0.05:  # inches
+        return
+    lo = hi - empty  # too short: the margins take a larger share once the band is gone
+    for _ in range(8):
+        mid = 0.5 * (lo + hi)
+        if band(mid) > 0.02:
+            hi = mid
+        else:
+            lo = mid
+    band(hi)
 
 
 def _ratio_fig(per_seed: Sequence[Mapping[str, Any]]) -> Any:
@@ -410,6 +467,25 @@ def _names(arg: str, names: Sequence[str] | None, n: int, default: str) -> list[
     return list(names)
 
 
+_UNIT = re.compile(r"^(.*?)\s*\[([^\[\]]*)\]\s*$")
+
+
+def _split_unit(name: str) -> tuple[str, str | None]:
+    """``"theta [rad]"`` → ``("theta", "rad")``; a name without ``[unit]`` → ``(name, None)``."""
+    m = _UNIT.match(name)
+    return (m.group(1), m.group(2)) if m and m.group(1) else (name, None)
+
+
+def _names_label(names: Sequence[str]) -> str:
+    """One axis label for several named outputs: ``x, y [mm]`` if they share one unit, else
+    the names as given (``x [mm], ψ [mrad]``)."""
+    split = [_split_unit(n) for n in names]
+    units = {u for _, u in split}
+    if len(units) == 1 and None not in units:
+        return ", ".join(b for b, _ in split) + f" [{units.pop()}]"
+    return ", ".join(names)
+
+
 def _limit(arg: str, value: Any, nu: int) -> np.ndarray | None:
     if value is None:
         return None
@@ -527,11 +603,15 @@ def plot_run(
         Steps to shade (e.g. :func:`mpctune.paper.burst_mask`), in addition to
         ``windows``.
     output_names, input_names : sequence of str, optional
-        Legend names (default ``y1, y2, …`` and ``u1, u2, …``).
+        Legend names (default ``y1, y2, …`` and ``u1, u2, …``), with or without a unit in
+        brackets (``"theta [rad]"``). Output names also label the outputs' axis (``x, y [mm]``
+        when they share a unit) and, without their units, the ``Qy``/``C̃`` entries
+        (``Qy[theta,theta]``).
     output_scale : float
         Factor applied to outputs and errors before plotting (e.g. ``1e3`` for mm).
     output_label : str, optional
-        Y-axis label of the outputs (default ``"y"``, or ``"y − w"`` for errors).
+        Y-axis label of the outputs (default: from ``output_names`` as above, ``"error: …"``
+        for errors; without names ``"y"``, or ``"y − w"`` for errors).
     input_label : str
         Y-axis label of the inputs.
     split_outputs : bool
@@ -607,6 +687,10 @@ def plot_run(
     if not (isinstance(output_scale, int | float) and math.isfinite(output_scale)):
         raise ValueError(f"output_scale: expected a finite number but found {output_scale!r}")
     onames = _names("output_names", output_names, ny, "y")
+    # axis labels: the names (their common unit once), or y; in Qy[a,b] the names without units
+    default_label = "y" if output_names is None else _names_label(onames)
+    error_label = "y − w" if output_names is None else f"error: {default_label}"
+    bare = [_split_unit(n)[0] for n in onames]
     inames = _names("input_names", input_names, nu, "u")
     lo, hi = _limit("u_min", u_min, nu), _limit("u_max", u_max, nu)
     if lo is not None and hi is not None and np.any(lo > hi):
@@ -647,14 +731,14 @@ def plot_run(
                     lw=0.8,
                     label=f"{onames[j]} reference",
                 )
-            ax.set_ylabel(output_label or ("y" if i is None else onames[i]))
+            ax.set_ylabel(output_label or (default_label if i is None else onames[i]))
         elif p == "errors":
             assert y is not None
             for j in outs:
                 ax.plot(
                     t, output_scale * (y[:, j] - w[:, j]), color=colours[j], lw=0.8, label=onames[j]
                 )
-            ax.set_ylabel(output_label or ("y − w" if i is None else onames[i]))
+            ax.set_ylabel(output_label or (error_label if i is None else onames[i]))
         elif p == "inputs":
             for j in range(nu):
                 ax.step(t, u[:, j], where="post", color=colours[j], lw=0.7, label=inames[j])
@@ -666,7 +750,7 @@ def plot_run(
             m = np.asarray(log["qy" if p == "qy" else "covariance"], dtype=float)
             sym = "Qy" if p == "qy" else "C̃"
             for j in range(ny):
-                lab = f"{sym}[{onames[j]},{onames[j]}]"
+                lab = f"{sym}[{bare[j]},{bare[j]}]"
                 ax.plot(t, m[:t_len, j, j], color=colours[j], lw=0.9, label=lab)
             if np.all(m[:t_len, range(ny), range(ny)] > 0):
                 ax.set_yscale("log")
@@ -675,7 +759,7 @@ def plot_run(
             q = np.asarray(log["qy"], dtype=float)
             for a in range(ny):
                 for b in range(a + 1, ny):
-                    ax.plot(t, q[:t_len, a, b], lw=0.7, label=f"Qy[{onames[a]},{onames[b]}]")
+                    ax.plot(t, q[:t_len, a, b], lw=0.7, label=f"Qy[{bare[a]},{bare[b]}]")
             ax.set_ylabel("Qy (off-diagonal)")
         ax.grid(alpha=0.3)
         if legend and ax.get_legend_handles_labels()[0]:

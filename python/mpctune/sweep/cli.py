@@ -2,8 +2,11 @@
 
 Runs a grid of controller settings × scenarios × seeds (default: the whole suite, 37
 fixed weights and 4 tuned settings, 20 seeds), resumable, and writes ``rows.csv``,
-``regret.csv``, ``summary.csv``, ``report.md`` and the Pareto figures to ``DIR``.
-Exit codes: 0 success, 1 run-time failure, 2 bad arguments.
+``regret.csv``, ``summary.csv``, ``report.md`` and the Pareto figures to ``DIR``, and
+prints a short summary and the names of the files written. ``DIR`` is checked first
+(:func:`check_sweep_folder`, as ``mpctune paper`` checks its folder); ``--list`` needs none.
+Exit codes: 0 success, 1 run-time failure or an unusable ``--out``, 2 bad arguments,
+3 a ``--require-front`` check failed, 130 interrupted.
 
 For the ``mpctune`` command: :func:`add_arguments` fills a (sub-)parser, :func:`run`
 executes parsed arguments; :func:`main` does both standalone.

@@ -412,3 +412,13 @@ def test_a_study_folder_is_replaced_whole_and_require_front_fails_with_3(tmp_pat
     assert "expnent" in capsys.readouterr().err
     # a setting that is not in the study fails --require-front
     assert study.main([*argv, "--require-front", "nope"]) == 3
+
+
+def test_the_sweep_cli_runs_the_plant_study(tmp_path, capsys):
+    from mpctune.sweep.cli import main
+
+    out = tmp_path / "p"
+    argv = ["--plants", "double-int", "--scenarios", "calm", "--seeds", "1", "--workers", "0"]
+    assert main(["--out", str(out), *argv, "--require-front", "recommended"]) == 0
+    assert (out / "report.md").read_text().startswith("# Plant study")
+    assert "controlling, everywhere: recommended" in capsys.readouterr().out

@@ -162,6 +162,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="list the grid's scenarios and settings and exit (no --out needed)",
     )
+    parser.add_argument(
+        "--plants",
+        type=_names,
+        default=None,
+        metavar="A,B|all",
+        help="the plant study instead of the robot's suite (mpctune.sweep.plants): these plants "
+        "of mpctune.plants, --scenarios as its kinds (calm, bursts, drift, load, model-error), "
+        "seeds 300.. unless --seed0",
+    )
     parser.set_defaults(_sweep_parser=parser)  # for run()'s "--out is required" usage error
 
 
@@ -330,6 +339,8 @@ def run(args: argparse.Namespace) -> int:
     """
     from mpctune.sweep import engine, pareto, report
 
+    if getattr(args, "plants", None):
+        return _plant_study(args)
     try:
         g = _build_grid(args)
     except (ValueError, TypeError, OSError, RuntimeError) as exc:
@@ -411,13 +422,36 @@ def run(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}: " + ", ".join(names) + " (finished cells in parts/)")
     if args.require_front:
         names = [n.strip() for n in args.require_front.split(",") if n.strip()]
-        bad = _dominated(table, names, args.tolerance)
+        bad = pareto.judge(table, names, args.tolerance)
         for line in bad:
             print(f"dominated: {line}", file=sys.stderr)
         if bad:
             return 3
         print(f"on or beyond the fixed-weight front everywhere: {args.require_front}")
     return 0
+
+
+def _plant_study(args: argparse.Namespace) -> int:
+    """``--plants``: the plant study (:func:`mpctune.sweep.plants.main`) with these options."""
+    from mpctune.sweep import plants
+
+    if args.list:
+        return plants.main(["--out", ".", "--list"])
+    if args.out is None:
+        print("error: --out DIR is required (except with --list)", file=sys.stderr)
+        return 2
+    argv = ["--out", str(args.out), "--plants", ",".join(args.plants)]
+    if args.scenarios:
+        argv += ["--kinds", ",".join(args.scenarios)]
+    if args.seeds is not None:
+        argv += ["--seeds", str(args.seeds)]
+    if args.seed0:
+        argv += ["--seed0", str(args.seed0)]
+    if args.workers is not None:
+        argv += ["--workers", str(args.workers)]
+    if args.require_front:
+        argv += ["--require-front", args.require_front, "--tolerance", str(args.tolerance)]
+    return plants.main(argv)
 
 
 def _interrupted(given: Path, out: Path, grid: Any, *, created: bool, had_parts: bool) -> str:
@@ -451,28 +485,6 @@ def _interrupted(given: Path, out: Path, grid: Any, *, created: bool, had_parts:
     if created and not out.exists():
         return f"interrupted before the first cell finished; nothing was written ({given})"
     return f"interrupted before the first cell finished; no cell of this sweep is kept in {given}"
-
-
-def _dominated(table: Sequence[dict[str, Any]], names: Sequence[str], tol: float) -> list[str]:
-    """Why each of ``names`` fails to be on or beyond the front, one line per scenario."""
-    out = []
-    for name in names:
-        entries = [t for t in table if t["setting"] == name]
-        if not entries:
-            out.append(f"{name}: not in the sweep")
-        for t in entries:
-            why = []
-            if t.get("n_failed"):
-                why.append(f"{t['n_failed']} failed run(s)")
-            for col in ("e_regret", "du_regret"):
-                v = t.get(col)
-                if v is None or not v <= tol:
-                    why.append(f"{col} {v:+.3f} > {tol}" if v is not None else f"{col} missing")
-            if t.get("n_dominating"):
-                why.append(f"{t['n_dominating']} fixed weight(s) dominate it")
-            if why:
-                out.append(f"{name} in {t['scenario']}: " + "; ".join(why))
-    return out
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -16,9 +16,7 @@ use std::hint::black_box;
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use faer::Mat;
 use mpctune::mpc::controller::Limits;
-use mpctune::{
-    AnyModel, Controller, ControllerConfig, MovingSlide, MovingSlideParams, OnInvalid, Solver,
-};
+use mpctune::{AnyModel, Controller, ControllerConfig, MovingSlide, MovingSlideParams, Solver};
 
 /// The box of the constrained controllers [N].
 const LIMIT: f64 = 100.0;
@@ -32,19 +30,11 @@ fn diag(n: usize, v: f64) -> Mat<f64> {
 fn controller(solver: Solver, n: usize, limited: bool) -> Controller<AnyModel> {
     let lim = limited.then(|| vec![LIMIT; 4]);
     let cfg = ControllerConfig {
-        horizon: n,
-        ts: 0.02,
-        qy: diag(3, 1.0),
-        qu: diag(4, 1e-8),
-        qf: None,
-        tuning: None,
         solver,
         u_min: lim.as_ref().map(|v| v.iter().map(|x| -x).collect()),
         u_max: lim,
-        qdu: None,
-        du_max: None,
         limits: Limits::Exact,
-        on_invalid: OnInvalid::Raise,
+        ..ControllerConfig::new(n, 0.02, diag(3, 1.0), diag(4, 1e-8))
     };
     let robot = MovingSlide::new(MovingSlideParams::default()).unwrap();
     Controller::new(AnyModel::MovingSlide(robot), cfg).unwrap()

@@ -171,6 +171,44 @@ pub struct ControllerConfig {
     pub on_invalid: OnInvalid,
 }
 
+impl ControllerConfig {
+    /// The required parameters; every optional one at its default (as [`Default`] gives it):
+    /// no tuning, `Solver::Qr`, no `Qf`, `Qdu` or limits, `Limits::Exact`, `OnInvalid::Raise`.
+    /// Set the others by struct update: `ControllerConfig { solver, ..ControllerConfig::new(…) }`.
+    pub fn new(horizon: usize, ts: f64, qy: Mat<f64>, qu: Mat<f64>) -> Self {
+        Self {
+            horizon,
+            ts,
+            qy,
+            qu,
+            ..Self::default()
+        }
+    }
+}
+
+/// The binding's defaults for the optional parameters; the required ones are placeholders
+/// (`horizon = 1`, `ts = 1`, empty `Qy` and `Qu`, which [`Controller::new`] rejects for a model
+/// with outputs and inputs), to be set by struct update or through [`ControllerConfig::new`].
+impl Default for ControllerConfig {
+    fn default() -> Self {
+        Self {
+            horizon: 1,
+            ts: 1.0,
+            qy: Mat::new(),
+            qu: Mat::new(),
+            qf: None,
+            qdu: None,
+            tuning: None,
+            solver: Solver::Qr,
+            u_min: None,
+            u_max: None,
+            du_max: None,
+            limits: Limits::Exact,
+            on_invalid: OnInvalid::Raise,
+        }
+    }
+}
+
 /// The evolving part of a controller: what the next step remembers of the last one.
 /// [`Controller::state`] exports it and [`Controller::set_state`] imports it (checkpoints,
 /// pickling); everything else a step reads is configuration or scratch.

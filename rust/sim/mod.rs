@@ -222,7 +222,7 @@ pub fn closed_loop_many<P: Plant + Sync + ?Sized>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::mpc::controller::{ControllerConfig, Limits, OnInvalid, Solver};
+    use crate::mpc::controller::{ControllerConfig, Limits};
     use crate::mpc::model::LinearModel;
     use faer::Mat;
 
@@ -236,19 +236,13 @@ mod tests {
 
     fn cfg(horizon: usize, qu: f64) -> ControllerConfig {
         ControllerConfig {
-            horizon,
-            ts: 0.1,
-            qy: Mat::identity(1, 1),
-            qu: Mat::from_fn(1, 1, |_, _| qu),
-            qf: None,
-            qdu: None,
-            tuning: None,
-            solver: Solver::Qr,
-            u_min: None,
-            u_max: None,
-            du_max: None,
             limits: Limits::Clip,
-            on_invalid: OnInvalid::Raise,
+            ..ControllerConfig::new(
+                horizon,
+                0.1,
+                Mat::identity(1, 1),
+                Mat::from_fn(1, 1, |_, _| qu),
+            )
         }
     }
 

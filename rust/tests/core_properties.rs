@@ -47,19 +47,10 @@ fn config(
     solver: Solver,
 ) -> ControllerConfig {
     ControllerConfig {
-        horizon: n,
-        ts: 0.02,
-        qy,
-        qu,
-        qf: None,
         tuning,
         solver,
-        u_min: None,
-        u_max: None,
-        qdu: None,
-        du_max: None,
         limits: mpctune::mpc::controller::Limits::Clip,
-        on_invalid: OnInvalid::Raise,
+        ..ControllerConfig::new(n, 0.02, qy, qu)
     }
 }
 

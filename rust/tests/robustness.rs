@@ -97,19 +97,13 @@ fn robot_config(
     limit: Option<f64>,
 ) -> ControllerConfig {
     ControllerConfig {
-        horizon: n,
-        ts: 0.02,
-        qy: eye(3, 1.0),
-        qu: eye(4, 1e-8),
-        qf: None,
         tuning,
         solver,
         u_min: limit.map(|l| vec![-l; 4]),
         u_max: limit.map(|l| vec![l; 4]),
-        qdu: None,
-        du_max: None,
         limits: mpctune::mpc::controller::Limits::Clip,
         on_invalid,
+        ..ControllerConfig::new(n, 0.02, eye(3, 1.0), eye(4, 1e-8))
     }
 }
 

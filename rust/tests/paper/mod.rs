@@ -9,7 +9,7 @@ use faer::Mat;
 use mpctune::sim::{closed_loop, measurement_noise, LoopSpec};
 use mpctune::{
     calibrate_phi, AnyModel, Controller, ControllerConfig, CovarianceTuning, Law, MovingSlide,
-    MovingSlideParams, OnInvalid, Solver,
+    MovingSlideParams, Solver,
 };
 
 /// Simulated time [s].
@@ -140,19 +140,12 @@ pub fn controller(
         .unwrap()
     });
     let cfg = ControllerConfig {
-        horizon: n,
-        ts: TS,
-        qy: diag(3, QY),
-        qu: diag(4, QU),
-        qf: None,
         tuning,
         solver,
         u_min: lim.as_ref().map(|v| v.iter().map(|x| -x).collect()),
         u_max: lim,
-        qdu: None,
-        du_max: None,
         limits: mpctune::mpc::controller::Limits::Clip,
-        on_invalid: OnInvalid::Raise,
+        ..ControllerConfig::new(n, TS, diag(3, QY), diag(4, QU))
     };
     Controller::new(AnyModel::MovingSlide(r), cfg).unwrap()
 }

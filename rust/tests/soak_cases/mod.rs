@@ -96,19 +96,11 @@ impl Soak {
         };
         let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
         let cfg = ControllerConfig {
-            horizon: 10,
-            ts: 0.02,
-            qy: diag(ny, 1.0),
-            qu: diag(nu, qu),
-            qf: None,
             tuning: Some(CovarianceTuning::new(0.93, phi, 100.0, Law::Precision, 1e-9).unwrap()),
             solver,
-            u_min: None,
-            u_max: None,
-            qdu: None,
-            du_max: None,
             limits: mpctune::mpc::controller::Limits::Clip,
             on_invalid,
+            ..ControllerConfig::new(10, 0.02, diag(ny, 1.0), diag(nu, qu))
         };
         Self {
             ctrl: Controller::new(model, cfg).unwrap(),

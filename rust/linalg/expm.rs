@@ -1,15 +1,11 @@
 //! Matrix exponential by scaling and squaring with the [m/m] Padé approximant, m ∈ {3, 5, 7,
 //! 9, 13} (Higham 2005, as SciPy's `expm`), and the exact zero-order-hold discretisation built on
 //! it. Written once, generic over the dimension: a fixed-size `SMatrix` (the robot's hot step)
-//! stays on the stack and allocation-free, a `DMatrix` (`LinearModel::from_continuous`, Python
-//! models with `continuous = True`) works for any size.
+//! stays on the stack and allocation-free, a `DMatrix` (`LinearModel::from_continuous` in
+//! `mpc::model`, Python models with `continuous = True`) works for any size.
 
-use faer::{Mat, MatRef};
 use nalgebra::allocator::Allocator;
-use nalgebra::{DMatrix, DefaultAllocator, Dim, DimAdd, DimSum, OMatrix};
-
-use crate::error::{Error, Result};
-use crate::mpc::model::LinearModel;
+use nalgebra::{DefaultAllocator, Dim, DimAdd, DimSum, OMatrix};
 
 /// 1-norm thresholds `θ_m` for Padé degrees m = 3, 5, 7, 9, 13 (Higham 2005, Table 2.3).
 pub(crate) const THETA: [f64; 5] = [
@@ -515,52 +511,10 @@ where
     (ad, bd)
 }
 
-/// A faer matrix as an nalgebra one.
-fn to_na(m: MatRef<'_, f64>) -> DMatrix<f64> {
-    DMatrix::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)])
-}
-
-/// An nalgebra matrix as a faer one.
-fn to_faer(m: &DMatrix<f64>) -> Mat<f64> {
-    Mat::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)])
-}
-
-impl LinearModel {
-    /// The exact zero-order-hold discretisation at `ts` of `ẋ = A_c x + B_c u`, `y = C x`.
-    ///
-    /// `a` (nx × nx), `b` (nx × nu) and `c` (ny × nx) are checked as by [`LinearModel::new`];
-    /// `ts` must be positive and finite, and the discrete matrices must be finite (a fast
-    /// unstable mode times a long `ts` can overflow: an error naming `ts`).
-    pub fn from_continuous(a: Mat<f64>, b: Mat<f64>, c: Mat<f64>, ts: f64) -> Result<Self> {
-        let cont = LinearModel::new(a, b, c)?;
-        if !(ts.is_finite() && ts > 0.0) {
-            return Err(Error::Invalid {
-                name: "ts",
-                reason: format!("must be positive and finite but found {ts}"),
-            });
-        }
-        let (ad, bd) = zoh(&to_na(cont.a()), &to_na(cont.b()), ts);
-        if ad.iter().chain(bd.iter()).any(|v| !v.is_finite()) {
-            return Err(Error::Invalid {
-                name: "ts",
-                reason: format!(
-                    "the discretised model exp([[A, B], [0, 0]] ts) is not finite at ts = {ts} \
-                     (overflow: too fast an unstable mode for this sample time)"
-                ),
-            });
-        }
-        LinearModel::new(
-            to_faer(&ad),
-            to_faer(&bd),
-            crate::mpc::model::Model::c(&cont),
-        )
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix2, Matrix3, Matrix6, SMatrix};
+    use nalgebra::{DMatrix, Matrix2, Matrix3, Matrix6, SMatrix};
 
     /// Deterministic pseudo-random numbers in [−1, 1] (64-bit LCG).
     struct Lcg(u64);
@@ -785,61 +739,6 @@ mod tests {
         bad[(1, 2)] = f64::INFINITY;
         assert!(expm(&bad).iter().all(|v| v.is_nan()));
         assert_eq!(expm(&DMatrix::zeros(4, 4)), DMatrix::identity(4, 4));
-    }
-
-    #[test]
-    fn double_integrator_closed_form() {
-        let a = Mat::from_fn(2, 2, |i, j| if i == 0 && j == 1 { 1.0 } else { 0.0 });
-        let b = Mat::from_fn(2, 1, |i, _| if i == 1 { 1.0 } else { 0.0 });
-        let c = Mat::from_fn(1, 2, |_, j| if j == 0 { 1.0 } else { 0.0 });
-        for ts in [1e-4, 0.01, 0.1, 1.0, 7.0] {
-            let m = LinearModel::from_continuous(a.clone(), b.clone(), c.clone(), ts).unwrap();
-            let (ad, bd) = (m.a(), m.b());
-            assert_eq!((ad[(0, 0)], ad[(1, 0)], ad[(1, 1)]), (1.0, 0.0, 1.0));
-            assert!((ad[(0, 1)] - ts).abs() <= 1e-15 * ts);
-            assert!((bd[(0, 0)] - ts * ts / 2.0).abs() <= 1e-15 * ts * ts);
-            assert!((bd[(1, 0)] - ts).abs() <= 1e-15 * ts);
-        }
-    }
-
-    #[test]
-    fn first_order_lags_closed_form() {
-        let lam = [-3.0, -0.5, 0.0, 1.0, 2.0];
-        let a = Mat::from_fn(5, 5, |i, j| if i == j { lam[i] } else { 0.0 });
-        let b = Mat::from_fn(5, 2, |i, j| if i % 2 == j { 1.0 } else { 0.0 });
-        let c = Mat::from_fn(1, 5, |_, _| 1.0);
-        let ts = 0.3;
-        let m = LinearModel::from_continuous(a, b, c, ts).unwrap();
-        for (i, &l) in lam.iter().enumerate() {
-            let e = (l * ts).exp();
-            let want = if l == 0.0 { ts } else { (e - 1.0) / l };
-            assert!((m.a()[(i, i)] - e).abs() <= 1e-14 * e);
-            assert!((m.b()[(i, i % 2)] - want).abs() <= 1e-14);
-        }
-    }
-
-    #[test]
-    fn rejects_bad_input_naming_it() {
-        let a = Mat::<f64>::zeros(2, 2);
-        let b = Mat::<f64>::zeros(2, 1);
-        let c = Mat::<f64>::zeros(1, 2);
-        let err = |a: &Mat<f64>, b: &Mat<f64>, c: &Mat<f64>, ts| {
-            LinearModel::from_continuous(a.clone(), b.clone(), c.clone(), ts)
-                .unwrap_err()
-                .to_string()
-        };
-        for ts in [0.0, -1.0, f64::NAN, f64::INFINITY] {
-            assert!(err(&a, &b, &c, ts).starts_with("ts:"), "{ts}");
-        }
-        assert!(err(&Mat::zeros(2, 3), &b, &c, 0.1).starts_with("a: expected"));
-        assert!(err(&a, &Mat::zeros(3, 1), &c, 0.1).starts_with("b: expected"));
-        assert!(err(&a, &b, &Mat::zeros(1, 3), 0.1).starts_with("c: expected"));
-        let mut nan = a.clone();
-        nan[(0, 1)] = f64::NAN;
-        assert!(err(&nan, &b, &c, 0.1).starts_with("a: contains NaN"));
-        let fast = Mat::from_fn(1, 1, |_, _| 1e3);
-        let one = Mat::from_fn(1, 1, |_, _| 1.0);
-        assert!(err(&fast, &one, &one, 10.0).starts_with("ts: the discretised"));
     }
 
     #[test]

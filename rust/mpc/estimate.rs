@@ -24,7 +24,7 @@ use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, Error, Result};
 use crate::linalg::kernels::{cholesky, cholesky_solve};
-use crate::mpc::model::{check_finite_mat, check_shape, AnyModel, LinearModel, Model};
+use crate::mpc::model::{check_finite_mat, check_shape, LinearModel, Model};
 
 /// Relative tolerance of the symmetry and semi-definiteness checks of `q`, `r`, `p0`: entries
 /// may differ from their transpose by `SYMMETRY_TOL · max|m_ij|`, and the eigenvalues of a PSD
@@ -75,8 +75,8 @@ pub struct KalmanState {
 
 /// A time-varying (or steady-state) Kalman filter on a model's `(A_k, B_k, C)`.
 #[derive(Clone, Debug)]
-pub struct KalmanFilter {
-    model: AnyModel,
+pub struct KalmanFilter<M: Model> {
+    model: M,
     cfg: KalmanConfig,
     dims: (usize, usize, usize),
     /// `Q`, `R`, `C` (symmetrised, column-major).
@@ -303,11 +303,11 @@ pub fn solve_filter_dare(
     Ok(x.as_slice().to_vec())
 }
 
-impl KalmanFilter {
+impl<M: Model> KalmanFilter<M> {
     /// Builds the filter after checking `ts` (positive, finite), `q` (nx × nx symmetric PSD),
     /// `r` (ny × ny symmetric PD), `x0` (nx, finite) and `p0` (nx × nx symmetric PSD); with
     /// `steady`, also that the model is a [`LinearModel`] and that the DARE is solvable.
-    pub fn new(model: AnyModel, cfg: KalmanConfig) -> Result<Self> {
+    pub fn new(model: M, cfg: KalmanConfig) -> Result<Self> {
         let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
         if !(cfg.ts > 0.0 && cfg.ts.is_finite()) {
             return Err(Error::Invalid {
@@ -331,9 +331,9 @@ impl KalmanFilter {
         };
         let c = to_cm(model.c().as_ref());
         let (p0, gain) = if cfg.steady {
-            let lin: &LinearModel = match &model {
-                AnyModel::Linear(m) => m,
-                _ => {
+            let lin: &LinearModel = match model.as_linear() {
+                Some(m) => m,
+                None => {
                     return Err(Error::Invalid {
                         name: "steady",
                         reason: "steady=True needs a time-invariant mpctune.LinearModel; this \
@@ -566,7 +566,7 @@ impl KalmanFilter {
     }
 
     /// The model.
-    pub fn model(&self) -> &AnyModel {
+    pub fn model(&self) -> &M {
         &self.model
     }
     /// The constructor arguments.
@@ -660,11 +660,11 @@ fn steady_gain(
 mod tests {
     use super::*;
 
-    fn lin() -> AnyModel {
+    fn lin() -> LinearModel {
         let a = Mat::from_fn(2, 2, |i, j| [[1.0, 0.1], [0.0, 1.0]][i][j]);
         let b = Mat::from_fn(2, 1, |i, _| [0.005, 0.1][i]);
         let c = Mat::from_fn(1, 2, |_, j| [1.0, 0.0][j]);
-        AnyModel::Linear(LinearModel::new(a, b, c).unwrap())
+        LinearModel::new(a, b, c).unwrap()
     }
 
     fn cfg(steady: bool) -> KalmanConfig {

@@ -12,4 +12,4 @@ pub mod solve;
 pub mod tuning;
 pub mod weights;
 
-pub use model::{AnyModel, LinearModel, Model};
+pub use model::{LinearModel, Model};

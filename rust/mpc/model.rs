@@ -1,12 +1,11 @@
 //! The model abstraction of DESIGN §2.1: any model yields the discrete `(A_k, B_k)` for the
 //! current state, with a fixed output map `y = C x`.
 
-use std::sync::Arc;
-
 use faer::{Mat, MatMut, MatRef};
+use nalgebra::DMatrix;
 
 use crate::error::{Error, Result};
-use crate::robot::MovingSlide;
+use crate::linalg::expm::zoh;
 
 /// A (possibly state-dependent) discrete model `x_{k+1} = A_k x_k + B_k u_k`, `y_k = C x_k`.
 pub trait Model {
@@ -21,6 +20,11 @@ pub trait Model {
     /// Writes `A_k` (nx × nx) and `B_k` (nx × nu) for the state `x` and sample time `ts`.
     /// On error the outputs may be partly written; callers pass workspace, never state.
     fn discretize(&self, x: &[f64], ts: f64, a: MatMut<'_, f64>, b: MatMut<'_, f64>) -> Result<()>;
+    /// The model as a time-invariant [`LinearModel`], if it is one (the steady-state Kalman
+    /// filter needs it); `None`, the default, for a model re-linearised every step.
+    fn as_linear(&self) -> Option<&LinearModel> {
+        None
+    }
 }
 
 /// Formats a shape as `(r, c)` for error messages.
@@ -109,6 +113,44 @@ impl LinearModel {
     }
 }
 
+/// A faer matrix as an nalgebra one.
+fn to_na(m: MatRef<'_, f64>) -> DMatrix<f64> {
+    DMatrix::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)])
+}
+
+/// An nalgebra matrix as a faer one.
+fn to_faer(m: &DMatrix<f64>) -> Mat<f64> {
+    Mat::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)])
+}
+
+impl LinearModel {
+    /// The exact zero-order-hold discretisation at `ts` of `ẋ = A_c x + B_c u`, `y = C x`.
+    ///
+    /// `a` (nx × nx), `b` (nx × nu) and `c` (ny × nx) are checked as by [`LinearModel::new`];
+    /// `ts` must be positive and finite, and the discrete matrices must be finite (a fast
+    /// unstable mode times a long `ts` can overflow: an error naming `ts`).
+    pub fn from_continuous(a: Mat<f64>, b: Mat<f64>, c: Mat<f64>, ts: f64) -> Result<Self> {
+        let cont = LinearModel::new(a, b, c)?;
+        if !(ts.is_finite() && ts > 0.0) {
+            return Err(Error::Invalid {
+                name: "ts",
+                reason: format!("must be positive and finite but found {ts}"),
+            });
+        }
+        let (ad, bd) = zoh(&to_na(cont.a()), &to_na(cont.b()), ts);
+        if ad.iter().chain(bd.iter()).any(|v| !v.is_finite()) {
+            return Err(Error::Invalid {
+                name: "ts",
+                reason: format!(
+                    "the discretised model exp([[A, B], [0, 0]] ts) is not finite at ts = {ts} \
+                     (overflow: too fast an unstable mode for this sample time)"
+                ),
+            });
+        }
+        LinearModel::new(to_faer(&ad), to_faer(&bd), Model::c(&cont))
+    }
+}
+
 impl Model for LinearModel {
     fn nx(&self) -> usize {
         self.a.nrows()
@@ -134,83 +176,8 @@ impl Model for LinearModel {
         b.copy_from(&self.b);
         Ok(())
     }
-}
-
-/// A model of any kind, so that controllers stay `Clone + Send + Sync`: the built-in ones by
-/// value (re-linearised without allocating), any other behind a shared trait object.
-#[derive(Clone)]
-pub enum AnyModel {
-    /// A fixed linear model.
-    Linear(LinearModel),
-    /// The Moving-Slide robot, re-linearised every step.
-    MovingSlide(MovingSlide),
-    /// A user model (a Rust type, or a Python object through the binding); build it with
-    /// [`AnyModel::custom`], which checks its sizes and `C`.
-    Custom(Arc<dyn Model + Send + Sync>),
-}
-
-impl AnyModel {
-    /// A user model, after checking `nx, nu, ny >= 1` and that `C` is a finite `ny × nx`.
-    pub fn custom(model: impl Model + Send + Sync + 'static) -> Result<Self> {
-        let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
-        if nx == 0 || nu == 0 || ny == 0 {
-            return Err(Error::Invalid {
-                name: "model",
-                reason: format!("needs nx, nu, ny >= 1 but found ({nx}, {nu}, {ny})"),
-            });
-        }
-        let c = model.c();
-        check_shape("model.c", c.as_ref(), ny, nx)?;
-        check_finite_mat("model.c", c.as_ref())?;
-        Ok(Self::Custom(Arc::new(model)))
-    }
-}
-
-impl std::fmt::Debug for AnyModel {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            AnyModel::Linear(m) => f.debug_tuple("Linear").field(m).finish(),
-            AnyModel::MovingSlide(m) => f.debug_tuple("MovingSlide").field(m).finish(),
-            AnyModel::Custom(m) => write!(f, "Custom(nx={}, nu={}, ny={})", m.nx(), m.nu(), m.ny()),
-        }
-    }
-}
-
-impl Model for AnyModel {
-    fn nx(&self) -> usize {
-        match self {
-            AnyModel::Linear(m) => m.nx(),
-            AnyModel::MovingSlide(m) => Model::nx(m),
-            AnyModel::Custom(m) => m.nx(),
-        }
-    }
-    fn nu(&self) -> usize {
-        match self {
-            AnyModel::Linear(m) => m.nu(),
-            AnyModel::MovingSlide(m) => Model::nu(m),
-            AnyModel::Custom(m) => m.nu(),
-        }
-    }
-    fn ny(&self) -> usize {
-        match self {
-            AnyModel::Linear(m) => m.ny(),
-            AnyModel::MovingSlide(m) => Model::ny(m),
-            AnyModel::Custom(m) => m.ny(),
-        }
-    }
-    fn c(&self) -> Mat<f64> {
-        match self {
-            AnyModel::Linear(m) => m.c(),
-            AnyModel::MovingSlide(m) => Model::c(m),
-            AnyModel::Custom(m) => m.c(),
-        }
-    }
-    fn discretize(&self, x: &[f64], ts: f64, a: MatMut<'_, f64>, b: MatMut<'_, f64>) -> Result<()> {
-        match self {
-            AnyModel::Linear(m) => m.discretize(x, ts, a, b),
-            AnyModel::MovingSlide(m) => Model::discretize(m, x, ts, a, b),
-            AnyModel::Custom(m) => m.discretize(x, ts, a, b),
-        }
+    fn as_linear(&self) -> Option<&LinearModel> {
+        Some(self)
     }
 }
 
@@ -218,83 +185,58 @@ impl Model for AnyModel {
 mod tests {
     use super::*;
 
-    /// A user model: a scalar integrator whose `B` is `ts`.
-    struct Integrator;
-
-    impl Model for Integrator {
-        fn nx(&self) -> usize {
-            1
-        }
-        fn nu(&self) -> usize {
-            1
-        }
-        fn ny(&self) -> usize {
-            1
-        }
-        fn c(&self) -> Mat<f64> {
-            Mat::from_fn(1, 1, |_, _| 1.0)
-        }
-        fn discretize(
-            &self,
-            _x: &[f64],
-            ts: f64,
-            mut a: MatMut<'_, f64>,
-            mut b: MatMut<'_, f64>,
-        ) -> Result<()> {
-            a[(0, 0)] = 1.0;
-            b[(0, 0)] = ts;
-            Ok(())
-        }
-    }
-
-    /// Sizes that do not fit.
-    struct Broken(usize, usize);
-
-    impl Model for Broken {
-        fn nx(&self) -> usize {
-            self.0
-        }
-        fn nu(&self) -> usize {
-            1
-        }
-        fn ny(&self) -> usize {
-            1
-        }
-        fn c(&self) -> Mat<f64> {
-            Mat::zeros(1, self.1)
-        }
-        fn discretize(
-            &self,
-            _: &[f64],
-            _: f64,
-            _: MatMut<'_, f64>,
-            _: MatMut<'_, f64>,
-        ) -> Result<()> {
-            Ok(())
+    #[test]
+    fn double_integrator_closed_form() {
+        let a = Mat::from_fn(2, 2, |i, j| if i == 0 && j == 1 { 1.0 } else { 0.0 });
+        let b = Mat::from_fn(2, 1, |i, _| if i == 1 { 1.0 } else { 0.0 });
+        let c = Mat::from_fn(1, 2, |_, j| if j == 0 { 1.0 } else { 0.0 });
+        for ts in [1e-4, 0.01, 0.1, 1.0, 7.0] {
+            let m = LinearModel::from_continuous(a.clone(), b.clone(), c.clone(), ts).unwrap();
+            let (ad, bd) = (m.a(), m.b());
+            assert_eq!((ad[(0, 0)], ad[(1, 0)], ad[(1, 1)]), (1.0, 0.0, 1.0));
+            assert!((ad[(0, 1)] - ts).abs() <= 1e-15 * ts);
+            assert!((bd[(0, 0)] - ts * ts / 2.0).abs() <= 1e-15 * ts * ts);
+            assert!((bd[(1, 0)] - ts).abs() <= 1e-15 * ts);
         }
     }
 
     #[test]
-    fn a_custom_model_is_called_through_the_seam() {
-        let m = AnyModel::custom(Integrator).unwrap();
-        let (mut a, mut b) = (Mat::zeros(1, 1), Mat::zeros(1, 1));
-        m.discretize(&[0.0], 0.25, a.as_mut(), b.as_mut()).unwrap();
-        assert_eq!((a[(0, 0)], b[(0, 0)]), (1.0, 0.25));
-        assert_eq!((m.nx(), m.nu(), m.ny()), (1, 1, 1));
-        assert_eq!(format!("{m:?}"), "Custom(nx=1, nu=1, ny=1)");
+    fn first_order_lags_closed_form() {
+        let lam = [-3.0, -0.5, 0.0, 1.0, 2.0];
+        let a = Mat::from_fn(5, 5, |i, j| if i == j { lam[i] } else { 0.0 });
+        let b = Mat::from_fn(5, 2, |i, j| if i % 2 == j { 1.0 } else { 0.0 });
+        let c = Mat::from_fn(1, 5, |_, _| 1.0);
+        let ts = 0.3;
+        let m = LinearModel::from_continuous(a, b, c, ts).unwrap();
+        for (i, &l) in lam.iter().enumerate() {
+            let e = (l * ts).exp();
+            let want = if l == 0.0 { ts } else { (e - 1.0) / l };
+            assert!((m.a()[(i, i)] - e).abs() <= 1e-14 * e);
+            assert!((m.b()[(i, i % 2)] - want).abs() <= 1e-14);
+        }
     }
 
     #[test]
-    fn a_custom_model_of_the_wrong_sizes_is_rejected() {
-        let e = AnyModel::custom(Broken(0, 0)).unwrap_err();
-        assert!(
-            e.to_string().starts_with("model: needs nx, nu, ny >= 1"),
-            "{e}"
-        );
-        let e = AnyModel::custom(Broken(2, 3)).unwrap_err();
-        assert_eq!(
-            e.to_string(),
-            "model.c: expected shape (1, 2) but found (1, 3)"
-        );
+    fn rejects_bad_input_naming_it() {
+        let a = Mat::<f64>::zeros(2, 2);
+        let b = Mat::<f64>::zeros(2, 1);
+        let c = Mat::<f64>::zeros(1, 2);
+        let err = |a: &Mat<f64>, b: &Mat<f64>, c: &Mat<f64>, ts| {
+            LinearModel::from_continuous(a.clone(), b.clone(), c.clone(), ts)
+                .unwrap_err()
+                .to_string()
+        };
+        for ts in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(err(&a, &b, &c, ts).starts_with("ts:"), "{ts}");
+        }
+        assert!(err(&Mat::zeros(2, 3), &b, &c, 0.1).starts_with("a: expected"));
+        assert!(err(&a, &Mat::zeros(3, 1), &c, 0.1).starts_with("b: expected"));
+        assert!(err(&a, &b, &Mat::zeros(1, 3), 0.1).starts_with("c: expected"));
+        let mut nan = a.clone();
+        nan[(0, 1)] = f64::NAN;
+        assert!(err(&nan, &b, &c, 0.1).starts_with("a: contains NaN"));
+        let fast = Mat::from_fn(1, 1, |_, _| 1e3);
+        let one = Mat::from_fn(1, 1, |_, _| 1.0);
+        assert!(err(&fast, &one, &one, 10.0).starts_with("ts: the discretised"));
     }
 }

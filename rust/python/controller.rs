@@ -17,7 +17,7 @@ use super::tuning::PyCovarianceTuning;
 use crate::mpc::controller::{
     Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
 };
-use crate::mpc::model::AnyModel;
+use crate::models::AnyModel;
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 ///

@@ -13,6 +13,7 @@ use super::convert::{
 };
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
+use crate::models::AnyModel;
 use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 
 /// Kalman filter on the controller's model: the estimate `x̂_k` from outputs `y = C x + v`.
@@ -94,7 +95,7 @@ use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 /// [[0.159], [0.0917]]
 #[pyclass(name = "KalmanFilter", module = "mpctune")]
 pub struct PyKalmanFilter {
-    inner: KalmanFilter,
+    inner: KalmanFilter<AnyModel>,
     model: Py<PyAny>,
     y: Vec<f64>,
     u: Vec<f64>,

@@ -14,7 +14,8 @@ use super::convert::{
 };
 use super::pickle::{field, open, payload, restoring};
 use crate::error::ExternalError;
-use crate::mpc::model::{check_finite_mat, AnyModel, LinearModel, Model};
+use crate::models::AnyModel;
+use crate::mpc::model::{check_finite_mat, LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
 /// The core model of a Python model argument: the native `MovingSlide` and `LinearModel` by

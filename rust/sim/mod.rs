@@ -10,8 +10,7 @@ use rayon::prelude::*;
 
 use crate::error::{check_finite, Error, Result};
 use crate::mpc::controller::Controller;
-use crate::mpc::model::AnyModel;
-use crate::robot::MovingSlide;
+use crate::mpc::model::Model;
 
 pub use plant::Plant;
 
@@ -74,7 +73,7 @@ pub fn measurement_noise(noise_std: &[f64], seed: u64) -> Result<Vec<f64>> {
 
 /// Inputs of a closed-loop run shared by every seed.
 #[derive(Clone, Copy, Debug)]
-pub struct LoopSpec<'a, P: Plant + ?Sized = MovingSlide> {
+pub struct LoopSpec<'a, P: Plant + ?Sized> {
     /// The "real" plant: the robot, a [`crate::LinearModel`] or any [`Plant`].
     pub plant: &'a P,
     /// Output reference, `reference[k]` at `t_k` (at least (T+N) × ny, row-major; further rows
@@ -89,7 +88,7 @@ pub struct LoopSpec<'a, P: Plant + ?Sized = MovingSlide> {
 }
 
 impl<P: Plant + ?Sized> LoopSpec<'_, P> {
-    fn check(&self, ctrl: &Controller<AnyModel>) -> Result<()> {
+    fn check<M: Model>(&self, ctrl: &Controller<M>) -> Result<()> {
         let (nx, nu, ny, n) = (ctrl.nx(), ctrl.nu(), ctrl.ny(), ctrl.horizon());
         let (pnx, pnu) = (self.plant.nx(), self.plant.nu());
         if (pnx, pnu) != (nx, nu) {
@@ -127,9 +126,9 @@ impl<P: Plant + ?Sized> LoopSpec<'_, P> {
 /// as `noise`, whatever the controller's `on_invalid`. A failure of the controller or the plant
 /// at step `k` is an [`Error::AtStep`] that keeps the failure's kind (a numerical failure stays
 /// [`Error::Numerical`] under it).
-pub fn closed_loop<P: Plant + ?Sized>(
+pub fn closed_loop<P: Plant + ?Sized, M: Model>(
     spec: &LoopSpec<'_, P>,
-    ctrl: &mut Controller<AnyModel>,
+    ctrl: &mut Controller<M>,
     noise: &[f64],
 ) -> Result<Log> {
     spec.check(ctrl)?;
@@ -201,9 +200,9 @@ pub fn closed_loop<P: Plant + ?Sized>(
 
 /// Runs one closed loop per seed in parallel, each with its own copy of `template` and the noise
 /// `measurement_noise(noise_std, seed)`; result `i` does not depend on the thread count.
-pub fn closed_loop_many<P: Plant + Sync + ?Sized>(
+pub fn closed_loop_many<P: Plant + Sync + ?Sized, M: Model + Clone + Send + Sync>(
     spec: &LoopSpec<'_, P>,
-    template: &Controller<AnyModel>,
+    template: &Controller<M>,
     noise_std: &[f64],
     seeds: &[u64],
 ) -> Result<Vec<Log>> {
@@ -246,8 +245,8 @@ mod tests {
         }
     }
 
-    fn controller(m: &LinearModel) -> Controller<AnyModel> {
-        Controller::new(AnyModel::Linear(m.clone()), cfg(5, 1e-2)).unwrap()
+    fn controller(m: &LinearModel) -> Controller<LinearModel> {
+        Controller::new(m.clone(), cfg(5, 1e-2)).unwrap()
     }
 
     /// The same plant as a user type whose step counts its calls.
@@ -310,10 +309,12 @@ mod tests {
     #[test]
     fn a_plant_of_other_sizes_or_a_short_reference_is_rejected() {
         let m = model();
-        let robot = MovingSlide::new(Default::default()).unwrap();
+        // A plant of 6 states and 4 inputs (the robot's sizes) for a controller of 2 and 1.
+        let other =
+            LinearModel::new(Mat::identity(6, 6), Mat::zeros(6, 4), Mat::zeros(1, 6)).unwrap();
         let reference = vec![0.0; 20];
         let spec = LoopSpec {
-            plant: &robot,
+            plant: &other,
             reference: &reference,
             steps: 3,
             x0: &[0.0; 2],
@@ -360,7 +361,7 @@ mod tests {
     fn a_diverging_linear_plant_fails_at_its_step() {
         let a = Mat::from_fn(1, 1, |_, _| 1e200);
         let m = LinearModel::new(a, Mat::identity(1, 1), Mat::identity(1, 1)).unwrap();
-        let mut ctrl = Controller::new(AnyModel::Linear(model_of_one()), cfg(2, 1.0)).unwrap();
+        let mut ctrl = Controller::new(model_of_one(), cfg(2, 1.0)).unwrap();
         let reference = vec![0.0; 10];
         let spec = LoopSpec {
             plant: &m,

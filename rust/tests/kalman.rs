@@ -66,7 +66,7 @@ fn diag(n: usize, v: &[f64]) -> Mat<f64> {
     Mat::from_fn(n, n, |i, j| if i == j { v[i] } else { 0.0 })
 }
 
-fn robot_filter() -> KalmanFilter {
+fn robot_filter() -> KalmanFilter<AnyModel> {
     let robot = MovingSlide::new(MovingSlideParams::default()).unwrap();
     let cfg = KalmanConfig {
         ts: 0.02,

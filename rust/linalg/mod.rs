@@ -1,6 +1,8 @@
 //! Dense linear algebra the pipeline shares: hand-written small kernels with run-time SIMD
-//! dispatch, owned scratch memory for faer's in-place routines, and the matrix exponential.
+//! dispatch, the four-lane type their AVX2 + FMA copies are written on, owned scratch memory
+//! for faer's in-place routines, and the matrix exponential with the ZOH discretisation.
 
 pub mod expm;
 pub mod kernels;
+pub(crate) mod lanes;
 pub mod scratch;

@@ -109,6 +109,9 @@ struct Workspace {
 
 /// `C = α op(A) op(B) + β C` on column-major slices; `op(A)` is m × k, `op(B)` k × n.
 /// `ta`/`tb`: the operand is stored transposed (`A` as k × m, `B` as n × k).
+/// Kept beside [`crate::linalg::kernels`] on purpose: its `β = 1` form adds `C` after the dot
+/// (`α·Σ + β·C`) where `gemm_nn(add = true)` accumulates into `C` from the start, a different
+/// rounding, and the `A Bᵀ` form has no kernel there; swapping it would change the filter's bits.
 #[allow(clippy::too_many_arguments)]
 fn gemm(
     m: usize,

@@ -118,26 +118,26 @@ class _PlantProtocol(Protocol):
 
 @final
 class LinearModel:
-    """A fixed discrete model ``x_{k+1} = A x_k + B u_k``, ``y_k = C x_k``.
+    """A fixed discrete model `x_{k+1} = A x_k + B u_k`, `y_k = C x_k`.
 
     For a continuous model use :meth:`from_continuous` (exact zero-order hold) or, for a
     python-control system, :meth:`from_control`. Any model works in :class:`Controller`; this
-    one is linearised for free (``linearize`` returns ``(A, B)``).
+    one is linearised for free (`linearize` returns `(A, B)`).
 
     Parameters
     ----------
     a : array_like, shape (nx, nx)
-        ``A``.
+        `A`.
     b : array_like, shape (nx, nu)
-        ``B``.
+        `B`.
     c : array_like, shape (ny, nx)
-        ``C`` (no feedthrough: ``D = 0``).
+        `C` (no feedthrough: `D = 0`).
 
     Raises
     ------
     ValueError
         Shapes that do not fit together, or non-finite entries (:class:`ShapeError` for a
-        shape), naming ``a``, ``b`` or ``c``.
+        shape), naming `a`, `b` or `c`.
 
     Examples
     --------
@@ -153,38 +153,38 @@ class LinearModel:
     def __new__(cls, a: ArrayLike, b: ArrayLike, c: ArrayLike) -> LinearModel: ...
     @staticmethod
     def from_continuous(a: ArrayLike, b: ArrayLike, c: ArrayLike, ts: float) -> LinearModel:
-        """The exact zero-order-hold discretisation at ``ts`` of ``ẋ = A_c x + B_c u``, ``y = C x``.
+        """The exact zero-order-hold discretisation at `ts` of `ẋ = A_c x + B_c u`, `y = C x`.
 
-        ``[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)`` by scaling and squaring (the
-        robot's Padé ``expm``, any size).
+        `[[A, B], [0, I]] = exp([[A_c, B_c], [0, 0]] ts)` by scaling and squaring (the
+        robot's Padé `expm`, any size).
 
         Parameters
         ----------
         a : array_like, shape (nx, nx)
-            Continuous state matrix ``A_c``.
+            Continuous state matrix `A_c`.
         b : array_like, shape (nx, nu)
-            Continuous input matrix ``B_c``.
+            Continuous input matrix `B_c`.
         c : array_like, shape (ny, nx)
-            Output matrix ``C``.
+            Output matrix `C`.
         ts : float
             Sample time, positive and finite.
 
         Returns
         -------
         LinearModel
-            The discrete model ``(A, B, C)``.
+            The discrete model `(A, B, C)`.
 
         Raises
         ------
         ValueError
-            Naming ``a``, ``b`` or ``c`` on a wrong shape or non-finite entries; naming ``ts`` if it
+            Naming `a`, `b` or `c` on a wrong shape or non-finite entries; naming `ts` if it
             is not positive and finite or the discrete matrices overflow.
         TypeError
-            If ``ts`` is not a real number.
+            If `ts` is not a real number.
 
         Examples
         --------
-        A double integrator at ``ts = 0.1``:
+        A double integrator at `ts = 0.1`:
 
         >>> import mpctune as mt
         >>> m = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
@@ -193,19 +193,19 @@ class LinearModel:
         """
     @staticmethod
     def from_control(sys: Any, ts: float | None = None) -> LinearModel:
-        """The model of a python-control ``StateSpace``.
+        """The model of a python-control `StateSpace`.
 
-        A continuous system (``sys.dt == 0``) is discretised exactly at ``ts`` with
-        ``from_continuous``; a discrete one (``sys.dt > 0``) is taken as it is, and ``dt=True``
-        (sample time unspecified) needs ``ts``. Implemented in ``mpctune._control``.
+        A continuous system (`sys.dt == 0`) is discretised exactly at `ts` with
+        `from_continuous`; a discrete one (`sys.dt > 0`) is taken as it is, and `dt=True`
+        (sample time unspecified) needs `ts`. Implemented in `mpctune._control`.
 
         Parameters
         ----------
         sys : control.StateSpace
-            The system; ``D`` must be zero (the MPC model has no feedthrough: ``y = C x``).
+            The system; `D` must be zero (the MPC model has no feedthrough: `y = C x`).
         ts : float, optional
-            Sample time: required for a continuous system or ``dt=True``; for a discrete system
-            it must agree with ``sys.dt``.
+            Sample time: required for a continuous system or `dt=True`; for a discrete system
+            it must agree with `sys.dt`.
 
         Returns
         -------
@@ -215,10 +215,10 @@ class LinearModel:
         Raises
         ------
         TypeError
-            ``sys`` is not a ``StateSpace`` (a ``TransferFunction``: convert it with
-            ``control.ss(...)``), or ``ts`` is not a real number.
+            `sys` is not a `StateSpace` (a `TransferFunction`: convert it with
+            `control.ss(...)`), or `ts` is not a real number.
         ValueError
-            ``D != 0``; ``ts`` missing, not positive and finite, or disagreeing with ``sys.dt``.
+            `D != 0`; `ts` missing, not positive and finite, or disagreeing with `sys.dt`.
 
         Examples
         --------
@@ -230,13 +230,13 @@ class LinearModel:
         """
     @property
     def a(self) -> _Array:
-        """``A`` (nx × nx)."""
+        """`A` (nx × nx)."""
     @property
     def b(self) -> _Array:
-        """``B`` (nx × nu)."""
+        """`B` (nx × nu)."""
     @property
     def c(self) -> _Array:
-        """``C`` (ny × nx)."""
+        """`C` (ny × nx)."""
     @property
     def nx(self) -> int:
         """Number of states."""
@@ -249,41 +249,40 @@ class LinearModel:
     def linearize(
         self, x: ArrayLike | None = None, ts: float | None = None
     ) -> tuple[_Array, _Array]:
-        """``(A, B)``; ``x`` and ``ts`` are accepted for the model protocol and ignored."""
+        """`(A, B)`; `x` and `ts` are accepted for the model protocol and ignored."""
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
-        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        """Pickle support: `(LinearModel._from_state, ({"format", "version", "a", "b", "c"},))`."""
     @classmethod
     def _from_state(cls, state: Any) -> LinearModel:
-        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+        """A model from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
 
 @final
 class MovingSlide:
     """The Moving-Slide planar parallel robot of DESIGN §3 (4 drives on two rails, 3 DOF).
 
-    State ``x = (x, y, ψ, ẋ, ẏ, ψ̇)`` of the platform, inputs the four slider forces [N],
-    outputs the pose ``y = (x, y, ψ)`` (``C = [I₃ 0]``). As a model it is re-linearised in Rust
-    every step (exact zero-order hold of the state-dependent ``(A_c(x), B_c(x))``); as a plant
+    State `x = (x, y, ψ, ẋ, ẏ, ψ̇)` of the platform, inputs the four slider forces [N],
+    outputs the pose `y = (x, y, ψ)` (`C = [I₃ 0]`). As a model it is re-linearised in Rust
+    every step (exact zero-order hold of the state-dependent `(A_c(x), B_c(x))`); as a plant
     :meth:`simulate_step` integrates the nonlinear dynamics (RK4).
 
-    Every parameter left out (or ``None``) takes its value from :attr:`MovingSlide.DEFAULTS`, the
-    core's ``MovingSlideParams::default()`` (the robot of DESIGN §3).
+    Every parameter left out (or `None`) takes its value from :attr:`MovingSlide.DEFAULTS`, the
+    core's `MovingSlideParams::default()` (the robot of DESIGN §3).
 
     Parameters
     ----------
     rail_y : float, optional
-        Rail ordinate ``Y`` [m] (sliders 1, 2 at ``+Y``, 3, 4 at ``−Y``), in ``(0, MAX_LENGTH]``.
+        Rail ordinate `Y` [m] (sliders 1, 2 at `+Y`, 3, 4 at `−Y`), in `(0, MAX_LENGTH]`.
     joints : array_like, shape (4, 2), optional
-        Platform joints ``r_i`` in the platform frame [m], finite, within ``±MAX_LENGTH``.
+        Platform joints `r_i` in the platform frame [m], finite, within `±MAX_LENGTH`.
     link_length : float, optional
-        Link length ``L`` [m], in ``(0, MAX_LENGTH]``. Every link must reach its rail over the
-        whole ``WORKSPACE`` with the margin ``√(L² − (P_iy − Y_i)²) ≥ REACH_MARGIN · L``.
+        Link length `L` [m], in `(0, MAX_LENGTH]`. Every link must reach its rail over the whole
+        `WORKSPACE` with the margin `√(L² − (P_iy − Y_i)²) ≥ REACH_MARGIN · L`.
     platform_mass, platform_inertia : float, optional
         [kg], [kg m²]; positive and finite.
     slider_mass, slider_friction : float, optional
-        ``m_s`` [kg] (positive) and viscous friction ``b`` [N s/m] (``>= 0``) of each slider;
-        finite.
+        `m_s` [kg] (positive) and viscous friction `b` [N s/m] (`>= 0`) of each slider; finite.
     force_limit : float, optional
-        Drive force limit [N], positive (``inf``: none). Used by the scenarios' saturation, not
+        Drive force limit [N], positive (`inf`: none). Used by the scenarios' saturation, not
         by the dynamics.
 
     Raises
@@ -324,13 +323,13 @@ class MovingSlide:
     ) -> MovingSlide: ...
     @property
     def rail_y(self) -> float:
-        """Rail ordinate ``Y`` [m] (sliders 1, 2 at +Y, sliders 3, 4 at −Y)."""
+        """Rail ordinate `Y` [m] (sliders 1, 2 at +Y, sliders 3, 4 at −Y)."""
     @property
     def joints(self) -> _Array:
-        """Platform joints ``r_i`` in the platform frame (4 × 2) [m]."""
+        """Platform joints `r_i` in the platform frame (4 × 2) [m]."""
     @property
     def link_length(self) -> float:
-        """Link length ``L`` [m]."""
+        """Link length `L` [m]."""
     @property
     def platform_mass(self) -> float:
         """Platform mass [kg]."""
@@ -339,13 +338,13 @@ class MovingSlide:
         """Platform inertia about its centre [kg m²]."""
     @property
     def slider_mass(self) -> float:
-        """Slider mass ``m_s`` [kg]."""
+        """Slider mass `m_s` [kg]."""
     @property
     def slider_friction(self) -> float:
-        """Slider viscous friction ``b`` [N s/m]."""
+        """Slider viscous friction `b` [N s/m]."""
     @property
     def force_limit(self) -> float:
-        """Drive force limit [N] (``inf``: none)."""
+        """Drive force limit [N] (`inf`: none)."""
     @property
     def nx(self) -> int:
         """Number of states (6)."""
@@ -357,87 +356,89 @@ class MovingSlide:
         """Number of outputs (3)."""
     @property
     def c(self) -> _Array:
-        """``C = [I₃ 0]`` (3 × 6)."""
+        """`C = [I₃ 0]` (3 × 6)."""
     def inverse_kinematics(self, pose: ArrayLike) -> _Array:
-        """Slider positions ``s`` (4,) for a pose ``(x, y, ψ)`` (3,), or (M, 4) for (M, 3)."""
+        """Slider positions `s` (4,) for a pose `(x, y, ψ)` (3,), or (M, 4) for (M, 3)."""
     def jacobian(self, pose: ArrayLike) -> _Array:
-        """Jacobian ``J = ∂s/∂y`` (4, 3) for a pose (3,), or (M, 4, 3) for (M, 3)."""
+        """Jacobian `J = ∂s/∂y` (4, 3) for a pose (3,), or (M, 4, 3) for (M, 3)."""
     def jacobian_dot(self, pose: ArrayLike, velocity: ArrayLike) -> _Array:
-        """Time derivative ``J̇`` along ``velocity`` (4, 3), or (M, 4, 3) for (M, 3) inputs."""
+        """Time derivative `J̇` along `velocity` (4, 3), or (M, 4, 3) for (M, 3) inputs."""
     def mass_matrix(self, pose: ArrayLike) -> _Array:
-        """Mass matrix ``M(y) = M_p + m_s JᵀJ`` (3, 3), or (M, 3, 3) for (M, 3) poses."""
+        """Mass matrix `M(y) = M_p + m_s JᵀJ` (3, 3), or (M, 3, 3) for (M, 3) poses."""
     def acceleration(self, x: ArrayLike, u: ArrayLike) -> _Array:
-        """``ÿ = f(y, ẏ) + g(y) u`` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4)."""
+        """`ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4)."""
     def continuous(self, x: ArrayLike) -> tuple[_Array, _Array]:
-        """State-dependent factorisation ``(A_c(x), B_c(x))``, (6, 6) and (6, 4)."""
+        """Continuous state-dependent factorisation `(A_c(x), B_c(x))`, (6, 6) and (6, 4)."""
     def linearize(self, x: ArrayLike, ts: float) -> tuple[_Array, _Array]:
-        """Discrete ``(A_k, B_k)``: exact zero-order hold of ``(A_c(x), B_c(x))`` at ``ts``."""
+        """Discrete `(A_k, B_k)` by exact zero-order hold of `(A_c(x), B_c(x))` at `ts`."""
     def simulate_step(
         self, x: ArrayLike, u: ArrayLike, ts: float, substeps: int | None = None
     ) -> _Array:
-        """The nonlinear plant over one ``ts``: RK4, ``substeps`` sub-steps, input held (ZOH)."""
+        """The nonlinear plant over one `ts`: RK4 with `substeps` sub-steps (default
+        `DEFAULT_SUBSTEPS`), input held (ZOH).
+        """
     def _params(self) -> dict[str, Any]:
         """The constructor's keyword arguments that rebuild this robot."""
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
-        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        """Pickle support: `(MovingSlide._from_state, ({"format", "version", "params"},))`."""
     @classmethod
     def _from_state(cls, state: Any) -> MovingSlide:
-        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+        """A robot from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
 
 @final
 class CovarianceTuning:
-    """Parameters of the on-line tuning of ``Qy`` (DESIGN §2.6, §2.8).
+    """Parameters of the on-line tuning of `Qy` (DESIGN §2.6, §2.8).
 
-    The filter ``C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ`` (``λ_a`` instead of ``λ`` when
-    ``φ‖e_k‖² > tr C̃_{k−1}``), started at ``C̃_0 = d₀ I``, and the weight
-    ``Qy = q₀ V clip(Λ, min_dispersion, max_dispersion)^{−p} Vᵀ`` for ``C̃ = V Λ Vᵀ``
-    (``p = 1, q₀ = 1``: the paper's ``Qy = C̃⁻¹``). Immutable; ``replace`` gives a modified copy.
+    The filter `C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ` (`λ_a` instead of `λ` when
+    `φ‖e_k‖² > tr C̃_{k−1}`), started at `C̃_0 = d₀ I`, and the weight
+    `Qy = q₀ V clip(Λ, min_dispersion, max_dispersion)^{−p} Vᵀ` for `C̃ = V Λ Vᵀ`
+    (`p = 1, q₀ = 1`: the paper's `Qy = C̃⁻¹`). Immutable; `replace` gives a modified copy.
 
     Choosing the numbers (tutorial "Choosing λ, φ and the initial dispersion"):
 
-    * ``phi``: ``ny / mean(eᵀe)`` of nominal prediction errors (:func:`calibrate_phi`), so that
-      ``C̃ ≈ I`` in calm operation and ``Qy`` sits at ``q₀``; about ``1/σ²`` for sensor noise σ.
-    * ``forgetting`` / ``half_time``: a sample's weight in ``C̃`` halves every ``ℓ½`` steps
-      (``λ = 2^{−1/ℓ½}``). Short: ``Qy`` follows the errors within a few samples; long: smoother,
-      later. Paper: ``λ = 0.93`` (``ℓ½ ≈ 9.55``); recommended: ``ℓ½ = 1``.
-    * ``initial_dispersion`` ``d₀``: the start ``C̃_0 = d₀ I``; ``Qy`` starts at ``q₀ d₀^{−p}``
-      and rises, doubling (for ``p = 1``) every half-time while the errors are small.
-    * ``law``, ``exponent``, ``level``, ``min_dispersion``: the recommended set-up
-      (:meth:`from_errors`) is ``law="power"``, ``p = 1/4``, ``min_dispersion = 1`` (the weight
-      only ever falls below ``q₀``) and ``q₀`` at the knee of a fixed-weight front.
+    * `phi`: `ny / mean(eᵀe)` of nominal prediction errors (:func:`calibrate_phi`), so that
+      `C̃ ≈ I` in calm operation and `Qy` sits at `q₀`; about `1/σ²` for sensor noise σ.
+    * `forgetting` / `half_time`: a sample's weight in `C̃` halves every `ℓ½` steps
+      (`λ = 2^{−1/ℓ½}`). Short: `Qy` follows the errors within a few samples; long: smoother,
+      later. Paper: `λ = 0.93` (`ℓ½ ≈ 9.55`); recommended: `ℓ½ = 1`.
+    * `initial_dispersion` `d₀`: the start `C̃_0 = d₀ I`; `Qy` starts at `q₀ d₀^{−p}`
+      and rises, doubling (for `p = 1`) every half-time while the errors are small.
+    * `law`, `exponent`, `level`, `min_dispersion`: the recommended set-up
+      (:meth:`from_errors`) is `law="power"`, `p = 1/4`, `min_dispersion = 1` (the weight
+      only ever falls below `q₀`) and `q₀` at the knee of a fixed-weight front.
 
-    Every value left out (or ``None``) takes its default from :attr:`CovarianceTuning.DEFAULTS`,
+    Every value left out (or ``None``) takes its default from ``CovarianceTuning.DEFAULTS``,
     the core's ``CovarianceTuning::default()``.
 
     Parameters
     ----------
     forgetting : float, optional
-        ``λ`` in (0, 1); default 0.93 unless ``half_time`` is given.
+        `λ` in (0, 1); default 0.93 unless `half_time` is given.
     half_time : float, optional
-        ``ℓ½ > 0`` [steps], instead of ``forgetting`` (at most one of the two).
+        `ℓ½ > 0` [steps], instead of `forgetting` (at most one of the two).
     phi : float
-        ``φ > 0``, the scale of the raw estimate ``φ e eᵀ`` (default 1).
+        `φ > 0`, the scale of the raw estimate `φ e eᵀ` (default 1).
     initial_dispersion : float
-        ``d₀ > 0`` (default 100, the paper's).
+        `d₀ > 0` (default 100, the paper's).
     law : {"precision", "factor", "power"}
-        ``p = 1`` (``Qy = C̃⁻¹``, eq. 17), ``p = 2`` (``C̃⁻¹`` as the square-root weight) or
-        ``p = exponent``.
+        `p = 1` (`Qy = C̃⁻¹`, eq. 17), `p = 2` (`C̃⁻¹` as the square-root weight) or
+        `p = exponent`.
     min_dispersion, max_dispersion : float
-        Clamp of the eigenvalues of ``C̃`` when ``Qy`` is formed (the filter state is not
-        altered); defaults ``1e-9`` and ``inf``.
+        Clamp of the eigenvalues of `C̃` when `Qy` is formed (the filter state is not
+        altered); defaults `1e-9` and `inf`.
     exponent : float, optional
-        ``p > 0`` of the ``"power"`` law (default 0.5); the other laws fix it.
+        `p > 0` of the `"power"` law (default 0.5); the other laws fix it.
     level : float
-        ``q₀ > 0``: the tuned ``Qy`` at ``C̃ = I`` (default 1).
+        `q₀ > 0`: the tuned `Qy` at `C̃ = I` (default 1).
     attack, attack_half_time : float, optional
-        ``λ_a`` or its half-time, used when a sample exceeds the estimate; default ``λ``
+        `λ_a` or its half-time, used when a sample exceeds the estimate; default `λ`
         (the paper's symmetric filter).
 
     Raises
     ------
     ValueError
-        A value out of range, both ``forgetting`` and ``half_time`` (or both attack forms),
-        an unknown ``law``, or ``exponent`` with a law other than ``"power"``; the message
+        A value out of range, both `forgetting` and `half_time` (or both attack forms),
+        an unknown `law`, or `exponent` with a law other than `"power"`; the message
         names the argument.
     TypeError
         A non-numeric value.
@@ -476,45 +477,47 @@ class CovarianceTuning:
     def __eq__(self, value: object, /) -> bool: ...
     @property
     def forgetting(self) -> float:
-        """Forgetting factor ``λ``."""
+        """Forgetting factor `λ`."""
     @property
     def half_time(self) -> float:
-        """Half-time ``ℓ½ = −ln 2 / ln λ`` [steps]."""
+        """Half-time `ℓ½ = −ln 2 / ln λ` [steps]."""
     @property
     def phi(self) -> float:
-        """Scale ``φ`` of the raw estimate."""
+        """Scale `φ` of the raw estimate."""
     @property
     def initial_dispersion(self) -> float:
-        """Initial dispersion ``d₀`` of ``C̃_0 = d₀ I``."""
+        """Initial dispersion `d₀` of `C̃_0 = d₀ I`."""
     @property
     def law(self) -> str:
-        """``"precision"``, ``"factor"`` or ``"power"``."""
+        """`"precision"`, `"factor"` or `"power"`."""
     @property
     def min_dispersion(self) -> float:
-        """Eigenvalue floor of ``C̃`` when ``Qy`` is formed."""
+        """Eigenvalue floor of `C̃` when `Qy` is formed."""
     @property
     def exponent(self) -> float:
-        """Exponent ``p`` of ``Qy = q₀ C̃^{-p}`` (1 precision, 2 factor)."""
+        """Exponent `p` of `Qy = q₀ C̃^{-p}` (1 precision, 2 factor)."""
     @property
     def level(self) -> float:
-        """Level ``q₀``: the tuned ``Qy`` at ``C̃ = I``."""
+        """Level `q₀`: the tuned `Qy` at `C̃ = I`."""
     @property
     def max_dispersion(self) -> float:
-        """Eigenvalue ceiling of ``C̃`` when ``Qy`` is formed (``inf``: none)."""
+        """Eigenvalue ceiling of `C̃` when `Qy` is formed (`inf`: none)."""
     @property
     def attack(self) -> float:
-        """Forgetting ``λ_a`` used when the new sample exceeds the estimate."""
+        """Forgetting `λ_a` used when the new sample exceeds the estimate (`φ‖e‖² > tr C̃`);
+        `λ` unless one was given.
+        """
     @property
     def attack_half_time(self) -> float:
-        """Half-time of the attack, ``−ln 2 / ln λ_a`` [steps]."""
+        """Half-time of the attack, `−ln 2 / ln λ_a` [steps]."""
     @staticmethod
     def from_errors(errors: ArrayLike, **kwargs: Any) -> CovarianceTuning:
         """The recommended tuning from nominal prediction errors.
 
-        ``φ`` from the errors, the level ``q₀`` from an internal fixed-weight sweep on the model
-        (24 weights × 3 seeds of closed loops on ``model`` as the plant, on ``reference``, with
-        ``noise_std``), and the power law ``p = 1/4`` with a one-step half-time around it. Give
-        ``level=`` to skip the sweep. Parameters, returns and errors: see
+        `φ` from the errors, the level `q₀` from an internal fixed-weight sweep on the model
+        (24 weights × 3 seeds of closed loops on `model` as the plant, on `reference`, with
+        `noise_std`), and the power law `p = 1/4` with a one-step half-time around it. Give
+        `level=` to skip the sweep. Parameters, returns and errors: see
         :func:`mpctune.autosetup.from_errors`.
 
         Examples
@@ -543,130 +546,132 @@ class CovarianceTuning:
     ) -> CovarianceTuning:
         """A copy with some fields replaced (same keywords as the constructor)."""
     def _params(self) -> dict[str, Any]:
-        """The constructor's keyword arguments that rebuild these parameters."""
+        """The constructor's keyword arguments that rebuild these parameters: the one list used by
+        pickling and `repr` (a new constructor argument is added here only).
+        """
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
-        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        """Pickle support: `(CovarianceTuning._from_state, ({"format", "version", "params"},))`."""
     @classmethod
     def _from_state(cls, state: Any) -> CovarianceTuning:
-        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+        """Parameters from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
 
 @final
 class Controller:
-    """MPC with on-line tuning of the output penalisation ``Qy`` (DESIGN §2, §5).
+    """MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 
-    Every step minimises, over the horizon ``N``,
+    Every step minimises, over the horizon `N`,
 
         J = Σ_{i=1..N} (ŷ_{k+i} − w_{k+i})ᵀ Qy (ŷ_{k+i} − w_{k+i})
             + Σ_{i=0..N−1} u_{k+i}ᵀ Qu u_{k+i}
             (+ Σ_{i=0..N−1} Δu_{k+i}ᵀ Qdu Δu_{k+i}) (+ x_{k+N}ᵀ Qf x_{k+N})
 
-    on the model's ``A_k, B_k`` (re-linearised at the measured state every step), under the
-    input limits if any, and applies the first input ``u_k``. ``qu`` weights the input ``u``
-    itself, not its increment ``Δu`` (that is ``qdu``): a larger ``qu`` asks for smaller inputs,
-    and with a non-zero reference that needs a steady input it leaves an offset (``qu`` small
-    against ``qy``: e.g. ``1e-2`` for unit outputs and inputs, the robot's ``1e-8`` for outputs
+    on the model's `A_k, B_k` (re-linearised at the measured state every step), under the
+    input limits if any, and applies the first input `u_k`. `qu` weights the input `u`
+    itself, not its increment `Δu` (that is `qdu`): a larger `qu` asks for smaller inputs,
+    and with a non-zero reference that needs a steady input it leaves an offset (`qu` small
+    against `qy`: e.g. `1e-2` for unit outputs and inputs, the robot's `1e-8` for outputs
     in metres and forces in newtons). Both weights are quadratic: the paper's square-root
-    factors are their square roots (its ``1e-4`` is ``qu = 1e-8`` here).
+    factors are their square roots (its `1e-4` is `qu = 1e-8` here).
 
-    With ``tuning=`` the output weight is not ``qy`` but tuned on line from the one-step
-    prediction errors ``e_k = C x_k − C (A_{k−1} x_{k−1} + B_{k−1} u_{k−1})``: the filter
-    ``C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ``, started at ``C̃_0 = d₀ I``, gives ``Qy = C̃⁻¹``
-    (precision law) or ``q₀ C̃^{−p}`` (power law); ``qy`` is then only the weight reported before
+    With `tuning=` the output weight is not `qy` but tuned on line from the one-step
+    prediction errors `e_k = C x_k − C (A_{k−1} x_{k−1} + B_{k−1} u_{k−1})`: the filter
+    `C̃_k = λ C̃_{k−1} + (1 − λ) φ e_k e_kᵀ`, started at `C̃_0 = d₀ I`, gives `Qy = C̃⁻¹`
+    (precision law) or `q₀ C̃^{−p}` (power law); `qy` is then only the weight reported before
     the first step. How to choose the tuning:
 
-    * ``φ`` scales the errors so that ``C̃ ≈ I`` in calm operation: ``φ = ny / mean(eᵀe)`` of
+    * `φ` scales the errors so that `C̃ ≈ I` in calm operation: `φ = ny / mean(eᵀe)` of
       errors recorded with a fixed weight and nominal noise (:func:`calibrate_phi`); about
-      ``1/σ²`` when sensor noise of standard deviation σ dominates the errors.
-    * λ (or the half-time ``ℓ½``, ``λ = 2^{−1/ℓ½}``) sets how fast ``Qy`` follows the errors: a
+      `1/σ²` when sensor noise of standard deviation σ dominates the errors.
+    * λ (or the half-time `ℓ½`, `λ = 2^{−1/ℓ½}`) sets how fast `Qy` follows the errors: a
       short half-time backs off within a few samples of a disturbance and recovers as fast; the
-      paper's ``λ = 0.93`` is ``ℓ½ ≈ 9.55`` steps, the recommended set-up uses one step.
-    * ``d₀``, the initial dispersion: ``Qy`` starts at ``1/d₀`` (precision law; ``q₀ d₀^{−p}``
-      for the power law) and rises as the filter forgets the start, by ``2^p`` (precision law:
-      doubling) every half-time while the errors are small. The paper's ``d₀ = 100`` starts
-      cautiously; ``d₀ = 1`` starts at the nominal weight.
-    * Or let :meth:`CovarianceTuning.from_errors` choose all of them (and the level ``q₀``).
+      paper's `λ = 0.93` is `ℓ½ ≈ 9.55` steps, the recommended set-up uses one step.
+    * `d₀`, the initial dispersion: `Qy` starts at `1/d₀` (precision law; `q₀ d₀^{−p}`
+      for the power law) and rises as the filter forgets the start, by `2^p` (precision law:
+      doubling) every half-time while the errors are small. The paper's `d₀ = 100` starts
+      cautiously; `d₀ = 1` starts at the nominal weight.
+    * Or let :meth:`CovarianceTuning.from_errors` choose all of them (and the level `q₀`).
 
-    Input limits hold on every stage ``i = 0..N−1`` of the horizon (DESIGN §2.9):
-    ``u_min <= u_{k+i} <= u_max`` and ``|u_{k+i} − u_{k+i−1}| <= du_max``, where ``u_{k−1}`` is
-    the input applied at the previous step (``step(u_prev=)``, default ``last_input``); ``qdu``
-    weights the same increments ``Δu_{k+i} = u_{k+i} − u_{k+i−1}``. With ``limits="exact"`` (the
-    default) a step minimises ``J`` under the limits: a dual active-set QP started at the
+    Input limits hold on every stage `i = 0..N−1` of the horizon (DESIGN §2.9):
+    `u_min <= u_{k+i} <= u_max` and `|u_{k+i} − u_{k+i−1}| <= du_max`, where `u_{k−1}` is
+    the input applied at the previous step (`step(u_prev=)`, default `last_input`); `qdu`
+    weights the same increments `Δu_{k+i} = u_{k+i} − u_{k+i−1}`. With `limits="exact"` (the
+    default) a step minimises `J` under the limits: a dual active-set QP started at the
     unconstrained minimiser, on the solver's own factor, warm-started from the last step's active
-    set one stage on (``qp_iterations``, ``active_constraints`` and ``status`` report it); when no
-    limit is active the input is the unconstrained one. ``limits="clip"`` solves unconstrained
-    and clips the first input into ``[u_min, u_max]``, then into ``u_prev ± du_max``: cheaper, but
-    it plans as if there were no limits. If ``u_{k−1}`` lies so far beyond the box that the rate
+    set one stage on (`qp_iterations`, `active_constraints` and `status` report it); when no
+    limit is active the input is the unconstrained one. `limits="clip"` solves unconstrained
+    and clips the first input into `[u_min, u_max]`, then into `u_prev ± du_max`: cheaper, but
+    it plans as if there were no limits. If `u_{k−1}` lies so far beyond the box that the rate
     limit cannot bring it back in one step, the box is widened stage by stage to the nearest
-    reachable input and that problem solved exactly (``status == "relaxed"``).
+    reachable input and that problem solved exactly (`status == "relaxed"`).
 
     Parameters
     ----------
     model : LinearModel, MovingSlide or model object
-        The prediction model. Any object with ``nx``, ``nu``, ``c`` (ny, nx) and
-        ``linearize(x, ts) -> (A_k, B_k)`` (discrete matrices; continuous ``(A_c, B_c)``,
-        discretised by zero-order hold, when the object has ``continuous = True``) works;
-        ``MovingSlide`` is re-linearised in Rust, a Python model costs one Python call per step.
+        The prediction model. Any object with `nx`, `nu`, `c` (ny, nx) and
+        `linearize(x, ts) -> (A_k, B_k)` (discrete matrices; continuous `(A_c, B_c)`, discretised by
+        zero-order hold, when the object has `continuous = True`) works; `MovingSlide` is re-
+        linearised in Rust, a Python model costs one Python call per step.
     horizon : int
-        Prediction horizon ``N >= 1`` [steps].
+        Prediction horizon `N >= 1` [steps].
     ts : float
-        Sample time [s], positive and finite (passed to ``model.linearize``).
+        Sample time [s], positive and finite (passed to `model.linearize`).
     qy : array_like, shape (ny, ny)
         Quadratic output weight, symmetric positive semi-definite: the weight of an untuned
         controller.
     qu : array_like, shape (nu, nu)
-        Quadratic weight of the input ``u`` (not of ``Δu``), symmetric positive definite.
+        Quadratic weight of the input `u` (not of `Δu`), symmetric positive definite.
     tuning : CovarianceTuning, optional
-        Tunes ``Qy`` on line (see above); default none (``Qy = qy`` throughout).
+        Tunes `Qy` on line (see above); default none (`Qy = qy` throughout).
     solver : {"qr", "riccati"}
-        Stacked least squares on square-root weights (robust to ``Qy/Qu`` ratios far beyond
-        1e12) or the backward Riccati recursion (O(N), refuses stages whose ``Qu + BᵀPB`` is
-        too ill-conditioned); both give the same ``u_k``.
+        Stacked least squares on square-root weights (robust to `Qy/Qu` ratios far beyond
+        1e12) or the backward Riccati recursion (O(N), refuses stages whose `Qu + BᵀPB` is
+        too ill-conditioned); both give the same `u_k`.
     qf : array_like, shape (nx, nx), optional
         Quadratic terminal-state weight, symmetric positive semi-definite (default none).
     u_min, u_max : float or array_like (nu,), optional
-        Bounds on every input of the horizon (a float: the same for every input; ``±inf``:
-        none); ``u_min <= u_max``.
+        Bounds on every input of the horizon (a float: the same for every input; `±inf`:
+        none); `u_min <= u_max`.
     du_max : float or array_like (nu,), optional
-        Rate limits ``|u_{k+i} − u_{k+i−1}| <= du_max`` on every stage, ``>= 0`` (``inf``:
-        none), with ``u_{k−1}`` the input applied at the previous step.
+        Rate limits `|u_{k+i} − u_{k+i−1}| <= du_max` on every stage, `>= 0` (`inf`:
+        none), with `u_{k−1}` the input applied at the previous step.
     qdu : array_like, shape (nu, nu), optional
-        Quadratic weight of the increment ``Δu_{k+i} = u_{k+i} − u_{k+i−1}``, symmetric
+        Quadratic weight of the increment `Δu_{k+i} = u_{k+i} − u_{k+i−1}`, symmetric
         positive semi-definite (default none).
     limits : {"exact", "clip"}
-        ``"exact"`` (default): minimise ``J`` under the limits over the whole horizon (both
-        solvers); ``"clip"``: solve unconstrained and clip the first input into the box, then
-        into ``u_prev ± du_max``.
+        `"exact"` (default): minimise `J` under the limits over the whole horizon (both
+        solvers); `"clip"`: solve unconstrained and clip the first input into the box, then
+        into `u_prev ± du_max`.
     on_invalid : {"raise", "hold"}
-        What :meth:`step` does with a non-finite ``x`` or ``w`` (or a prediction error that
-        overflows): raise ``ValueError``, or return the last input unchanged with
-        ``status == "held"``, leaving ``C̃`` and ``Qy`` as they were.
+        What :meth:`step` does with a non-finite `x` or `w` (or a prediction error that
+        overflows): raise `ValueError`, or return the last input unchanged with
+        `status == "held"`, leaving `C̃` and `Qy` as they were.
 
     Raises
     ------
     ValueError
-        A weight of the wrong shape, not symmetric or not (semi-)definite, ``horizon < 1``,
-        ``ts`` not positive and finite, an unknown ``solver``/``on_invalid``/``limits``,
-        ``u_min > u_max``, ``du_max < 0``, a NaN limit, or a
-        model whose sizes or ``c`` do not fit (the message names the argument). The
+        A weight of the wrong shape, not symmetric or not (semi-)definite, `horizon < 1`,
+        `ts` not positive and finite, an unknown `solver`/`on_invalid`/`limits`,
+        `u_min > u_max`, `du_max < 0`, a NaN limit, or a
+        model whose sizes or `c` do not fit (the message names the argument). The
         core's kinds are :class:`ShapeError` and :class:`NumericalError`.
     TypeError
-        An argument of the wrong type (e.g. ``tuning`` that is not a ``CovarianceTuning``).
+        An argument of the wrong type (e.g. `tuning` that is not a `CovarianceTuning`).
 
     Attributes
     ----------
     status : {"ok", "held", "max_iter", "relaxed"}
-        Outcome of the last step: solved (``"ok"``), held the previous input on NaN/Inf
-        (``"held"``), the constrained solve stopped unconverged (``"max_iter"``: its first input
-        clipped into the limits), or solved with the box widened (``"relaxed"``, see above).
+        Outcome of the last step: solved (`"ok"`), held the previous input on NaN/Inf
+        (`"held"`), the constrained solve stopped unconverged (`"max_iter"`: its first input
+        clipped into the limits), or solved with the box widened (`"relaxed"`, see above).
     limits : {"exact", "clip"}
-        How ``u_min``, ``u_max`` and ``du_max`` enter a step.
+        How `u_min`, `u_max` and `du_max` enter a step.
     qdu, du_max, u_min, u_max : ndarray or None
-        The rate weight (nu, nu) and the limits (nu,), ``None`` where not given.
+        The rate weight (nu, nu) and the limits (nu,), `None` where not given.
     qp_iterations : int
         Iterations of the last exactly constrained solve (0 if no limit was active): its cost.
     active_constraints : list of (int, int, str)
-        ``(stage, input, kind)`` of the limits active at the last exactly constrained solve,
-        ``kind`` one of ``"upper"``, ``"lower"`` (the box) or ``"rate_up"``, ``"rate_down"``.
+        `(stage, input, kind)` of the limits active at the last exactly constrained solve,
+        `kind` one of `"upper"`, `"lower"` (the box) or `"rate_up"`, `"rate_down"`.
 
     See Also
     --------
@@ -674,14 +679,14 @@ class Controller:
 
     Notes
     -----
-    Picklable and copyable (a restored controller continues bit-identically); ``save``/``load``
+    Picklable and copyable (a restored controller continues bit-identically); `save`/`load`
     write and read checkpoints. Not thread-safe: with a native model the GIL serialises calls
-    from several threads; while a step runs a Python model's ``linearize``, a call from another
-    thread raises ``RuntimeError``. A rejected call changes nothing.
+    from several threads; while a step runs a Python model's `linearize`, a call from another
+    thread raises `RuntimeError`. A rejected call changes nothing.
 
     Examples
     --------
-    A double integrator driven to ``y = 1`` with sensor noise, the weight tuned on line:
+    A double integrator driven to `y = 1` with sensor noise, the weight tuned on line:
 
     >>> import numpy as np
     >>> import mpctune as mt
@@ -695,7 +700,7 @@ class Controller:
     >>> round(float(x[0]), 2), ctrl.steps, ctrl.covariance.shape, ctrl.status
     (1.0, 100, (1, 1), 'ok')
 
-    The same plant asked for the step with ``|u| <= 0.5``: the limit binds over most of the
+    The same plant asked for the step with `|u| <= 0.5`: the limit binds over most of the
     horizon, and the returned input is the bound:
 
     >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-4 * np.eye(1), u_min=-0.5, u_max=0.5)
@@ -734,39 +739,38 @@ class Controller:
         u_prev: ArrayLike | None = None,
         prediction_error: ArrayLike | None = None,
     ) -> _Array:
-        """One control step: the input ``u_k`` for the measured state ``x`` and the reference ``w``.
+        """One control step: the input `u_k` for the measured state `x` and the reference `w`.
 
         Parameters
         ----------
         x : array_like, shape (nx,)
-            Measured (or estimated) state ``x_k``.
+            Measured (or estimated) state `x_k`.
         w : array_like, shape (N, ny) or (ny,)
-            Output reference ``w_{k+1..k+N}`` over the horizon, or one row held over it.
+            Output reference `w_{k+1..k+N}` over the horizon, or one row held over it.
         a, b : array_like, optional
-            The model of this step, ``A_k`` (nx, nx) and ``B_k`` (nx, nu), instead of
-            ``model.linearize(x, ts)`` (a linear time-varying model supplied by the caller); both
+            The model of this step, `A_k` (nx, nx) and `B_k` (nx, nu), instead of
+            `model.linearize(x, ts)` (a linear time-varying model supplied by the caller); both
             or neither.
         u_prev : array_like, shape (nu,), optional
             The input actually applied at the previous step, if it differs from the one returned
-            (saturated, overridden): the prediction error, the rate limit ``du_max`` and the rate
-            weight ``qdu`` then use it (default ``last_input``).
+            (saturated, overridden): the prediction error, the rate limit `du_max` and the rate
+            weight `qdu` then use it (default `last_input`).
         prediction_error : array_like, shape (ny,), optional
-            The prediction error ``e_k`` to tune with instead of the one formed from ``x``, e.g.
-            the innovation of a Kalman filter (``kf.innovation``); a given error enters the
-            covariance filter at every step, the first included. NaN/Inf counts as an invalid
-            measurement.
+            The prediction error `e_k` to tune with instead of the one formed from `x`, e.g. the
+            innovation of a Kalman filter (`kf.innovation`); a given error enters the covariance
+            filter at every step, the first included. NaN/Inf counts as an invalid measurement.
 
         Returns
         -------
         ndarray, shape (nu,)
-            ``u_k``: with ``limits="exact"`` the first input of the constrained optimum, with
-            ``"clip"`` the unconstrained one clipped into ``[u_min, u_max]``, then into
-            ``u_prev ± du_max``.
+            `u_k`: with `limits="exact"` the first input of the constrained optimum, with
+            `"clip"` the unconstrained one clipped into `[u_min, u_max]`, then into
+            `u_prev ± du_max`.
 
         Raises
         ------
         ValueError
-            A wrong shape or non-finite value (with ``on_invalid="raise"``), naming the argument;
+            A wrong shape or non-finite value (with `on_invalid="raise"`), naming the argument;
             :class:`NumericalError` from the solve. The controller is then exactly as before.
 
         Examples
@@ -783,16 +787,16 @@ class Controller:
         """Back to the state right after construction."""
     @property
     def qy(self) -> _Array:
-        """Quadratic ``Qy`` used by the last solve (the untuned ``qy`` before the first step)."""
+        """Quadratic `Qy` used by the last solve (the untuned `qy` before the first step)."""
     @property
     def covariance(self) -> _Array | None:
-        """Filtered output covariance ``C̃`` (ny, ny), or ``None`` when untuned."""
+        """Filtered output covariance `C̃` (ny, ny), or `None` when untuned."""
     @property
     def prediction(self) -> _Array:
-        """Last prediction ``ŷ_{k+1..k+N}`` (N, ny)."""
+        """Last prediction `ŷ_{k+1..k+N}` (N, ny)."""
     @property
     def prediction_error(self) -> _Array:
-        """Last prediction error ``e_k`` (ny,); zeros before the second step."""
+        """Last prediction error `e_k` (ny,); zeros before the second step."""
     @property
     def last_input(self) -> _Array:
         """The input returned by the last step (nu,); zeros before the first."""
@@ -800,51 +804,50 @@ class Controller:
     def status(self) -> Literal["ok", "held", "max_iter", "relaxed"]:
         """Outcome of the last step.
 
-        ``"ok"`` solved (with its limits, exactly); ``"held"`` met NaN/Inf and held the previous
-        input; ``"max_iter"`` the constrained solve stopped before its optimality conditions held
-        (its iteration cap ``5·N·nu + 50``, or a dual step without bound, which only rounding
-        allows) and the first input of its last iterate was clipped into the limits; ``"relaxed"``
-        the previous input lies beyond ``[u_min, u_max]`` by more than the rate limit recovers in
+        `"ok"` solved (with its limits, exactly); `"held"` met NaN/Inf and held the previous
+        input; `"max_iter"` the constrained solve stopped before its optimality conditions held
+        (its iteration cap `5·N·nu + 50`, or a dual step without bound, which only rounding
+        allows) and the first input of its last iterate was clipped into the limits; `"relaxed"`
+        the previous input lies beyond `[u_min, u_max]` by more than the rate limit recovers in
         one step, so the box was widened stage by stage to the nearest reachable input and that
         problem solved exactly.
         """
     @property
     def limits(self) -> Literal["exact", "clip"]:
-        """How ``u_min``, ``u_max`` and ``du_max`` enter a step."""
+        """`"exact"` or `"clip"`: how `u_min`, `u_max` and `du_max` enter a step."""
     @property
     def qdu(self) -> _Array | None:
-        """Rate weight ``Qdu`` (nu, nu), or ``None``."""
+        """Rate weight `Qdu` (nu, nu), or `None`."""
     @property
     def du_max(self) -> _Array | None:
-        """Rate limits (nu,), or ``None``."""
+        """Rate limits `du_max` (nu,), or `None`."""
     @property
     def u_min(self) -> _Array | None:
-        """Lower input limits (nu,), or ``None``."""
+        """Lower input limits `u_min` (nu,), or `None`."""
     @property
     def u_max(self) -> _Array | None:
-        """Upper input limits (nu,), or ``None``."""
+        """Upper input limits `u_max` (nu,), or `None`."""
     @property
     def qp_iterations(self) -> int:
         """Iterations of the last exactly constrained solve (0 if no limit was active)."""
     @property
     def active_constraints(self) -> list[tuple[int, int, str]]:
-        """Limits active at the last exactly constrained solve, ``(stage, input, kind)``.
-
-        ``kind`` is ``"upper"``/``"lower"`` (the box; at stage 0 the box met with the rate
-        interval ``u_prev ± du_max``) or ``"rate_up"``/``"rate_down"`` (stages >= 1).
+        """Limits active at the last exactly constrained solve: a list of
+        `(stage, input, kind)`, kind `"upper"`, `"lower"` (the box; at stage 0 the box met with
+        the rate interval `u_prev ± du_max`) or `"rate_up"`, `"rate_down"` (stages >= 1).
         """
     @property
     def model(self) -> Any:
         """The model object."""
     @property
     def tuning(self) -> CovarianceTuning | None:
-        """The tuning parameters, or ``None``."""
+        """The tuning parameters, or `None`."""
     @property
     def horizon(self) -> int:
-        """Horizon ``N``."""
+        """Horizon `N`."""
     @property
     def ts(self) -> float:
-        """Sample time ``Ts`` [s]."""
+        """Sample time `Ts` [s]."""
     @property
     def nx(self) -> int:
         """Number of states."""
@@ -856,45 +859,73 @@ class Controller:
         """Number of outputs."""
     @property
     def solver(self) -> Literal["qr", "riccati"]:
-        """``"qr"`` or ``"riccati"``."""
+        """`"qr"` or `"riccati"`."""
     @property
     def on_invalid(self) -> Literal["raise", "hold"]:
-        """``"raise"`` or ``"hold"``."""
+        """`"raise"` or `"hold"`."""
     @property
     def steps(self) -> int:
-        """Steps since construction or ``reset()``."""
+        """Steps since construction or `reset()`."""
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
-        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        """Pickle support: `(Controller._from_state, (payload,))`, the payload a versioned dict of
+        the constructor arguments (the model object itself included) and the evolving state.
+        """
     @classmethod
     def _from_state(cls, state: Any) -> Controller:
-        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+        """A controller from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
     def save(self, path: str | os.PathLike[str]) -> None:
-        """Write a checkpoint to ``path`` atomically (temporary file + ``os.replace``)."""
+        """Write a checkpoint of this controller to `path`, atomically.
+
+        The file is a header line and the pickle of the controller (configuration, model and
+        tuning state); it is written to a temporary file in the same directory and renamed over
+        `path`, so a crash never leaves a partial checkpoint.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+        """
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> Controller:
-        """Read a checkpoint written by ``save``; ``ValueError`` if foreign or corrupt."""
+        """Read a checkpoint written by `save`; the controller continues bit-identically.
+
+        A checkpoint is a pickle: load only files you trust.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+
+        Returns
+        -------
+        Controller
+
+        Raises
+        ------
+        ValueError
+            If the file is not a checkpoint of this class, or is corrupt.
+        """
 
 @final
 class KalmanFilter:
-    """Kalman filter on the controller's model: the estimate ``x̂_k`` from ``y = C x + v``.
+    """Kalman filter on the controller's model: the estimate `x̂_k` from outputs `y = C x + v`.
 
-    The model is ``x_{k+1} = A_k x_k + B_k u_k + w_k``, ``y_k = C x_k + v_k`` with
-    ``w ~ N(0, q)``, ``v ~ N(0, r)``, ``C`` the model's output matrix and ``(A_k, B_k)`` the
-    model's discretisation at the previous estimate ``x̂_{k−1}`` (the same ``(A_k, B_k)`` a
-    ``Controller`` on this model uses). Each ``update(y, u_prev)`` predicts
-    ``x̂⁻ = A x̂_{k−1} + B u_prev``, ``P⁻ = A P Aᵀ + q``, then corrects with the innovation
-    ``e_k = y − C x̂⁻`` (the paper's prediction error ``e_k = y_k − f(u_{k−1}, x_{k−1})``):
-    ``K = P⁻Cᵀ(C P⁻ Cᵀ + r)⁻¹``, ``x̂_k = x̂⁻ + K e_k`` and the Joseph form
-    ``P = (I − K C) P⁻ (I − K C)ᵀ + K r Kᵀ``. The **first** update after construction or
-    ``reset()`` corrects the prior ``x0``, ``p0`` only (``u_prev`` is checked, not used).
+    The model is `x_{k+1} = A_k x_k + B_k u_k + w_k`, `y_k = C x_k + v_k` with
+    `w ~ N(0, q)`, `v ~ N(0, r)`, `C` the model's output matrix and `(A_k, B_k)` the model's
+    discretisation at the previous estimate `x̂_{k−1}` (the same `(A_k, B_k)` a `Controller` on
+    this model uses; fixed for a `LinearModel`). Each `update(y, u_prev)` predicts
+    `x̂⁻ = A x̂_{k−1} + B u_prev`, `P⁻ = A P Aᵀ + q`, then corrects with the innovation
+    `e_k = y − C x̂⁻` (the paper's prediction error `e_k = y_k − f(u_{k−1}, x_{k−1})`):
+    `K = P⁻Cᵀ(C P⁻ Cᵀ + r)⁻¹`, `x̂_k = x̂⁻ + K e_k`, and the Joseph form
+    `P = (I − K C) P⁻ (I − K C)ᵀ + K r Kᵀ`, so that `P` stays symmetric PSD. The **first**
+    update after construction or `reset()` corrects the prior `x0`, `p0` only (no prediction:
+    `u_prev` is checked but not used).
 
     Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
 
     Parameters
     ----------
     model : LinearModel, MovingSlide or model protocol object
-        As for ``Controller``; a Python model's ``linearize(x̂_{k−1}, ts)`` is called at every
-        update from the second on.
+        As for `Controller`: a Python object with `nx`, `nu`, `c` and `linearize(x, ts)` is
+        called at every update (from the second on) with `x̂_{k−1}`.
     ts : float
         Sample time [s], positive and finite.
     q : array_like, shape (nx, nx)
@@ -904,35 +935,54 @@ class KalmanFilter:
     x0 : array_like, shape (nx,), optional
         Prior mean (default zeros).
     p0 : array_like, shape (nx, nx), optional
-        Prior covariance, symmetric PSD (default the identity); not with ``steady=True``.
+        Prior covariance, symmetric PSD (default the identity); not with `steady=True`.
     steady : bool, optional
-        The fixed gain ``K∞ = X Cᵀ(C X Cᵀ + r)⁻¹`` of the stabilising DARE solution ``X``
-        (structured doubling to a relative step of 1e-13, residual checked); ``p`` is then
-        the constant a-posteriori covariance. ``LinearModel`` only.
+        Use the fixed gain `K∞ = X Cᵀ(C X Cᵀ + r)⁻¹` of the stabilising DARE solution `X`
+        (a-priori covariance; structured doubling to a relative step of 1e-13, residual checked);
+        `p` is then the constant a-posteriori covariance. `LinearModel` only.
+
+    Attributes
+    ----------
+    x : ndarray, shape (nx,)
+        Estimate `x̂_k` (`x0` before the first update).
+    p : ndarray, shape (nx, nx)
+        Covariance of `x̂_k`.
+    innovation : ndarray, shape (ny,)
+        `e_k = y_k − C x̂⁻_k` of the last update (zeros before the first).
+    gain : ndarray, shape (nx, ny)
+        `K_k` of the last update (zeros before the first; `K∞` when steady).
+    steps : int
+        Updates since construction or `reset()`.
 
     Raises
     ------
     ValueError
-        Naming the argument: a wrong shape (``ShapeError``), NaN/Inf, ``q``/``p0`` not
-        symmetric PSD, ``r`` not symmetric PD, ``ts`` not positive; ``steady=True`` with a
-        state-dependent model or a DARE without stabilising solution.
+        Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`p0` not symmetric PSD,
+        `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model or a
+        DARE without stabilising solution (`(A, C)` not detectable).
     TypeError
         A model without the protocol, or a non-numeric argument.
 
     Notes
     -----
-    A rejected call changes nothing; an update allocates only the returned array. Picklable
-    and copyable (a restored filter continues bit-identically). Not thread-safe, like
-    ``Controller``.
+    A rejected call changes nothing. Picklable and copyable (a restored filter continues
+    bit-identically). Not thread-safe, like `Controller`.
 
     Examples
     --------
+    A double integrator measured by its position:
+
     >>> import numpy as np
     >>> import mpctune as mt
     >>> m = mt.LinearModel([[1, 0.1], [0, 1]], [[0.005], [0.1]], [[1, 0]])
     >>> kf = mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]])
     >>> kf.update([0.5], [0.0]).round(4).tolist()  # corrects the prior x0 = 0, p0 = I
     [0.495, 0.0]
+    >>> x_hat = kf.update([0.52], [0.0])  # predicts with u_prev, then corrects
+    >>> kf.steps, kf.innovation.round(4).tolist()
+    (2, [0.025])
+    >>> mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]], steady=True).gain.round(4).tolist()
+    [[0.159], [0.0917]]
     """
 
     def __new__(
@@ -954,64 +1004,72 @@ class KalmanFilter:
         a: ArrayLike | None = None,
         b: ArrayLike | None = None,
     ) -> _Array:
-        """One update: measurement ``y`` (ny,), input ``u_prev`` (nu,) → estimate ``x̂_k`` (nx,).
+        """One update: measurement `y` (ny,) and the input `u_prev` (nu,) applied since the last
+        update → the estimate `x̂_k` (nx,).
 
         Parameters
         ----------
         y : array_like, shape (ny,)
-            Measured outputs ``y_k``.
+            Measured outputs `y_k`.
         u_prev : array_like, shape (nu,)
-            The input ``u_{k−1}`` applied since the previous update; checked but not used by
-            the first update.
+            The input `u_{k−1}` applied between the previous measurement and this one; checked
+            but not used by the first update (which corrects the prior only).
         a : array_like, shape (nx, nx), optional
-            ``A`` for the prediction instead of the model's discretisation at ``x̂_{k−1}``
-            (with ``b``, or neither; checked, but not used by the first update).
+            `A` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
+            (with `b`, or neither; checked, but not used by the first update).
         b : array_like, shape (nx, nu), optional
-            ``B`` for the prediction, with ``a``.
+            `B` for the prediction, with `a`.
 
         Returns
         -------
         ndarray, shape (nx,)
-            The estimate ``x̂_k`` (also ``self.x``).
+            The estimate `x̂_k` (also `self.x`).
 
         Raises
         ------
         ValueError
-            Naming the argument; a failed discretisation; a numerical failure. The filter is
-            left unchanged.
+            Naming the argument on a wrong shape or NaN/Inf; a failed model discretisation; a
+            numerical failure. The filter is left unchanged.
+
+        Examples
+        --------
+        >>> import mpctune as mt
+        >>> kf = mt.KalmanFilter(mt.LinearModel([[1.0]], [[1.0]], [[1.0]]), 1.0, [[1.0]], [[1.0]])
+        >>> kf.update([2.0], [0.0]).round(12).tolist()  # prior N(0, 1), measurement 2 ± 1
+        [1.0]
         """
     def reset(self) -> None:
-        """Back to the state right after construction."""
+        """Back to the state right after construction (`x = x0`, `p = p0`, `steps = 0`)."""
     @property
     def x(self) -> _Array:
-        """Estimate ``x̂_k`` (nx,); ``x0`` before the first update."""
+        """Estimate `x̂_k` (nx,); `x0` before the first update."""
     @property
     def p(self) -> _Array:
-        """Covariance ``P_k`` of the estimate (nx, nx)."""
+        """Covariance `P_k` of the estimate (nx, nx)."""
     @property
     def innovation(self) -> _Array:
-        """Innovation ``e_k = y_k − C x̂⁻_k`` (ny,) of the last update; zeros before the first."""
+        """Innovation `e_k = y_k − C x̂⁻_k` (ny,) of the last update; zeros before the first."""
     @property
     def gain(self) -> _Array:
-        """Gain ``K_k`` (nx, ny) of the last update; zeros before the first (``K∞`` if steady)."""
+        """Gain `K_k` (nx, ny) of the last update; zeros before the first (`K∞` when steady)."""
     @property
     def steps(self) -> int:
-        """Updates since construction or ``reset()``."""
+        """Updates since construction or `reset()`."""
     @property
     def model(self) -> Any:
         """The model object."""
     @property
     def ts(self) -> float:
-        """Sample time ``Ts`` [s]."""
+        """Sample time `Ts` [s]."""
     @property
     def q(self) -> _Array:
-        """Process covariance ``q`` (nx, nx)."""
+        """Process covariance `q` (nx, nx)."""
     @property
     def r(self) -> _Array:
-        """Measurement covariance ``r`` (ny, ny)."""
+        """Measurement covariance `r` (ny, ny)."""
     @property
     def steady(self) -> bool:
-        """Whether the gain is the fixed DARE gain ``K∞``."""
+        """Whether the gain is the fixed DARE gain `K∞`."""
     @property
     def nx(self) -> int:
         """Number of states."""
@@ -1022,23 +1080,25 @@ class KalmanFilter:
     def ny(self) -> int:
         """Number of outputs."""
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
-        """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        """Pickle support: `(KalmanFilter._from_state, (payload,))`, a versioned dict of the
+        constructor arguments (the model object included) and the evolving state.
+        """
     @classmethod
     def _from_state(cls, state: Any) -> KalmanFilter:
-        """Rebuild from a ``__reduce__`` payload; ``ValueError`` if foreign or corrupt."""
+        """A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
 
 def calibrate_phi(errors: ArrayLike) -> float:
-    """The scale ``φ = ny / mean_k(e_kᵀ e_k)`` from nominal prediction errors.
+    """The scale `φ = ny / mean_k(e_kᵀ e_k)` from nominal prediction errors.
 
-    With this ``φ`` the filtered covariance ``C̃`` has mean trace ``ny`` on errors like these, so
-    that the tuned ``Qy`` sits at its nominal level in calm operation (DESIGN §2.6). Record the
-    errors with a fixed weight and nominal noise only (e.g. a log's ``"prediction_error"``, the
+    With this `φ` the filtered covariance `C̃` has mean trace `ny` on errors like these, so
+    that the tuned `Qy` sits at its nominal level in calm operation (DESIGN §2.6). Record the
+    errors with a fixed weight and nominal noise only (e.g. a log's `"prediction_error"`, the
     start-up dropped).
 
     Parameters
     ----------
     errors : array_like, shape (M, ny)
-        One-step prediction errors ``e_k``.
+        One-step prediction errors `e_k`.
 
     Returns
     -------
@@ -1047,7 +1107,7 @@ def calibrate_phi(errors: ArrayLike) -> float:
     Raises
     ------
     ValueError
-        ``errors`` empty, not 2-D, non-finite, or all zero, naming ``errors``.
+        `errors` empty, not 2-D, non-finite, or all zero, naming `errors`.
 
     Examples
     --------
@@ -1069,65 +1129,65 @@ def closed_loop(
     x0: ArrayLike | None = None,
     substeps: int | None = None,
 ) -> _Log:
-    """One closed-loop run of a copy of ``controller`` on ``plant``, with measurement noise.
+    """One closed-loop run of a copy of `controller` on `plant`, with measurement noise.
 
-    The copy is reset first; ``controller`` itself is left untouched (its ``steps``,
-    ``covariance`` and so on are as before the call; a Python model is shared by the copy, not
-    copied). For ``k = 0..T−1``::
+    The copy is reset first; `controller` itself is left untouched (its `steps`,
+    `covariance` and so on are as before the call; a Python model is shared by the copy, not
+    copied). For `k = 0..T−1`::
 
         x_meas[k] = x[k] + noise[k]
         u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
         x[k+1]    = plant step from x[k] under u[k] held over ts
 
-    with ``ts = controller.ts`` and ``N = controller.horizon``. The plant step is RK4 with
-    ``substeps`` steps for a ``MovingSlide``, the exact ``A x + B u`` for a ``LinearModel``, and
-    ``plant.step(x, u, ts)`` for any other object (or, when it has no ``step``,
-    ``plant.simulate_step(x, u, ts, substeps)``, as the twin robot).
+    with `ts = controller.ts` and `N = controller.horizon`. The plant step is RK4 with
+    `substeps` steps for a `MovingSlide`, the exact `A x + B u` for a `LinearModel`, and
+    `plant.step(x, u, ts)` for any other object (or, when it has no `step`,
+    `plant.simulate_step(x, u, ts, substeps)`, as the twin robot).
     :func:`mpctune.reference.closed_loop` is the same loop in NumPy.
 
     Parameters
     ----------
     plant : MovingSlide, LinearModel or plant object
         The simulated plant (may differ from the controller's model: model mismatch), with
-        the controller's ``nx`` states and ``nu`` inputs. A Python plant costs one call per step
-        and must return a finite ``(nx,)`` array.
+        the controller's `nx` states and `nu` inputs. A Python plant costs one call per step
+        and must return a finite `(nx,)` array.
     controller : Controller
         Copied; the copy is driven.
     reference : array_like, shape (>= T+N, ny)
-        ``reference[k]`` is the output reference at ``t_k = k·ts``; rows after ``T+N`` are not
+        `reference[k]` is the output reference at `t_k = k·ts`; rows after `T+N` are not
         read.
     noise : array_like, shape (T, nx), optional
-        The measurement noise; its rows set the number of steps ``T``. Or give ``noise_std``
-        and ``seed``.
+        The measurement noise; its rows set the number of steps `T`. Or give `noise_std`
+        and `seed`.
     noise_std : array_like, shape (T, nx), optional
-        Standard deviation of Gaussian noise drawn with ``seed`` (ChaCha8; the same draws as
+        Standard deviation of Gaussian noise drawn with `seed` (ChaCha8; the same draws as
         :func:`measurement_noise`).
     seed : int, optional
-        Seed of the noise drawn from ``noise_std``.
+        Seed of the noise drawn from `noise_std`.
     x0 : array_like, shape (nx,), optional
-        Initial true state; default ``[reference[0], 0, …]`` (needs ``nx >= ny``).
+        Initial true state; default `[reference[0], 0, …]` (needs `nx >= ny`).
     substeps : int, optional
         Integrator sub-steps of a continuous-time plant per sample (default 10).
 
     Returns
     -------
     dict of ndarray
-        ``"t"`` (T,), ``"x"`` (T+1, nx) true states, ``"x_meas"`` (T, nx), ``"w"`` (T, ny),
-        ``"u"`` (T, nu), ``"qy"`` (T, ny, ny) the ``Qy`` of each step, ``"covariance"``
-        (T, ny, ny) ``C̃`` after each step (zeros untuned), ``"prediction_error"`` (T, ny).
+        `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx), `"w"` (T, ny),
+        `"u"` (T, nu), `"qy"` (T, ny, ny) the `Qy` of each step, `"covariance"`
+        (T, ny, ny) `C̃` after each step (zeros untuned), `"prediction_error"` (T, ny).
         :func:`mpctune.plots.plot_run` draws it.
 
     Raises
     ------
     ValueError
         Naming the argument: shapes that do not fit the controller (a plant of other
-        sizes, a reference shorter than ``T+N`` rows), both or neither of ``noise`` and
-        ``noise_std``, a missing ``seed``; or a run that fails at step ``k``, of the failure's
+        sizes, a reference shorter than `T+N` rows), both or neither of `noise` and
+        `noise_std`, a missing `seed`; or a run that fails at step `k`, of the failure's
         class (e.g. :class:`NumericalError`), its message prefixed by
-        ``"controller: step k failed: "`` or ``"plant: step k failed: "``. Any other exception
+        `"controller: step k failed: "` or `"plant: step k failed: "`. Any other exception
         of a Python model or plant propagates as it is (that context added as a note).
     TypeError
-        ``plant`` of no kind above, or ``controller`` not a ``Controller``.
+        `plant` of no kind above, or `controller` not a `Controller`.
 
     Examples
     --------
@@ -1162,9 +1222,9 @@ def closed_loop_many(
 ) -> list[_Log]:
     """One :func:`closed_loop` per seed, in parallel (rayon threads, GIL released).
 
-    Result ``i`` equals `closed_loop(plant, controller, reference, noise_std=noise_std,
-    seed=seeds[i], ...)`` bit for bit, whatever ``threads` is. Each run uses its own copy of
-    the controller: ``controller`` is left untouched. A Python model or plant is shared by the
+    Result `i` equals `closed_loop(plant, controller, reference, noise_std=noise_std,
+    seed=seeds[i], ...)` bit for bit, whatever `threads` is. Each run uses its own copy of
+    the controller: `controller` is left untouched. A Python model or plant is shared by the
     runs (each call holds the GIL), so only a stateless one keeps the runs independent.
 
     Parameters
@@ -1172,7 +1232,7 @@ def closed_loop_many(
     plant, controller, reference, x0, substeps
         As :func:`closed_loop`.
     noise_std : array_like, shape (T, nx)
-        Noise standard deviation per step; its rows set ``T``.
+        Noise standard deviation per step; its rows set `T`.
     seeds : list of int
         One run per seed.
     threads : int, optional
@@ -1181,7 +1241,7 @@ def closed_loop_many(
     Returns
     -------
     list of dict
-        The logs, in the order of ``seeds``.
+        The logs, in the order of `seeds`.
 
     Raises
     ------
@@ -1202,15 +1262,15 @@ def closed_loop_many(
     """
 
 def measurement_noise(noise_std: ArrayLike, seed: int) -> _Array:
-    """The measurement noise that :func:`closed_loop` draws for ``noise_std`` and ``seed``.
+    """The measurement noise that :func:`closed_loop` draws for `noise_std` and `seed`.
 
-    Gaussian, ChaCha8 stream seeded with ``seed``: the same samples on every platform, so that
+    Gaussian, ChaCha8 stream seeded with `seed`: the same samples on every platform, so that
     another simulator (e.g. :func:`mpctune.reference.closed_loop`) can be fed the core's noise.
 
     Parameters
     ----------
     noise_std : array_like, shape (T, nx)
-        Standard deviation per step and state, ``>= 0``.
+        Standard deviation per step and state, `>= 0`.
     seed : int
 
     Returns
@@ -1220,7 +1280,7 @@ def measurement_noise(noise_std: ArrayLike, seed: int) -> _Array:
     Raises
     ------
     ValueError
-        Negative or non-finite ``noise_std``, naming it.
+        Negative or non-finite `noise_std`, naming it.
 
     Examples
     --------
@@ -1242,4 +1302,6 @@ def _noop(
     u_prev: object | None = None,
     prediction_error: object | None = None,
 ) -> None:
-    """Empty function with ``Controller.step``'s signature (call-overhead benchmark only)."""
+    """An empty function with `Controller.step`'s signature, so that `benches/compare.py` can
+    measure the binding's call overhead against it in the same run (issue 14). Hidden.
+    """

@@ -14,10 +14,10 @@ use super::convert::{
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
+use crate::models::AnyModel;
 use crate::mpc::controller::{
     Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
 };
-use crate::models::AnyModel;
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 ///
@@ -527,7 +527,7 @@ impl PyController {
 
     /// Limits active at the last exactly constrained solve: a list of
     /// `(stage, input, kind)`, kind `"upper"`, `"lower"` (the box; at stage 0 the box met with
-    /// the rate interval) or `"rate_up"`, `"rate_down"` (stages >= 1).
+    /// the rate interval `u_prev ± du_max`) or `"rate_up"`, `"rate_down"` (stages >= 1).
     #[getter]
     fn active_constraints(&self) -> Vec<(usize, usize, &'static str)> {
         self.inner.active_constraints().collect()
@@ -555,7 +555,7 @@ impl PyController {
         Ok((ctor, (this.payload(py)?,)))
     }
 
-    /// A controller from a [`__reduce__`] payload; a foreign or corrupt one is a `ValueError`.
+    /// A controller from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
     #[classmethod]
     fn _from_state(cls: &Bound<'_, PyType>, state: &Bound<'_, PyAny>) -> PyResult<Self> {
         let py = cls.py();

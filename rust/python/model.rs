@@ -579,7 +579,7 @@ impl PyMovingSlide {
     fn slider_friction(&self) -> f64 {
         self.inner.params().slider_friction
     }
-    /// Drive force limit [N].
+    /// Drive force limit [N] (`inf`: none).
     #[getter]
     fn force_limit(&self) -> f64 {
         self.inner.params().force_limit
@@ -599,7 +599,7 @@ impl PyMovingSlide {
     fn ny(&self) -> usize {
         3
     }
-    /// `C = [I₃ 0]`.
+    /// `C = [I₃ 0]` (3 × 6).
     #[getter]
     fn c<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         mat_to_py(py, Model::c(&self.inner).as_ref())
@@ -665,7 +665,7 @@ impl PyMovingSlide {
         stack3(py, m, |i| self.inner.mass_matrix(&row3(&v, i)))
     }
 
-    /// Acceleration `ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4).
+    /// `ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4).
     fn acceleration<'py>(
         &self,
         py: Python<'py>,

@@ -298,6 +298,18 @@ def test_payload_carries_format_and_version(lib):
         assert obj.__reduce__()[1][0]["version"] == 1
 
 
+@pytest.mark.parametrize("lib", [mt, ref], ids=["core", "twin"])
+def test_payload_from_before_the_constraints_restores_alike(lib):
+    """A payload without ``qdu``, ``du_max`` and ``limits`` (written before the constraints)
+    meant clipping: both backends restore it with ``limits="clip"`` and no rate terms."""
+    ctrl = lib.Controller(double_integrator(lib), 5, 0.1, np.eye(1), np.eye(1), u_max=0.5)
+    ctor, payload = _payload(ctrl)
+    for key in ("qdu", "du_max", "limits"):
+        del payload["config"][key]
+    old = ctor(payload)
+    assert (old.limits, old.qdu, old.du_max) == ("clip", None, None)
+
+
 def _corruptions(lib):
     """(label, mutate(payload)) pairs that a restore must reject."""
     core = lib is mt

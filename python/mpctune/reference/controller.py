@@ -614,7 +614,9 @@ class Controller:
         cfg = field(d, _FORMAT, "config")
         st = field(d, _FORMAT, "state")
         keys = ("qf", "tuning", "solver", "u_min", "u_max", "on_invalid")
-        later = {"qdu": None, "du_max": None, "limits": "exact"}  # absent from older payloads
+        # Absent from payloads written before the constraints: no rate terms, and the limits
+        # clipped (as the core restores them).
+        later = {"qdu": None, "du_max": None, "limits": "clip"}
         ctrl = cls(
             field(d, _FORMAT, "model"),
             *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),

@@ -1,17 +1,23 @@
 """Receding-horizon controller with optional on-line ``Qy`` tuning (DESIGN §2, §5).
 
-Order within step ``k`` (DESIGN §2.6):
+A step runs the core's stages under the core's names (``Controller::step`` in
+``rust/mpc/controller.rs``; DESIGN §2.6):
 
-1. ``A_k, B_k = model.linearize(x_k, ts)`` (or the caller's ``a=``, ``b=``);
-2. if tuned and a previous step exists:
-   ``e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1})`` and
-   ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ``;
-3. ``Qy = penalisation(C̃_k)`` if tuned (the first step uses ``C̃_0 = d₀ I``), else ``qy``;
-4. minimise the criterion of §2.3 (+ ``x_{k+N}ᵀ Qf x_{k+N}``, + ``Σ Δu_iᵀ Qdu Δu_i``) by QR
-   or Riccati; with ``limits="exact"`` under the box and rate limits over the whole horizon
-   (:mod:`.qp`), with ``limits="clip"`` unconstrained; ``u_k`` = first block clipped into
-   ``[u_min, u_max]``, then into ``u_prev ± du_max``;
-5. remember ``x_k, u_k, A_k, B_k``.
+1. :meth:`~Controller._check_step`: shapes; NaN/Inf in a measurement → ``on_invalid``;
+2. :meth:`~Controller._stage_model` (the core's ``model``): ``A_k, B_k =
+   model.linearize(x_k, ts)`` (or the caller's ``a=``, ``b=``);
+3. :meth:`~Controller._prediction_error`: ``e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1}
+   u_{k-1})`` once a previous step exists (or the given one);
+4. :meth:`~Controller._penalise`: if tuned ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ`` and
+   ``Qy = penalisation(C̃_k)`` (the first step uses ``C̃_0 = d₀ I``), else ``qy``;
+5. :meth:`~Controller._reference`: ``w`` over the horizon;
+6. :meth:`~Controller._solve`: the unconstrained minimiser of the criterion of §2.3
+   (+ ``x_{k+N}ᵀ Qf x_{k+N}``, + ``Σ Δu_iᵀ Qdu Δu_i``) by QR or Riccati;
+7. :meth:`~Controller._constrain`: with ``limits="exact"`` the minimiser under the box and rate
+   limits over the whole horizon (:mod:`.qp`);
+8. :meth:`~Controller._roll_out`: ``u_k`` = first block clipped into ``[u_min, u_max]``, then
+   into ``u_prev ± du_max``, and the prediction ``ŷ``;
+9. :meth:`~Controller._commit`: remember ``x_k, u_k, A_k, B_k`` and the results.
 
 All arguments are validated before anything changes, so a rejected call leaves the
 controller exactly as it was.
@@ -122,6 +128,10 @@ def _as_tuning(tuning):
         raise TypeError(
             f"tuning: expected mpctune.CovarianceTuning or None, found {type(tuning).__name__}"
         ) from None
+
+
+class _Invalid(Exception):
+    """An unusable measurement stops a step before its commit (the core's ``Stop::Invalid``)."""
 
 
 class Controller:
@@ -298,13 +308,34 @@ class Controller:
             self._free.append(True)
 
     def _step(self, x, w, a, b, u_prev, prediction_error=None):
+        """One step by the core's stages (``Controller::step``, ``rust/mpc/controller.rs``),
+        under their names: only the last, :meth:`_commit`, writes the state, so a step that
+        stops anywhere before it changes nothing; an unusable measurement stops it with
+        :class:`_Invalid`, handled by ``on_invalid``."""
+        try:
+            x, w, a, b, u_prev, e_given = self._check_step(x, w, a, b, u_prev, prediction_error)
+            a, b = self._stage_model(x, a, b)
+            e = self._prediction_error(x, u_prev, e_given)
+            cov, qy = self._penalise(e)
+        except _Invalid as stop:
+            return self._invalid(str(stop))
+        w = self._reference(w)
+        u_last = self._u_last if u_prev is None else u_prev
+        u_seq = self._solve(a, b, x, w, qy, u_last)
+        u_seq, status, active, iterations = self._constrain(a, b, x, w, qy, u_last, u_seq)
+        u_k, prediction = self._roll_out(a, b, x, u_seq, u_last)
+        e = np.zeros(self._ny) if e is None else e
+        self._commit(x, a, b, u_k, u_seq, e, cov, qy, prediction, status, active, iterations)
+        return u_k
+
+    def _check_step(self, x, w, a, b, u_prev, prediction_error):
+        """1. Shapes of ``x``, ``w``, ``a``, ``b``, ``u_prev``, ``prediction_error``; NaN/Inf
+        in a measurement is :class:`_Invalid`. Returns them checked, the error or ``None``."""
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
-        # ---- validation (no state is touched until the commit at the end)
         x = check_array("x", x, (nx,), finite=False)
         w = as_real_array("w", w)
         if w.ndim == 1:
             w = check_array("w", w, (ny,), finite=False)
-            w = np.tile(w, (n, 1))
         else:
             w = check_array("w", w, (n, ny), finite=False)
         if (a is None) != (b is None):
@@ -322,74 +353,99 @@ class Controller:
         checked = [("x", x), ("w", w)] + ([("prediction_error", prediction_error)] if given else [])
         bad = [name for name, v in checked if not np.all(np.isfinite(v))]
         if bad:
-            return self._invalid(f"{bad[0]}: contains NaN or Inf")
+            raise _Invalid(f"{bad[0]}: contains NaN or Inf")
+        return x, w, a, b, u_prev, prediction_error
 
-        # (1) model of this step
+    def _stage_model(self, x, a, b):
+        """2. ``A_k``, ``B_k``: the caller's, or the model's at ``x_k`` (discretised if
+        continuous)."""
         if a is None:
+            nx, nu = self._nx, self._nu
             a, b = self._model.linearize(x.copy(), self._ts)
             a = check_array("model.linearize", a, (nx, nx))
             b = check_array("model.linearize", b, (nx, nu))
             a, b = discretize_if_continuous(self._model, a, b, self._ts)
+        return a, b
 
-        # (2) prediction error and covariance filter
+    def _prediction_error(self, x, u_prev, given):
+        """3. ``e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})``, or the given one; ``None``
+        at the first step without a given error (nothing to filter)."""
+        if given is not None:
+            return given.copy()
+        if self._prev is None:
+            return None
+        x_p, u_p, a_p, b_p = self._prev
+        u_used = u_p if u_prev is None else u_prev
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._c @ (x - (a_p @ x_p + b_p @ u_used))
+
+    def _penalise(self, e):
+        """4. ``C̃`` filtered with ``e_k`` (when tuned and an error was formed), then ``Qy``
+        from it (``qy`` when untuned). A non-finite ``e_k`` or ``C̃`` is :class:`_Invalid`."""
         cov = None if self._cov is None else self._cov.copy()
-        if self._prev is None and not given:
-            e = np.zeros(ny)
-        else:
+        if e is not None:
             with np.errstate(over="ignore", invalid="ignore"):
-                if given:
-                    e = prediction_error.copy()
-                else:
-                    x_p, u_p, a_p, b_p = self._prev
-                    u_used = u_p if u_prev is None else u_prev
-                    e = self._c @ (x - (a_p @ x_p + b_p @ u_used))
                 if self._tuning is not None and np.all(np.isfinite(e)):
                     t = self._tuning
                     cov = filter_covariance(cov, e, t.forgetting, t.phi, t.attack)
             if not (np.all(np.isfinite(e)) and (cov is None or np.all(np.isfinite(cov)))):
                 # a finite but absurd measurement (this or the previous one)
-                return self._invalid("x: the prediction error overflows (measurement out of range)")
-
-        # (3) penalisation
+                raise _Invalid("x: the prediction error overflows (measurement out of range)")
         if self._tuning is None:
-            qy = self._qy0.copy()
-        else:
-            t = self._tuning
-            qy = penalisation(
-                cov,
-                t.law,
-                t.min_dispersion,
-                exponent=t.exponent,
-                level=t.level,
-                max_dispersion=t.max_dispersion,
-            )
-            if not np.all(np.isfinite(qy)):
-                raise NumericalError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
+            return cov, self._qy0.copy()
+        t = self._tuning
+        qy = penalisation(
+            cov,
+            t.law,
+            t.min_dispersion,
+            exponent=t.exponent,
+            level=t.level,
+            max_dispersion=t.max_dispersion,
+        )
+        if not np.all(np.isfinite(qy)):
+            raise NumericalError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
+        return cov, qy
 
-        # (4) solve (under the limits with limits="exact") and clip
-        u_last = self._u_last if u_prev is None else u_prev
+    def _reference(self, w):
+        """5. ``w`` over the horizon, (N, ny): a single row held over it."""
+        return np.tile(w, (self._n, 1)) if w.ndim == 1 else w
+
+    def _solve(self, a, b, x, w, qy, u_last):
+        """6. The unconstrained minimiser (N, nu): QR or Riccati, or the stacked system with
+        the rate rows by QR."""
         if self._qdu is None:
             solve = solve_qr if self._solver == "qr" else solve_riccati
-            u_seq = solve(a, b, self._c, x, w, qy, self._qu, self._qf)
-        else:  # the stacked system with the rate rows, by QR as solve_qr does
-            m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_last)
-            q_fac, r_fac = np.linalg.qr(m, mode="reduced")
-            u_seq = scipy.linalg.solve_triangular(r_fac, q_fac.T @ r, lower=False).reshape(n, nu)
-        status, active, iterations = "ok", [], 0
+            return solve(a, b, self._c, x, w, qy, self._qu, self._qf)
+        m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_last)
+        q_fac, r_fac = np.linalg.qr(m, mode="reduced")
+        return scipy.linalg.solve_triangular(r_fac, q_fac.T @ r, lower=False).reshape(
+            self._n, self._nu
+        )
+
+    def _constrain(self, a, b, x, w, qy, u_last, u_seq):
+        """7. With exact limits, the minimiser under them from ``u_seq``; returns
+        ``(u_seq, status, active, iterations)``."""
         if self._exact:
-            u_seq, status, active, iterations = self._limited(a, b, x, w, qy, u_last, u_seq)
+            return self._limited(a, b, x, w, qy, u_last, u_seq)
+        return u_seq, "ok", [], 0
+
+    def _roll_out(self, a, b, x, u_seq, u_last):
+        """8. ``u_k = u_0`` clipped into the box, then into ``u_last ± du_max``, and ``ŷ``
+        (N, ny) of the frozen model under ``u_seq``."""
         u_k = np.clip(u_seq[0], self._u_min, self._u_max)
         if self._du_max is not None:
             finite = np.isfinite(self._du_max)
             rate = np.clip(u_k, u_last - self._du_max, u_last + self._du_max)
             u_k = np.where(finite, rate, u_k)
-        prediction = np.zeros((n, ny))  # ŷ = f + G u, by rolling the frozen model forward
+        prediction = np.zeros((self._n, self._ny))  # ŷ = f + G u, by rolling the model forward
         xi = x.copy()
-        for i in range(n):
+        for i in range(self._n):
             xi = a @ xi + b @ u_seq[i]
             prediction[i] = self._c @ xi
+        return u_k, prediction
 
-        # (5) commit
+    def _commit(self, x, a, b, u_k, u_seq, e, cov, qy, prediction, status, active, iterations):
+        """9. The results into the state."""
         self._prev = (x.copy(), u_k.copy(), a.copy(), b.copy())
         self._u_last = u_k.copy()
         self._cov = cov
@@ -401,7 +457,6 @@ class Controller:
         self._active = active
         self._qp_iterations = iterations
         self._steps += 1
-        return u_k
 
     def _limited(self, a, b, x, w, qy, u_prev, u_unc):
         """The minimiser under the limits, from the unconstrained ``u_unc`` (N, nu).

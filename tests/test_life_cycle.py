@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import copy
+import inspect
 import os
 import pickle
 import subprocess
@@ -308,6 +309,18 @@ def test_payload_from_before_the_constraints_restores_alike(lib):
         del payload["config"][key]
     old = ctor(payload)
     assert (old.limits, old.qdu, old.du_max) == ("clip", None, None)
+    payload["config"]["limits"] = None  # None reads as absent
+    assert ctor(payload).limits == "clip"
+
+
+def test_pickled_config_holds_the_constructor_arguments_on_both_backends():
+    """One payload layout of the configuration: the keys are the constructor's parameters after
+    ``model`` (the binding's table ``PARAMS``), on the core and the twin alike."""
+    params = list(inspect.signature(mt.Controller).parameters)
+    assert params == list(inspect.signature(ref.Controller).parameters)
+    for lib in (mt, ref):
+        _, payload = _payload(lib.Controller(double_integrator(lib), 5, 0.1, np.eye(1), np.eye(1)))
+        assert sorted(payload["config"]) == sorted(params[1:]), lib.__name__
 
 
 def _corruptions(lib):

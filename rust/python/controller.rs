@@ -557,7 +557,10 @@ impl PyController {
 
     /// A controller from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
     #[classmethod]
-    fn _from_state(cls: &Bound<'_, PyType>, state: &Bound<'_, PyAny>) -> PyResult<Self> {
+    fn _from_state<'py>(
+        cls: &Bound<'py, PyType>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let py = cls.py();
         let d = open(state, FORMAT)?;
         restoring(py, FORMAT, || {
@@ -566,40 +569,24 @@ impl PyController {
             let cfg = cfg
                 .cast::<PyDict>()
                 .map_err(|_| corrupt(FORMAT, "\"config\" is not a dict"))?;
-            let get = |k: &str| field(cfg, FORMAT, k);
-            let opt = |k: &str| -> PyResult<Option<Bound<'_, PyAny>>> {
-                let v = get(k)?;
-                Ok(if v.is_none() { None } else { Some(v) })
-            };
-            let solver: String = get("solver")?.extract()?;
-            let on_invalid: String = get("on_invalid")?.extract()?;
-            let (tuning, qf, u_min, u_max) =
-                (opt("tuning")?, opt("qf")?, opt("u_min")?, opt("u_max")?);
-            // Added in 0.2 (constraints): absent from older payloads, which meant clipping.
-            let later = |k: &str| -> PyResult<Option<Bound<'_, PyAny>>> {
-                Ok(cfg.get_item(k)?.filter(|v| !v.is_none()))
-            };
-            let (qdu, du_max) = (later("qdu")?, later("du_max")?);
-            let limits: String = match later("limits")? {
-                Some(v) => v.extract()?,
-                None => "clip".into(),
-            };
-            let mut ctrl = Self::new(
-                &model,
-                &get("horizon")?,
-                &get("ts")?,
-                &get("qy")?,
-                &get("qu")?,
-                tuning.as_ref(),
-                &solver,
-                qf.as_ref(),
-                u_min.as_ref(),
-                u_max.as_ref(),
-                &on_invalid,
-                qdu.as_ref(),
-                du_max.as_ref(),
-                &limits,
-            )?;
+            // The constructor's arguments by name, from the one table of them.
+            let kwargs = PyDict::new(py);
+            for (name, absent) in PARAMS {
+                let v = match (cfg.get_item(name)?, absent) {
+                    (Some(v), IfAbsent::Required) => v,
+                    (None, IfAbsent::Required) => field(cfg, FORMAT, name)?,
+                    (Some(v), _) if !v.is_none() => v,
+                    (_, IfAbsent::Str(s)) => pyo3::types::PyString::new(py, s).into_any(),
+                    (_, IfAbsent::NoneValue) => py.None().into_bound(py),
+                };
+                kwargs.set_item(name, v)?;
+            }
+            let obj = cls.call((model,), Some(&kwargs))?;
+            let mut ctrl = obj
+                .cast::<PyController>()
+                .map_err(|_| corrupt(FORMAT, "the class is not a Controller"))?
+                .try_borrow_mut()
+                .map_err(|_| busy("_from_state"))?;
             let st = field(&d, FORMAT, "state")?;
             let st = st
                 .cast::<PyDict>()
@@ -641,7 +628,8 @@ impl PyController {
                 qp_iterations,
             };
             ctrl.inner.set_state(state).map_err(to_py)?;
-            Ok(ctrl)
+            drop(ctrl);
+            Ok(obj)
         })
     }
 
@@ -703,6 +691,38 @@ impl PyController {
 
 /// The `format` of a pickled controller.
 const FORMAT: &str = "mpctune.Controller";
+
+/// What a pickled configuration that lacks a parameter (or holds `None` for it) means.
+#[derive(Clone, Copy)]
+enum IfAbsent {
+    /// The payload is corrupt.
+    Required,
+    /// `None` (the parameter's default).
+    NoneValue,
+    /// This string: what payloads written before the parameter existed meant.
+    Str(&'static str),
+}
+
+/// The constructor's parameters after `model`, in signature order: the keys of the pickled
+/// configuration ([`PyController::payload`] writes them) and the arguments `_from_state` passes
+/// back to the constructor by name, with what an old payload that lacks one means.
+/// `tests/test_life_cycle.py` holds it to the `#[new]` signature and to the twin's payload.
+const PARAMS: [(&str, IfAbsent); 13] = [
+    ("horizon", IfAbsent::Required),
+    ("ts", IfAbsent::Required),
+    ("qy", IfAbsent::Required),
+    ("qu", IfAbsent::Required),
+    ("tuning", IfAbsent::Required),
+    ("solver", IfAbsent::Required),
+    ("qf", IfAbsent::Required),
+    ("u_min", IfAbsent::Required),
+    ("u_max", IfAbsent::Required),
+    ("on_invalid", IfAbsent::Required),
+    // Added with the constraints (0.2): older payloads meant no rate terms and clipping.
+    ("qdu", IfAbsent::NoneValue),
+    ("du_max", IfAbsent::NoneValue),
+    ("limits", IfAbsent::Str("clip")),
+];
 
 /// The error of a call made while another thread is inside a call on the same controller.
 fn busy(what: &str) -> PyErr {

@@ -676,7 +676,7 @@ class Controller:
             field(d, _FORMAT, "model"),
             *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),
             **{k: field(cfg, _FORMAT, k) for k in keys},
-            **{k: cfg.get(k, v) for k, v in later.items()},
+            **{k: v if cfg.get(k) is None else cfg[k] for k, v in later.items()},
         )
         nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
         prev = field(st, _FORMAT, "previous")

@@ -323,11 +323,35 @@ def test_pickled_config_holds_the_constructor_arguments_on_both_backends():
         assert sorted(payload["config"]) == sorted(params[1:]), lib.__name__
 
 
+def test_pickled_state_has_one_layout_on_both_backends():
+    """The twin writes the core's state layout (``ControllerState``): the same keys, shapes
+    and values (up to rounding), the working set as the same row codes."""
+    states = {}
+    for name, lib in BACKENDS.items():
+        ctrl = lib.Controller(
+            double_integrator(lib), 20, 0.1, np.eye(1), 1e-4 * np.eye(1), u_min=-0.5, u_max=0.5
+        )
+        ctrl.step(np.zeros(2), np.ones(1))
+        _, payload = _payload(ctrl)
+        states[name] = payload["state"]
+        restored = type(ctrl)._from_state(copy.deepcopy(payload))
+        assert restored.active_constraints == ctrl.active_constraints, name
+    core, twin = states["core"], states["twin"]
+    assert list(core) == list(twin)
+    assert sorted(core["active"]) == sorted(twin["active"]) and len(core["active"]) == 19
+    for key, value in core.items():
+        if key == "qp_iterations":  # the two QP methods count differently (test_parity)
+            assert isinstance(twin[key], int) and twin[key] > 0
+        elif key in ("status", "steps", "has_prev", "active"):
+            assert twin[key] == value, key
+        else:
+            np.testing.assert_allclose(twin[key], value, rtol=1e-9, atol=1e-12, err_msg=key)
+
+
 def _corruptions(lib):
     """(label, mutate(payload)) pairs that a restore must reject."""
-    core = lib is mt
     cov_key = "covariance"
-    prev_a = ("a_prev",) if core else ("previous", "a")
+    prev_a = ("a_prev",)  # one state layout on both backends
 
     def setter(path, value):
         def mutate(p):
@@ -366,9 +390,9 @@ def _corruptions(lib):
     yield "prev a inf", setter(("state", *prev_a), np.full((6, 6), np.inf))
     yield "prediction", setter(("state", "prediction"), np.zeros(7))
     yield "status", setter(("state", "status"), "broken")
-    if core:
-        yield "steps", setter(("state", "steps"), -1)
-        yield "has_prev", setter(("state", "has_prev"), 1)
+    yield "steps", setter(("state", "steps"), -1)
+    yield "has_prev", setter(("state", "has_prev"), 1)
+    yield "active", setter(("state", "active"), [0])
 
 
 @pytest.mark.parametrize("lib", [mt, ref], ids=["core", "twin"])

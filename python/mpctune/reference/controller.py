@@ -130,6 +130,22 @@ def _as_tuning(tuning):
         ) from None
 
 
+def _active_code(entry, nu):
+    """An active limit ``(stage, input, kind)`` as the core's code ``±(row + 1)`` of its QP row
+    ``row = stage·2nu + (0 box | 1 rate)·nu + input``, ``+`` for an upper bound."""
+    stage, i, kind = entry
+    row = stage * 2 * nu + (kind.startswith("rate")) * nu + i
+    return int(row + 1 if kind in ("upper", "rate_up") else -(row + 1))
+
+
+def _active_of(code, nu):
+    """:func:`_active_code` inverted (``Controller::active_constraints`` of the core)."""
+    r = abs(code) - 1
+    stage, rate, i = r // (2 * nu), (r // nu) % 2, r % nu
+    kind = ("upper", "lower", "rate_up", "rate_down")[2 * rate + (code < 0)]
+    return (stage, i, kind)
+
+
 class _Invalid(Exception):
     """An unusable measurement stops a step before its commit (the core's ``Stop::Invalid``)."""
 
@@ -633,20 +649,29 @@ class Controller:
             "du_max": self._du_max,
             "limits": self._limits,
         }
-        prev = None
-        if self._prev is not None:
-            prev = dict(zip(("x", "u", "a", "b"), self._prev, strict=True))
+        # The core's state layout (``ControllerState``): the previous sample as flags and
+        # zeros, C̃ as zeros when untuned, ŷ step-major and flat, the working set as codes.
+        nx, nu, ny = self._nx, self._nu, self._ny
+        x_p, _, a_p, b_p = self._prev or (
+            np.zeros(nx),
+            None,
+            np.zeros((nx, nx)),
+            np.zeros((nx, nu)),
+        )
         state = {
-            "previous": prev,
+            "has_prev": self._prev is not None,
+            "x_prev": x_p,
             "u_last": self._u_last,
+            "a_prev": a_p,
+            "b_prev": b_p,
+            "covariance": np.zeros((ny, ny)) if self._cov is None else self._cov,
             "qy": self._qy,
-            "covariance": self._cov,
-            "prediction": self._prediction,
+            "prediction": self._prediction.ravel(),
             "prediction_error": self._pred_err,
             "status": self._status,
-            "active": list(self._active),
-            "qp_iterations": self._qp_iterations,
             "steps": self._steps,
+            "active": [_active_code(e, nu) for e in self._active],
+            "qp_iterations": self._qp_iterations,
         }
         return (
             type(self)._from_state,
@@ -679,11 +704,13 @@ class Controller:
             **{k: v if cfg.get(k) is None else cfg[k] for k, v in later.items()},
         )
         nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
-        prev = field(st, _FORMAT, "previous")
-        if prev is not None:
-            shapes = {"x": (nx,), "u": (nu,), "a": (nx, nx), "b": (nx, nu)}
-            prev = tuple(check_array(k, field(prev, _FORMAT, k), s) for k, s in shapes.items())
+        has_prev = field(st, _FORMAT, "has_prev")
+        if not isinstance(has_prev, bool):
+            raise corrupt(_FORMAT, "has_prev is not a bool")
+        shapes = {"x_prev": (nx,), "a_prev": (nx, nx), "b_prev": (nx, nu)}
+        x_p, a_p, b_p = (check_array(k, field(st, _FORMAT, k), s) for k, s in shapes.items())
         u_last = check_array("u_last", field(st, _FORMAT, "u_last"), (nu,))
+        prev = (x_p, u_last.copy(), a_p, b_p) if has_prev else None
         # u_last lies in the box, except where a rate limit held it outside ("relaxed").
         inside = np.clip(u_last, ctrl._u_min, ctrl._u_max) == u_last
         if ctrl._du_max is not None:
@@ -694,8 +721,8 @@ class Controller:
         qy = np.array(field(st, _FORMAT, "qy"), dtype=float)  # as saved, not symmetrised
         cov = field(st, _FORMAT, "covariance")
         if ctrl._tuning is None:
-            if cov is not None:
-                raise corrupt(_FORMAT, "an untuned controller has no covariance")
+            check_array("covariance", cov, (ny, ny))  # zeros, as the core writes it
+            cov = None
         else:
             check_symmetric("covariance", cov, ny)
             cov = np.array(cov, dtype=float)  # as saved: the filter's output is not symmetrised
@@ -705,13 +732,12 @@ class Controller:
         if status not in STATUSES:
             raise corrupt(_FORMAT, f"status {status!r} is not one of {STATUSES}")
         active = st.get("active", [])
-        kinds = ("upper", "lower", "rate_up", "rate_down")
         if not isinstance(active, list) or any(
-            not (isinstance(e, tuple) and len(e) == 3)
-            or not (0 <= e[0] < n and 0 <= e[1] < nu and e[2] in kinds)
-            for e in active
+            isinstance(c, bool) or not isinstance(c, int) or not 0 < abs(c) <= 2 * n * nu
+            for c in active
         ):
-            raise corrupt(_FORMAT, "active: expected a list of (stage, input, kind)")
+            raise corrupt(_FORMAT, "active: expected a list of row codes ±(row + 1)")
+        active = [_active_of(c, nu) for c in active]
         iterations = st.get("qp_iterations", 0)
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise corrupt(_FORMAT, "qp_iterations: expected an integer >= 0")
@@ -722,7 +748,9 @@ class Controller:
         ctrl._u_last = u_last.copy()
         ctrl._qy = qy.copy()
         ctrl._cov = cov
-        ctrl._prediction = check_array("prediction", field(st, _FORMAT, "prediction"), (n, ny))
+        ctrl._prediction = check_array(
+            "prediction", field(st, _FORMAT, "prediction"), (n * ny,)
+        ).reshape(n, ny)
         ctrl._pred_err = check_array(
             "prediction_error", field(st, _FORMAT, "prediction_error"), (ny,)
         )

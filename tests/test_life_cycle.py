@@ -318,6 +318,9 @@ def test_pickled_config_holds_the_constructor_arguments_on_both_backends():
     ``model`` (the binding's table ``PARAMS``), on the core and the twin alike."""
     params = list(inspect.signature(mt.Controller).parameters)
     assert params == list(inspect.signature(ref.Controller).parameters)
+    from mpctune.reference import controller as twin
+
+    assert [k for k, _ in twin._PARAMS] == params[1:]
     for lib in (mt, ref):
         _, payload = _payload(lib.Controller(double_integrator(lib), 5, 0.1, np.eye(1), np.eye(1)))
         assert sorted(payload["config"]) == sorted(params[1:]), lib.__name__

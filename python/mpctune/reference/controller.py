@@ -61,6 +61,18 @@ SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
 LIMITS = ("exact", "clip")
 STATUSES = ("ok", "held", "max_iter", "relaxed")
+_REQUIRED = object()
+#: The constructor's parameters after ``model``, in signature order, with what a pickled
+#: configuration lacking one (or holding ``None``) means, as the binding's ``PARAMS``: the
+#: keys ``_restore`` passes back to the constructor by name. ``qdu``, ``du_max`` and
+#: ``limits`` came with the constraints; older payloads meant no rate terms and clipping.
+_PARAMS = (
+    *((k, _REQUIRED) for k in ("horizon", "ts", "qy", "qu", "tuning", "solver", "qf")),
+    *((k, _REQUIRED) for k in ("u_min", "u_max", "on_invalid")),
+    ("qdu", None),
+    ("du_max", None),
+    ("limits", "clip"),
+)
 #: The constrained solve's iteration cap is this many iterations per input variable (plus 50),
 #: the core's ``MAX_QP_ITER_PER_VARIABLE``.
 MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
@@ -693,16 +705,13 @@ class Controller:
     def _restore(cls, d):
         cfg = field(d, _FORMAT, "config")
         st = field(d, _FORMAT, "state")
-        keys = ("qf", "tuning", "solver", "u_min", "u_max", "on_invalid")
-        # Absent from payloads written before the constraints: no rate terms, and the limits
-        # clipped (as the core restores them).
-        later = {"qdu": None, "du_max": None, "limits": "clip"}
-        ctrl = cls(
-            field(d, _FORMAT, "model"),
-            *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),
-            **{k: field(cfg, _FORMAT, k) for k in keys},
-            **{k: v if cfg.get(k) is None else cfg[k] for k, v in later.items()},
-        )
+        kwargs = {
+            k: field(cfg, _FORMAT, k)
+            if absent is _REQUIRED
+            else (absent if cfg.get(k) is None else cfg[k])
+            for k, absent in _PARAMS
+        }
+        ctrl = cls(field(d, _FORMAT, "model"), **kwargs)
         nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
         has_prev = field(st, _FORMAT, "has_prev")
         if not isinstance(has_prev, bool):

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import copy
+import inspect
 import os
 import pickle
 import subprocess
@@ -298,11 +299,62 @@ def test_payload_carries_format_and_version(lib):
         assert obj.__reduce__()[1][0]["version"] == 1
 
 
+@pytest.mark.parametrize("lib", [mt, ref], ids=["core", "twin"])
+def test_payload_from_before_the_constraints_restores_alike(lib):
+    """A payload without ``qdu``, ``du_max`` and ``limits`` (written before the constraints)
+    meant clipping: both backends restore it with ``limits="clip"`` and no rate terms."""
+    ctrl = lib.Controller(double_integrator(lib), 5, 0.1, np.eye(1), np.eye(1), u_max=0.5)
+    ctor, payload = _payload(ctrl)
+    for key in ("qdu", "du_max", "limits"):
+        del payload["config"][key]
+    old = ctor(payload)
+    assert (old.limits, old.qdu, old.du_max) == ("clip", None, None)
+    payload["config"]["limits"] = None  # None reads as absent
+    assert ctor(payload).limits == "clip"
+
+
+def test_pickled_config_holds_the_constructor_arguments_on_both_backends():
+    """One payload layout of the configuration: the keys are the constructor's parameters after
+    ``model`` (the binding's table ``PARAMS``), on the core and the twin alike."""
+    params = list(inspect.signature(mt.Controller).parameters)
+    assert params == list(inspect.signature(ref.Controller).parameters)
+    from mpctune.reference import controller as twin
+
+    assert [k for k, _ in twin._PARAMS] == params[1:]
+    for lib in (mt, ref):
+        _, payload = _payload(lib.Controller(double_integrator(lib), 5, 0.1, np.eye(1), np.eye(1)))
+        assert sorted(payload["config"]) == sorted(params[1:]), lib.__name__
+
+
+def test_pickled_state_has_one_layout_on_both_backends():
+    """The twin writes the core's state layout (``ControllerState``): the same keys, shapes
+    and values (up to rounding), the working set as the same row codes."""
+    states = {}
+    for name, lib in BACKENDS.items():
+        ctrl = lib.Controller(
+            double_integrator(lib), 20, 0.1, np.eye(1), 1e-4 * np.eye(1), u_min=-0.5, u_max=0.5
+        )
+        ctrl.step(np.zeros(2), np.ones(1))
+        _, payload = _payload(ctrl)
+        states[name] = payload["state"]
+        restored = type(ctrl)._from_state(copy.deepcopy(payload))
+        assert restored.active_constraints == ctrl.active_constraints, name
+    core, twin = states["core"], states["twin"]
+    assert list(core) == list(twin)
+    assert sorted(core["active"]) == sorted(twin["active"]) and len(core["active"]) == 19
+    for key, value in core.items():
+        if key == "qp_iterations":  # the two QP methods count differently (test_parity)
+            assert isinstance(twin[key], int) and twin[key] > 0
+        elif key in ("status", "steps", "has_prev", "active"):
+            assert twin[key] == value, key
+        else:
+            np.testing.assert_allclose(twin[key], value, rtol=1e-9, atol=1e-12, err_msg=key)
+
+
 def _corruptions(lib):
     """(label, mutate(payload)) pairs that a restore must reject."""
-    core = lib is mt
     cov_key = "covariance"
-    prev_a = ("a_prev",) if core else ("previous", "a")
+    prev_a = ("a_prev",)  # one state layout on both backends
 
     def setter(path, value):
         def mutate(p):
@@ -341,9 +393,9 @@ def _corruptions(lib):
     yield "prev a inf", setter(("state", *prev_a), np.full((6, 6), np.inf))
     yield "prediction", setter(("state", "prediction"), np.zeros(7))
     yield "status", setter(("state", "status"), "broken")
-    if core:
-        yield "steps", setter(("state", "steps"), -1)
-        yield "has_prev", setter(("state", "has_prev"), 1)
+    yield "steps", setter(("state", "steps"), -1)
+    yield "has_prev", setter(("state", "has_prev"), 1)
+    yield "active", setter(("state", "active"), [0])
 
 
 @pytest.mark.parametrize("lib", [mt, ref], ids=["core", "twin"])

@@ -14,7 +14,8 @@ use super::convert::{
 };
 use super::pickle::{field, open, payload, restoring};
 use crate::error::ExternalError;
-use crate::mpc::model::{check_finite_mat, AnyModel, LinearModel, Model};
+use crate::models::AnyModel;
+use crate::mpc::model::{check_finite_mat, LinearModel, Model};
 use crate::robot::{MovingSlide, MovingSlideParams};
 
 /// The core model of a Python model argument: the native `MovingSlide` and `LinearModel` by
@@ -578,7 +579,7 @@ impl PyMovingSlide {
     fn slider_friction(&self) -> f64 {
         self.inner.params().slider_friction
     }
-    /// Drive force limit [N].
+    /// Drive force limit [N] (`inf`: none).
     #[getter]
     fn force_limit(&self) -> f64 {
         self.inner.params().force_limit
@@ -598,7 +599,7 @@ impl PyMovingSlide {
     fn ny(&self) -> usize {
         3
     }
-    /// `C = [I₃ 0]`.
+    /// `C = [I₃ 0]` (3 × 6).
     #[getter]
     fn c<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         mat_to_py(py, Model::c(&self.inner).as_ref())
@@ -664,7 +665,7 @@ impl PyMovingSlide {
         stack3(py, m, |i| self.inner.mass_matrix(&row3(&v, i)))
     }
 
-    /// Acceleration `ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4).
+    /// `ÿ = f(y, ẏ) + g(y) u` (3,) for x (6,), u (4,); or (M, 3) for (M, 6), (M, 4).
     fn acceleration<'py>(
         &self,
         py: Python<'py>,

@@ -1,17 +1,23 @@
 """Receding-horizon controller with optional on-line ``Qy`` tuning (DESIGN §2, §5).
 
-Order within step ``k`` (DESIGN §2.6):
+A step runs the core's stages under the core's names (``Controller::step`` in
+``rust/mpc/controller.rs``; DESIGN §2.6):
 
-1. ``A_k, B_k = model.linearize(x_k, ts)`` (or the caller's ``a=``, ``b=``);
-2. if tuned and a previous step exists:
-   ``e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1} u_{k-1})`` and
-   ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ``;
-3. ``Qy = penalisation(C̃_k)`` if tuned (the first step uses ``C̃_0 = d₀ I``), else ``qy``;
-4. minimise the criterion of §2.3 (+ ``x_{k+N}ᵀ Qf x_{k+N}``, + ``Σ Δu_iᵀ Qdu Δu_i``) by QR
-   or Riccati; with ``limits="exact"`` under the box and rate limits over the whole horizon
-   (:mod:`.qp`), with ``limits="clip"`` unconstrained; ``u_k`` = first block clipped into
-   ``[u_min, u_max]``, then into ``u_prev ± du_max``;
-5. remember ``x_k, u_k, A_k, B_k``.
+1. :meth:`~Controller._check_step`: shapes; NaN/Inf in a measurement → ``on_invalid``;
+2. :meth:`~Controller._stage_model` (the core's ``model``): ``A_k, B_k =
+   model.linearize(x_k, ts)`` (or the caller's ``a=``, ``b=``);
+3. :meth:`~Controller._prediction_error`: ``e_k = C x_k − C (A_{k-1} x_{k-1} + B_{k-1}
+   u_{k-1})`` once a previous step exists (or the given one);
+4. :meth:`~Controller._penalise`: if tuned ``C̃_k = λ C̃_{k-1} + (1 − λ) φ e_k e_kᵀ`` and
+   ``Qy = penalisation(C̃_k)`` (the first step uses ``C̃_0 = d₀ I``), else ``qy``;
+5. :meth:`~Controller._reference`: ``w`` over the horizon;
+6. :meth:`~Controller._solve`: the unconstrained minimiser of the criterion of §2.3
+   (+ ``x_{k+N}ᵀ Qf x_{k+N}``, + ``Σ Δu_iᵀ Qdu Δu_i``) by QR or Riccati;
+7. :meth:`~Controller._constrain`: with ``limits="exact"`` the minimiser under the box and rate
+   limits over the whole horizon (:mod:`.qp`);
+8. :meth:`~Controller._roll_out`: ``u_k`` = first block clipped into ``[u_min, u_max]``, then
+   into ``u_prev ± du_max``, and the prediction ``ŷ``;
+9. :meth:`~Controller._commit`: remember ``x_k, u_k, A_k, B_k`` and the results.
 
 All arguments are validated before anything changes, so a rejected call leaves the
 controller exactly as it was.
@@ -55,6 +61,18 @@ SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
 LIMITS = ("exact", "clip")
 STATUSES = ("ok", "held", "max_iter", "relaxed")
+_REQUIRED = object()
+#: The constructor's parameters after ``model``, in signature order, with what a pickled
+#: configuration lacking one (or holding ``None``) means, as the binding's ``PARAMS``: the
+#: keys ``_restore`` passes back to the constructor by name. ``qdu``, ``du_max`` and
+#: ``limits`` came with the constraints; older payloads meant no rate terms and clipping.
+_PARAMS = (
+    *((k, _REQUIRED) for k in ("horizon", "ts", "qy", "qu", "tuning", "solver", "qf")),
+    *((k, _REQUIRED) for k in ("u_min", "u_max", "on_invalid")),
+    ("qdu", None),
+    ("du_max", None),
+    ("limits", "clip"),
+)
 #: The constrained solve's iteration cap is this many iterations per input variable (plus 50),
 #: the core's ``MAX_QP_ITER_PER_VARIABLE``.
 MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
@@ -122,6 +140,26 @@ def _as_tuning(tuning):
         raise TypeError(
             f"tuning: expected mpctune.CovarianceTuning or None, found {type(tuning).__name__}"
         ) from None
+
+
+def _active_code(entry, nu):
+    """An active limit ``(stage, input, kind)`` as the core's code ``±(row + 1)`` of its QP row
+    ``row = stage·2nu + (0 box | 1 rate)·nu + input``, ``+`` for an upper bound."""
+    stage, i, kind = entry
+    row = stage * 2 * nu + (kind.startswith("rate")) * nu + i
+    return int(row + 1 if kind in ("upper", "rate_up") else -(row + 1))
+
+
+def _active_of(code, nu):
+    """:func:`_active_code` inverted (``Controller::active_constraints`` of the core)."""
+    r = abs(code) - 1
+    stage, rate, i = r // (2 * nu), (r // nu) % 2, r % nu
+    kind = ("upper", "lower", "rate_up", "rate_down")[2 * rate + (code < 0)]
+    return (stage, i, kind)
+
+
+class _Invalid(Exception):
+    """An unusable measurement stops a step before its commit (the core's ``Stop::Invalid``)."""
 
 
 class Controller:
@@ -298,13 +336,34 @@ class Controller:
             self._free.append(True)
 
     def _step(self, x, w, a, b, u_prev, prediction_error=None):
+        """One step by the core's stages (``Controller::step``, ``rust/mpc/controller.rs``),
+        under their names: only the last, :meth:`_commit`, writes the state, so a step that
+        stops anywhere before it changes nothing; an unusable measurement stops it with
+        :class:`_Invalid`, handled by ``on_invalid``."""
+        try:
+            x, w, a, b, u_prev, e_given = self._check_step(x, w, a, b, u_prev, prediction_error)
+            a, b = self._stage_model(x, a, b)
+            e = self._prediction_error(x, u_prev, e_given)
+            cov, qy = self._penalise(e)
+        except _Invalid as stop:
+            return self._invalid(str(stop))
+        w = self._reference(w)
+        u_last = self._u_last if u_prev is None else u_prev
+        u_seq = self._solve(a, b, x, w, qy, u_last)
+        u_seq, status, active, iterations = self._constrain(a, b, x, w, qy, u_last, u_seq)
+        u_k, prediction = self._roll_out(a, b, x, u_seq, u_last)
+        e = np.zeros(self._ny) if e is None else e
+        self._commit(x, a, b, u_k, u_seq, e, cov, qy, prediction, status, active, iterations)
+        return u_k
+
+    def _check_step(self, x, w, a, b, u_prev, prediction_error):
+        """1. Shapes of ``x``, ``w``, ``a``, ``b``, ``u_prev``, ``prediction_error``; NaN/Inf
+        in a measurement is :class:`_Invalid`. Returns them checked, the error or ``None``."""
         nx, nu, ny, n = self._nx, self._nu, self._ny, self._n
-        # ---- validation (no state is touched until the commit at the end)
         x = check_array("x", x, (nx,), finite=False)
         w = as_real_array("w", w)
         if w.ndim == 1:
             w = check_array("w", w, (ny,), finite=False)
-            w = np.tile(w, (n, 1))
         else:
             w = check_array("w", w, (n, ny), finite=False)
         if (a is None) != (b is None):
@@ -322,74 +381,99 @@ class Controller:
         checked = [("x", x), ("w", w)] + ([("prediction_error", prediction_error)] if given else [])
         bad = [name for name, v in checked if not np.all(np.isfinite(v))]
         if bad:
-            return self._invalid(f"{bad[0]}: contains NaN or Inf")
+            raise _Invalid(f"{bad[0]}: contains NaN or Inf")
+        return x, w, a, b, u_prev, prediction_error
 
-        # (1) model of this step
+    def _stage_model(self, x, a, b):
+        """2. ``A_k``, ``B_k``: the caller's, or the model's at ``x_k`` (discretised if
+        continuous)."""
         if a is None:
+            nx, nu = self._nx, self._nu
             a, b = self._model.linearize(x.copy(), self._ts)
             a = check_array("model.linearize", a, (nx, nx))
             b = check_array("model.linearize", b, (nx, nu))
             a, b = discretize_if_continuous(self._model, a, b, self._ts)
+        return a, b
 
-        # (2) prediction error and covariance filter
+    def _prediction_error(self, x, u_prev, given):
+        """3. ``e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})``, or the given one; ``None``
+        at the first step without a given error (nothing to filter)."""
+        if given is not None:
+            return given.copy()
+        if self._prev is None:
+            return None
+        x_p, u_p, a_p, b_p = self._prev
+        u_used = u_p if u_prev is None else u_prev
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._c @ (x - (a_p @ x_p + b_p @ u_used))
+
+    def _penalise(self, e):
+        """4. ``C̃`` filtered with ``e_k`` (when tuned and an error was formed), then ``Qy``
+        from it (``qy`` when untuned). A non-finite ``e_k`` or ``C̃`` is :class:`_Invalid`."""
         cov = None if self._cov is None else self._cov.copy()
-        if self._prev is None and not given:
-            e = np.zeros(ny)
-        else:
+        if e is not None:
             with np.errstate(over="ignore", invalid="ignore"):
-                if given:
-                    e = prediction_error.copy()
-                else:
-                    x_p, u_p, a_p, b_p = self._prev
-                    u_used = u_p if u_prev is None else u_prev
-                    e = self._c @ (x - (a_p @ x_p + b_p @ u_used))
                 if self._tuning is not None and np.all(np.isfinite(e)):
                     t = self._tuning
                     cov = filter_covariance(cov, e, t.forgetting, t.phi, t.attack)
             if not (np.all(np.isfinite(e)) and (cov is None or np.all(np.isfinite(cov)))):
                 # a finite but absurd measurement (this or the previous one)
-                return self._invalid("x: the prediction error overflows (measurement out of range)")
-
-        # (3) penalisation
+                raise _Invalid("x: the prediction error overflows (measurement out of range)")
         if self._tuning is None:
-            qy = self._qy0.copy()
-        else:
-            t = self._tuning
-            qy = penalisation(
-                cov,
-                t.law,
-                t.min_dispersion,
-                exponent=t.exponent,
-                level=t.level,
-                max_dispersion=t.max_dispersion,
-            )
-            if not np.all(np.isfinite(qy)):
-                raise NumericalError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
+            return cov, self._qy0.copy()
+        t = self._tuning
+        qy = penalisation(
+            cov,
+            t.law,
+            t.min_dispersion,
+            exponent=t.exponent,
+            level=t.level,
+            max_dispersion=t.max_dispersion,
+        )
+        if not np.all(np.isfinite(qy)):
+            raise NumericalError("tuning: Qy is not finite (min_dispersion = 0 and C̃ singular)")
+        return cov, qy
 
-        # (4) solve (under the limits with limits="exact") and clip
-        u_last = self._u_last if u_prev is None else u_prev
+    def _reference(self, w):
+        """5. ``w`` over the horizon, (N, ny): a single row held over it."""
+        return np.tile(w, (self._n, 1)) if w.ndim == 1 else w
+
+    def _solve(self, a, b, x, w, qy, u_last):
+        """6. The unconstrained minimiser (N, nu): QR or Riccati, or the stacked system with
+        the rate rows by QR."""
         if self._qdu is None:
             solve = solve_qr if self._solver == "qr" else solve_riccati
-            u_seq = solve(a, b, self._c, x, w, qy, self._qu, self._qf)
-        else:  # the stacked system with the rate rows, by QR as solve_qr does
-            m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_last)
-            q_fac, r_fac = np.linalg.qr(m, mode="reduced")
-            u_seq = scipy.linalg.solve_triangular(r_fac, q_fac.T @ r, lower=False).reshape(n, nu)
-        status, active, iterations = "ok", [], 0
+            return solve(a, b, self._c, x, w, qy, self._qu, self._qf)
+        m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_last)
+        q_fac, r_fac = np.linalg.qr(m, mode="reduced")
+        return scipy.linalg.solve_triangular(r_fac, q_fac.T @ r, lower=False).reshape(
+            self._n, self._nu
+        )
+
+    def _constrain(self, a, b, x, w, qy, u_last, u_seq):
+        """7. With exact limits, the minimiser under them from ``u_seq``; returns
+        ``(u_seq, status, active, iterations)``."""
         if self._exact:
-            u_seq, status, active, iterations = self._limited(a, b, x, w, qy, u_last, u_seq)
+            return self._limited(a, b, x, w, qy, u_last, u_seq)
+        return u_seq, "ok", [], 0
+
+    def _roll_out(self, a, b, x, u_seq, u_last):
+        """8. ``u_k = u_0`` clipped into the box, then into ``u_last ± du_max``, and ``ŷ``
+        (N, ny) of the frozen model under ``u_seq``."""
         u_k = np.clip(u_seq[0], self._u_min, self._u_max)
         if self._du_max is not None:
             finite = np.isfinite(self._du_max)
             rate = np.clip(u_k, u_last - self._du_max, u_last + self._du_max)
             u_k = np.where(finite, rate, u_k)
-        prediction = np.zeros((n, ny))  # ŷ = f + G u, by rolling the frozen model forward
+        prediction = np.zeros((self._n, self._ny))  # ŷ = f + G u, by rolling the model forward
         xi = x.copy()
-        for i in range(n):
+        for i in range(self._n):
             xi = a @ xi + b @ u_seq[i]
             prediction[i] = self._c @ xi
+        return u_k, prediction
 
-        # (5) commit
+    def _commit(self, x, a, b, u_k, u_seq, e, cov, qy, prediction, status, active, iterations):
+        """9. The results into the state."""
         self._prev = (x.copy(), u_k.copy(), a.copy(), b.copy())
         self._u_last = u_k.copy()
         self._cov = cov
@@ -401,7 +485,6 @@ class Controller:
         self._active = active
         self._qp_iterations = iterations
         self._steps += 1
-        return u_k
 
     def _limited(self, a, b, x, w, qy, u_prev, u_unc):
         """The minimiser under the limits, from the unconstrained ``u_unc`` (N, nu).
@@ -578,20 +661,29 @@ class Controller:
             "du_max": self._du_max,
             "limits": self._limits,
         }
-        prev = None
-        if self._prev is not None:
-            prev = dict(zip(("x", "u", "a", "b"), self._prev, strict=True))
+        # The core's state layout (``ControllerState``): the previous sample as flags and
+        # zeros, C̃ as zeros when untuned, ŷ step-major and flat, the working set as codes.
+        nx, nu, ny = self._nx, self._nu, self._ny
+        x_p, _, a_p, b_p = self._prev or (
+            np.zeros(nx),
+            None,
+            np.zeros((nx, nx)),
+            np.zeros((nx, nu)),
+        )
         state = {
-            "previous": prev,
+            "has_prev": self._prev is not None,
+            "x_prev": x_p,
             "u_last": self._u_last,
+            "a_prev": a_p,
+            "b_prev": b_p,
+            "covariance": np.zeros((ny, ny)) if self._cov is None else self._cov,
             "qy": self._qy,
-            "covariance": self._cov,
-            "prediction": self._prediction,
+            "prediction": self._prediction.ravel(),
             "prediction_error": self._pred_err,
             "status": self._status,
-            "active": list(self._active),
-            "qp_iterations": self._qp_iterations,
             "steps": self._steps,
+            "active": [_active_code(e, nu) for e in self._active],
+            "qp_iterations": self._qp_iterations,
         }
         return (
             type(self)._from_state,
@@ -613,20 +705,21 @@ class Controller:
     def _restore(cls, d):
         cfg = field(d, _FORMAT, "config")
         st = field(d, _FORMAT, "state")
-        keys = ("qf", "tuning", "solver", "u_min", "u_max", "on_invalid")
-        later = {"qdu": None, "du_max": None, "limits": "exact"}  # absent from older payloads
-        ctrl = cls(
-            field(d, _FORMAT, "model"),
-            *(field(cfg, _FORMAT, k) for k in ("horizon", "ts", "qy", "qu")),
-            **{k: field(cfg, _FORMAT, k) for k in keys},
-            **{k: cfg.get(k, v) for k, v in later.items()},
-        )
+        kwargs = {
+            k: field(cfg, _FORMAT, k)
+            if absent is _REQUIRED
+            else (absent if cfg.get(k) is None else cfg[k])
+            for k, absent in _PARAMS
+        }
+        ctrl = cls(field(d, _FORMAT, "model"), **kwargs)
         nx, nu, ny, n = ctrl._nx, ctrl._nu, ctrl._ny, ctrl._n
-        prev = field(st, _FORMAT, "previous")
-        if prev is not None:
-            shapes = {"x": (nx,), "u": (nu,), "a": (nx, nx), "b": (nx, nu)}
-            prev = tuple(check_array(k, field(prev, _FORMAT, k), s) for k, s in shapes.items())
+        has_prev = field(st, _FORMAT, "has_prev")
+        if not isinstance(has_prev, bool):
+            raise corrupt(_FORMAT, "has_prev is not a bool")
+        shapes = {"x_prev": (nx,), "a_prev": (nx, nx), "b_prev": (nx, nu)}
+        x_p, a_p, b_p = (check_array(k, field(st, _FORMAT, k), s) for k, s in shapes.items())
         u_last = check_array("u_last", field(st, _FORMAT, "u_last"), (nu,))
+        prev = (x_p, u_last.copy(), a_p, b_p) if has_prev else None
         # u_last lies in the box, except where a rate limit held it outside ("relaxed").
         inside = np.clip(u_last, ctrl._u_min, ctrl._u_max) == u_last
         if ctrl._du_max is not None:
@@ -637,8 +730,8 @@ class Controller:
         qy = np.array(field(st, _FORMAT, "qy"), dtype=float)  # as saved, not symmetrised
         cov = field(st, _FORMAT, "covariance")
         if ctrl._tuning is None:
-            if cov is not None:
-                raise corrupt(_FORMAT, "an untuned controller has no covariance")
+            check_array("covariance", cov, (ny, ny))  # zeros, as the core writes it
+            cov = None
         else:
             check_symmetric("covariance", cov, ny)
             cov = np.array(cov, dtype=float)  # as saved: the filter's output is not symmetrised
@@ -648,13 +741,12 @@ class Controller:
         if status not in STATUSES:
             raise corrupt(_FORMAT, f"status {status!r} is not one of {STATUSES}")
         active = st.get("active", [])
-        kinds = ("upper", "lower", "rate_up", "rate_down")
         if not isinstance(active, list) or any(
-            not (isinstance(e, tuple) and len(e) == 3)
-            or not (0 <= e[0] < n and 0 <= e[1] < nu and e[2] in kinds)
-            for e in active
+            isinstance(c, bool) or not isinstance(c, int) or not 0 < abs(c) <= 2 * n * nu
+            for c in active
         ):
-            raise corrupt(_FORMAT, "active: expected a list of (stage, input, kind)")
+            raise corrupt(_FORMAT, "active: expected a list of row codes ±(row + 1)")
+        active = [_active_of(c, nu) for c in active]
         iterations = st.get("qp_iterations", 0)
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise corrupt(_FORMAT, "qp_iterations: expected an integer >= 0")
@@ -665,7 +757,9 @@ class Controller:
         ctrl._u_last = u_last.copy()
         ctrl._qy = qy.copy()
         ctrl._cov = cov
-        ctrl._prediction = check_array("prediction", field(st, _FORMAT, "prediction"), (n, ny))
+        ctrl._prediction = check_array(
+            "prediction", field(st, _FORMAT, "prediction"), (n * ny,)
+        ).reshape(n, ny)
         ctrl._pred_err = check_array(
             "prediction_error", field(st, _FORMAT, "prediction_error"), (ny,)
         )

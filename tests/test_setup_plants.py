@@ -68,8 +68,9 @@ def calm_errors(model, n, ts, qu, w, std):
 
 
 # ----------------------------------------------------------------- the reported failures
-def test_a_dc_servo_gets_a_controller_that_controls():
-    # main returned the cheapest weight of its grid here (RMS error 0.997 of the reference)
+def test_a_dc_servo_gets_a_controller_that_controls_and_does_not_chatter():
+    # main's slope rule returned 7.5e11 here (a grid end: RMS Δu thousands of times that of the
+    # cheapest weight that halves the error), and the cheapest weight on the servo
     model, n, ts = servo(), 20, 0.01
     t = ts * np.arange(1000 + n + 1)
     w = square(t, 4.0)[:, None]
@@ -78,9 +79,15 @@ def test_a_dc_servo_gets_a_controller_that_controls():
         calm_errors(model, n, ts, qu, w, std),
         model=model, horizon=n, ts=ts, qu=qu, reference=w, noise_std=std,
     )  # fmt: skip
-    e, _du = run_fixed(model, n, ts, tuning.level, qu, w, std, seeds=[7, 8])
+    e, du = run_fixed(model, n, ts, tuning.level, qu, w, std, seeds=[7, 8])
     e_nothing = np.sqrt(np.mean(w[:1000, 0] ** 2))
     assert e <= 0.5 * e_nothing, (tuning.level, e / e_nothing)
+    # the cheapest decade weight that halves the error, measured here: at most 10× its Δu
+    for c in 10.0 ** np.arange(-2, 8):
+        e_c, du_c = run_fixed(model, n, ts, c, qu, w, std, seeds=[7, 8])
+        if e_c <= 0.5 * e_nothing:
+            break
+    assert du <= 10 * du_c, (tuning.level, du, c, du_c)
     # and the tuned controller itself, on held-out noise, controls too
     ctrl = mt.Controller(model, n, ts, np.eye(1), qu, tuning=tuning)
     log = mt.closed_loop(model, ctrl, w, noise_std=np.tile(std, (1000, 1)), seed=9, x0=np.zeros(3))
@@ -89,8 +96,9 @@ def test_a_dc_servo_gets_a_controller_that_controls():
 
 
 def test_a_quadruple_tank_gets_a_controller_that_controls():
-    # Johansson's minimum-phase tank, state measured, steps on one level and a sine on the other
-    p = plants.get("quad-tank")
+    # Johansson's non-minimum-phase tank, state measured, steps on one level and a sine on the
+    # other: main returned the cheapest weight of its grid (0.01), a controller that did nothing
+    p = plants.get("quad-tank-nmp")
     a, b, c = p.discrete_abc()
     model, n, ts = mt.LinearModel(a, b, c), 20, p.ts
     t = ts * np.arange(300 + n + 1)

@@ -24,8 +24,8 @@ name                nx/nu  kind                                                 
 
 Scenario kinds (:data:`KINDS`): ``calm`` (nominal noise), ``bursts`` (×10 noise in four
 windows of 5 % of the run), ``drift`` (noise from ×0.3 to ×3 of nominal, geometric),
-``load`` (an input step disturbance from 40 % of the run on: 20 % of the task's typical
-input), ``model-error`` (the plant's input gain ×1.3 of the model's, noise ×0.1: the
+``load`` (an input step disturbance from 40 % of the run on, of size :attr:`Plant.load`, set
+per plant), ``model-error`` (the plant's input gain ×1.3 of the model's, noise ×0.1: the
 prediction errors come from the model).
 """
 

@@ -278,8 +278,15 @@ def test_a_small_study_runs_and_judges():
     rec = [t for t in table if t["setting"] == "recommended"]
     assert [t["scenario"] for t in rec] == ["double-int:calm", "double-int:bursts"]
     assert setups["double-int"]["reason"] in ("knee", "guard")
+    # recomputed here from the rows: median error of the recommended runs over RMS ‖w‖
+    w = plants.get("double-int").reference()[: plants.get("double-int").steps]
+    e_nothing = np.sqrt(np.mean(np.sum(w * w, axis=1)))
     for t in rec:
-        assert t["controls"] and t["e_ratio"] <= 0.5
+        errs = [
+            r["e"] for r in rows if r["scenario"] == t["scenario"] and r["setting"] == "recommended"
+        ]
+        assert np.median(errs) / e_nothing == pytest.approx(t["e_ratio"], rel=1e-12)
+        assert t["controls"] and np.median(errs) <= 0.5 * e_nothing
     report = study.format_report(table, setups, [100, 101])
     assert "| double-int |" in report and "Controls and not dominated" in report
 

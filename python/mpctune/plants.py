@@ -31,6 +31,7 @@ prediction errors come from the model).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -379,6 +380,33 @@ def _quadcopter_task(t: np.ndarray) -> np.ndarray:
 def _build() -> dict[str, Plant]:
     servo = _dc_servo()
     servo_task = lambda t: _square(t, 0.4, 1.0)[:, None]  # noqa: E731
+    servo_plant = Plant(
+        "dc-servo",
+        "DC-motor position servo, position measured, square wave ±1 rad",
+        servo["source"],
+        servo["a"],
+        servo["b"],
+        servo["c"],
+        ts=0.002,
+        horizon=20,
+        qu=1.0,
+        duration=1.6,
+        task=servo_task,
+        noise=(1e-3,),
+        feedback="output",
+        load=(0.5,),
+        process_std=1.0,
+        kind=("integrator", "SISO", "fast"),
+    )
+    limited = dataclasses.replace(
+        servo_plant,
+        name="dc-servo-12v",
+        description="the DC-motor servo with its voltage limited to ±12 V",
+        source=servo["source"] + "; ±12 V supply",
+        u_min=-12.0,
+        u_max=12.0,
+        kind=(*servo_plant.kind, "limits"),
+    )
     plants = [
         Plant(
             "double-int",
@@ -397,44 +425,8 @@ def _build() -> dict[str, Plant]:
             load=(0.05,),
             kind=("integrator", "SISO"),
         ),
-        Plant(
-            "dc-servo",
-            "DC-motor position servo, position measured, square wave ±1 rad",
-            servo["source"],
-            servo["a"],
-            servo["b"],
-            servo["c"],
-            ts=0.002,
-            horizon=20,
-            qu=1.0,
-            duration=1.6,
-            task=servo_task,
-            noise=(1e-3,),
-            feedback="output",
-            load=(0.5,),
-            process_std=1.0,
-            kind=("integrator", "SISO", "fast"),
-        ),
-        Plant(
-            "dc-servo-12v",
-            "the DC-motor servo with its voltage limited to ±12 V",
-            servo["source"] + "; ±12 V supply",
-            servo["a"],
-            servo["b"],
-            servo["c"],
-            ts=0.002,
-            horizon=20,
-            qu=1.0,
-            duration=1.6,
-            task=servo_task,
-            noise=(1e-3,),
-            feedback="output",
-            u_min=-12.0,
-            u_max=12.0,
-            load=(0.5,),
-            process_std=1.0,
-            kind=("integrator", "SISO", "fast", "limits"),
-        ),
+        servo_plant,
+        limited,
         Plant(
             "cart-pole",
             "inverted pendulum on a cart, cart position and angle measured",

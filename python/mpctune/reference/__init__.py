@@ -20,7 +20,8 @@ Modules, in data-flow order:
 * :mod:`.tuning` — :class:`CovarianceTuning`, :func:`calibrate_phi`, covariance
   filter and ``Qy`` laws (§2.6);
 * :mod:`.qp` — exact input limits: the condensed QP and a primal active-set method (§2.9);
-* :mod:`.controller` — :class:`Controller`, the receding-horizon loop;
+* :mod:`.controller` — :class:`Controller`, the receding-horizon loop (with the steady-state
+  targets of offset-free tracking, :func:`steady_state_target`, DESIGN §2.11);
 * :mod:`.estimate` — :class:`KalmanFilter`, output feedback (``x̂`` from ``y = C x + v``);
 * :mod:`.simulate` — :func:`closed_loop`, :func:`closed_loop_many`, plant + controller +
   noise (:func:`measurement_noise`, the core's ChaCha8 draws).
@@ -47,7 +48,7 @@ from mpctune._core import (
 )
 
 from ._validate import MpctuneError, NumericalError, ShapeError
-from .controller import Controller
+from .controller import TARGET_RANK_TOL, Controller, steady_state_target
 from .estimate import KalmanFilter
 from .model import LinearModel
 from .predict import prediction_matrices, terminal_matrices
@@ -73,6 +74,7 @@ __all__ = [
     "REACH_MARGIN",
     "SYMMETRY_TOL",
     "SYM_TOL",
+    "TARGET_RANK_TOL",
     "WORKSPACE",
     "Controller",
     "CovarianceTuning",
@@ -91,5 +93,6 @@ __all__ = [
     "prediction_matrices",
     "solve_qr",
     "solve_riccati",
+    "steady_state_target",
     "terminal_matrices",
 ]

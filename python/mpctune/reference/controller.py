@@ -19,6 +19,10 @@ A step runs the core's stages under the core's names (``Controller::step`` in
    into ``u_prev ± du_max``, and the prediction ``ŷ``;
 9. :meth:`~Controller._commit`: remember ``x_k, u_k, A_k, B_k`` and the results.
 
+With a disturbance model or steady-state targets (DESIGN §2.11, offset-free tracking), step 5
+also computes the target ``(x_s, u_s)`` (:func:`steady_state_target`) and steps 6–8 solve the
+same problem in deviation variables ``x_k − x_s``, ``u − u_s``, ``w − (C x_s + Cd d)``.
+
 All arguments are validated before anything changes, so a rejected call leaves the
 controller exactly as it was.
 """
@@ -34,8 +38,10 @@ from mpctune import _core
 
 from ._state import corrupt, field, open_payload, payload, restoring
 from ._validate import (
+    SYM_TOL,
     MpctuneError,
     NumericalError,
+    ShapeError,
     as_real_array,
     check_array,
     check_choice,
@@ -53,7 +59,7 @@ from .qp import (
     solve_limited,
     stacked_system,
 )
-from .solve import solve_qr, solve_riccati
+from .solve import solve_qr, solve_riccati, sqrt_factor
 from .tuning import CovarianceTuning, filter_covariance, penalisation
 
 _FORMAT = "mpctune.reference.Controller"
@@ -72,10 +78,21 @@ _PARAMS = (
     ("qdu", None),
     ("du_max", None),
     ("limits", "clip"),
+    ("disturbance", None),
+    ("targets", None),
 )
 #: The constrained solve's iteration cap is this many iterations per input variable (plus 50),
 #: the core's ``MAX_QP_ITER_PER_VARIABLE``.
 MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
+#: The steady-state target's pseudo-inverses cut singular values ``<= TARGET_RANK_TOL · σ_max``
+#: (DESIGN §2.11; the core's ``TARGET_RANK_TOL`` once it has one).
+TARGET_RANK_TOL = getattr(_core, "TARGET_RANK_TOL", 1e-10)
+#: The disturbance models by name (DESIGN §2.11): ``"input"`` (``Bd = B_k``, ``Cd = 0``) and
+#: ``"output"`` (``Bd = 0``, ``Cd = I``).
+DISTURBANCES = ("input", "output")
+_QU_MESSAGE = (
+    "qu: must be positive definite (or positive semi-definite with a positive definite qdu)"
+)
 
 
 def _check_workspace(n, nu, ny):
@@ -119,6 +136,143 @@ def _rate_limit(du_max, nu):
         i = int(np.argmax(bad))
         raise MpctuneError(f"du_max: du_max[{i}] = {arr[i]} must be >= 0 (+inf: no limit)")
     return arr
+
+
+def _input_weight(qu, qdu, nu):
+    """``qu`` checked: symmetric positive definite, or positive semi-definite (zero included)
+    when ``qdu`` is given and positive definite (the Δu-only cost, DESIGN §2.11)."""
+    try:
+        return check_symmetric("qu", qu, nu, definite=True)
+    except ShapeError:
+        raise
+    except MpctuneError as exc:
+        if "definite" not in str(exc):  # NaN, not symmetric
+            raise
+    arr = check_array("qu", qu, (nu, nu))
+    m = 0.5 * arr + 0.5 * arr.T
+    scale = max(1.0, float(np.max(np.abs(arr))))
+    lo = float(np.linalg.eigvalsh(m)[0])
+    rate_pd = False
+    if qdu is not None:
+        qdm = check_symmetric("qdu", qdu, nu)  # its own errors first, naming qdu
+        rate_pd = float(np.linalg.eigvalsh(qdm)[0]) > 0.0
+    if lo >= -SYM_TOL * scale and rate_pd:
+        return m
+    raise MpctuneError(f"{_QU_MESSAGE} (min eigenvalue {lo:.3g})")
+
+
+def _disturbance(disturbance, nx, nu, ny):
+    """``(given, bd, cd, nd)`` of a ``disturbance`` argument (DESIGN §2.11).
+
+    ``given`` is what the attribute returns (``None``, the name, or the pair of checked
+    arrays); ``bd`` is ``None`` for ``"input"`` (``B_k`` of each step), else ``(nx, nd)``;
+    ``cd`` is ``(ny, nd)``. Without a disturbance model ``bd``, ``cd`` are empty (``nd = 0``).
+    """
+    if disturbance is None:
+        return None, np.zeros((nx, 0)), np.zeros((ny, 0)), 0
+    if isinstance(disturbance, str):
+        name = check_choice("disturbance", disturbance, DISTURBANCES)
+        if name == "input":
+            return name, None, np.zeros((ny, nu)), nu
+        return name, np.zeros((nx, ny)), np.eye(ny), ny
+    if not isinstance(disturbance, tuple) or len(disturbance) != 2:
+        what = (
+            f"a tuple of {len(disturbance)}"
+            if isinstance(disturbance, tuple)
+            else type(disturbance).__name__
+        )
+        raise TypeError(
+            f'disturbance: expected None, "input", "output" or a pair (bd, cd), found {what}'
+        )
+    bd = check_array("disturbance: bd", disturbance[0], (nx, None), finite=False)
+    nd = bd.shape[1]
+    if nd < 1:
+        raise MpctuneError("disturbance: bd and cd need at least one column (nd >= 1)")
+    cd = check_array("disturbance: cd", disturbance[1], (ny, nd), finite=False)
+    for name, m in (("bd", bd), ("cd", cd)):
+        if not np.all(np.isfinite(m)):
+            raise MpctuneError(f"disturbance: {name} contains NaN or Inf")
+    return (bd.copy(), cd.copy()), bd, cd, nd
+
+
+def _targets_flag(targets, disturbed):
+    """``targets`` as a bool: ``None`` means on exactly with a disturbance model."""
+    if targets is None:
+        return disturbed
+    if not isinstance(targets, bool | np.bool_):
+        raise TypeError(f"targets: expected a bool or None, found {type(targets).__name__}")
+    if disturbed and not targets:
+        raise MpctuneError(
+            "targets: a disturbance model needs the steady-state targets (targets=True or None)"
+        )
+    return bool(targets)
+
+
+def _pinv_solve(m, rhs):
+    """``M⁺ rhs`` by the SVD, singular values ``<= TARGET_RANK_TOL · σ_max`` cut, and the
+    right singular vectors of the cut ones (an orthonormal basis of the null space of ``M``)."""
+    u, s, vt = np.linalg.svd(m, full_matrices=True)
+    cut = TARGET_RANK_TOL * (s[0] if s.size else 0.0)
+    rank = int(np.count_nonzero(s > cut))
+    sol = vt[:rank].T @ ((u[:, :rank].T @ rhs) / s[:rank])
+    return sol, vt[rank:].T
+
+
+def steady_state_target(a, b, c, bd, cd, d, w_bar, sy0):
+    """The steady-state target ``(x_s, u_s)`` of DESIGN §2.11 (two stages).
+
+    1. The equilibria ``E z = b``, ``E = [A − I, B]``, ``b = −Bd d``: ``z_p = E⁺ b`` and ``Nz``
+       an orthonormal basis of the null space of ``E``;
+    2. of those, the output nearest ``w̄`` in the norm of ``Sy₀ᵀ Sy₀``, then the least ``‖z‖``:
+       ``F = Sy₀ [C 0] Nz``, ``g = Sy₀ (w̄ − Cd d − [C 0] z_p)``, ``z = z_p + Nz F⁺ g``.
+
+    Both pseudo-inverses by the SVD with the cut ``TARGET_RANK_TOL · σ_max``.
+
+    Parameters
+    ----------
+    a : ndarray, shape (nx, nx)
+        ``A_k``.
+    b : ndarray, shape (nx, nu)
+        ``B_k``.
+    c : ndarray, shape (ny, nx)
+        Output matrix.
+    bd : ndarray, shape (nx, nd)
+        Disturbance input matrix (``nd = 0`` without a disturbance model).
+    cd : ndarray, shape (ny, nd)
+        Disturbance output matrix.
+    d : ndarray, shape (nd,)
+        Disturbance estimate.
+    w_bar : ndarray, shape (ny,)
+        The reference at the horizon's last stage, ``w_{k+N}``.
+    sy0 : ndarray, shape (ny, ny)
+        A square root of the untuned ``qy`` (``Sy₀ᵀ Sy₀ = qy``).
+
+    Returns
+    -------
+    x_s : ndarray, shape (nx,)
+    u_s : ndarray, shape (nu,)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from mpctune.reference.controller import steady_state_target
+    >>> a, b, c = np.array([[0.5]]), np.array([[1.0]]), np.array([[2.0]])
+    >>> x_s, u_s = steady_state_target(a, b, c, np.zeros((1, 0)), np.zeros((1, 0)),
+    ...                                np.zeros(0), np.array([1.0]), np.eye(1))
+    >>> x_s.round(12).tolist(), u_s.round(12).tolist()
+    ([0.5], [0.25])
+    """
+    nx, nu = b.shape
+    e_mat = np.hstack([a - np.eye(nx), b])
+    z_p, nz = _pinv_solve(e_mat, -(bd @ d))
+    cz = np.hstack([c, np.zeros((c.shape[0], nu))])
+    f = sy0 @ cz @ nz
+    g = sy0 @ (w_bar - cd @ d - cz @ z_p)
+    if f.shape[1]:
+        z = z_p + nz @ _pinv_solve(f, g)[0]
+    else:
+        z = z_p
+    return z[:nx], z[nx:]
 
 
 def _as_tuning(tuning):
@@ -177,7 +331,8 @@ class Controller:
     qy : array_like, shape (ny, ny)
         Quadratic output weight, symmetric PSD (the untuned value).
     qu : array_like, shape (nu, nu)
-        Quadratic input weight, symmetric PD.
+        Quadratic input weight, symmetric PD; positive semi-definite (zero included) when
+        ``qdu`` is given and positive definite (the Δu-only cost of industrial MPC).
     tuning : CovarianceTuning, optional
         Enables on-line tuning of ``Qy`` (DESIGN §2.6). A duck-typed object with the
         same attributes is copied into a reference :class:`CovarianceTuning`.
@@ -202,6 +357,16 @@ class Controller:
         With limits given: minimise the criterion under them exactly over the whole horizon
         (a QP, :mod:`mpctune.reference.qp`), or solve unconstrained and clip the first input
         into the box, then into ``u_prev ± du_max``.
+    disturbance : {None, "input", "output"} or tuple (bd, cd), optional
+        Integrating disturbance model ``d⁺ = d``, ``x⁺ = A_k x + B_k u + Bd d``,
+        ``y = C x + Cd d`` (DESIGN §2.11): ``"input"`` ``Bd = B_k`` (re-read every step),
+        ``Cd = 0``, ``nd = nu``; ``"output"`` ``Bd = 0``, ``Cd = I``, ``nd = ny``; a pair of
+        constant matrices ``bd`` (nx, nd), ``cd`` (ny, nd), ``nd >= 1``. :meth:`step` takes
+        the estimate ``d=`` (default zeros). Default none.
+    targets : bool, optional
+        Steady-state targets ``(x_s, u_s)`` recomputed every step (:func:`steady_state_target`)
+        and the criterion taken in deviation from them. Default (``None``): on exactly when a
+        disturbance model is given; ``False`` with a disturbance model is refused.
 
     Raises
     ------
@@ -232,6 +397,8 @@ class Controller:
         qdu=None,
         du_max=None,
         limits="exact",
+        disturbance=None,
+        targets=None,
     ):
         nx, nu, ny, self._c = model_sizes(model)
         self._model = model
@@ -242,7 +409,7 @@ class Controller:
         if self._ts <= 0.0:
             raise MpctuneError(f"ts: must be > 0 but found {self._ts}")
         self._qy0 = check_symmetric("qy", qy, ny)
-        self._qu = check_symmetric("qu", qu, nu, definite=True)
+        self._qu = _input_weight(qu, qdu, nu)
         self._qf = None if qf is None else check_symmetric("qf", qf, nx)
         self._qdu = None if qdu is None else check_symmetric("qdu", qdu, nu)
         self._tuning = _as_tuning(tuning)
@@ -258,6 +425,10 @@ class Controller:
         self._exact = limited and limits == "exact"
         self._max_iter = MAX_QP_ITER_PER_VARIABLE * self._n * nu + 50
         self._on_invalid = check_choice("on_invalid", on_invalid, ON_INVALID)
+        self._disturbance, self._bd, self._cd, self._nd = _disturbance(disturbance, nx, nu, ny)
+        self._targets = _targets_flag(targets, self._disturbance is not None)
+        self._targets_given = targets if targets is None else bool(targets)
+        self._sy0 = sqrt_factor(self._qy0)  # the targets' norm: the untuned qy
         # One token, taken by a running step (list.pop is atomic under the GIL): a call from a
         # second thread meanwhile raises, as in the core. A list, so vars() stays comparable
         # and deep-copyable.
@@ -280,6 +451,9 @@ class Controller:
         self._active = []  # (stage, input, kind) of the last exactly constrained solve
         self._qp_iterations = 0
         self._steps = 0
+        self._d_prev = np.zeros(self._nd)  # d_{k−1} of the prediction error
+        self._x_target = np.zeros(self._nx)
+        self._u_target = np.zeros(self._nu)
 
     # ------------------------------------------------------------------- step
     def _invalid(self, message):
@@ -293,7 +467,7 @@ class Controller:
             return self._u_last.copy()
         raise MpctuneError(message)
 
-    def step(self, x, w, *, a=None, b=None, u_prev=None, prediction_error=None):
+    def step(self, x, w, *, a=None, b=None, u_prev=None, prediction_error=None, d=None):
         """Compute the input ``u_k`` for the measured state ``x_k``.
 
         A controller is not thread-safe: a call while another thread is inside ``step``
@@ -316,6 +490,10 @@ class Controller:
             (e.g. the innovation of a Kalman filter, ``kf.innovation``); a given error enters
             the covariance filter at every step, the first included. NaN/Inf counts as an
             invalid measurement (``on_invalid``).
+        d : array_like, shape (nd,), optional
+            The disturbance estimate ``d_k`` (e.g. ``kf.d`` of a filter with the same
+            disturbance model), held over the horizon; default zeros. Only with a
+            disturbance model (else ``ValueError`` naming ``d``); it must be finite.
 
         Returns
         -------
@@ -331,30 +509,75 @@ class Controller:
                 "not thread-safe: give each thread its own (copy.deepcopy) or guard it with a lock"
             ) from None
         try:
-            return self._step(x, w, a, b, u_prev, prediction_error)
+            return self._step(x, w, a, b, u_prev, prediction_error, d)
         finally:
             self._free.append(True)
 
-    def _step(self, x, w, a, b, u_prev, prediction_error=None):
+    def _step(self, x, w, a, b, u_prev, prediction_error=None, d=None):
         """One step by the core's stages (``Controller::step``, ``rust/mpc/controller.rs``),
         under their names: only the last, :meth:`_commit`, writes the state, so a step that
         stops anywhere before it changes nothing; an unusable measurement stops it with
         :class:`_Invalid`, handled by ``on_invalid``."""
         try:
             x, w, a, b, u_prev, e_given = self._check_step(x, w, a, b, u_prev, prediction_error)
+            d = self._check_d(d)
             a, b = self._stage_model(x, a, b)
-            e = self._prediction_error(x, u_prev, e_given)
+            e = self._prediction_error(x, u_prev, e_given, d)
             cov, qy = self._penalise(e)
         except _Invalid as stop:
             return self._invalid(str(stop))
         w = self._reference(w)
         u_last = self._u_last if u_prev is None else u_prev
-        u_seq = self._solve(a, b, x, w, qy, u_last)
-        u_seq, status, active, iterations = self._constrain(a, b, x, w, qy, u_last, u_seq)
-        u_k, prediction = self._roll_out(a, b, x, u_seq, u_last)
+        if not self._targets:
+            u_seq = self._solve(a, b, x, w, qy, u_last)
+            u_seq, status, active, iterations = self._constrain(a, b, x, w, qy, u_last, u_seq)
+            u_k, prediction = self._roll_out(a, b, x, u_seq, u_last)
+            x_s, u_s = self._x_target, self._u_target  # zeros
+        else:
+            x_s, u_s, u_seq, status, active, iterations, u_k, prediction = self._offset_free(
+                a, b, x, w, qy, u_last, d
+            )
         e = np.zeros(self._ny) if e is None else e
         self._commit(x, a, b, u_k, u_seq, e, cov, qy, prediction, status, active, iterations)
+        self._d_prev, self._x_target, self._u_target = d.copy(), x_s.copy(), u_s.copy()
         return u_k
+
+    def _check_d(self, d):
+        """1b. The disturbance estimate ``d_k`` (nd,): zeros when not given; ``ValueError``
+        naming ``d`` when given without a disturbance model, of a wrong shape or not finite."""
+        if d is None:
+            return np.zeros(self._nd)
+        if self._disturbance is None:
+            raise MpctuneError("d: given, but the controller has no disturbance model")
+        return check_array("d", d, (self._nd,))
+
+    def _bd_of(self, b):
+        """``Bd`` of the step: ``B_k`` for ``"input"``, else the constant one."""
+        return b if self._bd is None else self._bd
+
+    def _offset_free(self, a, b, x, w, qy, u_last, d):
+        """5b–8 with targets (DESIGN §2.11): the target ``(x_s, u_s)`` from ``A_k, B_k``, ``d``
+        and ``w_{k+N}``, then the solve, the limits and the roll-out in deviation variables
+        (``x − x_s``, ``u_{k−1} − u_s``, ``w − (C x_s + Cd d)``, the box shifted by ``−u_s``,
+        the rate limits unchanged); ``u = ũ + u_s`` clipped as without targets and the
+        prediction ``ŷ`` in absolute terms."""
+        c, cd = self._c, self._cd
+        x_s, u_s = steady_state_target(a, b, c, self._bd_of(b), cd, d, w[-1], self._sy0)
+        offset = c @ x_s + cd @ d
+        xt, wt, ut_last = x - x_s, w - offset, u_last - u_s
+        lo, hi = self._u_min - u_s, self._u_max - u_s
+        ut_seq = self._solve(a, b, xt, wt, qy, ut_last)
+        ut_seq, status, active, iterations = self._constrain(
+            a, b, xt, wt, qy, ut_last, ut_seq, box=(lo, hi)
+        )
+        u_seq = ut_seq + u_s
+        u_k, _ = self._roll_out(a, b, xt, u_seq, u_last, predict=False)
+        prediction = np.zeros((self._n, self._ny))  # ŷ = C (x̃ + x_s) + Cd d over the horizon
+        xi = xt.copy()
+        for i in range(self._n):
+            xi = a @ xi + b @ ut_seq[i]
+            prediction[i] = c @ xi + offset
+        return x_s, u_s, u_seq, status, active, iterations, u_k, prediction
 
     def _check_step(self, x, w, a, b, u_prev, prediction_error):
         """1. Shapes of ``x``, ``w``, ``a``, ``b``, ``u_prev``, ``prediction_error``; NaN/Inf
@@ -395,9 +618,11 @@ class Controller:
             a, b = discretize_if_continuous(self._model, a, b, self._ts)
         return a, b
 
-    def _prediction_error(self, x, u_prev, given):
+    def _prediction_error(self, x, u_prev, given, d):
         """3. ``e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1})``, or the given one; ``None``
-        at the first step without a given error (nothing to filter)."""
+        at the first step without a given error (nothing to filter). With a disturbance
+        model, the augmented model's: ``e_k = C (x_k − A_{k−1} x_{k−1} − B_{k−1} u_{k−1} −
+        Bd_{k−1} d_{k−1}) + Cd (d_k − d_{k−1})``."""
         if given is not None:
             return given.copy()
         if self._prev is None:
@@ -405,7 +630,11 @@ class Controller:
         x_p, u_p, a_p, b_p = self._prev
         u_used = u_p if u_prev is None else u_prev
         with np.errstate(over="ignore", invalid="ignore"):
-            return self._c @ (x - (a_p @ x_p + b_p @ u_used))
+            if self._disturbance is None:
+                return self._c @ (x - (a_p @ x_p + b_p @ u_used))
+            d_p = self._d_prev
+            x_pred = a_p @ x_p + b_p @ u_used + self._bd_of(b_p) @ d_p
+            return self._c @ (x - x_pred) + self._cd @ (d - d_p)
 
     def _penalise(self, e):
         """4. ``C̃`` filtered with ``e_k`` (when tuned and an error was formed), then ``Qy``
@@ -450,21 +679,24 @@ class Controller:
             self._n, self._nu
         )
 
-    def _constrain(self, a, b, x, w, qy, u_last, u_seq):
+    def _constrain(self, a, b, x, w, qy, u_last, u_seq, box=None):
         """7. With exact limits, the minimiser under them from ``u_seq``; returns
-        ``(u_seq, status, active, iterations)``."""
+        ``(u_seq, status, active, iterations)``. ``box``: ``(lo, hi)`` instead of
+        ``(u_min, u_max)`` (the shifted box of deviation variables)."""
         if self._exact:
-            return self._limited(a, b, x, w, qy, u_last, u_seq)
+            return self._limited(a, b, x, w, qy, u_last, u_seq, box)
         return u_seq, "ok", [], 0
 
-    def _roll_out(self, a, b, x, u_seq, u_last):
+    def _roll_out(self, a, b, x, u_seq, u_last, predict=True):
         """8. ``u_k = u_0`` clipped into the box, then into ``u_last ± du_max``, and ``ŷ``
-        (N, ny) of the frozen model under ``u_seq``."""
+        (N, ny) of the frozen model under ``u_seq`` (``None`` when not ``predict``)."""
         u_k = np.clip(u_seq[0], self._u_min, self._u_max)
         if self._du_max is not None:
             finite = np.isfinite(self._du_max)
             rate = np.clip(u_k, u_last - self._du_max, u_last + self._du_max)
             u_k = np.where(finite, rate, u_k)
+        if not predict:
+            return u_k, None
         prediction = np.zeros((self._n, self._ny))  # ŷ = f + G u, by rolling the model forward
         xi = x.copy()
         for i in range(self._n):
@@ -486,20 +718,22 @@ class Controller:
         self._qp_iterations = iterations
         self._steps += 1
 
-    def _limited(self, a, b, x, w, qy, u_prev, u_unc):
+    def _limited(self, a, b, x, w, qy, u_prev, u_unc, box=None):
         """The minimiser under the limits, from the unconstrained ``u_unc`` (N, nu).
 
         Returns ``(u_seq, status, active, iterations)``; ``u_unc`` itself (0 iterations) when
-        it violates no limit by more than ``FEAS_TOL``.
+        it violates no limit by more than ``FEAS_TOL``. ``box``: ``(lo, hi)`` instead of
+        ``(u_min, u_max)``.
         """
         n, nu = self._n, self._nu
         du = np.full(nu, np.inf) if self._du_max is None else self._du_max
-        rows = limit_rows(self._u_min, self._u_max, du, u_prev, n)
+        lo, hi = (self._u_min, self._u_max) if box is None else box
+        rows = limit_rows(lo, hi, du, u_prev, n)
         status = "relaxed" if rows.relaxed else "ok"
         if max_violation(rows, u_unc.reshape(-1)) <= FEAS_TOL:
             return u_unc, status, [], 0
         m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_prev)
-        start = feasible_start(self._u_min, self._u_max, du, u_prev, n)
+        start = feasible_start(lo, hi, du, u_prev, n)
         u, work, iterations, optimal = solve_limited(m, r, rows, start, self._max_iter)
         active = sorted(
             (rows.labels[k][0], rows.labels[k][1], rows.labels[k][2 if s > 0 else 3])
@@ -523,8 +757,51 @@ class Controller:
 
     @property
     def prediction(self):
-        """ndarray (N, ny): last predicted outputs ``ŷ = f + G u`` (zeros before any step)."""
+        """ndarray (N, ny): last predicted outputs ``ŷ = f + G u`` (zeros before any step).
+
+        With a disturbance model ``ŷ = C x + Cd d`` of the model driven by ``Bd d`` too, in
+        absolute terms (not in deviation from the targets).
+        """
         return self._prediction.copy()
+
+    @property
+    def disturbance(self):
+        """None, str or tuple of ndarray: the disturbance model as given.
+
+        ``None`` without one, ``"input"`` or ``"output"``, or the checked pair ``(bd, cd)``
+        (copies), shapes (nx, nd) and (ny, nd).
+        """
+        if isinstance(self._disturbance, tuple):
+            return tuple(m.copy() for m in self._disturbance)
+        return self._disturbance
+
+    @property
+    def nd(self):
+        """int: number of disturbance states ``nd`` (``nu`` for ``"input"``, ``ny`` for
+        ``"output"``, the columns of ``bd`` for a pair; 0 without a disturbance model)."""
+        return self._nd
+
+    @property
+    def targets(self):
+        """bool: whether each step computes the steady-state targets ``(x_s, u_s)`` (given, or
+        on exactly with a disturbance model)."""
+        return self._targets
+
+    @property
+    def x_target(self):
+        """ndarray (nx,): the state target ``x_s`` of the last step (DESIGN §2.11).
+
+        Zeros before the first step and without targets (the implied ``x_s = 0``).
+        """
+        return self._x_target.copy()
+
+    @property
+    def u_target(self):
+        """ndarray (nu,): the input target ``u_s`` of the last step (DESIGN §2.11).
+
+        Zeros before the first step and without targets (the implied ``u_s = 0``).
+        """
+        return self._u_target.copy()
 
     @property
     def prediction_error(self):
@@ -660,6 +937,8 @@ class Controller:
             "qdu": self._qdu,
             "du_max": self._du_max,
             "limits": self._limits,
+            "disturbance": self._disturbance,
+            "targets": self._targets_given,
         }
         # The core's state layout (``ControllerState``): the previous sample as flags and
         # zeros, C̃ as zeros when untuned, ŷ step-major and flat, the working set as codes.
@@ -684,6 +963,9 @@ class Controller:
             "steps": self._steps,
             "active": [_active_code(e, nu) for e in self._active],
             "qp_iterations": self._qp_iterations,
+            "d_prev": self._d_prev,
+            "x_target": self._x_target,
+            "u_target": self._u_target,
         }
         return (
             type(self)._from_state,
@@ -767,6 +1049,11 @@ class Controller:
         ctrl._active = list(active)
         ctrl._qp_iterations = iterations
         ctrl._steps = steps
+        # Offset-free tracking (DESIGN §2.11); payloads from before it hold none: zeros.
+        for key, size in (("d_prev", ctrl._nd), ("x_target", nx), ("u_target", nu)):
+            value = st.get(key)
+            value = np.zeros(size) if value is None else check_array(key, value, (size,))
+            setattr(ctrl, f"_{key}", value)
         return ctrl
 
     def save(self, path):
@@ -808,7 +1095,8 @@ class Controller:
         return load(cls, path)
 
     def __repr__(self):
+        dist = "" if self._disturbance is None else f", nd={self._nd}"
         return (
             f"Controller(nx={self._nx}, nu={self._nu}, ny={self._ny}, horizon={self._n}, "
-            f"solver={self._solver!r}, tuned={self._tuning is not None})"
+            f"solver={self._solver!r}, tuned={self._tuning is not None}{dist})"
         )

@@ -13,6 +13,10 @@ model's output matrix. One :meth:`KalmanFilter.update`:
 (Joseph form, symmetrised). The first update after construction or ``reset()`` corrects the
 prior ``x0``, ``p0`` only. ``steady=True`` uses the gain of
 ``scipy.linalg.solve_discrete_are`` (a :class:`LinearModel` only).
+
+With a disturbance model (``disturbance=``, DESIGN §2.11) the same filter runs on the augmented
+state ``ξ = (x, d)``: ``A_ξ = [A Bd; 0 I]``, ``B_ξ = [B; 0]``, ``C_ξ = [C Cd]``, process
+covariance ``diag(q, qd)``.
 """
 
 from __future__ import annotations
@@ -34,11 +38,14 @@ from ._validate import (
 )
 from .model import discretize_if_continuous
 
-__all__ = ["SYMMETRY_TOL", "KalmanFilter", "check_covariance"]
+__all__ = ["DISTURBANCE_RANK_TOL", "SYMMETRY_TOL", "KalmanFilter", "check_covariance"]
 
 #: Relative tolerance of the symmetry / semi-definiteness checks of ``q``, ``r``, ``p0``
 #: (scaled by ``max|m_ij|`` alone, as the core's ``estimate::SYMMETRY_TOL``).
 SYMMETRY_TOL = _core.SYMMETRY_TOL
+#: The observability test of a disturbance model, ``rank [A − I, Bd; C, Cd] = nx + nd``, counts
+#: the singular values above this times the largest (DESIGN §2.11).
+DISTURBANCE_RANK_TOL = getattr(_core, "TARGET_RANK_TOL", 1e-10)
 _FORMAT = "mpctune.reference.KalmanFilter"
 _OVERFLOW = "numerical failure: the filter's estimate or covariance overflowed"
 
@@ -100,6 +107,14 @@ def check_covariance(name, value, n, *, definite=False):
     return m
 
 
+def _filter_disturbance(disturbance, nx, nu, ny):
+    """``(given, bd, cd, nd)`` of a filter's ``disturbance`` argument, by the controller's
+    rules (``bd`` is ``None`` for ``"input"``: ``B_k`` of each step)."""
+    from .controller import _disturbance
+
+    return _disturbance(disturbance, nx, nu, ny)
+
+
 def _is_linear(model):
     from mpctune._core import LinearModel as CoreLinear
 
@@ -134,18 +149,34 @@ class KalmanFilter:
     steady : bool, optional
         Fixed gain ``K∞ = X Cᵀ (C X Cᵀ + r)⁻¹``, ``X`` from
         ``scipy.linalg.solve_discrete_are(Aᵀ, Cᵀ, q, r)``; ``p`` is then the constant
-        a-posteriori covariance. A ``LinearModel`` only.
+        a-posteriori covariance. A ``LinearModel`` only. With a disturbance model the DARE of
+        the augmented pair ``(A_ξ, C_ξ)``.
+    disturbance : {None, "input", "output"} or tuple (bd, cd), optional
+        Integrating disturbance model, as :class:`~mpctune.reference.Controller`'s
+        (DESIGN §2.11): the filter then estimates ``ξ = (x, d)`` with ``d⁺ = d``,
+        ``x⁺ = A x + B u + Bd d``, ``y = C x + Cd d``. Refused (``ValueError`` naming
+        ``disturbance``) when the outputs cannot see it: ``rank [A − I, Bd; C, Cd] < nx + nd``
+        at ``x0`` (singular values above ``DISTURBANCE_RANK_TOL · σ_max``).
+    qd : array_like, shape (nd, nd), optional
+        Process covariance of ``d``, symmetric PSD; required with a disturbance model.
+    d0 : array_like, shape (nd,), optional
+        Prior mean of ``d`` (default zeros); with a disturbance model only. ``p0`` is then
+        ``(nx + nd, nx + nd)``.
 
     Attributes
     ----------
     x : ndarray, shape (nx,)
         Estimate ``x̂_k``.
-    p : ndarray, shape (nx, nx)
-        Its covariance.
+    d : ndarray, shape (nd,)
+        Estimate ``d̂_k`` of the disturbance (empty without a disturbance model).
+    p : ndarray, shape (nx + nd, nx + nd)
+        The covariance of ``(x̂, d̂)``.
     innovation : ndarray, shape (ny,)
         ``e_k`` of the last update (zeros before the first).
-    gain : ndarray, shape (nx, ny)
+    gain : ndarray, shape (nx + nd, ny)
         ``K_k`` of the last update (zeros before the first; ``K∞`` when steady).
+    nd : int
+        Number of disturbance states (0 without a disturbance model).
     steps : int
         Updates since construction or ``reset()``.
 
@@ -169,7 +200,20 @@ class KalmanFilter:
     [[0.159], [0.0917]]
     """
 
-    def __init__(self, model, ts, q, r, *, x0=None, p0=None, steady=False):
+    def __init__(
+        self,
+        model,
+        ts,
+        q,
+        r,
+        *,
+        x0=None,
+        p0=None,
+        steady=False,
+        disturbance=None,
+        qd=None,
+        d0=None,
+    ):
         nx, nu, ny, self._c = model_sizes(model)
         self._ts = check_real("ts", ts)
         if not self._ts > 0:
@@ -178,10 +222,28 @@ class KalmanFilter:
             raise TypeError(f"steady: expected a bool but found {type(steady).__name__}")
         self._q = check_covariance("q", q, nx)
         self._r = check_covariance("r", r, ny, definite=True)
+        given, bd, cd, nd = _filter_disturbance(disturbance, nx, nu, ny)
+        self._disturbance, self._bd, self._cd, self._nd = given, bd, cd, nd
+        if given is None:
+            for name, value in (("qd", qd), ("d0", d0)):
+                if value is not None:
+                    raise MpctuneError(f"{name}: given, but the filter has no disturbance model")
+            self._qd = np.zeros((0, 0))
+        else:
+            if qd is None:
+                raise MpctuneError("qd: required with a disturbance model (nd × nd, PSD)")
+            self._qd = check_covariance("qd", qd, nd)
+        nxi = nx + nd
         x0 = None if x0 is None else check_array("x0", x0, (nx,))
-        p0 = None if p0 is None else check_array("p0", p0, (nx, nx))
-        self._given = {"x0": x0, "p0": p0}
+        d0 = None if d0 is None else check_array("d0", d0, (nd,))
+        p0 = None if p0 is None else check_array("p0", p0, (nxi, nxi))
+        self._given = {"x0": x0, "p0": p0, "d0": d0}
         x0 = np.zeros(nx) if x0 is None else x0.copy()
+        if given is not None:
+            self._check_observable(model, x0)
+        self._q_aug = scipy.linalg.block_diag(self._q, self._qd) if nd else self._q
+        self._c_aug = np.hstack([self._c, cd]) if nd else self._c
+        x0 = np.concatenate([x0, np.zeros(nd) if d0 is None else d0]) if nd else x0
         if steady:
             if not _is_linear(model):
                 raise MpctuneError(
@@ -190,16 +252,45 @@ class KalmanFilter:
                 )
             if p0 is not None:
                 raise MpctuneError("p0: not used with steady=True")
-            p, k = self._steady(np.asarray(model.a, dtype=float))
+            a_lin = np.asarray(model.a, dtype=float)
+            b_lin = np.asarray(model.b, dtype=float)
+            p, k = self._steady(self._augment(a_lin, b_lin)[0] if nd else a_lin)
         else:
-            p = np.eye(nx) if p0 is None else check_covariance("p0", p0, nx)
-            k = np.zeros((nx, ny))
+            p = np.eye(nxi) if p0 is None else check_covariance("p0", p0, nxi)
+            k = np.zeros((nxi, ny))
         self._model, self._steady_flag, self._dims = model, bool(steady), (nx, nu, ny)
         self._initial = (x0.copy(), p.copy(), np.zeros(ny), k.copy())
         self.reset()
 
+    def _augment(self, a, b):
+        """``A_ξ = [A Bd; 0 I]``, ``B_ξ = [B; 0]`` (``Bd = B`` for ``"input"``)."""
+        (nx, nu), nd = b.shape, self._nd
+        bd = b if self._bd is None else self._bd
+        a_xi = np.block([[a, bd], [np.zeros((nd, nx)), np.eye(nd)]])
+        b_xi = np.vstack([b, np.zeros((nd, nu))])
+        return a_xi, b_xi
+
+    def _check_observable(self, model, x0):
+        """``ValueError`` naming ``disturbance`` unless ``rank [A − I, Bd; C, Cd] = nx + nd``
+        for the model at ``x0`` (Pannocchia–Rawlings: the outputs see the disturbance)."""
+        nx, nu, ny = model_sizes(model)[:3]
+        a, b = model.linearize(x0.copy(), self._ts)
+        a = check_array("model.linearize()[0]", a, (nx, nx))
+        b = check_array("model.linearize()[1]", b, (nx, nu))
+        a, b = discretize_if_continuous(model, a, b, self._ts)
+        bd = b if self._bd is None else self._bd
+        m = np.block([[a - np.eye(nx), bd], [self._c, self._cd]])
+        s = np.linalg.svd(m, compute_uv=False)
+        rank = int(np.count_nonzero(s > DISTURBANCE_RANK_TOL * (s[0] if s.size else 0.0)))
+        if rank < nx + self._nd:
+            raise MpctuneError(
+                f"disturbance: the outputs cannot see this disturbance model: rank "
+                f"[A − I, Bd; C, Cd] = {rank} < nx + nd = {nx + self._nd}"
+                + (f" (nd = {self._nd} > ny = {ny})" if self._nd > ny else "")
+            )
+
     def _steady(self, a):
-        c, q, r = self._c, self._q, self._r
+        c, q, r = self._c_aug, self._q_aug, self._r
 
         def fail(why):
             return MpctuneError(
@@ -253,6 +344,7 @@ class KalmanFilter:
         [1.0]
         """
         nx, nu, ny = self._dims
+        nxi = nx + self._nd
         y = check_array("y", y, (ny,))
         u_prev = check_array("u_prev", u_prev, (nu,))
         if (a is None) != (b is None):
@@ -261,19 +353,21 @@ class KalmanFilter:
             a, b = check_array("a", a, (nx, nx)), check_array("b", b, (nx, nu))
         if self._steps > 0:
             if a is None:
-                a, b = self._model.linearize(self._x.copy(), self._ts)
+                a, b = self._model.linearize(self._x[:nx].copy(), self._ts)
                 a = check_array("model.linearize()[0]", a, (nx, nx))
                 b = check_array("model.linearize()[1]", b, (nx, nu))
                 a, b = discretize_if_continuous(self._model, a, b, self._ts)
+            if self._nd:
+                a, b = self._augment(a, b)
             with np.errstate(over="ignore", invalid="ignore"):
                 xp = a @ self._x + b @ u_prev
-                pp = a @ self._p @ a.T + self._q
+                pp = a @ self._p @ a.T + self._q_aug
                 pp = 0.5 * (pp + pp.T)
             if not (np.all(np.isfinite(xp)) and np.all(np.isfinite(pp))):
                 raise NumericalError(_OVERFLOW)
         else:
             xp, pp = self._x.copy(), self._p.copy()
-        c, r = self._c, self._r
+        c, r = self._c_aug, self._r
         with np.errstate(over="ignore", invalid="ignore"):  # overflow: judged below
             e = y - c @ xp
             if self._steady_flag:
@@ -288,7 +382,7 @@ class KalmanFilter:
                         "numerical failure: the innovation covariance C P Cᵀ + R is not "
                         "positive definite"
                     ) from None
-                ikc = np.eye(nx) - k @ c
+                ikc = np.eye(nxi) - k @ c
                 p = ikc @ pp @ ikc.T + k @ r @ k.T
                 p = 0.5 * (p + p.T)
             x = xp + k @ e
@@ -296,7 +390,7 @@ class KalmanFilter:
             raise NumericalError(_OVERFLOW)
         self._x, self._p, self._innovation, self._gain = x, p, e, k
         self._steps += 1
-        return x.copy()
+        return x[:nx].copy()
 
     def reset(self):
         """Back to the state right after construction."""
@@ -307,11 +401,30 @@ class KalmanFilter:
     @property
     def x(self):
         """ndarray (nx,): the estimate ``x̂_k``; ``x0`` before the first update."""
-        return self._x.copy()
+        return self._x[: self._dims[0]].copy()
+
+    @property
+    def d(self):
+        """ndarray (nd,): the disturbance estimate ``d̂_k``; ``d0`` before the first update
+        (empty without a disturbance model)."""
+        return self._x[self._dims[0] :].copy()
+
+    @property
+    def nd(self):
+        """int: number of disturbance states (0 without a disturbance model)."""
+        return self._nd
+
+    @property
+    def disturbance(self):
+        """None, str or tuple of ndarray: the disturbance model as given (``None``, ``"input"``,
+        ``"output"`` or the checked pair ``(bd, cd)``)."""
+        if isinstance(self._disturbance, tuple):
+            return tuple(m.copy() for m in self._disturbance)
+        return self._disturbance
 
     @property
     def p(self):
-        """ndarray (nx, nx): the covariance ``P_k`` of the estimate."""
+        """ndarray (nx + nd, nx + nd): the covariance ``P_k`` of the estimate ``(x̂, d̂)``."""
         return self._p.copy()
 
     @property
@@ -321,7 +434,8 @@ class KalmanFilter:
 
     @property
     def gain(self):
-        """ndarray (nx, ny): gain ``K_k`` of the last update; zeros before (``K∞`` if steady)."""
+        """ndarray (nx + nd, ny): gain ``K_k`` of the last update; zeros before (``K∞`` if
+        steady)."""
         return self._gain.copy()
 
     @property
@@ -371,8 +485,10 @@ class KalmanFilter:
 
     def __reduce__(self):
         """Pickle support: ``(cls._from_state, (payload,))``, a versioned dict."""
+        nx = self._dims[0]
         state = {
-            "x": self._x.copy(),
+            "x": self._x[:nx].copy(),
+            "d": self._x[nx:].copy(),
             "p": self._p.copy(),
             "innovation": self._innovation.copy(),
             "gain": self._gain.copy(),
@@ -390,6 +506,9 @@ class KalmanFilter:
                     x0=self._given["x0"],
                     p0=self._given["p0"],
                     steady=self._steady_flag,
+                    disturbance=self._disturbance,
+                    qd=None if self._disturbance is None else self._qd.copy(),
+                    d0=self._given["d0"],
                     state=state,
                 ),
             ),
@@ -409,13 +528,20 @@ class KalmanFilter:
                 x0=field(d, _FORMAT, "x0"),
                 p0=field(d, _FORMAT, "p0"),
                 steady=field(d, _FORMAT, "steady"),
+                disturbance=d.get("disturbance"),  # payloads from before it: none
+                qd=d.get("qd"),
+                d0=d.get("d0"),
             )
             s = field(d, _FORMAT, "state")
             nx, _, ny = kf._dims
-            kf._x = check_array("x", field(s, _FORMAT, "x"), (nx,))
-            kf._p = check_array("p", field(s, _FORMAT, "p"), (nx, nx))
+            nxi = nx + kf._nd
+            x = check_array("x", field(s, _FORMAT, "x"), (nx,))
+            d_hat = s.get("d")  # payloads from before the disturbance model: none
+            d_hat = np.zeros(0) if d_hat is None else d_hat
+            kf._x = np.concatenate([x, check_array("d", d_hat, (kf._nd,))])
+            kf._p = check_array("p", field(s, _FORMAT, "p"), (nxi, nxi))
             kf._innovation = check_array("innovation", field(s, _FORMAT, "innovation"), (ny,))
-            kf._gain = check_array("gain", field(s, _FORMAT, "gain"), (nx, ny))
+            kf._gain = check_array("gain", field(s, _FORMAT, "gain"), (nxi, ny))
             steps = field(s, _FORMAT, "steps")
             if isinstance(steps, bool) or not isinstance(steps, numbers.Integral) or steps < 0:
                 raise MpctuneError(f"steps: must be an integer >= 0 but found {steps!r}")
@@ -428,5 +554,7 @@ class KalmanFilter:
         nx, nu, ny = self._dims
         return (
             f"KalmanFilter(nx={nx}, nu={nu}, ny={ny}, ts={self._ts}, "
-            f"steady={self._steady_flag}, steps={self._steps})"
+            f"steady={self._steady_flag}, steps={self._steps}"
+            + ("" if self._disturbance is None else f", nd={self._nd}")
+            + ")"
         )

@@ -6,6 +6,11 @@ The noise is the core's own stream: ChaCha8 seeded by ``seed`` (the key expanded
 ``u64`` by PCG32, as ``rand_core``'s ``seed_from_u64``), turned into normal draws by the
 Box–Muller transform with the C library's ``log``/``cos``/``sin`` (the functions the compiled
 core calls), so that the same ``(noise_std, seed)`` gives bit-identical samples in both.
+
+With an ``estimator`` (a :class:`~mpctune.reference.KalmanFilter`) the loop is output feedback,
+as :func:`mpctune.loop.feedback_loop`: the noise is on the outputs ``y = C x + v``, the filter's
+estimate (and, with a disturbance model, its ``d̂``) is fed back and its innovation tunes;
+``load`` is an input disturbance added at the plant (DESIGN §2.10, §2.11).
 """
 
 from __future__ import annotations
@@ -260,7 +265,43 @@ def _copy(controller):
     return copy.deepcopy(controller, memo)
 
 
-def _run(step, controller, reference, noise, x0, substeps):
+def _check_estimator(estimator, controller):
+    """The ``estimator`` argument: sizes of the controller's, and a disturbance model only if
+    the controller has one of the same size; ``(estimator, nd)`` (``nd = 0`` without one)."""
+    if estimator is None:
+        return None, 0
+    try:
+        sizes = (int(estimator.nx), int(estimator.nu), int(estimator.ny))
+        estimator.update, estimator.reset, estimator.innovation  # noqa: B018
+    except AttributeError:
+        raise TypeError(
+            "estimator: expected mpctune.KalmanFilter or an object with nx, nu, ny, "
+            f"update(y, u_prev), reset() and innovation; found {type(estimator).__name__}"
+        ) from None
+    want = (controller.nx, controller.nu, controller.ny)
+    if sizes != want:
+        raise MpctuneError(f"estimator: has nx, nu, ny = {sizes} but the controller {want}")
+    nd = int(getattr(estimator, "nd", 0))
+    if nd and int(getattr(controller, "nd", 0)) != nd:
+        raise MpctuneError(
+            f"estimator: has a disturbance model with nd = {nd} but the controller has "
+            f"nd = {int(getattr(controller, 'nd', 0))}"
+        )
+    return estimator, nd
+
+
+def _check_load(load, t_len, nu):
+    """The ``load`` argument: ``None`` or a finite ``(T, nu)`` array."""
+    if load is None:
+        return None
+    load = _table(load, "load", nu)
+    if load.shape[0] != t_len:
+        raise ShapeError(f"load: expected ({t_len}, {nu}) but found {load.shape}")
+    _finite("load", load)
+    return load
+
+
+def _run(step, controller, reference, noise, x0, substeps, estimator=None, load=None, nd=0):
     """The loop itself on ``controller`` (reset first), with checked arguments. A failure at
     step ``k`` is the core's: mpctune's own classes get the prefix ``"{stage}: step {k}
     failed: "`` (same class, the original as cause), any other exception keeps its message and
@@ -268,7 +309,11 @@ def _run(step, controller, reference, noise, x0, substeps):
     nx, ny, nu = controller.nx, controller.ny, controller.nu
     n, ts = controller.horizon, controller.ts
     t_len = noise.shape[0]
+    c = np.asarray(controller.model.c, dtype=float)
     controller.reset()
+    if estimator is not None:
+        estimator.reset()
+    u_prev = np.zeros(nu)
     out = {
         "t": ts * np.arange(t_len, dtype=float),
         "x": np.zeros((t_len + 1, nx)),
@@ -278,17 +323,40 @@ def _run(step, controller, reference, noise, x0, substeps):
         "qy": np.zeros((t_len, ny, ny)),
         "covariance": np.zeros((t_len, ny, ny)),
         "prediction_error": np.zeros((t_len, ny)),
+        "y": np.zeros((t_len, ny)),
+        "x_hat": np.zeros((t_len, nx)),
+        "d_hat": np.zeros((t_len, nd)),
     }
     out["x"][0] = x0
     for k in range(t_len):
-        with np.errstate(over="ignore", invalid="ignore"):
-            x_meas = out["x"][k] + noise[k]
-        if not np.all(np.isfinite(x_meas)):  # as the core: a bad noise argument, not a reading
-            raise MpctuneError(
-                f"noise: too large: the measured state x + noise overflows at step {k}"
-            )
+        kw = {}
+        if estimator is None:
+            with np.errstate(over="ignore", invalid="ignore"):
+                x_meas = out["x"][k] + noise[k]
+            if not np.all(np.isfinite(x_meas)):  # as the core: a bad noise argument
+                raise MpctuneError(
+                    f"noise: too large: the measured state x + noise overflows at step {k}"
+                )
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                y_meas = c @ out["x"][k] + noise[k]
+            if not np.all(np.isfinite(y_meas)):
+                raise MpctuneError(
+                    f"noise: too large: the measured output C x + noise overflows at step {k}"
+                )
+            try:
+                x_meas = np.asarray(estimator.update(y_meas, u_prev), dtype=float)
+            except MpctuneError as exc:
+                raise type(exc)(f"estimator: step {k} failed: {exc}") from exc
+            except Exception as exc:
+                _add_note(exc, f"estimator: step {k} failed")
+                raise
+            kw["prediction_error"] = np.asarray(estimator.innovation, dtype=float)
+            if nd:
+                kw["d"] = np.asarray(estimator.d, dtype=float)
+                out["d_hat"][k] = kw["d"]
         try:
-            u = np.asarray(controller.step(x_meas, reference[k + 1 : k + 1 + n]), dtype=float)
+            u = np.asarray(controller.step(x_meas, reference[k + 1 : k + 1 + n], **kw), dtype=float)
         except MpctuneError as exc:
             raise type(exc)(f"controller: step {k} failed: {exc}") from exc
         except Exception as exc:
@@ -301,8 +369,12 @@ def _run(step, controller, reference, noise, x0, substeps):
         if cov is not None:
             out["covariance"][k] = cov
         out["prediction_error"][k] = controller.prediction_error
+        out["x_hat"][k] = x_meas
+        out["y"][k] = c @ out["x"][k]
+        applied = u.copy() if load is None else u + load[k]
+        u_prev = u
         try:
-            out["x"][k + 1] = step(out["x"][k].copy(), u.copy(), ts, substeps)
+            out["x"][k + 1] = step(out["x"][k].copy(), applied, ts, substeps)
         except MpctuneError as exc:
             raise type(exc)(f"plant: step {k} failed: {exc}") from exc
         except Exception as exc:
@@ -321,7 +393,17 @@ def _add_note(exc: BaseException, note: str) -> None:
 
 
 def closed_loop(
-    plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=None
+    plant,
+    controller,
+    reference,
+    noise=None,
+    *,
+    noise_std=None,
+    seed=None,
+    x0=None,
+    substeps=None,
+    estimator=None,
+    load=None,
 ):
     """One closed-loop run of a copy of ``controller`` on ``plant`` with measurement noise.
 
@@ -333,7 +415,16 @@ def closed_loop(
         u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
         x[k+1]    = plant step from x[k] under u[k] held over ts
 
-    with ``ts = controller.ts`` and ``N = controller.horizon``. The plant step is
+    with ``ts = controller.ts`` and ``N = controller.horizon``. With an ``estimator`` (output
+    feedback, as :func:`mpctune.loop.feedback_loop`; a reset copy is driven)::
+
+        y[k]      = C x[k] + noise[k]               (C = controller.model.c)
+        x_hat[k]  = est.update(y[k], u[k−1])        (u[−1] = 0)
+        u[k]      = copy.step(x_hat[k], reference[k+1 : k+1+N],
+                              prediction_error=est.innovation, d=est.d)
+
+    (``d=`` only when the filter has a disturbance model), and with ``load`` the plant is
+    stepped under ``u[k] + load[k]``. The plant step is
     ``plant.simulate_step(x, u, ts, substeps)`` (RK4) for a :class:`MovingSlide`, the exact
     ``A x + B u`` for a :class:`LinearModel`, ``plant.step(x, u, ts)`` for any other object (or
     ``plant.simulate_step(x, u, ts, substeps)`` when it has no ``step``). The twin of
@@ -351,6 +442,7 @@ def closed_loop(
         not read (the last step previews ``reference[T : T+N]``).
     noise : array_like, shape (T, nx), optional
         Additive measurement noise; its rows set ``T``. Or give ``noise_std`` and ``seed``.
+        With an ``estimator``: noise on the outputs, shape (T, ny).
     noise_std : array_like, shape (T, nx), optional
         Standard deviation of the Gaussian noise drawn with ``seed`` (:func:`measurement_noise`).
     seed : int, optional
@@ -361,14 +453,26 @@ def closed_loop(
     substeps : int, optional
         Integrator sub-steps per sampling period of a continuous-time plant (default
         ``DEFAULT_SUBSTEPS``, 10).
+    estimator : KalmanFilter, optional
+        Output feedback: a copy of it (reset first; ``estimator`` itself is untouched) is
+        updated every step with the noisy outputs and the previous input; its sizes must be
+        the controller's, and a disturbance model in it needs one of the same ``nd`` in the
+        controller (its ``d̂`` is passed as ``d=``). Default: the state is measured.
+    load : array_like, shape (T, nu), optional
+        Input disturbance added to ``u[k]`` at the plant (not seen by the controller or the
+        filter). Default none.
 
     Returns
     -------
     dict of ndarray
-        ``"t"`` (T,) ``k·ts``; ``"x"`` (T+1, nx) true states; ``"x_meas"`` (T, nx);
-        ``"w"`` (T, ny) ``= reference[:T]``; ``"u"`` (T, nu); ``"qy"`` (T, ny, ny) the
-        ``Qy`` used at step ``k``; ``"covariance"`` (T, ny, ny) ``C̃`` after step ``k``'s
-        update (zeros for an untuned controller); ``"prediction_error"`` (T, ny), row 0 zeros.
+        ``"t"`` (T,) ``k·ts``; ``"x"`` (T+1, nx) true states; ``"x_meas"`` (T, nx) the state
+        fed back (as ``"x_hat"``); ``"w"`` (T, ny) ``= reference[:T]``; ``"u"`` (T, nu) the
+        controller's inputs (without ``load``); ``"qy"`` (T, ny, ny) the ``Qy`` used at step
+        ``k``; ``"covariance"`` (T, ny, ny) ``C̃`` after step ``k``'s update (zeros for an
+        untuned controller); ``"prediction_error"`` (T, ny), row 0 zeros without an
+        estimator (with one, the filter's innovation); ``"y"`` (T, ny) the true outputs
+        ``C x[k]``; ``"x_hat"`` (T, nx) the state fed back (measured, or estimated);
+        ``"d_hat"`` (T, nd) the filter's disturbance estimate (``nd = 0`` without).
 
     Raises
     ------
@@ -403,19 +507,33 @@ def closed_loop(
     )
     nx, nu = controller.nx, controller.nu
     plant = _plant_of(plant, nx, nu)
+    estimator, nd = _check_estimator(estimator, controller)
+    n_meas = nx if estimator is None else controller.ny
     if noise is not None and noise_std is None and seed is None:
-        noise = _table(noise, "noise", nx)
+        noise = _table(noise, "noise", n_meas)
     elif noise is None and noise_std is not None and seed is not None:
-        noise = _noise(_table(noise_std, "noise_std", nx), seed)
+        noise = _noise(_table(noise_std, "noise_std", n_meas), seed)
     else:
         raise MpctuneError("noise: give either noise, or noise_std and seed")
     step, reference, x0 = _prepare(controller, plant, reference, x0, noise.shape[0], substeps)
     _finite("noise", noise)
-    return _run(step, _copy(controller), reference, noise, x0, substeps)
+    load = _check_load(load, noise.shape[0], nu)
+    est = None if estimator is None else _copy(estimator)
+    return _run(step, _copy(controller), reference, noise, x0, substeps, est, load, nd)
 
 
 def closed_loop_many(
-    plant, controller, reference, noise_std, seeds, *, x0=None, substeps=None, threads=None
+    plant,
+    controller,
+    reference,
+    noise_std,
+    seeds,
+    *,
+    x0=None,
+    substeps=None,
+    threads=None,
+    estimator=None,
+    load=None,
 ):
     """One :func:`closed_loop` per seed, each on its own copy of ``controller``.
 
@@ -426,10 +544,11 @@ def closed_loop_many(
 
     Parameters
     ----------
-    plant, controller, reference, x0, substeps
-        As :func:`closed_loop`.
+    plant, controller, reference, x0, substeps, estimator, load
+        As :func:`closed_loop` (each run on its own copy of ``estimator``).
     noise_std : array_like, shape (T, nx)
-        Noise standard deviation per step; its rows set ``T``.
+        Noise standard deviation per step; its rows set ``T``. With an ``estimator``: of
+        the outputs, shape (T, ny).
     seeds : iterable of int
         One run per seed.
     threads : int, optional
@@ -469,10 +588,13 @@ def closed_loop_many(
         _int_arg(threads, "threads", 1, MAX_THREADS)
     nx, nu = controller.nx, controller.nu
     plant = _plant_of(plant, nx, nu)
-    std = _table(noise_std, "noise_std", nx)
+    estimator, nd = _check_estimator(estimator, controller)
+    std = _table(noise_std, "noise_std", nx if estimator is None else controller.ny)
     step, reference, x0 = _prepare(controller, plant, reference, x0, std.shape[0], substeps)
+    load = _check_load(load, std.shape[0], nu)
     logs = []
     for seed in seeds:
         noise = _noise(std, seed)
-        logs.append(_run(step, _copy(controller), reference, noise, x0, substeps))
+        est = None if estimator is None else _copy(estimator)
+        logs.append(_run(step, _copy(controller), reference, noise, x0, substeps, est, load, nd))
     return logs

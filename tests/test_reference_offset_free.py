@@ -575,6 +575,14 @@ def test_step_d_errors_change_nothing(kw, d, cls):
     assert pickle.dumps(ctrl) == before
 
 
+def test_step_nan_d_is_an_invalid_measurement():
+    ctrl = _ctrl(disturbance="input", on_invalid="hold")
+    u0 = ctrl.step(np.zeros(3), [1.0], d=[0.1])
+    held = ctrl.step(np.zeros(3), [1.0], d=[np.nan])
+    assert ctrl.status == "held"
+    np.testing.assert_array_equal(held, u0)
+
+
 def _kf(**kw):
     return ref.KalmanFilter(
         kw.pop("model", SERVO_MODEL), SERVO.ts, np.eye(kw.pop("nx", 3)), [[1.0]], **kw

@@ -493,7 +493,8 @@ class Controller:
         d : array_like, shape (nd,), optional
             The disturbance estimate ``d_k`` (e.g. ``kf.d`` of a filter with the same
             disturbance model), held over the horizon; default zeros. Only with a
-            disturbance model (else ``ValueError`` naming ``d``); it must be finite.
+            disturbance model (else ``ValueError`` naming ``d``). NaN/Inf counts as an invalid
+            measurement (``on_invalid``).
 
         Returns
         -------
@@ -519,8 +520,10 @@ class Controller:
         stops anywhere before it changes nothing; an unusable measurement stops it with
         :class:`_Invalid`, handled by ``on_invalid``."""
         try:
-            x, w, a, b, u_prev, e_given = self._check_step(x, w, a, b, u_prev, prediction_error)
             d = self._check_d(d)
+            x, w, a, b, u_prev, e_given = self._check_step(x, w, a, b, u_prev, prediction_error)
+            if not np.all(np.isfinite(d)):  # an estimate, checked as the measurements are
+                raise _Invalid("d: contains NaN or Inf")
             a, b = self._stage_model(x, a, b)
             e = self._prediction_error(x, u_prev, e_given, d)
             cov, qy = self._penalise(e)
@@ -543,13 +546,15 @@ class Controller:
         return u_k
 
     def _check_d(self, d):
-        """1b. The disturbance estimate ``d_k`` (nd,): zeros when not given; ``ValueError``
-        naming ``d`` when given without a disturbance model, of a wrong shape or not finite."""
+        """1a. The disturbance estimate ``d_k`` (nd,): zeros when not given; ``ValueError``
+        naming ``d`` when given without a disturbance model or of a wrong shape. NaN/Inf in it
+        is an invalid measurement (``on_invalid``), judged after ``x``, ``w`` and the given
+        prediction error."""
         if d is None:
             return np.zeros(self._nd)
         if self._disturbance is None:
-            raise MpctuneError("d: given, but the controller has no disturbance model")
-        return check_array("d", d, (self._nd,))
+            raise MpctuneError("d: the controller has no disturbance model (disturbance=None)")
+        return check_array("d", d, (self._nd,), finite=False)
 
     def _bd_of(self, b):
         """``Bd`` of the step: ``B_k`` for ``"input"``, else the constant one."""

@@ -144,8 +144,9 @@ class KalmanFilter:
         Measurement covariance, symmetric PD.
     x0 : array_like, shape (nx,), optional
         Prior mean (default zeros).
-    p0 : array_like, shape (nx, nx), optional
-        Prior covariance, symmetric PSD (default the identity); not with ``steady=True``.
+    p0 : array_like, shape (nx + nd, nx + nd), optional
+        Prior covariance of ``(x, d)``, symmetric PSD (default the identity); not with
+        ``steady=True``. ``(nx, nx)`` without a disturbance model (``nd = 0``).
     steady : bool, optional
         Fixed gain ``K∞ = X Cᵀ (C X Cᵀ + r)⁻¹``, ``X`` from
         ``scipy.linalg.solve_discrete_are(Aᵀ, Cᵀ, q, r)``; ``p`` is then the constant

@@ -343,6 +343,26 @@ def test_closed_loop_many_is_closed_loop_per_seed_with_an_estimator():
         np.testing.assert_array_equal(one["x"][k + 1], x)
 
 
+def test_closed_loop_with_an_estimator_is_the_feedback_loop():
+    """The twin's loop and :func:`mpctune.loop.feedback_loop` (written apart) on the same
+    twin objects: output feedback, a tuned controller, an input load."""
+    from mpctune.loop import feedback_loop
+
+    b = np.asarray(SERVO_MODEL.b)
+    tuning = ref.CovarianceTuning(0.5, phi=1e3)
+    ctrl = ref.Controller(SERVO_MODEL, 6, SERVO.ts, np.eye(1), np.eye(1), tuning=tuning)
+    kf = ref.KalmanFilter(SERVO_MODEL, SERVO.ts, 1e-2 * b @ b.T + 1e-9 * np.eye(3), [[1e-6]])
+    t_len = 30
+    noise = 1e-3 * np.random.default_rng(8).standard_normal((t_len, 1))
+    load = np.zeros((t_len, 1))
+    load[10:] = 0.3
+    w = np.ones((t_len + 7, 1))
+    mine = ref.closed_loop(SERVO_MODEL, ctrl, w, noise, estimator=kf, load=load, x0=np.zeros(3))
+    theirs = feedback_loop(SERVO_MODEL, ctrl, w, noise, estimator=kf, load=load)
+    for key in ("x", "u", "y", "x_hat", "qy", "covariance", "prediction_error"):
+        np.testing.assert_allclose(mine[key], theirs[key], rtol=0, atol=1e-13, err_msg=key)
+
+
 # ------------------------------------------------------------------ (d) targets and a DARE qf
 def test_cart_pole_holds_the_cart_with_targets_and_a_dare_terminal_weight():
     cp = plants.get("cart-pole")

@@ -343,15 +343,20 @@ def test_closed_loop_many_is_closed_loop_per_seed_with_an_estimator():
         np.testing.assert_array_equal(one["x"][k + 1], x)
 
 
-def test_closed_loop_with_an_estimator_is_the_feedback_loop():
+@pytest.mark.parametrize("dist", [None, "input"])
+def test_closed_loop_with_an_estimator_is_the_feedback_loop(dist):
     """The twin's loop and :func:`mpctune.loop.feedback_loop` (written apart) on the same
-    twin objects: output feedback, a tuned controller, an input load."""
+    twin objects: output feedback, a tuned controller, an input load, a disturbance model."""
     from mpctune.loop import feedback_loop
 
     b = np.asarray(SERVO_MODEL.b)
     tuning = ref.CovarianceTuning(0.5, phi=1e3)
-    ctrl = ref.Controller(SERVO_MODEL, 6, SERVO.ts, np.eye(1), np.eye(1), tuning=tuning)
-    kf = ref.KalmanFilter(SERVO_MODEL, SERVO.ts, 1e-2 * b @ b.T + 1e-9 * np.eye(3), [[1e-6]])
+    ctrl = ref.Controller(
+        SERVO_MODEL, 6, SERVO.ts, np.eye(1), np.eye(1), tuning=tuning, disturbance=dist
+    )
+    kw = {} if dist is None else dict(disturbance=dist, qd=[[1e-2]])
+    q = 1e-2 * b @ b.T + 1e-9 * np.eye(3)
+    kf = ref.KalmanFilter(SERVO_MODEL, SERVO.ts, q, [[1e-6]], **kw)
     t_len = 30
     noise = 1e-3 * np.random.default_rng(8).standard_normal((t_len, 1))
     load = np.zeros((t_len, 1))
@@ -359,8 +364,21 @@ def test_closed_loop_with_an_estimator_is_the_feedback_loop():
     w = np.ones((t_len + 7, 1))
     mine = ref.closed_loop(SERVO_MODEL, ctrl, w, noise, estimator=kf, load=load, x0=np.zeros(3))
     theirs = feedback_loop(SERVO_MODEL, ctrl, w, noise, estimator=kf, load=load)
-    for key in ("x", "u", "y", "x_hat", "qy", "covariance", "prediction_error"):
+    assert mine["d_hat"].shape == (t_len, ctrl.nd)
+    keys = ("x", "u", "y", "x_hat", "qy", "covariance", "prediction_error", "d_hat")
+    for key in keys if "d_hat" in theirs else keys[:-1]:
         np.testing.assert_allclose(mine[key], theirs[key], rtol=0, atol=1e-13, err_msg=key)
+    if dist is not None:
+        assert np.any(mine["d_hat"] != 0.0)
+
+
+def test_a_filter_disturbance_is_not_passed_to_a_controller_without_one():
+    """As :func:`mpctune.loop.feedback_loop`: the filter's ``d̂`` is then unused."""
+    kf = _kf(disturbance="input", qd=np.eye(1))
+    log = ref.closed_loop(
+        SERVO_MODEL, _ctrl(), np.ones((10, 1)), np.zeros((6, 1)), estimator=kf, x0=np.zeros(3)
+    )
+    assert log["d_hat"].shape == (6, 0)
 
 
 # ------------------------------------------------------------------ (d) targets and a DARE qf
@@ -656,11 +674,11 @@ def test_kalman_rank_test_accepts_the_observable_models():
     ids=["load-cols", "load-rows", "load-nan", "est-type", "est-sizes", "est-nd", "noise-ny"],
 )
 def test_closed_loop_errors_name_the_argument(kw, cls, match):
-    ctrl = _ctrl()
+    ctrl = _ctrl(disturbance="input") if kw.get("estimator") == "nd" else _ctrl()
     estimators = {
         "kf": "kf",
         "speed": _kf(model=SPEED_MODEL, nx=2),
-        "nd": _kf(disturbance="input", qd=np.eye(1)),  # the controller has no disturbance
+        "nd": _kf(),  # the controller has a disturbance model, the filter none
         "plain": _kf(),
     }
     if "estimator" in kw:

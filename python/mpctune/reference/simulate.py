@@ -266,10 +266,12 @@ def _copy(controller):
 
 
 def _check_estimator(estimator, controller):
-    """The ``estimator`` argument: sizes of the controller's, and a disturbance model only if
-    the controller has one of the same size; ``(estimator, nd)`` (``nd = 0`` without one)."""
+    """The ``estimator`` argument: the controller's sizes and, when the controller has a
+    disturbance model, one of the same ``nd`` (as :func:`mpctune.loop.feedback_loop`);
+    ``(estimator, nd)`` with ``nd`` the controller's (0 without a disturbance model)."""
+    nd = int(getattr(controller, "nd", 0))
     if estimator is None:
-        return None, 0
+        return None, nd
     try:
         sizes = (int(estimator.nx), int(estimator.nu), int(estimator.ny))
         estimator.update, estimator.reset, estimator.innovation  # noqa: B018
@@ -281,11 +283,11 @@ def _check_estimator(estimator, controller):
     want = (controller.nx, controller.nu, controller.ny)
     if sizes != want:
         raise MpctuneError(f"estimator: has nx, nu, ny = {sizes} but the controller {want}")
-    nd = int(getattr(estimator, "nd", 0))
-    if nd and int(getattr(controller, "nd", 0)) != nd:
+    nd_kf = int(getattr(estimator, "nd", 0))
+    if nd and nd_kf != nd:
         raise MpctuneError(
-            f"estimator: has a disturbance model with nd = {nd} but the controller has "
-            f"nd = {int(getattr(controller, 'nd', 0))}"
+            f"estimator: the controller has a disturbance model with nd = {nd}, the filter "
+            f"nd = {nd_kf} (give both the same disturbance=)"
         )
     return estimator, nd
 
@@ -423,8 +425,9 @@ def closed_loop(
         u[k]      = copy.step(x_hat[k], reference[k+1 : k+1+N],
                               prediction_error=est.innovation, d=est.d)
 
-    (``d=`` only when the filter has a disturbance model), and with ``load`` the plant is
-    stepped under ``u[k] + load[k]``. The plant step is
+    (``d=`` only when the controller has a disturbance model, and then the filter must have
+    one of the same ``nd``; a filter's ``d̂`` is otherwise not used), and with ``load`` the
+    plant is stepped under ``u[k] + load[k]``. The plant step is
     ``plant.simulate_step(x, u, ts, substeps)`` (RK4) for a :class:`MovingSlide`, the exact
     ``A x + B u`` for a :class:`LinearModel`, ``plant.step(x, u, ts)`` for any other object (or
     ``plant.simulate_step(x, u, ts, substeps)`` when it has no ``step``). The twin of
@@ -456,8 +459,8 @@ def closed_loop(
     estimator : KalmanFilter, optional
         Output feedback: a copy of it (reset first; ``estimator`` itself is untouched) is
         updated every step with the noisy outputs and the previous input; its sizes must be
-        the controller's, and a disturbance model in it needs one of the same ``nd`` in the
-        controller (its ``d̂`` is passed as ``d=``). Default: the state is measured.
+        the controller's and, when the controller has a disturbance model, so must its ``nd``
+        (its ``d̂`` is then passed as ``d=``). Default: the state is measured.
     load : array_like, shape (T, nu), optional
         Input disturbance added to ``u[k]`` at the plant (not seen by the controller or the
         filter). Default none.
@@ -472,7 +475,8 @@ def closed_loop(
         untuned controller); ``"prediction_error"`` (T, ny), row 0 zeros without an
         estimator (with one, the filter's innovation); ``"y"`` (T, ny) the true outputs
         ``C x[k]``; ``"x_hat"`` (T, nx) the state fed back (measured, or estimated);
-        ``"d_hat"`` (T, nd) the filter's disturbance estimate (``nd = 0`` without).
+        ``"d_hat"`` (T, nd) the disturbance estimate the controller was given (``nd`` the
+        controller's; 0 without a disturbance model, zeros without an estimator).
 
     Raises
     ------

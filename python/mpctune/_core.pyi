@@ -31,6 +31,7 @@ __all__ = [
     "REACH_MARGIN",
     "SYMMETRY_TOL",
     "SYM_TOL",
+    "TARGET_RANK_TOL",
     "WORKSPACE",
     "Controller",
     "CovarianceTuning",
@@ -66,6 +67,8 @@ MAX_STAGE_CONDITION: float
 MAX_QP_ITER_PER_VARIABLE: int
 #: Relative tolerance of the Kalman filter's symmetry/PSD checks of ``q``, ``r``, ``p0``.
 SYMMETRY_TOL: float
+#: Rank cut of the steady-state targets' pseudo-inverses, times the largest singular value.
+TARGET_RANK_TOL: float
 #: Most ``f64`` workspace elements a controller allocates; a longer horizon is refused.
 MAX_WORKSPACE_ELEMENTS: int
 #: Largest ``nx`` or ``nu`` of a Python model.
@@ -605,6 +608,15 @@ class Controller:
     limit cannot bring it back in one step, the box is widened stage by stage to the nearest
     reachable input and that problem solved exactly (`status == "relaxed"`).
 
+    Offset-free tracking (DESIGN §2.11): with `disturbance=` the model carries an integrating
+    disturbance `d` (`x⁺ = A x + B u + Bd d`, `y = C x + Cd d`, `d⁺ = d`), estimated by a
+    :class:`KalmanFilter` with the same `disturbance` and passed as `step(d=kf.d)`. Every step
+    then computes steady-state targets `(x_s, u_s)`: the equilibrium whose output meets the
+    reference at the horizon's end (least squares when it cannot, least norm when many do), and
+    `qu` weighs `u − u_s`, `qf` weighs `x_{k+N} − x_s`. With `qdu` positive definite, `qu` may
+    be zero: the Δu-only cost of industrial MPC. MATLAB's default (an integrator on every
+    output) is `disturbance="output"` in the filter and the controller.
+
     Parameters
     ----------
     model : LinearModel, MovingSlide or model object
@@ -620,7 +632,8 @@ class Controller:
         Quadratic output weight, symmetric positive semi-definite: the weight of an untuned
         controller.
     qu : array_like, shape (nu, nu)
-        Quadratic weight of the input `u` (not of `Δu`), symmetric positive definite.
+        Quadratic weight of the input `u` (of `u − u_s` with targets; not of `Δu`), symmetric
+        positive definite, or semi-definite (zero) with a positive definite `qdu`.
     tuning : CovarianceTuning, optional
         Tunes `Qy` on line (see above); default none (`Qy = qy` throughout).
     solver : {"qr", "riccati"}
@@ -646,6 +659,13 @@ class Controller:
         What :meth:`step` does with a non-finite `x` or `w` (or a prediction error that
         overflows): raise `ValueError`, or return the last input unchanged with
         `status == "held"`, leaving `C̃` and `Qy` as they were.
+    disturbance : {None, "input", "output"} or (bd, cd)
+        Integrating disturbance model: `"input"` (`Bd = B_k`, `Cd = 0`, `nd = nu`: a load on the
+        inputs), `"output"` (`Bd = 0`, `Cd = I`, `nd = ny`) or constant `bd` (nx, nd) and `cd`
+        (ny, nd); default none.
+    targets : bool, optional
+        Compute steady-state targets `(x_s, u_s)` every step (default: exactly when
+        `disturbance` is given; `False` with a disturbance model is a `ValueError`).
 
     Raises
     ------
@@ -673,6 +693,8 @@ class Controller:
     active_constraints : list of (int, int, str)
         `(stage, input, kind)` of the limits active at the last exactly constrained solve,
         `kind` one of `"upper"`, `"lower"` (the box) or `"rate_up"`, `"rate_down"`.
+    x_target, u_target : ndarray
+        The steady-state targets of the last step, (nx,) and (nu,).
 
     See Also
     --------
@@ -710,6 +732,16 @@ class Controller:
     (0.5, 'ok', 20, 19)
     >>> sorted(ctrl.active_constraints)[:2]
     [(0, 0, 'upper'), (1, 0, 'upper')]
+
+    A constant load of −0.2 on the input, known to the controller: the output still reaches the
+    reference, and the input target cancels the load:
+
+    >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-2 * np.eye(1), disturbance="input")
+    >>> x, d = np.zeros(2), np.array([-0.2])
+    >>> for k in range(300):
+    ...     x = model.a @ x + model.b @ (ctrl.step(x, np.ones(1), d=d) + d)
+    >>> round(float(x[0]), 9), ctrl.u_target.round(9).tolist()
+    (1.0, [0.2])
     """
 
     def __new__(
@@ -729,6 +761,8 @@ class Controller:
         qdu: ArrayLike | None = None,
         du_max: ArrayLike | None = None,
         limits: Literal["exact", "clip"] | str = "exact",
+        disturbance: Literal["input", "output"] | str | tuple[ArrayLike, ArrayLike] | None = None,
+        targets: bool | None = None,
     ) -> Controller: ...
     def step(
         self,
@@ -739,6 +773,7 @@ class Controller:
         b: ArrayLike | None = None,
         u_prev: ArrayLike | None = None,
         prediction_error: ArrayLike | None = None,
+        d: ArrayLike | None = None,
     ) -> _Array:
         """One control step: the input `u_k` for the measured state `x` and the reference `w`.
 
@@ -760,6 +795,9 @@ class Controller:
             The prediction error `e_k` to tune with instead of the one formed from `x`, e.g. the
             innovation of a Kalman filter (`kf.innovation`); a given error enters the covariance
             filter at every step, the first included. NaN/Inf counts as an invalid measurement.
+        d : array_like, shape (nd,), optional
+            The disturbance estimate held over the horizon (a Kalman filter's `kf.d`), for a
+            controller with a disturbance model only; default zeros.
 
         Returns
         -------
@@ -861,6 +899,21 @@ class Controller:
     @property
     def solver(self) -> Literal["qr", "riccati"]:
         """`"qr"` or `"riccati"`."""
+    @property
+    def disturbance(self) -> str | tuple[_Array, _Array] | None:
+        """The disturbance model: `None`, `"input"`, `"output"` or the pair `(bd, cd)`."""
+    @property
+    def nd(self) -> int:
+        """Number of disturbances `nd` (0 without a disturbance model)."""
+    @property
+    def targets(self) -> bool:
+        """Whether each step computes steady-state targets `(x_s, u_s)`."""
+    @property
+    def x_target(self) -> _Array:
+        """The state target `x_s` of the last step (nx,); zeros before the first and without targets."""
+    @property
+    def u_target(self) -> _Array:
+        """The input target `u_s` of the last step (nu,); zeros before the first and without targets."""
     @property
     def on_invalid(self) -> Literal["raise", "hold"]:
         """`"raise"` or `"hold"`."""

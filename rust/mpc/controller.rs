@@ -11,6 +11,7 @@ use crate::mpc::model::{check_finite_mat, check_shape, Model};
 use crate::mpc::solve::qp::{QpStatus, QpWorkspace, Row, NONE};
 use crate::mpc::solve::riccati::RiccatiWorkspace;
 use crate::mpc::solve::sqrt::SqrtWorkspace;
+use crate::mpc::targets::{Disturbance, TargetWorkspace};
 use crate::mpc::tuning::{initial_covariance, CovarianceTuning, Penalisation};
 use crate::mpc::weights::{sqrt_factor, Definiteness};
 
@@ -148,7 +149,7 @@ pub struct ControllerConfig {
     pub ts: f64,
     /// Untuned quadratic output weight `Qy` (ny × ny, symmetric PSD).
     pub qy: Mat<f64>,
-    /// Quadratic input weight `Qu` (nu × nu, symmetric PD).
+    /// Quadratic input weight `Qu` on `u − u_s` (nu × nu, symmetric PD; PSD when `qdu` is PD).
     pub qu: Mat<f64>,
     /// Optional terminal state weight `Qf` on `x_{k+N}` (nx × nx, symmetric PSD); `None` = zero loss.
     pub qf: Option<Mat<f64>>,
@@ -169,6 +170,10 @@ pub struct ControllerConfig {
     pub limits: Limits,
     /// Policy for NaN/Inf measurements.
     pub on_invalid: OnInvalid,
+    /// Integrating disturbance model (§2.11); `None` = none.
+    pub disturbance: Option<Disturbance>,
+    /// Steady-state targets (§2.11): `None` = on exactly when `disturbance` is given.
+    pub targets: Option<bool>,
 }
 
 impl ControllerConfig {
@@ -205,6 +210,8 @@ impl Default for ControllerConfig {
             du_max: None,
             limits: Limits::Exact,
             on_invalid: OnInvalid::Raise,
+            disturbance: None,
+            targets: None,
         }
     }
 }
@@ -241,6 +248,13 @@ pub struct ControllerState {
     pub active: Vec<i64>,
     /// Iterations of the last constrained solve (0 without exact limits).
     pub qp_iterations: usize,
+    /// The disturbance `d` of the last step (nd; empty without a disturbance model).
+    pub d_prev: Vec<f64>,
+    /// Steady-state targets `x_s` (nx) and `u_s` (nu) of the last step (zeros before the first
+    /// step and without targets).
+    pub x_target: Vec<f64>,
+    /// See `x_target`.
+    pub u_target: Vec<f64>,
 }
 
 /// The sizes every buffer of a controller derives from.
@@ -256,6 +270,10 @@ struct Dims {
     rate: bool,
     /// Exact limits are in force.
     exact: bool,
+    /// Disturbances `nd` (0 without a disturbance model).
+    nd: usize,
+    /// Steady-state targets are computed (§2.11).
+    targets: bool,
 }
 
 /// Scratch buffers of one step, by the stage that writes them; their content never outlives
@@ -288,12 +306,21 @@ struct Workspace {
     yhat: Vec<f64>,
     u0: Vec<f64>,
     ab: Vec<f64>,
+    /// Targets (§2.11): `x_s` (nx), `u_s` (nu), `y_s = C x_s + Cd d` (ny), the deviations
+    /// `x̃ = x_k − x_s` (nx) and `ũ_{k−1} = u_{k−1} − u_s` (nu), and the target solve's buffers
+    /// (empty vectors and an empty target workspace without targets).
+    xs: Vec<f64>,
+    us: Vec<f64>,
+    ys: Vec<f64>,
+    xt: Vec<f64>,
+    upt: Vec<f64>,
+    target: TargetWorkspace,
 }
 
 impl Workspace {
-    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0, ab`: the one place they
-    /// are sized ([`Workspace::new`], [`Workspace::elements`]).
-    fn lengths<T: Count>(d: Dims) -> [T; 9] {
+    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0, ab, xs, us, ys, xt, upt`:
+    /// the one place they are sized ([`Workspace::new`], [`Workspace::elements`]).
+    fn lengths<T: Count>(d: Dims) -> [T; 14] {
         let [nx, nu, ny, n] = [d.nx, d.nu, d.ny, d.n].map(T::of);
         [
             ny,
@@ -305,7 +332,21 @@ impl Workspace {
             n * ny,
             nu,
             T::of(rows_stride(d.nx, d.ny)) * (nx + nu),
+            T::when(d.targets, nx),
+            T::when(d.targets, nu),
+            T::when(d.targets, ny),
+            T::when(d.targets, nx),
+            T::when(d.targets, nu),
         ]
+    }
+
+    /// `(nx, nu, ny)` of the target workspace (zeros without targets).
+    fn target_dims(d: Dims) -> (usize, usize, usize) {
+        if d.targets {
+            (d.nx, d.nu, d.ny)
+        } else {
+            (0, 0, 0)
+        }
     }
 
     /// Shapes of the matrices `a, b, cov, qy, sy`.
@@ -329,9 +370,10 @@ impl Workspace {
     }
 
     /// Elements of the evolving state ([`Controller::initial_state`]): `x_prev`, `u_last`,
-    /// `a_prev`, `b_prev`, `cov`, `qy`, `prediction`, `prediction_error`, `active`.
+    /// `a_prev`, `b_prev`, `cov`, `qy`, `prediction`, `prediction_error`, `active`, `d_prev`,
+    /// `x_target`, `u_target`.
     fn state_elements(d: Dims) -> f64 {
-        let [nx, nu, ny, n] = [d.nx, d.nu, d.ny, d.n].map(|v| v as f64);
+        let [nx, nu, ny, n, nd] = [d.nx, d.nu, d.ny, d.n, d.nd].map(|v| v as f64);
         total(&[
             nx,
             nu,
@@ -342,6 +384,9 @@ impl Workspace {
             n * ny,
             ny,
             n * nu,
+            nd,
+            nx,
+            nu,
         ])
     }
 
@@ -358,6 +403,10 @@ impl Workspace {
             + SqrtWorkspace::elements(nx, nu, ny, n_qr, d.rate)
             + RiccatiWorkspace::elements(nx, nu, ny, n_ric, d.rate)
             + QpWorkspace::elements_f64(qn, qm)
+            + {
+                let (tx, tu, ty) = Self::target_dims(d);
+                TargetWorkspace::elements(tx, tu, ty)
+            }
             + Self::state_elements(d)
     }
 
@@ -371,8 +420,9 @@ impl Workspace {
         } else {
             0
         };
-        let [e, xa, xb, w, useq, useq_unc, yhat, u0, ab] =
+        let [e, xa, xb, w, useq, useq_unc, yhat, u0, ab, xs, us, ys, xt, upt] =
             Self::lengths::<usize>(d).map(|l| vec![0.0; l]);
+        let (tx, tu, ty) = Self::target_dims(d);
         let [a, b, cov, qy, sy] = Self::shapes(d).map(|(r, c)| Mat::zeros(r, c));
         Self {
             a,
@@ -393,6 +443,12 @@ impl Workspace {
             yhat,
             u0,
             ab,
+            xs,
+            us,
+            ys,
+            xt,
+            upt,
+            target: TargetWorkspace::new(tx, tu, ty),
         }
     }
 }
@@ -529,6 +585,10 @@ pub struct Controller<M: Model> {
     sdu: Option<Mat<f64>>,
     /// Exact limits are in force (limits given and `limits = Exact`).
     exact: bool,
+    /// Steady-state targets are computed (§2.11).
+    targets: bool,
+    /// `nd` zeros: the disturbance of a step without `d=`.
+    d_zero: Vec<f64>,
     state: ControllerState,
     ws: Workspace,
 }
@@ -567,20 +627,23 @@ fn clip_rate(cfg: &ControllerConfig, j: usize, v: f64, u_prev: &[f64]) -> f64 {
 /// `i·2nu + k·nu + j`: kind 0 the box of `u_{k+i}` (at stage 0 intersected with the rate
 /// interval `u_{k−1} ± du_max`), kind 1 the rate `u_{k+i} − u_{k+i−1}` (stages ≥ 1). Where the
 /// rate limit cannot reach the box from `u_{k−1}` by stage `i`, that stage's box is widened to
-/// the nearest reachable input; returns whether it was.
+/// the nearest reachable input; returns whether it was. With `shift` (the input target `u_s`)
+/// the box is that of the deviation `u − u_s` (and `u_prev` is the deviation `u_{k−1} − u_s`).
 fn limit_rows(
     cfg: &ControllerConfig,
     nu: usize,
     n: usize,
     u_prev: &[f64],
+    shift: Option<&[f64]>,
     rows: &mut [Row],
 ) -> bool {
     let mut relaxed = false;
     for i in 0..n {
         for j in 0..nu {
             let t = i * nu + j;
-            let mut lo = cfg.u_min.as_ref().map_or(f64::NEG_INFINITY, |v| v[j]);
-            let mut hi = cfg.u_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
+            let sj = shift.map_or(0.0, |s| s[j]);
+            let mut lo = cfg.u_min.as_ref().map_or(f64::NEG_INFINITY, |v| v[j] - sj);
+            let mut hi = cfg.u_max.as_ref().map_or(f64::INFINITY, |v| v[j] - sj);
             let du = cfg.du_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
             let mut rate = Row::ABSENT;
             if du.is_finite() {
@@ -659,6 +722,22 @@ impl<M: Model> Controller<M> {
         let rate = cfg.qdu.is_some();
         let limited = cfg.u_min.is_some() || cfg.u_max.is_some() || cfg.du_max.is_some();
         let exact = limited && cfg.limits == Limits::Exact;
+        if let Some(dist) = &cfg.disturbance {
+            dist.check(nx, ny)?;
+        }
+        let nd = cfg.disturbance.as_ref().map_or(0, |d| d.nd(nu, ny));
+        let targets = match (cfg.targets, &cfg.disturbance) {
+            (Some(false), Some(_)) => {
+                return Err(Error::Invalid {
+                    name: "targets",
+                    reason: "a disturbance model needs the steady-state targets (targets=True \
+                             or None)"
+                        .into(),
+                })
+            }
+            (Some(t), _) => t,
+            (None, dist) => dist.is_some(),
+        };
         let dims = Dims {
             nx,
             nu,
@@ -668,6 +747,8 @@ impl<M: Model> Controller<M> {
             terminal,
             rate,
             exact,
+            nd,
+            targets,
         };
         if Workspace::elements(dims) > MAX_WORKSPACE_ELEMENTS as f64 {
             return Err(Error::Invalid {
@@ -686,7 +767,24 @@ impl<M: Model> Controller<M> {
             });
         }
         let (qy, sy_fixed) = sqrt_factor("qy", cfg.qy.as_ref(), ny, Definiteness::SemiPositive)?;
-        let (qu, su) = sqrt_factor("qu", cfg.qu.as_ref(), nu, Definiteness::Positive)?;
+        // Δu-only cost: `qu` may be semi-definite (zero) when `qdu` is definite (§2.11).
+        let qdu_definite = cfg
+            .qdu
+            .as_ref()
+            .is_some_and(|q| sqrt_factor("qdu", q.as_ref(), nu, Definiteness::Positive).is_ok());
+        let (qu, su) = if qdu_definite {
+            sqrt_factor("qu", cfg.qu.as_ref(), nu, Definiteness::SemiPositive)?
+        } else {
+            sqrt_factor("qu", cfg.qu.as_ref(), nu, Definiteness::Positive).map_err(|e| match e {
+                Error::Invalid { name, reason } => Error::Invalid {
+                    name,
+                    reason: format!(
+                        "{reason} (positive semi-definite is enough with a positive definite qdu)"
+                    ),
+                },
+                e => e,
+            })?
+        };
         let (qf, sf) = match &cfg.qf {
             Some(qf) => {
                 let (q, s) = sqrt_factor("qf", qf.as_ref(), nx, Definiteness::SemiPositive)?;
@@ -725,7 +823,7 @@ impl<M: Model> Controller<M> {
         check_shape("c", c.as_ref(), ny, nx)?;
         (cfg.qy, cfg.qu, cfg.qf, cfg.qdu) = (qy, qu, qf, qdu);
         let ws = Workspace::new(dims);
-        let state = Self::initial_state(&cfg, nx, nu, ny);
+        let state = Self::initial_state(&cfg, nx, nu, ny, nd);
         let c_stride = if rows_stride(nx, ny) == PAD { PAD } else { ny };
         let mut c_cols = vec![0.0; c_stride * nx];
         for (out, col) in c_cols.chunks_exact_mut(c_stride).zip(c.col_iter()) {
@@ -745,12 +843,20 @@ impl<M: Model> Controller<M> {
             sf,
             sdu,
             exact,
+            targets,
+            d_zero: vec![0.0; nd],
             state,
             ws,
         })
     }
 
-    fn initial_state(cfg: &ControllerConfig, nx: usize, nu: usize, ny: usize) -> ControllerState {
+    fn initial_state(
+        cfg: &ControllerConfig,
+        nx: usize,
+        nu: usize,
+        ny: usize,
+        nd: usize,
+    ) -> ControllerState {
         let n = cfg.horizon;
         let mut st = ControllerState {
             has_prev: false,
@@ -767,6 +873,9 @@ impl<M: Model> Controller<M> {
             steps: 0,
             active: Vec::with_capacity(n * nu),
             qp_iterations: 0,
+            d_prev: vec![0.0; nd],
+            x_target: vec![0.0; nx],
+            u_target: vec![0.0; nu],
         };
         if let Some(t) = &cfg.tuning {
             st.cov = initial_covariance(t, ny);
@@ -776,8 +885,8 @@ impl<M: Model> Controller<M> {
 
     /// Back to the state right after construction (tuning restarts from `C̃_0 = d₀ I`).
     pub fn reset(&mut self) {
-        let (nx, nu, ny) = (self.nx(), self.nu(), self.ny());
-        self.state = Self::initial_state(&self.cfg, nx, nu, ny);
+        let (nx, nu, ny, nd) = (self.nx(), self.nu(), self.ny(), self.nd());
+        self.state = Self::initial_state(&self.cfg, nx, nu, ny, nd);
         self.ab_prev.fill(0.0);
     }
 
@@ -804,6 +913,22 @@ impl<M: Model> Controller<M> {
     /// Horizon `N`.
     pub fn horizon(&self) -> usize {
         self.cfg.horizon
+    }
+    /// Disturbances `nd` (0 without a disturbance model).
+    pub fn nd(&self) -> usize {
+        self.state.d_prev.len()
+    }
+    /// Whether steps compute steady-state targets (§2.11).
+    pub fn targets(&self) -> bool {
+        self.targets
+    }
+    /// The state target `x_s` of the last step (zeros before the first and without targets).
+    pub fn x_target(&self) -> &[f64] {
+        &self.state.x_target
+    }
+    /// The input target `u_s` of the last step (zeros before the first and without targets).
+    pub fn u_target(&self) -> &[f64] {
+        &self.state.u_target
     }
     /// Output matrix `C`.
     pub fn c(&self) -> MatRef<'_, f64> {
@@ -879,6 +1004,24 @@ impl<M: Model> Controller<M> {
         check_len("u_last", state.u_last.len(), nu)?;
         check_len("prediction", state.prediction.len(), n * ny)?;
         check_len("prediction_error", state.prediction_error.len(), ny)?;
+        check_len("d_prev", state.d_prev.len(), self.nd())?;
+        check_len("x_target", state.x_target.len(), nx)?;
+        check_len("u_target", state.u_target.len(), nu)?;
+        check_finite("d_prev", &state.d_prev)?;
+        check_finite("x_target", &state.x_target)?;
+        check_finite("u_target", &state.u_target)?;
+        if !self.targets
+            && state
+                .x_target
+                .iter()
+                .chain(&state.u_target)
+                .any(|&v| v != 0.0)
+        {
+            return Err(Error::Invalid {
+                name: "x_target",
+                reason: "a controller without targets has zero targets".into(),
+            });
+        }
         check_shape("a_prev", state.a_prev.as_ref(), nx, nx)?;
         check_shape("b_prev", state.b_prev.as_ref(), nx, nu)?;
         check_shape("covariance", state.cov.as_ref(), ny, ny)?;
@@ -1002,13 +1145,15 @@ impl<M: Model> Controller<M> {
         ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
         u_prev: Option<&[f64]>,
     ) -> Result<&[f64]> {
-        self.step_with_error(x, w, ab, u_prev, None)
+        self.step_with_error(x, w, ab, u_prev, None, None)
     }
 
     /// [`Controller::step`] with the prediction error `e_k` (ny) given by the caller, e.g. the
     /// innovation `y_k − C x̂⁻_k` of a Kalman filter, instead of the one the controller forms
     /// from `x`; a given error enters the covariance filter at every step, the first included.
-    /// A non-finite one is an invalid measurement (`on_invalid`).
+    /// A non-finite one is an invalid measurement (`on_invalid`). `d` (nd) is the disturbance
+    /// estimate held over the horizon (§2.11; default zeros), e.g. a Kalman filter's `d̂`; giving
+    /// one to a controller without a disturbance model is an error naming `d`.
     pub fn step_with_error(
         &mut self,
         x: &[f64],
@@ -1016,11 +1161,12 @@ impl<M: Model> Controller<M> {
         ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
         u_prev: Option<&[f64]>,
         error: Option<&[f64]>,
+        d: Option<&[f64]>,
     ) -> Result<&[f64]> {
-        self.check_step(x, w, ab, u_prev, error)?;
-        match self.stages(x, w, ab, u_prev, error) {
+        self.check_step(x, w, ab, u_prev, error, d)?;
+        match self.stages(x, w, ab, u_prev, error, d) {
             Ok(status) => {
-                self.commit(x, status);
+                self.commit(x, d, status);
                 Ok(&self.state.u_last)
             }
             Err(Stop::Invalid(err)) => self.invalid_measurement(err),
@@ -1037,8 +1183,18 @@ impl<M: Model> Controller<M> {
         ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
         u_prev: Option<&[f64]>,
         error: Option<&[f64]>,
+        d: Option<&[f64]>,
     ) -> Result<()> {
         let (nx, nu, ny, n) = (self.nx(), self.nu(), self.ny(), self.horizon());
+        if let Some(d) = d {
+            if self.cfg.disturbance.is_none() {
+                return Err(Error::Invalid {
+                    name: "d",
+                    reason: "the controller has no disturbance model (disturbance=None)".into(),
+                });
+            }
+            crate::error::check_len("d", d.len(), self.nd())?;
+        }
         crate::error::check_len("x", x.len(), nx)?;
         if w.len() != n * ny && w.len() != ny {
             return Err(Error::Shape {
@@ -1071,13 +1227,27 @@ impl<M: Model> Controller<M> {
         ab: Option<(MatRef<'_, f64>, MatRef<'_, f64>)>,
         u_prev: Option<&[f64]>,
         error: Option<&[f64]>,
+        d: Option<&[f64]>,
     ) -> std::result::Result<Status, Stop> {
         check_finite("x", x)
             .and_then(|_| check_finite("w", w))
             .and_then(|_| error.map_or(Ok(()), |e| check_finite("prediction_error", e)))
+            .and_then(|_| d.map_or(Ok(()), |d| check_finite("d", d)))
             .map_err(Stop::Invalid)?;
+        let fixed = Fixed {
+            cfg: &self.cfg,
+            c: self.c.as_ref(),
+            c_cols: &self.c_cols,
+            su: self.su.as_ref(),
+            sf: self.sf.as_ref().map(|m| m.as_ref()),
+            sdu: self.sdu.as_ref().map(|m| m.as_ref()),
+            exact: self.exact,
+            active: &self.state.active,
+        };
         let (ws, st, cfg) = (&mut self.ws, &self.state, &self.cfg);
         let u_prev = u_prev.unwrap_or(&st.u_last);
+        // Without `d=`, zero (a buffer of nd zeros that no step writes).
+        let dk: Option<&[f64]> = cfg.disturbance.as_ref().map(|_| d.unwrap_or(&self.d_zero));
         ws.model(&self.model, ab, x, cfg.ts)?;
         ws.prediction_error(
             st,
@@ -1087,30 +1257,39 @@ impl<M: Model> Controller<M> {
             x,
             u_prev,
             error,
+            cfg.disturbance.as_ref().zip(dk),
         )?;
         ws.penalise(cfg, &self.sy_fixed, st, st.has_prev || error.is_some())?;
         ws.reference(w);
-        match cfg.solver {
-            Solver::Qr => {
-                let sf = self.sf.as_ref().map(|m| m.as_ref());
-                let sdu = self.sdu.as_ref().map(|m| m.as_ref());
-                ws.solve_qr(self.c.as_ref(), self.su.as_ref(), sf, sdu, x, u_prev)?
-            }
-            Solver::Riccati => ws.solve_riccati(cfg, self.c.as_ref(), x, u_prev)?,
+        if !self.targets {
+            return ws.solve_and_roll_out(&fixed, x, u_prev, None);
         }
-        let status = if self.exact {
-            ws.constrain(cfg, &st.active, u_prev)
-        } else {
-            Status::Ok
-        };
-        ws.roll_out(cfg, &self.c_cols, x, u_prev)?;
-        Ok(status)
+        // Targets (§2.11): the problem in deviation variables around (x_s, u_s). The deviations
+        // are taken out of the workspace for the solve (a swap with an empty vector: no
+        // allocation) and put back after it.
+        ws.targets(cfg, self.c.as_ref(), self.sy_fixed.as_ref(), dk, x, u_prev);
+        let (xt, upt, us) = (
+            std::mem::take(&mut ws.xt),
+            std::mem::take(&mut ws.upt),
+            std::mem::take(&mut ws.us),
+        );
+        let out = ws.solve_and_roll_out(&fixed, &xt, &upt, Some((&us, u_prev)));
+        (ws.xt, ws.upt, ws.us) = (xt, upt, us);
+        out
     }
 
     /// Stage 9, the only one that writes the state: swaps the step's results in (nothing here
     /// can fail).
-    fn commit(&mut self, x: &[f64], status: Status) {
+    fn commit(&mut self, x: &[f64], d: Option<&[f64]>, status: Status) {
         let (st, ws) = (&mut self.state, &mut self.ws);
+        match d {
+            Some(d) => st.d_prev.copy_from_slice(d),
+            None => st.d_prev.fill(0.0),
+        }
+        if self.targets {
+            std::mem::swap(&mut st.x_target, &mut ws.xs);
+            std::mem::swap(&mut st.u_target, &mut ws.us);
+        }
         std::mem::swap(&mut self.ab_prev, &mut ws.ab);
         std::mem::swap(&mut st.cov, &mut ws.cov);
         std::mem::swap(&mut st.qy, &mut ws.qy);
@@ -1130,7 +1309,88 @@ impl<M: Model> Controller<M> {
     }
 }
 
+/// What the solve stages read of the controller besides the workspace.
+struct Fixed<'a> {
+    cfg: &'a ControllerConfig,
+    c: MatRef<'a, f64>,
+    c_cols: &'a [f64],
+    su: MatRef<'a, f64>,
+    sf: Option<MatRef<'a, f64>>,
+    sdu: Option<MatRef<'a, f64>>,
+    exact: bool,
+    active: &'a [i64],
+}
+
 impl Workspace {
+    /// Stages 6–8 at the state `x` with the previous input `u_prev`: the deviations `x̃`, `ũ_{k−1}`
+    /// when `shift = (u_s, u_{k−1})` gives the input target and the absolute previous input.
+    fn solve_and_roll_out(
+        &mut self,
+        f: &Fixed<'_>,
+        x: &[f64],
+        u_prev: &[f64],
+        shift: Option<(&[f64], &[f64])>,
+    ) -> std::result::Result<Status, Stop> {
+        match f.cfg.solver {
+            Solver::Qr => self.solve_qr(f.c, f.su, f.sf, f.sdu, x, u_prev)?,
+            Solver::Riccati => self.solve_riccati(f.cfg, f.c, x, u_prev)?,
+        }
+        let status = if f.exact {
+            self.constrain(f.cfg, f.active, u_prev, shift.map(|s| s.0))
+        } else {
+            Status::Ok
+        };
+        self.roll_out(f.cfg, f.c_cols, x, u_prev, shift)?;
+        Ok(status)
+    }
+
+    /// Stage 5b (targets only, §2.11): `(x_s, u_s)` from `A_k, B_k`, `d` and the reference's last
+    /// stage, `y_s = C x_s + Cd d`, the deviations `x̃ = x − x_s`, `ũ_{k−1} = u_{k−1} − u_s`, and
+    /// the reference `w̃ = w − y_s` in place of `w`.
+    fn targets(
+        &mut self,
+        cfg: &ControllerConfig,
+        c: MatRef<'_, f64>,
+        sy0: MatRef<'_, f64>,
+        d: Option<&[f64]>,
+        x: &[f64],
+        u_prev: &[f64],
+    ) {
+        let ny = self.ys.len();
+        let wbar_at = self.w.len() - ny;
+        let dist = cfg.disturbance.as_ref();
+        let d = d.unwrap_or(&[]);
+        {
+            let wbar = &self.w[wbar_at..];
+            self.target.solve(
+                self.a.as_ref(),
+                self.b.as_ref(),
+                c,
+                sy0,
+                dist,
+                d,
+                wbar,
+                &mut self.xs,
+                &mut self.us,
+            );
+        }
+        mat_vec(c, &self.xs, &mut self.ys, false);
+        if let Some(dist) = dist {
+            dist.add_cd(d, &mut self.ys);
+        }
+        for wi in self.w.chunks_exact_mut(ny) {
+            for (w, y) in wi.iter_mut().zip(&self.ys) {
+                *w -= y;
+            }
+        }
+        for ((t, v), s) in self.xt.iter_mut().zip(x).zip(&self.xs) {
+            *t = v - s;
+        }
+        for ((t, v), s) in self.upt.iter_mut().zip(u_prev).zip(&self.us) {
+            *t = v - s;
+        }
+    }
+
     /// Stage 2: `A_k`, `B_k`, given (`ab`) or discretised by `model` at `x_k`; a model that
     /// returns a non-finite entry fails the step.
     fn model<M: Model>(
@@ -1179,10 +1439,28 @@ impl Workspace {
         x: &[f64],
         u_prev: &[f64],
         error: Option<&[f64]>,
+        dist: Option<(&Disturbance, &[f64])>,
     ) -> std::result::Result<(), Stop> {
         let nx = x.len();
         if let Some(e) = error {
             self.e.copy_from_slice(e);
+        } else if let (true, Some((dist, d))) = (st.has_prev, dist) {
+            // The augmented model's one-step output prediction (§2.11):
+            // e = C (x − A x₋ − B u₋ − Bd d₋) + Cd (d − d₋).
+            mat_vec(st.a_prev.as_ref(), &st.x_prev, &mut self.xb, false);
+            mat_vec(st.b_prev.as_ref(), u_prev, &mut self.xb, true);
+            dist.add_bd(st.b_prev.as_ref(), &st.d_prev, &mut self.xb);
+            self.xa.copy_from_slice(x);
+            axpy(-1.0, &self.xb, &mut self.xa);
+            mat_vec(c, &self.xa, &mut self.e, false);
+            dist.add_cd(d, &mut self.e);
+            for v in self.e.iter_mut() {
+                *v = -*v;
+            }
+            dist.add_cd(&st.d_prev, &mut self.e);
+            for v in self.e.iter_mut() {
+                *v = -*v;
+            }
         } else if st.has_prev && rows_stride(nx, self.e.len()) == PAD {
             // The arithmetic of the general branch below, on the padded copies.
             let (a, b) = ab_prev.split_at(PAD * nx);
@@ -1291,9 +1569,15 @@ impl Workspace {
 
     /// Stage 7 (exact limits only): the constrained minimiser from the unconstrained one
     /// (§2.9), warm-started with the last working set `active` moved on by one stage.
-    fn constrain(&mut self, cfg: &ControllerConfig, active: &[i64], u_prev: &[f64]) -> Status {
+    fn constrain(
+        &mut self,
+        cfg: &ControllerConfig,
+        active: &[i64],
+        u_prev: &[f64],
+        shift: Option<&[f64]>,
+    ) -> Status {
         let (nu, n) = (u_prev.len(), cfg.horizon);
-        let relaxed = limit_rows(cfg, nu, n, u_prev, self.qp.rows_mut());
+        let relaxed = limit_rows(cfg, nu, n, u_prev, shift, self.qp.rows_mut());
         self.useq_unc.copy_from_slice(&self.useq);
         self.qp.set_warm_start(active, 2 * nu);
         let qp_status = match cfg.solver {
@@ -1313,13 +1597,16 @@ impl Workspace {
 
     /// Stage 8: `ŷ` by roll-out of the frozen model from `x_k` under `u`, and `u_k = u_0`
     /// clipped into the limits (which leaves an exactly constrained input unchanged). A `ŷ`
-    /// that overflows fails the step.
+    /// that overflows fails the step. With `shift = (u_s, u_{k−1})` (targets), `x`, `u` and the
+    /// previous input are deviations: `ŷ` gains `y_s` and `u_k = u_0 + u_s`, clipped with the
+    /// absolute `u_{k−1}`.
     fn roll_out(
         &mut self,
         cfg: &ControllerConfig,
         c: &[f64],
         x: &[f64],
         u_prev: &[f64],
+        shift: Option<(&[f64], &[f64])>,
     ) -> Result<()> {
         let (nx, nu, ny) = (x.len(), u_prev.len(), self.e.len());
         let stride = rows_stride(nx, ny);
@@ -1339,8 +1626,22 @@ impl Workspace {
                 cols_mul(c, &self.xa, yi, false);
             }
         }
-        for j in 0..nu {
-            self.u0[j] = clip_rate(cfg, j, self.useq[j], u_prev);
+        match shift {
+            None => {
+                for j in 0..nu {
+                    self.u0[j] = clip_rate(cfg, j, self.useq[j], u_prev);
+                }
+            }
+            Some((us, u_abs)) => {
+                for j in 0..nu {
+                    self.u0[j] = clip_rate(cfg, j, self.useq[j] + us[j], u_abs);
+                }
+                for yi in self.yhat.chunks_exact_mut(ny) {
+                    for (y, s) in yi.iter_mut().zip(&self.ys) {
+                        *y += s;
+                    }
+                }
+            }
         }
         match self.yhat.iter().position(|v| !v.is_finite()) {
             None => Ok(()),

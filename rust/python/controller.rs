@@ -18,6 +18,7 @@ use crate::models::AnyModel;
 use crate::mpc::controller::{
     Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
 };
+use crate::mpc::targets::Disturbance;
 
 /// MPC with on-line tuning of the output penalisation `Qy` (DESIGN §2, §5).
 ///
@@ -66,6 +67,15 @@ use crate::mpc::controller::{
 /// limit cannot bring it back in one step, the box is widened stage by stage to the nearest
 /// reachable input and that problem solved exactly (`status == "relaxed"`).
 ///
+/// Offset-free tracking (DESIGN §2.11): with `disturbance=` the model carries an integrating
+/// disturbance `d` (`x⁺ = A x + B u + Bd d`, `y = C x + Cd d`, `d⁺ = d`), estimated by a
+/// :class:`KalmanFilter` with the same `disturbance` and passed as `step(d=kf.d)`. Every step
+/// then computes steady-state targets `(x_s, u_s)`: the equilibrium whose output meets the
+/// reference at the horizon's end (least squares when it cannot, least norm when many do), and
+/// `qu` weighs `u − u_s`, `qf` weighs `x_{k+N} − x_s`. With `qdu` positive definite, `qu` may
+/// be zero: the Δu-only cost of industrial MPC. MATLAB's default (an integrator on every
+/// output) is `disturbance="output"` in the filter and the controller.
+///
 /// Parameters
 /// ----------
 /// model : LinearModel, MovingSlide or model object
@@ -81,7 +91,8 @@ use crate::mpc::controller::{
 ///     Quadratic output weight, symmetric positive semi-definite: the weight of an untuned
 ///     controller.
 /// qu : array_like, shape (nu, nu)
-///     Quadratic weight of the input `u` (not of `Δu`), symmetric positive definite.
+///     Quadratic weight of the input `u` (of `u − u_s` with targets; not of `Δu`), symmetric
+///     positive definite, or semi-definite (zero) with a positive definite `qdu`.
 /// tuning : CovarianceTuning, optional
 ///     Tunes `Qy` on line (see above); default none (`Qy = qy` throughout).
 /// solver : {"qr", "riccati"}
@@ -107,6 +118,13 @@ use crate::mpc::controller::{
 ///     What :meth:`step` does with a non-finite `x` or `w` (or a prediction error that
 ///     overflows): raise `ValueError`, or return the last input unchanged with
 ///     `status == "held"`, leaving `C̃` and `Qy` as they were.
+/// disturbance : {None, "input", "output"} or (bd, cd)
+///     Integrating disturbance model: `"input"` (`Bd = B_k`, `Cd = 0`, `nd = nu`: a load on the
+///     inputs), `"output"` (`Bd = 0`, `Cd = I`, `nd = ny`) or constant `bd` (nx, nd) and `cd`
+///     (ny, nd); default none.
+/// targets : bool, optional
+///     Compute steady-state targets `(x_s, u_s)` every step (default: exactly when
+///     `disturbance` is given; `False` with a disturbance model is a `ValueError`).
 ///
 /// Raises
 /// ------
@@ -134,6 +152,8 @@ use crate::mpc::controller::{
 /// active_constraints : list of (int, int, str)
 ///     `(stage, input, kind)` of the limits active at the last exactly constrained solve,
 ///     `kind` one of `"upper"`, `"lower"` (the box) or `"rate_up"`, `"rate_down"`.
+/// x_target, u_target : ndarray
+///     The steady-state targets of the last step, (nx,) and (nu,).
 ///
 /// See Also
 /// --------
@@ -171,6 +191,16 @@ use crate::mpc::controller::{
 /// (0.5, 'ok', 20, 19)
 /// >>> sorted(ctrl.active_constraints)[:2]
 /// [(0, 0, 'upper'), (1, 0, 'upper')]
+///
+/// A constant load of −0.2 on the input, known to the controller: the output still reaches the
+/// reference, and the input target cancels the load:
+///
+/// >>> ctrl = mt.Controller(model, 20, 0.1, np.eye(1), 1e-2 * np.eye(1), disturbance="input")
+/// >>> x, d = np.zeros(2), np.array([-0.2])
+/// >>> for k in range(300):
+/// ...     x = model.a @ x + model.b @ (ctrl.step(x, np.ones(1), d=d) + d)
+/// >>> round(float(x[0]), 9), ctrl.u_target.round(9).tolist()
+/// (1.0, [0.2])
 #[pyclass(name = "Controller", module = "mpctune")]
 pub struct PyController {
     pub(crate) inner: Controller<AnyModel>,
@@ -182,12 +212,52 @@ pub struct PyController {
     e: Vec<f64>,
     a: Mat<f64>,
     b: Mat<f64>,
+    d: Vec<f64>,
+}
+
+/// A `disturbance=` argument: `None`, `"input"`, `"output"` or a pair `(bd, cd)` of arrays.
+pub(crate) fn disturbance_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Disturbance>> {
+    let Some(obj) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    if let Ok(name) = obj.extract::<String>() {
+        return Disturbance::parse(&name).map(Some).map_err(to_py);
+    }
+    let pair = obj
+        .cast::<pyo3::types::PyTuple>()
+        .ok()
+        .filter(|t| t.len() == 2)
+        .ok_or_else(|| {
+            PyTypeError::new_err(
+                "disturbance: expected None, \"input\", \"output\" or a pair (bd, cd) of arrays",
+            )
+        })?;
+    Ok(Some(Disturbance::Matrices {
+        bd: mat_any(&pair.get_item(0)?, "bd")?,
+        cd: mat_any(&pair.get_item(1)?, "cd")?,
+    }))
+}
+
+/// The `disturbance` attribute: what [`disturbance_of`] read, the pair as fresh arrays.
+pub(crate) fn disturbance_to_py<'py>(
+    py: Python<'py>,
+    d: Option<&Disturbance>,
+) -> PyResult<Bound<'py, PyAny>> {
+    Ok(match d {
+        None => py.None().into_bound(py),
+        Some(Disturbance::Matrices { bd, cd }) => {
+            (mat_to_py(py, bd.as_ref()), mat_to_py(py, cd.as_ref()))
+                .into_pyobject(py)?
+                .into_any()
+        }
+        Some(other) => pyo3::types::PyString::new(py, other.name()).into_any(),
+    })
 }
 
 #[pymethods]
 impl PyController {
     #[new]
-    #[pyo3(signature = (model, horizon, ts, qy, qu, *, tuning=None, solver="qr", qf=None, u_min=None, u_max=None, on_invalid="raise", qdu=None, du_max=None, limits="exact"))]
+    #[pyo3(signature = (model, horizon, ts, qy, qu, *, tuning=None, solver="qr", qf=None, u_min=None, u_max=None, on_invalid="raise", qdu=None, du_max=None, limits="exact", disturbance=None, targets=None))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         model: &Bound<'_, PyAny>,
@@ -204,6 +274,8 @@ impl PyController {
         qdu: Option<&Bound<'_, PyAny>>,
         du_max: Option<&Bound<'_, PyAny>>,
         limits: &str,
+        disturbance: Option<&Bound<'_, PyAny>>,
+        targets: Option<bool>,
     ) -> PyResult<Self> {
         let ts = real_arg(ts, "ts")?;
         let m = any_model_of(model)?;
@@ -244,8 +316,11 @@ impl PyController {
             u_min: limit_of(u_min, "u_min", nu)?,
             u_max: limit_of(u_max, "u_max", nu)?,
             on_invalid: OnInvalid::parse(on_invalid).map_err(to_py)?,
+            disturbance: disturbance_of(disturbance)?,
+            targets,
         };
         let inner = Controller::new(m, cfg).map_err(to_py)?;
+        let nd = inner.nd();
         Ok(Self {
             inner,
             model: model.clone().unbind(),
@@ -256,6 +331,7 @@ impl PyController {
             e: vec![0.0; ny],
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),
+            d: vec![0.0; nd],
         })
     }
 
@@ -279,6 +355,9 @@ impl PyController {
     ///     The prediction error `e_k` to tune with instead of the one formed from `x`, e.g. the
     ///     innovation of a Kalman filter (`kf.innovation`); a given error enters the covariance
     ///     filter at every step, the first included. NaN/Inf counts as an invalid measurement.
+    /// d : array_like, shape (nd,), optional
+    ///     The disturbance estimate held over the horizon (a Kalman filter's `kf.d`), for a
+    ///     controller with a disturbance model only; default zeros.
     ///
     /// Returns
     /// -------
@@ -302,7 +381,8 @@ impl PyController {
     /// >>> u = ctrl.step(np.zeros(2), np.ones(1))
     /// >>> u.shape, bool(u[0] > 0), ctrl.prediction.shape
     /// ((1,), True, (10, 1))
-    #[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None, prediction_error=None))]
+    #[pyo3(signature = (x, w, *, a=None, b=None, u_prev=None, prediction_error=None, d=None))]
+    #[allow(clippy::too_many_arguments)]
     fn step<'py>(
         slf: &Bound<'py, Self>,
         x: &Bound<'py, PyAny>,
@@ -311,6 +391,7 @@ impl PyController {
         b: Option<&Bound<'py, PyAny>>,
         u_prev: Option<&Bound<'py, PyAny>>,
         prediction_error: Option<&Bound<'py, PyAny>>,
+        d: Option<&Bound<'py, PyAny>>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let py = slf.py();
         let mut guard = slf.try_borrow_mut().map_err(|_| busy("step"))?;
@@ -369,6 +450,18 @@ impl PyController {
             }
             None => None,
         };
+        let dv = match d.filter(|o| !o.is_none()) {
+            Some(_) if this.d.is_empty() => {
+                return Err(MpctuneError::new_err(
+                    "d: the controller has no disturbance model (disturbance=None)",
+                ))
+            }
+            Some(dv) => {
+                read_vec(dv, "d", &mut this.d)?;
+                Some(this.d.as_slice())
+            }
+            None => None,
+        };
         let ab = if have_ab {
             Some((this.a.as_ref(), this.b.as_ref()))
         } else {
@@ -376,7 +469,7 @@ impl PyController {
         };
         let u = this
             .inner
-            .step_with_error(&this.x, &this.w[..wlen], ab, up, e)
+            .step_with_error(&this.x, &this.w[..wlen], ab, up, e, dv)
             .map_err(to_py)?;
         Ok(PyArray1::from_slice(py, u))
     }
@@ -533,6 +626,32 @@ impl PyController {
         self.inner.active_constraints().collect()
     }
 
+    /// The disturbance model: `None`, `"input"`, `"output"` or the pair `(bd, cd)`.
+    #[getter]
+    fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        disturbance_to_py(py, self.inner.config().disturbance.as_ref())
+    }
+    /// Number of disturbances `nd` (0 without a disturbance model).
+    #[getter]
+    fn nd(&self) -> usize {
+        self.inner.nd()
+    }
+    /// Whether each step computes steady-state targets `(x_s, u_s)`.
+    #[getter]
+    fn targets(&self) -> bool {
+        self.inner.targets()
+    }
+    /// The state target `x_s` of the last step (nx,); zeros before the first and without targets.
+    #[getter]
+    fn x_target<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.inner.x_target())
+    }
+    /// The input target `u_s` of the last step (nu,); zeros before the first and without targets.
+    #[getter]
+    fn u_target<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.inner.u_target())
+    }
+
     /// `"raise"` or `"hold"`.
     #[getter]
     fn on_invalid(&self) -> &'static str {
@@ -608,6 +727,17 @@ impl PyController {
                 Some(v) => int_arg(&v, "qp_iterations", 0, u32::MAX as u64)? as usize,
                 None => 0,
             };
+            // Payloads written before the disturbance model (0.3) carry none of these: zeros.
+            let zeros_if_absent = |k: &str, n: usize| -> PyResult<Vec<f64>> {
+                match st.get_item(k)? {
+                    Some(v) => flat_of(&v, k),
+                    None => Ok(vec![0.0; n]),
+                }
+            };
+            let (nx, nu, nd) = (ctrl.inner.nx(), ctrl.inner.nu(), ctrl.inner.nd());
+            let d_prev = zeros_if_absent("d_prev", nd)?;
+            let x_target = zeros_if_absent("x_target", nx)?;
+            let u_target = zeros_if_absent("u_target", nu)?;
             let has_prev = s("has_prev")?;
             if !has_prev.is_instance_of::<pyo3::types::PyBool>() {
                 return Err(corrupt(FORMAT, "has_prev is not a bool"));
@@ -626,6 +756,9 @@ impl PyController {
                 steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
                 active,
                 qp_iterations,
+                d_prev,
+                x_target,
+                u_target,
             };
             ctrl.inner.set_state(state).map_err(to_py)?;
             drop(ctrl);
@@ -707,7 +840,7 @@ enum IfAbsent {
 /// configuration ([`PyController::payload`] writes them) and the arguments `_from_state` passes
 /// back to the constructor by name, with what an old payload that lacks one means.
 /// `tests/test_life_cycle.py` holds it to the `#[new]` signature and to the twin's payload.
-const PARAMS: [(&str, IfAbsent); 13] = [
+const PARAMS: [(&str, IfAbsent); 15] = [
     ("horizon", IfAbsent::Required),
     ("ts", IfAbsent::Required),
     ("qy", IfAbsent::Required),
@@ -722,6 +855,9 @@ const PARAMS: [(&str, IfAbsent); 13] = [
     ("qdu", IfAbsent::NoneValue),
     ("du_max", IfAbsent::NoneValue),
     ("limits", IfAbsent::Str("clip")),
+    // Added with offset-free tracking (0.3): older payloads meant neither.
+    ("disturbance", IfAbsent::NoneValue),
+    ("targets", IfAbsent::NoneValue),
 ];
 
 /// The error of a call made while another thread is inside a call on the same controller.
@@ -774,6 +910,11 @@ impl PyController {
             c.du_max.as_ref().map(|v| PyArray1::from_slice(py, v)),
         )?;
         cfg.set_item("limits", c.limits.name())?;
+        cfg.set_item(
+            "disturbance",
+            disturbance_to_py(py, c.disturbance.as_ref())?,
+        )?;
+        cfg.set_item("targets", c.targets)?;
         let s = self.inner.state();
         let st = PyDict::new(py);
         st.set_item("has_prev", s.has_prev)?;
@@ -792,6 +933,9 @@ impl PyController {
         st.set_item("steps", s.steps)?;
         st.set_item("active", s.active.clone())?;
         st.set_item("qp_iterations", s.qp_iterations)?;
+        st.set_item("d_prev", PyArray1::from_slice(py, &s.d_prev))?;
+        st.set_item("x_target", PyArray1::from_slice(py, &s.x_target))?;
+        st.set_item("u_target", PyArray1::from_slice(py, &s.u_target))?;
         d.set_item("model", self.model.clone_ref(py))?;
         d.set_item("config", cfg)?;
         d.set_item("state", st)?;

@@ -62,6 +62,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
         crate::mpc::controller::MAX_QP_ITER_PER_VARIABLE,
     )?;
     m.add("SYMMETRY_TOL", crate::mpc::estimate::SYMMETRY_TOL)?;
+    m.add("TARGET_RANK_TOL", crate::mpc::targets::TARGET_RANK_TOL)?;
     let [x, y, psi] = crate::robot::params::WORKSPACE;
     m.add("WORKSPACE", (x, y, psi))?;
     m.add("REACH_MARGIN", crate::robot::params::REACH_MARGIN)?;

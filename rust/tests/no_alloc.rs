@@ -428,3 +428,61 @@ fn qr_exactly_constrained_steps_allocate_nothing() {
 fn riccati_exactly_constrained_steps_allocate_nothing() {
     assert_exact_steps_allocate_nothing(Solver::Riccati);
 }
+
+/// Offset-free steps (§2.11): the robot with an input disturbance model, targets, exact limits
+/// and a rate weight, `d` given every step: the target solve (two Jacobi SVDs) and the deviation
+/// variables allocate nothing either, on both solvers.
+fn assert_offset_free_steps_allocate_nothing(solver: Solver) {
+    let run = paper_run();
+    let mut cfg = exact_controller(solver, run).config().clone();
+    cfg.disturbance = Some(mpctune::mpc::targets::Disturbance::Input);
+    let mut ctrl = Controller::new(
+        paper::controller(HORIZON, solver, Some(run.phi), false)
+            .model()
+            .clone(),
+        cfg,
+    )
+    .unwrap();
+    let d = [2.0, -1.0, 0.5, 1.5];
+    let body = |ctrl: &mut Controller<AnyModel>, first: usize, n: usize| {
+        let mut sum = 0.0;
+        for i in first..first + n {
+            let k = i % steps();
+            let x = &run.x_meas[k * 6..(k + 1) * 6];
+            let w = &run.reference[(k + 1) * 3..(k + 1 + HORIZON) * 3];
+            let up = (k > 0).then(|| &run.u[(k - 1) * 4..k * 4]);
+            match ctrl.step_with_error(black_box(x), black_box(w), None, up, None, Some(&d)) {
+                Ok(u) => sum += u.iter().sum::<f64>(),
+                Err(_) => return f64::NAN,
+            }
+        }
+        sum
+    };
+    assert!(
+        body(&mut ctrl, 0, WARM_UP).is_finite(),
+        "warm-up step failed"
+    );
+    let (sum, counts) = count(|| body(&mut ctrl, WARM_UP, steps()));
+    assert!(sum.is_finite(), "a counted step failed ({solver:?})");
+    assert_eq!(
+        counts,
+        Counts {
+            allocs: 0,
+            reallocs: 0,
+            bytes: 0
+        },
+        "{} offset-free steps ({solver:?}) allocated; rerun with MPCTUNE_ALLOC_BACKTRACE=1",
+        steps()
+    );
+    assert!(ctrl.targets() && ctrl.u_target().iter().any(|v| *v != 0.0));
+}
+
+#[test]
+fn qr_offset_free_steps_allocate_nothing() {
+    assert_offset_free_steps_allocate_nothing(Solver::Qr);
+}
+
+#[test]
+fn riccati_offset_free_steps_allocate_nothing() {
+    assert_offset_free_steps_allocate_nothing(Solver::Riccati);
+}

@@ -337,6 +337,9 @@ def test_closed_loop_with_linear_plant():
         "qy": (t_len, NY, NY),
         "covariance": (t_len, NY, NY),
         "prediction_error": (t_len, NY),
+        "y": (t_len, NY),
+        "x_hat": (t_len, NX),
+        "d_hat": (t_len, 0),
     }
     assert {k: v.shape for k, v in out.items()} == shapes
     assert not out["prediction_error"][0].any()

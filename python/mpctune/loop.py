@@ -10,10 +10,13 @@ filter: one ``step`` and at most one ``update`` per sample (a few tens of µs). 
 
     measured[k] = x[k] + noise[k]                        (state feedback), or
     y[k] = C_p x[k] + noise[k];  x̂[k] = kf.update(y[k], u[k−1])   (output feedback)
-    u[k]   = ctrl.step(x̂[k], reference[k+1 : k+1+N], prediction_error=kf.innovation)
+    u[k]   = ctrl.step(x̂[k], reference[k+1 : k+1+N], prediction_error=kf.innovation,
+                       d=kf.d)
     x[k+1] = A_p x[k] + B_p (u[k] + load[k])
 
-The innovation is passed only to a tuned controller (an untuned one ignores it anyway).
+The innovation is passed only to a tuned controller (an untuned one ignores it anyway), the
+filter's disturbance estimate ``kf.d`` only to a controller with a disturbance model (DESIGN
+§2.11; the two models must then have the same ``nd``).
 """
 
 from __future__ import annotations
@@ -49,7 +52,8 @@ def feedback_loop(
     noise : ndarray, shape (T, nx) or (T, ny)
         Measurement noise samples: of the state (no estimator) or of the outputs (with one).
     estimator : KalmanFilter, optional
-        Output feedback: reset, then updated once per step with the noisy outputs.
+        Output feedback: reset, then updated once per step with the noisy outputs; with a
+        disturbance model its ``d`` is passed to a controller that has one.
     load : ndarray, shape (T, nu), optional
         Input disturbance added to ``u`` at the plant.
     x0 : ndarray, shape (nx,), optional
@@ -62,7 +66,9 @@ def feedback_loop(
         (T,), ``"x"`` (T+1, nx) plant states, ``"y"`` (T, ny) true outputs ``C_p x``, ``"w"``
         (T, ny) ``= reference[:T]``, ``"u"`` (T, nu), ``"qy"`` and ``"covariance"``
         (T, ny, ny), ``"prediction_error"`` (T, ny) (the controller's, or the filter's
-        innovation), and ``"x_hat"`` (T, nx) what was fed back (measured or estimated state).
+        innovation), ``"x_hat"`` (T, nx) what was fed back (measured or estimated state), and
+        ``"d_hat"`` (T, nd) the disturbance the controller was given (nd = 0 without a
+        disturbance model).
 
     Raises
     ------
@@ -99,6 +105,12 @@ def feedback_loop(
             f"reference: needs T + N + 1 = {t_len + n + 1} rows but found {reference.shape[0]}"
         )
     tuned = controller.tuning is not None
+    nd = int(getattr(controller, "nd", 0))
+    if nd and estimator is not None and int(getattr(estimator, "nd", 0)) != nd:
+        raise ValueError(
+            f"estimator: the controller has a disturbance model with nd = {nd}, the filter "
+            f"nd = {int(getattr(estimator, 'nd', 0))} (give both the same disturbance=)"
+        )
     controller.reset()
     if estimator is not None:
         estimator.reset()
@@ -109,6 +121,7 @@ def feedback_loop(
     cov = np.zeros((t_len, ny, ny))
     pe = np.empty((t_len, ny))
     fed = np.empty((t_len, nx))
+    d_hat = np.zeros((t_len, nd))
     xs[0] = x
     u_prev = np.zeros(nu)
     for k in range(t_len):
@@ -123,6 +136,9 @@ def feedback_loop(
                 fed[k] = x_hat
                 innov = estimator.innovation
                 kw = {"prediction_error": innov} if tuned else {}
+                if nd:
+                    d_hat[k] = estimator.d
+                    kw["d"] = d_hat[k]
                 u = controller.step(x_hat, w, **kw)
                 pe[k] = innov
         except ValueError as exc:
@@ -149,6 +165,7 @@ def feedback_loop(
         "covariance": cov,
         "prediction_error": pe,
         "x_hat": fed,
+        "d_hat": d_hat,
     }
 
 

@@ -23,6 +23,34 @@ settings.register_profile("deterministic", derandomize=True, database=None)
 settings.register_profile("explore", derandomize=False)
 settings.load_profile("explore" if EXPLORE else "deterministic")
 
+
+def _no_local_constants():
+    """Hypothesis (6.131 on) draws, about one choice in twenty, a literal harvested from the
+    source of every *local* module in ``sys.modules`` at that moment (``mpctune``'s own Python
+    package, ``docs/api/griffe_new_signature.py``, the examples; test files excepted). With
+    ``derandomize=True`` the draws then depend on which modules earlier tests happened to
+    import and on the text of every one of them, not on the test alone: the fuzz test
+    ``test_controller_and_steps`` drew different cases alone, after ``test_docs.py`` and in
+    the full suite, and different cases again after any edit of ``python/mpctune``, some of
+    them minutes-long steps (a robot controller at N = 500 whose constrained QP keeps
+    refactoring a 2000-row working set). The deterministic profile therefore draws from
+    hypothesis' own (global) constants only: the same examples in any order, subset and tree.
+    Hypothesis has no setting for this; ``test_fuzz.py`` checks that it keeps working."""
+    try:
+        from hypothesis.internal.conjecture import providers
+        from hypothesis.internal.constants_ast import Constants
+    except ImportError:  # a hypothesis without local constants: nothing to switch off
+        return
+    if not hasattr(providers, "_get_local_constants"):
+        return  # test_draws_do_not_depend_on_the_local_modules_imported says if that matters
+    empty = Constants()
+    providers._get_local_constants = lambda: empty
+    providers.CONSTANTS_CACHE.cache.clear()
+
+
+if not EXPLORE:
+    _no_local_constants()
+
 #: quantity -> largest relative deviation seen (filled by ``Deviation.close``).
 TWIN_DEVIATION: dict[str, float] = {}
 

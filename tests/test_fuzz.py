@@ -999,3 +999,53 @@ def test_property_tests_draw_the_same_examples_on_every_run(tmp_path):
         draws.append(out.read_text(encoding="utf-8"))
     assert len(draws[0].splitlines()) >= 50
     assert draws[0] == draws[1]
+
+
+_POOL_TEST = textwrap.dedent(
+    """
+    import os
+    from hypothesis import given, settings, strategies as st
+
+    if os.environ.get("IMPORT_POOL"):
+        import pool  # noqa: F401  (a local module: hypothesis harvests its literals)
+
+    @settings(max_examples=200)
+    @given(st.integers(0, 10**6), st.floats(0.0, 1.0))
+    def test_draw(n, x):
+        with open(os.environ["DRAWS_FILE"], "a", encoding="utf-8") as f:
+            f.write(f"{n} {x!r}\\n")
+    """
+)
+
+
+def test_draws_do_not_depend_on_the_local_modules_imported(tmp_path):
+    """Hypothesis mixes literals from the source of the local modules loaded so far into its
+    draws; tests/conftest.py switches that off in the deterministic profile, because it made
+    test_controller_and_steps draw other (some minutes-long) cases after other tests had
+    imported more of mpctune, or after an edit of it. Here: importing a local module full of
+    literals that the draws could take must not change them."""
+    import pathlib
+    import shutil
+
+    shutil.copy(pathlib.Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
+    (tmp_path / "test_pool.py").write_text(_POOL_TEST, encoding="utf-8")
+    literals = ", ".join(f"{123_457 + 7919 * k}, {0.5 + k / 1e4!r}" for k in range(100))
+    (tmp_path / "pool.py").write_text(f"LITERALS = [{literals}]\n", encoding="utf-8")
+    draws = []
+    for run, pool in enumerate(("", "1")):
+        out = tmp_path / f"draws{run}.txt"
+        env = {k: v for k, v in os.environ.items() if k not in ("MPCTUNE_EXPLORE",)}
+        env.update(DRAWS_FILE=str(out), IMPORT_POOL=pool)
+        proc = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
+            cwd=tmp_path,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        draws.append(out.read_text(encoding="utf-8"))
+    assert len(draws[0].splitlines()) >= 100
+    assert draws[0] == draws[1], "the draws changed when a local module was imported"

@@ -16,6 +16,11 @@
 //! `X = A X Aᵀ − A X Cᵀ (C X Cᵀ + R)⁻¹ C X Aᵀ + Q`, solved by the structured doubling
 //! algorithm ([`solve_filter_dare`]); `P` is then the constant a-posteriori covariance.
 //!
+//! With a disturbance model (DESIGN §2.11, [`Disturbance`]) the filter runs on `ξ = (x, d)`:
+//! `A_ξ = [A_k Bd; 0 I]`, `B_ξ = [B_k; 0]`, `C_ξ = [C Cd]`, process covariance
+//! `diag(Q, Qd)`, prior `(x₀, d₀)` and `P₀` of size `(nx + nd)²`; every formula above holds
+//! with `ξ` for `x`. Without one (`nd = 0`) the arithmetic is the plain filter's, bit for bit.
+//!
 //! Matrices are contiguous column-major slices (`m × n`: column `j` at `j·m..(j+1)·m`); an
 //! update allocates nothing, and a rejected update changes nothing.
 
@@ -24,7 +29,7 @@ use nalgebra::DMatrix;
 
 use crate::error::{check_finite, check_len, Error, Result};
 use crate::linalg::kernels::{cholesky, cholesky_solve};
-use crate::mpc::model::{check_finite_mat, check_shape, LinearModel, Model};
+use crate::mpc::model::{check_finite_mat, check_shape, shape_str, LinearModel, Model};
 
 /// Relative tolerance of the symmetry and semi-definiteness checks of `q`, `r`, `p0`: entries
 /// may differ from their transpose by `SYMMETRY_TOL · max|m_ij|`, and the eigenvalues of a PSD
@@ -38,8 +43,34 @@ pub const DARE_MAX_ITER: usize = 100;
 /// Largest accepted DARE residual `‖X − ric(X)‖_F / (1 + ‖X‖_F)`.
 pub const DARE_RESIDUAL: f64 = 1e-8;
 
+/// Relative rank tolerance of the observability check of a disturbance model: a singular
+/// value of `[A − I, Bd; C, Cd]` counts when it exceeds `DISTURBANCE_RANK_TOL · σ_max`
+/// (SVD by nalgebra, at construction only).
+pub const DISTURBANCE_RANK_TOL: f64 = 1e-10;
+
 /// The message of an update whose prediction or correction overflowed.
 const OVERFLOW: &str = "the filter's estimate or covariance overflowed";
+
+/// The disturbance model of a [`KalmanFilter`] (DESIGN §2.11): `d` (nd) integrates, `d⁺ = d`,
+/// `x⁺ = A_k x + B_k u + Bd d`, `y = C x + Cd d`.
+#[derive(Clone, Debug, Default)]
+pub enum Disturbance {
+    /// No disturbance (`nd = 0`): the plain filter.
+    #[default]
+    None,
+    /// `Bd = B_k` (re-read at every update, with the `(A_k, B_k)` of the prediction), `Cd = 0`,
+    /// `nd = nu`: an unmodelled input force or load.
+    Input,
+    /// `Bd = 0`, `Cd = I`, `nd = ny`: a step on the measured outputs.
+    Output,
+    /// Constant `Bd` (nx × nd) and `Cd` (ny × nd), `nd ≥ 1`.
+    Constant {
+        /// `Bd` (nx × nd).
+        bd: Mat<f64>,
+        /// `Cd` (ny × nd).
+        cd: Mat<f64>,
+    },
+}
 
 /// Constructor arguments of a [`KalmanFilter`].
 #[derive(Clone, Debug)]
@@ -52,10 +83,36 @@ pub struct KalmanConfig {
     pub r: Mat<f64>,
     /// Prior mean `x₀` (nx); default zeros.
     pub x0: Option<Vec<f64>>,
-    /// Prior covariance `P₀` (nx × nx, symmetric PSD); default the identity. Not with `steady`.
+    /// Prior covariance `P₀` ((nx + nd) × (nx + nd), symmetric PSD); default the identity.
+    /// Not with `steady`.
     pub p0: Option<Mat<f64>>,
     /// Use the fixed DARE gain `K∞` (linear models only).
     pub steady: bool,
+    /// The disturbance model (default none).
+    pub disturbance: Disturbance,
+    /// Process covariance `Qd` of the disturbance (nd × nd, symmetric PSD); required with a
+    /// disturbance model, refused without.
+    pub qd: Option<Mat<f64>>,
+    /// Prior mean `d₀` of the disturbance (nd); default zeros; refused without a disturbance
+    /// model.
+    pub d0: Option<Vec<f64>>,
+}
+
+impl KalmanConfig {
+    /// The time-varying filter without a disturbance model: prior `x₀ = 0`, `P₀ = I`.
+    pub fn new(ts: f64, q: Mat<f64>, r: Mat<f64>) -> Self {
+        Self {
+            ts,
+            q,
+            r,
+            x0: None,
+            p0: None,
+            steady: false,
+            disturbance: Disturbance::None,
+            qd: None,
+            d0: None,
+        }
+    }
 }
 
 /// The evolving state of a filter (what a checkpoint restores).
@@ -63,11 +120,13 @@ pub struct KalmanConfig {
 pub struct KalmanState {
     /// Estimate `x̂_k` (nx).
     pub x: Vec<f64>,
-    /// Covariance `P_k` (nx × nx, column-major).
+    /// Disturbance estimate `d̂_k` (nd; empty without a disturbance model).
+    pub d: Vec<f64>,
+    /// Covariance `P_k` of `(x̂_k, d̂_k)` ((nx + nd) × (nx + nd), column-major).
     pub p: Vec<f64>,
-    /// Innovation `e_k = y_k − C x̂⁻_k` (ny).
+    /// Innovation `e_k = y_k − C_ξ ξ̂⁻_k` (ny).
     pub innovation: Vec<f64>,
-    /// Gain `K_k` of the last update (nx × ny, column-major).
+    /// Gain `K_k` of the last update ((nx + nd) × ny, column-major).
     pub gain: Vec<f64>,
     /// Updates since construction or reset.
     pub steps: u64,
@@ -79,7 +138,13 @@ pub struct KalmanFilter<M: Model> {
     model: M,
     cfg: KalmanConfig,
     dims: (usize, usize, usize),
-    /// `Q`, `R`, `C` (symmetrised, column-major).
+    /// `nd` (0 without a disturbance model).
+    nd: usize,
+    /// `Bd = B_k` re-read every update (`Disturbance::Input`).
+    input_bd: bool,
+    /// The constant `Bd` (nx × nd, column-major) otherwise (zeros for `Output`).
+    bd: Vec<f64>,
+    /// `diag(Q, Qd)`, `R`, `C_ξ = [C Cd]` (symmetrised, column-major).
     q: Vec<f64>,
     r: Vec<f64>,
     c: Vec<f64>,
@@ -92,8 +157,13 @@ pub struct KalmanFilter<M: Model> {
 /// Buffers of one update, sized once.
 #[derive(Clone, Debug)]
 struct Workspace {
+    /// `A_k` (nx × nx) and `B_k` (nx × nu) of the prediction.
+    ak: Vec<f64>,
+    bk: Vec<f64>,
+    /// `A_ξ`, `B_ξ` ((nx + nd) × (nx + nd), (nx + nd) × nu) and `ξ̂_{k−1}` (nx + nd).
     a: Vec<f64>,
     b: Vec<f64>,
+    xi: Vec<f64>,
     xp: Vec<f64>,
     pp: Vec<f64>,
     t1: Vec<f64>,
@@ -306,10 +376,158 @@ pub fn solve_filter_dare(
     Ok(x.as_slice().to_vec())
 }
 
+/// The checked disturbance model of a configuration: `nd`, whether `Bd = B_k` is re-read,
+/// the constant `Bd` (nx × nd; empty for `Input`) and `Cd` (ny × nd), column-major.
+struct DisturbanceMats {
+    nd: usize,
+    input: bool,
+    bd: Vec<f64>,
+    cd: Vec<f64>,
+}
+
+/// `Err(Invalid)` naming `disturbance`.
+fn bad_disturbance(reason: String) -> Error {
+    Error::Invalid {
+        name: "disturbance",
+        reason,
+    }
+}
+
+/// Checks `cfg.disturbance` against the model (sizes, `nd ≥ 1`, `nd ≤ ny`, and the rank
+/// condition `rank [A − I, Bd; C, Cd] = nx + nd` on the model's discretisation at `x0`, by SVD
+/// with [`DISTURBANCE_RANK_TOL`]); `None` without a disturbance model.
+fn disturbance_matrices<M: Model>(
+    model: &M,
+    cfg: &KalmanConfig,
+    x0: &[f64],
+) -> Result<Option<DisturbanceMats>> {
+    let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
+    let (nd, input, bd, cd) = match &cfg.disturbance {
+        Disturbance::None => return Ok(None),
+        Disturbance::Input => (nu, true, Vec::new(), vec![0.0; ny * nu]),
+        Disturbance::Output => {
+            let eye = (0..ny * ny)
+                .map(|i| if i % (ny + 1) == 0 { 1.0 } else { 0.0 })
+                .collect();
+            (ny, false, vec![0.0; nx * ny], eye)
+        }
+        Disturbance::Constant { bd, cd } => {
+            let nd = bd.ncols();
+            if nd == 0 {
+                return Err(bad_disturbance(
+                    "nd = 0: Bd and Cd need at least one column (or give disturbance=None)".into(),
+                ));
+            }
+            if bd.nrows() != nx {
+                return Err(Error::Shape {
+                    name: "disturbance",
+                    expected: format!("Bd ({nx}, nd)"),
+                    found: format!("Bd {}", shape_str(bd.nrows(), bd.ncols())),
+                });
+            }
+            if (cd.nrows(), cd.ncols()) != (ny, nd) {
+                return Err(Error::Shape {
+                    name: "disturbance",
+                    expected: format!("Cd ({ny}, {nd}) (ny, nd of Bd)"),
+                    found: format!("Cd {}", shape_str(cd.nrows(), cd.ncols())),
+                });
+            }
+            check_finite_mat("disturbance", bd.as_ref())?;
+            check_finite_mat("disturbance", cd.as_ref())?;
+            (nd, false, to_cm(bd.as_ref()), to_cm(cd.as_ref()))
+        }
+    };
+    if nd > ny {
+        return Err(bad_disturbance(format!(
+            "nd = {nd} exceeds ny = {ny}: the outputs cannot tell that many disturbances apart \
+             (rank [A − I, Bd; C, Cd] = nx + nd needs nd ≤ ny)"
+        )));
+    }
+    let mut a = Mat::<f64>::zeros(nx, nx);
+    let mut b = Mat::<f64>::zeros(nx, nu);
+    model.discretize(x0, cfg.ts, a.as_mut(), b.as_mut())?;
+    if check_finite_mat("a", a.as_ref()).is_err() || check_finite_mat("b", b.as_ref()).is_err() {
+        return Err(bad_disturbance(
+            "the model's discretisation at x0 is not finite, so observability cannot be checked"
+                .into(),
+        ));
+    }
+    let c = model.c();
+    let mut m = DMatrix::<f64>::zeros(nx + ny, nx + nd);
+    for j in 0..nx {
+        for i in 0..nx {
+            m[(i, j)] = a[(i, j)] - if i == j { 1.0 } else { 0.0 };
+        }
+        for i in 0..ny {
+            m[(nx + i, j)] = c[(i, j)];
+        }
+    }
+    for j in 0..nd {
+        for i in 0..nx {
+            m[(i, nx + j)] = if input { b[(i, j)] } else { bd[j * nx + i] };
+        }
+        for i in 0..ny {
+            m[(nx + i, nx + j)] = cd[j * ny + i];
+        }
+    }
+    let sv = m.singular_values();
+    let top = sv.iter().copied().fold(0.0f64, f64::max);
+    let rank = sv
+        .iter()
+        .filter(|s| **s > DISTURBANCE_RANK_TOL * top)
+        .count();
+    if rank < nx + nd {
+        return Err(bad_disturbance(format!(
+            "the disturbance is not observable: rank [A − I, Bd; C, Cd] = {rank} < nx + nd = {} \
+             on the model at x0 (singular values ≤ {DISTURBANCE_RANK_TOL:e} σ_max count as \
+             zero), so the outputs cannot tell d from x (e.g. an integrator in A that Bd d \
+             drives, or Cd d that C x can mimic)",
+            nx + nd
+        )));
+    }
+    Ok(Some(DisturbanceMats { nd, input, bd, cd }))
+}
+
+/// `A_ξ = [A_k Bd; 0 I]` ((nx + nd)², with `Bd = B_k` when `input`, else `bd`) and
+/// `B_ξ = [B_k; 0]` ((nx + nd) × nu), column-major; with `nd = 0` plain copies of `A_k`, `B_k`.
+#[allow(clippy::too_many_arguments)]
+fn augment(
+    nx: usize,
+    nu: usize,
+    nd: usize,
+    ak: &[f64],
+    bk: &[f64],
+    input: bool,
+    bd: &[f64],
+    a: &mut [f64],
+    b: &mut [f64],
+) {
+    let n = nx + nd;
+    for j in 0..nx {
+        a[j * n..j * n + nx].copy_from_slice(&ak[j * nx..(j + 1) * nx]);
+        a[j * n + nx..(j + 1) * n].fill(0.0);
+    }
+    for j in 0..nd {
+        let col = &mut a[(nx + j) * n..(nx + j + 1) * n];
+        let src = if input { bk } else { bd };
+        col[..nx].copy_from_slice(&src[j * nx..(j + 1) * nx]);
+        col[nx..].fill(0.0);
+        col[nx + j] = 1.0;
+    }
+    for j in 0..nu {
+        b[j * n..j * n + nx].copy_from_slice(&bk[j * nx..(j + 1) * nx]);
+        b[j * n + nx..(j + 1) * n].fill(0.0);
+    }
+}
+
 impl<M: Model> KalmanFilter<M> {
     /// Builds the filter after checking `ts` (positive, finite), `q` (nx × nx symmetric PSD),
-    /// `r` (ny × ny symmetric PD), `x0` (nx, finite) and `p0` (nx × nx symmetric PSD); with
-    /// `steady`, also that the model is a [`LinearModel`] and that the DARE is solvable.
+    /// `r` (ny × ny symmetric PD), `x0` (nx, finite), the disturbance model (shapes, `nd ≥ 1`,
+    /// `nd ≤ ny` and `rank [A − I, Bd; C, Cd] = nx + nd` on the model's discretisation at
+    /// `x0`, within [`DISTURBANCE_RANK_TOL`]), `qd` (nd × nd symmetric PSD, present exactly
+    /// with a disturbance model), `d0` (nd, finite) and `p0` ((nx + nd)² symmetric PSD); with
+    /// `steady`, also that the model is a [`LinearModel`] and that the DARE of the augmented
+    /// pair `(A_ξ, C_ξ)` is solvable.
     pub fn new(model: M, cfg: KalmanConfig) -> Result<Self> {
         let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
         if !(cfg.ts > 0.0 && cfg.ts.is_finite()) {
@@ -332,7 +550,68 @@ impl<M: Model> KalmanFilter<M> {
             }
             None => vec![0.0; nx],
         };
-        let c = to_cm(model.c().as_ref());
+        let c0 = to_cm(model.c().as_ref());
+        let dist = disturbance_matrices(&model, &cfg, &x0)?;
+        let nd = dist.as_ref().map_or(0, |d| d.nd);
+        let n = nx + nd;
+        let (q, d0) = match (&dist, &cfg.qd) {
+            (None, Some(_)) => {
+                return Err(Error::Invalid {
+                    name: "qd",
+                    reason: "only with a disturbance model (disturbance=)".into(),
+                })
+            }
+            (Some(_), None) => {
+                return Err(Error::Invalid {
+                    name: "qd",
+                    reason: format!(
+                        "required with a disturbance model: the {nd} × {nd} process covariance \
+                         of d"
+                    ),
+                })
+            }
+            (None, None) => {
+                if cfg.d0.is_some() {
+                    return Err(Error::Invalid {
+                        name: "d0",
+                        reason: "only with a disturbance model (disturbance=)".into(),
+                    });
+                }
+                (q, Vec::new())
+            }
+            (Some(_), Some(qd)) => {
+                check_shape("qd", qd.as_ref(), nd, nd)?;
+                check_finite_mat("qd", qd.as_ref())?;
+                let qd = check_covariance("qd", qd.as_ref(), false)?;
+                let d0 = match &cfg.d0 {
+                    Some(v) => {
+                        check_len("d0", v.len(), nd)?;
+                        check_finite("d0", v)?;
+                        v.clone()
+                    }
+                    None => vec![0.0; nd],
+                };
+                // diag(Q, Qd)
+                let mut qa = vec![0.0; n * n];
+                for j in 0..nx {
+                    qa[j * n..j * n + nx].copy_from_slice(&q[j * nx..(j + 1) * nx]);
+                }
+                for j in 0..nd {
+                    qa[(nx + j) * n + nx..(nx + j + 1) * n]
+                        .copy_from_slice(&qd[j * nd..(j + 1) * nd]);
+                }
+                (qa, d0)
+            }
+        };
+        // C_ξ = [C Cd] (column-major, so Cd's columns follow C's).
+        let mut c = c0;
+        if let Some(d) = &dist {
+            c.extend_from_slice(&d.cd);
+        }
+        let (input_bd, bd) = match &dist {
+            Some(d) => (d.input, d.bd.clone()),
+            None => (false, Vec::new()),
+        };
         let (p0, gain) = if cfg.steady {
             let lin: &LinearModel = match model.as_linear() {
                 Some(m) => m,
@@ -352,23 +631,34 @@ impl<M: Model> KalmanFilter<M> {
                     reason: "not used with steady=True (P is the DARE's steady covariance)".into(),
                 });
             }
-            let x = solve_filter_dare(lin.a(), model.c().as_ref(), &q, &r)?;
-            steady_gain(nx, ny, &x, &c, &r)?
+            let x = if nd == 0 {
+                solve_filter_dare(lin.a(), model.c().as_ref(), &q, &r)?
+            } else {
+                let (ak, bk) = (to_cm(lin.a()), to_cm(lin.b()));
+                let mut a = vec![0.0; n * n];
+                let mut b = vec![0.0; n * nu];
+                augment(nx, nu, nd, &ak, &bk, input_bd, &bd, &mut a, &mut b);
+                let a = MatRef::from_column_major_slice(&a, n, n);
+                let cx = MatRef::from_column_major_slice(&c, ny, n);
+                solve_filter_dare(a, cx, &q, &r)?
+            };
+            steady_gain(n, ny, &x, &c, &r)?
         } else {
             let p0 = match &cfg.p0 {
                 Some(p) => {
-                    check_shape("p0", p.as_ref(), nx, nx)?;
+                    check_shape("p0", p.as_ref(), n, n)?;
                     check_finite_mat("p0", p.as_ref())?;
                     check_covariance("p0", p.as_ref(), false)?
                 }
-                None => (0..nx * nx)
-                    .map(|i| if i % (nx + 1) == 0 { 1.0 } else { 0.0 })
+                None => (0..n * n)
+                    .map(|i| if i % (n + 1) == 0 { 1.0 } else { 0.0 })
                     .collect(),
             };
-            (p0, vec![0.0; nx * ny])
+            (p0, vec![0.0; n * ny])
         };
         let initial = KalmanState {
             x: x0,
+            d: d0,
             p: p0,
             innovation: vec![0.0; ny],
             gain,
@@ -376,24 +666,30 @@ impl<M: Model> KalmanFilter<M> {
         };
         let z = |len: usize| vec![0.0; len];
         let ws = Workspace {
-            a: z(nx * nx),
-            b: z(nx * nu),
-            xp: z(nx),
-            pp: z(nx * nx),
-            t1: z(nx * nx),
-            ikc: z(nx * nx),
-            pct: z(nx * ny),
+            ak: z(nx * nx),
+            bk: z(nx * nu),
+            a: z(n * n),
+            b: z(n * nu),
+            xi: z(n),
+            xp: z(n),
+            pp: z(n * n),
+            t1: z(n * n),
+            ikc: z(n * n),
+            pct: z(n * ny),
             s: z(ny * ny),
-            kt: z(ny * nx),
+            kt: z(ny * n),
             e: z(ny),
-            k: z(nx * ny),
-            xn: z(nx),
-            pn: z(nx * nx),
+            k: z(n * ny),
+            xn: z(n),
+            pn: z(n * n),
         };
         Ok(Self {
             model,
             cfg,
             dims: (nx, nu, ny),
+            nd,
+            input_bd,
+            bd,
             q,
             r,
             c,
@@ -406,8 +702,10 @@ impl<M: Model> KalmanFilter<M> {
     /// One update with the measurement `y` (ny) and the input `u_prev = u_{k−1}` (nu) applied
     /// since the previous update; returns `x̂_k`. `ab` gives `(A_{k−1}, B_{k−1})` for the
     /// prediction instead of the model's discretisation at `x̂_{k−1}` (a caller-supplied
-    /// time-varying model). The first update after construction or [`reset`] corrects the
-    /// prior only: `u_prev` and `ab` are checked but not used.
+    /// time-varying model; with [`Disturbance::Input`] its `B` is also `Bd`). The first update
+    /// after construction or [`reset`] corrects the prior only: `u_prev` and `ab` are checked
+    /// but not used. With a disturbance model the update runs on `ξ = (x, d)` (module doc) and
+    /// [`KalmanFilter::d`] holds `d̂_k`.
     ///
     /// [`reset`]: KalmanFilter::reset
     pub fn update(
@@ -427,6 +725,7 @@ impl<M: Model> KalmanFilter<M> {
             check_finite_mat("a", a)?;
             check_finite_mat("b", b)?;
         }
+        let (nd, n) = (self.nd, nx + self.nd);
         let ws = &mut self.ws;
         let st = &self.state;
         if st.steps > 0 {
@@ -434,41 +733,56 @@ impl<M: Model> KalmanFilter<M> {
                 Some((a, b)) => {
                     for j in 0..nx {
                         for i in 0..nx {
-                            ws.a[j * nx + i] = a[(i, j)];
+                            ws.ak[j * nx + i] = a[(i, j)];
                         }
                     }
                     for j in 0..nu {
                         for i in 0..nx {
-                            ws.b[j * nx + i] = b[(i, j)];
+                            ws.bk[j * nx + i] = b[(i, j)];
                         }
                     }
                 }
                 None => {
-                    let a = faer::MatMut::from_column_major_slice_mut(&mut ws.a, nx, nx);
-                    let b = faer::MatMut::from_column_major_slice_mut(&mut ws.b, nx, nu);
+                    let a = faer::MatMut::from_column_major_slice_mut(&mut ws.ak, nx, nx);
+                    let b = faer::MatMut::from_column_major_slice_mut(&mut ws.bk, nx, nu);
                     self.model.discretize(&st.x, self.cfg.ts, a, b)?;
-                    check_finite("a", &ws.a)?;
-                    check_finite("b", &ws.b)?;
+                    check_finite("a", &ws.ak)?;
+                    check_finite("b", &ws.bk)?;
                 }
             }
+            // A_ξ = [A Bd; 0 I], B_ξ = [B; 0], ξ̂ = (x̂, d̂)
+            augment(
+                nx,
+                nu,
+                nd,
+                &ws.ak,
+                &ws.bk,
+                self.input_bd,
+                &self.bd,
+                &mut ws.a,
+                &mut ws.b,
+            );
+            ws.xi[..nx].copy_from_slice(&st.x);
+            ws.xi[nx..].copy_from_slice(&st.d);
             // x̂⁻ = A x̂ + B u, P⁻ = A P Aᵀ + Q
-            gemm(nx, 1, nx, 1.0, &ws.a, false, &st.x, false, 0.0, &mut ws.xp);
-            gemm(nx, 1, nu, 1.0, &ws.b, false, u_prev, false, 1.0, &mut ws.xp);
-            gemm(nx, nx, nx, 1.0, &ws.a, false, &st.p, false, 0.0, &mut ws.t1);
+            gemm(n, 1, n, 1.0, &ws.a, false, &ws.xi, false, 0.0, &mut ws.xp);
+            gemm(n, 1, nu, 1.0, &ws.b, false, u_prev, false, 1.0, &mut ws.xp);
+            gemm(n, n, n, 1.0, &ws.a, false, &st.p, false, 0.0, &mut ws.t1);
             ws.pp.copy_from_slice(&self.q);
-            gemm(nx, nx, nx, 1.0, &ws.t1, false, &ws.a, true, 1.0, &mut ws.pp);
-            symmetrise(nx, &mut ws.pp);
+            gemm(n, n, n, 1.0, &ws.t1, false, &ws.a, true, 1.0, &mut ws.pp);
+            symmetrise(n, &mut ws.pp);
             if !(ws.xp.iter().all(|v| v.is_finite()) && ws.pp.iter().all(|v| v.is_finite())) {
                 return Err(crate::error::numerical("Kalman filter", OVERFLOW));
             }
         } else {
-            ws.xp.copy_from_slice(&st.x);
+            ws.xp[..nx].copy_from_slice(&st.x);
+            ws.xp[nx..].copy_from_slice(&st.d);
             ws.pp.copy_from_slice(&st.p);
         }
         // e = y − C x̂⁻
         ws.e.copy_from_slice(y);
         gemm(
-            ny, 1, nx, -1.0, &self.c, false, &ws.xp, false, 1.0, &mut ws.e,
+            ny, 1, n, -1.0, &self.c, false, &ws.xp, false, 1.0, &mut ws.e,
         );
         if self.cfg.steady {
             ws.k.copy_from_slice(&self.initial.gain);
@@ -476,9 +790,9 @@ impl<M: Model> KalmanFilter<M> {
         } else {
             // P⁻Cᵀ, S = C P⁻ Cᵀ + R, Kᵀ = S⁻¹ C P⁻
             gemm(
-                nx,
+                n,
                 ny,
-                nx,
+                n,
                 1.0,
                 &ws.pp,
                 false,
@@ -489,7 +803,7 @@ impl<M: Model> KalmanFilter<M> {
             );
             ws.s.copy_from_slice(&self.r);
             gemm(
-                ny, ny, nx, 1.0, &self.c, false, &ws.pct, false, 1.0, &mut ws.s,
+                ny, ny, n, 1.0, &self.c, false, &ws.pct, false, 1.0, &mut ws.s,
             );
             symmetrise(ny, &mut ws.s);
             if !cholesky(ny, &mut ws.s) {
@@ -498,21 +812,21 @@ impl<M: Model> KalmanFilter<M> {
                     "the innovation covariance C P Cᵀ + R is not positive definite",
                 ));
             }
-            for i in 0..nx {
+            for i in 0..n {
                 for j in 0..ny {
-                    ws.kt[i * ny + j] = ws.pct[j * nx + i];
+                    ws.kt[i * ny + j] = ws.pct[j * n + i];
                 }
             }
-            cholesky_solve(ny, &ws.s, nx, &mut ws.kt);
+            cholesky_solve(ny, &ws.s, n, &mut ws.kt);
             for j in 0..ny {
-                for i in 0..nx {
-                    ws.k[j * nx + i] = ws.kt[i * ny + j];
+                for i in 0..n {
+                    ws.k[j * n + i] = ws.kt[i * ny + j];
                 }
             }
             // Joseph form: P = (I − K C) P⁻ (I − K C)ᵀ + K R Kᵀ
             gemm(
-                nx,
-                nx,
+                n,
+                n,
                 ny,
                 -1.0,
                 &ws.k,
@@ -522,17 +836,13 @@ impl<M: Model> KalmanFilter<M> {
                 0.0,
                 &mut ws.ikc,
             );
-            for i in 0..nx {
-                ws.ikc[i * nx + i] += 1.0;
+            for i in 0..n {
+                ws.ikc[i * n + i] += 1.0;
             }
+            gemm(n, n, n, 1.0, &ws.ikc, false, &ws.pp, false, 0.0, &mut ws.t1);
+            gemm(n, n, n, 1.0, &ws.t1, false, &ws.ikc, true, 0.0, &mut ws.pn);
             gemm(
-                nx, nx, nx, 1.0, &ws.ikc, false, &ws.pp, false, 0.0, &mut ws.t1,
-            );
-            gemm(
-                nx, nx, nx, 1.0, &ws.t1, false, &ws.ikc, true, 0.0, &mut ws.pn,
-            );
-            gemm(
-                nx,
+                n,
                 ny,
                 ny,
                 1.0,
@@ -543,19 +853,18 @@ impl<M: Model> KalmanFilter<M> {
                 0.0,
                 &mut ws.pct,
             );
-            gemm(
-                nx, nx, ny, 1.0, &ws.pct, false, &ws.k, true, 1.0, &mut ws.pn,
-            );
-            symmetrise(nx, &mut ws.pn);
+            gemm(n, n, ny, 1.0, &ws.pct, false, &ws.k, true, 1.0, &mut ws.pn);
+            symmetrise(n, &mut ws.pn);
         }
         // x̂ = x̂⁻ + K e
         ws.xn.copy_from_slice(&ws.xp);
-        gemm(nx, 1, ny, 1.0, &ws.k, false, &ws.e, false, 1.0, &mut ws.xn);
+        gemm(n, 1, ny, 1.0, &ws.k, false, &ws.e, false, 1.0, &mut ws.xn);
         if !(ws.xn.iter().all(|v| v.is_finite()) && ws.pn.iter().all(|v| v.is_finite())) {
             return Err(crate::error::numerical("Kalman filter", OVERFLOW));
         }
         let st = &mut self.state;
-        std::mem::swap(&mut st.x, &mut ws.xn);
+        st.x.copy_from_slice(&ws.xn[..nx]);
+        st.d.copy_from_slice(&ws.xn[nx..]);
         std::mem::swap(&mut st.p, &mut ws.pn);
         st.innovation.copy_from_slice(&ws.e);
         st.gain.copy_from_slice(&ws.k);
@@ -588,19 +897,27 @@ impl<M: Model> KalmanFilter<M> {
     pub fn x(&self) -> &[f64] {
         &self.state.x
     }
-    /// Covariance `P_k` (nx × nx).
+    /// Disturbance estimate `d̂_k` (nd; empty without a disturbance model).
+    pub fn d(&self) -> &[f64] {
+        &self.state.d
+    }
+    /// `nd`, the number of disturbances (0 without a disturbance model).
+    pub fn nd(&self) -> usize {
+        self.nd
+    }
+    /// Covariance `P_k` of `(x̂_k, d̂_k)` ((nx + nd) × (nx + nd)).
     pub fn p(&self) -> MatRef<'_, f64> {
-        let n = self.dims.0;
+        let n = self.dims.0 + self.nd;
         MatRef::from_column_major_slice(&self.state.p, n, n)
     }
-    /// Innovation `e_k = y_k − C x̂⁻_k` (ny); zeros before the first update.
+    /// Innovation `e_k = y_k − C_ξ ξ̂⁻_k` (ny); zeros before the first update.
     pub fn innovation(&self) -> &[f64] {
         &self.state.innovation
     }
-    /// Gain `K_k` (nx × ny); zeros before the first update (`K∞` when steady).
+    /// Gain `K_k` ((nx + nd) × ny); zeros before the first update (`K∞` when steady).
     pub fn gain(&self) -> MatRef<'_, f64> {
         let (nx, _, ny) = self.dims;
-        MatRef::from_column_major_slice(&self.state.gain, nx, ny)
+        MatRef::from_column_major_slice(&self.state.gain, nx + self.nd, ny)
     }
     /// Updates since construction or reset.
     pub fn steps(&self) -> u64 {
@@ -611,11 +928,14 @@ impl<M: Model> KalmanFilter<M> {
     /// `steady` the gain and covariance must be the filter's own.
     pub fn set_state(&mut self, s: KalmanState) -> Result<()> {
         let (nx, _, ny) = self.dims;
+        let n = nx + self.nd;
         check_len("x", s.x.len(), nx)?;
-        check_len("p", s.p.len(), nx * nx)?;
+        check_len("d", s.d.len(), self.nd)?;
+        check_len("p", s.p.len(), n * n)?;
         check_len("innovation", s.innovation.len(), ny)?;
-        check_len("gain", s.gain.len(), nx * ny)?;
+        check_len("gain", s.gain.len(), n * ny)?;
         check_finite("x", &s.x)?;
+        check_finite("d", &s.d)?;
         check_finite("p", &s.p)?;
         check_finite("innovation", &s.innovation)?;
         check_finite("gain", &s.gain)?;
@@ -630,7 +950,7 @@ impl<M: Model> KalmanFilter<M> {
     }
 }
 
-/// `(P∞, K∞)` from the a-priori DARE solution `X`: `K = X Cᵀ (C X Cᵀ + R)⁻¹` and the Joseph
+/// `(P∞, K∞)` from the a-priori DARE solution `X` (`nx` here the filter's full state size): `K = X Cᵀ (C X Cᵀ + R)⁻¹` and the Joseph
 /// form `P = (I − K C) X (I − K C)ᵀ + K R Kᵀ` (column-major).
 fn steady_gain(
     nx: usize,
@@ -672,12 +992,12 @@ mod tests {
 
     fn cfg(steady: bool) -> KalmanConfig {
         KalmanConfig {
-            ts: 0.1,
-            q: Mat::from_fn(2, 2, |i, j| if i == j { 1e-3 } else { 0.0 }),
-            r: Mat::from_fn(1, 1, |_, _| 1e-2),
-            x0: None,
-            p0: None,
             steady,
+            ..KalmanConfig::new(
+                0.1,
+                Mat::from_fn(2, 2, |i, j| if i == j { 1e-3 } else { 0.0 }),
+                Mat::from_fn(1, 1, |_, _| 1e-2),
+            )
         }
     }
 

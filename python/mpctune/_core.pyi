@@ -975,6 +975,12 @@ class KalmanFilter:
 
     Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
 
+    With a disturbance model (`disturbance=`, DESIGN §2.11) the filter runs on `ξ = (x, d)`,
+    `d` (nd) integrating (`d⁺ = d`): `A_ξ = [A_k Bd; 0 I]`, `B_ξ = [B_k; 0]`, `C_ξ = [C Cd]`,
+    process covariance `diag(q, qd)`, prior `(x0, d0)` and `p0` of size `(nx+nd, nx+nd)`; every
+    formula above holds with `ξ` for `x`. `x` stays `x̂`, `d` is `d̂`, `p` and `gain` are the
+    augmented ones. Without one, the filter is the plain one, bit for bit.
+
     Parameters
     ----------
     model : LinearModel, MovingSlide or model protocol object
@@ -988,22 +994,39 @@ class KalmanFilter:
         Measurement covariance, symmetric positive definite.
     x0 : array_like, shape (nx,), optional
         Prior mean (default zeros).
-    p0 : array_like, shape (nx, nx), optional
-        Prior covariance, symmetric PSD (default the identity); not with `steady=True`.
+    p0 : array_like, shape (nx+nd, nx+nd), optional
+        Prior covariance of `(x, d)`, symmetric PSD (default the identity); not with
+        `steady=True`.
     steady : bool, optional
         Use the fixed gain `K∞ = X Cᵀ(C X Cᵀ + r)⁻¹` of the stabilising DARE solution `X`
         (a-priori covariance; structured doubling to a relative step of 1e-13, residual checked);
-        `p` is then the constant a-posteriori covariance. `LinearModel` only.
+        `p` is then the constant a-posteriori covariance. `LinearModel` only (with a
+        disturbance model: the DARE of the augmented pair `(A_ξ, C_ξ)`).
+    disturbance : None, "input", "output" or tuple (bd, cd), optional
+        The disturbance model: `"input"` is `Bd = B_k` (re-read at every update, the same
+        `B_k` as the prediction's, or the `b` given to `update`), `Cd = 0`, `nd = nu` (a load
+        on the inputs); `"output"` is `Bd = 0`, `Cd = I`, `nd = ny` (a step on the outputs);
+        `(bd, cd)` are constant arrays of shapes `(nx, nd)` and `(ny, nd)`, `nd >= 1`. Refused
+        unless the outputs see it: `rank [A − I, Bd; C, Cd] = nx + nd` on the model's
+        discretisation at `x0` (singular values `<= 1e-10 σ_max` count as zero), so `nd <= ny`.
+    qd : array_like, shape (nd, nd), optional
+        Process covariance of `d`, symmetric PSD; required with a disturbance model, refused
+        without.
+    d0 : array_like, shape (nd,), optional
+        Prior mean of `d` (default zeros); only with a disturbance model.
 
     Attributes
     ----------
     x : ndarray, shape (nx,)
         Estimate `x̂_k` (`x0` before the first update).
-    p : ndarray, shape (nx, nx)
-        Covariance of `x̂_k`.
+    d : ndarray, shape (nd,)
+        Disturbance estimate `d̂_k` (`d0` before the first update; empty without a
+        disturbance model).
+    p : ndarray, shape (nx+nd, nx+nd)
+        Covariance of `(x̂_k, d̂_k)`.
     innovation : ndarray, shape (ny,)
-        `e_k = y_k − C x̂⁻_k` of the last update (zeros before the first).
-    gain : ndarray, shape (nx, ny)
+        `e_k = y_k − C x̂⁻_k − Cd d̂⁻_k` of the last update (zeros before the first).
+    gain : ndarray, shape (nx+nd, ny)
         `K_k` of the last update (zeros before the first; `K∞` when steady).
     steps : int
         Updates since construction or `reset()`.
@@ -1011,11 +1034,14 @@ class KalmanFilter:
     Raises
     ------
     ValueError
-        Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`p0` not symmetric PSD,
-        `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model or a
-        DARE without stabilising solution (`(A, C)` not detectable).
+        Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`qd`/`p0` not symmetric
+        PSD, `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model
+        or a DARE without stabilising solution (`(A, C)` not detectable); an unknown
+        `disturbance` string, `nd = 0`, `nd > ny` or a disturbance the outputs cannot see;
+        `qd` missing with a disturbance model, `qd` or `d0` given without one.
     TypeError
-        A model without the protocol, or a non-numeric argument.
+        A model without the protocol, a non-numeric argument, or a `disturbance` of no kind
+        above.
 
     Notes
     -----
@@ -1037,6 +1063,16 @@ class KalmanFilter:
     (2, [0.025])
     >>> mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]], steady=True).gain.round(4).tolist()
     [[0.159], [0.0917]]
+
+    An input load estimated as the disturbance `d` (a constant force on the double integrator):
+
+    >>> kf = mt.KalmanFilter(m, 0.1, 1e-8 * np.eye(2), [[1e-6]], disturbance="input", qd=[[1e-4]])
+    >>> x = np.zeros(2)
+    >>> for k in range(300):
+    ...     _ = kf.update(x[:1], [0.0])
+    ...     x = np.array([[1, 0.1], [0, 1]]) @ x + np.array([0.005, 0.1]) * 0.2  # load 0.2
+    >>> kf.nd, kf.d.round(6).tolist(), kf.p.shape
+    (1, [0.2], (3, 3))
     """
 
     def __new__(
@@ -1049,6 +1085,9 @@ class KalmanFilter:
         x0: ArrayLike | None = None,
         p0: ArrayLike | None = None,
         steady: bool = False,
+        disturbance: Literal["input", "output"] | tuple[ArrayLike, ArrayLike] | None = None,
+        qd: ArrayLike | None = None,
+        d0: ArrayLike | None = None,
     ) -> KalmanFilter: ...
     def update(
         self,
@@ -1059,7 +1098,7 @@ class KalmanFilter:
         b: ArrayLike | None = None,
     ) -> _Array:
         """One update: measurement `y` (ny,) and the input `u_prev` (nu,) applied since the last
-        update → the estimate `x̂_k` (nx,).
+        update → the estimate `x̂_k` (nx,) (and `d̂_k` in `self.d` with a disturbance model).
 
         Parameters
         ----------
@@ -1072,7 +1111,7 @@ class KalmanFilter:
             `A` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
             (with `b`, or neither; checked, but not used by the first update).
         b : array_like, shape (nx, nu), optional
-            `B` for the prediction, with `a`.
+            `B` for the prediction, with `a` (also `Bd` with `disturbance="input"`).
 
         Returns
         -------
@@ -1093,19 +1132,24 @@ class KalmanFilter:
         [1.0]
         """
     def reset(self) -> None:
-        """Back to the state right after construction (`x = x0`, `p = p0`, `steps = 0`)."""
+        """Back to the state right after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`)."""
     @property
     def x(self) -> _Array:
         """Estimate `x̂_k` (nx,); `x0` before the first update."""
     @property
+    def d(self) -> _Array:
+        """Disturbance estimate `d̂_k` (nd,); `d0` before the first update, empty without a
+        disturbance model.
+        """
+    @property
     def p(self) -> _Array:
-        """Covariance `P_k` of the estimate (nx, nx)."""
+        """Covariance `P_k` of `(x̂_k, d̂_k)` (nx+nd, nx+nd)."""
     @property
     def innovation(self) -> _Array:
         """Innovation `e_k = y_k − C x̂⁻_k` (ny,) of the last update; zeros before the first."""
     @property
     def gain(self) -> _Array:
-        """Gain `K_k` (nx, ny) of the last update; zeros before the first (`K∞` when steady)."""
+        """Gain `K_k` (nx+nd, ny) of the last update; zeros before the first (`K∞` when steady)."""
     @property
     def steps(self) -> int:
         """Updates since construction or `reset()`."""
@@ -1121,6 +1165,17 @@ class KalmanFilter:
     @property
     def r(self) -> _Array:
         """Measurement covariance `r` (ny, ny)."""
+    @property
+    def disturbance(self) -> Literal["input", "output"] | tuple[_Array, _Array] | None:
+        """The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies)."""
+    @property
+    def qd(self) -> _Array | None:
+        """Process covariance `qd` of the disturbance (nd, nd); `None` without a disturbance
+        model.
+        """
+    @property
+    def nd(self) -> int:
+        """Number of disturbances `nd` (0 without a disturbance model)."""
     @property
     def steady(self) -> bool:
         """Whether the gain is the fixed DARE gain `K∞`."""
@@ -1139,7 +1194,10 @@ class KalmanFilter:
         """
     @classmethod
     def _from_state(cls, state: Any) -> KalmanFilter:
-        """A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
+        """A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`. A
+        payload without `"disturbance"`, `"qd"`, `"d0"` (written before disturbance models)
+        loads as a filter without one.
+        """
 
 def calibrate_phi(errors: ArrayLike) -> float:
     """The scale `φ = ny / mean_k(e_kᵀ e_k)` from nominal prediction errors.

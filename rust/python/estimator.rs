@@ -3,9 +3,9 @@
 
 use faer::Mat;
 use numpy::{PyArray1, PyArray2};
-use pyo3::exceptions::PyRuntimeError;
+use pyo3::exceptions::{PyRuntimeError, PyTypeError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyType};
+use pyo3::types::{PyDict, PyList, PyTuple, PyType};
 
 use super::convert::{
     as_f64, fmt_shape, int_arg, mat_any, mat_to_py, read_mat, read_vec, to_py, MpctuneError,
@@ -14,7 +14,7 @@ use super::convert::{
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use crate::models::AnyModel;
-use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
+use crate::mpc::estimate::{Disturbance, KalmanConfig, KalmanFilter, KalmanState};
 
 /// Kalman filter on the controller's model: the estimate `x̂_k` from outputs `y = C x + v`.
 ///
@@ -31,6 +31,12 @@ use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 ///
 /// Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
 ///
+/// With a disturbance model (`disturbance=`, DESIGN §2.11) the filter runs on `ξ = (x, d)`,
+/// `d` (nd) integrating (`d⁺ = d`): `A_ξ = [A_k Bd; 0 I]`, `B_ξ = [B_k; 0]`, `C_ξ = [C Cd]`,
+/// process covariance `diag(q, qd)`, prior `(x0, d0)` and `p0` of size `(nx+nd, nx+nd)`; every
+/// formula above holds with `ξ` for `x`. `x` stays `x̂`, `d` is `d̂`, `p` and `gain` are the
+/// augmented ones. Without one, the filter is the plain one, bit for bit.
+///
 /// Parameters
 /// ----------
 /// model : LinearModel, MovingSlide or model protocol object
@@ -44,22 +50,39 @@ use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 ///     Measurement covariance, symmetric positive definite.
 /// x0 : array_like, shape (nx,), optional
 ///     Prior mean (default zeros).
-/// p0 : array_like, shape (nx, nx), optional
-///     Prior covariance, symmetric PSD (default the identity); not with `steady=True`.
+/// p0 : array_like, shape (nx+nd, nx+nd), optional
+///     Prior covariance of `(x, d)`, symmetric PSD (default the identity); not with
+///     `steady=True`.
 /// steady : bool, optional
 ///     Use the fixed gain `K∞ = X Cᵀ(C X Cᵀ + r)⁻¹` of the stabilising DARE solution `X`
 ///     (a-priori covariance; structured doubling to a relative step of 1e-13, residual checked);
-///     `p` is then the constant a-posteriori covariance. `LinearModel` only.
+///     `p` is then the constant a-posteriori covariance. `LinearModel` only (with a
+///     disturbance model: the DARE of the augmented pair `(A_ξ, C_ξ)`).
+/// disturbance : None, "input", "output" or tuple (bd, cd), optional
+///     The disturbance model: `"input"` is `Bd = B_k` (re-read at every update, the same
+///     `B_k` as the prediction's, or the `b` given to `update`), `Cd = 0`, `nd = nu` (a load
+///     on the inputs); `"output"` is `Bd = 0`, `Cd = I`, `nd = ny` (a step on the outputs);
+///     `(bd, cd)` are constant arrays of shapes `(nx, nd)` and `(ny, nd)`, `nd >= 1`. Refused
+///     unless the outputs see it: `rank [A − I, Bd; C, Cd] = nx + nd` on the model's
+///     discretisation at `x0` (singular values `<= 1e-10 σ_max` count as zero), so `nd <= ny`.
+/// qd : array_like, shape (nd, nd), optional
+///     Process covariance of `d`, symmetric PSD; required with a disturbance model, refused
+///     without.
+/// d0 : array_like, shape (nd,), optional
+///     Prior mean of `d` (default zeros); only with a disturbance model.
 ///
 /// Attributes
 /// ----------
 /// x : ndarray, shape (nx,)
 ///     Estimate `x̂_k` (`x0` before the first update).
-/// p : ndarray, shape (nx, nx)
-///     Covariance of `x̂_k`.
+/// d : ndarray, shape (nd,)
+///     Disturbance estimate `d̂_k` (`d0` before the first update; empty without a
+///     disturbance model).
+/// p : ndarray, shape (nx+nd, nx+nd)
+///     Covariance of `(x̂_k, d̂_k)`.
 /// innovation : ndarray, shape (ny,)
-///     `e_k = y_k − C x̂⁻_k` of the last update (zeros before the first).
-/// gain : ndarray, shape (nx, ny)
+///     `e_k = y_k − C x̂⁻_k − Cd d̂⁻_k` of the last update (zeros before the first).
+/// gain : ndarray, shape (nx+nd, ny)
 ///     `K_k` of the last update (zeros before the first; `K∞` when steady).
 /// steps : int
 ///     Updates since construction or `reset()`.
@@ -67,11 +90,14 @@ use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 /// Raises
 /// ------
 /// ValueError
-///     Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`p0` not symmetric PSD,
-///     `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model or a
-///     DARE without stabilising solution (`(A, C)` not detectable).
+///     Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`qd`/`p0` not symmetric
+///     PSD, `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model
+///     or a DARE without stabilising solution (`(A, C)` not detectable); an unknown
+///     `disturbance` string, `nd = 0`, `nd > ny` or a disturbance the outputs cannot see;
+///     `qd` missing with a disturbance model, `qd` or `d0` given without one.
 /// TypeError
-///     A model without the protocol, or a non-numeric argument.
+///     A model without the protocol, a non-numeric argument, or a `disturbance` of no kind
+///     above.
 ///
 /// Notes
 /// -----
@@ -93,6 +119,16 @@ use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 /// (2, [0.025])
 /// >>> mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]], steady=True).gain.round(4).tolist()
 /// [[0.159], [0.0917]]
+///
+/// An input load estimated as the disturbance `d` (a constant force on the double integrator):
+///
+/// >>> kf = mt.KalmanFilter(m, 0.1, 1e-8 * np.eye(2), [[1e-6]], disturbance="input", qd=[[1e-4]])
+/// >>> x = np.zeros(2)
+/// >>> for k in range(300):
+/// ...     _ = kf.update(x[:1], [0.0])
+/// ...     x = np.array([[1, 0.1], [0, 1]]) @ x + np.array([0.005, 0.1]) * 0.2  # load 0.2
+/// >>> kf.nd, kf.d.round(6).tolist(), kf.p.shape
+/// (1, [0.2], (3, 3))
 #[pyclass(name = "KalmanFilter", module = "mpctune")]
 pub struct PyKalmanFilter {
     inner: KalmanFilter<AnyModel>,
@@ -111,7 +147,7 @@ fn given<'a, 'py>(o: Option<&'a Bound<'py, PyAny>>) -> Option<&'a Bound<'py, PyA
 #[pymethods]
 impl PyKalmanFilter {
     #[new]
-    #[pyo3(signature = (model, ts, q, r, *, x0=None, p0=None, steady=false))]
+    #[pyo3(signature = (model, ts, q, r, *, x0=None, p0=None, steady=false, disturbance=None, qd=None, d0=None))]
     fn new(
         model: &Bound<'_, PyAny>,
         ts: &Bound<'_, PyAny>,
@@ -120,6 +156,9 @@ impl PyKalmanFilter {
         x0: Option<&Bound<'_, PyAny>>,
         p0: Option<&Bound<'_, PyAny>>,
         steady: bool,
+        disturbance: Option<&Bound<'_, PyAny>>,
+        qd: Option<&Bound<'_, PyAny>>,
+        d0: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<Self> {
         let m = any_model_of(model)?;
         use crate::mpc::model::Model;
@@ -136,6 +175,9 @@ impl PyKalmanFilter {
             x0,
             p0: given(p0).map(|p| mat_any(p, "p0")).transpose()?,
             steady,
+            disturbance: disturbance_arg(given(disturbance))?,
+            qd: given(qd).map(|p| mat_any(p, "qd")).transpose()?,
+            d0: given(d0).map(|v| vec_1d(v, "d0")).transpose()?,
         };
         let ny = m.ny();
         let inner = KalmanFilter::new(m, cfg).map_err(to_py)?;
@@ -150,7 +192,7 @@ impl PyKalmanFilter {
     }
 
     /// One update: measurement `y` (ny,) and the input `u_prev` (nu,) applied since the last
-    /// update → the estimate `x̂_k` (nx,).
+    /// update → the estimate `x̂_k` (nx,) (and `d̂_k` in `self.d` with a disturbance model).
     ///
     /// Parameters
     /// ----------
@@ -163,7 +205,7 @@ impl PyKalmanFilter {
     ///     `A` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
     ///     (with `b`, or neither; checked, but not used by the first update).
     /// b : array_like, shape (nx, nu), optional
-    ///     `B` for the prediction, with `a`.
+    ///     `B` for the prediction, with `a` (also `Bd` with `disturbance="input"`).
     ///
     /// Returns
     /// -------
@@ -209,7 +251,7 @@ impl PyKalmanFilter {
         Ok(PyArray1::from_slice(py, x))
     }
 
-    /// Back to the state right after construction (`x = x0`, `p = p0`, `steps = 0`).
+    /// Back to the state right after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`).
     fn reset(slf: &Bound<'_, Self>) -> PyResult<()> {
         slf.try_borrow_mut()
             .map_err(|_| busy("reset"))?
@@ -223,7 +265,13 @@ impl PyKalmanFilter {
     fn x<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.x())
     }
-    /// Covariance `P_k` of the estimate (nx, nx).
+    /// Disturbance estimate `d̂_k` (nd,); `d0` before the first update, empty without a
+    /// disturbance model.
+    #[getter]
+    fn d<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
+        PyArray1::from_slice(py, self.inner.d())
+    }
+    /// Covariance `P_k` of `(x̂_k, d̂_k)` (nx+nd, nx+nd).
     #[getter]
     fn p<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         mat_to_py(py, self.inner.p())
@@ -233,7 +281,7 @@ impl PyKalmanFilter {
     fn innovation<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.innovation())
     }
-    /// Gain `K_k` (nx, ny) of the last update; zeros before the first (`K∞` when steady).
+    /// Gain `K_k` (nx+nd, ny) of the last update; zeros before the first (`K∞` when steady).
     #[getter]
     fn gain<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         mat_to_py(py, self.inner.gain())
@@ -262,6 +310,34 @@ impl PyKalmanFilter {
     #[getter]
     fn r<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
         mat_to_py(py, self.inner.config().r.as_ref())
+    }
+    /// The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies).
+    #[getter]
+    fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        Ok(match &self.inner.config().disturbance {
+            Disturbance::None => py.None().into_bound(py),
+            Disturbance::Input => "input".into_pyobject(py)?.into_any(),
+            Disturbance::Output => "output".into_pyobject(py)?.into_any(),
+            Disturbance::Constant { bd, cd } => {
+                PyTuple::new(py, [mat_to_py(py, bd.as_ref()), mat_to_py(py, cd.as_ref())])?
+                    .into_any()
+            }
+        })
+    }
+    /// Process covariance `qd` of the disturbance (nd, nd); `None` without a disturbance
+    /// model.
+    #[getter]
+    fn qd<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
+        self.inner
+            .config()
+            .qd
+            .as_ref()
+            .map(|m| mat_to_py(py, m.as_ref()))
+    }
+    /// Number of disturbances `nd` (0 without a disturbance model).
+    #[getter]
+    fn nd(&self) -> usize {
+        self.inner.nd()
     }
     /// Whether the gain is the fixed DARE gain `K∞`.
     #[getter]
@@ -300,9 +376,13 @@ impl PyKalmanFilter {
         d.set_item("x0", c.x0.as_ref().map(|v| PyArray1::from_slice(py, v)))?;
         d.set_item("p0", c.p0.as_ref().map(|p| mat_to_py(py, p.as_ref())))?;
         d.set_item("steady", c.steady)?;
+        d.set_item("disturbance", Self::disturbance(&this, py)?)?;
+        d.set_item("qd", c.qd.as_ref().map(|p| mat_to_py(py, p.as_ref())))?;
+        d.set_item("d0", c.d0.as_ref().map(|v| PyArray1::from_slice(py, v)))?;
         let s = this.inner.state();
         let st = PyDict::new(py);
         st.set_item("x", PyArray1::from_slice(py, &s.x))?;
+        st.set_item("d", PyArray1::from_slice(py, &s.d))?;
         st.set_item("p", PyArray1::from_slice(py, &s.p))?;
         st.set_item("innovation", PyArray1::from_slice(py, &s.innovation))?;
         st.set_item("gain", PyArray1::from_slice(py, &s.gain))?;
@@ -312,7 +392,9 @@ impl PyKalmanFilter {
         Ok((ctor, (d,)))
     }
 
-    /// A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`.
+    /// A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`. A
+    /// payload without `"disturbance"`, `"qd"`, `"d0"` (written before disturbance models)
+    /// loads as a filter without one.
     #[classmethod]
     fn _from_state(cls: &Bound<'_, PyType>, state: &Bound<'_, PyAny>) -> PyResult<Self> {
         let py = cls.py();
@@ -320,6 +402,9 @@ impl PyKalmanFilter {
         restoring(py, FORMAT, || {
             let get = |k: &str| field(&d, FORMAT, k);
             let (x0, p0) = (get("x0")?, get("p0")?);
+            // Keys added with the disturbance models; absent in older payloads (= none).
+            let opt = |k: &str| d.get_item(k);
+            let (dist, qd, d0) = (opt("disturbance")?, opt("qd")?, opt("d0")?);
             let mut kf = Self::new(
                 &get("model")?,
                 &get("ts")?,
@@ -328,6 +413,9 @@ impl PyKalmanFilter {
                 Some(&x0),
                 Some(&p0),
                 get("steady")?.extract()?,
+                dist.as_ref(),
+                qd.as_ref(),
+                d0.as_ref(),
             )?;
             let st = get("state")?;
             let st = st
@@ -335,11 +423,19 @@ impl PyKalmanFilter {
                 .map_err(|_| corrupt(FORMAT, "\"state\" is not a dict"))?;
             let s = |k: &str| field(st, FORMAT, k);
             let (nx, _, ny) = kf.inner.dims();
+            let nd = kf.inner.nd();
+            let n = nx + nd;
+            let d_state = match st.get_item("d")? {
+                Some(v) => vec_any(&v, "d", nd)?,
+                None if nd == 0 => Vec::new(),
+                None => return Err(corrupt(FORMAT, "the payload has no \"d\"")),
+            };
             let state = KalmanState {
                 x: vec_any(&s("x")?, "x", nx)?,
-                p: vec_any(&s("p")?, "p", nx * nx)?,
+                d: d_state,
+                p: vec_any(&s("p")?, "p", n * n)?,
                 innovation: vec_any(&s("innovation")?, "innovation", ny)?,
-                gain: vec_any(&s("gain")?, "gain", nx * ny)?,
+                gain: vec_any(&s("gain")?, "gain", n * ny)?,
                 steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
             };
             kf.inner.set_state(state).map_err(to_py)?;
@@ -349,8 +445,12 @@ impl PyKalmanFilter {
 
     fn __repr__(&self) -> String {
         let (nx, nu, ny) = self.inner.dims();
+        let nd = match self.inner.nd() {
+            0 => String::new(),
+            nd => format!(", nd={nd}"),
+        };
         format!(
-            "KalmanFilter(nx={nx}, nu={nu}, ny={ny}, ts={}, steady={}, steps={})",
+            "KalmanFilter(nx={nx}, nu={nu}, ny={ny}{nd}, ts={}, steady={}, steps={})",
             self.inner.config().ts,
             if self.inner.config().steady {
                 "True"
@@ -376,6 +476,63 @@ fn vec_any(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
         )));
     }
     Ok(v.iter().copied().collect())
+}
+
+/// A 1-D array as a `Vec` (its length is checked by the core), a `ShapeError` naming `name`
+/// otherwise.
+fn vec_1d(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let arr = as_f64(obj, name)?;
+    let v = arr.as_array();
+    if v.ndim() != 1 {
+        return Err(ShapeError::new_err(format!(
+            "{name}: expected a 1-D array but found {}",
+            fmt_shape(v.shape())
+        )));
+    }
+    Ok(v.iter().copied().collect())
+}
+
+/// The `disturbance=` argument: absent → none, `"input"`, `"output"`, or a pair `(bd, cd)` of
+/// 2-D arrays (a tuple or a list); an unknown string is an `MpctuneError`, a pair of another
+/// length a `ShapeError`, anything else a `TypeError`, each naming `disturbance`.
+fn disturbance_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Disturbance> {
+    let Some(obj) = obj else {
+        return Ok(Disturbance::None);
+    };
+    if let Ok(s) = obj.extract::<String>() {
+        return match s.as_str() {
+            "input" => Ok(Disturbance::Input),
+            "output" => Ok(Disturbance::Output),
+            other => Err(MpctuneError::new_err(format!(
+                "disturbance: expected None, \"input\", \"output\" or a tuple (bd, cd) but \
+                 found {other:?}"
+            ))),
+        };
+    }
+    let items: Vec<Bound<'_, PyAny>> = if let Ok(t) = obj.cast::<PyTuple>() {
+        t.iter().collect()
+    } else if let Ok(l) = obj.cast::<PyList>() {
+        l.iter().collect()
+    } else {
+        return Err(PyTypeError::new_err(format!(
+            "disturbance: expected None, \"input\", \"output\" or a tuple (bd, cd) of arrays \
+             but found {}",
+            obj.get_type()
+                .name()
+                .map(|s| s.to_string())
+                .unwrap_or_default()
+        )));
+    };
+    if items.len() != 2 {
+        return Err(ShapeError::new_err(format!(
+            "disturbance: expected a pair (bd, cd) but found {} items",
+            items.len()
+        )));
+    }
+    Ok(Disturbance::Constant {
+        bd: mat_any(&items[0], "disturbance")?,
+        cd: mat_any(&items[1], "disturbance")?,
+    })
 }
 
 /// The error of a call made while another thread is inside a call on the same filter.

@@ -1,6 +1,13 @@
 //! The closed loop of DESIGN §4: plant (the robot by RK4, a linear model, or any [`Plant`]) →
 //! noisy full-state measurement → controller step, logged every step. Seeded noise makes every
 //! run bit-reproducible; seeds run in parallel without changing any result.
+//!
+//! With a [`KalmanFilter`] ([`closed_loop_with`]) the loop is the output-feedback one of
+//! `mpctune.loop.feedback_loop`: the measurement is `y_k = C x_k + v_k` with `C` the
+//! controller model's output matrix, `x̂_k = kf.update(y_k, u_{k−1})`, and the controller steps
+//! with `x̂_k` (and `d̂_k`) and, when tuned, the filter's innovation as its prediction error. An
+//! input load `load_k` is added to the applied input at the plant: `x_{k+1} = plant(x_k, u_k +
+//! load_k)`.
 
 mod plant;
 
@@ -10,6 +17,7 @@ use rayon::prelude::*;
 
 use crate::error::{check_finite, Error, Result};
 use crate::mpc::controller::Controller;
+use crate::mpc::estimate::KalmanFilter;
 use crate::mpc::model::Model;
 
 pub use plant::Plant;
@@ -23,8 +31,17 @@ pub struct Log {
     pub t: Vec<f64>,
     /// True states `x_0..x_T` ((T+1) × nx).
     pub x: Vec<f64>,
-    /// Measured states `x_k + v_k` (T × nx).
+    /// The state the controller was given (T × nx): the measured `x_k + v_k`, or with an
+    /// estimator its `x̂_k` (then equal to `x_hat`).
     pub x_meas: Vec<f64>,
+    /// Measured outputs (T × ny): `y_k = C x_k + v_k` with an estimator, else `C (x_k + v_k)`
+    /// (`C` the controller's).
+    pub y: Vec<f64>,
+    /// The state fed back (T × nx): the filter's `x̂_k`, else the measured state.
+    pub x_hat: Vec<f64>,
+    /// The filter's disturbance estimate `d̂_k` (T × nd; nd = 0 without an estimator or without
+    /// a disturbance model).
+    pub d_hat: Vec<f64>,
     /// Reference at `t_k` (T × ny).
     pub w: Vec<f64>,
     /// Applied input `u_k` (T × nu).
@@ -33,7 +50,9 @@ pub struct Log {
     pub qy: Vec<f64>,
     /// `C̃` after step k's update (T × ny × ny); zeros when untuned.
     pub covariance: Vec<f64>,
-    /// Prediction error `e_k` (T × ny), zero at k = 0.
+    /// Prediction error `e_k` (T × ny), zero at k = 0: the controller's, or with an estimator
+    /// the filter's innovation (zeros before its first update, so from `k = 0` on it is the
+    /// innovation of the prior).
     pub prediction_error: Vec<f64>,
 }
 
@@ -131,17 +150,46 @@ pub fn closed_loop<P: Plant + ?Sized, M: Model>(
     ctrl: &mut Controller<M>,
     noise: &[f64],
 ) -> Result<Log> {
+    closed_loop_with::<P, M, M>(spec, ctrl, None, None, noise)
+}
+
+/// [`closed_loop`] with output feedback through `estimator` and an input `load` (T × nu,
+/// row-major, added to the applied input at the plant). With an estimator (reset first and
+/// used as is, like the controller; its sizes must be the controller's) `noise` is the output
+/// noise (T × ny): `y_k = C x_k + v_k` with `C` the controller's, `x̂_k = update(y_k, u_{k−1})`
+/// (`u_{−1} = 0`, unused by the first update), then
+/// `u_k = ctrl.step_with_error(x̂_k, w, e)` with `e` the innovation when the controller is
+/// tuned (none otherwise, as `mpctune.loop.feedback_loop`). A failure of the filter at step
+/// `k` is an [`Error::AtStep`] of stage `"estimator"`. Without either, this is
+/// [`closed_loop`] bit for bit.
+pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
+    spec: &LoopSpec<'_, P>,
+    ctrl: &mut Controller<M>,
+    mut estimator: Option<&mut KalmanFilter<E>>,
+    load: Option<&[f64]>,
+    noise: &[f64],
+) -> Result<Log> {
     spec.check(ctrl)?;
     let (nx, nu, ny, n, t_steps) = (ctrl.nx(), ctrl.nu(), ctrl.ny(), ctrl.horizon(), spec.steps);
-    crate::error::check_len("noise", noise.len(), t_steps * nx)?;
+    check_feedback(ctrl, estimator.as_deref(), load, t_steps)?;
+    let n_meas = if estimator.is_some() { ny } else { nx };
+    crate::error::check_len("noise", noise.len(), t_steps * n_meas)?;
     check_finite("noise", noise)?;
+    let nd = estimator.as_deref().map_or(0, |kf| kf.nd());
+    let tuned = ctrl.config().tuning.is_some();
     let ts = ctrl.config().ts;
     ctrl.reset();
+    if let Some(kf) = estimator.as_deref_mut() {
+        kf.reset();
+    }
     let mut log = Log {
         steps: t_steps,
         t: (0..t_steps).map(|k| k as f64 * ts).collect(),
         x: vec![0.0; (t_steps + 1) * nx],
         x_meas: vec![0.0; t_steps * nx],
+        y: vec![0.0; t_steps * ny],
+        x_hat: vec![0.0; t_steps * nx],
+        d_hat: vec![0.0; t_steps * nd],
         w: spec.reference[..t_steps * ny].to_vec(),
         u: vec![0.0; t_steps * nu],
         qy: vec![0.0; t_steps * ny * ny],
@@ -149,27 +197,76 @@ pub fn closed_loop<P: Plant + ?Sized, M: Model>(
         prediction_error: vec![0.0; t_steps * ny],
     };
     log.x[..nx].copy_from_slice(spec.x0);
+    let c = ctrl.c().to_owned();
     let mut xm = vec![0.0; nx];
+    let mut ym = vec![0.0; ny];
+    let mut innov = vec![0.0; ny];
+    let mut u_prev = vec![0.0; nu];
+    let mut applied = vec![0.0; nu];
     for k in 0..t_steps {
         let xk = &log.x[k * nx..(k + 1) * nx];
-        for i in 0..nx {
-            xm[i] = xk[i] + noise[k * nx + i];
-        }
-        // Finite noise can still overflow the measured state (x = 1e300 plus noise 1.8e308).
-        // That is a bad `noise` argument, as an infinite one is, not an invalid sensor reading
-        // for `on_invalid` to hold over: reject it, so a log never records an infinite x_meas.
-        if xm.iter().any(|v| !v.is_finite()) {
-            return Err(Error::Invalid {
-                name: "noise",
-                reason: format!("too large: the measured state x + noise overflows at step {k}"),
-            });
+        match estimator.as_deref_mut() {
+            None => {
+                for i in 0..nx {
+                    xm[i] = xk[i] + noise[k * nx + i];
+                }
+                // Finite noise can still overflow the measured state (x = 1e300 plus noise
+                // 1.8e308). That is a bad `noise` argument, as an infinite one is, not an
+                // invalid sensor reading for `on_invalid` to hold over: reject it, so a log
+                // never records an infinite x_meas.
+                if xm.iter().any(|v| !v.is_finite()) {
+                    return Err(Error::Invalid {
+                        name: "noise",
+                        reason: format!(
+                            "too large: the measured state x + noise overflows at step {k}"
+                        ),
+                    });
+                }
+                for i in 0..ny {
+                    let mut acc = 0.0;
+                    for j in 0..nx {
+                        acc += c[(i, j)] * xm[j];
+                    }
+                    ym[i] = acc;
+                }
+            }
+            Some(kf) => {
+                for i in 0..ny {
+                    let mut acc = 0.0;
+                    for j in 0..nx {
+                        acc += c[(i, j)] * xk[j];
+                    }
+                    ym[i] = acc + noise[k * ny + i];
+                }
+                if ym.iter().any(|v| !v.is_finite()) {
+                    return Err(Error::Invalid {
+                        name: "noise",
+                        reason: format!(
+                            "too large: the measured output C x + noise overflows at step {k}"
+                        ),
+                    });
+                }
+                let x_hat = kf
+                    .update(&ym, &u_prev, None)
+                    .map_err(|e| e.at_step("estimator", k))?;
+                xm.copy_from_slice(x_hat);
+                innov.copy_from_slice(kf.innovation());
+                log.d_hat[k * nd..(k + 1) * nd].copy_from_slice(kf.d());
+            }
         }
         let w = &spec.reference[(k + 1) * ny..(k + 1 + n) * ny];
-        let u = ctrl
-            .step(&xm, w, None, None)
-            .map_err(|e| e.at_step("controller", k))?;
+        let u = if estimator.is_some() {
+            // MERGE(step d): pass `d = Some(&log.d_hat[k * nd..(k + 1) * nd])` when nd > 0 once
+            // `Controller::step_with_error` takes its trailing `d: Option<&[f64]>`.
+            ctrl.step_with_error(&xm, w, None, None, tuned.then_some(&innov[..]))
+        } else {
+            ctrl.step(&xm, w, None, None)
+        }
+        .map_err(|e| e.at_step("controller", k))?;
         log.u[k * nu..(k + 1) * nu].copy_from_slice(u);
         log.x_meas[k * nx..(k + 1) * nx].copy_from_slice(&xm);
+        log.x_hat[k * nx..(k + 1) * nx].copy_from_slice(&xm);
+        log.y[k * ny..(k + 1) * ny].copy_from_slice(&ym);
         let qy = ctrl.qy();
         for i in 0..ny {
             for j in 0..ny {
@@ -183,19 +280,67 @@ pub fn closed_loop<P: Plant + ?Sized, M: Model>(
                 }
             }
         }
-        log.prediction_error[k * ny..(k + 1) * ny].copy_from_slice(ctrl.prediction_error());
+        let pe = if estimator.is_some() {
+            &innov[..]
+        } else {
+            ctrl.prediction_error()
+        };
+        log.prediction_error[k * ny..(k + 1) * ny].copy_from_slice(pe);
+        u_prev.copy_from_slice(&log.u[k * nu..(k + 1) * nu]);
+        let u_k = match load {
+            None => &log.u[k * nu..(k + 1) * nu],
+            Some(l) => {
+                for i in 0..nu {
+                    applied[i] = log.u[k * nu + i] + l[k * nu + i];
+                }
+                if applied.iter().any(|v| !v.is_finite()) {
+                    return Err(Error::Invalid {
+                        name: "load",
+                        reason: format!("too large: u + load overflows at step {k}"),
+                    });
+                }
+                &applied[..]
+            }
+        };
         let (past, next) = log.x.split_at_mut((k + 1) * nx);
         spec.plant
-            .step(
-                &past[k * nx..],
-                &log.u[k * nu..(k + 1) * nu],
-                ts,
-                spec.substeps,
-                &mut next[..nx],
-            )
+            .step(&past[k * nx..], u_k, ts, spec.substeps, &mut next[..nx])
             .map_err(|e| e.at_step("plant", k))?;
     }
     Ok(log)
+}
+
+/// The sizes of an estimator (the controller's `(nx, nu, ny)`) and a load (T × nu, finite).
+fn check_feedback<M: Model, E: Model>(
+    ctrl: &Controller<M>,
+    estimator: Option<&KalmanFilter<E>>,
+    load: Option<&[f64]>,
+    steps: usize,
+) -> Result<()> {
+    let dims = (ctrl.nx(), ctrl.nu(), ctrl.ny());
+    if let Some(kf) = estimator {
+        if kf.dims() != dims {
+            let (a, b, c) = kf.dims();
+            return Err(Error::Invalid {
+                name: "estimator",
+                reason: format!(
+                    "has nx, nu, ny = {a}, {b}, {c} but the controller {}, {}, {}",
+                    dims.0, dims.1, dims.2
+                ),
+            });
+        }
+    }
+    if let Some(l) = load {
+        if l.len() != steps * dims.1 {
+            return Err(Error::Shape {
+                name: "load",
+                expected: format!("({steps}, {})", dims.1),
+                found: format!("{} elements", l.len()),
+            });
+        }
+        check_finite("load", l)?;
+    }
+    Ok(())
 }
 
 /// Runs one closed loop per seed in parallel, each with its own copy of `template` and the noise
@@ -206,14 +351,40 @@ pub fn closed_loop_many<P: Plant + Sync + ?Sized, M: Model + Clone + Send + Sync
     noise_std: &[f64],
     seeds: &[u64],
 ) -> Result<Vec<Log>> {
+    closed_loop_many_with::<P, M, M>(spec, template, None, None, noise_std, seeds)
+}
+
+/// [`closed_loop_many`] with output feedback and a load ([`closed_loop_with`]): each run
+/// drives its own copies of `template` and `estimator`; `noise_std` is then T × ny (the
+/// output noise). Run `i` equals `closed_loop_with` on fresh copies with
+/// `measurement_noise(noise_std, seeds[i])`, bit for bit.
+pub fn closed_loop_many_with<
+    P: Plant + Sync + ?Sized,
+    M: Model + Clone + Send + Sync,
+    E: Model + Clone + Send + Sync,
+>(
+    spec: &LoopSpec<'_, P>,
+    template: &Controller<M>,
+    estimator: Option<&KalmanFilter<E>>,
+    load: Option<&[f64]>,
+    noise_std: &[f64],
+    seeds: &[u64],
+) -> Result<Vec<Log>> {
     spec.check(template)?;
-    crate::error::check_len("noise_std", noise_std.len(), spec.steps * template.nx())?;
+    check_feedback(template, estimator, load, spec.steps)?;
+    let n_meas = if estimator.is_some() {
+        template.ny()
+    } else {
+        template.nx()
+    };
+    crate::error::check_len("noise_std", noise_std.len(), spec.steps * n_meas)?;
     seeds
         .par_iter()
         .map(|&seed| {
             let noise = measurement_noise(noise_std, seed)?;
             let mut ctrl = template.clone();
-            closed_loop(spec, &mut ctrl, &noise)
+            let mut kf = estimator.cloned();
+            closed_loop_with(spec, &mut ctrl, kf.as_mut(), load, &noise)
         })
         .collect()
 }
@@ -375,6 +546,99 @@ mod tests {
             e.to_string(),
             "plant: step 1 failed: numerical failure: linear plant: the state is not finite"
         );
+    }
+
+    #[test]
+    fn output_feedback_with_a_load_replays_by_hand() {
+        use crate::mpc::estimate::{Disturbance, KalmanConfig};
+        use crate::mpc::tuning::CovarianceTuning;
+        let m = model();
+        let (steps, reference) = (40, vec![1.0; 40 + 5]);
+        let noise: Vec<f64> = (0..steps)
+            .map(|i| 1e-3 * ((i * 7 % 5) as f64 - 2.0))
+            .collect();
+        let load: Vec<f64> = (0..steps)
+            .map(|k| if k >= 10 { 0.3 } else { 0.0 })
+            .collect();
+        let diag =
+            |v: &[f64]| Mat::from_fn(v.len(), v.len(), |i, j| if i == j { v[i] } else { 0.0 });
+        let kf_cfg = KalmanConfig {
+            disturbance: Disturbance::Input,
+            qd: Some(diag(&[1e-2])),
+            ..KalmanConfig::new(0.1, diag(&[1e-6, 1e-5]), diag(&[1e-4]))
+        };
+        let kf0 = KalmanFilter::new(m.clone(), kf_cfg).unwrap();
+        for tuned in [false, true] {
+            let mut cfg = cfg(5, 1e-2);
+            if tuned {
+                cfg.tuning = Some(CovarianceTuning::default());
+            }
+            let ctrl0 = Controller::new(m.clone(), cfg).unwrap();
+            let spec = LoopSpec {
+                plant: &m,
+                reference: &reference,
+                steps,
+                x0: &[0.2, 0.0],
+                substeps: 1,
+            };
+            let (mut ctrl, mut kf) = (ctrl0.clone(), kf0.clone());
+            let log =
+                closed_loop_with(&spec, &mut ctrl, Some(&mut kf), Some(&load), &noise).unwrap();
+            let (mut twin, mut tkf) = (ctrl0.clone(), kf0.clone());
+            let mut x = [0.2, 0.0];
+            let mut u_prev = [0.0];
+            for k in 0..steps {
+                let y = [x[0] + noise[k]];
+                let xh = tkf.update(&y, &u_prev, None).unwrap().to_vec();
+                let e = tkf.innovation().to_vec();
+                let w = &reference[k + 1..k + 6];
+                let u = twin
+                    .step_with_error(&xh, w, None, None, tuned.then_some(&e[..]))
+                    .unwrap()[0];
+                assert_eq!(log.u[k], u, "tuned {tuned}, step {k}");
+                assert_eq!(&log.x_hat[2 * k..2 * k + 2], &xh[..]);
+                assert_eq!(log.d_hat[k], tkf.d()[0]);
+                assert_eq!(log.y[k], y[0]);
+                assert_eq!(log.prediction_error[k], e[0]);
+                let a = u + load[k];
+                x = [x[0] + 0.1 * x[1] + 0.005 * a, x[1] + 0.1 * a];
+                assert_eq!(&log.x[2 * (k + 1)..2 * (k + 2)], &x, "step {k}");
+                u_prev = [u];
+            }
+            // The load is estimated: d̂ near 0.3 at the end.
+            assert!(
+                (log.d_hat[steps - 1] - 0.3).abs() < 0.05,
+                "{}",
+                log.d_hat[steps - 1]
+            );
+            // Many seeds: each run equals a single one on fresh copies.
+            let std = vec![1e-3; steps];
+            let many = closed_loop_many_with(&spec, &ctrl0, Some(&kf0), Some(&load), &std, &[3, 4])
+                .unwrap();
+            for (i, seed) in [3u64, 4].into_iter().enumerate() {
+                let noise = measurement_noise(&std, seed).unwrap();
+                let (mut c, mut f) = (ctrl0.clone(), kf0.clone());
+                let one = closed_loop_with(&spec, &mut c, Some(&mut f), Some(&load), &noise);
+                assert_eq!(many[i], one.unwrap());
+            }
+        }
+        // Sizes: noise is T × ny with an estimator, the load T × nu.
+        let spec = LoopSpec {
+            plant: &m,
+            reference: &reference,
+            steps,
+            x0: &[0.2, 0.0],
+            substeps: 1,
+        };
+        let mut ctrl = controller(&m);
+        let mut kf = kf0.clone();
+        let e = closed_loop_with(&spec, &mut ctrl, Some(&mut kf), None, &vec![0.0; 2 * steps]);
+        assert!(
+            matches!(e, Err(Error::Shape { name: "noise", .. })),
+            "{e:?}"
+        );
+        let e = closed_loop_with(&spec, &mut ctrl, Some(&mut kf), Some(&[0.0; 3]), &noise);
+        assert!(matches!(e, Err(Error::Shape { name: "load", .. })), "{e:?}");
     }
 
     fn model_of_one() -> LinearModel {

@@ -29,7 +29,7 @@ def _controller(solver="qr", tuned=True):
 def _digest(log):
     """SHA-256 over the bytes of every logged array (keys in a fixed order)."""
     h = hashlib.sha256()
-    assert set(log) == set(KEYS), sorted(log)
+    assert set(KEYS) <= set(log), sorted(log)  # plus "y", "x_hat", "d_hat" (not hashed)
     for key in KEYS:
         arr = np.ascontiguousarray(log[key], dtype=np.float64)
         h.update(key.encode())

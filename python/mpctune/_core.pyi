@@ -1236,6 +1236,8 @@ def closed_loop(
     reference: ArrayLike,
     noise: ArrayLike | None = None,
     *,
+    estimator: KalmanFilter | None = None,
+    load: ArrayLike | None = None,
     noise_std: ArrayLike | None = None,
     seed: int | None = None,
     x0: ArrayLike | None = None,
@@ -1249,7 +1251,18 @@ def closed_loop(
 
         x_meas[k] = x[k] + noise[k]
         u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
-        x[k+1]    = plant step from x[k] under u[k] held over ts
+        x[k+1]    = plant step from x[k] under u[k] + load[k] held over ts
+
+    With an `estimator` (output feedback; a reset copy of it is driven, like the
+    controller's), the measurement is the outputs, with `C` the controller model's output
+    matrix and `u[−1] = 0`::
+
+        y[k]     = C x[k] + noise[k]
+        x_hat[k] = kf.update(y[k], u[k−1])
+        u[k]     = copy.step(x_hat[k], reference[k+1 : k+1+N], prediction_error=kf.innovation)
+
+    (the innovation passed to a tuned controller only; the same loop as
+    :func:`mpctune.loop.feedback_loop`).
 
     with `ts = controller.ts` and `N = controller.horizon`. The plant step is RK4 with
     `substeps` steps for a `MovingSlide`, the exact `A x + B u` for a `LinearModel`, and
@@ -1268,12 +1281,18 @@ def closed_loop(
     reference : array_like, shape (>= T+N, ny)
         `reference[k]` is the output reference at `t_k = k·ts`; rows after `T+N` are not
         read.
-    noise : array_like, shape (T, nx), optional
-        The measurement noise; its rows set the number of steps `T`. Or give `noise_std`
-        and `seed`.
-    noise_std : array_like, shape (T, nx), optional
+    noise : array_like, shape (T, nx) or (T, ny), optional
+        The measurement noise, of the state or, with an `estimator`, of the outputs; its rows
+        set the number of steps `T`. Or give `noise_std` and `seed`.
+    estimator : KalmanFilter, optional
+        Output feedback through a copy of this filter (its `nx`, `nu`, `ny` the
+        controller's), reset first; with a disturbance model its `d` is logged as `"d_hat"`.
+    load : array_like, shape (T, nu), optional
+        Input disturbance added to `u[k]` at the plant (not seen by the controller or the
+        filter).
+    noise_std : array_like, shape (T, nx) or (T, ny), optional
         Standard deviation of Gaussian noise drawn with `seed` (ChaCha8; the same draws as
-        :func:`measurement_noise`).
+        :func:`measurement_noise`); `(T, ny)` with an `estimator`.
     seed : int, optional
         Seed of the noise drawn from `noise_std`.
     x0 : array_like, shape (nx,), optional
@@ -1284,22 +1303,29 @@ def closed_loop(
     Returns
     -------
     dict of ndarray
-        `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx), `"w"` (T, ny),
-        `"u"` (T, nu), `"qy"` (T, ny, ny) the `Qy` of each step, `"covariance"`
-        (T, ny, ny) `C̃` after each step (zeros untuned), `"prediction_error"` (T, ny).
-        :func:`mpctune.plots.plot_run` draws it.
+        `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx) the state given to the
+        controller (with an estimator `x_hat`), `"w"` (T, ny), `"u"` (T, nu) the
+        controller's input (without the load), `"qy"` (T, ny, ny) the `Qy` of each step,
+        `"covariance"` (T, ny, ny) `C̃` after each step (zeros untuned),
+        `"prediction_error"` (T, ny) (with an estimator its innovation), `"y"` (T, ny) the
+        measured outputs (`C x + noise` with an estimator, else `C x_meas`), `"x_hat"`
+        (T, nx) the state fed back (the estimate, else `x_meas`), `"d_hat"` (T, nd) the
+        filter's disturbance estimate (`nd = 0` without). :func:`mpctune.plots.plot_run`
+        draws it.
 
     Raises
     ------
     ValueError
-        Naming the argument: shapes that do not fit the controller (a plant of other
-        sizes, a reference shorter than `T+N` rows), both or neither of `noise` and
-        `noise_std`, a missing `seed`; or a run that fails at step `k`, of the failure's
-        class (e.g. :class:`NumericalError`), its message prefixed by
-        `"controller: step k failed: "` or `"plant: step k failed: "`. Any other exception
-        of a Python model or plant propagates as it is (that context added as a note).
+        Naming the argument: shapes that do not fit the controller (a plant or an estimator
+        of other sizes, a reference shorter than `T+N` rows, a load not `(T, nu)`), both or
+        neither of `noise` and `noise_std`, a missing `seed`; or a run that fails at step
+        `k`, of the failure's class (e.g. :class:`NumericalError`), its message prefixed by
+        `"controller: step k failed: "`, `"estimator: step k failed: "` or
+        `"plant: step k failed: "`. Any other exception of a Python model or plant
+        propagates as it is (that context added as a note).
     TypeError
-        `plant` of no kind above, or `controller` not a `Controller`.
+        `plant` of no kind above, `controller` not a `Controller`, `estimator` not a
+        `KalmanFilter`.
 
     Examples
     --------
@@ -1309,8 +1335,8 @@ def closed_loop(
     >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
     >>> std = np.full((50, 6), 1e-4)
     >>> log = mt.closed_loop(robot, ctrl, np.zeros((60, 3)), noise_std=std, seed=0)  # T + N
-    >>> sorted(log), log["x"].shape, log["u"].shape, ctrl.steps
-    (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4), 0)
+    >>> sorted(log)[:5], log["x"].shape, log["u"].shape, log["d_hat"].shape, ctrl.steps
+    (['covariance', 'd_hat', 'prediction_error', 'qy', 't'], (51, 6), (50, 4), (50, 0), 0)
 
     A linear plant, stepped exactly:
 
@@ -1319,6 +1345,15 @@ def closed_loop(
     >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 2)), x0=np.zeros(2))
     >>> round(float(log["x"][-1, 0]), 3)
     1.0
+
+    Output feedback on the position only, with an input load estimated by the filter:
+
+    >>> kf = mt.KalmanFilter(m, 0.1, 1e-6 * np.eye(2), [[1e-4]], disturbance="input", qd=[[1e-3]])
+    >>> load = np.full((50, 1), 0.2)
+    >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 1)), estimator=kf, load=load,
+    ...                      x0=np.zeros(2))
+    >>> log["y"].shape, log["x_hat"].shape, round(float(log["d_hat"][-1, 0]), 3)
+    ((50, 1), (50, 2), 0.2)
     """
 
 def closed_loop_many(
@@ -1328,6 +1363,8 @@ def closed_loop_many(
     noise_std: ArrayLike,
     seeds: list[int],
     *,
+    estimator: KalmanFilter | None = None,
+    load: ArrayLike | None = None,
     x0: ArrayLike | None = None,
     substeps: int | None = None,
     threads: int | None = None,
@@ -1341,10 +1378,12 @@ def closed_loop_many(
 
     Parameters
     ----------
-    plant, controller, reference, x0, substeps
-        As :func:`closed_loop`.
-    noise_std : array_like, shape (T, nx)
-        Noise standard deviation per step; its rows set `T`.
+    plant, controller, reference, x0, substeps, estimator, load
+        As :func:`closed_loop` (each run drives its own copies of `controller` and
+        `estimator`; the `load` is the same in every run).
+    noise_std : array_like, shape (T, nx) or (T, ny)
+        Noise standard deviation per step (of the outputs, `(T, ny)`, with an `estimator`);
+        its rows set `T`.
     seeds : list of int
         One run per seed.
     threads : int, optional

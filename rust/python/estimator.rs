@@ -131,7 +131,7 @@ use crate::mpc::estimate::{Disturbance, KalmanConfig, KalmanFilter, KalmanState}
 /// (1, [0.2], (3, 3))
 #[pyclass(name = "KalmanFilter", module = "mpctune")]
 pub struct PyKalmanFilter {
-    inner: KalmanFilter<AnyModel>,
+    pub(crate) inner: KalmanFilter<AnyModel>,
     model: Py<PyAny>,
     y: Vec<f64>,
     u: Vec<f64>,

@@ -11,11 +11,14 @@ use super::convert::{
     as_f64, fmt_shape, int_arg, opt_int_arg, read_vec, to_py, MpctuneError, ShapeError,
     MAX_SUBSTEPS, MAX_THREADS,
 };
+use super::estimator::PyKalmanFilter;
 use super::model::{PyLinearModel, PyMovingSlide, DEFAULT_SUBSTEPS};
 use crate::error::ExternalError;
+use crate::models::AnyModel;
+use crate::mpc::estimate::KalmanFilter;
 use crate::sim::{
-    closed_loop as core_loop, closed_loop_many as core_many, measurement_noise as core_noise, Log,
-    LoopSpec, Plant,
+    closed_loop_many_with as core_many, closed_loop_with as core_loop,
+    measurement_noise as core_noise, Log, LoopSpec, Plant,
 };
 
 /// Which method of a Python plant advances it.
@@ -136,6 +139,7 @@ fn log_to_dict<'py>(
     nx: usize,
     nu: usize,
     ny: usize,
+    nd: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let t = log.steps;
     let d = PyDict::new(py);
@@ -160,7 +164,51 @@ fn log_to_dict<'py>(
     d.set_item("qy", a3(log.qy)?)?;
     d.set_item("covariance", a3(log.covariance)?)?;
     d.set_item("prediction_error", a2(log.prediction_error, t, ny)?)?;
+    d.set_item("y", a2(log.y, t, ny)?)?;
+    d.set_item("x_hat", a2(log.x_hat, t, nx)?)?;
+    d.set_item("d_hat", a2(log.d_hat, t, nd)?)?;
     Ok(d)
+}
+
+/// The `estimator=` argument: `None`, or a copy of a `KalmanFilter` (the run resets it; the
+/// caller's filter is left untouched).
+fn estimator_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<KalmanFilter<AnyModel>>> {
+    match obj.filter(|o| !o.is_none()) {
+        None => Ok(None),
+        Some(o) => match o.cast::<PyKalmanFilter>() {
+            Ok(kf) => Ok(Some(
+                kf.try_borrow()
+                    .map_err(|_| {
+                        MpctuneError::new_err("estimator: the filter is in use by another thread")
+                    })?
+                    .inner
+                    .clone(),
+            )),
+            Err(_) => Err(PyTypeError::new_err(format!(
+                "estimator: expected mpctune.KalmanFilter or None but found {}",
+                o.get_type()
+                    .name()
+                    .map(|s| s.to_string())
+                    .unwrap_or_default()
+            ))),
+        },
+    }
+}
+
+/// The `load=` argument: `None`, or a `(T, nu)` array (flat, row-major).
+fn load_of(obj: Option<&Bound<'_, PyAny>>, steps: usize, nu: usize) -> PyResult<Option<Vec<f64>>> {
+    match obj.filter(|o| !o.is_none()) {
+        None => Ok(None),
+        Some(o) => {
+            let (rows, v) = table(o, "load", nu)?;
+            if rows != steps {
+                return Err(ShapeError::new_err(format!(
+                    "load: expected (T, nu) = ({steps}, {nu}) but found ({rows}, {nu})"
+                )));
+            }
+            Ok(Some(v))
+        }
+    }
 }
 
 /// The reference (flat) and `x0` of a run of `steps` steps, checked against the controller.
@@ -207,7 +255,18 @@ fn prepare(
 ///
 ///     x_meas[k] = x[k] + noise[k]
 ///     u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
-///     x[k+1]    = plant step from x[k] under u[k] held over ts
+///     x[k+1]    = plant step from x[k] under u[k] + load[k] held over ts
+///
+/// With an `estimator` (output feedback; a reset copy of it is driven, like the
+/// controller's), the measurement is the outputs, with `C` the controller model's output
+/// matrix and `u[−1] = 0`::
+///
+///     y[k]     = C x[k] + noise[k]
+///     x_hat[k] = kf.update(y[k], u[k−1])
+///     u[k]     = copy.step(x_hat[k], reference[k+1 : k+1+N], prediction_error=kf.innovation)
+///
+/// (the innovation passed to a tuned controller only; the same loop as
+/// :func:`mpctune.loop.feedback_loop`).
 ///
 /// with `ts = controller.ts` and `N = controller.horizon`. The plant step is RK4 with
 /// `substeps` steps for a `MovingSlide`, the exact `A x + B u` for a `LinearModel`, and
@@ -226,12 +285,18 @@ fn prepare(
 /// reference : array_like, shape (>= T+N, ny)
 ///     `reference[k]` is the output reference at `t_k = k·ts`; rows after `T+N` are not
 ///     read.
-/// noise : array_like, shape (T, nx), optional
-///     The measurement noise; its rows set the number of steps `T`. Or give `noise_std`
-///     and `seed`.
-/// noise_std : array_like, shape (T, nx), optional
+/// noise : array_like, shape (T, nx) or (T, ny), optional
+///     The measurement noise, of the state or, with an `estimator`, of the outputs; its rows
+///     set the number of steps `T`. Or give `noise_std` and `seed`.
+/// estimator : KalmanFilter, optional
+///     Output feedback through a copy of this filter (its `nx`, `nu`, `ny` the
+///     controller's), reset first; with a disturbance model its `d` is logged as `"d_hat"`.
+/// load : array_like, shape (T, nu), optional
+///     Input disturbance added to `u[k]` at the plant (not seen by the controller or the
+///     filter).
+/// noise_std : array_like, shape (T, nx) or (T, ny), optional
 ///     Standard deviation of Gaussian noise drawn with `seed` (ChaCha8; the same draws as
-///     :func:`measurement_noise`).
+///     :func:`measurement_noise`); `(T, ny)` with an `estimator`.
 /// seed : int, optional
 ///     Seed of the noise drawn from `noise_std`.
 /// x0 : array_like, shape (nx,), optional
@@ -242,22 +307,29 @@ fn prepare(
 /// Returns
 /// -------
 /// dict of ndarray
-///     `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx), `"w"` (T, ny),
-///     `"u"` (T, nu), `"qy"` (T, ny, ny) the `Qy` of each step, `"covariance"`
-///     (T, ny, ny) `C̃` after each step (zeros untuned), `"prediction_error"` (T, ny).
-///     :func:`mpctune.plots.plot_run` draws it.
+///     `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx) the state given to the
+///     controller (with an estimator `x_hat`), `"w"` (T, ny), `"u"` (T, nu) the
+///     controller's input (without the load), `"qy"` (T, ny, ny) the `Qy` of each step,
+///     `"covariance"` (T, ny, ny) `C̃` after each step (zeros untuned),
+///     `"prediction_error"` (T, ny) (with an estimator its innovation), `"y"` (T, ny) the
+///     measured outputs (`C x + noise` with an estimator, else `C x_meas`), `"x_hat"`
+///     (T, nx) the state fed back (the estimate, else `x_meas`), `"d_hat"` (T, nd) the
+///     filter's disturbance estimate (`nd = 0` without). :func:`mpctune.plots.plot_run`
+///     draws it.
 ///
 /// Raises
 /// ------
 /// ValueError
-///     Naming the argument: shapes that do not fit the controller (a plant of other
-///     sizes, a reference shorter than `T+N` rows), both or neither of `noise` and
-///     `noise_std`, a missing `seed`; or a run that fails at step `k`, of the failure's
-///     class (e.g. :class:`NumericalError`), its message prefixed by
-///     `"controller: step k failed: "` or `"plant: step k failed: "`. Any other exception
-///     of a Python model or plant propagates as it is (that context added as a note).
+///     Naming the argument: shapes that do not fit the controller (a plant or an estimator
+///     of other sizes, a reference shorter than `T+N` rows, a load not `(T, nu)`), both or
+///     neither of `noise` and `noise_std`, a missing `seed`; or a run that fails at step
+///     `k`, of the failure's class (e.g. :class:`NumericalError`), its message prefixed by
+///     `"controller: step k failed: "`, `"estimator: step k failed: "` or
+///     `"plant: step k failed: "`. Any other exception of a Python model or plant
+///     propagates as it is (that context added as a note).
 /// TypeError
-///     `plant` of no kind above, or `controller` not a `Controller`.
+///     `plant` of no kind above, `controller` not a `Controller`, `estimator` not a
+///     `KalmanFilter`.
 ///
 /// Examples
 /// --------
@@ -267,8 +339,8 @@ fn prepare(
 /// >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
 /// >>> std = np.full((50, 6), 1e-4)
 /// >>> log = mt.closed_loop(robot, ctrl, np.zeros((60, 3)), noise_std=std, seed=0)  # T + N
-/// >>> sorted(log), log["x"].shape, log["u"].shape, ctrl.steps
-/// (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4), 0)
+/// >>> sorted(log)[:5], log["x"].shape, log["u"].shape, log["d_hat"].shape, ctrl.steps
+/// (['covariance', 'd_hat', 'prediction_error', 'qy', 't'], (51, 6), (50, 4), (50, 0), 0)
 ///
 /// A linear plant, stepped exactly:
 ///
@@ -277,14 +349,25 @@ fn prepare(
 /// >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 2)), x0=np.zeros(2))
 /// >>> round(float(log["x"][-1, 0]), 3)
 /// 1.0
+///
+/// Output feedback on the position only, with an input load estimated by the filter:
+///
+/// >>> kf = mt.KalmanFilter(m, 0.1, 1e-6 * np.eye(2), [[1e-4]], disturbance="input", qd=[[1e-3]])
+/// >>> load = np.full((50, 1), 0.2)
+/// >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 1)), estimator=kf, load=load,
+/// ...                      x0=np.zeros(2))
+/// >>> log["y"].shape, log["x_hat"].shape, round(float(log["d_hat"][-1, 0]), 3)
+/// ((50, 1), (50, 2), 0.2)
 #[pyfunction]
-#[pyo3(signature = (plant, controller, reference, noise=None, *, noise_std=None, seed=None, x0=None, substeps=None))]
+#[pyo3(signature = (plant, controller, reference, noise=None, *, estimator=None, load=None, noise_std=None, seed=None, x0=None, substeps=None))]
 pub fn closed_loop<'py>(
     py: Python<'py>,
     plant: &Bound<'py, PyAny>,
     controller: &Bound<'py, PyController>,
     reference: &Bound<'py, PyAny>,
     noise: Option<&Bound<'py, PyAny>>,
+    estimator: Option<&Bound<'py, PyAny>>,
+    load: Option<&Bound<'py, PyAny>>,
     noise_std: Option<&Bound<'py, PyAny>>,
     seed: Option<&Bound<'py, PyAny>>,
     x0: Option<&Bound<'py, PyAny>>,
@@ -296,14 +379,17 @@ pub fn closed_loop<'py>(
     let mut ctrl = controller.borrow().inner.clone();
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
     let plant = plant_of(plant, nx, nu)?;
+    let mut kf = estimator_of(estimator)?;
+    let nd = kf.as_ref().map_or(0, |k| k.nd());
+    let n_meas = if kf.is_some() { ny } else { nx };
     let (steps, noise) = match (
         noise.filter(|o| !o.is_none()),
         noise_std.filter(|o| !o.is_none()),
         seed,
     ) {
-        (Some(n), None, None) => table(n, "noise", nx)?,
+        (Some(n), None, None) => table(n, "noise", n_meas)?,
         (None, Some(s), Some(seed)) => {
-            let (rows, v) = table(s, "noise_std", nx)?;
+            let (rows, v) = table(s, "noise_std", n_meas)?;
             (rows, core_noise(&v, seed).map_err(to_py)?)
         }
         _ => {
@@ -312,6 +398,7 @@ pub fn closed_loop<'py>(
             ))
         }
     };
+    let load = load_of(load, steps, nu)?;
     let p = prepare(&controller.borrow(), reference, x0, steps)?;
     let log = py
         .detach(|| {
@@ -322,10 +409,10 @@ pub fn closed_loop<'py>(
                 x0: &p.x0,
                 substeps,
             };
-            core_loop(&spec, &mut ctrl, &noise)
+            core_loop(&spec, &mut ctrl, kf.as_mut(), load.as_deref(), &noise)
         })
         .map_err(to_py)?;
-    log_to_dict(py, log, nx, nu, ny)
+    log_to_dict(py, log, nx, nu, ny, nd)
 }
 
 /// One :func:`closed_loop` per seed, in parallel (rayon threads, GIL released).
@@ -337,10 +424,12 @@ pub fn closed_loop<'py>(
 ///
 /// Parameters
 /// ----------
-/// plant, controller, reference, x0, substeps
-///     As :func:`closed_loop`.
-/// noise_std : array_like, shape (T, nx)
-///     Noise standard deviation per step; its rows set `T`.
+/// plant, controller, reference, x0, substeps, estimator, load
+///     As :func:`closed_loop` (each run drives its own copies of `controller` and
+///     `estimator`; the `load` is the same in every run).
+/// noise_std : array_like, shape (T, nx) or (T, ny)
+///     Noise standard deviation per step (of the outputs, `(T, ny)`, with an `estimator`);
+///     its rows set `T`.
 /// seeds : list of int
 ///     One run per seed.
 /// threads : int, optional
@@ -368,7 +457,7 @@ pub fn closed_loop<'py>(
 /// >>> len(logs), bool(np.array_equal(logs[1]["u"], one["u"]))
 /// (2, True)
 #[pyfunction]
-#[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, x0=None, substeps=None, threads=None))]
+#[pyo3(signature = (plant, controller, reference, noise_std, seeds, *, estimator=None, load=None, x0=None, substeps=None, threads=None))]
 pub fn closed_loop_many<'py>(
     py: Python<'py>,
     plant: &Bound<'py, PyAny>,
@@ -376,6 +465,8 @@ pub fn closed_loop_many<'py>(
     reference: &Bound<'py, PyAny>,
     noise_std: &Bound<'py, PyAny>,
     seeds: &Bound<'py, PyAny>,
+    estimator: Option<&Bound<'py, PyAny>>,
+    load: Option<&Bound<'py, PyAny>>,
     x0: Option<&Bound<'py, PyAny>>,
     substeps: Option<&Bound<'py, PyAny>>,
     threads: Option<&Bound<'py, PyAny>>,
@@ -391,7 +482,11 @@ pub fn closed_loop_many<'py>(
     let ctrl = controller.borrow().inner.clone();
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
     let plant = plant_of(plant, nx, nu)?;
-    let (steps, std) = table(noise_std, "noise_std", nx)?;
+    let kf = estimator_of(estimator)?;
+    let nd = kf.as_ref().map_or(0, |k| k.nd());
+    let n_meas = if kf.is_some() { ny } else { nx };
+    let (steps, std) = table(noise_std, "noise_std", n_meas)?;
+    let load = load_of(load, steps, nu)?;
     let p = prepare(&controller.borrow(), reference, x0, steps)?;
     let logs = py
         .detach(|| {
@@ -402,10 +497,11 @@ pub fn closed_loop_many<'py>(
                 x0: &p.x0,
                 substeps,
             };
+            let (kf, load) = (kf.as_ref(), load.as_deref());
             match threads {
-                None => core_many(&spec, &ctrl, &std, &seeds),
+                None => core_many(&spec, &ctrl, kf, load, &std, &seeds),
                 Some(k) => match rayon::ThreadPoolBuilder::new().num_threads(k).build() {
-                    Ok(pool) => pool.install(|| core_many(&spec, &ctrl, &std, &seeds)),
+                    Ok(pool) => pool.install(|| core_many(&spec, &ctrl, kf, load, &std, &seeds)),
                     Err(_) => Err(crate::Error::Invalid {
                         name: "threads",
                         reason: "could not start the thread pool".into(),
@@ -415,7 +511,7 @@ pub fn closed_loop_many<'py>(
         })
         .map_err(to_py)?;
     logs.into_iter()
-        .map(|l| log_to_dict(py, l, nx, nu, ny))
+        .map(|l| log_to_dict(py, l, nx, nu, ny, nd))
         .collect()
 }
 

@@ -28,7 +28,8 @@ pub use models::AnyModel;
 pub use mpc::controller::{
     Controller, ControllerConfig, ControllerState, OnInvalid, Solver, Status,
 };
-pub use mpc::estimate::{Disturbance, KalmanConfig, KalmanFilter, KalmanState};
+pub use mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 pub use mpc::model::{LinearModel, Model};
+pub use mpc::targets::Disturbance;
 pub use mpc::tuning::{calibrate_phi, CovarianceTuning, Law};
 pub use robot::{MovingSlide, MovingSlideParams};

@@ -17,10 +17,19 @@ SERVO = plants.get("dc-servo")
 T = 300
 
 
-def servo_setup(tuned, disturbance):
+def servo_setup(tuned, disturbance, offset_free=False):
+    """The servo's model, controller (with ``disturbance="input"`` when ``offset_free``), a
+    filter (with an input disturbance model when ``disturbance``), noise, a load step at T/3
+    and the reference."""
     model = SERVO.model()
     tuning = mt.CovarianceTuning(half_time=10.0, phi=1.0 / SERVO.noise[0] ** 2) if tuned else None
-    ctrl = SERVO.controller(tuning=tuning)
+    if offset_free:
+        ctrl = mt.Controller(
+            model, SERVO.horizon, SERVO.ts, np.eye(1), SERVO.qu * np.eye(1), tuning=tuning,
+            disturbance="input",
+        )  # fmt: skip
+    else:
+        ctrl = SERVO.controller(tuning=tuning)
     steady = SERVO.estimator()
     if disturbance:
         kf = mt.KalmanFilter(
@@ -43,40 +52,48 @@ def close(a, b, what):
     assert err <= 1e-12 * scale, f"{what}: max |Δ| {err:e} vs max |·| {scale:e}"
 
 
-@pytest.mark.parametrize("disturbance", [False, True], ids=["plain", "input-disturbance"])
+CASES = [(False, False), (True, False), (True, True)]
+CASE_IDS = ["plain-filter", "filter-with-d", "filter-and-controller-with-d"]
+
+
+@pytest.mark.parametrize(("disturbance", "offset_free"), CASES, ids=CASE_IDS)
 @pytest.mark.parametrize("tuned", [False, True], ids=["fixed", "tuned"])
-def test_output_feedback_with_a_load_equals_feedback_loop(tuned, disturbance):
-    model, ctrl, kf, noise, load, reference = servo_setup(tuned, disturbance)
+def test_output_feedback_with_a_load_equals_feedback_loop(tuned, disturbance, offset_free):
+    model, ctrl, kf, noise, load, reference = servo_setup(tuned, disturbance, offset_free)
     x0 = np.zeros(3)
     log = mt.closed_loop(model, ctrl, reference, noise, estimator=kf, load=load, x0=x0)
     want = feedback_loop(
         model, copy.deepcopy(ctrl), reference, noise, estimator=copy.deepcopy(kf), load=load, x0=x0
     )
-    for key in ("t", "x", "u", "x_hat", "qy", "covariance", "prediction_error", "w"):
+    keys = ("t", "x", "u", "x_hat", "y", "qy", "covariance", "prediction_error", "w")
+    for key in keys:
         close(log[key], want[key], key)
-    close(log["y"], want["y"] + noise, "y (measured = true + noise)")
-    close(log["x_meas"], log["x_hat"], "x_meas")
+    if "d_hat" in want:  # feedback_loop logs the d given to the controller (DESIGN §2.11)
+        close(log["d_hat"], want["d_hat"], "d_hat")
+    np.testing.assert_array_equal(log["x_meas"], log["x_hat"])
     # The caller's objects are untouched.
     assert ctrl.steps == 0 and kf.steps == 0
-    # d_hat: the filter's d along the logged measurements and inputs.
-    nd = 1 if disturbance else 0
+    # d_hat: the d given to the controller, the filter's along the measurements and inputs.
+    nd = 1 if offset_free else 0
     assert log["d_hat"].shape == (T, nd)
     replay = copy.deepcopy(kf)
     u_prev = np.zeros(1)
     for k in range(T):
-        replay.update(log["y"][k], u_prev)
+        replay.update(log["x"][k] @ model.c.T + noise[k], u_prev)
         u_prev = log["u"][k]
-        assert np.array_equal(log["d_hat"][k], replay.d)
-        assert np.array_equal(log["x_hat"][k], replay.x)
+        np.testing.assert_array_equal(log["x_hat"][k], replay.x)
+        if offset_free:
+            np.testing.assert_array_equal(log["d_hat"][k], replay.d)
 
 
-def test_a_load_step_is_estimated_noise_free():
-    model, ctrl, kf, _, _, _ = servo_setup(False, True)
+def test_a_load_step_is_estimated_and_removed_noise_free():
+    model, ctrl, kf, _, _, _ = servo_setup(False, True, offset_free=True)
     load = np.full((900, 1), SERVO.load[0])
     log = mt.closed_loop(
         model, ctrl, np.ones((1000, 1)), np.zeros((900, 1)), estimator=kf, load=load, x0=np.zeros(3)
     )
     assert np.max(np.abs(log["d_hat"][400:, 0] - SERVO.load[0])) <= 1e-6
+    assert np.max(np.abs(log["y"][600:, 0] - 1.0)) <= 1e-6  # offset-free
 
 
 @pytest.mark.parametrize("tuned", [False, True], ids=["fixed", "tuned"])
@@ -89,7 +106,7 @@ def test_state_feedback_with_a_load_equals_feedback_loop(tuned):
     for key in ("x", "u", "x_hat", "qy", "covariance", "prediction_error"):
         close(log[key], want[key], key)
     np.testing.assert_array_equal(log["x_hat"], log["x_meas"])
-    close(log["y"], log["x_meas"] @ model.c.T, "y = C x_meas")
+    close(log["y"], log["x"][:-1] @ model.c.T, "y = C x")
     assert log["d_hat"].shape == (T, 0)
 
 
@@ -106,9 +123,9 @@ def test_without_estimator_and_load_the_log_is_the_old_one_plus_three_keys():
     assert sorted(a) == sorted([*old, "y", "x_hat", "d_hat"])
 
 
-@pytest.mark.parametrize("disturbance", [False, True], ids=["plain", "input-disturbance"])
-def test_closed_loop_many_equals_single_runs(disturbance):
-    model, ctrl, kf, _, load, reference = servo_setup(True, disturbance)
+@pytest.mark.parametrize(("disturbance", "offset_free"), CASES, ids=CASE_IDS)
+def test_closed_loop_many_equals_single_runs(disturbance, offset_free):
+    model, ctrl, kf, _, load, reference = servo_setup(True, disturbance, offset_free)
     std = np.full((T, 1), SERVO.noise[0])
     seeds = [0, 7, 2**40]
     logs = mt.closed_loop_many(
@@ -129,8 +146,7 @@ def test_closed_loop_many_equals_single_runs(disturbance):
         assert set(one) == set(log)
         for key in one:
             np.testing.assert_array_equal(log[key], one[key], err_msg=f"seed {seed}: {key}")
-        noise = mt.measurement_noise(std, seed)
-        np.testing.assert_array_equal(one["y"], one["x"][:-1] @ model.c.T + noise)
+        np.testing.assert_array_equal(one["x_meas"], one["x_hat"])
 
 
 def test_bad_estimator_and_load_are_named():
@@ -152,5 +168,8 @@ def test_bad_estimator_and_load_are_named():
     other = mt.KalmanFilter(small, 0.1, np.eye(2), [[1.0]])
     with pytest.raises(mt.MpctuneError, match=r"^estimator: has nx, nu, ny = 2, 1, 1"):
         mt.closed_loop(model, ctrl, reference, noise, estimator=other, x0=x0)
+    _, dctrl, _, _, _, _ = servo_setup(False, False, offset_free=True)
+    with pytest.raises(mt.MpctuneError, match=r"^estimator: the controller has a disturbance"):
+        mt.closed_loop(model, dctrl, reference, noise, estimator=kf, x0=x0)
     with pytest.raises(mt.MpctuneError, match=r"^noise: too large"):
         mt.closed_loop(model, ctrl, reference, noise + 1.7e308, estimator=kf, x0=x0 + 1e308)

@@ -118,10 +118,10 @@ QD = [[1e-3]]
 @pytest.mark.parametrize(
     ("make", "exc", "start"),
     [
-        (bad(disturbance="inputs", qd=QD), mt.MpctuneError, "disturbance: expected None"),
+        (bad(disturbance="inputs", qd=QD), mt.MpctuneError, "disturbance: expected \"input\""),
         (bad(disturbance=3, qd=QD), TypeError, "disturbance: expected None"),
-        (bad(disturbance=(B,), qd=QD), mt.ShapeError, "disturbance: expected a pair"),
-        (bad(disturbance=(B, [0.0]), qd=QD), mt.ShapeError, "disturbance:"),
+        (bad(disturbance=(B,), qd=QD), TypeError, "disturbance: expected None"),
+        (bad(disturbance=(B, [0.0]), qd=QD), mt.ShapeError, "cd:"),
         (bad(disturbance=(np.zeros((3, 1)), [[0.0]]), qd=QD), mt.ShapeError, "disturbance:"),
         (bad(disturbance=(B, [[0.0, 0.0]]), qd=QD), mt.ShapeError, "disturbance:"),
         (bad(disturbance=(np.zeros((2, 0)), np.zeros((1, 0)))), mt.MpctuneError,

@@ -16,7 +16,7 @@
 //! `X = A X Aᵀ − A X Cᵀ (C X Cᵀ + R)⁻¹ C X Aᵀ + Q`, solved by the structured doubling
 //! algorithm ([`solve_filter_dare`]); `P` is then the constant a-posteriori covariance.
 //!
-//! With a disturbance model (DESIGN §2.11, [`Disturbance`]) the filter runs on `ξ = (x, d)`:
+//! With a disturbance model (DESIGN §2.11, [`Disturbance`], `KalmanConfig::disturbance`) the filter runs on `ξ = (x, d)`:
 //! `A_ξ = [A_k Bd; 0 I]`, `B_ξ = [B_k; 0]`, `C_ξ = [C Cd]`, process covariance
 //! `diag(Q, Qd)`, prior `(x₀, d₀)` and `P₀` of size `(nx + nd)²`; every formula above holds
 //! with `ξ` for `x`. Without one (`nd = 0`) the arithmetic is the plain filter's, bit for bit.
@@ -30,6 +30,7 @@ use nalgebra::DMatrix;
 use crate::error::{check_finite, check_len, Error, Result};
 use crate::linalg::kernels::{cholesky, cholesky_solve};
 use crate::mpc::model::{check_finite_mat, check_shape, shape_str, LinearModel, Model};
+use crate::mpc::targets::Disturbance;
 
 /// Relative tolerance of the symmetry and semi-definiteness checks of `q`, `r`, `p0`: entries
 /// may differ from their transpose by `SYMMETRY_TOL · max|m_ij|`, and the eigenvalues of a PSD
@@ -51,27 +52,6 @@ pub const DISTURBANCE_RANK_TOL: f64 = 1e-10;
 /// The message of an update whose prediction or correction overflowed.
 const OVERFLOW: &str = "the filter's estimate or covariance overflowed";
 
-/// The disturbance model of a [`KalmanFilter`] (DESIGN §2.11): `d` (nd) integrates, `d⁺ = d`,
-/// `x⁺ = A_k x + B_k u + Bd d`, `y = C x + Cd d`.
-#[derive(Clone, Debug, Default)]
-pub enum Disturbance {
-    /// No disturbance (`nd = 0`): the plain filter.
-    #[default]
-    None,
-    /// `Bd = B_k` (re-read at every update, with the `(A_k, B_k)` of the prediction), `Cd = 0`,
-    /// `nd = nu`: an unmodelled input force or load.
-    Input,
-    /// `Bd = 0`, `Cd = I`, `nd = ny`: a step on the measured outputs.
-    Output,
-    /// Constant `Bd` (nx × nd) and `Cd` (ny × nd), `nd ≥ 1`.
-    Constant {
-        /// `Bd` (nx × nd).
-        bd: Mat<f64>,
-        /// `Cd` (ny × nd).
-        cd: Mat<f64>,
-    },
-}
-
 /// Constructor arguments of a [`KalmanFilter`].
 #[derive(Clone, Debug)]
 pub struct KalmanConfig {
@@ -88,8 +68,10 @@ pub struct KalmanConfig {
     pub p0: Option<Mat<f64>>,
     /// Use the fixed DARE gain `K∞` (linear models only).
     pub steady: bool,
-    /// The disturbance model (default none).
-    pub disturbance: Disturbance,
+    /// The disturbance model (§2.11, the [`Disturbance`] a `Controller` takes too); `None`:
+    /// none. With [`Disturbance::Input`], `Bd = B_k` is re-read at every update (the `B_k` of
+    /// the prediction, the model's or the caller's).
+    pub disturbance: Option<Disturbance>,
     /// Process covariance `Qd` of the disturbance (nd × nd, symmetric PSD); required with a
     /// disturbance model, refused without.
     pub qd: Option<Mat<f64>>,
@@ -108,7 +90,7 @@ impl KalmanConfig {
             x0: None,
             p0: None,
             steady: false,
-            disturbance: Disturbance::None,
+            disturbance: None,
             qd: None,
             d0: None,
         }
@@ -403,15 +385,15 @@ fn disturbance_matrices<M: Model>(
 ) -> Result<Option<DisturbanceMats>> {
     let (nx, nu, ny) = (model.nx(), model.nu(), model.ny());
     let (nd, input, bd, cd) = match &cfg.disturbance {
-        Disturbance::None => return Ok(None),
-        Disturbance::Input => (nu, true, Vec::new(), vec![0.0; ny * nu]),
-        Disturbance::Output => {
+        None => return Ok(None),
+        Some(Disturbance::Input) => (nu, true, Vec::new(), vec![0.0; ny * nu]),
+        Some(Disturbance::Output) => {
             let eye = (0..ny * ny)
                 .map(|i| if i % (ny + 1) == 0 { 1.0 } else { 0.0 })
                 .collect();
             (ny, false, vec![0.0; nx * ny], eye)
         }
-        Disturbance::Constant { bd, cd } => {
+        Some(Disturbance::Matrices { bd, cd }) => {
             let nd = bd.ncols();
             if nd == 0 {
                 return Err(bad_disturbance(

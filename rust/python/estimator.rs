@@ -3,10 +3,11 @@
 
 use faer::Mat;
 use numpy::{PyArray1, PyArray2};
-use pyo3::exceptions::{PyRuntimeError, PyTypeError};
+use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyTuple, PyType};
+use pyo3::types::{PyDict, PyType};
 
+use super::controller::{disturbance_of, disturbance_to_py};
 use super::convert::{
     as_f64, fmt_shape, int_arg, mat_any, mat_to_py, read_mat, read_vec, to_py, MpctuneError,
     ShapeError,
@@ -14,7 +15,7 @@ use super::convert::{
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
 use crate::models::AnyModel;
-use crate::mpc::estimate::{Disturbance, KalmanConfig, KalmanFilter, KalmanState};
+use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 
 /// Kalman filter on the controller's model: the estimate `x̂_k` from outputs `y = C x + v`.
 ///
@@ -93,11 +94,12 @@ use crate::mpc::estimate::{Disturbance, KalmanConfig, KalmanFilter, KalmanState}
 ///     Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`qd`/`p0` not symmetric
 ///     PSD, `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model
 ///     or a DARE without stabilising solution (`(A, C)` not detectable); an unknown
-///     `disturbance` string, `nd = 0`, `nd > ny` or a disturbance the outputs cannot see;
-///     `qd` missing with a disturbance model, `qd` or `d0` given without one.
+///     `disturbance` string, `nd = 0`, `nd > ny` or a disturbance the outputs cannot see
+///     (naming `disturbance`, or `bd`/`cd` for a pair of arrays of a wrong shape); `qd`
+///     missing with a disturbance model, `qd` or `d0` given without one.
 /// TypeError
 ///     A model without the protocol, a non-numeric argument, or a `disturbance` of no kind
-///     above.
+///     above (as `Controller`'s).
 ///
 /// Notes
 /// -----
@@ -175,7 +177,7 @@ impl PyKalmanFilter {
             x0,
             p0: given(p0).map(|p| mat_any(p, "p0")).transpose()?,
             steady,
-            disturbance: disturbance_arg(given(disturbance))?,
+            disturbance: disturbance_of(disturbance)?,
             qd: given(qd).map(|p| mat_any(p, "qd")).transpose()?,
             d0: given(d0).map(|v| vec_1d(v, "d0")).transpose()?,
         };
@@ -314,15 +316,7 @@ impl PyKalmanFilter {
     /// The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies).
     #[getter]
     fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        Ok(match &self.inner.config().disturbance {
-            Disturbance::None => py.None().into_bound(py),
-            Disturbance::Input => "input".into_pyobject(py)?.into_any(),
-            Disturbance::Output => "output".into_pyobject(py)?.into_any(),
-            Disturbance::Constant { bd, cd } => {
-                PyTuple::new(py, [mat_to_py(py, bd.as_ref()), mat_to_py(py, cd.as_ref())])?
-                    .into_any()
-            }
-        })
+        disturbance_to_py(py, self.inner.config().disturbance.as_ref())
     }
     /// Process covariance `qd` of the disturbance (nd, nd); `None` without a disturbance
     /// model.
@@ -490,49 +484,6 @@ fn vec_1d(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
         )));
     }
     Ok(v.iter().copied().collect())
-}
-
-/// The `disturbance=` argument: absent → none, `"input"`, `"output"`, or a pair `(bd, cd)` of
-/// 2-D arrays (a tuple or a list); an unknown string is an `MpctuneError`, a pair of another
-/// length a `ShapeError`, anything else a `TypeError`, each naming `disturbance`.
-fn disturbance_arg(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Disturbance> {
-    let Some(obj) = obj else {
-        return Ok(Disturbance::None);
-    };
-    if let Ok(s) = obj.extract::<String>() {
-        return match s.as_str() {
-            "input" => Ok(Disturbance::Input),
-            "output" => Ok(Disturbance::Output),
-            other => Err(MpctuneError::new_err(format!(
-                "disturbance: expected None, \"input\", \"output\" or a tuple (bd, cd) but \
-                 found {other:?}"
-            ))),
-        };
-    }
-    let items: Vec<Bound<'_, PyAny>> = if let Ok(t) = obj.cast::<PyTuple>() {
-        t.iter().collect()
-    } else if let Ok(l) = obj.cast::<PyList>() {
-        l.iter().collect()
-    } else {
-        return Err(PyTypeError::new_err(format!(
-            "disturbance: expected None, \"input\", \"output\" or a tuple (bd, cd) of arrays \
-             but found {}",
-            obj.get_type()
-                .name()
-                .map(|s| s.to_string())
-                .unwrap_or_default()
-        )));
-    };
-    if items.len() != 2 {
-        return Err(ShapeError::new_err(format!(
-            "disturbance: expected a pair (bd, cd) but found {} items",
-            items.len()
-        )));
-    }
-    Ok(Disturbance::Constant {
-        bd: mat_any(&items[0], "disturbance")?,
-        cd: mat_any(&items[1], "disturbance")?,
-    })
 }
 
 /// The error of a call made while another thread is inside a call on the same filter.

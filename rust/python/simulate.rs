@@ -261,12 +261,14 @@ fn prepare(
 /// controller's), the measurement is the outputs, with `C` the controller model's output
 /// matrix and `u[−1] = 0`::
 ///
-///     y[k]     = C x[k] + noise[k]
-///     x_hat[k] = kf.update(y[k], u[k−1])
-///     u[k]     = copy.step(x_hat[k], reference[k+1 : k+1+N], prediction_error=kf.innovation)
+///     y_meas[k] = C x[k] + noise[k]
+///     x_hat[k]  = kf.update(y_meas[k], u[k−1])
+///     u[k]      = copy.step(x_hat[k], reference[k+1 : k+1+N],
+///                           prediction_error=kf.innovation, d=kf.d)
 ///
-/// (the innovation passed to a tuned controller only; the same loop as
-/// :func:`mpctune.loop.feedback_loop`).
+/// (the innovation passed to a tuned controller only; `d=` only when the controller has a
+/// disturbance model, and the filter must then have one of the same `nd`; a filter's `d̂` is
+/// otherwise not used: the same loop as :func:`mpctune.loop.feedback_loop`).
 ///
 /// with `ts = controller.ts` and `N = controller.horizon`. The plant step is RK4 with
 /// `substeps` steps for a `MovingSlide`, the exact `A x + B u` for a `LinearModel`, and
@@ -290,7 +292,8 @@ fn prepare(
 ///     set the number of steps `T`. Or give `noise_std` and `seed`.
 /// estimator : KalmanFilter, optional
 ///     Output feedback through a copy of this filter (its `nx`, `nu`, `ny` the
-///     controller's), reset first; with a disturbance model its `d` is logged as `"d_hat"`.
+///     controller's, and its `nd` when the controller has a disturbance model), reset first;
+///     `estimator` itself is untouched.
 /// load : array_like, shape (T, nu), optional
 ///     Input disturbance added to `u[k]` at the plant (not seen by the controller or the
 ///     filter).
@@ -312,16 +315,16 @@ fn prepare(
 ///     controller's input (without the load), `"qy"` (T, ny, ny) the `Qy` of each step,
 ///     `"covariance"` (T, ny, ny) `C̃` after each step (zeros untuned),
 ///     `"prediction_error"` (T, ny) (with an estimator its innovation), `"y"` (T, ny) the
-///     measured outputs (`C x + noise` with an estimator, else `C x_meas`), `"x_hat"`
-///     (T, nx) the state fed back (the estimate, else `x_meas`), `"d_hat"` (T, nd) the
-///     filter's disturbance estimate (`nd = 0` without). :func:`mpctune.plots.plot_run`
-///     draws it.
+///     true outputs `C x[k]` (no noise), `"x_hat"` (T, nx) the state fed back (the
+///     estimate, else `x_meas`), `"d_hat"` (T, nd) the disturbance the controller was given
+///     (`nd` the controller's: 0 without a disturbance model, zeros without an estimator).
+///     :func:`mpctune.plots.plot_run` draws it.
 ///
 /// Raises
 /// ------
 /// ValueError
 ///     Naming the argument: shapes that do not fit the controller (a plant or an estimator
-///     of other sizes, a reference shorter than `T+N` rows, a load not `(T, nu)`), both or
+///     of other sizes or `nd`, a reference shorter than `T+N` rows, a load not `(T, nu)`), both or
 ///     neither of `noise` and `noise_std`, a missing `seed`; or a run that fails at step
 ///     `k`, of the failure's class (e.g. :class:`NumericalError`), its message prefixed by
 ///     `"controller: step k failed: "`, `"estimator: step k failed: "` or
@@ -350,14 +353,16 @@ fn prepare(
 /// >>> round(float(log["x"][-1, 0]), 3)
 /// 1.0
 ///
-/// Output feedback on the position only, with an input load estimated by the filter:
+/// Output feedback on the position only, with an input load that the filter estimates and
+/// the controller's disturbance model removes (offset-free):
 ///
 /// >>> kf = mt.KalmanFilter(m, 0.1, 1e-6 * np.eye(2), [[1e-4]], disturbance="input", qd=[[1e-3]])
-/// >>> load = np.full((50, 1), 0.2)
-/// >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 1)), estimator=kf, load=load,
+/// >>> c = mt.Controller(m, 10, 0.1, np.eye(1), 1e-2 * np.eye(1), disturbance="input")
+/// >>> load = np.full((80, 1), 0.2)
+/// >>> log = mt.closed_loop(m, c, np.ones((90, 1)), np.zeros((80, 1)), estimator=kf, load=load,
 /// ...                      x0=np.zeros(2))
-/// >>> log["y"].shape, log["x_hat"].shape, round(float(log["d_hat"][-1, 0]), 3)
-/// ((50, 1), (50, 2), 0.2)
+/// >>> log["x_hat"].shape, round(float(log["d_hat"][-1, 0]), 3), round(float(log["y"][-1, 0]), 3)
+/// ((80, 2), 0.2, 1.0)
 #[pyfunction]
 #[pyo3(signature = (plant, controller, reference, noise=None, *, estimator=None, load=None, noise_std=None, seed=None, x0=None, substeps=None))]
 pub fn closed_loop<'py>(
@@ -380,7 +385,7 @@ pub fn closed_loop<'py>(
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
     let plant = plant_of(plant, nx, nu)?;
     let mut kf = estimator_of(estimator)?;
-    let nd = kf.as_ref().map_or(0, |k| k.nd());
+    let nd = ctrl.nd();
     let n_meas = if kf.is_some() { ny } else { nx };
     let (steps, noise) = match (
         noise.filter(|o| !o.is_none()),
@@ -483,7 +488,7 @@ pub fn closed_loop_many<'py>(
     let (nx, nu, ny) = (ctrl.nx(), ctrl.nu(), ctrl.ny());
     let plant = plant_of(plant, nx, nu)?;
     let kf = estimator_of(estimator)?;
-    let nd = kf.as_ref().map_or(0, |k| k.nd());
+    let nd = ctrl.nd();
     let n_meas = if kf.is_some() { ny } else { nx };
     let (steps, std) = table(noise_std, "noise_std", n_meas)?;
     let load = load_of(load, steps, nu)?;

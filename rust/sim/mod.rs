@@ -5,7 +5,8 @@
 //! With a [`KalmanFilter`] ([`closed_loop_with`]) the loop is the output-feedback one of
 //! `mpctune.loop.feedback_loop`: the measurement is `y_k = C x_k + v_k` with `C` the
 //! controller model's output matrix, `x̂_k = kf.update(y_k, u_{k−1})`, and the controller steps
-//! with `x̂_k` (and `d̂_k`) and, when tuned, the filter's innovation as its prediction error. An
+//! with `x̂_k` (and `d = d̂_k` when it has a disturbance model) and, when tuned, the filter's
+//! innovation as its prediction error. An
 //! input load `load_k` is added to the applied input at the plant: `x_{k+1} = plant(x_k, u_k +
 //! load_k)`.
 
@@ -34,13 +35,13 @@ pub struct Log {
     /// The state the controller was given (T × nx): the measured `x_k + v_k`, or with an
     /// estimator its `x̂_k` (then equal to `x_hat`).
     pub x_meas: Vec<f64>,
-    /// Measured outputs (T × ny): `y_k = C x_k + v_k` with an estimator, else `C (x_k + v_k)`
-    /// (`C` the controller's).
+    /// True outputs `C x_k` (T × ny; `C` the controller's, no noise), as
+    /// `mpctune.loop.feedback_loop` logs them.
     pub y: Vec<f64>,
     /// The state fed back (T × nx): the filter's `x̂_k`, else the measured state.
     pub x_hat: Vec<f64>,
-    /// The filter's disturbance estimate `d̂_k` (T × nd; nd = 0 without an estimator or without
-    /// a disturbance model).
+    /// The disturbance the controller was given, the filter's `d̂_k` (T × nd with `nd` the
+    /// controller's: 0 without a disturbance model; zeros without an estimator).
     pub d_hat: Vec<f64>,
     /// Reference at `t_k` (T × ny).
     pub w: Vec<f64>,
@@ -158,10 +159,11 @@ pub fn closed_loop<P: Plant + ?Sized, M: Model>(
 /// used as is, like the controller; its sizes must be the controller's) `noise` is the output
 /// noise (T × ny): `y_k = C x_k + v_k` with `C` the controller's, `x̂_k = update(y_k, u_{k−1})`
 /// (`u_{−1} = 0`, unused by the first update), then
-/// `u_k = ctrl.step_with_error(x̂_k, w, e)` with `e` the innovation when the controller is
-/// tuned (none otherwise, as `mpctune.loop.feedback_loop`). A failure of the filter at step
-/// `k` is an [`Error::AtStep`] of stage `"estimator"`. Without either, this is
-/// [`closed_loop`] bit for bit.
+/// `u_k = ctrl.step_with_error(x̂_k, w, e, d)` with `e` the innovation when the controller is
+/// tuned (none otherwise) and `d = d̂_k` when the controller has a disturbance model (the
+/// filter must then have the same `nd`; a filter's `d̂` is otherwise not used), as
+/// `mpctune.loop.feedback_loop`. A failure of the filter at step `k` is an [`Error::AtStep`]
+/// of stage `"estimator"`. Without either, this is [`closed_loop`] bit for bit.
 pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
     spec: &LoopSpec<'_, P>,
     ctrl: &mut Controller<M>,
@@ -175,7 +177,7 @@ pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
     let n_meas = if estimator.is_some() { ny } else { nx };
     crate::error::check_len("noise", noise.len(), t_steps * n_meas)?;
     check_finite("noise", noise)?;
-    let nd = estimator.as_deref().map_or(0, |kf| kf.nd());
+    let nd = ctrl.nd();
     let tuned = ctrl.config().tuning.is_some();
     let ts = ctrl.config().ts;
     ctrl.reset();
@@ -200,6 +202,7 @@ pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
     let c = ctrl.c().to_owned();
     let mut xm = vec![0.0; nx];
     let mut ym = vec![0.0; ny];
+    let mut dk = vec![0.0; nd];
     let mut innov = vec![0.0; ny];
     let mut u_prev = vec![0.0; nu];
     let mut applied = vec![0.0; nu];
@@ -221,13 +224,6 @@ pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
                             "too large: the measured state x + noise overflows at step {k}"
                         ),
                     });
-                }
-                for i in 0..ny {
-                    let mut acc = 0.0;
-                    for j in 0..nx {
-                        acc += c[(i, j)] * xm[j];
-                    }
-                    ym[i] = acc;
                 }
             }
             Some(kf) => {
@@ -251,14 +247,15 @@ pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
                     .map_err(|e| e.at_step("estimator", k))?;
                 xm.copy_from_slice(x_hat);
                 innov.copy_from_slice(kf.innovation());
-                log.d_hat[k * nd..(k + 1) * nd].copy_from_slice(kf.d());
+                if nd > 0 {
+                    dk.copy_from_slice(kf.d());
+                }
             }
         }
         let w = &spec.reference[(k + 1) * ny..(k + 1 + n) * ny];
         let u = if estimator.is_some() {
-            // MERGE(step d): pass `d = Some(&log.d_hat[k * nd..(k + 1) * nd])` when nd > 0 once
-            // `Controller::step_with_error` takes its trailing `d: Option<&[f64]>`.
-            ctrl.step_with_error(&xm, w, None, None, tuned.then_some(&innov[..]))
+            let d = (nd > 0).then_some(&dk[..]);
+            ctrl.step_with_error(&xm, w, None, None, tuned.then_some(&innov[..]), d)
         } else {
             ctrl.step(&xm, w, None, None)
         }
@@ -266,7 +263,15 @@ pub fn closed_loop_with<P: Plant + ?Sized, M: Model, E: Model>(
         log.u[k * nu..(k + 1) * nu].copy_from_slice(u);
         log.x_meas[k * nx..(k + 1) * nx].copy_from_slice(&xm);
         log.x_hat[k * nx..(k + 1) * nx].copy_from_slice(&xm);
-        log.y[k * ny..(k + 1) * ny].copy_from_slice(&ym);
+        log.d_hat[k * nd..(k + 1) * nd].copy_from_slice(&dk);
+        let xk = &log.x[k * nx..(k + 1) * nx];
+        for i in 0..ny {
+            let mut acc = 0.0;
+            for j in 0..nx {
+                acc += c[(i, j)] * xk[j];
+            }
+            log.y[k * ny + i] = acc;
+        }
         let qy = ctrl.qy();
         for i in 0..ny {
             for j in 0..ny {
@@ -326,6 +331,17 @@ fn check_feedback<M: Model, E: Model>(
                 reason: format!(
                     "has nx, nu, ny = {a}, {b}, {c} but the controller {}, {}, {}",
                     dims.0, dims.1, dims.2
+                ),
+            });
+        }
+        let nd = ctrl.nd();
+        if nd > 0 && kf.nd() != nd {
+            return Err(Error::Invalid {
+                name: "estimator",
+                reason: format!(
+                    "the controller has a disturbance model with nd = {nd}, the filter nd = {} \
+                     (give both the same disturbance=)",
+                    kf.nd()
                 ),
             });
         }
@@ -550,7 +566,8 @@ mod tests {
 
     #[test]
     fn output_feedback_with_a_load_replays_by_hand() {
-        use crate::mpc::estimate::{Disturbance, KalmanConfig};
+        use crate::mpc::estimate::KalmanConfig;
+        use crate::mpc::targets::Disturbance;
         use crate::mpc::tuning::CovarianceTuning;
         let m = model();
         let (steps, reference) = (40, vec![1.0; 40 + 5]);
@@ -563,15 +580,18 @@ mod tests {
         let diag =
             |v: &[f64]| Mat::from_fn(v.len(), v.len(), |i, j| if i == j { v[i] } else { 0.0 });
         let kf_cfg = KalmanConfig {
-            disturbance: Disturbance::Input,
+            disturbance: Some(Disturbance::Input),
             qd: Some(diag(&[1e-2])),
             ..KalmanConfig::new(0.1, diag(&[1e-6, 1e-5]), diag(&[1e-4]))
         };
         let kf0 = KalmanFilter::new(m.clone(), kf_cfg).unwrap();
-        for tuned in [false, true] {
+        for (tuned, with_d) in [(false, false), (true, false), (false, true), (true, true)] {
             let mut cfg = cfg(5, 1e-2);
             if tuned {
                 cfg.tuning = Some(CovarianceTuning::default());
+            }
+            if with_d {
+                cfg.disturbance = Some(Disturbance::Input);
             }
             let ctrl0 = Controller::new(m.clone(), cfg).unwrap();
             let spec = LoopSpec {
@@ -592,13 +612,16 @@ mod tests {
                 let xh = tkf.update(&y, &u_prev, None).unwrap().to_vec();
                 let e = tkf.innovation().to_vec();
                 let w = &reference[k + 1..k + 6];
+                let d = with_d.then(|| tkf.d().to_vec());
                 let u = twin
-                    .step_with_error(&xh, w, None, None, tuned.then_some(&e[..]))
+                    .step_with_error(&xh, w, None, None, tuned.then_some(&e[..]), d.as_deref())
                     .unwrap()[0];
-                assert_eq!(log.u[k], u, "tuned {tuned}, step {k}");
+                assert_eq!(log.u[k], u, "tuned {tuned}, d {with_d}, step {k}");
                 assert_eq!(&log.x_hat[2 * k..2 * k + 2], &xh[..]);
-                assert_eq!(log.d_hat[k], tkf.d()[0]);
-                assert_eq!(log.y[k], y[0]);
+                if let Some(d) = &d {
+                    assert_eq!(log.d_hat[k], d[0]);
+                }
+                assert_eq!(log.y[k], x[0]);
                 assert_eq!(log.prediction_error[k], e[0]);
                 let a = u + load[k];
                 x = [x[0] + 0.1 * x[1] + 0.005 * a, x[1] + 0.1 * a];
@@ -606,11 +629,12 @@ mod tests {
                 u_prev = [u];
             }
             // The load is estimated: d̂ near 0.3 at the end.
-            assert!(
-                (log.d_hat[steps - 1] - 0.3).abs() < 0.05,
-                "{}",
-                log.d_hat[steps - 1]
-            );
+            assert!((kf.d()[0] - 0.3).abs() < 0.05, "{}", kf.d()[0]);
+            if with_d {
+                assert_eq!(log.d_hat.len(), steps);
+            } else {
+                assert!(log.d_hat.is_empty());
+            }
             // Many seeds: each run equals a single one on fresh copies.
             let std = vec![1e-3; steps];
             let many = closed_loop_many_with(&spec, &ctrl0, Some(&kf0), Some(&load), &std, &[3, 4])
@@ -639,6 +663,23 @@ mod tests {
         );
         let e = closed_loop_with(&spec, &mut ctrl, Some(&mut kf), Some(&[0.0; 3]), &noise);
         assert!(matches!(e, Err(Error::Shape { name: "load", .. })), "{e:?}");
+        // A controller with a disturbance model needs a filter of the same nd.
+        let dcfg = ControllerConfig {
+            disturbance: Some(Disturbance::Input),
+            ..cfg(5, 1e-2)
+        };
+        let mut dctrl = Controller::new(m.clone(), dcfg).unwrap();
+        let mut plain = KalmanFilter::new(
+            m.clone(),
+            KalmanConfig::new(0.1, diag(&[1e-6, 1e-5]), diag(&[1e-4])),
+        )
+        .unwrap();
+        let e = closed_loop_with(&spec, &mut dctrl, Some(&mut plain), None, &noise).unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("estimator: the controller has a disturbance model with nd = 1"),
+            "{e}"
+        );
     }
 
     fn model_of_one() -> LinearModel {

@@ -151,10 +151,10 @@ fn updates_allocate_nothing() {
     let robot = MovingSlide::new(MovingSlideParams::default()).unwrap();
     let bd = Mat::from_fn(6, 3, |i, j| if i == j + 3 { 1.0 } else { 0.0 });
     let cfg = KalmanConfig {
-        disturbance: Disturbance::Constant {
+        disturbance: Some(Disturbance::Matrices {
             bd,
             cd: Mat::zeros(3, 3),
-        },
+        }),
         qd: Some(diag(3, &[1e-6; 3])),
         ..KalmanConfig::new(
             0.02,
@@ -247,7 +247,7 @@ fn servo() -> LinearModel {
 fn input_cfg(steady: bool) -> KalmanConfig {
     KalmanConfig {
         steady,
-        disturbance: Disturbance::Input,
+        disturbance: Some(Disturbance::Input),
         qd: Some(diag(1, &[1e-3])),
         d0: Some(vec![0.1]),
         x0: Some(vec![0.05, -0.2]),
@@ -356,10 +356,10 @@ fn the_augmented_filter_is_a_plain_filter_on_the_augmented_model() {
     for steady in [false, true] {
         let cfg = KalmanConfig {
             steady,
-            disturbance: Disturbance::Constant {
+            disturbance: Some(Disturbance::Matrices {
                 bd: bd.clone(),
                 cd: cd.clone(),
-            },
+            }),
             qd: Some(diag(1, &[1e-4])),
             ..KalmanConfig::new(0.05, diag(2, &[1e-4, 1e-3]), diag(2, &[1e-2, 2e-2]))
         };
@@ -398,7 +398,7 @@ fn an_input_load_step_is_estimated() {
         let mut kf = KalmanFilter::new(
             m.clone(),
             KalmanConfig {
-                disturbance: Disturbance::Input,
+                disturbance: Some(Disturbance::Input),
                 qd: Some(diag(1, &[1e-3])),
                 steady,
                 ..KalmanConfig::new(0.01, diag(2, &[1e-6, 1e-5]), diag(1, &[1e-4]))
@@ -434,7 +434,7 @@ fn a_disturbance_the_outputs_cannot_see_is_refused() {
     let m = servo();
     let q = diag(2, &[1e-6, 1e-5]);
     let r = diag(1, &[1e-4]);
-    let make = |disturbance: Disturbance, qd: Option<Mat<f64>>| {
+    let make = |disturbance: Option<Disturbance>, qd: Option<Mat<f64>>| {
         KalmanFilter::new(
             m.clone(),
             KalmanConfig {
@@ -448,7 +448,7 @@ fn a_disturbance_the_outputs_cannot_see_is_refused() {
         .to_string()
     };
     // An output step on an integrating plant: indistinguishable from an angle offset.
-    let e = make(Disturbance::Output, Some(diag(1, &[1e-3])));
+    let e = make(Some(Disturbance::Output), Some(diag(1, &[1e-3])));
     assert!(
         e.starts_with("disturbance: the disturbance is not observable: rank [A − I, Bd; C, Cd] = 2 < nx + nd = 3"),
         "{e}"
@@ -456,27 +456,27 @@ fn a_disturbance_the_outputs_cannot_see_is_refused() {
     // Two disturbances, one output.
     let bd = Mat::from_fn(2, 2, |i, j| if i == j { 1.0 } else { 0.0 });
     let e = make(
-        Disturbance::Constant {
+        Some(Disturbance::Matrices {
             bd,
             cd: Mat::zeros(1, 2),
-        },
+        }),
         Some(diag(2, &[1e-3, 1e-3])),
     );
     assert!(e.starts_with("disturbance: nd = 2 exceeds ny = 1"), "{e}");
     // nd = 0, shapes, qd and d0.
     let e = make(
-        Disturbance::Constant {
+        Some(Disturbance::Matrices {
             bd: Mat::zeros(2, 0),
             cd: Mat::zeros(1, 0),
-        },
+        }),
         None,
     );
     assert!(e.starts_with("disturbance: nd = 0"), "{e}");
     let e = make(
-        Disturbance::Constant {
+        Some(Disturbance::Matrices {
             bd: Mat::zeros(3, 1),
             cd: Mat::zeros(1, 1),
-        },
+        }),
         None,
     );
     assert!(
@@ -484,31 +484,31 @@ fn a_disturbance_the_outputs_cannot_see_is_refused() {
         "{e}"
     );
     let e = make(
-        Disturbance::Constant {
+        Some(Disturbance::Matrices {
             bd: Mat::zeros(2, 1),
             cd: Mat::zeros(2, 1),
-        },
+        }),
         None,
     );
     assert!(
         e.starts_with("disturbance: expected shape Cd (1, 1)"),
         "{e}"
     );
-    let e = make(Disturbance::Input, None);
+    let e = make(Some(Disturbance::Input), None);
     assert!(
         e.starts_with("qd: required with a disturbance model"),
         "{e}"
     );
-    let e = make(Disturbance::None, Some(diag(1, &[1e-3])));
+    let e = make(None, Some(diag(1, &[1e-3])));
     assert!(e.starts_with("qd: only with a disturbance model"), "{e}");
-    let e = make(Disturbance::Input, Some(diag(1, &[-1.0])));
+    let e = make(Some(Disturbance::Input), Some(diag(1, &[-1.0])));
     assert!(
         e.starts_with("qd: must be symmetric positive semi-definite"),
         "{e}"
     );
-    let e = make(Disturbance::Input, Some(diag(2, &[1.0, 1.0])));
+    let e = make(Some(Disturbance::Input), Some(diag(2, &[1.0, 1.0])));
     assert!(e.starts_with("qd: expected shape (1, 1)"), "{e}");
-    let base = |d0: Option<Vec<f64>>, p0: Option<Mat<f64>>, dist: Disturbance| {
+    let base = |d0: Option<Vec<f64>>, p0: Option<Mat<f64>>, dist: Option<Disturbance>| {
         KalmanFilter::new(
             m.clone(),
             KalmanConfig {
@@ -523,13 +523,13 @@ fn a_disturbance_the_outputs_cannot_see_is_refused() {
         .unwrap_err()
         .to_string()
     };
-    let e = base(Some(vec![1.0]), None, Disturbance::None);
+    let e = base(Some(vec![1.0]), None, None);
     assert!(e.starts_with("d0: only with a disturbance model"), "{e}");
     let good = |d0: Option<Vec<f64>>, p0: Option<Mat<f64>>| {
         KalmanFilter::new(
             m.clone(),
             KalmanConfig {
-                disturbance: Disturbance::Input,
+                disturbance: Some(Disturbance::Input),
                 qd: Some(diag(1, &[1e-3])),
                 d0,
                 p0,

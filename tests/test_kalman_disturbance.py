@@ -58,11 +58,11 @@ def test_input_disturbance_equals_the_plain_filter_on_the_augmented_model(steady
 
 def test_attributes_with_and_without_a_disturbance():
     kf = mt.KalmanFilter(servo(), 0.01, Q, R)
-    assert kf.nd == 0 and kf.d.shape == (0,) and kf.disturbance is None and kf.qd is None
+    assert kf.nd == 0 and kf.d.shape == (0,) and kf.disturbance is None
     assert kf.p.shape == (2, 2) and "nd=" not in repr(kf)
     kf = mt.KalmanFilter(servo(), 0.01, Q, R, disturbance="input", qd=[[1e-3]], d0=[0.5])
     assert kf.disturbance == "input" and kf.nd == 1 and kf.d.tolist() == [0.5]
-    assert kf.qd.tolist() == [[1e-3]] and "nd=1" in repr(kf)
+    assert "nd=1" in repr(kf)
     bd, cd = np.array([[0.0], [0.2]]), np.array([[0.5], [0.0]])
     kf = mt.KalmanFilter(two_outputs(), 0.05, Q, np.eye(2), disturbance=(bd, cd), qd=[[1e-4]])
     got = kf.disturbance

@@ -1133,7 +1133,7 @@ class KalmanFilter:
         [1.0]
         """
     def reset(self) -> None:
-        """Back to the state right after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`)."""
+        """Back to the state after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`)."""
     @property
     def x(self) -> _Array:
         """Estimate `x̂_k` (nx,); `x0` before the first update."""
@@ -1169,11 +1169,6 @@ class KalmanFilter:
     @property
     def disturbance(self) -> Literal["input", "output"] | tuple[_Array, _Array] | None:
         """The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies)."""
-    @property
-    def qd(self) -> _Array | None:
-        """Process covariance `qd` of the disturbance (nd, nd); `None` without a disturbance
-        model.
-        """
     @property
     def nd(self) -> int:
         """Number of disturbances `nd` (0 without a disturbance model)."""

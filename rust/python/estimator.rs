@@ -253,7 +253,7 @@ impl PyKalmanFilter {
         Ok(PyArray1::from_slice(py, x))
     }
 
-    /// Back to the state right after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`).
+    /// Back to the state after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`).
     fn reset(slf: &Bound<'_, Self>) -> PyResult<()> {
         slf.try_borrow_mut()
             .map_err(|_| busy("reset"))?
@@ -317,16 +317,6 @@ impl PyKalmanFilter {
     #[getter]
     fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         disturbance_to_py(py, self.inner.config().disturbance.as_ref())
-    }
-    /// Process covariance `qd` of the disturbance (nd, nd); `None` without a disturbance
-    /// model.
-    #[getter]
-    fn qd<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
-        self.inner
-            .config()
-            .qd
-            .as_ref()
-            .map(|m| mat_to_py(py, m.as_ref()))
     }
     /// Number of disturbances `nd` (0 without a disturbance model).
     #[getter]

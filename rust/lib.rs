@@ -30,5 +30,6 @@ pub use mpc::controller::{
 };
 pub use mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
 pub use mpc::model::{LinearModel, Model};
+pub use mpc::targets::Disturbance;
 pub use mpc::tuning::{calibrate_phi, CovarianceTuning, Law};
 pub use robot::{MovingSlide, MovingSlideParams};

@@ -975,6 +975,12 @@ class KalmanFilter:
 
     Output feedback: ``x_hat = kf.update(y, u_prev); u = ctrl.step(x_hat, w)``.
 
+    With a disturbance model (`disturbance=`, DESIGN §2.11) the filter runs on `ξ = (x, d)`,
+    `d` (nd) integrating (`d⁺ = d`): `A_ξ = [A_k Bd; 0 I]`, `B_ξ = [B_k; 0]`, `C_ξ = [C Cd]`,
+    process covariance `diag(q, qd)`, prior `(x0, d0)` and `p0` of size `(nx+nd, nx+nd)`; every
+    formula above holds with `ξ` for `x`. `x` stays `x̂`, `d` is `d̂`, `p` and `gain` are the
+    augmented ones. Without one, the filter is the plain one, bit for bit.
+
     Parameters
     ----------
     model : LinearModel, MovingSlide or model protocol object
@@ -988,22 +994,39 @@ class KalmanFilter:
         Measurement covariance, symmetric positive definite.
     x0 : array_like, shape (nx,), optional
         Prior mean (default zeros).
-    p0 : array_like, shape (nx, nx), optional
-        Prior covariance, symmetric PSD (default the identity); not with `steady=True`.
+    p0 : array_like, shape (nx+nd, nx+nd), optional
+        Prior covariance of `(x, d)`, symmetric PSD (default the identity); not with
+        `steady=True`.
     steady : bool, optional
         Use the fixed gain `K∞ = X Cᵀ(C X Cᵀ + r)⁻¹` of the stabilising DARE solution `X`
         (a-priori covariance; structured doubling to a relative step of 1e-13, residual checked);
-        `p` is then the constant a-posteriori covariance. `LinearModel` only.
+        `p` is then the constant a-posteriori covariance. `LinearModel` only (with a
+        disturbance model: the DARE of the augmented pair `(A_ξ, C_ξ)`).
+    disturbance : None, "input", "output" or tuple (bd, cd), optional
+        The disturbance model: `"input"` is `Bd = B_k` (re-read at every update, the same
+        `B_k` as the prediction's, or the `b` given to `update`), `Cd = 0`, `nd = nu` (a load
+        on the inputs); `"output"` is `Bd = 0`, `Cd = I`, `nd = ny` (a step on the outputs);
+        `(bd, cd)` are constant arrays of shapes `(nx, nd)` and `(ny, nd)`, `nd >= 1`. Refused
+        unless the outputs see it: `rank [A − I, Bd; C, Cd] = nx + nd` on the model's
+        discretisation at `x0` (singular values `<= 1e-10 σ_max` count as zero), so `nd <= ny`.
+    qd : array_like, shape (nd, nd), optional
+        Process covariance of `d`, symmetric PSD; required with a disturbance model, refused
+        without.
+    d0 : array_like, shape (nd,), optional
+        Prior mean of `d` (default zeros); only with a disturbance model.
 
     Attributes
     ----------
     x : ndarray, shape (nx,)
         Estimate `x̂_k` (`x0` before the first update).
-    p : ndarray, shape (nx, nx)
-        Covariance of `x̂_k`.
+    d : ndarray, shape (nd,)
+        Disturbance estimate `d̂_k` (`d0` before the first update; empty without a
+        disturbance model).
+    p : ndarray, shape (nx+nd, nx+nd)
+        Covariance of `(x̂_k, d̂_k)`.
     innovation : ndarray, shape (ny,)
-        `e_k = y_k − C x̂⁻_k` of the last update (zeros before the first).
-    gain : ndarray, shape (nx, ny)
+        `e_k = y_k − C x̂⁻_k − Cd d̂⁻_k` of the last update (zeros before the first).
+    gain : ndarray, shape (nx+nd, ny)
         `K_k` of the last update (zeros before the first; `K∞` when steady).
     steps : int
         Updates since construction or `reset()`.
@@ -1011,11 +1034,15 @@ class KalmanFilter:
     Raises
     ------
     ValueError
-        Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`p0` not symmetric PSD,
-        `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model or a
-        DARE without stabilising solution (`(A, C)` not detectable).
+        Naming the argument: a wrong shape (`ShapeError`), NaN/Inf, `q`/`qd`/`p0` not symmetric
+        PSD, `r` not symmetric PD, `ts` not positive; `steady=True` with a state-dependent model
+        or a DARE without stabilising solution (`(A, C)` not detectable); an unknown
+        `disturbance` string, `nd = 0`, `nd > ny` or a disturbance the outputs cannot see
+        (naming `disturbance`, or `bd`/`cd` for a pair of arrays of a wrong shape); `qd`
+        missing with a disturbance model, `qd` or `d0` given without one.
     TypeError
-        A model without the protocol, or a non-numeric argument.
+        A model without the protocol, a non-numeric argument, or a `disturbance` of no kind
+        above (as `Controller`'s).
 
     Notes
     -----
@@ -1037,6 +1064,16 @@ class KalmanFilter:
     (2, [0.025])
     >>> mt.KalmanFilter(m, 0.1, 1e-4 * np.eye(2), [[1e-2]], steady=True).gain.round(4).tolist()
     [[0.159], [0.0917]]
+
+    An input load estimated as the disturbance `d` (a constant force on the double integrator):
+
+    >>> kf = mt.KalmanFilter(m, 0.1, 1e-8 * np.eye(2), [[1e-6]], disturbance="input", qd=[[1e-4]])
+    >>> x = np.zeros(2)
+    >>> for k in range(300):
+    ...     _ = kf.update(x[:1], [0.0])
+    ...     x = np.array([[1, 0.1], [0, 1]]) @ x + np.array([0.005, 0.1]) * 0.2  # load 0.2
+    >>> kf.nd, kf.d.round(6).tolist(), kf.p.shape
+    (1, [0.2], (3, 3))
     """
 
     def __new__(
@@ -1049,6 +1086,9 @@ class KalmanFilter:
         x0: ArrayLike | None = None,
         p0: ArrayLike | None = None,
         steady: bool = False,
+        disturbance: Literal["input", "output"] | tuple[ArrayLike, ArrayLike] | None = None,
+        qd: ArrayLike | None = None,
+        d0: ArrayLike | None = None,
     ) -> KalmanFilter: ...
     def update(
         self,
@@ -1059,7 +1099,7 @@ class KalmanFilter:
         b: ArrayLike | None = None,
     ) -> _Array:
         """One update: measurement `y` (ny,) and the input `u_prev` (nu,) applied since the last
-        update → the estimate `x̂_k` (nx,).
+        update → the estimate `x̂_k` (nx,) (and `d̂_k` in `self.d` with a disturbance model).
 
         Parameters
         ----------
@@ -1072,7 +1112,7 @@ class KalmanFilter:
             `A` for the prediction, instead of the model's discretisation at `x̂_{k−1}`
             (with `b`, or neither; checked, but not used by the first update).
         b : array_like, shape (nx, nu), optional
-            `B` for the prediction, with `a`.
+            `B` for the prediction, with `a` (also `Bd` with `disturbance="input"`).
 
         Returns
         -------
@@ -1093,19 +1133,24 @@ class KalmanFilter:
         [1.0]
         """
     def reset(self) -> None:
-        """Back to the state right after construction (`x = x0`, `p = p0`, `steps = 0`)."""
+        """Back to the state after construction (`x = x0`, `d = d0`, `p = p0`, `steps = 0`)."""
     @property
     def x(self) -> _Array:
         """Estimate `x̂_k` (nx,); `x0` before the first update."""
     @property
+    def d(self) -> _Array:
+        """Disturbance estimate `d̂_k` (nd,); `d0` before the first update, empty without a
+        disturbance model.
+        """
+    @property
     def p(self) -> _Array:
-        """Covariance `P_k` of the estimate (nx, nx)."""
+        """Covariance `P_k` of `(x̂_k, d̂_k)` (nx+nd, nx+nd)."""
     @property
     def innovation(self) -> _Array:
         """Innovation `e_k = y_k − C x̂⁻_k` (ny,) of the last update; zeros before the first."""
     @property
     def gain(self) -> _Array:
-        """Gain `K_k` (nx, ny) of the last update; zeros before the first (`K∞` when steady)."""
+        """Gain `K_k` (nx+nd, ny) of the last update; zeros before the first (`K∞` when steady)."""
     @property
     def steps(self) -> int:
         """Updates since construction or `reset()`."""
@@ -1121,6 +1166,12 @@ class KalmanFilter:
     @property
     def r(self) -> _Array:
         """Measurement covariance `r` (ny, ny)."""
+    @property
+    def disturbance(self) -> Literal["input", "output"] | tuple[_Array, _Array] | None:
+        """The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies)."""
+    @property
+    def nd(self) -> int:
+        """Number of disturbances `nd` (0 without a disturbance model)."""
     @property
     def steady(self) -> bool:
         """Whether the gain is the fixed DARE gain `K∞`."""
@@ -1139,7 +1190,10 @@ class KalmanFilter:
         """
     @classmethod
     def _from_state(cls, state: Any) -> KalmanFilter:
-        """A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`."""
+        """A filter from a `__reduce__` payload; a foreign or corrupt one is a `ValueError`. A
+        payload without `"disturbance"`, `"qd"`, `"d0"` (written before disturbance models)
+        loads as a filter without one.
+        """
 
 def calibrate_phi(errors: ArrayLike) -> float:
     """The scale `φ = ny / mean_k(e_kᵀ e_k)` from nominal prediction errors.
@@ -1178,6 +1232,8 @@ def closed_loop(
     reference: ArrayLike,
     noise: ArrayLike | None = None,
     *,
+    estimator: KalmanFilter | None = None,
+    load: ArrayLike | None = None,
     noise_std: ArrayLike | None = None,
     seed: int | None = None,
     x0: ArrayLike | None = None,
@@ -1191,7 +1247,20 @@ def closed_loop(
 
         x_meas[k] = x[k] + noise[k]
         u[k]      = copy.step(x_meas[k], reference[k+1 : k+1+N])
-        x[k+1]    = plant step from x[k] under u[k] held over ts
+        x[k+1]    = plant step from x[k] under u[k] + load[k] held over ts
+
+    With an `estimator` (output feedback; a reset copy of it is driven, like the
+    controller's), the measurement is the outputs, with `C` the controller model's output
+    matrix and `u[−1] = 0`::
+
+        y_meas[k] = C x[k] + noise[k]
+        x_hat[k]  = kf.update(y_meas[k], u[k−1])
+        u[k]      = copy.step(x_hat[k], reference[k+1 : k+1+N],
+                              prediction_error=kf.innovation, d=kf.d)
+
+    (the innovation passed to a tuned controller only; `d=` only when the controller has a
+    disturbance model, and the filter must then have one of the same `nd`; a filter's `d̂` is
+    otherwise not used: the same loop as :func:`mpctune.loop.feedback_loop`).
 
     with `ts = controller.ts` and `N = controller.horizon`. The plant step is RK4 with
     `substeps` steps for a `MovingSlide`, the exact `A x + B u` for a `LinearModel`, and
@@ -1210,12 +1279,19 @@ def closed_loop(
     reference : array_like, shape (>= T+N, ny)
         `reference[k]` is the output reference at `t_k = k·ts`; rows after `T+N` are not
         read.
-    noise : array_like, shape (T, nx), optional
-        The measurement noise; its rows set the number of steps `T`. Or give `noise_std`
-        and `seed`.
-    noise_std : array_like, shape (T, nx), optional
+    noise : array_like, shape (T, nx) or (T, ny), optional
+        The measurement noise, of the state or, with an `estimator`, of the outputs; its rows
+        set the number of steps `T`. Or give `noise_std` and `seed`.
+    estimator : KalmanFilter, optional
+        Output feedback through a copy of this filter (its `nx`, `nu`, `ny` the
+        controller's, and its `nd` when the controller has a disturbance model), reset first;
+        `estimator` itself is untouched.
+    load : array_like, shape (T, nu), optional
+        Input disturbance added to `u[k]` at the plant (not seen by the controller or the
+        filter).
+    noise_std : array_like, shape (T, nx) or (T, ny), optional
         Standard deviation of Gaussian noise drawn with `seed` (ChaCha8; the same draws as
-        :func:`measurement_noise`).
+        :func:`measurement_noise`); `(T, ny)` with an `estimator`.
     seed : int, optional
         Seed of the noise drawn from `noise_std`.
     x0 : array_like, shape (nx,), optional
@@ -1226,22 +1302,29 @@ def closed_loop(
     Returns
     -------
     dict of ndarray
-        `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx), `"w"` (T, ny),
-        `"u"` (T, nu), `"qy"` (T, ny, ny) the `Qy` of each step, `"covariance"`
-        (T, ny, ny) `C̃` after each step (zeros untuned), `"prediction_error"` (T, ny).
+        `"t"` (T,), `"x"` (T+1, nx) true states, `"x_meas"` (T, nx) the state given to the
+        controller (with an estimator `x_hat`), `"w"` (T, ny), `"u"` (T, nu) the
+        controller's input (without the load), `"qy"` (T, ny, ny) the `Qy` of each step,
+        `"covariance"` (T, ny, ny) `C̃` after each step (zeros untuned),
+        `"prediction_error"` (T, ny) (with an estimator its innovation), `"y"` (T, ny) the
+        true outputs `C x[k]` (no noise), `"x_hat"` (T, nx) the state fed back (the
+        estimate, else `x_meas`), `"d_hat"` (T, nd) the disturbance the controller was given
+        (`nd` the controller's: 0 without a disturbance model, zeros without an estimator).
         :func:`mpctune.plots.plot_run` draws it.
 
     Raises
     ------
     ValueError
-        Naming the argument: shapes that do not fit the controller (a plant of other
-        sizes, a reference shorter than `T+N` rows), both or neither of `noise` and
-        `noise_std`, a missing `seed`; or a run that fails at step `k`, of the failure's
-        class (e.g. :class:`NumericalError`), its message prefixed by
-        `"controller: step k failed: "` or `"plant: step k failed: "`. Any other exception
-        of a Python model or plant propagates as it is (that context added as a note).
+        Naming the argument: shapes that do not fit the controller (a plant or an estimator
+        of other sizes or `nd`, a reference shorter than `T+N` rows, a load not `(T, nu)`), both or
+        neither of `noise` and `noise_std`, a missing `seed`; or a run that fails at step
+        `k`, of the failure's class (e.g. :class:`NumericalError`), its message prefixed by
+        `"controller: step k failed: "`, `"estimator: step k failed: "` or
+        `"plant: step k failed: "`. Any other exception of a Python model or plant
+        propagates as it is (that context added as a note).
     TypeError
-        `plant` of no kind above, or `controller` not a `Controller`.
+        `plant` of no kind above, `controller` not a `Controller`, `estimator` not a
+        `KalmanFilter`.
 
     Examples
     --------
@@ -1251,8 +1334,8 @@ def closed_loop(
     >>> ctrl = mt.Controller(robot, 10, 0.02, np.eye(3), 1e-8 * np.eye(4))
     >>> std = np.full((50, 6), 1e-4)
     >>> log = mt.closed_loop(robot, ctrl, np.zeros((60, 3)), noise_std=std, seed=0)  # T + N
-    >>> sorted(log), log["x"].shape, log["u"].shape, ctrl.steps
-    (['covariance', 'prediction_error', 'qy', 't', 'u', 'w', 'x', 'x_meas'], (51, 6), (50, 4), 0)
+    >>> sorted(log)[:5], log["x"].shape, log["u"].shape, log["d_hat"].shape, ctrl.steps
+    (['covariance', 'd_hat', 'prediction_error', 'qy', 't'], (51, 6), (50, 4), (50, 0), 0)
 
     A linear plant, stepped exactly:
 
@@ -1261,6 +1344,17 @@ def closed_loop(
     >>> log = mt.closed_loop(m, c, np.ones((60, 1)), np.zeros((50, 2)), x0=np.zeros(2))
     >>> round(float(log["x"][-1, 0]), 3)
     1.0
+
+    Output feedback on the position only, with an input load that the filter estimates and
+    the controller's disturbance model removes (offset-free):
+
+    >>> kf = mt.KalmanFilter(m, 0.1, 1e-6 * np.eye(2), [[1e-4]], disturbance="input", qd=[[1e-3]])
+    >>> c = mt.Controller(m, 10, 0.1, np.eye(1), 1e-2 * np.eye(1), disturbance="input")
+    >>> load = np.full((80, 1), 0.2)
+    >>> log = mt.closed_loop(m, c, np.ones((90, 1)), np.zeros((80, 1)), estimator=kf, load=load,
+    ...                      x0=np.zeros(2))
+    >>> log["x_hat"].shape, round(float(log["d_hat"][-1, 0]), 3), round(float(log["y"][-1, 0]), 3)
+    ((80, 2), 0.2, 1.0)
     """
 
 def closed_loop_many(
@@ -1270,6 +1364,8 @@ def closed_loop_many(
     noise_std: ArrayLike,
     seeds: list[int],
     *,
+    estimator: KalmanFilter | None = None,
+    load: ArrayLike | None = None,
     x0: ArrayLike | None = None,
     substeps: int | None = None,
     threads: int | None = None,
@@ -1283,10 +1379,12 @@ def closed_loop_many(
 
     Parameters
     ----------
-    plant, controller, reference, x0, substeps
-        As :func:`closed_loop`.
-    noise_std : array_like, shape (T, nx)
-        Noise standard deviation per step; its rows set `T`.
+    plant, controller, reference, x0, substeps, estimator, load
+        As :func:`closed_loop` (each run drives its own copies of `controller` and
+        `estimator`; the `load` is the same in every run).
+    noise_std : array_like, shape (T, nx) or (T, ny)
+        Noise standard deviation per step (of the outputs, `(T, ny)`, with an `estimator`);
+        its rows set `T`.
     seeds : list of int
         One run per seed.
     threads : int, optional

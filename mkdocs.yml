@@ -20,6 +20,7 @@ nav:
       - A nonlinear Python model: tutorials/nonlinear.md
       - "Choosing λ, φ and the initial dispersion": tutorials/tuning.md
       - Output feedback: tutorials/output-feedback.md
+      - An offset-free servo: tutorials/offset-free.md
       - Constraints: tutorials/constraints.md
       - Sweeps: tutorials/sweeps.md
       - The paper's experiment: tutorials/paper.md

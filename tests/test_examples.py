@@ -109,3 +109,26 @@ def test_robot_encoders_prints_its_table():
         untuned, tuned = rows[feedback, "untuned"], rows[feedback, "tuned"]
         assert tuned[0] <= 1.2 * untuned[0], out.stdout
         assert tuned[1] < untuned[1] and tuned[2] < untuned[2], out.stdout
+
+
+def test_offset_free_plants_removes_the_load_offset():
+    """``examples/offset_free_plants.py``: under the load step the plain model keeps an offset on
+    every output-feedback plant, the disturbance model (fixed level or tuned) next to none."""
+    out = _run("offset_free_plants.py")
+    assert out.returncode == 0, out.stderr
+    rows = {}
+    for line in out.stdout.splitlines()[1:]:
+        f = line.split()
+        split = 4 if f[2] == "d" else 3
+        rows[f[0], f[1], " ".join(f[2:split])] = [float(v) for v in f[split:]]
+    plants = {p for p, _, _ in rows}
+    assert {"dc-servo", "cart-pole", "quad-tank", "quad-tank-nmp"} <= plants, out.stdout
+    for p in plants:
+        plain = rows[p, "load", "plain"][3]
+        assert plain > 0.03, (p, plain)  # 0.036 (cart-pole) .. 0.11 of the RMS reference
+        for setting in ("d fixed", "d tuned"):
+            assert rows[p, "load", setting][3] < 1e-3 * plain, (
+                p,
+                setting,
+                rows[p, "load", setting],
+            )

@@ -155,7 +155,9 @@ class Plant:
             kw["u_max"] = self.u_max
         return kw
 
-    def controller(self, qy: float = 1.0, *, tuning=None, backend=None, model=None):
+    def controller(
+        self, qy: float = 1.0, *, tuning=None, backend=None, model=None, disturbance=None
+    ):
         """The plant's controller, ``Controller(model, N, ts, qy·I, qu·I, tuning=, limits)``.
 
         Parameters
@@ -168,6 +170,8 @@ class Plant:
             Core (default) or ``"reference"``.
         model : LinearModel, optional
             The model to use (default :meth:`model`).
+        disturbance : {None, "input", "output"} or (bd, cd), optional
+            The controller's disturbance model (DESIGN §2.11; default none).
 
         Returns
         -------
@@ -183,14 +187,20 @@ class Plant:
             qy * np.eye(ny),
             self.qu * np.eye(nu),
             tuning=tuning,
+            disturbance=disturbance,
             **self.controller_kwargs(),
         )
 
-    def estimator(self, backend=None, model=None):
+    def estimator(self, backend=None, model=None, disturbance=None):
         """The steady :class:`~mpctune.KalmanFilter` of an output-feedback plant, else ``None``.
 
         ``q = σ² B Bᵀ + 1e-9 σ² I`` (``σ`` = :attr:`process_std`, input noise), ``r`` the
-        nominal sensor noise variances, the DARE gain (``steady=True``).
+        nominal sensor noise variances, the DARE gain (``steady=True``). With a disturbance
+        model, ``d`` is a slow random walk whose steps have a tenth of the input noise's
+        standard deviation, ``qd = 0.01 σ² I`` (chosen on seeds 200..203 of
+        ``examples/offset_free_plants.py`` from factors 1, 0.1, 0.01, 1e-3, 1e-4: the only
+        one with both the median error and the input motion below the plain model's on
+        average, and the smallest worst case of those).
 
         Parameters
         ----------
@@ -198,6 +208,8 @@ class Plant:
             Core (default) or ``"reference"``.
         model : LinearModel, optional
             The model to use (default :meth:`model`).
+        disturbance : {None, "input", "output"} or (bd, cd), optional
+            The filter's disturbance model (DESIGN §2.11; default none).
 
         Returns
         -------
@@ -211,7 +223,14 @@ class Plant:
         var = self.process_std**2
         q = var * (b @ b.T) + 1e-9 * var * np.eye(b.shape[0])
         r = np.diag(np.square(self.noise))
-        return be.KalmanFilter(model, self.ts, q, r, steady=True)
+        if disturbance is None:
+            return be.KalmanFilter(model, self.ts, q, r, steady=True)
+        nd = {"input": b.shape[1], "output": r.shape[0]}.get(disturbance)
+        if nd is None:
+            nd = np.shape(disturbance[0])[1]
+        return be.KalmanFilter(
+            model, self.ts, q, r, steady=True, disturbance=disturbance, qd=0.01 * var * np.eye(nd)
+        )
 
 
 @dataclass(frozen=True)

@@ -473,6 +473,7 @@ fn disturbance_matrices<M: Model>(
 /// `A_ξ = [A_k Bd; 0 I]` ((nx + nd)², with `Bd = B_k` when `input`, else `bd`) and
 /// `B_ξ = [B_k; 0]` ((nx + nd) × nu), column-major; with `nd = 0` plain copies of `A_k`, `B_k`.
 #[allow(clippy::too_many_arguments)]
+#[inline(never)]
 fn augment(
     nx: usize,
     nu: usize,
@@ -711,43 +712,55 @@ impl<M: Model> KalmanFilter<M> {
         let ws = &mut self.ws;
         let st = &self.state;
         if st.steps > 0 {
+            // (A_k, B_k): straight into (A_ξ, B_ξ) without a disturbance model (nd = 0, the
+            // plain filter's path), else into their own buffers first.
+            let (ak, bk) = if nd == 0 {
+                (&mut ws.a, &mut ws.b)
+            } else {
+                (&mut ws.ak, &mut ws.bk)
+            };
             match ab {
                 Some((a, b)) => {
                     for j in 0..nx {
                         for i in 0..nx {
-                            ws.ak[j * nx + i] = a[(i, j)];
+                            ak[j * nx + i] = a[(i, j)];
                         }
                     }
                     for j in 0..nu {
                         for i in 0..nx {
-                            ws.bk[j * nx + i] = b[(i, j)];
+                            bk[j * nx + i] = b[(i, j)];
                         }
                     }
                 }
                 None => {
-                    let a = faer::MatMut::from_column_major_slice_mut(&mut ws.ak, nx, nx);
-                    let b = faer::MatMut::from_column_major_slice_mut(&mut ws.bk, nx, nu);
+                    let a = faer::MatMut::from_column_major_slice_mut(ak, nx, nx);
+                    let b = faer::MatMut::from_column_major_slice_mut(bk, nx, nu);
                     self.model.discretize(&st.x, self.cfg.ts, a, b)?;
-                    check_finite("a", &ws.ak)?;
-                    check_finite("b", &ws.bk)?;
+                    check_finite("a", ak)?;
+                    check_finite("b", bk)?;
                 }
             }
-            // A_ξ = [A Bd; 0 I], B_ξ = [B; 0], ξ̂ = (x̂, d̂)
-            augment(
-                nx,
-                nu,
-                nd,
-                &ws.ak,
-                &ws.bk,
-                self.input_bd,
-                &self.bd,
-                &mut ws.a,
-                &mut ws.b,
-            );
-            ws.xi[..nx].copy_from_slice(&st.x);
-            ws.xi[nx..].copy_from_slice(&st.d);
+            let xi: &[f64] = if nd == 0 {
+                &st.x
+            } else {
+                // A_ξ = [A Bd; 0 I], B_ξ = [B; 0], ξ̂ = (x̂, d̂)
+                augment(
+                    nx,
+                    nu,
+                    nd,
+                    &ws.ak,
+                    &ws.bk,
+                    self.input_bd,
+                    &self.bd,
+                    &mut ws.a,
+                    &mut ws.b,
+                );
+                ws.xi[..nx].copy_from_slice(&st.x);
+                ws.xi[nx..].copy_from_slice(&st.d);
+                &ws.xi
+            };
             // x̂⁻ = A x̂ + B u, P⁻ = A P Aᵀ + Q
-            gemm(n, 1, n, 1.0, &ws.a, false, &ws.xi, false, 0.0, &mut ws.xp);
+            gemm(n, 1, n, 1.0, &ws.a, false, xi, false, 0.0, &mut ws.xp);
             gemm(n, 1, nu, 1.0, &ws.b, false, u_prev, false, 1.0, &mut ws.xp);
             gemm(n, n, n, 1.0, &ws.a, false, &st.p, false, 0.0, &mut ws.t1);
             ws.pp.copy_from_slice(&self.q);
@@ -845,8 +858,12 @@ impl<M: Model> KalmanFilter<M> {
             return Err(crate::error::numerical("Kalman filter", OVERFLOW));
         }
         let st = &mut self.state;
-        st.x.copy_from_slice(&ws.xn[..nx]);
-        st.d.copy_from_slice(&ws.xn[nx..]);
+        if nd == 0 {
+            std::mem::swap(&mut st.x, &mut ws.xn);
+        } else {
+            st.x.copy_from_slice(&ws.xn[..nx]);
+            st.d.copy_from_slice(&ws.xn[nx..]);
+        }
         std::mem::swap(&mut st.p, &mut ws.pn);
         st.innovation.copy_from_slice(&ws.e);
         st.gain.copy_from_slice(&ws.k);

@@ -641,12 +641,14 @@ impl PyController {
     fn targets(&self) -> bool {
         self.inner.targets()
     }
-    /// The state target `x_s` of the last step (nx,); zeros before the first and without targets.
+    /// The state target `x_s` of the last step (nx,); zeros before the first step and
+    /// without targets.
     #[getter]
     fn x_target<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.x_target())
     }
-    /// The input target `u_s` of the last step (nu,); zeros before the first and without targets.
+    /// The input target `u_s` of the last step (nu,); zeros before the first step and
+    /// without targets.
     #[getter]
     fn u_target<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.u_target())

@@ -910,10 +910,14 @@ class Controller:
         """Whether each step computes steady-state targets `(x_s, u_s)`."""
     @property
     def x_target(self) -> _Array:
-        """The state target `x_s` of the last step (nx,); zeros before the first and without targets."""
+        """The state target `x_s` of the last step (nx,); zeros before the first step and
+        without targets.
+        """
     @property
     def u_target(self) -> _Array:
-        """The input target `u_s` of the last step (nu,); zeros before the first and without targets."""
+        """The input target `u_s` of the last step (nu,); zeros before the first step and
+        without targets.
+        """
     @property
     def on_invalid(self) -> Literal["raise", "hold"]:
         """`"raise"` or `"hold"`."""

@@ -116,3 +116,28 @@ def test_core_and_twin_follow_the_same_trajectory(case):
     for key in ("y", "u", "d_hat", "x_hat"):
         scale = 1 + np.abs(lb[key]).max()
         assert np.abs(la[key] - lb[key]).max() <= 1e-9 * scale, key
+
+
+def test_the_robot_with_a_force_disturbance():
+    """The robot (4 drives, 3 outputs): ``"input"`` has nd = 4 > ny = 3 and the filter refuses it;
+    a generalised acceleration on the three degrees of freedom, ``bd = [0; Ts I]``, is observable
+    from the pose and removes a constant drive-force load's offset (the core's loop, in Rust)."""
+    robot, ts, n, t_len = mt.MovingSlide(), 0.02, 10, 400
+    _, b = robot.linearize(np.zeros(6), ts)
+    q, r = 1e-2 * (b @ b.T) + 1e-12 * np.eye(6), 1e-10 * np.eye(3)
+    with pytest.raises(ValueError, match="disturbance"):
+        mt.KalmanFilter(robot, ts, q, r, disturbance="input", qd=np.eye(4))
+    dist = (np.vstack([np.zeros((3, 3)), ts * np.eye(3)]), np.zeros((3, 3)))
+    w = np.tile([0.01, -0.01, 0.02], (t_len + n + 1, 1))
+    load = np.zeros((t_len, 4))
+    load[t_len // 3 :] = [20.0, -10.0, 15.0, 5.0]  # N
+    noise = np.random.default_rng(0).normal(0, 1e-5, (t_len, 3))
+    offsets = {}
+    for name, d in (("plain", None), ("force", dist)):
+        kw = {"disturbance": d, "qd": 1e-2 * np.eye(3)} if d else {}
+        kf = mt.KalmanFilter(robot, ts, q, r, **kw)
+        ctrl = mt.Controller(robot, n, ts, np.eye(3), 1e-8 * np.eye(4), disturbance=d)
+        log = mt.closed_loop(robot, ctrl, w, noise, estimator=kf, load=load)
+        offsets[name] = np.abs((log["y"][-50:] - w[t_len - 50 : t_len]).mean(axis=0)).max()
+    assert offsets["plain"] > 3e-3, offsets  # 5.8 mm
+    assert offsets["force"] < 1e-5, offsets  # 1.2 µm: the sensor noise's (10 µm) average

@@ -205,10 +205,11 @@ def test_first_input_matches_the_stacked_least_squares(solver, form):
     assert np.allclose(ctrl.prediction, np.array(yhat), rtol=1e-8, atol=1e-9)
 
 
+@pytest.mark.parametrize("qu_scale", [1e-3, 0.0])
 @pytest.mark.parametrize("solver", ["qr", "riccati"])
-def test_first_input_under_a_box_matches_osqp(solver):
+def test_first_input_under_a_box_matches_osqp(solver, qu_scale):
     p, a, b, c = servo()
-    n, qy, qu = 15, np.eye(1), 1e-3 * np.eye(1)
+    n, qy, qu = 15, np.eye(1), qu_scale * np.eye(1)
     qdu = 1e-2 * np.eye(1)
     ctrl = mt.Controller(
         mt.LinearModel(a, b, c),

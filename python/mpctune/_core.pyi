@@ -19,6 +19,7 @@ __all__ = [
     "DEFAULT_POWER_EXPONENT",
     "DEFAULT_SUBSTEPS",
     "DISPERSION_FLOOR",
+    "DISTURBANCE_RANK_TOL",
     "FORMAT_VERSION",
     "MAX_EXPONENT",
     "MAX_LENGTH",
@@ -69,6 +70,8 @@ MAX_QP_ITER_PER_VARIABLE: int
 SYMMETRY_TOL: float
 #: Rank cut of the steady-state targets' pseudo-inverses, times the largest singular value.
 TARGET_RANK_TOL: float
+#: Rank cut of the Kalman filter's observability check of a disturbance model, times σ_max.
+DISTURBANCE_RANK_TOL: float
 #: Most ``f64`` workspace elements a controller allocates; a longer horizon is refused.
 MAX_WORKSPACE_ELEMENTS: int
 #: Largest ``nx`` or ``nu`` of a Python model.

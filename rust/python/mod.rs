@@ -63,6 +63,10 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("SYMMETRY_TOL", crate::mpc::estimate::SYMMETRY_TOL)?;
     m.add("TARGET_RANK_TOL", crate::mpc::targets::TARGET_RANK_TOL)?;
+    m.add(
+        "DISTURBANCE_RANK_TOL",
+        crate::mpc::estimate::DISTURBANCE_RANK_TOL,
+    )?;
     let [x, y, psi] = crate::robot::params::WORKSPACE;
     m.add("WORKSPACE", (x, y, psi))?;
     m.add("REACH_MARGIN", crate::robot::params::REACH_MARGIN)?;

@@ -49,7 +49,7 @@ from mpctune._core import (
 
 from ._validate import MpctuneError, NumericalError, ShapeError
 from .controller import TARGET_RANK_TOL, Controller, steady_state_target
-from .estimate import KalmanFilter
+from .estimate import DISTURBANCE_RANK_TOL, KalmanFilter
 from .model import LinearModel
 from .predict import prediction_matrices, terminal_matrices
 from .robot import MovingSlide
@@ -62,6 +62,7 @@ __all__ = [
     "DEFAULT_POWER_EXPONENT",
     "DEFAULT_SUBSTEPS",
     "DISPERSION_FLOOR",
+    "DISTURBANCE_RANK_TOL",
     "FORMAT_VERSION",
     "MAX_EXPONENT",
     "MAX_LENGTH",

@@ -85,8 +85,8 @@ _PARAMS = (
 #: the core's ``MAX_QP_ITER_PER_VARIABLE``.
 MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
 #: The steady-state target's pseudo-inverses cut singular values ``<= TARGET_RANK_TOL · σ_max``
-#: (DESIGN §2.11; the core's ``TARGET_RANK_TOL`` once it has one).
-TARGET_RANK_TOL = getattr(_core, "TARGET_RANK_TOL", 1e-10)
+#: (DESIGN §2.11; the core's constant).
+TARGET_RANK_TOL = _core.TARGET_RANK_TOL
 #: The disturbance models by name (DESIGN §2.11): ``"input"`` (``Bd = B_k``, ``Cd = 0``) and
 #: ``"output"`` (``Bd = 0``, ``Cd = I``).
 DISTURBANCES = ("input", "output")

@@ -45,7 +45,7 @@ __all__ = ["DISTURBANCE_RANK_TOL", "SYMMETRY_TOL", "KalmanFilter", "check_covari
 SYMMETRY_TOL = _core.SYMMETRY_TOL
 #: The observability test of a disturbance model, ``rank [A − I, Bd; C, Cd] = nx + nd``, counts
 #: the singular values above this times the largest (DESIGN §2.11).
-DISTURBANCE_RANK_TOL = getattr(_core, "TARGET_RANK_TOL", 1e-10)
+DISTURBANCE_RANK_TOL = _core.DISTURBANCE_RANK_TOL
 _FORMAT = "mpctune.reference.KalmanFilter"
 _OVERFLOW = "numerical failure: the filter's estimate or covariance overflowed"
 

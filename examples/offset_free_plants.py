@@ -13,7 +13,7 @@ Medians over seeds 300..307 (none of the set-up's, nor of the choice of ``qd``) 
 error, the RMS ``Δu`` and, under ``load``, the load's steady offset (the mean over the last 10 %
 of the run of ``y`` minus ``y`` of the same run without the load, relative to the RMS
 reference) and the RMS error over the 20 % of the run after the load step (how fast it is
-rejected). ``python examples/offset_free_plants.py`` (about a minute).
+rejected). ``python examples/offset_free_plants.py`` (about 25 s).
 """
 
 from __future__ import annotations

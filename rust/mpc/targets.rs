@@ -6,6 +6,7 @@
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result};
+use crate::linalg::kernels::mat_vec;
 use crate::mpc::model::{check_finite_mat, check_shape};
 
 /// Rank cut of the targets' pseudo-inverses: singular values `≤ TARGET_RANK_TOL · σ_max` count
@@ -81,15 +82,10 @@ impl Disturbance {
 
     /// `out += Bd d` with `b` the step's `B_k` (for [`Disturbance::Input`]).
     pub fn add_bd(&self, b: MatRef<'_, f64>, d: &[f64], out: &mut [f64]) {
-        let m = match self {
-            Disturbance::Input => b,
-            Disturbance::Output => return,
-            Disturbance::Matrices { bd, .. } => bd.as_ref(),
-        };
-        for (j, &dj) in d.iter().enumerate() {
-            for (i, o) in out.iter_mut().enumerate() {
-                *o += m[(i, j)] * dj;
-            }
+        match self {
+            Disturbance::Input => mat_vec(b, d, out, true),
+            Disturbance::Output => {}
+            Disturbance::Matrices { bd, .. } => mat_vec(bd.as_ref(), d, out, true),
         }
     }
 
@@ -102,13 +98,7 @@ impl Disturbance {
                     *o += dj;
                 }
             }
-            Disturbance::Matrices { cd, .. } => {
-                for (j, &dj) in d.iter().enumerate() {
-                    for (i, o) in out.iter_mut().enumerate() {
-                        *o += cd[(i, j)] * dj;
-                    }
-                }
-            }
+            Disturbance::Matrices { cd, .. } => mat_vec(cd.as_ref(), d, out, true),
         }
     }
 }
@@ -240,7 +230,7 @@ impl TargetWorkspace {
                 self.cx[i] -= c[(i, jx)] * zj;
             }
         }
-        mul_into(sy0, &self.cx, &mut self.g);
+        mat_vec(sy0, &self.cx, &mut self.g, false);
         xs.copy_from_slice(&self.zp[..nx]);
         us.copy_from_slice(&self.zp[nx..]);
         if k == 0 {
@@ -255,7 +245,7 @@ impl TargetWorkspace {
                     self.cx[i] += c[(i, jx)] * z;
                 }
             }
-            mul_into(sy0, &self.cx, &mut self.f[col * ny..(col + 1) * ny]);
+            mat_vec(sy0, &self.cx, &mut self.f[col * ny..(col + 1) * ny], false);
         }
         let (f, v2, s2, th) = (
             &mut self.f[..ny * k],
@@ -273,16 +263,6 @@ impl TargetWorkspace {
             for (i, &z) in nz[nx..].iter().enumerate() {
                 us[i] += t * z;
             }
-        }
-    }
-}
-
-/// `out = M z` for a small dense `M`.
-fn mul_into(m: MatRef<'_, f64>, z: &[f64], out: &mut [f64]) {
-    out.fill(0.0);
-    for (j, &zj) in z.iter().enumerate() {
-        for (i, o) in out.iter_mut().enumerate() {
-            *o += m[(i, j)] * zj;
         }
     }
 }

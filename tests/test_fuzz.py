@@ -973,6 +973,24 @@ _DRAW_TEST = textwrap.dedent(
 )
 
 
+def _draws_of_a_fresh_pytest(tmp_path, out, **env_extra):
+    """Run pytest on ``tmp_path`` in a fresh process (this repository's conftest, no
+    MPCTUNE_EXPLORE), its test writing its draws to ``out``; returns them."""
+    env = {k: v for k, v in os.environ.items() if k not in ("MPCTUNE_EXPLORE",)}
+    env.update(DRAWS_FILE=str(out), **env_extra)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out.read_text(encoding="utf-8")
+
+
 def test_property_tests_draw_the_same_examples_on_every_run(tmp_path):
     """Issue 9: the README's ``python -m pytest`` is deterministic by default. Two fresh pytest
     processes with this repository's conftest (and no MPCTUNE_EXPLORE) draw the same examples."""
@@ -981,22 +999,7 @@ def test_property_tests_draw_the_same_examples_on_every_run(tmp_path):
 
     shutil.copy(pathlib.Path(__file__).with_name("conftest.py"), tmp_path / "conftest.py")
     (tmp_path / "test_draw.py").write_text(_DRAW_TEST, encoding="utf-8")
-    draws = []
-    for run in range(2):
-        out = tmp_path / f"draws{run}.txt"
-        env = {k: v for k, v in os.environ.items() if k not in ("MPCTUNE_EXPLORE",)}
-        env["DRAWS_FILE"] = str(out)
-        proc = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
-            cwd=tmp_path,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=False,
-        )
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        draws.append(out.read_text(encoding="utf-8"))
+    draws = [_draws_of_a_fresh_pytest(tmp_path, tmp_path / f"draws{run}.txt") for run in range(2)]
     assert len(draws[0].splitlines()) >= 50
     assert draws[0] == draws[1]
 
@@ -1031,21 +1034,9 @@ def test_draws_do_not_depend_on_the_local_modules_imported(tmp_path):
     (tmp_path / "test_pool.py").write_text(_POOL_TEST, encoding="utf-8")
     literals = ", ".join(f"{123_457 + 7919 * k}, {0.5 + k / 1e4!r}" for k in range(100))
     (tmp_path / "pool.py").write_text(f"LITERALS = [{literals}]\n", encoding="utf-8")
-    draws = []
-    for run, pool in enumerate(("", "1")):
-        out = tmp_path / f"draws{run}.txt"
-        env = {k: v for k, v in os.environ.items() if k not in ("MPCTUNE_EXPLORE",)}
-        env.update(DRAWS_FILE=str(out), IMPORT_POOL=pool)
-        proc = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(tmp_path)],
-            cwd=tmp_path,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=120,
-            check=False,
-        )
-        assert proc.returncode == 0, proc.stdout + proc.stderr
-        draws.append(out.read_text(encoding="utf-8"))
+    draws = [
+        _draws_of_a_fresh_pytest(tmp_path, tmp_path / f"draws{run}.txt", IMPORT_POOL=pool)
+        for run, pool in enumerate(("", "1"))
+    ]
     assert len(draws[0].splitlines()) >= 100
     assert draws[0] == draws[1], "the draws changed when a local module was imported"

@@ -1376,7 +1376,7 @@ impl Workspace {
         }
         mat_vec(c, &self.xs, &mut self.ys, false);
         if let Some(dist) = dist {
-            dist.add_cd(d, &mut self.ys);
+            dist.add_cd(1.0, d, &mut self.ys);
         }
         for wi in self.w.chunks_exact_mut(ny) {
             for (w, y) in wi.iter_mut().zip(&self.ys) {
@@ -1449,18 +1449,12 @@ impl Workspace {
             // e = C (x − A x₋ − B u₋ − Bd d₋) + Cd (d − d₋).
             mat_vec(st.a_prev.as_ref(), &st.x_prev, &mut self.xb, false);
             mat_vec(st.b_prev.as_ref(), u_prev, &mut self.xb, true);
-            dist.add_bd(st.b_prev.as_ref(), &st.d_prev, &mut self.xb);
+            dist.add_bd(1.0, st.b_prev.as_ref(), &st.d_prev, &mut self.xb);
             self.xa.copy_from_slice(x);
             axpy(-1.0, &self.xb, &mut self.xa);
             mat_vec(c, &self.xa, &mut self.e, false);
-            dist.add_cd(d, &mut self.e);
-            for v in self.e.iter_mut() {
-                *v = -*v;
-            }
-            dist.add_cd(&st.d_prev, &mut self.e);
-            for v in self.e.iter_mut() {
-                *v = -*v;
-            }
+            dist.add_cd(1.0, d, &mut self.e);
+            dist.add_cd(-1.0, &st.d_prev, &mut self.e);
         } else if st.has_prev && rows_stride(nx, self.e.len()) == PAD {
             // The arithmetic of the general branch below, on the padded copies.
             let (a, b) = ab_prev.split_at(PAD * nx);

@@ -6,7 +6,7 @@
 use faer::{Mat, MatRef};
 
 use crate::error::{Error, Result};
-use crate::linalg::kernels::mat_vec;
+use crate::linalg::kernels::{axpy, mat_vec};
 use crate::mpc::model::{check_finite_mat, check_shape};
 
 /// Rank cut of the targets' pseudo-inverses: singular values `≤ TARGET_RANK_TOL · σ_max` count
@@ -80,26 +80,30 @@ impl Disturbance {
         Ok(())
     }
 
-    /// `out += Bd d` with `b` the step's `B_k` (for [`Disturbance::Input`]).
-    pub fn add_bd(&self, b: MatRef<'_, f64>, d: &[f64], out: &mut [f64]) {
+    /// `out += α Bd d` with `b` the step's `B_k` (for [`Disturbance::Input`]).
+    pub fn add_bd(&self, alpha: f64, b: MatRef<'_, f64>, d: &[f64], out: &mut [f64]) {
         match self {
-            Disturbance::Input => mat_vec(b, d, out, true),
+            Disturbance::Input => acc(alpha, b, d, out),
             Disturbance::Output => {}
-            Disturbance::Matrices { bd, .. } => mat_vec(bd.as_ref(), d, out, true),
+            Disturbance::Matrices { bd, .. } => acc(alpha, bd.as_ref(), d, out),
         }
     }
 
-    /// `out += Cd d`.
-    pub fn add_cd(&self, d: &[f64], out: &mut [f64]) {
+    /// `out += α Cd d`.
+    pub fn add_cd(&self, alpha: f64, d: &[f64], out: &mut [f64]) {
         match self {
             Disturbance::Input => {}
-            Disturbance::Output => {
-                for (o, &dj) in out.iter_mut().zip(d) {
-                    *o += dj;
-                }
-            }
-            Disturbance::Matrices { cd, .. } => mat_vec(cd.as_ref(), d, out, true),
+            Disturbance::Output => axpy(alpha, d, out),
+            Disturbance::Matrices { cd, .. } => acc(alpha, cd.as_ref(), d, out),
         }
+    }
+}
+
+/// `y += α M x` for a column-major `M`: [`mat_vec`]'s order, one [`axpy`] per column.
+fn acc(alpha: f64, m: MatRef<'_, f64>, x: &[f64], y: &mut [f64]) {
+    let m = m.try_as_col_major().expect("acc: M must be column-major");
+    for (j, &xj) in x.iter().enumerate() {
+        axpy(alpha * xj, m.col(j).as_slice(), y);
     }
 }
 
@@ -189,10 +193,7 @@ impl TargetWorkspace {
         }
         self.b.fill(0.0);
         if let Some(dist) = dist {
-            dist.add_bd(b, d, &mut self.b);
-        }
-        for v in self.b.iter_mut() {
-            *v = -*v;
+            dist.add_bd(-1.0, b, d, &mut self.b);
         }
         jacobi_svd(nx, n, &mut self.e, &mut self.v, &mut self.sigma);
         pinv_solve(
@@ -216,20 +217,9 @@ impl TargetWorkspace {
         // g = Sy₀ (w̄ − Cd d − C x_p)
         self.cx.copy_from_slice(wbar);
         if let Some(dist) = dist {
-            for v in self.cx.iter_mut() {
-                *v = -*v;
-            }
-            dist.add_cd(d, &mut self.cx);
-            for v in self.cx.iter_mut() {
-                *v = -*v;
-            }
+            dist.add_cd(-1.0, d, &mut self.cx);
         }
-        for jx in 0..nx {
-            let zj = self.zp[jx];
-            for i in 0..ny {
-                self.cx[i] -= c[(i, jx)] * zj;
-            }
-        }
+        acc(-1.0, c, &self.zp[..nx], &mut self.cx);
         mat_vec(sy0, &self.cx, &mut self.g, false);
         xs.copy_from_slice(&self.zp[..nx]);
         us.copy_from_slice(&self.zp[nx..]);
@@ -238,13 +228,7 @@ impl TargetWorkspace {
         }
         // F = Sy₀ C Nz[..nx], column by column.
         for col in 0..k {
-            let nz = &self.null[col * n..col * n + nx];
-            self.cx.fill(0.0);
-            for (jx, &z) in nz.iter().enumerate() {
-                for i in 0..ny {
-                    self.cx[i] += c[(i, jx)] * z;
-                }
-            }
+            mat_vec(c, &self.null[col * n..col * n + nx], &mut self.cx, false);
             mat_vec(sy0, &self.cx, &mut self.f[col * ny..(col + 1) * ny], false);
         }
         let (f, v2, s2, th) = (

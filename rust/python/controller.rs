@@ -8,8 +8,8 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
 
 use super::convert::{
-    as_f64, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat, read_vec,
-    to_py, with_c_f64, MpctuneError, ShapeError,
+    as_f64, flat_of, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat,
+    read_vec, to_py, with_c_f64, MpctuneError, ShapeError,
 };
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
@@ -869,19 +869,6 @@ fn busy(what: &str) -> PyErr {
          model released the GIL); a Controller is not thread-safe: give each thread its own \
          (copy.deepcopy) or guard it with a lock"
     ))
-}
-
-/// A 1-D float array as a `Vec`.
-fn flat_of(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
-    let arr = as_f64(obj, name)?;
-    let v = arr.as_array();
-    if v.ndim() != 1 {
-        return Err(ShapeError::new_err(format!(
-            "{name}: expected a 1-D array but found {}",
-            fmt_shape(v.shape())
-        )));
-    }
-    Ok(v.iter().copied().collect())
 }
 
 impl PyController {

@@ -189,6 +189,20 @@ pub(crate) fn read_vec(obj: &Bound<'_, PyAny>, name: &str, out: &mut [f64]) -> P
     Ok(())
 }
 
+/// A 1-D float array as a `Vec` of any length (the core checks it), a `ShapeError` naming
+/// `name` otherwise.
+pub(crate) fn flat_of(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
+    let arr = as_f64(obj, name)?;
+    let v = arr.as_array();
+    if v.ndim() != 1 {
+        return Err(ShapeError::new_err(format!(
+            "{name}: expected a 1-D array but found {}",
+            fmt_shape(v.shape())
+        )));
+    }
+    Ok(v.iter().copied().collect())
+}
+
 /// A `(n,)` array as a `Vec`.
 pub(crate) fn vec_of(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
     let mut v = vec![0.0; n];

@@ -9,8 +9,8 @@ use pyo3::types::{PyDict, PyType};
 
 use super::controller::{disturbance_of, disturbance_to_py};
 use super::convert::{
-    as_f64, fmt_shape, int_arg, mat_any, mat_to_py, read_mat, read_vec, to_py, MpctuneError,
-    ShapeError,
+    as_f64, flat_of, fmt_shape, int_arg, mat_any, mat_to_py, read_mat, read_vec, to_py,
+    MpctuneError, ShapeError,
 };
 use super::model::{any_model_of, real_arg};
 use super::pickle::{corrupt, field, open, payload, restoring};
@@ -179,7 +179,7 @@ impl PyKalmanFilter {
             steady,
             disturbance: disturbance_of(disturbance)?,
             qd: given(qd).map(|p| mat_any(p, "qd")).transpose()?,
-            d0: given(d0).map(|v| vec_1d(v, "d0")).transpose()?,
+            d0: given(d0).map(|v| flat_of(v, "d0")).transpose()?,
         };
         let ny = m.ny();
         let inner = KalmanFilter::new(m, cfg).map_err(to_py)?;
@@ -456,20 +456,6 @@ fn vec_any(obj: &Bound<'_, PyAny>, name: &str, n: usize) -> PyResult<Vec<f64>> {
     if v.shape() != [n] {
         return Err(ShapeError::new_err(format!(
             "{name}: expected ({n},) but found {}",
-            fmt_shape(v.shape())
-        )));
-    }
-    Ok(v.iter().copied().collect())
-}
-
-/// A 1-D array as a `Vec` (its length is checked by the core), a `ShapeError` naming `name`
-/// otherwise.
-fn vec_1d(obj: &Bound<'_, PyAny>, name: &str) -> PyResult<Vec<f64>> {
-    let arr = as_f64(obj, name)?;
-    let v = arr.as_array();
-    if v.ndim() != 1 {
-        return Err(ShapeError::new_err(format!(
-            "{name}: expected a 1-D array but found {}",
             fmt_shape(v.shape())
         )));
     }

@@ -157,6 +157,8 @@ struct Mode {
     u_prev: bool,
     /// Pass `(A_k, B_k)` (computed before the window) instead of letting the model discretise.
     given_model: bool,
+    /// The disturbance `d` passed every step (a controller with a disturbance model).
+    d: Option<&'static [f64]>,
 }
 
 /// `(A_k, B_k)` of every step of the run, as faer matrices (allocated outside any window).
@@ -192,7 +194,7 @@ fn replay(
         let model = mode
             .given_model
             .then(|| (ab[k].0.as_ref(), ab[k].1.as_ref()));
-        match ctrl.step(black_box(x), black_box(w), model, up) {
+        match ctrl.step_with_error(black_box(x), black_box(w), model, up, None, mode.d) {
             Ok(u) => sum += u.iter().sum::<f64>(),
             // The test only needs to know the step failed; formatting the error would allocate.
             Err(_) => return f64::NAN,
@@ -239,14 +241,17 @@ fn assert_steps_allocate_nothing(solver: Solver, limits: bool, mode: Mode) {
 const PLAIN: Mode = Mode {
     u_prev: false,
     given_model: false,
+    d: None,
 };
 const WITH_U_PREV: Mode = Mode {
     u_prev: true,
     given_model: false,
+    d: None,
 };
 const GIVEN_MODEL: Mode = Mode {
     u_prev: true,
     given_model: true,
+    d: None,
 };
 
 // ------------------------------------------------------------------ the tests
@@ -434,35 +439,18 @@ fn riccati_exactly_constrained_steps_allocate_nothing() {
 /// variables allocate nothing either, on both solvers.
 fn assert_offset_free_steps_allocate_nothing(solver: Solver) {
     let run = paper_run();
-    let mut cfg = exact_controller(solver, run).config().clone();
+    let exact = exact_controller(solver, run);
+    let mut cfg = exact.config().clone();
     cfg.disturbance = Some(mpctune::mpc::targets::Disturbance::Input);
-    let mut ctrl = Controller::new(
-        paper::controller(HORIZON, solver, Some(run.phi), false)
-            .model()
-            .clone(),
-        cfg,
-    )
-    .unwrap();
-    let d = [2.0, -1.0, 0.5, 1.5];
-    let body = |ctrl: &mut Controller<AnyModel>, first: usize, n: usize| {
-        let mut sum = 0.0;
-        for i in first..first + n {
-            let k = i % steps();
-            let x = &run.x_meas[k * 6..(k + 1) * 6];
-            let w = &run.reference[(k + 1) * 3..(k + 1 + HORIZON) * 3];
-            let up = (k > 0).then(|| &run.u[(k - 1) * 4..k * 4]);
-            match ctrl.step_with_error(black_box(x), black_box(w), None, up, None, Some(&d)) {
-                Ok(u) => sum += u.iter().sum::<f64>(),
-                Err(_) => return f64::NAN,
-            }
-        }
-        sum
+    let mut ctrl = Controller::new(exact.model().clone(), cfg).unwrap();
+    const WITH_D: Mode = Mode {
+        u_prev: true,
+        given_model: false,
+        d: Some(&[2.0, -1.0, 0.5, 1.5]),
     };
-    assert!(
-        body(&mut ctrl, 0, WARM_UP).is_finite(),
-        "warm-up step failed"
-    );
-    let (sum, counts) = count(|| body(&mut ctrl, WARM_UP, steps()));
+    let warm = replay(&mut ctrl, run, &[], WITH_D, 0, WARM_UP);
+    assert!(warm.is_finite(), "warm-up step failed");
+    let (sum, counts) = count(|| replay(&mut ctrl, run, &[], WITH_D, WARM_UP, steps()));
     assert!(sum.is_finite(), "a counted step failed ({solver:?})");
     assert_eq!(
         counts,

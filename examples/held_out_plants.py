@@ -33,7 +33,16 @@ extra = [
         u_min=-1000.0, u_max=1000.0, load=(50.0,), kind=("stable", "SISO", "slow", "limits"),
     ),
 ]  # fmt: skip
-for p in extra:
-    plants.PLANTS[p.name] = p
-rows, setups = study.run_study([p.name for p in extra], seeds=range(300, 308), workers=0)
-print(study.format_report(study.analyse(rows), setups, list(range(300, 308))))
+
+
+def register():
+    """Add the two plants to :data:`mpctune.plants.PLANTS` (for this process); their names."""
+    for p in extra:
+        plants.PLANTS[p.name] = p
+    return [p.name for p in extra]
+
+
+if __name__ == "__main__":
+    names = register()
+    rows, setups = study.run_study(names, seeds=range(300, 308), workers=0)
+    print(study.format_report(study.analyse(rows), setups, list(range(300, 308))))

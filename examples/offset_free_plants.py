@@ -1,8 +1,10 @@
 """Offset-free tracking on the plant suite: a disturbance model against the plain model.
 
 On every output-feedback plant of :mod:`mpctune.plants` (a Kalman filter from the measured
-outputs), under the scenario kinds where the model is wrong on average (``load``: an input step
-from 40 % of the run; ``model-error``: the plant's ``B`` ×1.3) and ``calm`` (where it is not):
+outputs) and the CTMS motor speed of ``held_out_plants.py`` (held out: seen by no choice,
+``qd`` included), under the scenario kinds where the model is wrong on average (``load``: an
+input step from 40 % of the run; ``model-error``: the plant's ``B`` ×1.3) and ``calm`` (where
+it is not):
 
 * ``plain``: today's controller and filter, the recommended set-up and tuning;
 * ``d fixed``: an input disturbance model in the controller and the filter, at the level
@@ -72,6 +74,11 @@ def measure(p, kind, q0, dist, tuned):
 
 
 def main():
+    # The suite's output-feedback plants, then the held-out CTMS motor speed of
+    # examples/held_out_plants.py, which no choice (level rule, law, qd) ever saw.
+    from held_out_plants import register
+
+    register()
     names = [n for n in plants.names() if plants.get(n).feedback == "output"]
     print(f"{'plant':15} {'kind':12} {'setting':8} {'q0':>9} {'RMS e':>10} {'RMS du':>10} "
           f"{'offset':>9} {'e after load':>12}")  # fmt: skip

@@ -122,10 +122,10 @@ def test_offset_free_plants_removes_the_load_offset():
         split = 4 if f[2] == "d" else 3
         rows[f[0], f[1], " ".join(f[2:split])] = [float(v) for v in f[split:]]
     plants = {p for p, _, _ in rows}
-    assert {"dc-servo", "cart-pole", "quad-tank", "quad-tank-nmp"} <= plants, out.stdout
+    assert {"dc-servo", "cart-pole", "quad-tank", "quad-tank-nmp", "motor-speed"} <= plants
     for p in plants:
         plain = rows[p, "load", "plain"][3]
-        assert plain > 0.03, (p, plain)  # 0.036 (cart-pole) .. 0.11 of the RMS reference
+        assert plain > 0.01, (p, plain)  # 0.015 (motor speed) .. 0.11 of the RMS reference
         for setting in ("d fixed", "d tuned"):
             assert rows[p, "load", setting][3] < 1e-3 * plain, (
                 p,

@@ -157,10 +157,13 @@ def test_robot_targets_are_the_least_norm_forces():
     d = np.array([5.0, -3.0, 2.0, 1.0])
     ctrl.step(x, x[:3], d=d)
     _, b = robot.linearize(x, 0.02)
-    # Every u_s + d in the null space of the force map holds the pose; the least-norm target has
-    # no component along that null space beyond what cancelling d needs.
+    # Every u_s + d in the null space of the force map B holds the pose; of those forces the
+    # least-norm one, u_s = −B⁺B d (the internal force of d along B's null space is left alone).
     us = ctrl.u_target
     assert np.abs(b @ (us + d)).max() <= 1e-9 * np.abs(b @ d).max()
+    least = -np.linalg.pinv(b, rcond=1e-10) @ b @ d
+    assert np.abs(us - least).max() <= 1e-9 * np.abs(d).max(), (us, least)
+    assert np.abs(us + d).max() > 1e-3  # d itself has a null-space part that u_s leaves alone
 
 
 # --------------------------------------------------------------------------- (b) first input

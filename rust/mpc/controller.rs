@@ -120,21 +120,31 @@ pub enum Status {
     /// it back in one step: the box was widened, stage by stage, to the nearest reachable
     /// input, and the relaxed criterion was solved exactly (§2.9).
     Relaxed,
+    /// No input sequence meets the output and state bounds: the softened QP was solved
+    /// (least weighted violation, §2.12); [`Controller::violation`] says by how much.
+    Soft,
 }
 
 impl Status {
-    /// `"ok"`, `"held"`, `"max_iter"` or `"relaxed"`.
+    /// `"ok"`, `"held"`, `"max_iter"`, `"relaxed"` or `"soft"`.
     pub fn name(self) -> &'static str {
         match self {
             Status::Ok => "ok",
             Status::Held => "held",
             Status::MaxIter => "max_iter",
             Status::Relaxed => "relaxed",
+            Status::Soft => "soft",
         }
     }
     /// The status named `name`, as [`Status::name`] spells it.
     pub fn parse(name: &str) -> Option<Self> {
-        [Status::Ok, Status::Held, Status::MaxIter, Status::Relaxed]
+        [
+            Status::Ok,
+            Status::Held,
+            Status::MaxIter,
+            Status::Relaxed,
+            Status::Soft,
+        ]
             .into_iter()
             .find(|s| s.name() == name)
     }
@@ -174,6 +184,18 @@ pub struct ControllerConfig {
     pub disturbance: Option<Disturbance>,
     /// Steady-state targets (§2.11): `None` = on exactly when `disturbance` is given.
     pub targets: Option<bool>,
+    /// Lower bounds on the predicted outputs `ŷ_{k+1..k+N}` (ny), may be `-∞` (§2.12).
+    pub y_min: Option<Vec<f64>>,
+    /// Upper bounds on the predicted outputs (ny), may be `+∞`.
+    pub y_max: Option<Vec<f64>>,
+    /// Lower bounds on the predicted states `x_{k+1..k+N}` (nx), may be `-∞`.
+    pub x_min: Option<Vec<f64>>,
+    /// Upper bounds on the predicted states (nx), may be `+∞`.
+    pub x_max: Option<Vec<f64>>,
+    /// Control horizon `Nc` (`1 ≤ Nc ≤ N`): inputs held after `Nc` steps; `None` = `N`.
+    pub control_horizon: Option<usize>,
+    /// Weight `ρ` of the squared largest violation `ε²` in the softened QP (§2.12), `> 0`.
+    pub soft_weight: f64,
 }
 
 impl ControllerConfig {
@@ -212,9 +234,18 @@ impl Default for ControllerConfig {
             on_invalid: OnInvalid::Raise,
             disturbance: None,
             targets: None,
+            y_min: None,
+            y_max: None,
+            x_min: None,
+            x_max: None,
+            control_horizon: None,
+            soft_weight: SOFT_WEIGHT,
         }
     }
 }
+
+/// Default weight `ρ` of the squared largest bound violation in the softened QP (§2.12).
+pub const SOFT_WEIGHT: f64 = 1e6;
 
 /// The evolving part of a controller: what the next step remembers of the last one.
 /// [`Controller::state`] exports it and [`Controller::set_state`] imports it (checkpoints,
@@ -255,6 +286,9 @@ pub struct ControllerState {
     pub x_target: Vec<f64>,
     /// See `x_target`.
     pub u_target: Vec<f64>,
+    /// Largest violation of an output or state bound by the last plan's prediction (§2.12;
+    /// 0 without bounds).
+    pub violation: f64,
 }
 
 /// The sizes every buffer of a controller derives from.
@@ -707,6 +741,27 @@ fn check_limits(name: &'static str, v: &Option<Vec<f64>>, nu: usize, lower: bool
     Ok(())
 }
 
+/// `lo ≤ hi` entry by entry where both are given (`ValueError` naming `lo_name`).
+fn check_order(
+    lo_name: &'static str,
+    hi_name: &'static str,
+    lo: &Option<Vec<f64>>,
+    hi: &Option<Vec<f64>>,
+) -> Result<()> {
+    if let (Some(lo), Some(hi)) = (lo, hi) {
+        if let Some(i) = (0..lo.len().min(hi.len())).find(|&i| lo[i] > hi[i]) {
+            return Err(Error::Invalid {
+                name: lo_name,
+                reason: format!(
+                    "{lo_name}[{i}] = {} exceeds {hi_name}[{i}] = {}",
+                    lo[i], hi[i]
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 impl<M: Model> Controller<M> {
     /// Validates the configuration against the model and allocates all workspaces.
     pub fn new(model: M, mut cfg: ControllerConfig) -> Result<Self> {
@@ -811,13 +866,26 @@ impl<M: Model> Controller<M> {
             }
         }
 
-        if let (Some(lo), Some(hi)) = (&cfg.u_min, &cfg.u_max) {
-            if let Some(i) = (0..nu).find(|&i| lo[i] > hi[i]) {
+        check_order("u_min", "u_max", &cfg.u_min, &cfg.u_max)?;
+        check_limits("y_min", &cfg.y_min, ny, true)?;
+        check_limits("y_max", &cfg.y_max, ny, false)?;
+        check_order("y_min", "y_max", &cfg.y_min, &cfg.y_max)?;
+        check_limits("x_min", &cfg.x_min, nx, true)?;
+        check_limits("x_max", &cfg.x_max, nx, false)?;
+        check_order("x_min", "x_max", &cfg.x_min, &cfg.x_max)?;
+        if let Some(nc) = cfg.control_horizon {
+            if nc == 0 || nc > n {
                 return Err(Error::Invalid {
-                    name: "u_min",
-                    reason: format!("u_min[{i}] = {} exceeds u_max[{i}] = {}", lo[i], hi[i]),
+                    name: "control_horizon",
+                    reason: format!("must be in 1..={n} (the horizon) but found {nc}"),
                 });
             }
+        }
+        if !(cfg.soft_weight.is_finite() && cfg.soft_weight > 0.0) {
+            return Err(Error::Invalid {
+                name: "soft_weight",
+                reason: format!("must be a finite number > 0 but found {}", cfg.soft_weight),
+            });
         }
         let c = model.c();
         check_shape("c", c.as_ref(), ny, nx)?;
@@ -876,6 +944,7 @@ impl<M: Model> Controller<M> {
             d_prev: vec![0.0; nd],
             x_target: vec![0.0; nx],
             u_target: vec![0.0; nu],
+            violation: 0.0,
         };
         if let Some(t) = &cfg.tuning {
             st.cov = initial_covariance(t, ny);
@@ -970,6 +1039,16 @@ impl<M: Model> Controller<M> {
     pub fn qp_iterations(&self) -> usize {
         self.state.qp_iterations
     }
+
+    /// Largest violation of an output or state bound by the last plan (§2.12).
+    pub fn violation(&self) -> f64 {
+        self.state.violation
+    }
+
+    /// The control horizon `Nc` in force (`N` unless configured).
+    pub fn control_horizon(&self) -> usize {
+        self.cfg.control_horizon.unwrap_or(self.cfg.horizon)
+    }
     /// Limits active at the last constrained solve, as `(stage, input, kind)` with kind
     /// `"upper"`/`"lower"` of the box (stage 0: box or rate interval) or `"rate_up"`/`"rate_down"`.
     pub fn active_constraints(&self) -> impl Iterator<Item = (usize, usize, &'static str)> + '_ {
@@ -1010,6 +1089,12 @@ impl<M: Model> Controller<M> {
         check_finite("d_prev", &state.d_prev)?;
         check_finite("x_target", &state.x_target)?;
         check_finite("u_target", &state.u_target)?;
+        if !(state.violation.is_finite() && state.violation >= 0.0) {
+            return Err(Error::Invalid {
+                name: "violation",
+                reason: format!("must be a finite number >= 0, found {}", state.violation),
+            });
+        }
         if !self.targets
             && state
                 .x_target

@@ -318,6 +318,7 @@ impl PyController {
             on_invalid: OnInvalid::parse(on_invalid).map_err(to_py)?,
             disturbance: disturbance_of(disturbance)?,
             targets,
+            ..ControllerConfig::default()
         };
         let inner = Controller::new(m, cfg).map_err(to_py)?;
         let nd = inner.nd();
@@ -761,6 +762,11 @@ impl PyController {
                 d_prev,
                 x_target,
                 u_target,
+                // Payloads written before the bounds (0.4) had none: no violation.
+                violation: match st.get_item("violation")? {
+                    Some(v) => v.extract()?,
+                    None => 0.0,
+                },
             };
             ctrl.inner.set_state(state).map_err(to_py)?;
             drop(ctrl);

@@ -30,6 +30,7 @@ __all__ = [
     "MAX_THREADS",
     "MAX_WORKSPACE_ELEMENTS",
     "REACH_MARGIN",
+    "SOFT_WEIGHT",
     "SYMMETRY_TOL",
     "SYM_TOL",
     "TARGET_RANK_TOL",
@@ -66,6 +67,8 @@ SYM_TOL: float
 MAX_STAGE_CONDITION: float
 #: The exact QP's iteration cap is ``MAX_QP_ITER_PER_VARIABLE · N · nu + 50``.
 MAX_QP_ITER_PER_VARIABLE: int
+#: Default weight ``ρ`` of the squared largest bound violation in the softened QP (§2.12).
+SOFT_WEIGHT: float
 #: Relative tolerance of the Kalman filter's symmetry/PSD checks of ``q``, ``r``, ``p0``.
 SYMMETRY_TOL: float
 #: Rank cut of the steady-state targets' pseudo-inverses, times the largest singular value.

@@ -63,6 +63,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     )?;
     m.add("SYMMETRY_TOL", crate::mpc::estimate::SYMMETRY_TOL)?;
     m.add("TARGET_RANK_TOL", crate::mpc::targets::TARGET_RANK_TOL)?;
+    m.add("SOFT_WEIGHT", crate::mpc::controller::SOFT_WEIGHT)?;
     m.add(
         "DISTURBANCE_RANK_TOL",
         crate::mpc::estimate::DISTURBANCE_RANK_TOL,

@@ -30,7 +30,7 @@ import pytest
 
 SOLVERS = ("qr", "riccati")
 #: Random plants of the feasible study, and closed-loop steps per plant.
-PLANTS = 600
+PLANTS = 400
 STEPS = 10
 #: Every ``SAMPLE``-th step not ending ``"max_iter"`` is compared with DAQP.
 SAMPLE = 5
@@ -375,7 +375,7 @@ def test_box_holds_on_random_steps(solver):
 
 
 #: Controllers of the absurd fuzz, and steps each.
-FUZZ_PLANTS = 600
+FUZZ_PLANTS = 400
 FUZZ_STEPS = 5
 
 

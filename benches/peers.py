@@ -41,7 +41,12 @@ The first inputs are compared with DAQP's (max abs difference / max(1, ‖u_DAQP
 fraction of the largest unconstrained input, chosen so that 8, 17 and 33 of the 40 bounds are
 active; full exact step, unconstrained step and DAQP's solve of the same condensed QP.
 
-    python benches/peers.py                  # ~1 min on a 2-core box
+DAQP is required; OSQP and quadprog come with ``pip install 'mpctune[bench]'``. TinyMPC is not
+in that extra: tinympc 0.0.8 requires ``scipy<1.12`` on Python < 3.13 (pip then downgrades SciPy
+and NumPy), so install it beside them with ``pip install --no-deps tinympc`` (it runs with
+NumPy 2.4 and SciPy 1.17); without it the column stays empty.
+
+    python benches/peers.py                  # ~15 s on a 2-core box
     python benches/peers.py --reps 500 --saturation
 """
 
@@ -568,6 +573,15 @@ def active_count(qp, u, tol=1e-7):
     return int(np.sum((np.abs(val - lo) <= tol * scale) | (np.abs(val - hi) <= tol * scale)))
 
 
+def optional(run, *args):
+    """``run(*args)``, or ``(None, None, "not installed")`` when its solver is missing."""
+    try:
+        return run(*args)
+    except ImportError as exc:
+        print(f"{exc.name} not installed: its column is empty", file=sys.stderr)
+        return None, None, "not installed"
+
+
 def peers_table(reps):
     """Run every problem; print the table and the first-input differences."""
     fmt = lambda t: "—" if t is None else (f"{t:.1f} µs" if t < 1000 else f"{t / 1e3:.2f} ms")  # noqa: E731
@@ -582,9 +596,9 @@ def peers_table(reps):
         qp = condensed(p)
         nu = qp["nu"]
         t_d, u_d, flag = run_daqp(qp, reps)
-        t_o, u_o, st_o = run_osqp(qp, reps)
-        t_q, u_q, st_q = run_quadprog(qp, reps)
-        t_t, u_t, info_t = run_tinympc(p, reps) if p["tiny"] else (None, None, None)
+        t_o, u_o, st_o = optional(run_osqp, qp, reps)
+        t_q, u_q, st_q = optional(run_quadprog, qp, reps)
+        t_t, u_t, info_t = optional(run_tinympc, p, reps) if p["tiny"] else (None, None, None)
         t_m, u_m, st_m = run_mpctune(p, reps)
         n_rows = qp["h"].shape[0] + qp["g"].shape[0]
         mp = fmt(t_m) if t_m is not None else "n/a (needs issue 25)"

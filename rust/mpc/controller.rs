@@ -8,7 +8,7 @@ use crate::error::{check_finite, numerical, Error, Result};
 use crate::linalg::kernels::{axpy, mat_vec};
 use crate::linalg::scratch::{total, Count};
 use crate::mpc::model::{check_finite_mat, check_shape, Model};
-use crate::mpc::solve::qp::{QpStatus, QpWorkspace, Row, NONE};
+use crate::mpc::solve::qp::{QpStatus, QpWorkspace, Row};
 use crate::mpc::solve::riccati::RiccatiWorkspace;
 use crate::mpc::solve::sqrt::SqrtWorkspace;
 use crate::mpc::targets::{Disturbance, TargetWorkspace};
@@ -145,8 +145,8 @@ impl Status {
             Status::Relaxed,
             Status::Soft,
         ]
-            .into_iter()
-            .find(|s| s.name() == name)
+        .into_iter()
+        .find(|s| s.name() == name)
     }
 }
 
@@ -302,8 +302,10 @@ struct Dims {
     solver: Solver,
     terminal: bool,
     rate: bool,
-    /// Exact limits are in force.
+    /// The QP runs (exact input limits, bounds or a control horizon, §2.12).
     exact: bool,
+    /// The QP's row layout.
+    layout: Layout,
     /// Disturbances `nd` (0 without a disturbance model).
     nd: usize,
     /// Steady-state targets are computed (§2.11).
@@ -335,6 +337,14 @@ struct Workspace {
     /// Exact limits: the QP and the unconstrained minimiser it starts from (N·nu).
     qp: QpWorkspace,
     useq_unc: Vec<f64>,
+    /// Bounds (§2.12): `A^l B` for `l = 0..N−1` (N·nx·nu, each row-major), `C A^l B`
+    /// (N·ny·nu), the free response's state (nx, and its successor), and the bound violation of
+    /// the last plan (empty vectors without bounds).
+    pw: Vec<f64>,
+    cpw: Vec<f64>,
+    xf: Vec<f64>,
+    xf2: Vec<f64>,
+    violation: f64,
     /// Roll-out: `ŷ` (N·ny) and `u_k` (nu); `ab` is `[A_k B_k]` column-major with the column
     /// stride [`rows_stride`] (padding rows zero), copied once per step for the roll-out.
     yhat: Vec<f64>,
@@ -352,10 +362,12 @@ struct Workspace {
 }
 
 impl Workspace {
-    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0, ab, xs, us, ys, xt, upt`:
-    /// the one place they are sized ([`Workspace::new`], [`Workspace::elements`]).
-    fn lengths<T: Count>(d: Dims) -> [T; 14] {
+    /// Lengths of the vectors `e, xa, xb, w, useq, useq_unc, yhat, u0, ab, xs, us, ys, xt, upt,
+    /// pw, cpw, xf, xf2`: the one place they are sized ([`Workspace::new`],
+    /// [`Workspace::elements`]).
+    fn lengths<T: Count>(d: Dims) -> [T; 18] {
         let [nx, nu, ny, n] = [d.nx, d.nu, d.ny, d.n].map(T::of);
+        let bounds = d.layout.bounds();
         [
             ny,
             nx,
@@ -371,6 +383,10 @@ impl Workspace {
             T::when(d.targets, ny),
             T::when(d.targets, nx),
             T::when(d.targets, nu),
+            T::when(bounds, n * nx * nu),
+            T::when(bounds, n * ny * nu),
+            T::when(bounds, nx),
+            T::when(bounds, nx),
         ]
     }
 
@@ -397,10 +413,16 @@ impl Workspace {
         }
     }
 
-    /// QP sizes: `N·nu` variables and `2·N·nu` rows (zero without exact limits).
-    fn qp_sizes<T: Count>(d: Dims) -> (T, T) {
-        let v = T::when(d.exact, T::of(d.n) * T::of(d.nu));
-        (v, T::of(2) * v)
+    /// QP sizes: `N·nu` variables, `N·(2nu + ny_b + nx_b)` rows of which `N·(ny_b + nx_b)`
+    /// dense (zero without a QP, §2.12).
+    fn qp_sizes<T: Count>(d: Dims) -> (T, T, T) {
+        let l = d.layout;
+        let n = T::when(d.exact, T::of(d.n));
+        (
+            n * T::of(d.nu),
+            n * T::of(l.per_stage()),
+            n * T::of(l.nyb + l.nxb),
+        )
     }
 
     /// Elements of the evolving state ([`Controller::initial_state`]): `x_prev`, `u_last`,
@@ -428,7 +450,7 @@ impl Workspace {
     /// that no size overflows: the check [`Controller::new`] makes before allocating.
     fn elements(d: Dims) -> f64 {
         let (n_qr, n_ric) = Self::solver_horizons(d);
-        let (qn, qm) = Self::qp_sizes::<f64>(d);
+        let (qn, qm, qd) = Self::qp_sizes::<f64>(d);
         let (nx, nu, ny) = (d.nx, d.nu, d.ny);
         let matrices = Self::shapes(d).map(|(r, c)| r as f64 * c as f64);
         total(&Self::lengths::<f64>(d))
@@ -436,7 +458,7 @@ impl Workspace {
             + Penalisation::elements(ny)
             + SqrtWorkspace::elements(nx, nu, ny, n_qr, d.rate)
             + RiccatiWorkspace::elements(nx, nu, ny, n_ric, d.rate)
-            + QpWorkspace::elements_f64(qn, qm)
+            + QpWorkspace::elements_f64(qn, qm, qd)
             + {
                 let (tx, tu, ty) = Self::target_dims(d);
                 TargetWorkspace::elements(tx, tu, ty)
@@ -448,13 +470,13 @@ impl Workspace {
     fn new(d: Dims) -> Self {
         let (nx, nu, ny) = (d.nx, d.nu, d.ny);
         let (n_qr, n_ric) = Self::solver_horizons(d);
-        let (qn, qm) = Self::qp_sizes::<usize>(d);
+        let (qn, qm, qd) = Self::qp_sizes::<usize>(d);
         let qiter = if d.exact {
             MAX_QP_ITER_PER_VARIABLE * qn + 50
         } else {
             0
         };
-        let [e, xa, xb, w, useq, useq_unc, yhat, u0, ab, xs, us, ys, xt, upt] =
+        let [e, xa, xb, w, useq, useq_unc, yhat, u0, ab, xs, us, ys, xt, upt, pw, cpw, xf, xf2] =
             Self::lengths::<usize>(d).map(|l| vec![0.0; l]);
         let (tx, tu, ty) = Self::target_dims(d);
         let [a, b, cov, qy, sy] = Self::shapes(d).map(|(r, c)| Mat::zeros(r, c));
@@ -472,8 +494,13 @@ impl Workspace {
             useq,
             sqrt: SqrtWorkspace::new(nx, nu, ny, n_qr, d.terminal, d.rate),
             riccati: RiccatiWorkspace::new(nx, nu, ny, n_ric, d.rate),
-            qp: QpWorkspace::new(qn, qm, qiter),
+            qp: QpWorkspace::new(qn, qm, qd, qiter),
             useq_unc,
+            pw,
+            cpw,
+            xf,
+            xf2,
+            violation: 0.0,
             yhat,
             u0,
             ab,
@@ -617,8 +644,12 @@ pub struct Controller<M: Model> {
     su: Mat<f64>,
     sf: Option<Mat<f64>>,
     sdu: Option<Mat<f64>>,
-    /// Exact limits are in force (limits given and `limits = Exact`).
+    /// The QP runs (exact input limits, bounds or a control horizon, §2.12).
     exact: bool,
+    /// Exact input limits are in force (limits given and `limits = Exact`).
+    input_exact: bool,
+    /// The QP's rows.
+    layout: Layout,
     /// Steady-state targets are computed (§2.11).
     targets: bool,
     /// `nd` zeros: the disturbance of a step without `d=`.
@@ -646,72 +677,117 @@ fn clip(cfg: &ControllerConfig, j: usize, mut v: f64) -> f64 {
     v
 }
 
-/// Input `j` of value `v` clipped into `[u_min_j, u_max_j]`, then into the rate interval
-/// `u_prev_j ± du_max_j` (the rate limit wins where the two do not meet).
+/// Input `j` of value `v` clipped into the rate interval `u_prev_j ± du_max_j`, then into
+/// `[u_min_j, u_max_j]`: the box last, so that it holds whatever the status (§2.12).
 #[inline]
 fn clip_rate(cfg: &ControllerConfig, j: usize, v: f64, u_prev: &[f64]) -> f64 {
-    let v = clip(cfg, j, v);
-    match &cfg.du_max {
+    let v = match &cfg.du_max {
         Some(du) if du[j].is_finite() => v.clamp(u_prev[j] - du[j], u_prev[j] + du[j]),
         _ => v,
+    };
+    clip(cfg, j, v)
+}
+
+/// The QP's row layout (§2.12): stage `i = 0..N−1` owns `2·nu + ny_b + nx_b` rows, the box of
+/// `u_{k+i}`, the rate or hold row, the output bounds and the state bounds of stage `i + 1`.
+#[derive(Clone, Copy, Debug)]
+struct Layout {
+    nu: usize,
+    /// Control horizon `Nc`.
+    nc: usize,
+    /// Output bound rows per stage (`ny` with output bounds, else 0).
+    nyb: usize,
+    /// State bound rows per stage (`nx` with state bounds, else 0).
+    nxb: usize,
+    /// The input box and rate rows are in the QP (`limits = Exact` with input limits).
+    input_rows: bool,
+}
+
+impl Layout {
+    /// Rows per stage.
+    fn per_stage(&self) -> usize {
+        2 * self.nu + self.nyb + self.nxb
+    }
+
+    /// Output or state bounds are given.
+    fn bounds(&self) -> bool {
+        self.nyb + self.nxb > 0
+    }
+
+    /// `(stage, index, kind)` of row `r` on side `upper`, as [`Controller::active_constraints`]
+    /// names it.
+    fn describe(&self, r: usize, upper: bool) -> (usize, usize, &'static str) {
+        let (stage, o) = (r / self.per_stage(), r % self.per_stage());
+        let nu = self.nu;
+        let pick = |a, b| if upper { a } else { b };
+        if o < nu {
+            (stage, o, pick("upper", "lower"))
+        } else if o < 2 * nu {
+            let kind = if stage >= self.nc {
+                "hold"
+            } else {
+                pick("rate_up", "rate_down")
+            };
+            (stage, o - nu, kind)
+        } else if o < 2 * nu + self.nyb {
+            (stage, o - 2 * nu, pick("y_max", "y_min"))
+        } else {
+            (stage, o - 2 * nu - self.nyb, pick("x_max", "x_min"))
+        }
     }
 }
 
-/// The QP rows of the limits over the horizon, in the layout stage `i`, kind `k`, input `j` at
-/// `i·2nu + k·nu + j`: kind 0 the box of `u_{k+i}` (at stage 0 intersected with the rate
-/// interval `u_{k−1} ± du_max`), kind 1 the rate `u_{k+i} − u_{k+i−1}` (stages ≥ 1). Where the
-/// rate limit cannot reach the box from `u_{k−1}` by stage `i`, that stage's box is widened to
-/// the nearest reachable input; returns whether it was. With `shift` (the input target `u_s`)
-/// the box is that of the deviation `u − u_s` (and `u_prev` is the deviation `u_{k−1} − u_s`).
+/// The input rows of the QP over the horizon (§2.9, §2.12), stage `i`, kind `k`, input `j` at
+/// `i·R + k·nu + j` (`R` = [`Layout::per_stage`]): kind 0 the box of `u_{k+i}` (at stage 0
+/// intersected with the rate interval `u_{k−1} ± du_max`; where the two do not meet, the box's
+/// end nearest `u_{k−1}`: the box wins), kind 1 the rate `u_{k+i} − u_{k+i−1}` (stages ≥ 1),
+/// or the hold `u_{k+i} − u_{k+i−1} = 0` beyond the control horizon (whose stages have no box
+/// row). Returns whether the rate limit gave way. With `shift` (the input target `u_s`) the
+/// box is that of the deviation `u − u_s` (and `u_prev` is the deviation `u_{k−1} − u_s`).
 fn limit_rows(
     cfg: &ControllerConfig,
-    nu: usize,
+    l: &Layout,
     n: usize,
     u_prev: &[f64],
     shift: Option<&[f64]>,
     rows: &mut [Row],
 ) -> bool {
+    let (nu, per) = (l.nu, l.per_stage());
     let mut relaxed = false;
     for i in 0..n {
         for j in 0..nu {
             let t = i * nu + j;
-            let sj = shift.map_or(0.0, |s| s[j]);
-            let mut lo = cfg.u_min.as_ref().map_or(f64::NEG_INFINITY, |v| v[j] - sj);
-            let mut hi = cfg.u_max.as_ref().map_or(f64::INFINITY, |v| v[j] - sj);
-            let du = cfg.du_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
-            let mut rate = Row::ABSENT;
-            if du.is_finite() {
-                // Out of reach by more than rounding (a gap of an ulp is left to the QP's
-                // feasibility tolerance instead of being reported as a relaxation).
-                let reach = (i + 1) as f64 * du;
-                let slack = 1e-12 * (1.0 + u_prev[j].abs() + reach);
-                if u_prev[j] + reach < lo - slack * (1.0 + lo.abs()) {
-                    lo = u_prev[j] + reach;
-                    relaxed = true;
+            let (mut box_row, mut rate) = (Row::ABSENT, Row::ABSENT);
+            if i >= l.nc {
+                rate = Row::diff(t, t - nu, 0.0, 0.0);
+            } else if l.input_rows {
+                let sj = shift.map_or(0.0, |s| s[j]);
+                let mut lo = cfg.u_min.as_ref().map_or(f64::NEG_INFINITY, |v| v[j] - sj);
+                let mut hi = cfg.u_max.as_ref().map_or(f64::INFINITY, |v| v[j] - sj);
+                let du = cfg.du_max.as_ref().map_or(f64::INFINITY, |v| v[j]);
+                if du.is_finite() {
+                    if i == 0 {
+                        let (rlo, rhi) = (u_prev[j] - du, u_prev[j] + du);
+                        // A gap of rounding size is no relaxation (the point is the box end).
+                        let slack = 1e-12 * (1.0 + u_prev[j].abs() + du);
+                        if rhi < lo {
+                            relaxed |= rhi < lo - slack * (1.0 + lo.abs());
+                            hi = lo;
+                        } else if rlo > hi {
+                            relaxed |= rlo > hi + slack * (1.0 + hi.abs());
+                            lo = hi;
+                        } else {
+                            lo = lo.max(rlo);
+                            hi = hi.min(rhi);
+                        }
+                    } else {
+                        rate = Row::diff(t, t - nu, -du, du);
+                    }
                 }
-                if u_prev[j] - reach > hi + slack * (1.0 + hi.abs()) {
-                    hi = u_prev[j] - reach;
-                    relaxed = true;
-                }
-                if i == 0 {
-                    lo = lo.max(u_prev[j] - du);
-                    hi = hi.min(u_prev[j] + du);
-                } else {
-                    rate = Row {
-                        i: t,
-                        j: t - nu,
-                        lo: -du,
-                        hi: du,
-                    };
-                }
+                box_row = Row::single(t, lo, hi);
             }
-            rows[i * 2 * nu + j] = Row {
-                i: t,
-                j: NONE,
-                lo,
-                hi,
-            };
-            rows[i * 2 * nu + nu + j] = rate;
+            rows[i * per + j] = box_row;
+            rows[i * per + nu + j] = rate;
         }
     }
     relaxed
@@ -776,7 +852,23 @@ impl<M: Model> Controller<M> {
         let terminal = cfg.qf.is_some();
         let rate = cfg.qdu.is_some();
         let limited = cfg.u_min.is_some() || cfg.u_max.is_some() || cfg.du_max.is_some();
-        let exact = limited && cfg.limits == Limits::Exact;
+        let input_exact = limited && cfg.limits == Limits::Exact;
+        let layout = Layout {
+            nu,
+            nc: cfg.control_horizon.unwrap_or(n).clamp(1, n),
+            nyb: if cfg.y_min.is_some() || cfg.y_max.is_some() {
+                ny
+            } else {
+                0
+            },
+            nxb: if cfg.x_min.is_some() || cfg.x_max.is_some() {
+                nx
+            } else {
+                0
+            },
+            input_rows: input_exact,
+        };
+        let exact = input_exact || layout.bounds() || layout.nc < n;
         if let Some(dist) = &cfg.disturbance {
             dist.check(nx, ny)?;
         }
@@ -802,6 +894,7 @@ impl<M: Model> Controller<M> {
             terminal,
             rate,
             exact,
+            layout,
             nd,
             targets,
         };
@@ -911,6 +1004,8 @@ impl<M: Model> Controller<M> {
             sf,
             sdu,
             exact,
+            input_exact,
+            layout,
             targets,
             d_zero: vec![0.0; nd],
             state,
@@ -939,7 +1034,7 @@ impl<M: Model> Controller<M> {
             prediction_error: vec![0.0; ny],
             status: Status::Ok,
             steps: 0,
-            active: Vec::with_capacity(n * nu),
+            active: Vec::with_capacity(n * nu + 1),
             qp_iterations: 0,
             d_prev: vec![0.0; nd],
             x_target: vec![0.0; nx],
@@ -1033,7 +1128,7 @@ impl<M: Model> Controller<M> {
     }
     /// Whether the limits are solved exactly (limits given with [`Limits::Exact`]).
     pub fn exact_limits(&self) -> bool {
-        self.exact
+        self.input_exact
     }
     /// Iterations of the last constrained solve (0 when unconstrained or nothing was active).
     pub fn qp_iterations(&self) -> usize {
@@ -1049,21 +1144,17 @@ impl<M: Model> Controller<M> {
     pub fn control_horizon(&self) -> usize {
         self.cfg.control_horizon.unwrap_or(self.cfg.horizon)
     }
-    /// Limits active at the last constrained solve, as `(stage, input, kind)` with kind
-    /// `"upper"`/`"lower"` of the box (stage 0: box or rate interval) or `"rate_up"`/`"rate_down"`.
+    /// Rows active at the last constrained solve, as `(stage, index, kind)`: kind
+    /// `"upper"`/`"lower"` of the box of input `index` at stage `stage` (stage 0: box or rate
+    /// interval), `"rate_up"`/`"rate_down"`, `"hold"` (beyond the control horizon),
+    /// `"y_max"`/`"y_min"` of output `index` and `"x_max"`/`"x_min"` of state `index` of the
+    /// prediction `stage + 1` (§2.12).
     pub fn active_constraints(&self) -> impl Iterator<Item = (usize, usize, &'static str)> + '_ {
-        let nu = self.nu();
-        self.state.active.iter().map(move |&code| {
-            let r = code.unsigned_abs() as usize - 1;
-            let (stage, kind, input) = (r / (2 * nu), (r / nu) % 2, r % nu);
-            let name = match (kind, code > 0) {
-                (0, true) => "upper",
-                (0, false) => "lower",
-                (_, true) => "rate_up",
-                (_, false) => "rate_down",
-            };
-            (stage, input, name)
-        })
+        let l = self.layout;
+        self.state
+            .active
+            .iter()
+            .map(move |&code| l.describe(code.unsigned_abs() as usize - 1, code > 0))
     }
 
     /// The evolving state (what the next `step` reads), e.g. for a checkpoint.
@@ -1118,8 +1209,14 @@ impl<M: Model> Controller<M> {
         check_finite_mat("a_prev", state.a_prev.as_ref())?;
         check_finite_mat("b_prev", state.b_prev.as_ref())?;
         check_finite_mat("covariance", state.cov.as_ref())?;
-        let rows = if self.exact { 2 * n * nu } else { 0 };
-        if state.active.len() > n * nu
+        let rows = if self.exact {
+            n * self.layout.per_stage()
+        } else {
+            0
+        };
+        // The working set holds at most one row per variable (`ε` of the soft phase included).
+        let most = n * nu + usize::from(self.layout.bounds());
+        if state.active.len() > most
             || state
                 .active
                 .iter()
@@ -1127,10 +1224,7 @@ impl<M: Model> Controller<M> {
         {
             return Err(Error::Invalid {
                 name: "active",
-                reason: format!(
-                    "expected at most {} entries ±(row + 1) with row < {rows}",
-                    n * nu
-                ),
+                reason: format!("expected at most {most} entries ±(row + 1) with row < {rows}"),
             });
         }
         if !self.exact && state.qp_iterations != 0 {
@@ -1182,7 +1276,7 @@ impl<M: Model> Controller<M> {
                 })?;
         }
         let mut state = state;
-        state.active.reserve(n * nu - state.active.len());
+        state.active.reserve(most - state.active.len());
         fill_ab(
             state.a_prev.as_ref(),
             state.b_prev.as_ref(),
@@ -1327,6 +1421,7 @@ impl<M: Model> Controller<M> {
             sf: self.sf.as_ref().map(|m| m.as_ref()),
             sdu: self.sdu.as_ref().map(|m| m.as_ref()),
             exact: self.exact,
+            layout: self.layout,
             active: &self.state.active,
         };
         let (ws, st, cfg) = (&mut self.ws, &self.state, &self.cfg);
@@ -1391,6 +1486,7 @@ impl<M: Model> Controller<M> {
             ws.qp.export_active(&mut st.active);
             st.qp_iterations = ws.qp.iterations();
         }
+        st.violation = ws.violation;
     }
 }
 
@@ -1403,6 +1499,7 @@ struct Fixed<'a> {
     sf: Option<MatRef<'a, f64>>,
     sdu: Option<MatRef<'a, f64>>,
     exact: bool,
+    layout: Layout,
     active: &'a [i64],
 }
 
@@ -1421,7 +1518,7 @@ impl Workspace {
             Solver::Riccati => self.solve_riccati(f.cfg, f.c, x, u_prev)?,
         }
         let status = if f.exact {
-            self.constrain(f.cfg, f.active, u_prev, shift.map(|s| s.0))
+            self.constrain(f, x, u_prev, shift.map(|s| s.0))
         } else {
             Status::Ok
         };
@@ -1646,31 +1743,140 @@ impl Workspace {
         )
     }
 
-    /// Stage 7 (exact limits only): the constrained minimiser from the unconstrained one
-    /// (§2.9), warm-started with the last working set `active` moved on by one stage.
+    /// Stage 7 (the QP, §2.9 and §2.12): the constrained minimiser from the unconstrained one,
+    /// warm-started with the last working set `active` moved on by one stage; the hard problem
+    /// first, the softened one when the bounds admit no input sequence.
     fn constrain(
         &mut self,
-        cfg: &ControllerConfig,
-        active: &[i64],
+        f: &Fixed<'_>,
+        x: &[f64],
         u_prev: &[f64],
         shift: Option<&[f64]>,
     ) -> Status {
-        let (nu, n) = (u_prev.len(), cfg.horizon);
-        let relaxed = limit_rows(cfg, nu, n, u_prev, shift, self.qp.rows_mut());
+        let (cfg, l, n) = (f.cfg, &f.layout, f.cfg.horizon);
+        let relaxed = limit_rows(cfg, l, n, u_prev, shift, self.qp.rows_mut());
+        if l.bounds() {
+            self.bound_rows(cfg, f.c, l, n, x, shift.is_some());
+        }
         self.useq_unc.copy_from_slice(&self.useq);
-        self.qp.set_warm_start(active, 2 * nu);
-        let qp_status = match cfg.solver {
-            Solver::Qr => self
-                .qp
-                .solve(&mut self.sqrt, &self.useq_unc, &mut self.useq),
-            Solver::Riccati => self
-                .qp
-                .solve(&mut self.riccati, &self.useq_unc, &mut self.useq),
+        self.qp.set_warm_start(f.active, l.per_stage());
+        let hard = self.qp_solve(cfg.solver, None);
+        let status = match hard {
+            QpStatus::Optimal if relaxed => Status::Relaxed,
+            QpStatus::Optimal => Status::Ok,
+            _ if self.qp.has_soft() => match self.qp_solve(cfg.solver, Some(cfg.soft_weight)) {
+                QpStatus::Optimal => Status::Soft,
+                _ => Status::MaxIter,
+            },
+            _ => Status::MaxIter,
         };
-        match (qp_status, relaxed) {
-            (QpStatus::MaxIter, _) => Status::MaxIter,
-            (QpStatus::Optimal, true) => Status::Relaxed,
-            (QpStatus::Optimal, false) => Status::Ok,
+        self.violation = if l.bounds() {
+            self.qp.soft_violation(&self.useq)
+        } else {
+            0.0
+        };
+        status
+    }
+
+    /// One QP phase on the chosen solver's factor: hard (`soft = None`) or softened with the
+    /// weight `ρ`, from `useq_unc` into `useq`.
+    fn qp_solve(&mut self, solver: Solver, soft: Option<f64>) -> QpStatus {
+        let (qp, unc, u) = (&mut self.qp, &self.useq_unc, &mut self.useq);
+        match (solver, soft) {
+            (Solver::Qr, None) => qp.solve(&mut self.sqrt, unc, u),
+            (Solver::Riccati, None) => qp.solve(&mut self.riccati, unc, u),
+            (Solver::Qr, Some(rho)) => qp.solve_soft(&mut self.sqrt, rho, unc, u),
+            (Solver::Riccati, Some(rho)) => qp.solve_soft(&mut self.riccati, rho, unc, u),
+        }
+    }
+
+    /// Stage 7a (bounds only, §2.12): the dense rows of the output and state bounds of stages
+    /// `1..N` at the (deviation) state `x`: the normals from `A^l B` and `C A^l B`, the bounds
+    /// less the free response (and the targets `y_s`, `x_s` when `targets`).
+    fn bound_rows(
+        &mut self,
+        cfg: &ControllerConfig,
+        c: MatRef<'_, f64>,
+        l: &Layout,
+        n: usize,
+        x: &[f64],
+        targets: bool,
+    ) {
+        let (nx, nu, ny) = (x.len(), l.nu, self.e.len());
+        let (a, b) = (self.a.as_ref(), self.b.as_ref());
+        let (bx, by) = (nx * nu, ny * nu);
+        for q in 0..nx {
+            for j in 0..nu {
+                self.pw[q * nu + j] = b[(q, j)];
+            }
+        }
+        for lag in 1..n {
+            let (prev, cur) = self.pw.split_at_mut(lag * bx);
+            let prev = &prev[(lag - 1) * bx..];
+            for q in 0..nx {
+                for j in 0..nu {
+                    let mut acc = 0.0;
+                    for r in 0..nx {
+                        acc += a[(q, r)] * prev[r * nu + j];
+                    }
+                    cur[q * nu + j] = acc;
+                }
+            }
+        }
+        if l.nyb > 0 {
+            for lag in 0..n {
+                for p in 0..ny {
+                    for j in 0..nu {
+                        let mut acc = 0.0;
+                        for r in 0..nx {
+                            acc += c[(p, r)] * self.pw[lag * bx + r * nu + j];
+                        }
+                        self.cpw[lag * by + p * nu + j] = acc;
+                    }
+                }
+            }
+        }
+        let (per, nb, nv) = (l.per_stage(), l.nyb + l.nxb, n * nu);
+        let inf = f64::INFINITY;
+        let side = |v: &Option<Vec<f64>>, k: usize, shift: f64, default: f64| {
+            v.as_ref().map_or(default, |v| v[k] - shift)
+        };
+        self.xf.copy_from_slice(x);
+        let (rows, dense) = self.qp.rows_dense_mut();
+        for i in 0..n {
+            mat_vec(a, &self.xf, &mut self.xf2, false);
+            std::mem::swap(&mut self.xf, &mut self.xf2);
+            for o in 0..nb {
+                let k = i * nb + o;
+                let row = &mut dense[k * nv..(k + 1) * nv];
+                let output = o < l.nyb;
+                let (src, w, p) = if output {
+                    (&self.cpw, by, o)
+                } else {
+                    (&self.pw, bx, o - l.nyb)
+                };
+                for (j, blk) in row.chunks_exact_mut(nu).enumerate() {
+                    if j <= i {
+                        let at = (i - j) * w + p * nu;
+                        blk.copy_from_slice(&src[at..at + nu]);
+                    } else {
+                        blk.fill(0.0);
+                    }
+                }
+                let (lo, hi) = if output {
+                    let f: f64 = (0..nx).map(|r| c[(p, r)] * self.xf[r]).sum();
+                    let t = if targets { self.ys[p] } else { 0.0 } + f;
+                    (side(&cfg.y_min, p, t, -inf), side(&cfg.y_max, p, t, inf))
+                } else {
+                    let t = if targets { self.xs[p] } else { 0.0 } + self.xf[p];
+                    (side(&cfg.x_min, p, t, -inf), side(&cfg.x_max, p, t, inf))
+                };
+                rows[i * per + 2 * nu + o] = if lo.is_finite() || hi.is_finite() {
+                    Row::dense(k, lo, hi)
+                } else {
+                    Row::ABSENT
+                };
+            }
         }
     }
 

@@ -1,37 +1,49 @@
-//! Exact input constraints (DESIGN §2.9): the condensed criterion `½ uᵀH u − gᵀu` under
-//! constraints `lo ≤ u_i − u_j ≤ hi` (or `lo ≤ u_i ≤ hi`) on the input sequence, minimised by a
-//! dual active-set method in the spirit of Goldfarb–Idnani and DAQP.
+//! Exact constraints (DESIGN §2.9, §2.12): the condensed criterion `½ uᵀH u − gᵀu` under rows
+//! `lo ≤ aᵀu ≤ hi` on the input sequence, `a` with one or two non-zeros (`u_i`, `u_i − u_j`: the
+//! input box, rate and hold rows) or dense (output and state bounds), minimised by a dual
+//! active-set method in the spirit of Goldfarb–Idnani and DAQP.
 //!
 //! The method starts from the unconstrained minimiser `u* = H⁻¹g` (dual feasible with no
 //! constraint active) and keeps the stationarity `H u − g + N_Wᵀλ = 0` of the working set `W`
 //! exact at every iterate: `u = u* − Σ_k λ_k y_k` with `y_k = H⁻¹ n_k`. It only needs `H⁻¹`
 //! applied to a constraint normal, which the solver's own factor provides
-//! ([`HessianSolve`]); the Gram matrix `G = N_W H⁻¹ N_Wᵀ` of the working set has entries
-//! `n_kᵀ y_l`, two look-ups each because a normal has one or two non-zeros. Each iteration
-//! either adds the most violated constraint (a dual-feasible iterate that is not yet primal
-//! feasible) or, when the working set's multipliers `λ*` (`G λ* = N_W u* − b_W`) leave the
-//! cone `λ ≥ 0`, steps towards `λ*` until the first multiplier reaches zero and drops that
-//! constraint. A constraint whose normal depends linearly on the working set moves the dual
-//! iterate along the null direction instead (DAQP's singular case). The dual objective grows
-//! at each step, so the method terminates; an iteration cap reports [`QpStatus::MaxIter`].
+//! ([`HessianSolve`]). Each iteration either adds the most violated constraint (a
+//! dual-feasible iterate that is not yet primal feasible) or, when the working set's
+//! multipliers `λ*` (`G λ* = N_W u* − b_W`, `G = N_W H⁻¹ N_Wᵀ`) leave the cone `λ ≥ 0`, steps
+//! towards `λ*` until the first multiplier reaches zero and drops that constraint. A
+//! constraint whose normal depends linearly on the working set moves the dual iterate along
+//! the null direction instead (DAQP's singular case); when no multiplier gives way there the
+//! rows admit no point ([`QpStatus::Infeasible`]). The Cholesky factor of `G` is updated, not
+//! recomputed: a row joins by one forward substitution, a row leaves by Givens rotations on
+//! the trailing block, O(k²) either way. The dual objective grows at each step, so the method
+//! terminates; an iteration cap reports [`QpStatus::MaxIter`].
+//!
+//! Softened rows (§2.12): [`QpWorkspace::solve_soft`] solves the same rows with a slack
+//! `σ_r ≥ 0` per row marked soft (`s·aᵀu − σ_r ≤ s·b_s` on either side) and `½ρσ_r²` added to
+//! the criterion: the least weighted violation when the hard rows admit no point. The slacks
+//! are never formed: with the Hessian `diag(H, ρI)`, `y` of a soft row has the slack part
+//! `−e_r/ρ`, so the Gram matrix gains `1/ρ` where two working-set entries share a soft row
+//! (always positive definite on soft rows), and the slack of working-set entry `k` is `λ_k/ρ`.
 //!
 //! Everything is sized in [`QpWorkspace::new`]; a solve allocates nothing.
 
 use crate::linalg::kernels::{axpy, dot};
 use crate::linalg::scratch::{total, Count};
 
-/// Marker for a [`Row`] with one input only.
+/// Marker for a [`Row`] with one input only, or without a dense normal.
 pub const NONE: usize = usize::MAX;
 
-/// Primal feasibility tolerance, relative to `1 + |bound| + max|u*|` (the rounding of
-/// `u = u* − Σλy` is relative to the size of the unconstrained minimiser `u*`).
+/// Primal feasibility tolerance, relative to `1 + |bound| + ‖a‖₁·(max|u*| + Σ|λ_k|·max|y_k|)`
+/// (the rounding of `aᵀu`, `u = u* − Σλy`, is relative to the size of the terms summed).
 pub const PRIMAL_TOL: f64 = 1e-11;
 
-/// A constraint `lo ≤ u[i] − u[j] ≤ hi` (`j == NONE`: `lo ≤ u[i] ≤ hi`) on the input sequence;
-/// an infinite side is no constraint, both infinite is an absent row.
+/// A constraint `lo ≤ aᵀu ≤ hi` on the input sequence: `aᵀu = u[i] − u[j]` (`j == NONE`:
+/// `u[i]`), or with `dense != NONE` the dense normal number `dense` of the workspace
+/// ([`QpWorkspace::dense_mut`]). An infinite side is no constraint, both infinite is an absent
+/// row. A `soft` row is relaxed by `ε` in [`QpWorkspace::solve_soft`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Row {
-    /// Index with coefficient +1.
+    /// Index with coefficient +1 (sparse rows).
     pub i: usize,
     /// Index with coefficient −1, or [`NONE`].
     pub j: usize,
@@ -39,6 +51,10 @@ pub struct Row {
     pub lo: f64,
     /// Upper bound, may be `+∞`.
     pub hi: f64,
+    /// Index of the dense normal, or [`NONE`].
+    pub dense: usize,
+    /// Relaxed by the soft phase.
+    pub soft: bool,
 }
 
 impl Row {
@@ -48,16 +64,45 @@ impl Row {
         j: NONE,
         lo: f64::NEG_INFINITY,
         hi: f64::INFINITY,
+        dense: NONE,
+        soft: false,
     };
 
-    /// `aᵀu`.
-    #[inline]
-    pub fn value(&self, u: &[f64]) -> f64 {
-        if self.j == NONE {
-            u[self.i]
-        } else {
-            u[self.i] - u[self.j]
+    /// `lo ≤ u[i] ≤ hi`.
+    pub fn single(i: usize, lo: f64, hi: f64) -> Row {
+        Row {
+            i,
+            lo,
+            hi,
+            ..Row::ABSENT
         }
+    }
+
+    /// `lo ≤ u[i] − u[j] ≤ hi`.
+    pub fn diff(i: usize, j: usize, lo: f64, hi: f64) -> Row {
+        Row {
+            i,
+            j,
+            lo,
+            hi,
+            ..Row::ABSENT
+        }
+    }
+
+    /// `lo ≤ aᵀu ≤ hi` with the dense normal number `k`, softened in the soft phase.
+    pub fn dense(k: usize, lo: f64, hi: f64) -> Row {
+        Row {
+            lo,
+            hi,
+            dense: k,
+            soft: true,
+            ..Row::ABSENT
+        }
+    }
+
+    /// Whether a side is finite.
+    pub fn present(&self) -> bool {
+        self.lo.is_finite() || self.hi.is_finite()
     }
 
     /// The bound of side `sign` (+1 upper, −1 lower).
@@ -69,28 +114,6 @@ impl Row {
             self.lo
         }
     }
-
-    /// `sign · aᵀv`.
-    #[inline]
-    fn normal_dot(&self, sign: f64, v: &[f64]) -> f64 {
-        sign * self.value(v)
-    }
-
-    /// Violation of `u` and its side: `(aᵀu − hi, +1)` or `(lo − aᵀu, −1)`, and whether it
-    /// exceeds the tolerance `PRIMAL_TOL · (1 + |bound| + scale)`.
-    #[inline]
-    fn violation(&self, u: &[f64], scale: f64) -> (f64, f64, bool) {
-        let v = self.value(u);
-        let up = v - self.hi;
-        let down = self.lo - v;
-        let tol = |b: f64| PRIMAL_TOL * (1.0 + b.abs() + scale);
-        // An infinite bound gives −∞ here: never violated.
-        if up >= down {
-            (up, 1.0, up > tol(self.hi))
-        } else {
-            (down, -1.0, down > tol(self.lo))
-        }
-    }
 }
 
 /// What the factored criterion provides to the QP.
@@ -99,93 +122,121 @@ pub trait HessianSolve {
     fn hessian_solve(&mut self, rhs: &mut [f64]);
 }
 
-/// Outcome of [`QpWorkspace::solve`].
+/// Outcome of [`QpWorkspace::solve`] and [`QpWorkspace::solve_soft`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum QpStatus {
     /// The KKT conditions hold: primal feasible to [`PRIMAL_TOL`], `λ ≥ 0`, stationarity exact.
     Optimal,
-    /// The iteration cap was reached (or the dual moved without bound, which a feasible
-    /// problem excludes up to rounding); the iterate is stationary and dual feasible but may
+    /// The iteration cap was reached; the iterate is stationary and dual feasible but may
     /// violate constraints.
     MaxIter,
+    /// A violated row depends on the working set and no multiplier gives way: the rows admit
+    /// no point (to rounding). The iterate is that of `MaxIter`.
+    Infeasible,
 }
 
-/// Workspace of the dual active-set method; sized once for `n` variables and `m` rows.
+/// Workspace of the dual active-set method; sized once for `n` variables, `m` rows of which
+/// `md` have dense normals.
 #[derive(Clone, Debug)]
 pub struct QpWorkspace {
     n: usize,
     rows: Vec<Row>,
-    /// Working set: row index and side of each entry, in the order of `y`, `gram`, `lam`.
+    /// Dense normals, `md × n`, row-major.
+    dense: Vec<f64>,
+    /// Soft phase: `1/ρ` (0 in the hard phase, where no row is relaxed).
+    inv_rho: f64,
+    /// Working set: row index and side of each entry, in the order of `y`, `chol`, `lam`.
     work: Vec<(usize, f64)>,
-    /// `y_k = H⁻¹ n_k`, column k at `k·n`.
+    /// Whether a row is in the working set (m).
+    in_work: Vec<bool>,
+    /// `‖a‖₁` of every row (m), set at the start of a solve.
+    anorm: Vec<f64>,
+    /// `y_k = H⁻¹ n_k` (the input part), column k at `k·n`.
     y: Vec<f64>,
-    /// Gram matrix of the working set, `cap × cap`, row-major.
-    gram: Vec<f64>,
-    /// Its lower Cholesky factor, same layout.
+    /// Lower Cholesky factor of the working set's Gram matrix, `cap × cap`, row-major.
     chol: Vec<f64>,
     lam: Vec<f64>,
     lam_star: Vec<f64>,
     dir: Vec<f64>,
     row_g: Vec<f64>,
     rhs: Vec<f64>,
+    /// The unconstrained minimiser and the iterate (n).
+    z_unc: Vec<f64>,
+    z: Vec<f64>,
     /// The working set at the end of the last solve (the next solve's warm start).
     last: Vec<(usize, f64)>,
+    /// The warm start the current step began with (the soft phase starts from it too).
+    warm: Vec<(usize, f64)>,
     cap: usize,
     max_iter: usize,
     iterations: usize,
 }
 
 impl QpWorkspace {
-    /// Lengths of `rows`, `work`, `y`, `gram`, `chol`, `lam`, `lam_star`, `dir`, `row_g`, `rhs`,
-    /// `last` for `n` variables and `m` rows, counted in `f64` elements (a [`Row`] as 4, a
-    /// working-set entry as 2): the one place they are sized ([`QpWorkspace::new`],
-    /// [`QpWorkspace::elements`]).
-    fn lengths<T: Count>(n: T, m: T) -> [T; 11] {
-        let cap = n.least(m);
-        let (two, four) = (T::of(2), T::of(4));
+    /// Lengths of `rows`, `dense`, `work`, `in_work`, `y`, `chol`, `lam`, `lam_star`, `dir`,
+    /// `row_g`, `rhs`, `z_unc`, `z`, `last`, `warm` for `n` variables, `m` rows and `md` dense
+    /// ones, counted in `f64` elements (a [`Row`] as 6, a working-set entry as 2): the one place
+    /// they are sized ([`QpWorkspace::new`], [`QpWorkspace::elements`]).
+    fn lengths<T: Count>(n: T, m: T, md: T) -> [T; 15] {
+        // Hard rows: at most n independent ones; soft rows are independent in the soft phase.
+        let cap = (n + md).least(m);
+        let stride = n;
+        let (two, six) = (T::of(2), T::of(6));
         [
-            four * m,
+            six * m,
+            md * n,
             two * cap,
-            n * cap,
+            two * m,
+            stride * cap,
             cap * cap,
-            cap * cap,
             cap,
             cap,
             cap,
             cap,
-            n,
+            stride,
+            stride,
+            stride,
+            two * cap,
             two * cap,
         ]
     }
 
     /// `f64` elements (see [`QpWorkspace::lengths`]) [`QpWorkspace::new`] allocates for `n`
-    /// variables and `m` rows (as `f64`: no overflow).
-    pub fn elements(n: usize, m: usize) -> f64 {
-        Self::elements_f64(n as f64, m as f64)
+    /// variables, `m` rows and `md` dense ones (as `f64`: no overflow).
+    pub fn elements(n: usize, m: usize, md: usize) -> f64 {
+        Self::elements_f64(n as f64, m as f64, md as f64)
     }
 
     /// [`QpWorkspace::elements`] for sizes given as `f64` (sizes that may not fit a `usize`).
-    pub fn elements_f64(n: f64, m: f64) -> f64 {
-        total(&Self::lengths(n, m))
+    pub fn elements_f64(n: f64, m: f64, md: f64) -> f64 {
+        total(&Self::lengths(n, m, md))
     }
 
-    /// Allocates for `n` variables and `m` constraint rows, at most `max_iter` iterations.
-    pub fn new(n: usize, m: usize, max_iter: usize) -> Self {
-        let cap = n.min(m);
-        let [_, _, y, gram, chol, lam, lam_star, dir, row_g, rhs, _] = Self::lengths(n, m);
+    /// Allocates for `n` variables and `m` constraint rows of which `md` may be dense (and
+    /// soft), at most `max_iter` iterations per phase.
+    pub fn new(n: usize, m: usize, md: usize, max_iter: usize) -> Self {
+        let [_, dense, _, _, y, chol, lam, lam_star, dir, row_g, rhs, z_unc, z, _, _] =
+            Self::lengths(n, m, md);
+        let cap = (n + md).min(m);
         Self {
             n,
             rows: vec![Row::ABSENT; m],
+            dense: vec![0.0; dense],
+            inv_rho: 0.0,
             work: Vec::with_capacity(cap),
+            in_work: vec![false; m],
+            anorm: vec![0.0; m],
             y: vec![0.0; y],
-            gram: vec![0.0; gram],
             chol: vec![0.0; chol],
             lam: vec![0.0; lam],
             lam_star: vec![0.0; lam_star],
             dir: vec![0.0; dir],
             row_g: vec![0.0; row_g],
             rhs: vec![0.0; rhs],
+            z_unc: vec![0.0; z_unc],
+            z: vec![0.0; z],
             last: Vec::with_capacity(cap),
+            warm: Vec::with_capacity(cap),
             cap,
             max_iter,
             iterations: 0,
@@ -202,7 +253,13 @@ impl QpWorkspace {
         &self.rows
     }
 
-    /// Iterations of the last solve (0 when the unconstrained minimiser was feasible).
+    /// The rows and the dense normals (`md × n`, row-major) together, to be filled.
+    pub fn rows_dense_mut(&mut self) -> (&mut [Row], &mut [f64]) {
+        (&mut self.rows, &mut self.dense)
+    }
+
+    /// Iterations of the last solve, both phases (0 when the unconstrained minimiser was
+    /// feasible).
     pub fn iterations(&self) -> usize {
         self.iterations
     }
@@ -244,14 +301,56 @@ impl QpWorkspace {
         }));
     }
 
-    /// The most violated row for `u` outside the working set, beyond the tolerance, with its
+    /// `aᵀv` of row `r` (the first `n` entries of `v`).
+    #[inline]
+    fn value(&self, r: usize, v: &[f64]) -> f64 {
+        let row = &self.rows[r];
+        if row.dense != NONE {
+            let n = self.n;
+            dot(&self.dense[row.dense * n..(row.dense + 1) * n], &v[..n])
+        } else if row.j == NONE {
+            v[row.i]
+        } else {
+            v[row.i] - v[row.j]
+        }
+    }
+
+    /// The sided normal of `(row, side)` applied to `v`: `s·aᵀv`.
+    #[inline]
+    fn normal_dot(&self, e: (usize, f64), v: &[f64]) -> f64 {
+        e.1 * self.value(e.0, v)
+    }
+
+    /// Violation of row `r` at the iterate `z` less its slack `sigma` (0 but for a soft row in
+    /// the working set of the soft phase) and its side, and whether it exceeds the tolerance
+    /// `PRIMAL_TOL · (1 + |bound| + ‖a‖₁·scale)`.
+    #[inline]
+    fn violation(&self, r: usize, z: &[f64], sigma: f64, scale: f64) -> (f64, f64, bool) {
+        let row = &self.rows[r];
+        let v = self.value(r, z);
+        let up = v - sigma - row.hi;
+        let down = row.lo - v - sigma;
+        let an = self.anorm[r];
+        let tol = |b: f64| PRIMAL_TOL * (1.0 + b.abs() + an * scale);
+        // An infinite bound gives −∞ here: never violated.
+        if up >= down {
+            (up, 1.0, up > tol(row.hi))
+        } else {
+            (down, -1.0, down > tol(row.lo))
+        }
+    }
+
+    /// The most violated row for `z` outside the working set, beyond the tolerance, with its
     /// side. (A working-set row holds by construction, to rounding.)
-    fn most_violated(&self, u: &[f64], scale: f64) -> Option<(usize, f64)> {
+    fn most_violated(&self, scale: f64) -> Option<(usize, f64)> {
         let mut best = 0.0;
         let mut arg = None;
-        for (r, row) in self.rows.iter().enumerate() {
-            let (v, s, out) = row.violation(u, scale);
-            if out && v > best && !self.work.iter().any(|&(w, _)| w == r) {
+        for r in 0..self.rows.len() {
+            if self.in_work[r] {
+                continue;
+            }
+            let (v, s, out) = self.violation(r, &self.z, 0.0, scale);
+            if out && v > best {
                 best = v;
                 arg = Some((r, s));
             }
@@ -259,49 +358,99 @@ impl QpWorkspace {
         arg
     }
 
-    /// `G_{kl}` of rows `a` (side `sa`) and the column `y` of `b`.
+    /// Whether a working-set row is violated beyond the tolerance at `z` (less its slack).
+    fn work_violated(&self, scale: f64) -> bool {
+        self.work.iter().enumerate().any(|(k, &(r, _))| {
+            let sigma = if self.rows[r].soft {
+                self.lam[k] * self.inv_rho
+            } else {
+                0.0
+            };
+            self.violation(r, &self.z, sigma, scale).2
+        })
+    }
+
+    /// The largest violation `max(0, aᵀu − hi, lo − aᵀu)` of a soft row by `u` (n): the bound
+    /// violation of the plan (0 without soft rows).
+    pub fn soft_violation(&self, u: &[f64]) -> f64 {
+        let mut worst = 0.0f64;
+        for r in 0..self.rows.len() {
+            let row = &self.rows[r];
+            if row.soft && row.present() {
+                let v = self.value(r, u);
+                worst = worst.max(v - row.hi).max(row.lo - v);
+            }
+        }
+        worst
+    }
+
+    /// Whether any row is soft and present.
+    pub fn has_soft(&self) -> bool {
+        self.rows.iter().any(|r| r.soft && r.present())
+    }
+
+    /// `G_{kl}` of `a` and working-set entry `l` (whose `y` is at column `l`): `nₐᵀ y_l`, plus
+    /// `1/ρ` when both are the same soft row (the slack's part, soft phase only).
     #[inline]
-    fn gram_entry(&self, a: (usize, f64), l: usize) -> f64 {
+    fn gram_entry(&self, a: (usize, f64), l: usize, row_l: usize) -> f64 {
         let n = self.n;
-        self.rows[a.0].normal_dot(a.1, &self.y[l * n..(l + 1) * n])
+        let g = self.normal_dot(a, &self.y[l * n..(l + 1) * n]);
+        if a.0 == row_l && self.rows[a.0].soft {
+            g + self.inv_rho
+        } else {
+            g
+        }
     }
 
     /// Puts `y = H⁻¹ n` of `(row, side)` at column `k`.
-    fn fill_y<F: HessianSolve>(&mut self, f: &mut F, entry: (usize, f64), k: usize) {
+    fn fill_y<F: HessianSolve>(&mut self, f: &mut F, e: (usize, f64), k: usize) {
         let n = self.n;
-        let row = self.rows[entry.0];
-        self.rhs.fill(0.0);
-        self.rhs[row.i] = entry.1;
-        if row.j != NONE {
-            self.rhs[row.j] = -entry.1;
+        let row = self.rows[e.0];
+        let rhs = &mut self.rhs[..n];
+        rhs.fill(0.0);
+        if row.dense != NONE {
+            for (r, a) in rhs
+                .iter_mut()
+                .zip(&self.dense[row.dense * n..(row.dense + 1) * n])
+            {
+                *r = e.1 * a;
+            }
+        } else {
+            rhs[row.i] = e.1;
+            if row.j != NONE {
+                rhs[row.j] = -e.1;
+            }
         }
-        f.hessian_solve(&mut self.rhs);
-        self.y[k * n..(k + 1) * n].copy_from_slice(&self.rhs);
+        f.hessian_solve(rhs);
+        self.y[k * n..(k + 1) * n].copy_from_slice(rhs);
     }
 
     /// Appends `entry` to the working set if its normal is independent of the set's; `false`
     /// (and the set unchanged) otherwise. On `false`, `row_g` holds the Gram row of `entry`.
     fn try_add<F: HessianSolve>(&mut self, f: &mut F, entry: (usize, f64)) -> bool {
         let k = self.work.len();
-        if k == self.cap {
+        // More hard rows than variables cannot be independent (soft ones are, softened).
+        let full = k == self.cap || (self.inv_rho == 0.0 && k == self.n);
+        if full {
             for l in 0..k {
-                self.row_g[l] = self.gram_entry(entry, l);
+                self.row_g[l] = self.gram_entry(entry, l, self.work[l].0);
             }
             return false;
         }
         self.fill_y(f, entry, k);
         let cap = self.cap;
         for l in 0..k {
-            self.row_g[l] = self.gram_entry(entry, l);
+            self.row_g[l] = self.gram_entry(entry, l, self.work[l].0);
         }
-        let diag = self.gram_entry(entry, k);
+        let diag = self.gram_entry(entry, k, entry.0);
         // Forward substitution L l = g for the new row of the factor.
         let mut sq = 0.0;
         for l in 0..k {
-            let mut acc = self.row_g[l];
-            for p in 0..l {
-                acc -= self.chol[l * cap + p] * self.chol[k * cap + p];
-            }
+            let acc = self.row_g[l]
+                - dot(
+                    &self.chol[l * cap..l * cap + l],
+                    &self.chol[k * cap..k * cap + l],
+                );
             let v = acc / self.chol[l * cap + l];
             self.chol[k * cap + l] = v;
             sq += v * v;
@@ -311,54 +460,42 @@ impl QpWorkspace {
             return false;
         }
         self.chol[k * cap + k] = d2.sqrt();
-        for l in 0..k {
-            self.gram[k * cap + l] = self.row_g[l];
-            self.gram[l * cap + k] = self.row_g[l];
-        }
-        self.gram[k * cap + k] = diag;
         self.lam[k] = 0.0;
         self.work.push(entry);
+        self.in_work[entry.0] = true;
         true
     }
 
-    /// Drops working-set entry `k` (its multiplier must be zero) and refactors the Gram matrix.
+    /// Drops working-set entry `k` (its multiplier must be zero): the later entries move up
+    /// one place and the factor's trailing block is made triangular again by Givens rotations
+    /// on column pairs `(c, c + 1)`, O((K − k)²).
     fn remove(&mut self, k: usize) {
-        let (n, cap) = (self.n, self.cap);
-        let last = self.work.len() - 1;
-        if k != last {
-            self.work.swap(k, last);
-            self.lam.swap(k, last);
-            let (head, tail) = self.y.split_at_mut(last * n);
-            head[k * n..(k + 1) * n].copy_from_slice(&tail[..n]);
-            for l in 0..=last {
-                self.gram[k * cap + l] = self.gram[last * cap + l];
-            }
-            for l in 0..=last {
-                self.gram[l * cap + k] = self.gram[l * cap + last];
-            }
-            self.gram[k * cap + k] = self.gram[last * cap + last];
+        let (stride, cap) = (self.n, self.cap);
+        let kk = self.work.len();
+        self.in_work[self.work[k].0] = false;
+        self.work.remove(k);
+        for l in k..kk - 1 {
+            self.lam[l] = self.lam[l + 1];
         }
-        self.work.pop();
-        self.refactor();
-    }
-
-    /// Cholesky factor of the working set's Gram matrix from scratch.
-    fn refactor(&mut self) {
-        let cap = self.cap;
-        let k = self.work.len();
-        for r in 0..k {
-            for c in 0..=r {
-                let mut acc = self.gram[r * cap + c];
-                for p in 0..c {
-                    acc -= self.chol[r * cap + p] * self.chol[c * cap + p];
-                }
-                if r == c {
-                    // The set was independent when built; rounding cannot make it worse than
-                    // this floor in the sizes used here.
-                    self.chol[r * cap + r] = acc.max(f64::MIN_POSITIVE).sqrt();
-                } else {
-                    self.chol[r * cap + c] = acc / self.chol[c * cap + c];
-                }
+        self.y
+            .copy_within((k + 1) * stride..kk * stride, k * stride);
+        // Rows k+1..K of L move up one; row r (new index) has entries 0..=r+1.
+        for r in k..kk - 1 {
+            let (dst, src) = (r * cap, (r + 1) * cap);
+            self.chol.copy_within(src..src + r + 2, dst);
+        }
+        for c in k..kk - 1 {
+            let a = self.chol[c * cap + c];
+            let b = self.chol[c * cap + c + 1];
+            let h = a.hypot(b);
+            let (cs, sn) = if h > 0.0 { (a / h, b / h) } else { (1.0, 0.0) };
+            self.chol[c * cap + c] = h;
+            self.chol[c * cap + c + 1] = 0.0;
+            for r in c + 1..kk - 1 {
+                let x = self.chol[r * cap + c];
+                let y = self.chol[r * cap + c + 1];
+                self.chol[r * cap + c] = cs * x + sn * y;
+                self.chol[r * cap + c + 1] = cs * y - sn * x;
             }
         }
     }
@@ -378,52 +515,114 @@ impl QpWorkspace {
         }
     }
 
-    /// `u = u* − Σ λ_k y_k`.
-    fn primal(&self, u_unc: &[f64], u: &mut [f64]) {
+    /// `z = z* − Σ λ_k y_k`; returns the size of the terms summed,
+    /// `max|z*| + Σ|λ_k|·max|y_k|` (the scale of its rounding).
+    fn primal(&mut self) -> f64 {
         let n = self.n;
-        u.copy_from_slice(u_unc);
+        self.z.copy_from_slice(&self.z_unc);
+        let mut size = self.z_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         for k in 0..self.work.len() {
-            axpy(-self.lam[k], &self.y[k * n..(k + 1) * n], u);
+            let yk = &self.y[k * n..(k + 1) * n];
+            size += self.lam[k].abs() * yk.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            axpy(-self.lam[k], yk, &mut self.z);
         }
+        size
     }
 
     /// Minimises the criterion whose factor is `f` and unconstrained minimiser is `u_unc`
-    /// under the rows set by [`QpWorkspace::rows_mut`], warm-started from the last working set
-    /// (see [`QpWorkspace::set_warm_start`]). Writes the minimiser to `u`.
+    /// under the rows set by [`QpWorkspace::rows_mut`], every row hard, warm-started from the
+    /// last working set (see [`QpWorkspace::set_warm_start`]). Writes the minimiser to `u`.
     pub fn solve<F: HessianSolve>(&mut self, f: &mut F, u_unc: &[f64], u: &mut [f64]) -> QpStatus {
         self.iterations = 0;
+        self.warm.clear();
+        self.warm.extend_from_slice(&self.last);
+        self.inv_rho = 0.0;
+        self.z_unc.copy_from_slice(u_unc);
+        let st = self.run(f);
+        u.copy_from_slice(&self.z);
+        st
+    }
+
+    /// The soft phase (§2.12): minimises `½uᵀHu − gᵀu + ½ρ Σ σ_r²` with every soft row `r`
+    /// relaxed to `s·aᵀu − σ_r ≤ s·b_s` (the hard rows as they are), warm-started like the
+    /// [`solve`] before it in the same step. Writes the minimiser's `u`.
+    ///
+    /// [`solve`]: QpWorkspace::solve
+    pub fn solve_soft<F: HessianSolve>(
+        &mut self,
+        f: &mut F,
+        rho: f64,
+        u_unc: &[f64],
+        u: &mut [f64],
+    ) -> QpStatus {
+        self.last.clear();
+        self.last.extend_from_slice(&self.warm);
+        self.inv_rho = 1.0 / rho;
+        self.z_unc.copy_from_slice(u_unc);
+        let st = self.run(f);
+        u.copy_from_slice(&self.z);
+        st
+    }
+
+    /// The dual active-set iteration of the current phase from `z_unc`; leaves the iterate in
+    /// `z` and the working set in `last`.
+    fn run<F: HessianSolve>(&mut self, f: &mut F) -> QpStatus {
+        for &(r, _) in &self.work {
+            self.in_work[r] = false;
+        }
         self.work.clear();
-        u.copy_from_slice(u_unc);
-        let scale = u_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        if self.most_violated(u, scale).is_none() {
+        self.z.copy_from_slice(&self.z_unc);
+        let n = self.n;
+        for (r, row) in self.rows.iter().enumerate() {
+            self.anorm[r] = if row.dense != NONE {
+                self.dense[row.dense * n..(row.dense + 1) * n]
+                    .iter()
+                    .map(|v| v.abs())
+                    .sum()
+            } else if row.j == NONE {
+                1.0
+            } else {
+                2.0
+            };
+        }
+        // Rows are accepted as met relative to the size of `u*`; the working set's own rows,
+        // which hold by construction, are checked relative to the size of the sum `u` is.
+        let scale = self.z_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        if self.most_violated(scale).is_none() {
             self.last.clear();
             return QpStatus::Optimal;
         }
         // Warm start: last working set, shifted, with zero multipliers (dual feasible).
         for e in 0..self.last.len() {
             let (r, s) = self.last[e];
-            if self.rows[r].bound(s).is_finite() {
+            if self.rows[r].bound(s).is_finite() && !self.in_work[r] {
                 self.try_add(f, (r, s));
             }
         }
         let cap = self.cap;
+        let mut iters = 0;
         let status = loop {
-            if self.iterations >= self.max_iter {
+            if iters >= self.max_iter {
                 break QpStatus::MaxIter;
             }
-            self.iterations += 1;
+            iters += 1;
             let k = self.work.len();
             for l in 0..k {
-                let (r, s) = self.work[l];
-                let row = self.rows[r];
-                self.lam_star[l] = row.normal_dot(s, u_unc) - s * row.bound(s);
+                let e = self.work[l];
+                self.lam_star[l] =
+                    self.normal_dot(e, &self.z_unc) - e.1 * self.rows[e.0].bound(e.1);
             }
             Self::gram_solve(&self.chol, cap, k, &mut self.lam_star);
             let dual_feasible = self.lam_star[..k].iter().all(|&l| l >= 0.0);
             if dual_feasible {
                 self.lam[..k].copy_from_slice(&self.lam_star[..k]);
-                self.primal(u_unc, u);
-                let Some(entry) = self.most_violated(u, scale) else {
+                let size = self.primal();
+                let Some(entry) = self.most_violated(scale) else {
+                    // The working set's rows hold by construction, to rounding; a factor
+                    // spoilt by near-dependent rows breaks that, and is not an optimum.
+                    if self.work_violated(size) {
+                        break QpStatus::MaxIter;
+                    }
                     break QpStatus::Optimal;
                 };
                 if self.try_add(f, entry) {
@@ -446,7 +645,7 @@ impl QpWorkspace {
                     }
                 }
                 let Some(b) = block else {
-                    break QpStatus::MaxIter;
+                    break QpStatus::Infeasible;
                 };
                 for l in 0..k {
                     self.lam[l] -= t * self.dir[l];
@@ -478,14 +677,15 @@ impl QpWorkspace {
                 self.remove(block);
             }
         };
-        if status == QpStatus::MaxIter {
-            self.primal(u_unc, u);
+        self.iterations += iters;
+        if status != QpStatus::Optimal {
+            self.primal();
         } else {
             // An active bound on one input holds exactly, not to rounding.
             for &(r, s) in &self.work {
                 let row = self.rows[r];
-                if row.j == NONE {
-                    u[row.i] = row.bound(s);
+                if row.j == NONE && row.dense == NONE {
+                    self.z[row.i] = row.bound(s);
                 }
             }
         }
@@ -542,14 +742,9 @@ mod tests {
         }
         let mut f = Dense(h, n);
         let u_unc = [3.0, -5.0, 0.5];
-        let mut qp = QpWorkspace::new(n, n, 50);
+        let mut qp = QpWorkspace::new(n, n, 0, 50);
         for (i, r) in qp.rows_mut().iter_mut().enumerate() {
-            *r = Row {
-                i,
-                j: NONE,
-                lo: -1.0,
-                hi: 1.0,
-            };
+            *r = Row::single(i, -1.0, 1.0);
         }
         let mut u = [0.0; 3];
         let st = qp.solve(&mut f, &u_unc, &mut u);
@@ -566,27 +761,12 @@ mod tests {
         let n = 2;
         let mut f = Dense(vec![1.0, 0.0, 0.0, 1.0], n);
         let u_unc = [1.0, 1.0];
-        let mut qp = QpWorkspace::new(n, 3, 50);
+        let mut qp = QpWorkspace::new(n, 3, 0, 50);
         let rows = qp.rows_mut();
         let inf = f64::INFINITY;
-        rows[0] = Row {
-            i: 0,
-            j: NONE,
-            lo: -inf,
-            hi: 0.0,
-        };
-        rows[1] = Row {
-            i: 1,
-            j: NONE,
-            lo: -inf,
-            hi: 0.0,
-        };
-        rows[2] = Row {
-            i: 0,
-            j: 1,
-            lo: 1.0,
-            hi: inf,
-        };
+        rows[0] = Row::single(0, -inf, 0.0);
+        rows[1] = Row::single(1, -inf, 0.0);
+        rows[2] = Row::diff(0, 1, 1.0, inf);
         let mut u = [0.0; 2];
         let st = qp.solve(&mut f, &u_unc, &mut u);
         assert_eq!(st, QpStatus::Optimal);

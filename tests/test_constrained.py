@@ -750,9 +750,10 @@ def test_far_outside_the_box_is_relaxed(backend, solver, du):
     u = ctrl.step([0.0, 0.0], [100.0], u_prev=u_prev)
     assert ctrl.status == "relaxed"
     assert np.all(np.isfinite(u)) and np.all(np.isfinite(ctrl.prediction))
-    # it moves back towards the box at the full rate (the relaxed box admits nothing closer)
-    assert np.array_equal(u, np.array([5.0 - du, -3.0 + du]))
-    # and keeps moving on, step after step, until it is back inside
+    # the box wins (DESIGN §2.12; before issue 25 the box was widened to the rate limit's
+    # reach, u_prev ∓ du): the box's end nearest u_prev, the rate limit gives way
+    assert np.array_equal(u, np.array([1.0, -1.0]))
+    # and from inside the box the rate limit holds again, step after step
     for _ in range(3):
         prev = ctrl.last_input
         u = ctrl.step([0.0, 0.0], [100.0])
@@ -833,9 +834,10 @@ def test_a_step_failing_after_its_qp_keeps_the_last_count():
 
 @pytest.mark.parametrize("backend", [mt, ref], ids=["core", "twin"])
 def test_pickle_after_a_relaxed_step(backend):
-    """A relaxed step leaves ``last_input`` outside the box (the rate limit held it there)."""
+    """A relaxed step leaves ``last_input`` at the box's end nearest ``u_prev`` (the box wins,
+    DESIGN §2.12; before issue 25 the rate limit held it outside, at 2.9)."""
     ctrl = _small(backend, u_min=-1.0, u_max=1.0, du_max=0.1)
     ctrl.step([0.0, 0.0], [1.0], u_prev=[3.0, 0.0])
-    assert ctrl.status == "relaxed" and ctrl.last_input[0] == 2.9
+    assert ctrl.status == "relaxed" and ctrl.last_input[0] == 1.0
     other = pickle.loads(pickle.dumps(ctrl))
     assert np.array_equal(ctrl.step([0.0, 0.0], [1.0]), other.step([0.0, 0.0], [1.0]))

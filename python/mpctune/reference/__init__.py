@@ -19,7 +19,8 @@ Modules, in data-flow order:
   :func:`solve_riccati` (dynamic programming, §2.5);
 * :mod:`.tuning` — :class:`CovarianceTuning`, :func:`calibrate_phi`, covariance
   filter and ``Qy`` laws (§2.6);
-* :mod:`.qp` — exact input limits: the condensed QP and a primal active-set method (§2.9);
+* :mod:`.qp` — exact input limits, output/state bounds and a control horizon: the condensed QP
+  and a primal active-set method, softened when the bounds are infeasible (§2.9, §2.12);
 * :mod:`.controller` — :class:`Controller`, the receding-horizon loop (with the steady-state
   targets of offset-free tracking, :func:`steady_state_target`, DESIGN §2.11);
 * :mod:`.estimate` — :class:`KalmanFilter`, output feedback (``x̂`` from ``y = C x + v``);
@@ -42,6 +43,7 @@ from mpctune._core import (
     MAX_THREADS,
     MAX_WORKSPACE_ELEMENTS,
     REACH_MARGIN,
+    SOFT_WEIGHT,
     SYM_TOL,
     SYMMETRY_TOL,
     WORKSPACE,
@@ -73,6 +75,7 @@ __all__ = [
     "MAX_THREADS",
     "MAX_WORKSPACE_ELEMENTS",
     "REACH_MARGIN",
+    "SOFT_WEIGHT",
     "SYMMETRY_TOL",
     "SYM_TOL",
     "TARGET_RANK_TOL",

@@ -13,10 +13,13 @@ A step runs the core's stages under the core's names (``Controller::step`` in
 5. :meth:`~Controller._reference`: ``w`` over the horizon;
 6. :meth:`~Controller._solve`: the unconstrained minimiser of the criterion of §2.3
    (+ ``x_{k+N}ᵀ Qf x_{k+N}``, + ``Σ Δu_iᵀ Qdu Δu_i``) by QR or Riccati;
-7. :meth:`~Controller._constrain`: with ``limits="exact"`` the minimiser under the box and rate
-   limits over the whole horizon (:mod:`.qp`);
-8. :meth:`~Controller._roll_out`: ``u_k`` = first block clipped into ``[u_min, u_max]``, then
-   into ``u_prev ± du_max``, and the prediction ``ŷ``;
+7. :meth:`~Controller._constrain`: with ``limits="exact"``, a control horizon ``Nc < N`` or
+   output/state bounds, the minimiser under the box and rate limits, the hold rows and the
+   bounds over the whole horizon, softened when the bounds cannot be met (:mod:`.qp`,
+   DESIGN §2.12);
+8. :meth:`~Controller._roll_out`: ``u_k`` = first block clipped into ``u_prev ± du_max``, then
+   into ``[u_min, u_max]`` (the box last), the prediction ``ŷ`` and the plan's bound
+   :attr:`~Controller.violation`;
 9. :meth:`~Controller._commit`: remember ``x_k, u_k, A_k, B_k`` and the results.
 
 With a disturbance model or steady-state targets (DESIGN §2.11, offset-free tracking), step 5
@@ -30,6 +33,8 @@ controller exactly as it was.
 from __future__ import annotations
 
 import math
+import numbers
+import operator
 
 import numpy as np
 import scipy.linalg
@@ -53,10 +58,13 @@ from ._validate import (
 from .model import discretize_if_continuous
 from .qp import (
     FEAS_TOL,
+    LimitRows,
+    bound_rows,
     feasible_start,
+    hold_matrix,
     limit_rows,
     max_violation,
-    solve_limited,
+    solve_bounded,
     stacked_system,
 )
 from .solve import solve_qr, solve_riccati, sqrt_factor
@@ -66,7 +74,7 @@ _FORMAT = "mpctune.reference.Controller"
 SOLVERS = ("qr", "riccati")
 ON_INVALID = ("raise", "hold")
 LIMITS = ("exact", "clip")
-STATUSES = ("ok", "held", "max_iter", "relaxed")
+STATUSES = ("ok", "held", "max_iter", "relaxed", "soft")
 _REQUIRED = object()
 #: The constructor's parameters after ``model``, in signature order, with what a pickled
 #: configuration lacking one (or holding ``None``) means, as the binding's ``PARAMS``: the
@@ -80,9 +88,18 @@ _PARAMS = (
     ("limits", "clip"),
     ("disturbance", None),
     ("targets", None),
+    ("y_min", None),
+    ("y_max", None),
+    ("x_min", None),
+    ("x_max", None),
+    ("control_horizon", None),
+    ("soft_weight", _core.SOFT_WEIGHT),
 )
 #: The constrained solve's iteration cap is this many iterations per input variable (plus 50),
 #: the core's ``MAX_QP_ITER_PER_VARIABLE``.
+#: Default weight ``ρ`` of the squared largest bound violation in the softened QP (DESIGN §2.12;
+#: the core's constant).
+SOFT_WEIGHT = _core.SOFT_WEIGHT
 MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
 #: The steady-state target's pseudo-inverses cut singular values ``<= TARGET_RANK_TOL · σ_max``
 #: (DESIGN §2.11; the core's constant).
@@ -122,6 +139,39 @@ def _bound(name, value, nu, default):
     if np.any(arr == -default):  # u_max = -inf or u_min = +inf admits no input
         raise MpctuneError(f"{name}: {-default} admits no input")
     return arr
+
+
+def _order(lo_name, hi_name, lo, hi):
+    """``lo <= hi`` entry by entry (the core's ``check_order``): ``MpctuneError`` naming
+    ``lo_name``."""
+    bad = np.flatnonzero(lo > hi)
+    if bad.size:
+        i = int(bad[0])
+        raise MpctuneError(f"{lo_name}: {lo_name}[{i}] = {lo[i]} exceeds {hi_name}[{i}] = {hi[i]}")
+
+
+def _control_horizon(value, n):
+    """``Nc`` in ``1..=N`` (``None``: ``N``), as the core's ``control_horizon``."""
+    if value is None:
+        return n
+    what = f"control_horizon: expected an integer or None, found {type(value).__name__}"
+    if isinstance(value, bool | np.bool_):
+        raise TypeError(what)
+    try:
+        nc = operator.index(value)
+    except TypeError:
+        raise TypeError(what) from None
+    if not 1 <= nc <= n:
+        raise MpctuneError(f"control_horizon: must be in 1..={n} (the horizon) but found {nc}")
+    return int(nc)
+
+
+def _soft_weight(value):
+    """``ρ``: a finite real number ``> 0`` (``MpctuneError`` naming ``soft_weight``)."""
+    rho = check_real("soft_weight", value, allow_inf=True)
+    if not (math.isfinite(rho) and rho > 0.0):
+        raise MpctuneError(f"soft_weight: must be a finite number > 0 but found {rho}")
+    return rho
 
 
 def _rate_limit(du_max, nu):
@@ -296,20 +346,45 @@ def _as_tuning(tuning):
         ) from None
 
 
-def _active_code(entry, nu):
-    """An active limit ``(stage, input, kind)`` as the core's code ``±(row + 1)`` of its QP row
-    ``row = stage·2nu + (0 box | 1 rate)·nu + input``, ``+`` for an upper bound."""
+#: The kinds of an active row by its place in its stage's block (DESIGN §2.12): box, rate (or
+#: hold from ``Nc`` on), output bound, state bound; upper side first.
+_UPPER = {"upper": 0, "rate_up": 1, "hold": 1, "y_max": 2, "x_max": 3}
+_LOWER = {"lower": 0, "rate_down": 1, "y_min": 2, "x_min": 3}
+
+
+def _layout(nu, ny_b, nx_b):
+    """Offsets of the four row groups within a stage and the stage's row count."""
+    offsets = (0, nu, 2 * nu, 2 * nu + ny_b)
+    return offsets, 2 * nu + ny_b + nx_b
+
+
+def _active_code(entry, nu, ny_b=0, nx_b=0):
+    """An active row ``(stage, index, kind)`` as the core's code ``±(row + 1)`` of its QP row.
+
+    The row layout is stage-major (DESIGN §2.12): stage ``i`` owns ``2·nu + ny_b + nx_b``
+    rows, ``row = i·(2·nu + ny_b + nx_b) + offset + index`` with offset ``0`` (box), ``nu``
+    (rate, or hold from ``Nc`` on), ``2·nu`` (output bounds), ``2·nu + ny_b`` (state bounds);
+    ``+`` for an upper side and for a hold row, ``−`` for a lower side.
+    """
     stage, i, kind = entry
-    row = stage * 2 * nu + (kind.startswith("rate")) * nu + i
-    return int(row + 1 if kind in ("upper", "rate_up") else -(row + 1))
+    offsets, per_stage = _layout(nu, ny_b, nx_b)
+    group = _UPPER[kind] if kind in _UPPER else _LOWER[kind]
+    row = stage * per_stage + offsets[group] + i
+    return int(row + 1 if kind in _UPPER else -(row + 1))
 
 
-def _active_of(code, nu):
-    """:func:`_active_code` inverted (``Controller::active_constraints`` of the core)."""
+def _active_of(code, nu, ny_b=0, nx_b=0, control_horizon=None):
+    """:func:`_active_code` inverted (``Controller::active_constraints`` of the core); a rate
+    row of a stage ``>= control_horizon`` is a hold row (either sign)."""
+    offsets, per_stage = _layout(nu, ny_b, nx_b)
     r = abs(code) - 1
-    stage, rate, i = r // (2 * nu), (r // nu) % 2, r % nu
-    kind = ("upper", "lower", "rate_up", "rate_down")[2 * rate + (code < 0)]
-    return (stage, i, kind)
+    stage, off = divmod(r, per_stage)
+    group = max(g for g in range(4) if offsets[g] <= off)  # empty groups share an offset
+    index = off - offsets[group]
+    if group == 1 and control_horizon is not None and stage >= control_horizon:
+        return (stage, index, "hold")
+    kinds = (("upper", "lower"), ("rate_up", "rate_down"), ("y_max", "y_min"), ("x_max", "x_min"))
+    return (stage, index, kinds[group][code < 0])
 
 
 class _Invalid(Exception):
@@ -355,8 +430,10 @@ class Controller:
         Rate limits ``|u_{k+i} − u_{k+i−1}| <= du_max`` (>= 0; +inf: no limit).
     limits : {"exact", "clip"}
         With limits given: minimise the criterion under them exactly over the whole horizon
-        (a QP, :mod:`mpctune.reference.qp`), or solve unconstrained and clip the first input
-        into the box, then into ``u_prev ± du_max``.
+        (a QP, :mod:`mpctune.reference.qp`), or solve without them and clip the first input
+        into ``u_prev ± du_max``, then into the box (the box last). Where the box and the
+        rate interval do not meet at stage 0 the box wins: the box's end nearest ``u_prev``,
+        status ``"relaxed"`` (DESIGN §2.12).
     disturbance : {None, "input", "output"} or tuple (bd, cd), optional
         Integrating disturbance model ``d⁺ = d``, ``x⁺ = A_k x + B_k u + Bd d``,
         ``y = C x + Cd d`` (DESIGN §2.11): ``"input"`` ``Bd = B_k`` (re-read every step),
@@ -367,6 +444,20 @@ class Controller:
         Steady-state targets ``(x_s, u_s)`` recomputed every step (:func:`steady_state_target`)
         and the criterion taken in deviation from them. Default (``None``): on exactly when a
         disturbance model is given; ``False`` with a disturbance model is refused.
+    y_min, y_max : float or array_like (ny,), optional
+        Bounds on the predicted outputs ``ŷ_{k+1}..ŷ_{k+N}`` (DESIGN §2.12; ``±inf``: none,
+        a scalar is broadcast; ``y_min <= y_max``), rows of the QP. With targets they hold on
+        the deviations (``y_min − y_s``, ``y_s = C x_s + Cd d``).
+    x_min, x_max : float or array_like (nx,), optional
+        Bounds on the predicted states ``x_{k+1}..x_{k+N}`` (with targets ``x_min − x_s``).
+    control_horizon : int, optional
+        ``Nc`` in ``1..N`` (default ``N``): the inputs are held from stage ``Nc`` on,
+        ``u_{k+i} = u_{k+Nc−1}`` (equality rows of the QP, both solvers).
+    soft_weight : float, optional
+        ``ρ > 0`` (default :data:`SOFT_WEIGHT`): when no input sequence meets the output and
+        state bounds, the step minimises ``J(u) + ρ ε²`` with every bound side softened by one
+        shared ``ε`` and the input limits kept hard (status ``"soft"``, :attr:`violation`).
+        A feasible problem is solved exactly whatever ``ρ``.
 
     Raises
     ------
@@ -375,6 +466,10 @@ class Controller:
 
     Notes
     -----
+    The QP runs with exact input limits, with ``Nc < N`` or with any bound given (also
+    without input limits, and with ``limits="clip"``, which then clips only the input box and
+    rate).
+
     Picklable and copyable (versioned payload; a restored controller continues
     bit-identically); :meth:`save` / :meth:`load` write and read checkpoints. Not
     thread-safe: a call while another thread is inside :meth:`step` raises ``RuntimeError``.
@@ -399,6 +494,12 @@ class Controller:
         limits="exact",
         disturbance=None,
         targets=None,
+        y_min=None,
+        y_max=None,
+        x_min=None,
+        x_max=None,
+        control_horizon=None,
+        soft_weight=SOFT_WEIGHT,
     ):
         nx, nu, ny, self._c = model_sizes(model)
         self._model = model
@@ -419,10 +520,28 @@ class Controller:
         self._du_max = _rate_limit(du_max, nu)
         if np.any(self._u_min > self._u_max):
             raise MpctuneError("u_min: must be <= u_max element-wise")
+        # Output and state bounds, control horizon, soft weight (DESIGN §2.12), in the core's
+        # order of checks. ``_bounds`` holds the given ones (None: not given).
+        self._bounds = {}
+        for lo_name, hi_name, size in (("y_min", "y_max", ny), ("x_min", "x_max", nx)):
+            given = {"y_min": y_min, "y_max": y_max, "x_min": x_min, "x_max": x_max}
+            lo = None if given[lo_name] is None else _bound(lo_name, given[lo_name], size, -np.inf)
+            hi = None if given[hi_name] is None else _bound(hi_name, given[hi_name], size, np.inf)
+            if lo is not None and hi is not None:
+                _order(lo_name, hi_name, lo, hi)
+            self._bounds[lo_name], self._bounds[hi_name] = lo, hi
+        self._nc = _control_horizon(control_horizon, self._n)
+        self._soft_weight = _soft_weight(soft_weight)
+        self._control_horizon_given = control_horizon is not None
+        # Rows per stage of the QP (DESIGN §2.12): box, rate or hold, outputs, states.
+        self._ny_b = ny if y_min is not None or y_max is not None else 0
+        self._nx_b = nx if x_min is not None or x_max is not None else 0
         self._limits = check_choice("limits", limits, LIMITS)
         self._given = {"u_min": u_min is not None, "u_max": u_max is not None}
         limited = u_min is not None or u_max is not None or du_max is not None
         self._exact = limited and limits == "exact"
+        # The QP runs with exact input limits, a control horizon below N or any bound (§2.12).
+        self._qp = self._exact or self._nc < self._n or bool(self._ny_b or self._nx_b)
         self._max_iter = MAX_QP_ITER_PER_VARIABLE * self._n * nu + 50
         self._on_invalid = check_choice("on_invalid", on_invalid, ON_INVALID)
         self._disturbance, self._bd, self._cd, self._nd = _disturbance(disturbance, nx, nu, ny)
@@ -454,6 +573,7 @@ class Controller:
         self._d_prev = np.zeros(self._nd)  # d_{k−1} of the prediction error
         self._x_target = np.zeros(self._nx)
         self._u_target = np.zeros(self._nu)
+        self._violation = 0.0
 
     # ------------------------------------------------------------------- step
     def _invalid(self, message):
@@ -499,8 +619,9 @@ class Controller:
         Returns
         -------
         ndarray, shape (nu,)
-            ``u_k``, the first block of the optimal sequence, clipped into the box and then
-            into ``u_prev ± du_max`` (which leaves an exactly constrained input unchanged).
+            ``u_k``, the first block of the optimal sequence, clipped into ``u_prev ± du_max``
+            and then into the box (which leaves an exactly constrained input unchanged; the
+            box last, so ``u_k`` always lies in ``[u_min, u_max]``).
         """
         try:
             self._free.pop()
@@ -536,13 +657,15 @@ class Controller:
             u_seq, status, active, iterations = self._constrain(a, b, x, w, qy, u_last, u_seq)
             u_k, prediction = self._roll_out(a, b, x, u_seq, u_last)
             x_s, u_s = self._x_target, self._u_target  # zeros
+            violation = self._plan_violation(a, b, x, u_seq)
         else:
-            x_s, u_s, u_seq, status, active, iterations, u_k, prediction = self._offset_free(
-                a, b, x, w, qy, u_last, d
+            x_s, u_s, u_seq, status, active, iterations, u_k, prediction, violation = (
+                self._offset_free(a, b, x, w, qy, u_last, d)
             )
         e = np.zeros(self._ny) if e is None else e
         self._commit(x, a, b, u_k, u_seq, e, cov, qy, prediction, status, active, iterations)
         self._d_prev, self._x_target, self._u_target = d.copy(), x_s.copy(), u_s.copy()
+        self._violation = violation
         return u_k
 
     def _check_d(self, d):
@@ -565,7 +688,8 @@ class Controller:
         and ``w_{k+N}``, then the solve, the limits and the roll-out in deviation variables
         (``x − x_s``, ``u_{k−1} − u_s``, ``w − (C x_s + Cd d)``, the box shifted by ``−u_s``,
         the rate limits unchanged); ``u = ũ + u_s`` clipped as without targets and the
-        prediction ``ŷ`` in absolute terms."""
+        prediction ``ŷ`` in absolute terms. The output and state bounds are rows on the
+        deviations (``y_min − y_s``, ``x_min − x_s``, ``y_s = C x_s + Cd d``, DESIGN §2.12)."""
         c, cd = self._c, self._cd
         x_s, u_s = steady_state_target(a, b, c, self._bd_of(b), cd, d, w[-1], self._sy0)
         offset = c @ x_s + cd @ d
@@ -573,8 +697,9 @@ class Controller:
         lo, hi = self._u_min - u_s, self._u_max - u_s
         ut_seq = self._solve(a, b, xt, wt, qy, ut_last)
         ut_seq, status, active, iterations = self._constrain(
-            a, b, xt, wt, qy, ut_last, ut_seq, box=(lo, hi)
+            a, b, xt, wt, qy, ut_last, ut_seq, box=(lo, hi), shift=(offset, x_s)
         )
+        violation = self._plan_violation(a, b, xt, ut_seq, shift=(offset, x_s))
         u_seq = ut_seq + u_s
         u_k, _ = self._roll_out(a, b, xt, u_seq, u_last, predict=False)
         prediction = np.zeros((self._n, self._ny))  # ŷ = C (x̃ + x_s) + Cd d over the horizon
@@ -582,7 +707,7 @@ class Controller:
         for i in range(self._n):
             xi = a @ xi + b @ ut_seq[i]
             prediction[i] = c @ xi + offset
-        return x_s, u_s, u_seq, status, active, iterations, u_k, prediction
+        return x_s, u_s, u_seq, status, active, iterations, u_k, prediction, violation
 
     def _check_step(self, x, w, a, b, u_prev, prediction_error):
         """1. Shapes of ``x``, ``w``, ``a``, ``b``, ``u_prev``, ``prediction_error``; NaN/Inf
@@ -684,22 +809,54 @@ class Controller:
             self._n, self._nu
         )
 
-    def _constrain(self, a, b, x, w, qy, u_last, u_seq, box=None):
-        """7. With exact limits, the minimiser under them from ``u_seq``; returns
+    def _constrain(self, a, b, x, w, qy, u_last, u_seq, box=None, shift=None):
+        """7. The QP (exact input limits, a control horizon below ``N``, or output/state
+        bounds: DESIGN §2.9, §2.12), from the unconstrained ``u_seq``; returns
         ``(u_seq, status, active, iterations)``. ``box``: ``(lo, hi)`` instead of
-        ``(u_min, u_max)`` (the shifted box of deviation variables)."""
-        if self._exact:
-            return self._limited(a, b, x, w, qy, u_last, u_seq, box)
+        ``(u_min, u_max)`` and ``shift``: ``(y_s, x_s)`` subtracted from the output and state
+        bounds (the deviation variables of targets)."""
+        if self._qp:
+            return self._limited(a, b, x, w, qy, u_last, u_seq, box, shift)
         return u_seq, "ok", [], 0
 
+    def _shifted_bounds(self, shift):
+        """``(y_min, y_max, x_min, x_max)`` less ``(y_s, y_s, x_s, x_s)`` (``None``: not
+        given)."""
+        y_s, x_s = (np.zeros(self._ny), np.zeros(self._nx)) if shift is None else shift
+        return tuple(
+            None if self._bounds[k] is None else self._bounds[k] - s
+            for k, s in (("y_min", y_s), ("y_max", y_s), ("x_min", x_s), ("x_max", x_s))
+        )
+
+    def _plan_violation(self, a, b, x, u_seq, shift=None):
+        """``max(0, ŷ − y_max, y_min − ŷ, x − x_max, x_min − x)`` over stages ``1..N`` of the
+        plan ``u_seq`` rolled out from ``x`` (in the frame of ``shift``, as
+        :meth:`_shifted_bounds`); 0 without bounds."""
+        if not (self._ny_b or self._nx_b):
+            return 0.0
+        y_lo, y_hi, x_lo, x_hi = self._shifted_bounds(shift)
+        worst = 0.0
+        xi = x.copy()
+        for i in range(self._n):
+            xi = a @ xi + b @ u_seq[i]
+            yi = self._c @ xi
+            for v, lo, hi in ((yi, y_lo, y_hi), (xi, x_lo, x_hi)):
+                if lo is not None:
+                    worst = max(worst, float(np.max(lo - v)))
+                if hi is not None:
+                    worst = max(worst, float(np.max(v - hi)))
+        return worst
+
     def _roll_out(self, a, b, x, u_seq, u_last, predict=True):
-        """8. ``u_k = u_0`` clipped into the box, then into ``u_last ± du_max``, and ``ŷ``
-        (N, ny) of the frozen model under ``u_seq`` (``None`` when not ``predict``)."""
-        u_k = np.clip(u_seq[0], self._u_min, self._u_max)
+        """8. ``u_k = u_0`` clipped into ``u_last ± du_max``, then into the box (the box last:
+        it always holds, DESIGN §2.12), and ``ŷ`` (N, ny) of the frozen model under ``u_seq``
+        (``None`` when not ``predict``)."""
+        u_k = u_seq[0]
         if self._du_max is not None:
             finite = np.isfinite(self._du_max)
             rate = np.clip(u_k, u_last - self._du_max, u_last + self._du_max)
             u_k = np.where(finite, rate, u_k)
+        u_k = np.clip(u_k, self._u_min, self._u_max)
         if not predict:
             return u_k, None
         prediction = np.zeros((self._n, self._ny))  # ŷ = f + G u, by rolling the model forward
@@ -723,28 +880,43 @@ class Controller:
         self._qp_iterations = iterations
         self._steps += 1
 
-    def _limited(self, a, b, x, w, qy, u_prev, u_unc, box=None):
-        """The minimiser under the limits, from the unconstrained ``u_unc`` (N, nu).
+    def _limited(self, a, b, x, w, qy, u_prev, u_unc, box=None, shift=None):
+        """The minimiser under the QP's rows, from the unconstrained ``u_unc`` (N, nu).
 
-        Returns ``(u_seq, status, active, iterations)``; ``u_unc`` itself (0 iterations) when
-        it violates no limit by more than ``FEAS_TOL``. ``box``: ``(lo, hi)`` instead of
-        ``(u_min, u_max)``.
+        The rows (DESIGN §2.12): with ``limits="exact"`` the box and rate limits of the stages
+        below ``Nc`` (:func:`~mpctune.reference.qp.limit_rows`, the box winning at stage 0), the
+        output and state bounds (:func:`~mpctune.reference.qp.bound_rows`), and the hold rows
+        of the stages from ``Nc`` on (eliminated, :func:`~mpctune.reference.qp.hold_matrix`).
+        Returns ``(u_seq, status, active, iterations)``; the unconstrained minimiser (of the
+        held inputs when ``Nc < N``) with 0 iterations when it violates no row by more than
+        ``FEAS_TOL``. ``box``: ``(lo, hi)`` instead of ``(u_min, u_max)``; ``shift`` as in
+        :meth:`_shifted_bounds`.
         """
-        n, nu = self._n, self._nu
+        n, nu, nc = self._n, self._nu, self._nc
         du = np.full(nu, np.inf) if self._du_max is None else self._du_max
         lo, hi = (self._u_min, self._u_max) if box is None else box
-        rows = limit_rows(lo, hi, du, u_prev, n)
-        status = "relaxed" if rows.relaxed else "ok"
-        if max_violation(rows, u_unc.reshape(-1)) <= FEAS_TOL:
-            return u_unc, status, [], 0
+        if self._exact:
+            inputs = limit_rows(lo, hi, du, u_prev, n, nc)
+            start = feasible_start(lo, hi, du, u_prev, n)
+        else:  # limits="clip": the input limits are clipped afterwards, not rows
+            inputs, start = LimitRows.empty(n * nu), np.zeros(n * nu)
+        bounds = bound_rows(a, b, self._c, x, n, *self._shifted_bounds(shift))
+        status = "relaxed" if inputs.relaxed else "ok"
+        holds = [(i, j, "hold") for i in range(nc, n) for j in range(nu)]
         m, r = stacked_system(a, b, self._c, x, w, qy, self._qu, self._qf, self._qdu, u_prev)
-        start = feasible_start(lo, hi, du, u_prev, n)
-        u, work, iterations, optimal = solve_limited(m, r, rows, start, self._max_iter)
-        active = sorted(
-            (rows.labels[k][0], rows.labels[k][1], rows.labels[k][2 if s > 0 else 3])
-            for k, s in work
-        )
-        return u.reshape(n, nu), status if optimal else "max_iter", active, iterations
+        t = hold_matrix(nu, n, nc)
+        if nc == n:
+            candidate = u_unc.reshape(-1)
+        else:
+            candidate = t @ np.linalg.lstsq(m @ t, r, rcond=None)[0]
+        if max_violation(inputs + bounds, candidate) <= FEAS_TOL:
+            return candidate.reshape(n, nu), status, holds, 0
+        sol = solve_bounded(m, r, inputs, bounds, t, start, self._soft_weight, self._max_iter)
+        if not sol.optimal:
+            status = "max_iter"
+        elif sol.phase == "soft":
+            status = "soft"
+        return sol.u.reshape(n, nu), status, sorted(sol.active + holds), sol.iterations
 
     # ------------------------------------------------------------- properties
     @property
@@ -862,12 +1034,15 @@ class Controller:
     def status(self):
         """str: outcome of the last step.
 
-        ``"ok"`` solved (with its limits, exactly); ``"held"`` met NaN/Inf and held the
-        previous input; ``"max_iter"`` the constrained solve reached its iteration cap (the
-        twin's own count, see :attr:`qp_iterations`) and the first input of its last, feasible
-        iterate was clipped; ``"relaxed"`` the previous input lies beyond ``[u_min, u_max]`` by
-        more than the rate limit recovers in one step, so the box was widened stage by stage
-        to the nearest reachable input and that problem solved exactly.
+        ``"ok"`` solved (with its limits and bounds, exactly); ``"held"`` met NaN/Inf and held
+        the previous input; ``"max_iter"`` the constrained solve reached its iteration cap (the
+        twin's own count, see :attr:`qp_iterations`) and the first input of its last iterate
+        was clipped (rate interval, then box); ``"relaxed"`` the box and the rate interval
+        ``u_prev ± du_max`` do not meet at stage 0, so the first input is the box's end nearest
+        ``u_prev`` (the rate limit gives way, not the box, DESIGN §2.12) and that problem was
+        solved exactly; ``"soft"`` no input sequence meets the output and state bounds, so the
+        softened problem was solved (least ``J + ρ ε²``, :attr:`violation` says by how much).
+        ``"max_iter"`` takes precedence over ``"soft"``, and ``"soft"`` over ``"relaxed"``.
         """
         return self._status
 
@@ -907,6 +1082,17 @@ class Controller:
         return self._u_max.copy() if self._given["u_max"] else None
 
     @property
+    def violation(self):
+        """float: largest violation of an output or state bound by the last plan's prediction.
+
+        ``max(0, ŷ − y_max, y_min − ŷ, x − x_max, x_min − x)`` over stages ``1..N`` of the
+        returned input sequence (in the targets' deviation frame with targets); 0 without
+        bounds and before the first step; a held step leaves it as it was. Positive with
+        status ``"soft"``; rounding-small on ``"ok"``.
+        """
+        return self._violation
+
+    @property
     def qp_iterations(self):
         """int: iterations of the last exactly constrained solve (0 if no limit was active).
 
@@ -917,12 +1103,29 @@ class Controller:
 
     @property
     def active_constraints(self):
-        """list of (int, int, str): limits active at the last exactly constrained solve.
+        """list of (int, int, str): rows active at the last QP solve (DESIGN §2.9, §2.12).
 
-        ``(stage, input, kind)``, ``kind`` ``"upper"``/``"lower"`` (the box; at stage 0 the
-        box met with the rate interval ``u_prev ± du_max``) or ``"rate_up"``/``"rate_down"``
-        (stages >= 1): the final working set of the primal active-set method, sorted (the
-        core lists the same set in its working-set order).
+        ``(stage, index, kind)``, sorted (the core lists the same set in its working-set
+        order), the final working set of the primal active-set method:
+
+        * ``"upper"``/``"lower"``: the box of input ``index`` at stage ``stage`` (at stage 0
+          the box met with the rate interval ``u_prev ± du_max``);
+        * ``"rate_up"``/``"rate_down"``: the rate limit ``u_stage − u_{stage−1}`` of input
+          ``index`` (stages ``1..Nc−1``);
+        * ``"y_max"``/``"y_min"``: the bound of output ``index`` on ``ŷ_{k+stage+1}`` (the row
+          block of stage ``stage``, ``stage = 0..N−1``); ``"x_max"``/``"x_min"``: the bound of
+          state ``index`` on ``x_{k+stage+1}``; in the soft phase the softened row
+          (``s·aᵀu − ε ≤ s·bound``) at equality;
+        * ``"hold"``: the control-horizon equality ``u_stage − u_{stage−1} = 0`` of input
+          ``index``, ``stage = Nc..N−1``. Equalities are always active: every hold row is
+          listed whenever the QP runs (also when the unconstrained minimiser of the held
+          inputs meets every other row, with 0 iterations).
+
+        Empty when no QP ran or its unconstrained minimiser met every row (``Nc = N``).
+        In a pickled state each is the core's code ``±(row + 1)`` of its QP row in the
+        stage-major layout of DESIGN §2.12 (``2·nu + ny_b + nx_b`` rows per stage: box, rate or
+        hold, output bounds, state bounds; ``ny_b = ny`` when ``y_min`` or ``y_max`` is given,
+        else 0, ``nx_b`` alike), ``+`` for an upper side and for ``"hold"``.
         """
         return list(self._active)
 
@@ -944,6 +1147,9 @@ class Controller:
             "limits": self._limits,
             "disturbance": self._disturbance,
             "targets": self._targets_given,
+            **self._bounds,
+            "control_horizon": self._nc if self._control_horizon_given else None,
+            "soft_weight": self._soft_weight,
         }
         # The core's state layout (``ControllerState``): the previous sample as flags and
         # zeros, C̃ as zeros when untuned, ŷ step-major and flat, the working set as codes.
@@ -966,11 +1172,12 @@ class Controller:
             "prediction_error": self._pred_err,
             "status": self._status,
             "steps": self._steps,
-            "active": [_active_code(e, nu) for e in self._active],
+            "active": [_active_code(e, nu, self._ny_b, self._nx_b) for e in self._active],
             "qp_iterations": self._qp_iterations,
             "d_prev": self._d_prev,
             "x_target": self._x_target,
             "u_target": self._u_target,
+            "violation": self._violation,
         }
         return (
             type(self)._from_state,
@@ -1029,11 +1236,13 @@ class Controller:
             raise corrupt(_FORMAT, f"status {status!r} is not one of {STATUSES}")
         active = st.get("active", [])
         if not isinstance(active, list) or any(
-            isinstance(c, bool) or not isinstance(c, int) or not 0 < abs(c) <= 2 * n * nu
+            isinstance(c, bool)
+            or not isinstance(c, int)
+            or not 0 < abs(c) <= n * (2 * nu + ctrl._ny_b + ctrl._nx_b)
             for c in active
         ):
             raise corrupt(_FORMAT, "active: expected a list of row codes ±(row + 1)")
-        active = [_active_of(c, nu) for c in active]
+        active = [_active_of(c, nu, ctrl._ny_b, ctrl._nx_b, ctrl._nc) for c in active]
         iterations = st.get("qp_iterations", 0)
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise corrupt(_FORMAT, "qp_iterations: expected an integer >= 0")
@@ -1059,6 +1268,14 @@ class Controller:
             value = st.get(key)
             value = np.zeros(size) if value is None else check_array(key, value, (size,))
             setattr(ctrl, f"_{key}", value)
+        # Bounds (DESIGN §2.12); payloads from before them hold no violation: 0.
+        violation = st.get("violation", 0.0)
+        if isinstance(violation, bool) or not isinstance(violation, numbers.Real):
+            raise corrupt(_FORMAT, "violation: expected a real number")
+        violation = float(violation)
+        if not (math.isfinite(violation) and violation >= 0.0):
+            raise corrupt(_FORMAT, f"violation: must be a finite number >= 0, found {violation}")
+        ctrl._violation = violation
         return ctrl
 
     def save(self, path):

@@ -33,9 +33,15 @@ use crate::linalg::scratch::{total, Count};
 /// Marker for a [`Row`] with one input only, or without a dense normal.
 pub const NONE: usize = usize::MAX;
 
-/// Primal feasibility tolerance, relative to `1 + |bound| + ‖a‖₁·(max|u*| + Σ|λ_k|·max|y_k|)`
-/// (the rounding of `aᵀu`, `u = u* − Σλy`, is relative to the size of the terms summed).
+/// Primal feasibility tolerance, relative to `1 + |bound| + ‖a‖₁·max|u*|` (the rounding of
+/// `aᵀu` is relative to the size of the unconstrained minimiser `u*`).
 pub const PRIMAL_TOL: f64 = 1e-11;
+
+/// Every row holds to this, relative to `1 + |bound| + ‖a‖₁·max|u*|`, at an accepted optimum
+/// (rows outside the working set hold to [`PRIMAL_TOL`] when no violated row is left; this
+/// looser test accepts the iterate of a degenerate cycle or of the cap, and refuses a factor
+/// spoilt by near-dependent rows).
+pub const FACTOR_TOL: f64 = 1e-4;
 
 /// A constraint `lo ≤ aᵀu ≤ hi` on the input sequence: `aᵀu = u[i] − u[j]` (`j == NONE`:
 /// `u[i]`), or with `dense != NONE` the dense normal number `dense` of the workspace
@@ -358,16 +364,37 @@ impl QpWorkspace {
         arg
     }
 
-    /// Whether a working-set row is violated beyond the tolerance at `z` (less its slack).
-    fn work_violated(&self, scale: f64) -> bool {
-        self.work.iter().enumerate().any(|(k, &(r, _))| {
-            let sigma = if self.rows[r].soft {
-                self.lam[k] * self.inv_rho
-            } else {
-                0.0
-            };
-            self.violation(r, &self.z, sigma, scale).2
-        })
+    /// The status of an iterate the method cannot improve (no violated row, a degenerate
+    /// cycle, or the cap): [`QpStatus::Optimal`] unless [`QpWorkspace::spoilt`].
+    fn settle(&mut self, scale: f64) -> QpStatus {
+        self.primal();
+        if self.spoilt(scale) {
+            QpStatus::MaxIter
+        } else {
+            QpStatus::Optimal
+        }
+    }
+
+    /// Whether a row is violated at `z` (a working-set soft row less its slack) beyond
+    /// [`FACTOR_TOL`] relative to `1 + |bound| + ‖a‖₁·scale`, `scale = max|u*|`.
+    fn spoilt(&self, scale: f64) -> bool {
+        let beyond = |r: usize, sigma: f64| {
+            let (v, s, _) = self.violation(r, &self.z, sigma, scale);
+            v > FACTOR_TOL * (1.0 + self.rows[r].bound(s).abs() + self.anorm[r] * scale)
+        };
+        let outside = (0..self.rows.len()).any(|r| !self.in_work[r] && beyond(r, 0.0));
+        outside
+            || self.work.iter().enumerate().any(|(k, &(r, _))| {
+                let soft = self.rows[r].soft && self.inv_rho > 0.0;
+                beyond(
+                    r,
+                    if soft {
+                        self.lam[k] * self.inv_rho
+                    } else {
+                        0.0
+                    },
+                )
+            })
     }
 
     /// The largest violation `max(0, aᵀu − hi, lo − aᵀu)` of a soft row by `u` (n): the bound
@@ -515,18 +542,13 @@ impl QpWorkspace {
         }
     }
 
-    /// `z = z* − Σ λ_k y_k`; returns the size of the terms summed,
-    /// `max|z*| + Σ|λ_k|·max|y_k|` (the scale of its rounding).
-    fn primal(&mut self) -> f64 {
+    /// `z = z* − Σ λ_k y_k`.
+    fn primal(&mut self) {
         let n = self.n;
         self.z.copy_from_slice(&self.z_unc);
-        let mut size = self.z_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         for k in 0..self.work.len() {
-            let yk = &self.y[k * n..(k + 1) * n];
-            size += self.lam[k].abs() * yk.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-            axpy(-self.lam[k], yk, &mut self.z);
+            axpy(-self.lam[k], &self.y[k * n..(k + 1) * n], &mut self.z);
         }
-        size
     }
 
     /// Minimises the criterion whose factor is `f` and unconstrained minimiser is `u_unc`
@@ -601,9 +623,10 @@ impl QpWorkspace {
         }
         let cap = self.cap;
         let mut iters = 0;
+        let mut last_swap = (NONE, NONE);
         let status = loop {
             if iters >= self.max_iter {
-                break QpStatus::MaxIter;
+                break self.settle(scale);
             }
             iters += 1;
             let k = self.work.len();
@@ -616,14 +639,11 @@ impl QpWorkspace {
             let dual_feasible = self.lam_star[..k].iter().all(|&l| l >= 0.0);
             if dual_feasible {
                 self.lam[..k].copy_from_slice(&self.lam_star[..k]);
-                let size = self.primal();
+                self.primal();
                 let Some(entry) = self.most_violated(scale) else {
-                    // The working set's rows hold by construction, to rounding; a factor
-                    // spoilt by near-dependent rows breaks that, and is not an optimum.
-                    if self.work_violated(size) {
-                        break QpStatus::MaxIter;
-                    }
-                    break QpStatus::Optimal;
+                    // Met; but a factor spoilt by near-dependent rows leaves working-set rows
+                    // violated: not an optimum.
+                    break self.settle(scale);
                 };
                 if self.try_add(f, entry) {
                     continue;
@@ -647,6 +667,13 @@ impl QpWorkspace {
                 let Some(b) = block else {
                     break QpStatus::Infeasible;
                 };
+                // Degenerate cycling: a swap that undoes the one before it (the row that just
+                // left is violated to rounding only). The iterate is what it will stay.
+                let swap = (entry.0, self.work[b].0);
+                if swap == (last_swap.1, last_swap.0) {
+                    break self.settle(scale);
+                }
+                last_swap = swap;
                 for l in 0..k {
                     self.lam[l] -= t * self.dir[l];
                 }

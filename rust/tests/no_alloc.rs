@@ -474,3 +474,72 @@ fn qr_offset_free_steps_allocate_nothing() {
 fn riccati_offset_free_steps_allocate_nothing() {
     assert_offset_free_steps_allocate_nothing(Solver::Riccati);
 }
+
+/// Bounded steps (§2.12): the exact controller with the input disturbance model, tight bounds on
+/// the robot's velocities (states 3..6), output bounds and a control horizon of 4: the bound rows,
+/// the hold rows and the soft phase allocate nothing, on both solvers; some steps do bind.
+fn assert_bounded_steps_allocate_nothing(solver: Solver) {
+    let run = paper_run();
+    let exact = exact_controller(solver, run);
+    let mut cfg = exact.config().clone();
+    cfg.disturbance = Some(mpctune::mpc::targets::Disturbance::Input);
+    cfg.x_min = Some(vec![
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+        -0.02,
+        -0.02,
+        -0.05,
+    ]);
+    cfg.x_max = Some(vec![
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::INFINITY,
+        0.02,
+        0.02,
+        0.05,
+    ]);
+    cfg.y_min = Some(vec![-10.0; 3]);
+    cfg.y_max = Some(vec![10.0; 3]);
+    cfg.control_horizon = Some(4);
+    let mut ctrl = Controller::new(exact.model().clone(), cfg).unwrap();
+    const WITH_D: Mode = Mode {
+        u_prev: true,
+        given_model: false,
+        d: Some(&[2.0, -1.0, 0.5, 1.5]),
+    };
+    let warm = replay(&mut ctrl, run, &[], WITH_D, 0, WARM_UP);
+    assert!(warm.is_finite(), "warm-up step failed");
+    let (sum, counts) = count(|| replay(&mut ctrl, run, &[], WITH_D, WARM_UP, steps()));
+    assert!(sum.is_finite(), "a counted step failed ({solver:?})");
+    assert_eq!(
+        counts,
+        Counts {
+            allocs: 0,
+            reallocs: 0,
+            bytes: 0
+        },
+        "{} bounded steps ({solver:?}) allocated; rerun with MPCTUNE_ALLOC_BACKTRACE=1",
+        steps()
+    );
+    // The state bounds did bind on some step (a bound row active, or the soft phase).
+    let mut bound = false;
+    for i in 0..steps() {
+        replay(&mut ctrl, run, &[], WITH_D, i, 1);
+        bound |= ctrl.status() == mpctune::mpc::controller::Status::Soft
+            || ctrl
+                .active_constraints()
+                .any(|(_, _, k)| k.starts_with("x_"));
+    }
+    assert!(bound, "the state bounds never bound");
+}
+
+#[test]
+fn qr_bounded_steps_allocate_nothing() {
+    assert_bounded_steps_allocate_nothing(Solver::Qr);
+}
+
+#[test]
+fn riccati_bounded_steps_allocate_nothing() {
+    assert_bounded_steps_allocate_nothing(Solver::Riccati);
+}

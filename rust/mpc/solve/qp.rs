@@ -802,4 +802,191 @@ mod tests {
         act.sort();
         assert_eq!(act, vec![0, 2]);
     }
+
+    /// A small deterministic generator (no dependency): xorshift64*, uniform in (−1, 1).
+    struct Rng(u64);
+
+    impl Rng {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            let v = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d) >> 11;
+            2.0 * (v as f64 / (1u64 << 53) as f64) - 1.0
+        }
+    }
+
+    /// A random SPD `H = MᵀM + 0.1 I` (n × n, row-major).
+    fn random_spd(rng: &mut Rng, n: usize) -> Vec<f64> {
+        let m: Vec<f64> = (0..n * n).map(|_| rng.next()).collect();
+        let mut h = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                h[i * n + j] = (0..n).map(|k| m[k * n + i] * m[k * n + j]).sum::<f64>();
+            }
+            h[i * n + i] += 0.1;
+        }
+        h
+    }
+
+    /// Random rows: a third single inputs, a third differences, a third dense (soft).
+    fn random_rows(rng: &mut Rng, qp: &mut QpWorkspace, n: usize, centre: &[f64], width: f64) {
+        let m = qp.rows().len();
+        let (rows, dense) = qp.rows_dense_mut();
+        let mut nd = 0;
+        for (r, row) in rows.iter_mut().enumerate().take(m) {
+            let pick = |v: f64| ((v + 1.0) * 0.5 * n as f64) as usize % n;
+            let (i, j) = (pick(rng.next()), pick(rng.next()));
+            *row = match r % 3 {
+                0 => Row::single(i, 0.0, 0.0),
+                1 if i != j => Row::diff(i, j, 0.0, 0.0),
+                _ => {
+                    for v in &mut dense[nd * n..(nd + 1) * n] {
+                        *v = rng.next();
+                    }
+                    nd += 1;
+                    Row::dense(nd - 1, 0.0, 0.0)
+                }
+            };
+        }
+        // Bounds around the value at `centre`, one side at a time (−width, +width) or both.
+        for r in 0..m {
+            let v = qp.value(r, centre);
+            let (lo, hi) = (
+                v - width * (0.1 + rng.next().abs()),
+                v + width * (0.1 + rng.next().abs()),
+            );
+            let side = rng.next();
+            let row = &mut qp.rows_mut()[r];
+            row.lo = if side < 0.3 {
+                lo
+            } else if side < 0.6 {
+                f64::NEG_INFINITY
+            } else {
+                lo
+            };
+            row.hi = if side > -0.3 && side < 0.3 {
+                f64::INFINITY
+            } else {
+                hi
+            };
+        }
+    }
+
+    /// The KKT residuals of `(u, active, λ)` for `½uᵀHu − gᵀu`, slack `λ/ρ` on soft rows when
+    /// `rho` is given: stationarity, the largest violation (less slack), the most negative λ.
+    fn kkt(h: &[f64], g: &[f64], qp: &QpWorkspace, u: &[f64], rho: Option<f64>) -> (f64, f64, f64) {
+        let n = g.len();
+        let mut grad: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| h[i * n + j] * u[j]).sum::<f64>() - g[i])
+            .collect();
+        let mut slack = vec![0.0; qp.rows().len()];
+        for (&(r, s), &l) in qp.active().iter().zip(qp.multipliers()) {
+            let mut e = vec![0.0; n];
+            e[0] = 0.0;
+            for (i, ei) in e.iter_mut().enumerate() {
+                let mut unit = vec![0.0; n];
+                unit[i] = 1.0;
+                *ei = qp.value(r, &unit);
+            }
+            for i in 0..n {
+                grad[i] += l * s * e[i];
+            }
+            if let (Some(rho), true) = (rho, qp.rows()[r].soft) {
+                slack[r] = l / rho;
+            }
+        }
+        let stat = grad.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let viol = (0..qp.rows().len())
+            .map(|r| {
+                let v = qp.value(r, u);
+                let row = qp.rows()[r];
+                (v - row.hi - slack[r]).max(row.lo - v - slack[r])
+            })
+            .fold(0.0f64, f64::max);
+        let neg = qp.multipliers().iter().fold(0.0f64, |m, &l| m.min(l));
+        (stat, viol, neg)
+    }
+
+    #[test]
+    fn random_feasible_problems_meet_the_kkt_conditions() {
+        // Rows built around a known feasible point, so every problem is feasible; removals
+        // (Givens downdates) happen along the way. The KKT conditions are the oracle.
+        let mut rng = Rng(0x9e37_79b9_7f4a_7c15);
+        let mut removals = 0;
+        for case in 0..300 {
+            let n = 2 + case % 9;
+            let m = 3 + (case * 7) % 25;
+            let h = random_spd(&mut rng, n);
+            let g: Vec<f64> = (0..n).map(|_| 3.0 * rng.next()).collect();
+            let mut f = Dense(h.clone(), n);
+            let mut u_unc = g.clone();
+            f.hessian_solve(&mut u_unc);
+            let centre: Vec<f64> = (0..n).map(|_| 0.3 * rng.next()).collect();
+            let mut qp = QpWorkspace::new(n, m, m, 20 * n + 50);
+            random_rows(&mut rng, &mut qp, n, &centre, 0.5);
+            let mut u = vec![0.0; n];
+            let st = qp.solve(&mut f, &u_unc, &mut u);
+            assert_eq!(st, QpStatus::Optimal, "case {case}");
+            let (stat, viol, neg) = kkt(&h, &g, &qp, &u, None);
+            assert!(
+                stat < 1e-9 && viol < 1e-9 && neg >= 0.0,
+                "case {case}: {stat:e} {viol:e} {neg:e}"
+            );
+            removals += qp.iterations().saturating_sub(qp.active().len());
+        }
+        assert!(removals > 50, "too few removals exercised: {removals}");
+    }
+
+    #[test]
+    fn contradictory_rows_are_infeasible_and_the_soft_phase_meets_its_kkt_conditions() {
+        // Two dense rows with the same normal and disjoint intervals admit no point.
+        let mut rng = Rng(0x1234_5678_9abc_def1);
+        let mut detected = 0;
+        for case in 0..100 {
+            let n = 2 + case % 6;
+            let h = random_spd(&mut rng, n);
+            let g: Vec<f64> = (0..n).map(|_| rng.next()).collect();
+            let mut f = Dense(h.clone(), n);
+            let mut u_unc = g.clone();
+            f.hessian_solve(&mut u_unc);
+            let mut qp = QpWorkspace::new(n, 3, 2, 20 * n + 50);
+            {
+                let (rows, dense) = qp.rows_dense_mut();
+                for v in dense[..n].iter_mut() {
+                    *v = rng.next();
+                }
+                let (a0, a1) = dense.split_at_mut(n);
+                a1.copy_from_slice(a0);
+                rows[0] = Row::dense(0, 1.0, 2.0);
+                rows[1] = Row::dense(1, -2.0, -1.0);
+                rows[2] = Row::single(0, -0.5, 0.5);
+            }
+            let mut u = vec![0.0; n];
+            // Never an optimum; mostly the unbounded dual direction, else a stop (either sends
+            // the controller to the soft phase).
+            let st = qp.solve(&mut f, &u_unc, &mut u);
+            assert_ne!(st, QpStatus::Optimal, "case {case}");
+            detected += usize::from(st == QpStatus::Infeasible);
+            let rho = 10.0;
+            assert_eq!(
+                qp.solve_soft(&mut f, rho, &u_unc, &mut u),
+                QpStatus::Optimal
+            );
+            let (stat, viol, neg) = kkt(&h, &g, &qp, &u, Some(rho));
+            assert!(
+                stat < 1e-9 && viol < 1e-9 && neg >= 0.0,
+                "case {case}: {stat:e} {viol:e} {neg:e}"
+            );
+            // The two rows share the violation 1 (the gap between them is 2): by symmetry of
+            // the squared slacks each gives way by at least part of it, and aᵀu lies between.
+            let v = qp.value(0, &u);
+            assert!((-1.0..=1.0).contains(&v), "case {case}: aᵀu = {v}");
+            assert!(qp.soft_violation(&u) >= 1.0 - 1e-9);
+        }
+        assert!(
+            detected >= 90,
+            "infeasibility detected in {detected} of 100"
+        );
+    }
 }

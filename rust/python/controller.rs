@@ -6,17 +6,19 @@ use numpy::{PyArray1, PyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyTypeError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
+use pyo3::IntoPyObjectExt;
 
 use super::convert::{
     as_f64, flat_of, flat_to_py, fmt_shape, int_arg, limit_of, mat_any, mat_to_py, read_mat,
     read_vec, to_py, with_c_f64, MpctuneError, ShapeError,
 };
 use super::model::{any_model_of, real_arg};
+use super::params::IfAbsent;
 use super::pickle::{corrupt, field, open, payload, restoring};
 use super::tuning::PyCovarianceTuning;
 use crate::models::AnyModel;
 use crate::mpc::controller::{
-    Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status,
+    Controller, ControllerConfig, ControllerState, Limits, OnInvalid, Solver, Status, SOFT_WEIGHT,
 };
 use crate::mpc::targets::Disturbance;
 
@@ -125,13 +127,24 @@ use crate::mpc::targets::Disturbance;
 /// targets : bool, optional
 ///     Compute steady-state targets `(x_s, u_s)` every step (default: exactly when
 ///     `disturbance` is given; `False` with a disturbance model is a `ValueError`).
+/// y_min, y_max : float or array_like (ny,), optional
+///     Bounds on the predicted outputs `ŷ_{k+1..k+N}` (a float: the same for every output;
+///     `±inf`: none), `y_min <= y_max` (DESIGN §2.12).
+/// x_min, x_max : float or array_like (nx,), optional
+///     Bounds on the predicted states `x_{k+1..k+N}`, likewise.
+/// control_horizon : int, optional
+///     `Nc` in `1..N`: the inputs are held after `Nc` steps (default `N`).
+/// soft_weight : float
+///     `ρ > 0`: the weight of the squared largest bound violation when no input sequence meets
+///     the output and state bounds (default `SOFT_WEIGHT`, 1e6).
 ///
 /// Raises
 /// ------
 /// ValueError
 ///     A weight of the wrong shape, not symmetric or not (semi-)definite, `horizon < 1`,
 ///     `ts` not positive and finite, an unknown `solver`/`on_invalid`/`limits`,
-///     `u_min > u_max`, `du_max < 0`, a NaN limit, or a
+///     `u_min > u_max`, `du_max < 0`, a NaN limit, a NaN, crossed or wrong-side infinite
+///     output or state bound, `control_horizon` outside `1..N`, `soft_weight <= 0`, or a
 ///     model whose sizes or `c` do not fit (the message names the argument). The
 ///     core's kinds are :class:`ShapeError` and :class:`NumericalError`.
 /// TypeError
@@ -139,10 +152,11 @@ use crate::mpc::targets::Disturbance;
 ///
 /// Attributes
 /// ----------
-/// status : {"ok", "held", "max_iter", "relaxed"}
+/// status : {"ok", "held", "max_iter", "relaxed", "soft"}
 ///     Outcome of the last step: solved (`"ok"`), held the previous input on NaN/Inf
 ///     (`"held"`), the constrained solve stopped unconverged (`"max_iter"`: its first input
-///     clipped into the limits), or solved with the box widened (`"relaxed"`, see above).
+///     clipped into the limits), solved with the box widened (`"relaxed"`, see above), or with
+///     the output and state bounds softened (`"soft"`).
 /// limits : {"exact", "clip"}
 ///     How `u_min`, `u_max` and `du_max` enter a step.
 /// qdu, du_max, u_min, u_max : ndarray or None
@@ -154,6 +168,12 @@ use crate::mpc::targets::Disturbance;
 ///     `kind` one of `"upper"`, `"lower"` (the box) or `"rate_up"`, `"rate_down"`.
 /// x_target, u_target : ndarray
 ///     The steady-state targets of the last step, (nx,) and (nu,).
+/// y_min, y_max, x_min, x_max : ndarray or None
+///     The output (ny,) and state (nx,) bounds, `None` where not given.
+/// control_horizon : int
+///     `Nc` (`N` when not given).
+/// violation : float
+///     The largest violation of an output or state bound by the last step's prediction.
 ///
 /// See Also
 /// --------
@@ -215,6 +235,39 @@ pub struct PyController {
     d: Vec<f64>,
 }
 
+/// A `tuning=` argument: `None` or a `CovarianceTuning` (else a `TypeError`).
+fn tuning_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<PyCovarianceTuning>> {
+    let Some(t) = obj.filter(|o| !o.is_none()) else {
+        return Ok(None);
+    };
+    Ok(Some(
+        t.cast::<PyCovarianceTuning>()
+            .map_err(|_| PyTypeError::new_err("tuning: expected mpctune.CovarianceTuning or None"))?
+            .get()
+            .clone(),
+    ))
+}
+
+/// An optional matrix argument: `None` (left out or passed as `None`) or [`mat_any`].
+fn opt_mat(obj: Option<&Bound<'_, PyAny>>, name: &str) -> PyResult<Option<Mat<f64>>> {
+    obj.filter(|o| !o.is_none())
+        .map(|q| mat_any(q, name))
+        .transpose()
+}
+
+/// An optional vector of the configuration as a fresh array, or `None`.
+fn vec_to_py<'py>(py: Python<'py>, v: &Option<Vec<f64>>) -> Option<Bound<'py, PyArray1<f64>>> {
+    v.as_ref().map(|v| PyArray1::from_slice(py, v))
+}
+
+/// The `soft_weight=` argument: a real number (a bool or a non-number is a `TypeError`).
+fn soft_weight_arg(obj: &Bound<'_, PyAny>) -> PyResult<f64> {
+    real_arg(obj, "soft_weight")
+}
+
+// pyo3's signature needs a literal: the table writes the default as `1e6`.
+const _: () = assert!(SOFT_WEIGHT == 1e6);
+
 /// A `disturbance=` argument: `None`, `"input"`, `"output"` or a pair `(bd, cd)` of arrays.
 pub(crate) fn disturbance_of(obj: Option<&Bound<'_, PyAny>>) -> PyResult<Option<Disturbance>> {
     let Some(obj) = obj.filter(|o| !o.is_none()) else {
@@ -254,72 +307,193 @@ pub(crate) fn disturbance_to_py<'py>(
     })
 }
 
-#[pymethods]
-impl PyController {
-    #[new]
-    #[pyo3(signature = (model, horizon, ts, qy, qu, *, tuning=None, solver="qr", qf=None, u_min=None, u_max=None, on_invalid="raise", qdu=None, du_max=None, limits="exact", disturbance=None, targets=None))]
-    #[allow(clippy::too_many_arguments)]
-    fn new(
-        model: &Bound<'_, PyAny>,
-        horizon: &Bound<'_, PyAny>,
-        ts: &Bound<'_, PyAny>,
-        qy: &Bound<'_, PyAny>,
-        qu: &Bound<'_, PyAny>,
-        tuning: Option<&Bound<'_, PyAny>>,
-        solver: &str,
-        qf: Option<&Bound<'_, PyAny>>,
-        u_min: Option<&Bound<'_, PyAny>>,
-        u_max: Option<&Bound<'_, PyAny>>,
-        on_invalid: &str,
-        qdu: Option<&Bound<'_, PyAny>>,
-        du_max: Option<&Bound<'_, PyAny>>,
-        limits: &str,
-        disturbance: Option<&Bound<'_, PyAny>>,
-        targets: Option<bool>,
-    ) -> PyResult<Self> {
+// The one table of the constructor's parameters (issue 26): signature, defaults, conversion into
+// the core's `ControllerConfig` (which validates), getters, pickled configuration and the stub's
+// `__new__` and attribute types (`tests/test_binding_table.py`). A new parameter is one row here
+// (its `ControllerConfig` field has the row's name) and its stub lines, which
+// `python tests/test_binding_table.py` writes. `old:` is what a payload written before the
+// parameter existed (or holding `None` for it) means.
+params_class! {
+    PyController, ControllerConfig;
+    env (this, c, py);
+    positional {
+        horizon: &Bound<'_, PyAny> {
+            stub: "int",
+            cfg: horizon,
+            put: c.horizon,
+            /// Horizon `N`.
+            attr: "int"
+        }
+        ts: &Bound<'_, PyAny> {
+            stub: "float",
+            cfg: ts,
+            put: c.ts,
+            /// Sample time `Ts` [s].
+            attr: "float"
+        }
+        qy: &Bound<'_, PyAny> {
+            stub: "ArrayLike",
+            cfg: mat_any(qy, "qy")?,
+            put: mat_to_py(py, c.qy.as_ref())
+        }
+        qu: &Bound<'_, PyAny> {
+            stub: "ArrayLike",
+            cfg: mat_any(qu, "qu")?,
+            put: mat_to_py(py, c.qu.as_ref())
+        }
+    }
+    keyword {
+        tuning: Option<&Bound<'_, PyAny>> = None {
+            stub: "CovarianceTuning | None",
+            cfg: tuning.as_ref().map(|t| t.inner),
+            put: this.tuning.clone(),
+            old: IfAbsent::Required,
+            /// The tuning parameters, or `None`.
+            attr: "CovarianceTuning | None"
+        }
+        solver: &str = "qr" {
+            stub: "Literal[\"qr\", \"riccati\"] | str",
+            cfg: Solver::parse(solver).map_err(to_py)?,
+            put: c.solver.name(),
+            old: IfAbsent::Required,
+            /// `"qr"` or `"riccati"`.
+            attr: "Literal[\"qr\", \"riccati\"]"
+        }
+        qf: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: opt_mat(qf, "qf")?,
+            put: c.qf.as_ref().map(|q| mat_to_py(py, q.as_ref())),
+            old: IfAbsent::Required
+        }
+        u_min: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(u_min, "u_min", nu)?,
+            put: vec_to_py(py, &c.u_min),
+            old: IfAbsent::Required,
+            /// Lower input limits `u_min` (nu,), or `None`.
+            attr: "_Array | None"
+        }
+        u_max: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(u_max, "u_max", nu)?,
+            put: vec_to_py(py, &c.u_max),
+            old: IfAbsent::Required,
+            /// Upper input limits `u_max` (nu,), or `None`.
+            attr: "_Array | None"
+        }
+        on_invalid: &str = "raise" {
+            stub: "Literal[\"raise\", \"hold\"] | str",
+            cfg: OnInvalid::parse(on_invalid).map_err(to_py)?,
+            put: c.on_invalid.name(),
+            old: IfAbsent::Required,
+            /// `"raise"` or `"hold"`.
+            attr: "Literal[\"raise\", \"hold\"]"
+        }
+        // Added with the constraints (0.2): older payloads meant no rate terms and clipping.
+        qdu: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: opt_mat(qdu, "qdu")?,
+            put: c.qdu.as_ref().map(|q| mat_to_py(py, q.as_ref())),
+            old: IfAbsent::NoneValue,
+            /// Rate weight `Qdu` (nu, nu), or `None`.
+            attr: "_Array | None"
+        }
+        du_max: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(du_max, "du_max", nu)?,
+            put: vec_to_py(py, &c.du_max),
+            old: IfAbsent::NoneValue,
+            /// Rate limits `du_max` (nu,), or `None`.
+            attr: "_Array | None"
+        }
+        limits: &str = "exact" {
+            stub: "Literal[\"exact\", \"clip\"] | str",
+            cfg: Limits::parse(limits).map_err(to_py)?,
+            put: c.limits.name(),
+            old: IfAbsent::Str("clip"),
+            /// `"exact"` or `"clip"`: how `u_min`, `u_max` and `du_max` enter a step.
+            attr: "Literal[\"exact\", \"clip\"]"
+        }
+        // Added with offset-free tracking (0.3): older payloads meant neither.
+        disturbance: Option<&Bound<'_, PyAny>> = None {
+            stub: "Literal[\"input\", \"output\"] | str | tuple[ArrayLike, ArrayLike] | None",
+            cfg: disturbance_of(disturbance)?,
+            put: disturbance_to_py(py, c.disturbance.as_ref())?,
+            old: IfAbsent::NoneValue,
+            /// The disturbance model: `None`, `"input"`, `"output"` or the pair `(bd, cd)`.
+            attr: "str | tuple[_Array, _Array] | None"
+        }
+        targets: Option<bool> = None {
+            stub: "bool | None",
+            cfg: targets,
+            put: c.targets,
+            old: IfAbsent::NoneValue,
+            /// Whether each step computes steady-state targets `(x_s, u_s)`.
+            attr: "bool",
+            get: this.inner.targets()
+        }
+        // Added with the output and state bounds (0.4, DESIGN §2.12): older payloads meant none.
+        y_min: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(y_min, "y_min", ny)?,
+            put: vec_to_py(py, &c.y_min),
+            old: IfAbsent::NoneValue,
+            /// Lower output bounds `y_min` (ny,) on the prediction, or `None`.
+            attr: "_Array | None"
+        }
+        y_max: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(y_max, "y_max", ny)?,
+            put: vec_to_py(py, &c.y_max),
+            old: IfAbsent::NoneValue,
+            /// Upper output bounds `y_max` (ny,) on the prediction, or `None`.
+            attr: "_Array | None"
+        }
+        x_min: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(x_min, "x_min", nx)?,
+            put: vec_to_py(py, &c.x_min),
+            old: IfAbsent::NoneValue,
+            /// Lower state bounds `x_min` (nx,) on the prediction, or `None`.
+            attr: "_Array | None"
+        }
+        x_max: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: limit_of(x_max, "x_max", nx)?,
+            put: vec_to_py(py, &c.x_max),
+            old: IfAbsent::NoneValue,
+            /// Upper state bounds `x_max` (nx,) on the prediction, or `None`.
+            attr: "_Array | None"
+        }
+        control_horizon: Option<&Bound<'_, PyAny>> = None {
+            stub: "int | None",
+            cfg: match control_horizon.filter(|o| !o.is_none()) {
+                Some(n) => Some(int_arg(n, "control_horizon", 0, usize::MAX as u64)? as usize),
+                None => None,
+            },
+            put: c.control_horizon,
+            old: IfAbsent::NoneValue,
+            /// Control horizon `Nc`: the inputs are held after `Nc` steps (`N` when not given).
+            attr: "int",
+            get: this.inner.control_horizon()
+        }
+        soft_weight: f64 = 1e6, from soft_weight_arg {
+            stub: "float",
+            cfg: soft_weight,
+            put: c.soft_weight,
+            old: IfAbsent::Float(SOFT_WEIGHT),
+            /// Weight `ρ` of the squared largest bound violation in the softened QP.
+            attr: "float"
+        }
+    }
+    new (model) {
         let ts = real_arg(ts, "ts")?;
         let m = any_model_of(model)?;
         use crate::mpc::model::Model;
         let (nx, nu, ny) = (m.nx(), m.nu(), m.ny());
         let horizon = int_arg(horizon, "horizon", 1, usize::MAX as u64)? as usize;
-        let tuning = match tuning {
-            None => None,
-            Some(t) if t.is_none() => None,
-            Some(t) => Some(
-                t.cast::<PyCovarianceTuning>()
-                    .map_err(|_| {
-                        PyTypeError::new_err("tuning: expected mpctune.CovarianceTuning or None")
-                    })?
-                    .get()
-                    .clone(),
-            ),
-        };
-        let qf = match qf {
-            Some(q) if !q.is_none() => Some(mat_any(q, "qf")?),
-            _ => None,
-        };
-        let qdu = match qdu {
-            Some(q) if !q.is_none() => Some(mat_any(q, "qdu")?),
-            _ => None,
-        };
-        let cfg = ControllerConfig {
-            horizon,
-            ts,
-            qy: mat_any(qy, "qy")?,
-            qu: mat_any(qu, "qu")?,
-            qf,
-            qdu,
-            du_max: limit_of(du_max, "du_max", nu)?,
-            limits: Limits::parse(limits).map_err(to_py)?,
-            tuning: tuning.as_ref().map(|t| t.inner),
-            solver: Solver::parse(solver).map_err(to_py)?,
-            u_min: limit_of(u_min, "u_min", nu)?,
-            u_max: limit_of(u_max, "u_max", nu)?,
-            on_invalid: OnInvalid::parse(on_invalid).map_err(to_py)?,
-            disturbance: disturbance_of(disturbance)?,
-            targets,
-            ..ControllerConfig::default()
-        };
+        let tuning = tuning_of(tuning)?;
+    } => |cfg| {
         let inner = Controller::new(m, cfg).map_err(to_py)?;
         let nd = inner.nd();
         Ok(Self {
@@ -334,8 +508,8 @@ impl PyController {
             b: Mat::zeros(nx, nu),
             d: vec![0.0; nd],
         })
-    }
-
+    };
+    methods {
     /// One control step: the input `u_k` for the measured state `x` and the reference `w`.
     ///
     /// Parameters
@@ -522,7 +696,9 @@ impl PyController {
     /// allows) and the first input of its last iterate was clipped into the limits; `"relaxed"`
     /// the previous input lies beyond `[u_min, u_max]` by more than the rate limit recovers in
     /// one step, so the box was widened stage by stage to the nearest reachable input and that
-    /// problem solved exactly.
+    /// problem solved exactly; `"soft"` no input sequence met the output and state bounds, so
+    /// the solve minimised the criterion plus `soft_weight` times the squared largest violation
+    /// (`violation`), the input limits kept.
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status().name()
@@ -531,21 +707,6 @@ impl PyController {
     #[getter]
     fn model(&self, py: Python<'_>) -> Py<PyAny> {
         self.model.clone_ref(py)
-    }
-    /// The tuning parameters, or `None`.
-    #[getter]
-    fn tuning(&self) -> Option<PyCovarianceTuning> {
-        self.tuning.clone()
-    }
-    /// Horizon `N`.
-    #[getter]
-    fn horizon(&self) -> usize {
-        self.inner.horizon()
-    }
-    /// Sample time `Ts` [s].
-    #[getter]
-    fn ts(&self) -> f64 {
-        self.inner.config().ts
     }
     /// Number of states.
     #[getter]
@@ -562,56 +723,10 @@ impl PyController {
     fn ny(&self) -> usize {
         self.inner.ny()
     }
-    /// `"qr"` or `"riccati"`.
-    #[getter]
-    fn solver(&self) -> &'static str {
-        self.inner.config().solver.name()
-    }
-    /// `"exact"` or `"clip"`: how `u_min`, `u_max` and `du_max` enter a step.
-    #[getter]
-    fn limits(&self) -> &'static str {
-        self.inner.config().limits.name()
-    }
 
-    /// Rate weight `Qdu` (nu, nu), or `None`.
-    #[getter]
-    fn qdu<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray2<f64>>> {
-        self.inner
-            .config()
-            .qdu
-            .as_ref()
-            .map(|q| mat_to_py(py, q.as_ref()))
-    }
 
-    /// Rate limits `du_max` (nu,), or `None`.
-    #[getter]
-    fn du_max<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
-        self.inner
-            .config()
-            .du_max
-            .as_ref()
-            .map(|v| PyArray1::from_slice(py, v))
-    }
 
-    /// Lower input limits `u_min` (nu,), or `None`.
-    #[getter]
-    fn u_min<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
-        self.inner
-            .config()
-            .u_min
-            .as_ref()
-            .map(|v| PyArray1::from_slice(py, v))
-    }
 
-    /// Upper input limits `u_max` (nu,), or `None`.
-    #[getter]
-    fn u_max<'py>(&self, py: Python<'py>) -> Option<Bound<'py, PyArray1<f64>>> {
-        self.inner
-            .config()
-            .u_max
-            .as_ref()
-            .map(|v| PyArray1::from_slice(py, v))
-    }
 
     /// Iterations of the last exactly constrained solve (0 if no limit was active).
     #[getter]
@@ -627,20 +742,10 @@ impl PyController {
         self.inner.active_constraints().collect()
     }
 
-    /// The disturbance model: `None`, `"input"`, `"output"` or the pair `(bd, cd)`.
-    #[getter]
-    fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        disturbance_to_py(py, self.inner.config().disturbance.as_ref())
-    }
     /// Number of disturbances `nd` (0 without a disturbance model).
     #[getter]
     fn nd(&self) -> usize {
         self.inner.nd()
-    }
-    /// Whether each step computes steady-state targets `(x_s, u_s)`.
-    #[getter]
-    fn targets(&self) -> bool {
-        self.inner.targets()
     }
     /// The state target `x_s` of the last step (nx,); zeros before the first step and
     /// without targets.
@@ -654,12 +759,13 @@ impl PyController {
     fn u_target<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
         PyArray1::from_slice(py, self.inner.u_target())
     }
-
-    /// `"raise"` or `"hold"`.
+    /// The largest violation of an output or state bound by the last step's prediction
+    /// (0 without bounds; DESIGN §2.12).
     #[getter]
-    fn on_invalid(&self) -> &'static str {
-        self.inner.config().on_invalid.name()
+    fn violation(&self) -> f64 {
+        self.inner.violation()
     }
+
     /// Steps since construction or `reset()`.
     #[getter]
     fn steps(&self) -> u64 {
@@ -694,14 +800,7 @@ impl PyController {
             // The constructor's arguments by name, from the one table of them.
             let kwargs = PyDict::new(py);
             for (name, absent) in PARAMS {
-                let v = match (cfg.get_item(name)?, absent) {
-                    (Some(v), IfAbsent::Required) => v,
-                    (None, IfAbsent::Required) => field(cfg, FORMAT, name)?,
-                    (Some(v), _) if !v.is_none() => v,
-                    (_, IfAbsent::Str(s)) => pyo3::types::PyString::new(py, s).into_any(),
-                    (_, IfAbsent::NoneValue) => py.None().into_bound(py),
-                };
-                kwargs.set_item(name, v)?;
+                kwargs.set_item(name, absent.argument(py, FORMAT, name, cfg.get_item(name)?)?)?;
             }
             let obj = cls.call((model,), Some(&kwargs))?;
             let mut ctrl = obj
@@ -828,45 +927,11 @@ impl PyController {
             self.tuning.is_some()
         )
     }
+    }
 }
 
 /// The `format` of a pickled controller.
 const FORMAT: &str = "mpctune.Controller";
-
-/// What a pickled configuration that lacks a parameter (or holds `None` for it) means.
-#[derive(Clone, Copy)]
-enum IfAbsent {
-    /// The payload is corrupt.
-    Required,
-    /// `None` (the parameter's default).
-    NoneValue,
-    /// This string: what payloads written before the parameter existed meant.
-    Str(&'static str),
-}
-
-/// The constructor's parameters after `model`, in signature order: the keys of the pickled
-/// configuration ([`PyController::payload`] writes them) and the arguments `_from_state` passes
-/// back to the constructor by name, with what an old payload that lacks one means.
-/// `tests/test_life_cycle.py` holds it to the `#[new]` signature and to the twin's payload.
-const PARAMS: [(&str, IfAbsent); 15] = [
-    ("horizon", IfAbsent::Required),
-    ("ts", IfAbsent::Required),
-    ("qy", IfAbsent::Required),
-    ("qu", IfAbsent::Required),
-    ("tuning", IfAbsent::Required),
-    ("solver", IfAbsent::Required),
-    ("qf", IfAbsent::Required),
-    ("u_min", IfAbsent::Required),
-    ("u_max", IfAbsent::Required),
-    ("on_invalid", IfAbsent::Required),
-    // Added with the constraints (0.2): older payloads meant no rate terms and clipping.
-    ("qdu", IfAbsent::NoneValue),
-    ("du_max", IfAbsent::NoneValue),
-    ("limits", IfAbsent::Str("clip")),
-    // Added with offset-free tracking (0.3): older payloads meant neither.
-    ("disturbance", IfAbsent::NoneValue),
-    ("targets", IfAbsent::NoneValue),
-];
 
 /// The error of a call made while another thread is inside a call on the same controller.
 fn busy(what: &str) -> PyErr {
@@ -881,35 +946,7 @@ impl PyController {
     /// The `__reduce__` payload: format, version, model, configuration and state.
     fn payload<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let d = payload(py, FORMAT)?;
-        let c = self.inner.config();
-        let cfg = PyDict::new(py);
-        cfg.set_item("horizon", c.horizon)?;
-        cfg.set_item("ts", c.ts)?;
-        cfg.set_item("qy", mat_to_py(py, c.qy.as_ref()))?;
-        cfg.set_item("qu", mat_to_py(py, c.qu.as_ref()))?;
-        cfg.set_item("qf", c.qf.as_ref().map(|q| mat_to_py(py, q.as_ref())))?;
-        cfg.set_item("tuning", self.tuning.clone())?;
-        cfg.set_item("solver", c.solver.name())?;
-        cfg.set_item(
-            "u_min",
-            c.u_min.as_ref().map(|v| PyArray1::from_slice(py, v)),
-        )?;
-        cfg.set_item(
-            "u_max",
-            c.u_max.as_ref().map(|v| PyArray1::from_slice(py, v)),
-        )?;
-        cfg.set_item("on_invalid", c.on_invalid.name())?;
-        cfg.set_item("qdu", c.qdu.as_ref().map(|q| mat_to_py(py, q.as_ref())))?;
-        cfg.set_item(
-            "du_max",
-            c.du_max.as_ref().map(|v| PyArray1::from_slice(py, v)),
-        )?;
-        cfg.set_item("limits", c.limits.name())?;
-        cfg.set_item(
-            "disturbance",
-            disturbance_to_py(py, c.disturbance.as_ref())?,
-        )?;
-        cfg.set_item("targets", c.targets)?;
+        let cfg = self.config_payload(py)?;
         let s = self.inner.state();
         let st = PyDict::new(py);
         st.set_item("has_prev", s.has_prev)?;
@@ -931,6 +968,7 @@ impl PyController {
         st.set_item("d_prev", PyArray1::from_slice(py, &s.d_prev))?;
         st.set_item("x_target", PyArray1::from_slice(py, &s.x_target))?;
         st.set_item("u_target", PyArray1::from_slice(py, &s.u_target))?;
+        st.set_item("violation", s.violation)?;
         d.set_item("model", self.model.clone_ref(py))?;
         d.set_item("config", cfg)?;
         d.set_item("state", st)?;

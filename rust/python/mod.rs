@@ -1,6 +1,8 @@
 //! The pyo3 skin (feature `python`): `mpctune._core`. Every core error becomes a `ValueError`
 //! subclass of its kind (`convert::to_py`); wrong argument types become `TypeError`.
 
+#[macro_use]
+mod params;
 mod controller;
 mod convert;
 mod estimator;

@@ -672,13 +672,24 @@ class Controller:
     targets : bool, optional
         Compute steady-state targets `(x_s, u_s)` every step (default: exactly when
         `disturbance` is given; `False` with a disturbance model is a `ValueError`).
+    y_min, y_max : float or array_like (ny,), optional
+        Bounds on the predicted outputs `ŷ_{k+1..k+N}` (a float: the same for every output;
+        `±inf`: none), `y_min <= y_max` (DESIGN §2.12).
+    x_min, x_max : float or array_like (nx,), optional
+        Bounds on the predicted states `x_{k+1..k+N}`, likewise.
+    control_horizon : int, optional
+        `Nc` in `1..N`: the inputs are held after `Nc` steps (default `N`).
+    soft_weight : float
+        `ρ > 0`: the weight of the squared largest bound violation when no input sequence meets
+        the output and state bounds (default `SOFT_WEIGHT`, 1e6).
 
     Raises
     ------
     ValueError
         A weight of the wrong shape, not symmetric or not (semi-)definite, `horizon < 1`,
         `ts` not positive and finite, an unknown `solver`/`on_invalid`/`limits`,
-        `u_min > u_max`, `du_max < 0`, a NaN limit, or a
+        `u_min > u_max`, `du_max < 0`, a NaN limit, a NaN, crossed or wrong-side infinite
+        output or state bound, `control_horizon` outside `1..N`, `soft_weight <= 0`, or a
         model whose sizes or `c` do not fit (the message names the argument). The
         core's kinds are :class:`ShapeError` and :class:`NumericalError`.
     TypeError
@@ -686,10 +697,11 @@ class Controller:
 
     Attributes
     ----------
-    status : {"ok", "held", "max_iter", "relaxed"}
+    status : {"ok", "held", "max_iter", "relaxed", "soft"}
         Outcome of the last step: solved (`"ok"`), held the previous input on NaN/Inf
         (`"held"`), the constrained solve stopped unconverged (`"max_iter"`: its first input
-        clipped into the limits), or solved with the box widened (`"relaxed"`, see above).
+        clipped into the limits), solved with the box widened (`"relaxed"`, see above), or with
+        the output and state bounds softened (`"soft"`).
     limits : {"exact", "clip"}
         How `u_min`, `u_max` and `du_max` enter a step.
     qdu, du_max, u_min, u_max : ndarray or None
@@ -701,6 +713,12 @@ class Controller:
         `kind` one of `"upper"`, `"lower"` (the box) or `"rate_up"`, `"rate_down"`.
     x_target, u_target : ndarray
         The steady-state targets of the last step, (nx,) and (nu,).
+    y_min, y_max, x_min, x_max : ndarray or None
+        The output (ny,) and state (nx,) bounds, `None` where not given.
+    control_horizon : int
+        `Nc` (`N` when not given).
+    violation : float
+        The largest violation of an output or state bound by the last step's prediction.
 
     See Also
     --------
@@ -769,7 +787,16 @@ class Controller:
         limits: Literal["exact", "clip"] | str = "exact",
         disturbance: Literal["input", "output"] | str | tuple[ArrayLike, ArrayLike] | None = None,
         targets: bool | None = None,
+        y_min: ArrayLike | None = None,
+        y_max: ArrayLike | None = None,
+        x_min: ArrayLike | None = None,
+        x_max: ArrayLike | None = None,
+        control_horizon: int | None = None,
+        soft_weight: float = 1e6,
     ) -> Controller: ...
+    #: The binding's table of the constructor's parameters after ``model``:
+    #: ``(name, stub annotation, stub default or None, attribute type or None)``.
+    _PARAMS: ClassVar[tuple[tuple[str, str, str | None, str | None], ...]]
     def step(
         self,
         x: ArrayLike,
@@ -846,7 +873,7 @@ class Controller:
     def last_input(self) -> _Array:
         """The input returned by the last step (nu,); zeros before the first."""
     @property
-    def status(self) -> Literal["ok", "held", "max_iter", "relaxed"]:
+    def status(self) -> Literal["ok", "held", "max_iter", "relaxed", "soft"]:
         """Outcome of the last step.
 
         `"ok"` solved (with its limits, exactly); `"held"` met NaN/Inf and held the previous
@@ -855,7 +882,9 @@ class Controller:
         allows) and the first input of its last iterate was clipped into the limits; `"relaxed"`
         the previous input lies beyond `[u_min, u_max]` by more than the rate limit recovers in
         one step, so the box was widened stage by stage to the nearest reachable input and that
-        problem solved exactly.
+        problem solved exactly; `"soft"` no input sequence met the output and state bounds, so
+        the solve minimised the criterion plus `soft_weight` times the squared largest violation
+        (`violation`), the input limits kept.
         """
     @property
     def limits(self) -> Literal["exact", "clip"]:
@@ -930,6 +959,29 @@ class Controller:
     @property
     def steps(self) -> int:
         """Steps since construction or `reset()`."""
+    @property
+    def violation(self) -> float:
+        """The largest violation of an output or state bound by the last step's prediction
+        (0 without bounds; DESIGN §2.12).
+        """
+    @property
+    def y_min(self) -> _Array | None:
+        """Lower output bounds `y_min` (ny,) on the prediction, or `None`."""
+    @property
+    def y_max(self) -> _Array | None:
+        """Upper output bounds `y_max` (ny,) on the prediction, or `None`."""
+    @property
+    def x_min(self) -> _Array | None:
+        """Lower state bounds `x_min` (nx,) on the prediction, or `None`."""
+    @property
+    def x_max(self) -> _Array | None:
+        """Upper state bounds `x_max` (nx,) on the prediction, or `None`."""
+    @property
+    def control_horizon(self) -> int:
+        """Control horizon `Nc`: the inputs are held after `Nc` steps (`N` when not given)."""
+    @property
+    def soft_weight(self) -> float:
+        """Weight `ρ` of the squared largest bound violation in the softened QP."""
     def __reduce__(self) -> tuple[Any, tuple[_Payload]]:
         """Pickle support: `(Controller._from_state, (payload,))`, the payload a versioned dict of
         the constructor arguments (the model object itself included) and the evolving state.

@@ -1,0 +1,150 @@
+"""The stub's ``Controller.__new__`` and configuration attributes are the binding's table.
+
+``rust/python/controller.rs`` declares the constructor's parameters once (``params_class!``):
+signature, defaults, conversion, getters, pickled configuration. The compiled class exposes the
+table as ``Controller._PARAMS``, rows ``(name, stub annotation, stub default or None, attribute
+type or None)``; this test holds ``python/mpctune/_core.pyi`` and the runtime signature to it.
+After adding a row, rebuild the core and run ``python tests/test_binding_table.py``: it rewrites
+the stub's ``__new__`` and adds the missing properties, whose docstrings
+``python tests/test_stub_docs.py`` then copies from the Rust doc comments.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import sys
+from pathlib import Path
+
+import mpctune
+import mpctune._core as core
+
+STUB = Path(mpctune.__file__).with_name("_core.pyi")
+TABLE = core.Controller._PARAMS
+# The first argument is outside the table (it is pickled beside the configuration).
+MODEL = ("model", "LinearModel | MovingSlide | _ModelProtocol")
+
+
+def _expr(text: str) -> str:
+    """A Python expression in one canonical spelling (quotes, spaces, `1e6` = `1000000.0`)."""
+    node = ast.parse(text, mode="eval").body
+    try:
+        return repr(ast.literal_eval(node))
+    except ValueError:
+        return ast.dump(node)
+
+
+def _class(tree: ast.Module, name: str) -> ast.ClassDef:
+    return next(n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == name)
+
+
+def _method(cls: ast.ClassDef, name: str) -> ast.FunctionDef:
+    return next(n for n in cls.body if isinstance(n, ast.FunctionDef) and n.name == name)
+
+
+def _properties(cls: ast.ClassDef) -> dict[str, ast.FunctionDef]:
+    return {
+        n.name: n
+        for n in cls.body
+        if isinstance(n, ast.FunctionDef)
+        and any(isinstance(d, ast.Name) and d.id == "property" for d in n.decorator_list)
+    }
+
+
+def _stub_controller() -> ast.ClassDef:
+    return _class(ast.parse(STUB.read_text(encoding="utf-8")), "Controller")
+
+
+def test_the_table_is_the_runtime_signature():
+    sig = inspect.signature(core.Controller)
+    params = list(sig.parameters.values())
+    assert [p.name for p in params] == [MODEL[0]] + [row[0] for row in TABLE]
+    for p, (name, _, default, _) in zip(params[1:], TABLE, strict=True):
+        if default is None:
+            assert p.kind is p.POSITIONAL_OR_KEYWORD and p.default is p.empty, name
+        else:
+            assert p.kind is p.KEYWORD_ONLY, name
+            assert repr(p.default) == _expr(default), name
+
+
+def test_stub_new_is_the_table():
+    new = _method(_stub_controller(), "__new__")
+    args = new.args
+    assert [a.arg for a in args.args[:1]] == ["cls"]
+    got = [(a.arg, _expr(ast.unparse(a.annotation))) for a in args.args[1:]]
+    got_kw = [
+        (a.arg, _expr(ast.unparse(a.annotation)), _expr(ast.unparse(d)))
+        for a, d in zip(args.kwonlyargs, args.kw_defaults, strict=True)
+    ]
+    positional = [(MODEL[0], _expr(MODEL[1]))] + [
+        (name, _expr(stub)) for name, stub, default, _ in TABLE if default is None
+    ]
+    keyword = [
+        (name, _expr(stub), _expr(default))
+        for name, stub, default, _ in TABLE
+        if default is not None
+    ]
+    assert got == positional, "run `python tests/test_binding_table.py`"
+    assert got_kw == keyword, "run `python tests/test_binding_table.py`"
+    assert ast.unparse(new.returns) == "Controller"
+
+
+def test_stub_attributes_are_the_tables():
+    props = _properties(_stub_controller())
+    for name, _, _, attr in TABLE:
+        if attr is None:  # no getter from the table (`qy` is the current weight, by hand)
+            continue
+        assert name in props, f"{name}: not in the stub; run `python tests/test_binding_table.py`"
+        assert _expr(ast.unparse(props[name].returns)) == _expr(attr), name
+        assert isinstance(inspect.getattr_static(core.Controller, name), type(core.Controller.nx))
+
+
+def _new_text(indent: str) -> list[str]:
+    lines = [f"{indent}def __new__(", f"{indent}    cls,", f"{indent}    {MODEL[0]}: {MODEL[1]},"]
+    star = False
+    for name, stub, default, _ in TABLE:
+        if default is None:
+            lines.append(f"{indent}    {name}: {stub},")
+            continue
+        if not star:
+            lines.append(f"{indent}    *,")
+            star = True
+        lines.append(f"{indent}    {name}: {stub} = {default},")
+    lines.append(f"{indent}) -> Controller: ...")
+    return lines
+
+
+def write_stub() -> None:
+    """Rewrites the stub's ``Controller.__new__`` from the table, sets the return types of the
+    table's properties and adds the missing ones (with a placeholder docstring)."""
+    text = STUB.read_text(encoding="utf-8")
+    lines = text.splitlines()
+    cls = _class(ast.parse(text), "Controller")
+    props = _properties(cls)
+    edits = []
+    new = _method(cls, "__new__")
+    indent = " " * new.col_offset
+    edits.append((new.lineno - 1, new.end_lineno, _new_text(indent)))
+    last = max(p.end_lineno for p in props.values())
+    added = []
+    for name, _, _, attr in TABLE:
+        if attr is None:
+            continue
+        if name in props:
+            node = props[name]
+            line = f"{indent}def {name}(self) -> {attr}:"
+            if lines[node.lineno - 1].strip().endswith(":"):
+                edits.append((node.lineno - 1, node.lineno, [line]))
+            continue
+        added += [f"{indent}@property", f"{indent}def {name}(self) -> {attr}:"]
+        added.append(f'{indent}    """."""')
+    if added:
+        edits.append((last, last, added))
+    for start, end, repl in sorted(edits, reverse=True):
+        lines[start:end] = repl
+    STUB.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    write_stub()
+    print(f"{STUB}: Controller.__new__ and properties written from the table", file=sys.stderr)

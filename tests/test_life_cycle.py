@@ -27,6 +27,16 @@ from mpctune import reference as ref
 from mpctune import scenario as sc
 
 BACKENDS = {"core": mt, "twin": ref}
+
+# Issue 25's Controller parameters and state, in the core's binding; the twin gains them in its
+# own change. Until it has all of them, the tests that hold the twin's layout to the core's are
+# expected to fail (strictly: once the twin has them, the mark lifts itself and they must pass).
+ISSUE_25 = ("y_min", "y_max", "x_min", "x_max", "control_horizon", "soft_weight", "violation")
+twin_lacks_issue_25 = pytest.mark.xfail(
+    not set(ISSUE_25) <= set(dir(ref.Controller)),
+    reason="the twin does not have issue 25's parameters yet",
+    strict=True,
+)
 FLOOR = mt._core.DISPERSION_FLOOR
 
 
@@ -313,6 +323,16 @@ def test_payload_from_before_the_constraints_restores_alike(lib):
     assert ctor(payload).limits == "clip"
 
 
+def test_pickled_config_holds_the_constructor_arguments():
+    """The keys of the core's pickled configuration are the constructor's parameters after
+    ``model``, in signature order: the binding's table (``Controller._PARAMS``)."""
+    params = list(inspect.signature(mt.Controller).parameters)
+    assert [row[0] for row in mt.Controller._PARAMS] == params[1:]
+    _, payload = _payload(mt.Controller(double_integrator(mt), 5, 0.1, np.eye(1), np.eye(1)))
+    assert list(payload["config"]) == params[1:]
+
+
+@twin_lacks_issue_25
 def test_pickled_config_holds_the_constructor_arguments_on_both_backends():
     """One payload layout of the configuration: the keys are the constructor's parameters after
     ``model`` (the binding's table ``PARAMS``), on the core and the twin alike."""
@@ -326,6 +346,7 @@ def test_pickled_config_holds_the_constructor_arguments_on_both_backends():
         assert sorted(payload["config"]) == sorted(params[1:]), lib.__name__
 
 
+@twin_lacks_issue_25
 def test_pickled_state_has_one_layout_on_both_backends():
     """The twin writes the core's state layout (``ControllerState``): the same keys, shapes
     and values (up to rounding), the working set as the same row codes."""

@@ -566,6 +566,25 @@ def _objects(mt):
 #: iterations (the core's is a dual method), and the models are each backend's own object.
 BY_DESIGN = {"qp_iterations", "model", "tuning"}
 
+# Issue 25's Controller attributes are in the core's binding; the twin gains them in its own
+# change. Until it has all of them its Controller is expected to differ (strictly: once it has
+# them, the mark lifts itself and the Controller cases must pass).
+ISSUE_25 = {"y_min", "y_max", "x_min", "x_max", "control_horizon", "soft_weight", "violation"}
+CLASSES = [
+    pytest.param(
+        "Controller",
+        marks=pytest.mark.xfail(
+            not ISSUE_25 <= set(dir(reference.Controller)),
+            reason="the twin does not have issue 25's attributes yet",
+            strict=True,
+        ),
+    ),
+    "KalmanFilter",
+    "LinearModel",
+    "MovingSlide",
+    "CovarianceTuning",
+]
+
 
 def assert_same_values(core_obj, ref_obj, where):
     """Every public non-callable attribute of the two objects agrees (arrays to 1e-10)."""
@@ -596,18 +615,14 @@ def objects():
     return _objects(mpctune), _objects(reference)
 
 
-@pytest.mark.parametrize(
-    "cls", ["Controller", "KalmanFilter", "LinearModel", "MovingSlide", "CovarianceTuning"]
-)
+@pytest.mark.parametrize("cls", CLASSES)
 def test_public_attributes_are_the_same(objects, cls):
     core_obj, ref_obj = objects[0][cls], objects[1][cls]
     assert public(core_obj) == public(ref_obj)
     assert public(getattr(mpctune, cls)) == public(getattr(reference, cls))
 
 
-@pytest.mark.parametrize(
-    "cls", ["Controller", "KalmanFilter", "LinearModel", "MovingSlide", "CovarianceTuning"]
-)
+@pytest.mark.parametrize("cls", CLASSES)
 def test_values_agree_after_steps_reset_and_pickle(cls):
     core_obj, ref_obj = _objects(mpctune)[cls], _objects(reference)[cls]
     assert_same_values(core_obj, ref_obj, cls)

@@ -1,12 +1,14 @@
-"""The stub's ``Controller.__new__`` and configuration attributes are the binding's table.
+"""The stub's ``__new__`` and configuration attributes of ``Controller`` and ``KalmanFilter``
+are the binding's tables.
 
-``rust/python/controller.rs`` declares the constructor's parameters once (``params_class!``):
-signature, defaults, conversion, getters, pickled configuration. The compiled class exposes the
-table as ``Controller._PARAMS``, rows ``(name, stub annotation, stub default or None, attribute
-type or None)``; this test holds ``python/mpctune/_core.pyi`` and the runtime signature to it.
-After adding a row, rebuild the core and run ``python tests/test_binding_table.py``: it rewrites
-the stub's ``__new__`` and adds the missing properties, whose docstrings
-``python tests/test_stub_docs.py`` then copies from the Rust doc comments.
+``rust/python/controller.rs`` and ``estimator.rs`` declare each constructor's parameters once
+(``params_class!``): signature, defaults, conversion, getters, pickled configuration. The
+compiled class exposes its table as ``_PARAMS``, rows ``(name, stub annotation, stub default or
+None, attribute type or None)``; this test holds ``python/mpctune/_core.pyi`` and the runtime
+signature to it. After adding a row, rebuild the core and run
+``python tests/test_binding_table.py``: it rewrites the stubs' ``__new__`` and adds the missing
+properties, whose docstrings ``python tests/test_stub_docs.py`` then copies from the Rust doc
+comments.
 """
 
 from __future__ import annotations
@@ -18,9 +20,10 @@ from pathlib import Path
 
 import mpctune
 import mpctune._core as core
+import pytest
 
 STUB = Path(mpctune.__file__).with_name("_core.pyi")
-TABLE = core.Controller._PARAMS
+CLASSES = ["Controller", "KalmanFilter"]
 # The first argument is outside the table (it is pickled beside the configuration).
 MODEL = ("model", "LinearModel | MovingSlide | _ModelProtocol")
 
@@ -51,15 +54,17 @@ def _properties(cls: ast.ClassDef) -> dict[str, ast.FunctionDef]:
     }
 
 
-def _stub_controller() -> ast.ClassDef:
-    return _class(ast.parse(STUB.read_text(encoding="utf-8")), "Controller")
+def _stub_class(name: str) -> ast.ClassDef:
+    return _class(ast.parse(STUB.read_text(encoding="utf-8")), name)
 
 
-def test_the_table_is_the_runtime_signature():
-    sig = inspect.signature(core.Controller)
+@pytest.mark.parametrize("cls", CLASSES)
+def test_the_table_is_the_runtime_signature(cls):
+    table = getattr(core, cls)._PARAMS
+    sig = inspect.signature(getattr(core, cls))
     params = list(sig.parameters.values())
-    assert [p.name for p in params] == [MODEL[0]] + [row[0] for row in TABLE]
-    for p, (name, _, default, _) in zip(params[1:], TABLE, strict=True):
+    assert [p.name for p in params] == [MODEL[0]] + [row[0] for row in table]
+    for p, (name, _, default, _) in zip(params[1:], table, strict=True):
         if default is None:
             assert p.kind is p.POSITIONAL_OR_KEYWORD and p.default is p.empty, name
         else:
@@ -67,8 +72,10 @@ def test_the_table_is_the_runtime_signature():
             assert repr(p.default) == _expr(default), name
 
 
-def test_stub_new_is_the_table():
-    new = _method(_stub_controller(), "__new__")
+@pytest.mark.parametrize("cls", CLASSES)
+def test_stub_new_is_the_table(cls):
+    table = getattr(core, cls)._PARAMS
+    new = _method(_stub_class(cls), "__new__")
     args = new.args
     assert [a.arg for a in args.args[:1]] == ["cls"]
     got = [(a.arg, _expr(ast.unparse(a.annotation))) for a in args.args[1:]]
@@ -77,32 +84,35 @@ def test_stub_new_is_the_table():
         for a, d in zip(args.kwonlyargs, args.kw_defaults, strict=True)
     ]
     positional = [(MODEL[0], _expr(MODEL[1]))] + [
-        (name, _expr(stub)) for name, stub, default, _ in TABLE if default is None
+        (name, _expr(stub)) for name, stub, default, _ in table if default is None
     ]
     keyword = [
         (name, _expr(stub), _expr(default))
-        for name, stub, default, _ in TABLE
+        for name, stub, default, _ in table
         if default is not None
     ]
     assert got == positional, "run `python tests/test_binding_table.py`"
     assert got_kw == keyword, "run `python tests/test_binding_table.py`"
-    assert ast.unparse(new.returns) == "Controller"
+    assert ast.unparse(new.returns) == cls
 
 
-def test_stub_attributes_are_the_tables():
-    props = _properties(_stub_controller())
-    for name, _, _, attr in TABLE:
+@pytest.mark.parametrize("cls", CLASSES)
+def test_stub_attributes_are_the_tables(cls):
+    table = getattr(core, cls)._PARAMS
+    props = _properties(_stub_class(cls))
+    for name, _, _, attr in table:
         if attr is None:  # no getter from the table (`qy` is the current weight, by hand)
             continue
         assert name in props, f"{name}: not in the stub; run `python tests/test_binding_table.py`"
         assert _expr(ast.unparse(props[name].returns)) == _expr(attr), name
-        assert isinstance(inspect.getattr_static(core.Controller, name), type(core.Controller.nx))
+        getter = inspect.getattr_static(getattr(core, cls), name)
+        assert isinstance(getter, type(core.Controller.nx)), name
 
 
-def _new_text(indent: str) -> list[str]:
+def _new_text(cls: str, table, indent: str) -> list[str]:
     lines = [f"{indent}def __new__(", f"{indent}    cls,", f"{indent}    {MODEL[0]}: {MODEL[1]},"]
     star = False
-    for name, stub, default, _ in TABLE:
+    for name, stub, default, _ in table:
         if default is None:
             lines.append(f"{indent}    {name}: {stub},")
             continue
@@ -110,24 +120,25 @@ def _new_text(indent: str) -> list[str]:
             lines.append(f"{indent}    *,")
             star = True
         lines.append(f"{indent}    {name}: {stub} = {default},")
-    lines.append(f"{indent}) -> Controller: ...")
+    lines.append(f"{indent}) -> {cls}: ...")
     return lines
 
 
-def write_stub() -> None:
-    """Rewrites the stub's ``Controller.__new__`` from the table, sets the return types of the
-    table's properties and adds the missing ones (with a placeholder docstring)."""
+def write_stub(name: str) -> None:
+    """Rewrites the stub's ``__new__`` of class ``name`` from its table, sets the return types
+    of the table's properties and adds the missing ones (with a placeholder docstring)."""
+    table = getattr(core, name)._PARAMS
     text = STUB.read_text(encoding="utf-8")
     lines = text.splitlines()
-    cls = _class(ast.parse(text), "Controller")
+    cls = _class(ast.parse(text), name)
     props = _properties(cls)
     edits = []
     new = _method(cls, "__new__")
     indent = " " * new.col_offset
-    edits.append((new.lineno - 1, new.end_lineno, _new_text(indent)))
+    edits.append((new.lineno - 1, new.end_lineno, _new_text(name, table, indent)))
     last = max(p.end_lineno for p in props.values())
     added = []
-    for name, _, _, attr in TABLE:
+    for name, _, _, attr in table:
         if attr is None:
             continue
         if name in props:
@@ -146,5 +157,6 @@ def write_stub() -> None:
 
 
 if __name__ == "__main__":
-    write_stub()
-    print(f"{STUB}: Controller.__new__ and properties written from the table", file=sys.stderr)
+    for name in CLASSES:
+        write_stub(name)
+    print(f"{STUB}: __new__ and properties of {CLASSES} written from the tables", file=sys.stderr)

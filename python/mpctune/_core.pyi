@@ -1152,6 +1152,9 @@ class KalmanFilter:
         qd: ArrayLike | None = None,
         d0: ArrayLike | None = None,
     ) -> KalmanFilter: ...
+    #: The binding's table of the constructor's parameters after ``model``:
+    #: ``(name, stub annotation, stub default or None, attribute type or None)``.
+    _PARAMS: ClassVar[tuple[tuple[str, str, str | None, str | None], ...]]
     def update(
         self,
         y: ArrayLike,

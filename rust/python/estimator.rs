@@ -6,6 +6,7 @@ use numpy::{PyArray1, PyArray2};
 use pyo3::exceptions::PyRuntimeError;
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyType};
+use pyo3::IntoPyObjectExt;
 
 use super::controller::{disturbance_of, disturbance_to_py};
 use super::convert::{
@@ -13,6 +14,7 @@ use super::convert::{
     MpctuneError, ShapeError,
 };
 use super::model::{any_model_of, real_arg};
+use super::params::IfAbsent;
 use super::pickle::{corrupt, field, open, payload, restoring};
 use crate::models::AnyModel;
 use crate::mpc::estimate::{KalmanConfig, KalmanFilter, KalmanState};
@@ -146,41 +148,84 @@ fn given<'a, 'py>(o: Option<&'a Bound<'py, PyAny>>) -> Option<&'a Bound<'py, PyA
     o.filter(|v| !v.is_none())
 }
 
-#[pymethods]
-impl PyKalmanFilter {
-    #[new]
-    #[pyo3(signature = (model, ts, q, r, *, x0=None, p0=None, steady=false, disturbance=None, qd=None, d0=None))]
-    fn new(
-        model: &Bound<'_, PyAny>,
-        ts: &Bound<'_, PyAny>,
-        q: &Bound<'_, PyAny>,
-        r: &Bound<'_, PyAny>,
-        x0: Option<&Bound<'_, PyAny>>,
-        p0: Option<&Bound<'_, PyAny>>,
-        steady: bool,
-        disturbance: Option<&Bound<'_, PyAny>>,
-        qd: Option<&Bound<'_, PyAny>>,
-        d0: Option<&Bound<'_, PyAny>>,
-    ) -> PyResult<Self> {
+// The one table of the constructor's parameters (issue 26; see `params_class!` and the
+// Controller's): signature, defaults, conversion into the core's `KalmanConfig` (which
+// validates), getters and the pickled parameters (beside `"model"` and `"state"` in the payload).
+params_class! {
+    PyKalmanFilter, KalmanConfig;
+    env (this, c, py);
+    positional {
+        ts: &Bound<'_, PyAny> {
+            stub: "float",
+            cfg: ts,
+            put: c.ts,
+            /// Sample time `Ts` [s].
+            attr: "float"
+        }
+        q: &Bound<'_, PyAny> {
+            stub: "ArrayLike",
+            cfg: mat_any(q, "q")?,
+            put: mat_to_py(py, c.q.as_ref()),
+            /// Process covariance `q` (nx, nx).
+            attr: "_Array"
+        }
+        r: &Bound<'_, PyAny> {
+            stub: "ArrayLike",
+            cfg: mat_any(r, "r")?,
+            put: mat_to_py(py, c.r.as_ref()),
+            /// Measurement covariance `r` (ny, ny).
+            attr: "_Array"
+        }
+    }
+    keyword {
+        x0: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: given(x0).map(|v| vec_any(v, "x0", nx)).transpose()?,
+            put: c.x0.as_ref().map(|v| PyArray1::from_slice(py, v)),
+            old: IfAbsent::Required
+        }
+        p0: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: given(p0).map(|p| mat_any(p, "p0")).transpose()?,
+            put: c.p0.as_ref().map(|p| mat_to_py(py, p.as_ref())),
+            old: IfAbsent::Required
+        }
+        steady: bool = false {
+            stub: "bool",
+            cfg: steady,
+            put: c.steady,
+            old: IfAbsent::Required,
+            /// Whether the gain is the fixed DARE gain `K∞`.
+            attr: "bool"
+        }
+        // Added with the disturbance models: older payloads meant none.
+        disturbance: Option<&Bound<'_, PyAny>> = None {
+            stub: "Literal[\"input\", \"output\"] | tuple[ArrayLike, ArrayLike] | None",
+            cfg: disturbance_of(disturbance)?,
+            put: disturbance_to_py(py, c.disturbance.as_ref())?,
+            old: IfAbsent::NoneValue,
+            /// The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies).
+            attr: "Literal[\"input\", \"output\"] | tuple[_Array, _Array] | None"
+        }
+        qd: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: given(qd).map(|p| mat_any(p, "qd")).transpose()?,
+            put: c.qd.as_ref().map(|p| mat_to_py(py, p.as_ref())),
+            old: IfAbsent::NoneValue
+        }
+        d0: Option<&Bound<'_, PyAny>> = None {
+            stub: "ArrayLike | None",
+            cfg: given(d0).map(|v| flat_of(v, "d0")).transpose()?,
+            put: c.d0.as_ref().map(|v| PyArray1::from_slice(py, v)),
+            old: IfAbsent::NoneValue
+        }
+    }
+    new (model) {
         let m = any_model_of(model)?;
         use crate::mpc::model::Model;
         let (nx, nu) = (m.nx(), m.nu());
         let ts = real_arg(ts, "ts")?;
-        let x0 = match given(x0) {
-            Some(v) => Some(vec_any(v, "x0", nx)?),
-            None => None,
-        };
-        let cfg = KalmanConfig {
-            ts,
-            q: mat_any(q, "q")?,
-            r: mat_any(r, "r")?,
-            x0,
-            p0: given(p0).map(|p| mat_any(p, "p0")).transpose()?,
-            steady,
-            disturbance: disturbance_of(disturbance)?,
-            qd: given(qd).map(|p| mat_any(p, "qd")).transpose()?,
-            d0: given(d0).map(|v| flat_of(v, "d0")).transpose()?,
-        };
+    } => |cfg| {
         let ny = m.ny();
         let inner = KalmanFilter::new(m, cfg).map_err(to_py)?;
         Ok(Self {
@@ -191,8 +236,8 @@ impl PyKalmanFilter {
             a: Mat::zeros(nx, nx),
             b: Mat::zeros(nx, nu),
         })
-    }
-
+    };
+    methods {
     /// One update: measurement `y` (ny,) and the input `u_prev` (nu,) applied since the last
     /// update → the estimate `x̂_k` (nx,) (and `d̂_k` in `self.d` with a disturbance model).
     ///
@@ -298,35 +343,10 @@ impl PyKalmanFilter {
     fn model(&self, py: Python<'_>) -> Py<PyAny> {
         self.model.clone_ref(py)
     }
-    /// Sample time `Ts` [s].
-    #[getter]
-    fn ts(&self) -> f64 {
-        self.inner.config().ts
-    }
-    /// Process covariance `q` (nx, nx).
-    #[getter]
-    fn q<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        mat_to_py(py, self.inner.config().q.as_ref())
-    }
-    /// Measurement covariance `r` (ny, ny).
-    #[getter]
-    fn r<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray2<f64>> {
-        mat_to_py(py, self.inner.config().r.as_ref())
-    }
-    /// The disturbance model as given: `None`, `"input"`, `"output"` or `(bd, cd)` (copies).
-    #[getter]
-    fn disturbance<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        disturbance_to_py(py, self.inner.config().disturbance.as_ref())
-    }
     /// Number of disturbances `nd` (0 without a disturbance model).
     #[getter]
     fn nd(&self) -> usize {
         self.inner.nd()
-    }
-    /// Whether the gain is the fixed DARE gain `K∞`.
-    #[getter]
-    fn steady(&self) -> bool {
-        self.inner.config().steady
     }
     /// Number of states.
     #[getter]
@@ -351,18 +371,11 @@ impl PyKalmanFilter {
     ) -> PyResult<(Bound<'py, PyAny>, (Bound<'py, PyDict>,))> {
         let py = slf.py();
         let this = slf.try_borrow().map_err(|_| busy("__reduce__"))?;
-        let c = this.inner.config();
         let d = payload(py, FORMAT)?;
         d.set_item("model", this.model.clone_ref(py))?;
-        d.set_item("ts", c.ts)?;
-        d.set_item("q", mat_to_py(py, c.q.as_ref()))?;
-        d.set_item("r", mat_to_py(py, c.r.as_ref()))?;
-        d.set_item("x0", c.x0.as_ref().map(|v| PyArray1::from_slice(py, v)))?;
-        d.set_item("p0", c.p0.as_ref().map(|p| mat_to_py(py, p.as_ref())))?;
-        d.set_item("steady", c.steady)?;
-        d.set_item("disturbance", Self::disturbance(&this, py)?)?;
-        d.set_item("qd", c.qd.as_ref().map(|p| mat_to_py(py, p.as_ref())))?;
-        d.set_item("d0", c.d0.as_ref().map(|v| PyArray1::from_slice(py, v)))?;
+        for (k, v) in this.config_payload(py)?.iter() {
+            d.set_item(k, v)?;
+        }
         let s = this.inner.state();
         let st = PyDict::new(py);
         st.set_item("x", PyArray1::from_slice(py, &s.x))?;
@@ -380,27 +393,25 @@ impl PyKalmanFilter {
     /// payload without `"disturbance"`, `"qd"`, `"d0"` (written before disturbance models)
     /// loads as a filter without one.
     #[classmethod]
-    fn _from_state(cls: &Bound<'_, PyType>, state: &Bound<'_, PyAny>) -> PyResult<Self> {
+    fn _from_state<'py>(
+        cls: &Bound<'py, PyType>,
+        state: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let py = cls.py();
         let d = open(state, FORMAT)?;
         restoring(py, FORMAT, || {
             let get = |k: &str| field(&d, FORMAT, k);
-            let (x0, p0) = (get("x0")?, get("p0")?);
-            // Keys added with the disturbance models; absent in older payloads (= none).
-            let opt = |k: &str| d.get_item(k);
-            let (dist, qd, d0) = (opt("disturbance")?, opt("qd")?, opt("d0")?);
-            let mut kf = Self::new(
-                &get("model")?,
-                &get("ts")?,
-                &get("q")?,
-                &get("r")?,
-                Some(&x0),
-                Some(&p0),
-                get("steady")?.extract()?,
-                dist.as_ref(),
-                qd.as_ref(),
-                d0.as_ref(),
-            )?;
+            // The constructor's arguments by name, from the one table of them.
+            let kwargs = PyDict::new(py);
+            for (name, absent) in PARAMS {
+                kwargs.set_item(name, absent.argument(py, FORMAT, name, d.get_item(name)?)?)?;
+            }
+            let obj = cls.call((get("model")?,), Some(&kwargs))?;
+            let mut kf = obj
+                .cast::<PyKalmanFilter>()
+                .map_err(|_| corrupt(FORMAT, "the class is not a KalmanFilter"))?
+                .try_borrow_mut()
+                .map_err(|_| busy("_from_state"))?;
             let st = get("state")?;
             let st = st
                 .cast::<PyDict>()
@@ -423,7 +434,8 @@ impl PyKalmanFilter {
                 steps: int_arg(&s("steps")?, "steps", 0, u64::MAX)?,
             };
             kf.inner.set_state(state).map_err(to_py)?;
-            Ok(kf)
+            drop(kf);
+            Ok(obj)
         })
     }
 
@@ -443,6 +455,7 @@ impl PyKalmanFilter {
             },
             self.inner.steps()
         )
+    }
     }
 }
 

@@ -47,6 +47,16 @@ impl IfAbsent {
     }
 }
 
+/// A default of the `#[new]` signature (Rust literal tokens, which pyo3 renders the same way in
+/// the text signature) as Python source: `true`/`false` are `True`/`False`, the rest is alike.
+pub(crate) fn python_literal(rust: &str) -> &str {
+    match rust {
+        "true" => "True",
+        "false" => "False",
+        other => other,
+    }
+}
+
 /// `first_or!(a; b)` is `a`, `first_or!(; b)` is `b`: an optional override of a default.
 macro_rules! first_or {
     (; $d:expr) => {
@@ -168,7 +178,8 @@ macro_rules! params_class {
             fn _PARAMS(py: Python<'_>) -> PyResult<Py<PyAny>> {
                 let rows: Vec<(&str, &str, Option<&str>, Option<&str>)> = vec![
                     $( (stringify!($pname), $pstub, None, first_or!($(Some($pattr))?; None)), )*
-                    $( (stringify!($kname), $kstub, Some(stringify!($kdef)),
+                    $( (stringify!($kname), $kstub,
+                        Some($crate::python::params::python_literal(stringify!($kdef))),
                         first_or!($(Some($kattr))?; None)), )*
                 ];
                 pyo3::types::PyTuple::new(py, rows)?.into_py_any(py)

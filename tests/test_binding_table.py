@@ -109,6 +109,24 @@ def test_stub_attributes_are_the_tables(cls):
         assert isinstance(getter, type(core.Controller.nx)), name
 
 
+def test_repr_shows_the_table_s_given_parameters():
+    import numpy as np
+
+    m = core.LinearModel([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], [[1.0, 0.0]])
+    plain = core.Controller(m, 5, 0.1, np.eye(1), np.eye(1))
+    assert repr(plain) == "Controller(nx=2, nu=1, ny=1, horizon=5, ts=0.1)"
+    ctrl = core.Controller(
+        m, 5, 0.1, np.eye(1), np.eye(1), solver="riccati", u_max=0.5, y_min=-1.0,
+        control_horizon=2, soft_weight=3.0, qdu=np.eye(1),
+    )  # fmt: skip
+    assert repr(ctrl) == (
+        "Controller(nx=2, nu=1, ny=1, horizon=5, ts=0.1, solver='riccati', u_max=array([0.5]), "
+        "y_min=array([-1.]), control_horizon=2, soft_weight=3.0)"
+    )  # the matrix qdu is left out
+    kf = core.KalmanFilter(m, 0.1, np.eye(2), np.eye(1), disturbance="input", qd=np.eye(1))
+    assert repr(kf) == "KalmanFilter(nx=2, nu=1, ny=1, nd=1, ts=0.1, disturbance='input', steps=0)"
+
+
 def _new_text(cls: str, table, indent: str) -> list[str]:
     lines = [f"{indent}def __new__(", f"{indent}    cls,", f"{indent}    {MODEL[0]}: {MODEL[1]},"]
     star = False

@@ -915,17 +915,14 @@ params_class! {
             .call_method1("load", (cls, path))
     }
 
-    fn __repr__(&self) -> String {
-        format!(
-            "Controller(nx={}, nu={}, ny={}, horizon={}, ts={}, solver={:?}, tuned={})",
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
+        Ok(format!(
+            "Controller(nx={}, nu={}, ny={}, {})",
             self.inner.nx(),
             self.inner.nu(),
             self.inner.ny(),
-            self.inner.horizon(),
-            self.inner.config().ts,
-            self.inner.config().solver.name(),
-            self.tuning.is_some()
-        )
+            self.params_repr(py)?
+        ))
     }
     }
 }

@@ -439,22 +439,17 @@ params_class! {
         })
     }
 
-    fn __repr__(&self) -> String {
+    fn __repr__(&self, py: Python<'_>) -> PyResult<String> {
         let (nx, nu, ny) = self.inner.dims();
         let nd = match self.inner.nd() {
             0 => String::new(),
             nd => format!(", nd={nd}"),
         };
-        format!(
-            "KalmanFilter(nx={nx}, nu={nu}, ny={ny}{nd}, ts={}, steady={}, steps={})",
-            self.inner.config().ts,
-            if self.inner.config().steady {
-                "True"
-            } else {
-                "False"
-            },
+        Ok(format!(
+            "KalmanFilter(nx={nx}, nu={nu}, ny={ny}{nd}, {}, steps={})",
+            self.params_repr(py)?,
             self.inner.steps()
-        )
+        ))
     }
     }
 }

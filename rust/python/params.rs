@@ -57,6 +57,12 @@ pub(crate) fn python_literal(rust: &str) -> &str {
     }
 }
 
+/// Whether `v` is an array of 2 or more dimensions (left out of a `__repr__`).
+pub(crate) fn is_matrix(v: &pyo3::Bound<'_, pyo3::PyAny>) -> pyo3::PyResult<bool> {
+    Ok(v.cast::<numpy::PyUntypedArray>()
+        .is_ok_and(|a| numpy::PyUntypedArrayMethods::ndim(a) >= 2))
+}
+
 /// `first_or!(a; b)` is `a`, `first_or!(; b)` is `b`: an optional override of a default.
 macro_rules! first_or {
     (; $d:expr) => {
@@ -95,7 +101,8 @@ macro_rules! first_or {
 /// It generates the `#[new]` constructor (the signature `(model, positional…, *, keyword…)`),
 /// the config literal `Config { name: cfg, … }` (every row's field is named as the parameter,
 /// and every field of the config is a row: a field without one does not compile), a getter per row with `attr`, `fn config_payload` (the pickled
-/// configuration: every row's `put` under its name), `const PARAMS` (every row's name and
+/// configuration: every row's `put` under its name), `fn params_repr` (the rows with a getter as
+/// `name=value` for `__repr__`), `const PARAMS` (every row's name and
 /// [`IfAbsent`], positional rows `Required`) and the class attribute `_PARAMS`: a tuple of
 /// `(name, stub annotation, stub default or None, attribute type or None)` rows.
 macro_rules! params_class {
@@ -136,6 +143,38 @@ macro_rules! params_class {
                     $($kname: $kcfg,)*
                 };
                 $finish
+            }
+
+            /// The parameters for `__repr__`, `"name=value, …"` (Python reprs): those with a
+            /// getter, the positional ones always, a keyword one when its pickled value is not its
+            /// default; matrices (arrays of 2 or more dimensions) are left out.
+            #[allow(unused_variables)]
+            fn params_repr(&self, $py: Python<'_>) -> PyResult<String> {
+                let $this = self;
+                let $c = self.inner.config();
+                let mut parts: Vec<String> = Vec::new();
+                $($(
+                    let _: &str = $pattr;
+                    let v = ($pput).into_bound_py_any($py)?;
+                    if !$crate::python::params::is_matrix(&v)? {
+                        parts.push(format!("{}={}", stringify!($pname), v.repr()?));
+                    }
+                )?)*
+                $($(
+                    let _: &str = $kattr;
+                    let v = ($kput).into_bound_py_any($py)?;
+                    let default: $kty = $kdef;
+                    let default = default.into_bound_py_any($py)?;
+                    let given = if default.is_none() {
+                        !v.is_none()
+                    } else {
+                        v.is_none() || v.ne(&default)?
+                    };
+                    if given && !$crate::python::params::is_matrix(&v)? {
+                        parts.push(format!("{}={}", stringify!($kname), v.repr()?));
+                    }
+                )?)*
+                Ok(parts.join(", "))
             }
 
             /// The pickled configuration: every parameter after the first under its name.

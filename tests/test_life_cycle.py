@@ -31,9 +31,9 @@ BACKENDS = {"core": mt, "twin": ref}
 # Issue 25's Controller parameters and state, in the core's binding; the twin gains them in its
 # own change. Until it has all of them, the tests that hold the twin's layout to the core's are
 # expected to fail (strictly: once the twin has them, the mark lifts itself and they must pass).
-ISSUE_25 = ("y_min", "y_max", "x_min", "x_max", "control_horizon", "soft_weight", "violation")
+ISSUE_25 = ("y_min", "y_max", "x_min", "x_max", "control_horizon", "soft_weight")
 twin_lacks_issue_25 = pytest.mark.xfail(
-    not set(ISSUE_25) <= set(dir(ref.Controller)),
+    not set(ISSUE_25) <= set(inspect.signature(ref.Controller).parameters),
     reason="the twin does not have issue 25's parameters yet",
     strict=True,
 )

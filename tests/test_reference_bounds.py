@@ -5,7 +5,8 @@ The oracles never see the twin's matrices: every QP is condensed here from scrat
 powers of ``A``, the criterion of §2.3 as ``½ uᵀ H u + qᵀ u``, the bound rows from the
 predictions ``ŷ = F x + G u``) and solved by OSQP (polished, eps 1e-12) and DAQP; the control
 horizon by the QP in the reduced variables ``u = T v`` built here; the softened problem
-``J(u) + ρ ε²`` by DAQP on ``(u, ε)``. First inputs agree to ``RTOL_QP`` (1e-7 relative).
+``J(u) + ρ Σ_r σ_r²`` (one slack per bound row, both sides sharing it) by DAQP on ``(u, σ)``,
+its violation ``max σ_r``. First inputs agree to ``RTOL_QP`` (1e-7 relative).
 
 The problem builders (:func:`hard_cases`, :func:`horizon_cases`, :func:`soft_cases`, each a
 list of ``Case(name, model, kwargs, x, w, step)`` on any backend, and :data:`BAD_ARGS`) are
@@ -202,7 +203,7 @@ def soft_cases(backend=ref):
     """Bounded problems that no input sequence meets (the hard QP is infeasible)."""
     di = _double_integrator()
     one = np.eye(1)
-    return [
+    cases = [
         _case(  # moving at 2 m/s, 0.1 m before the bound, ±1 m/s² to stop with
             backend,
             "double-int-overshoot",
@@ -234,6 +235,16 @@ def soft_cases(backend=ref):
             x_max=[np.inf, 0.5, np.inf],
         ),
     ]
+    # The same with a wider box: the first input is inside it, and the per-row slacks (least
+    # squares of the violations) move it by ~10 % from a shared ε's (least largest violation).
+    wide = cases[1]
+    for name, limit, extra in (
+        ("random-two-sided-wide", 0.3, {}),
+        ("random-two-sided-wider-nc3", 0.5, {"control_horizon": 3}),
+    ):
+        kwargs = {**wide.kwargs, "u_min": -limit, "u_max": limit, **extra}
+        cases.append(wide._replace(name=name, kwargs=kwargs))
+    return cases
 
 
 # --------------------------------------------------------------------------- oracles
@@ -387,23 +398,37 @@ def daqp_solve(h, q, rows, lo, hi):
 
 
 def soft_qp(cond, rho=RHO):
-    """The softened problem on ``(u, ε)``: ``J(u) + ρ ε²`` (``½·2ρ ε²``), the input rows hard,
-    each finite side of a bound row ``s·aᵀu − ε ≤ s·bound``, and ``ε ≥ 0``."""
+    """The softened problem of DESIGN §2.12 on ``(u, σ)``, one slack ``σ_r`` per bound row:
+    ``J(u) + ρ Σ_r σ_r²`` (``½·2ρ σ_r²``), the input rows hard, each finite side of bound row
+    ``r`` ``s·aᵀu − σ_r ≤ s·bound`` (both sides on the same ``σ_r``), and ``σ ≥ 0``."""
     nv = cond.h.shape[0]
-    h = scipy.linalg.block_diag(cond.h, 2.0 * rho)
-    q = np.r_[cond.q, 0.0]
     k = cond.n_input
-    rows = [np.c_[cond.rows[:k], np.zeros(k)]]
-    lo, hi = [cond.lo[:k]], [cond.hi[:k]]
     b_rows, b_lo, b_hi = cond.rows[k:], cond.lo[k:], cond.hi[k:]
+    p = b_rows.shape[0]
+    h = scipy.linalg.block_diag(cond.h, 2.0 * rho * np.eye(p))
+    q = np.r_[cond.q, np.zeros(p)]
+    slack = np.eye(p)
+    rows = [np.c_[cond.rows[:k], np.zeros((k, p))]]
+    lo, hi = [cond.lo[:k]], [cond.hi[:k]]
     up, down = np.isfinite(b_hi), np.isfinite(b_lo)
-    rows += [np.c_[b_rows[up], -np.ones(up.sum())], np.c_[b_rows[down], np.ones(down.sum())]]
+    rows += [np.c_[b_rows[up], -slack[up]], np.c_[b_rows[down], slack[down]]]
     lo += [np.full(up.sum(), -np.inf), b_lo[down]]
     hi += [b_hi[up], np.full(down.sum(), np.inf)]
-    rows.append(np.eye(1, nv + 1, nv))
-    lo.append([0.0])
-    hi.append([np.inf])
+    rows.append(np.c_[np.zeros((p, nv)), slack])
+    lo.append(np.zeros(p))
+    hi.append(np.full(p, np.inf))
     return h, q, np.vstack(rows), np.concatenate(lo), np.concatenate(hi)
+
+
+def soft_violation(cond, z):
+    """The violation of the soft optimum ``z = (u, σ)`` of :func:`soft_qp`: ``max σ_r``, checked
+    to be the largest violation of a bound row by its ``u`` (at the optimum ``σ_r`` is the
+    violation of row ``r``)."""
+    nv = cond.h.shape[0]
+    sigma = z[nv:]
+    worst = bound_violation(cond, z[:nv])
+    assert abs(np.max(sigma) - worst) <= 1e-9 * (1.0 + worst), (np.max(sigma), worst)
+    return float(np.max(sigma))
 
 
 def hard_feasible(cond):
@@ -529,13 +554,17 @@ def test_infeasible_bounds_solve_the_soft_problem(case):
     h, q, rows, lo, hi = soft_qp(cond, case.kwargs.get("soft_weight", RHO))
     z, flag = daqp_solve(h, q, rows, lo, hi)
     assert flag == 1
-    eps = z[-1]
+    eps = soft_violation(cond, z)
     assert eps > 1e-3
     ctrl, u = run(case)
     nu = u.size
     assert ctrl.status == "soft"
     assert rel(u, z[:nu]) <= RTOL_QP, rel(u, z[:nu])
     assert abs(ctrl.violation - eps) <= RTOL_QP * eps, (ctrl.violation, eps)
+    # the whole plan too: ŷ of the oracle's sequence
+    y_oracle = cond.fy @ case.x + cond.gy @ z[: cond.h.shape[0]]
+    scale = max(1.0, np.max(np.abs(y_oracle)))
+    assert np.max(np.abs(ctrl.prediction.reshape(-1) - y_oracle)) <= RTOL_QP * scale
     # the input limits were kept hard
     kw = case.kwargs
     assert np.all(u >= kw["u_min"]) and np.all(u <= kw["u_max"])
@@ -553,9 +582,10 @@ def test_soft_weight_trades_violation_against_the_criterion(rho):
     ctrl, u = run(case)
     assert ctrl.status == "soft"
     assert rel(u, z[: u.size]) <= RTOL_QP
-    assert abs(ctrl.violation - z[-1]) <= RTOL_QP * z[-1]
+    eps = soft_violation(cond, z)
+    assert abs(ctrl.violation - eps) <= RTOL_QP * eps
     z_default, _ = daqp_solve(*soft_qp(cond, RHO))
-    assert ctrl.violation > z_default[-1] + 1e-4
+    assert ctrl.violation > soft_violation(cond, z_default) + 1e-4
 
 
 def test_violation_is_zero_without_bounds_and_before_a_step():
@@ -616,7 +646,8 @@ def test_the_box_holds_on_max_iter():
     interval and then into the box: the box holds."""
     case = _far_case(y_max=0.5)
     ctrl = ref.Controller(case.model, **case.kwargs)
-    ctrl._max_iter = 1  # the cap, lowered: a private knob of the twin (its count is its own)
+    ctrl._max_iter = 1  # the caps, lowered: private knobs of the twin (its count is its own)
+    ctrl._soft_max_iter = 1
     u = ctrl.step(case.x, case.w, u_prev=np.array([5.0, -3.0]))
     assert ctrl.status == "max_iter"
     assert np.all((u >= [-1.0, -0.5]) & (u <= [1.0, 0.5]))
@@ -633,7 +664,8 @@ def test_soft_bounds_keep_the_box_and_the_rate_limit():
     z, flag = daqp_solve(*soft_qp(cond))
     assert flag == 1
     assert rel(u, z[:2]) <= RTOL_QP
-    assert abs(ctrl.violation - z[-1]) <= RTOL_QP * z[-1]
+    eps = soft_violation(cond, z)
+    assert abs(ctrl.violation - eps) <= RTOL_QP * eps
     assert np.all(np.abs(u - [0.2, 0.1]) <= [0.1, 0.4])
 
 

@@ -95,11 +95,11 @@ _PARAMS = (
     ("control_horizon", None),
     ("soft_weight", _core.SOFT_WEIGHT),
 )
+#: Default weight ``ρ`` of the squared slacks ``Σ_r σ_r²`` (one per bound row) in the softened
+#: QP (DESIGN §2.12; the core's constant).
+SOFT_WEIGHT = _core.SOFT_WEIGHT
 #: The constrained solve's iteration cap is this many iterations per input variable (plus 50),
 #: the core's ``MAX_QP_ITER_PER_VARIABLE``.
-#: Default weight ``ρ`` of the squared largest bound violation in the softened QP (DESIGN §2.12;
-#: the core's constant).
-SOFT_WEIGHT = _core.SOFT_WEIGHT
 MAX_QP_ITER_PER_VARIABLE = _core.MAX_QP_ITER_PER_VARIABLE
 #: The steady-state target's pseudo-inverses cut singular values ``<= TARGET_RANK_TOL · σ_max``
 #: (DESIGN §2.11; the core's constant).
@@ -455,8 +455,9 @@ class Controller:
         ``u_{k+i} = u_{k+Nc−1}`` (equality rows of the QP, both solvers).
     soft_weight : float, optional
         ``ρ > 0`` (default :data:`SOFT_WEIGHT`): when no input sequence meets the output and
-        state bounds, the step minimises ``J(u) + ρ ε²`` with every bound side softened by one
-        shared ``ε`` and the input limits kept hard (status ``"soft"``, :attr:`violation`).
+        state bounds, the step minimises ``J(u) + ρ Σ_r σ_r²`` with one slack ``σ_r ≥ 0`` per
+        bound row (per stage and output or state, both sides sharing it) and the input limits
+        kept hard (status ``"soft"``, :attr:`violation`).
         A feasible problem is solved exactly whatever ``ρ``.
 
     Raises
@@ -543,6 +544,7 @@ class Controller:
         # The QP runs with exact input limits, a control horizon below N or any bound (§2.12).
         self._qp = self._exact or self._nc < self._n or bool(self._ny_b or self._nx_b)
         self._max_iter = MAX_QP_ITER_PER_VARIABLE * self._n * nu + 50
+        self._soft_max_iter = None  # the soft phase's cap (None: solve_bounded's default)
         self._on_invalid = check_choice("on_invalid", on_invalid, ON_INVALID)
         self._disturbance, self._bd, self._cd, self._nd = _disturbance(disturbance, nx, nu, ny)
         self._targets = _targets_flag(targets, self._disturbance is not None)
@@ -911,7 +913,9 @@ class Controller:
             candidate = t @ np.linalg.lstsq(m @ t, r, rcond=None)[0]
         if max_violation(inputs + bounds, candidate) <= FEAS_TOL:
             return candidate.reshape(n, nu), status, holds, 0
-        sol = solve_bounded(m, r, inputs, bounds, t, start, self._soft_weight, self._max_iter)
+        sol = solve_bounded(
+            m, r, inputs, bounds, t, start, self._soft_weight, self._max_iter, self._soft_max_iter
+        )
         if not sol.optimal:
             status = "max_iter"
         elif sol.phase == "soft":
@@ -1041,7 +1045,7 @@ class Controller:
         ``u_prev ± du_max`` do not meet at stage 0, so the first input is the box's end nearest
         ``u_prev`` (the rate limit gives way, not the box, DESIGN §2.12) and that problem was
         solved exactly; ``"soft"`` no input sequence meets the output and state bounds, so the
-        softened problem was solved (least ``J + ρ ε²``, :attr:`violation` says by how much).
+        softened problem was solved (least ``J + ρ Σ_r σ_r²``, :attr:`violation` says by how much).
         ``"max_iter"`` takes precedence over ``"soft"``, and ``"soft"`` over ``"relaxed"``.
         """
         return self._status
@@ -1115,7 +1119,7 @@ class Controller:
         * ``"y_max"``/``"y_min"``: the bound of output ``index`` on ``ŷ_{k+stage+1}`` (the row
           block of stage ``stage``, ``stage = 0..N−1``); ``"x_max"``/``"x_min"``: the bound of
           state ``index`` on ``x_{k+stage+1}``; in the soft phase the softened row
-          (``s·aᵀu − ε ≤ s·bound``) at equality;
+          (``s·aᵀu − σ_r ≤ s·bound``) at equality;
         * ``"hold"``: the control-horizon equality ``u_stage − u_{stage−1} = 0`` of input
           ``index``, ``stage = Nc..N−1``. Equalities are always active: every hold row is
           listed whenever the QP runs (also when the unconstrained minimiser of the held

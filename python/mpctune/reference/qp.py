@@ -26,9 +26,11 @@ DESIGN §2.12 adds rows of the output and state bounds over the prediction
 (:func:`bound_rows`) and a control horizon ``Nc`` (:func:`hold_matrix`: the hold rows
 ``u_i − u_{i−1} = 0``, ``i ≥ Nc``, eliminated by ``u = T v``). :func:`solve_bounded` decides by
 an LP (``scipy.optimize.linprog``, HiGHS) whether some input sequence meets every row; if so it
-solves the hard problem from the LP's point, otherwise the softened one in ``(v, ε)``,
-``‖M T v − r‖² + ρ ε²`` with each bound side ``s·aᵀu − ε ≤ s·bound`` and the input rows hard,
-started from a point that meets them all. At stage 0 the box wins over the rate limit
+solves the hard problem from the LP's point, otherwise the softened one in ``(v, σ)`` with one
+slack ``σ_r ≥ 0`` per bound row (both its sides share it), ``‖M T v − r‖² + ρ Σ_r σ_r²`` with
+each bound side ``s·aᵀu − σ_r ≤ s·bound`` and the input rows hard, started from a point that
+meets them all. The slacks are explicit variables here (the core keeps them implicit in its
+dual method's Gram matrix); the optimum is the same. At stage 0 the box wins over the rate limit
 (:func:`stage0_interval`), so the input rows alone are always feasible.
 """
 
@@ -536,29 +538,45 @@ def _margin_lp(rows, bounds, nvar):
 
 
 def _soft_rows(rows, bounds):
-    """The rows of the soft problem on ``(v, ε)``: the input rows hard (``ε`` column 0), each
-    side of a bound row ``s·aᵀv − ε ≤ s·bound`` (one row per finite side), and ``ε ≥ 0``."""
-    nvar = rows.normals.shape[1]
-    normals = [np.c_[rows.normals, np.zeros(len(rows))]]
+    """The rows of the soft problem on ``(v, σ)``, one slack ``σ_r`` per bound row (DESIGN §2.12).
+
+    The input rows hard (zero on the slack columns); for bound row ``r`` each finite side
+    ``s·aᵀv − σ_r ≤ s·bound`` (one row per side, both sides on the same ``σ_r``); and
+    ``σ_r ≥ 0`` (labelled ``None``: not a constraint of the controller's).
+
+    Parameters
+    ----------
+    rows : LimitRows
+        Input rows on ``v`` (``nv`` variables).
+    bounds : LimitRows
+        Bound rows on ``v`` (``p`` rows).
+
+    Returns
+    -------
+    LimitRows
+        On the ``nv + p`` variables ``(v, σ)``.
+    """
+    nvar, p = rows.normals.shape[1], len(bounds)
+    normals = [np.c_[rows.normals, np.zeros((len(rows), p))]]
     lo, hi, labels = [rows.lo], [rows.hi], list(rows.labels)
-    for k in range(len(bounds)):
+    for k in range(p):
         stage, j, up_kind, down_kind = bounds.labels[k]
-        if np.isfinite(bounds.hi[k]):  # aᵀv − ε ≤ hi
-            normals.append(np.r_[bounds.normals[k], -1.0][None])
+        e = np.zeros(p)
+        e[k] = 1.0
+        if np.isfinite(bounds.hi[k]):  # aᵀv − σ_k ≤ hi
+            normals.append(np.r_[bounds.normals[k], -e][None])
             lo.append([-np.inf])
             hi.append([bounds.hi[k]])
             labels.append((stage, j, up_kind, None))
-        if np.isfinite(bounds.lo[k]):  # aᵀv + ε ≥ lo
-            normals.append(np.r_[bounds.normals[k], 1.0][None])
+        if np.isfinite(bounds.lo[k]):  # aᵀv + σ_k ≥ lo
+            normals.append(np.r_[bounds.normals[k], e][None])
             lo.append([bounds.lo[k]])
             hi.append([np.inf])
             labels.append((stage, j, None, down_kind))
-    e = np.zeros((1, nvar + 1))
-    e[0, -1] = 1.0
-    normals.append(e)
-    lo.append([0.0])
-    hi.append([np.inf])
-    labels.append(None)  # ε ≥ 0: not a constraint of the controller's
+    normals.append(np.c_[np.zeros((p, nvar)), np.eye(p)])  # σ ≥ 0
+    lo.append(np.zeros(p))
+    hi.append(np.full(p, np.inf))
+    labels += [None] * p
     return LimitRows(np.vstack(normals), np.concatenate(lo), np.concatenate(hi), labels)
 
 
@@ -577,13 +595,15 @@ class BoundedSolution:
         Which problem the sequence solves.
     optimal : bool
         ``False`` if the phase that returned stopped at its iteration cap.
-    epsilon : float
-        The soft problem's ``ε`` (0 in the hard phase).
+    slack : ndarray, shape (p,)
+        The soft problem's ``σ``, one per bound row in the order of the ``bounds`` given to
+        :func:`solve_bounded` (zeros in the hard phase); at the soft optimum ``σ_r`` is the
+        violation of row ``r`` by ``u``.
     """
 
-    def __init__(self, u, active, iterations, phase, optimal, epsilon=0.0):
+    def __init__(self, u, active, iterations, phase, optimal, slack):
         self.u, self.active, self.iterations = u, active, iterations
-        self.phase, self.optimal, self.epsilon = phase, optimal, epsilon
+        self.phase, self.optimal, self.slack = phase, optimal, slack
 
 
 def _named(rows, work):
@@ -595,7 +615,7 @@ def _named(rows, work):
     return sorted(out)
 
 
-def solve_bounded(m, r, inputs, bounds, t, u_start, soft_weight, max_iter):
+def solve_bounded(m, r, inputs, bounds, t, u_start, soft_weight, max_iter, soft_max_iter=None):
     """Minimise ``‖M u − r‖²`` under input rows, output/state bounds and a control horizon.
 
     DESIGN §2.12, on the reduced variables ``v`` of ``u = T v`` (:func:`hold_matrix`):
@@ -604,11 +624,15 @@ def solve_bounded(m, r, inputs, bounds, t, u_start, soft_weight, max_iter):
     2. with bound rows, the LP of :func:`_margin_lp` decides: if some ``v`` meets every row
        (``δ* ≥ −FEAS_TOL · (1 + max|bound|)``), the hard problem from the LP's point (every
        row hard; the primal method never moves a row further out than it starts);
-    3. if it is infeasible, or the hard phase reached its cap: the soft problem in ``(v, ε)``,
-       ``‖M T v − r‖² + ρ ε²`` subject to the input rows and ``s·aᵀv − ε ≤ s·bound`` on each
-       side of each bound row, ``ε ≥ 0``, from ``v`` of ``u_start`` and ``ε`` above its largest
-       violation there (feasible). Its least-squares matrix ``[M T, 0; 0, √ρ]`` has full column
-       rank with ``M``'s, so the criterion is strictly convex and the optimum unique.
+    3. if it is infeasible, or the hard phase reached its cap: the soft problem in ``(v, σ)``
+       with one slack per bound row, ``‖M T v − r‖² + ρ Σ_r σ_r²`` subject to the input rows,
+       ``s·aᵀv − σ_r ≤ s·bound`` on each side of bound row ``r`` and ``σ ≥ 0``
+       (:func:`_soft_rows`), from ``v`` of ``u_start`` and each ``σ_r`` above the violation of
+       its row there (strictly inside every row). Its least-squares matrix
+       ``[M T, 0; 0, √ρ I]`` has full column rank with ``M``'s, so the criterion is strictly
+       convex and the optimum unique. Its cap is ``soft_max_iter`` (default ``max_iter`` plus
+       the number of bound rows: every slack's own row ``σ_r ≥ 0`` may have to join the
+       working set; the count is the twin's own).
 
     Parameters
     ----------
@@ -627,7 +651,9 @@ def solve_bounded(m, r, inputs, bounds, t, u_start, soft_weight, max_iter):
     soft_weight : float
         ``ρ > 0``.
     max_iter : int
-        Iteration cap per phase.
+        Iteration cap of the hard phase.
+    soft_max_iter : int, optional
+        Iteration cap of the soft phase (default ``max_iter`` plus the number of bound rows).
 
     Returns
     -------
@@ -639,7 +665,8 @@ def solve_bounded(m, r, inputs, bounds, t, u_start, soft_weight, max_iter):
     iterations = 0
     if len(brows) == 0:
         v, work, it, optimal = solve_limited(mt, r, rows, v_start, max_iter)
-        return BoundedSolution(t @ v, _named(rows, work), it, "hard", optimal)
+        return BoundedSolution(t @ v, _named(rows, work), it, "hard", optimal, np.zeros(0))
+    p = len(brows)
     v_lp, delta = _margin_lp(rows, brows, nv)
     finite = np.concatenate([brows.lo[np.isfinite(brows.lo)], brows.hi[np.isfinite(brows.hi)]])
     scale = 1.0 + float(np.max(np.abs(finite), initial=0.0))
@@ -648,15 +675,20 @@ def solve_bounded(m, r, inputs, bounds, t, u_start, soft_weight, max_iter):
         v, work, it, optimal = solve_limited(mt, r, both, v_lp, max_iter)
         iterations += it
         if optimal:
-            return BoundedSolution(t @ v, _named(both, work), iterations, "hard", True)
+            return BoundedSolution(t @ v, _named(both, work), iterations, "hard", True, np.zeros(p))
     soft = _soft_rows(rows, brows)
-    viol = np.concatenate([brows.normals @ v_start - brows.hi, brows.lo - brows.normals @ v_start])
-    eps0 = max(0.0, float(np.max(viol[np.isfinite(viol)], initial=0.0)))
-    eps0 += 1e-6 * (1.0 + eps0)  # strictly inside the softened rows
-    m_soft = np.block([[mt, np.zeros((mt.shape[0], 1))], [np.zeros((1, nv)), np.sqrt(soft_weight)]])
-    r_soft = np.r_[r, 0.0]
-    z, work, it, optimal = solve_limited(m_soft, r_soft, soft, np.r_[v_start, eps0], max_iter)
+    value = brows.normals @ v_start
+    with np.errstate(invalid="ignore"):
+        viol = np.fmax(value - brows.hi, brows.lo - value)  # per row, either side
+    sigma0 = np.maximum(viol, 0.0)
+    sigma0 += 1e-6 * (1.0 + sigma0)  # strictly inside the softened rows and σ ≥ 0
+    m_soft = np.block(
+        [[mt, np.zeros((mt.shape[0], p))], [np.zeros((p, nv)), np.sqrt(soft_weight) * np.eye(p)]]
+    )
+    r_soft = np.r_[r, np.zeros(p)]
+    cap = max_iter + p if soft_max_iter is None else soft_max_iter
+    z, work, it, optimal = solve_limited(m_soft, r_soft, soft, np.r_[v_start, sigma0], cap)
     iterations += it
     return BoundedSolution(
-        t @ z[:nv], _named(soft, work), iterations, "soft", optimal, float(z[-1])
+        t @ z[:nv], _named(soft, work), iterations, "soft", optimal, np.maximum(z[nv:], 0.0)
     )

@@ -185,6 +185,36 @@ def test_active_constraints_agree_where_the_optimum_is_non_degenerate(pair, solv
     assert sorted(core.active_constraints) == expected
 
 
+ATTRS = ("y_min", "y_max", "x_min", "x_max", "control_horizon", "soft_weight")
+
+
+@pytest.mark.parametrize("pair", PAIRS, ids=[c.name for c in TWIN])
+def test_bound_attributes_agree(pair):
+    """The read-only attributes of §2.12: the given bounds broadcast (``None`` when not
+    given), ``Nc`` (``N`` by default) and ``ρ``, equal on both backends and to the arguments."""
+    case_t, case_c = pair
+    twin = ref.Controller(case_t.model, **case_t.kwargs)
+    core = mt.Controller(case_c.model, **case_c.kwargs)
+    ny, nx = np.asarray(case_t.model.c).shape
+    for name in ATTRS:
+        t, c = getattr(twin, name), getattr(core, name)
+        given = case_t.kwargs.get(name)
+        if name == "control_horizon":
+            assert t == c == (case_t.kwargs["horizon"] if given is None else given)
+        elif name == "soft_weight":
+            assert t == c == (ref.SOFT_WEIGHT if given is None else given)
+        elif given is None:
+            assert t is None and c is None, name
+        else:
+            size = ny if name[0] == "y" else nx
+            expected = np.broadcast_to(np.asarray(given, float), (size,))
+            assert np.array_equal(t, expected) and np.array_equal(c, expected), name
+        with pytest.raises(AttributeError):
+            setattr(core, name, getattr(core, name))
+        with pytest.raises(AttributeError):
+            setattr(twin, name, getattr(twin, name))
+
+
 # --------------------------------------------------------------------------- validation
 @pytest.mark.parametrize(
     "kwargs, cls, name", [r[1:] for r in BAD_ARGS], ids=[r[0] for r in BAD_ARGS]
@@ -242,8 +272,8 @@ def test_core_pickle_continues_bit_identically(name, solver, before):
     for k in range(before):
         x = plant(x, ctrl.step(x, case.w, **(case.step if k == 0 else {})))
     other = pickle.loads(pickle.dumps(ctrl))
-    for attr in ("status", "violation", "active_constraints", "steps"):
-        assert getattr(other, attr) == getattr(ctrl, attr), attr
+    for attr in ("status", "violation", "active_constraints", "steps", *ATTRS):
+        assert np.array_equal(getattr(other, attr), getattr(ctrl, attr)), attr
     for k in range(4):
         extra = case.step if before == 0 and k == 0 else {}
         u, u_o = ctrl.step(x, case.w, **extra), other.step(x, case.w, **extra)

@@ -1086,6 +1086,36 @@ class Controller:
         return self._u_max.copy() if self._given["u_max"] else None
 
     @property
+    def y_min(self):
+        """ndarray (ny,) or None: the lower output bounds (DESIGN §2.12), broadcast."""
+        return None if self._bounds["y_min"] is None else self._bounds["y_min"].copy()
+
+    @property
+    def y_max(self):
+        """ndarray (ny,) or None: the upper output bounds, broadcast."""
+        return None if self._bounds["y_max"] is None else self._bounds["y_max"].copy()
+
+    @property
+    def x_min(self):
+        """ndarray (nx,) or None: the lower state bounds, broadcast."""
+        return None if self._bounds["x_min"] is None else self._bounds["x_min"].copy()
+
+    @property
+    def x_max(self):
+        """ndarray (nx,) or None: the upper state bounds, broadcast."""
+        return None if self._bounds["x_max"] is None else self._bounds["x_max"].copy()
+
+    @property
+    def control_horizon(self):
+        """int: ``Nc``, the inputs held from stage ``Nc`` on (``N`` when not given)."""
+        return self._nc
+
+    @property
+    def soft_weight(self):
+        """float: ``ρ``, the weight of the squared slacks ``Σ_r σ_r²`` in the soft phase."""
+        return self._soft_weight
+
+    @property
     def violation(self):
         """float: largest violation of an output or state bound by the last plan's prediction.
 

@@ -12,10 +12,9 @@ from __future__ import annotations
 
 from ctypes import c_int
 
+import mpctune as mt
 import numpy as np
 import pytest
-
-import mpctune as mt
 
 daqp = pytest.importorskip("daqp")
 
@@ -118,8 +117,9 @@ def test_bounds_and_control_horizon_match_daqp(solver):
         u = np.asarray(ctrl.step(x0, w))
         gs, slo, shi = soft
         ain, lo_in, hi_in = hard_in
-        z, flag = daqp_qp(h, g, np.vstack([gs, ain]), np.concatenate([slo, lo_in]),
-                          np.concatenate([shi, hi_in]))
+        z, flag = daqp_qp(
+            h, g, np.vstack([gs, ain]), np.concatenate([slo, lo_in]), np.concatenate([shi, hi_in])
+        )
         if flag == 1:
             assert ctrl.status == "ok", (k, ctrl.status)
             assert ctrl.violation < 1e-8, (k, ctrl.violation)

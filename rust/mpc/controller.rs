@@ -113,12 +113,13 @@ pub enum Status {
     Ok,
     /// The last step met an invalid measurement and held the previous input.
     Held,
-    /// The constrained solve stopped at its iteration cap; the returned input is the last
-    /// iterate's first input clipped into the limits.
+    /// The constrained solve stopped before its optimality conditions held (its cap); the
+    /// returned input is the last iterate's first input clipped into the rate interval and then
+    /// the box.
     MaxIter,
     /// The previous input lies so far outside `[u_min, u_max]` that the rate limit cannot bring
-    /// it back in one step: the box was widened, stage by stage, to the nearest reachable
-    /// input, and the relaxed criterion was solved exactly (§2.9).
+    /// it back in one step: the first input is the box's end nearest it (the rate limit gives
+    /// way), and that criterion was solved exactly (§2.12).
     Relaxed,
     /// No input sequence meets the output and state bounds: the softened QP was solved
     /// (least weighted violation, §2.12); [`Controller::violation`] says by how much.
@@ -194,7 +195,7 @@ pub struct ControllerConfig {
     pub x_max: Option<Vec<f64>>,
     /// Control horizon `Nc` (`1 ≤ Nc ≤ N`): inputs held after `Nc` steps; `None` = `N`.
     pub control_horizon: Option<usize>,
-    /// Weight `ρ` of the squared largest violation `ε²` in the softened QP (§2.12), `> 0`.
+    /// Weight `ρ` of the squared bound violations `Σ σ_r²` in the softened QP (§2.12), `> 0`.
     pub soft_weight: f64,
 }
 
@@ -244,7 +245,7 @@ impl Default for ControllerConfig {
     }
 }
 
-/// Default weight `ρ` of the squared largest bound violation in the softened QP (§2.12).
+/// Default weight `ρ` of the squared bound violations in the softened QP (§2.12).
 pub const SOFT_WEIGHT: f64 = 1e6;
 
 /// The evolving part of a controller: what the next step remembers of the last one.

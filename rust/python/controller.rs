@@ -64,10 +64,16 @@ use crate::mpc::targets::Disturbance;
 /// unconstrained minimiser, on the solver's own factor, warm-started from the last step's active
 /// set one stage on (`qp_iterations`, `active_constraints` and `status` report it); when no
 /// limit is active the input is the unconstrained one. `limits="clip"` solves unconstrained
-/// and clips the first input into `[u_min, u_max]`, then into `u_prev ± du_max`: cheaper, but
-/// it plans as if there were no limits. If `u_{k−1}` lies so far beyond the box that the rate
-/// limit cannot bring it back in one step, the box is widened stage by stage to the nearest
-/// reachable input and that problem solved exactly (`status == "relaxed"`).
+/// and clips the first input into `u_prev ± du_max`, then into `[u_min, u_max]`: cheaper, but
+/// it plans as if there were no limits. The box always holds: if `u_{k−1}` lies so far beyond it
+/// that the rate limit cannot bring it back in one step, the first input is the box's end
+/// nearest `u_{k−1}` (the rate limit gives way; `status == "relaxed"`).
+///
+/// Bounds and a control horizon (DESIGN §2.12): `y_min`, `y_max` (ny) and `x_min`, `x_max` (nx)
+/// bound the predicted outputs and states over stages `1..N`; `control_horizon=Nc` holds the
+/// input after `Nc` moves. Whenever an input sequence meets the bounds the step returns the
+/// exact optimum; otherwise (`status == "soft"`) the criterion plus `soft_weight · Σ σ_r²`, one
+/// slack per bound and stage, the input limits still hard (`violation` is the largest).
 ///
 /// Offset-free tracking (DESIGN §2.11): with `disturbance=` the model carries an integrating
 /// disturbance `d` (`x⁺ = A x + B u + Bd d`, `y = C x + Cd d`, `d⁺ = d`), estimated by a
@@ -135,7 +141,7 @@ use crate::mpc::targets::Disturbance;
 /// control_horizon : int, optional
 ///     `Nc` in `1..N`: the inputs are held after `Nc` steps (default `N`).
 /// soft_weight : float
-///     `ρ > 0`: the weight of the squared largest bound violation when no input sequence meets
+///     `ρ > 0`: the weight of the squared bound violations when no input sequence meets
 ///     the output and state bounds (default `SOFT_WEIGHT`, 1e6).
 ///
 /// Raises
@@ -155,8 +161,8 @@ use crate::mpc::targets::Disturbance;
 /// status : {"ok", "held", "max_iter", "relaxed", "soft"}
 ///     Outcome of the last step: solved (`"ok"`), held the previous input on NaN/Inf
 ///     (`"held"`), the constrained solve stopped unconverged (`"max_iter"`: its first input
-///     clipped into the limits), solved with the box widened (`"relaxed"`, see above), or with
-///     the output and state bounds softened (`"soft"`).
+///     clipped into the limits, the box last), solved with the rate limit giving way to the box
+///     (`"relaxed"`, see above), or with the output and state bounds softened (`"soft"`).
 /// limits : {"exact", "clip"}
 ///     How `u_min`, `u_max` and `du_max` enter a step.
 /// qdu, du_max, u_min, u_max : ndarray or None
@@ -482,7 +488,7 @@ params_class! {
             cfg: soft_weight,
             put: c.soft_weight,
             old: IfAbsent::Float(SOFT_WEIGHT),
-            /// Weight `ρ` of the squared largest bound violation in the softened QP.
+            /// Weight `ρ` of the squared bound violations (one slack each) in the soft QP.
             attr: "float"
         }
     }
@@ -692,13 +698,13 @@ params_class! {
     ///
     /// `"ok"` solved (with its limits, exactly); `"held"` met NaN/Inf and held the previous
     /// input; `"max_iter"` the constrained solve stopped before its optimality conditions held
-    /// (its iteration cap `5·N·nu + 50`, or a dual step without bound, which only rounding
-    /// allows) and the first input of its last iterate was clipped into the limits; `"relaxed"`
-    /// the previous input lies beyond `[u_min, u_max]` by more than the rate limit recovers in
-    /// one step, so the box was widened stage by stage to the nearest reachable input and that
-    /// problem solved exactly; `"soft"` no input sequence met the output and state bounds, so
-    /// the solve minimised the criterion plus `soft_weight` times the squared largest violation
-    /// (`violation`), the input limits kept.
+    /// (its iteration cap `5·N·nu + 50` per phase) and the first input of its last iterate was
+    /// clipped into the rate interval and then the box; `"relaxed"` the previous input lies
+    /// beyond `[u_min, u_max]` by more than the rate limit recovers in one step, so the first
+    /// input is the box's end nearest it and that problem was solved exactly; `"soft"` no input
+    /// sequence met the output and state bounds, so the solve minimised the criterion plus
+    /// `soft_weight` times the sum of the squared violations, one slack per bound and stage
+    /// (`violation` is the largest), the input limits kept.
     #[getter]
     fn status(&self) -> &'static str {
         self.inner.status().name()

@@ -542,6 +542,54 @@ impl QpWorkspace {
         }
     }
 
+    /// One step of iterative refinement of the optimum's multipliers: the working-set rows'
+    /// residuals `r = N_W z − σ − b_W` (zero in exact arithmetic; `u = u* − Σλy` cancels large
+    /// terms when the multipliers are large, as in the soft phase), `δλ = G⁻¹ r`, `λ ← λ + δλ`,
+    /// `z ← z − Σ δλ_k y_k`; kept only where it shrinks the largest residual.
+    fn refine(&mut self) {
+        let (k, cap) = (self.work.len(), self.cap);
+        if k == 0 {
+            return;
+        }
+        let residuals = |qp: &Self, out: &mut [f64]| {
+            let mut worst = 0.0f64;
+            for (l, o) in out.iter_mut().enumerate().take(k) {
+                let e = qp.work[l];
+                let sigma = if qp.rows[e.0].soft {
+                    qp.lam[l] * qp.inv_rho
+                } else {
+                    0.0
+                };
+                *o = qp.normal_dot(e, &qp.z) - sigma - e.1 * qp.rows[e.0].bound(e.1);
+                worst = worst.max(o.abs());
+            }
+            worst
+        };
+        let mut r = std::mem::take(&mut self.lam_star);
+        let before = residuals(self, &mut r);
+        if before == 0.0 {
+            self.lam_star = r;
+            return;
+        }
+        Self::gram_solve(&self.chol, cap, k, &mut r);
+        self.rhs.copy_from_slice(&self.z);
+        // The correction is small: z − Σ δλ_k y_k adds no cancellation of its own.
+        let n = self.n;
+        for l in 0..k {
+            self.lam[l] += r[l];
+            axpy(-r[l], &self.y[l * n..(l + 1) * n], &mut self.z);
+        }
+        self.dir[..k].copy_from_slice(&r[..k]);
+        let after = residuals(self, &mut r);
+        if !(after < before) {
+            for l in 0..k {
+                self.lam[l] -= self.dir[l];
+            }
+            self.z.copy_from_slice(&self.rhs);
+        }
+        self.lam_star = r;
+    }
+
     /// `z = z* − Σ λ_k y_k`.
     fn primal(&mut self) {
         let n = self.n;
@@ -708,6 +756,7 @@ impl QpWorkspace {
         if status != QpStatus::Optimal {
             self.primal();
         } else {
+            self.refine();
             // An active bound on one input holds exactly, not to rounding.
             for &(r, s) in &self.work {
                 let row = self.rows[r];

@@ -572,6 +572,10 @@ impl QpWorkspace {
             return;
         }
         Self::gram_solve(&self.chol, cap, k, &mut r);
+        if !r[..k].iter().all(|v| v.is_finite()) {
+            self.lam_star = r;
+            return;
+        }
         self.rhs.copy_from_slice(&self.z);
         // The correction is small: z − Σ δλ_k y_k adds no cancellation of its own.
         let n = self.n;
@@ -581,7 +585,8 @@ impl QpWorkspace {
         }
         self.dir[..k].copy_from_slice(&r[..k]);
         let after = residuals(self, &mut r);
-        if !(after < before) {
+        // No gain (or a non-finite iterate, which `max` would hide): back to the optimum.
+        if after >= before || !self.z.iter().all(|v| v.is_finite()) {
             for l in 0..k {
                 self.lam[l] -= self.dir[l];
             }

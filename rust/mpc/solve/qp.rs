@@ -155,8 +155,11 @@ pub struct QpWorkspace {
     work: Vec<(usize, f64)>,
     /// Whether a row is in the working set (m).
     in_work: Vec<bool>,
-    /// `‖a‖₁` of every row (m), set at the start of a solve.
-    anorm: Vec<f64>,
+    /// Tolerances of every row's sides, `PRIMAL_TOL · (1 + |bound| + ‖a‖₁·max|u*|)`, lower at
+    /// `2r`, upper at `2r + 1` (2m), and the rows with a finite side (`live`), set at the start
+    /// of a solve.
+    tol: Vec<f64>,
+    live: Vec<usize>,
     /// `y_k = H⁻¹ n_k` (the input part), column k at `k·n`.
     y: Vec<f64>,
     /// Lower Cholesky factor of the working set's Gram matrix, `cap × cap`, row-major.
@@ -192,7 +195,7 @@ impl QpWorkspace {
             six * m,
             md * n,
             two * cap,
-            two * m,
+            T::of(4) * m,
             stride * cap,
             cap * cap,
             cap,
@@ -231,7 +234,8 @@ impl QpWorkspace {
             inv_rho: 0.0,
             work: Vec::with_capacity(cap),
             in_work: vec![false; m],
-            anorm: vec![0.0; m],
+            tol: vec![0.0; 2 * m],
+            live: Vec::with_capacity(m),
             y: vec![0.0; y],
             chol: vec![0.0; chol],
             lam: vec![0.0; lam],
@@ -327,38 +331,32 @@ impl QpWorkspace {
         e.1 * self.value(e.0, v)
     }
 
-    /// Violation of row `r` at the iterate `z` less its slack `sigma` (0 but for a soft row in
-    /// the working set of the soft phase) and its side, and whether it exceeds the tolerance
-    /// `PRIMAL_TOL · (1 + |bound| + ‖a‖₁·scale)`.
+    /// How far row `r` exceeds each side at the iterate `z`, less its slack `sigma` (0 but for
+    /// a soft row in the working set of the soft phase): `(lo − aᵀz − σ, aᵀz − σ − hi)`, `−∞`
+    /// for an infinite side.
     #[inline]
-    fn violation(&self, r: usize, z: &[f64], sigma: f64, scale: f64) -> (f64, f64, bool) {
+    fn excess(&self, r: usize, z: &[f64], sigma: f64) -> (f64, f64) {
         let row = &self.rows[r];
         let v = self.value(r, z);
-        let up = v - sigma - row.hi;
-        let down = row.lo - v - sigma;
-        let an = self.anorm[r];
-        let tol = |b: f64| PRIMAL_TOL * (1.0 + b.abs() + an * scale);
-        // An infinite bound gives −∞ here: never violated.
-        if up >= down {
-            (up, 1.0, up > tol(row.hi))
-        } else {
-            (down, -1.0, down > tol(row.lo))
-        }
+        (row.lo - v - sigma, v - sigma - row.hi)
     }
 
-    /// The most violated row for `z` outside the working set, beyond the tolerance, with its
+    /// The most violated row for `z` outside the working set, beyond its tolerance, with its
     /// side. (A working-set row holds by construction, to rounding.)
-    fn most_violated(&self, scale: f64) -> Option<(usize, f64)> {
+    fn most_violated(&self) -> Option<(usize, f64)> {
         let mut best = 0.0;
         let mut arg = None;
-        for r in 0..self.rows.len() {
+        for &r in &self.live {
             if self.in_work[r] {
                 continue;
             }
-            let (v, s, out) = self.violation(r, &self.z, 0.0, scale);
-            if out && v > best {
-                best = v;
-                arg = Some((r, s));
+            let (down, up) = self.excess(r, &self.z, 0.0);
+            if up > self.tol[2 * r + 1] && up > best {
+                best = up;
+                arg = Some((r, 1.0));
+            } else if down > self.tol[2 * r] && down > best {
+                best = down;
+                arg = Some((r, -1.0));
             }
         }
         arg
@@ -366,9 +364,9 @@ impl QpWorkspace {
 
     /// The status of an iterate the method cannot improve (no violated row, a degenerate
     /// cycle, or the cap): [`QpStatus::Optimal`] unless [`QpWorkspace::spoilt`].
-    fn settle(&mut self, scale: f64) -> QpStatus {
+    fn settle(&mut self) -> QpStatus {
         self.primal();
-        if self.spoilt(scale) {
+        if self.spoilt() {
             QpStatus::MaxIter
         } else {
             QpStatus::Optimal
@@ -376,24 +374,22 @@ impl QpWorkspace {
     }
 
     /// Whether a row is violated at `z` (a working-set soft row less its slack) beyond
-    /// [`FACTOR_TOL`] relative to `1 + |bound| + ‖a‖₁·scale`, `scale = max|u*|`.
-    fn spoilt(&self, scale: f64) -> bool {
+    /// [`FACTOR_TOL`] relative to `1 + |bound| + ‖a‖₁·max|u*|` (its tolerance scaled by
+    /// `FACTOR_TOL / PRIMAL_TOL`).
+    fn spoilt(&self) -> bool {
+        let f = FACTOR_TOL / PRIMAL_TOL;
         let beyond = |r: usize, sigma: f64| {
-            let (v, s, _) = self.violation(r, &self.z, sigma, scale);
-            v > FACTOR_TOL * (1.0 + self.rows[r].bound(s).abs() + self.anorm[r] * scale)
+            let (down, up) = self.excess(r, &self.z, sigma);
+            up > f * self.tol[2 * r + 1] || down > f * self.tol[2 * r]
         };
-        let outside = (0..self.rows.len()).any(|r| !self.in_work[r] && beyond(r, 0.0));
+        let outside = self
+            .live
+            .iter()
+            .any(|&r| !self.in_work[r] && beyond(r, 0.0));
         outside
             || self.work.iter().enumerate().any(|(k, &(r, _))| {
                 let soft = self.rows[r].soft && self.inv_rho > 0.0;
-                beyond(
-                    r,
-                    if soft {
-                        self.lam[k] * self.inv_rho
-                    } else {
-                        0.0
-                    },
-                )
+                beyond(r, if soft { self.lam[k] * self.inv_rho } else { 0.0 })
             })
     }
 
@@ -647,9 +643,16 @@ impl QpWorkspace {
         }
         self.work.clear();
         self.z.copy_from_slice(&self.z_unc);
+        // Rows are met to a tolerance relative to the size of `u*` (the rounding of `aᵀu` is).
         let n = self.n;
+        let scale = self.z_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        self.live.clear();
         for (r, row) in self.rows.iter().enumerate() {
-            self.anorm[r] = if row.dense != NONE {
+            if !row.present() {
+                continue;
+            }
+            self.live.push(r);
+            let an: f64 = if row.dense != NONE {
                 self.dense[row.dense * n..(row.dense + 1) * n]
                     .iter()
                     .map(|v| v.abs())
@@ -659,11 +662,11 @@ impl QpWorkspace {
             } else {
                 2.0
             };
+            let tol = |b: f64| PRIMAL_TOL * (1.0 + b.abs() + an * scale);
+            self.tol[2 * r] = tol(row.lo);
+            self.tol[2 * r + 1] = tol(row.hi);
         }
-        // Rows are accepted as met relative to the size of `u*`; the working set's own rows,
-        // which hold by construction, are checked relative to the size of the sum `u` is.
-        let scale = self.z_unc.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        if self.most_violated(scale).is_none() {
+        if self.most_violated().is_none() {
             self.last.clear();
             return QpStatus::Optimal;
         }
@@ -679,7 +682,7 @@ impl QpWorkspace {
         let mut last_swap = (NONE, NONE);
         let status = loop {
             if iters >= self.max_iter {
-                break self.settle(scale);
+                break self.settle();
             }
             iters += 1;
             let k = self.work.len();
@@ -693,10 +696,10 @@ impl QpWorkspace {
             if dual_feasible {
                 self.lam[..k].copy_from_slice(&self.lam_star[..k]);
                 self.primal();
-                let Some(entry) = self.most_violated(scale) else {
+                let Some(entry) = self.most_violated() else {
                     // Met; but a factor spoilt by near-dependent rows leaves working-set rows
                     // violated: not an optimum.
-                    break self.settle(scale);
+                    break self.settle();
                 };
                 if self.try_add(f, entry) {
                     continue;
@@ -724,7 +727,7 @@ impl QpWorkspace {
                 // left is violated to rounding only). The iterate is what it will stay.
                 let swap = (entry.0, self.work[b].0);
                 if swap == (last_swap.1, last_swap.0) {
-                    break self.settle(scale);
+                    break self.settle();
                 }
                 last_swap = swap;
                 for l in 0..k {

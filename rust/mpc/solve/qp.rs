@@ -389,7 +389,14 @@ impl QpWorkspace {
         outside
             || self.work.iter().enumerate().any(|(k, &(r, _))| {
                 let soft = self.rows[r].soft && self.inv_rho > 0.0;
-                beyond(r, if soft { self.lam[k] * self.inv_rho } else { 0.0 })
+                beyond(
+                    r,
+                    if soft {
+                        self.lam[k] * self.inv_rho
+                    } else {
+                        0.0
+                    },
+                )
             })
     }
 

@@ -434,24 +434,33 @@ fn riccati_exactly_constrained_steps_allocate_nothing() {
     assert_exact_steps_allocate_nothing(Solver::Riccati);
 }
 
-/// Offset-free steps (§2.11): the robot with an input disturbance model, targets, exact limits
-/// and a rate weight, `d` given every step: the target solve (two Jacobi SVDs) and the deviation
-/// variables allocate nothing either, on both solvers.
-fn assert_offset_free_steps_allocate_nothing(solver: Solver) {
-    let run = paper_run();
-    let exact = exact_controller(solver, run);
+/// The exact controller of [`exact_controller`] with an input disturbance model (targets on),
+/// the rest of its configuration changed by `edit`.
+fn disturbed_controller(
+    solver: Solver,
+    edit: impl FnOnce(&mut mpctune::mpc::controller::ControllerConfig),
+) -> Controller<AnyModel> {
+    let exact = exact_controller(solver, paper_run());
     let mut cfg = exact.config().clone();
     cfg.disturbance = Some(mpctune::mpc::targets::Disturbance::Input);
-    let mut ctrl = Controller::new(exact.model().clone(), cfg).unwrap();
-    const WITH_D: Mode = Mode {
-        u_prev: true,
-        given_model: false,
-        d: Some(&[2.0, -1.0, 0.5, 1.5]),
-    };
-    let warm = replay(&mut ctrl, run, &[], WITH_D, 0, WARM_UP);
-    assert!(warm.is_finite(), "warm-up step failed");
-    let (sum, counts) = count(|| replay(&mut ctrl, run, &[], WITH_D, WARM_UP, steps()));
-    assert!(sum.is_finite(), "a counted step failed ({solver:?})");
+    edit(&mut cfg);
+    Controller::new(exact.model().clone(), cfg).unwrap()
+}
+
+/// Steps with `d` given every step.
+const WITH_D: Mode = Mode {
+    u_prev: true,
+    given_model: false,
+    d: Some(&[2.0, -1.0, 0.5, 1.5]),
+};
+
+/// Warm-up, then `steps()` counted steps of `ctrl` in `mode`: none allocates (`what` names them).
+fn assert_counted_steps_allocate_nothing(ctrl: &mut Controller<AnyModel>, mode: Mode, what: &str) {
+    let run = paper_run();
+    let warm = replay(ctrl, run, &[], mode, 0, WARM_UP);
+    assert!(warm.is_finite(), "warm-up step failed ({what})");
+    let (sum, counts) = count(|| replay(ctrl, run, &[], mode, WARM_UP, steps()));
+    assert!(sum.is_finite(), "a counted step failed ({what})");
     assert_eq!(
         counts,
         Counts {
@@ -459,9 +468,17 @@ fn assert_offset_free_steps_allocate_nothing(solver: Solver) {
             reallocs: 0,
             bytes: 0
         },
-        "{} offset-free steps ({solver:?}) allocated; rerun with MPCTUNE_ALLOC_BACKTRACE=1",
+        "{} {what} steps allocated; rerun with MPCTUNE_ALLOC_BACKTRACE=1",
         steps()
     );
+}
+
+/// Offset-free steps (§2.11): the robot with an input disturbance model, targets, exact limits
+/// and a rate weight, `d` given every step: the target solve (two Jacobi SVDs) and the deviation
+/// variables allocate nothing either, on both solvers.
+fn assert_offset_free_steps_allocate_nothing(solver: Solver) {
+    let mut ctrl = disturbed_controller(solver, |_| {});
+    assert_counted_steps_allocate_nothing(&mut ctrl, WITH_D, &format!("offset-free {solver:?}"));
     assert!(ctrl.targets() && ctrl.u_target().iter().any(|v| *v != 0.0));
 }
 
@@ -479,50 +496,17 @@ fn riccati_offset_free_steps_allocate_nothing() {
 /// the robot's velocities (states 3..6), output bounds and a control horizon of 4: the bound rows,
 /// the hold rows and the soft phase allocate nothing, on both solvers; some steps do bind.
 fn assert_bounded_steps_allocate_nothing(solver: Solver) {
-    let run = paper_run();
-    let exact = exact_controller(solver, run);
-    let mut cfg = exact.config().clone();
-    cfg.disturbance = Some(mpctune::mpc::targets::Disturbance::Input);
-    cfg.x_min = Some(vec![
-        f64::NEG_INFINITY,
-        f64::NEG_INFINITY,
-        f64::NEG_INFINITY,
-        -0.02,
-        -0.02,
-        -0.05,
-    ]);
-    cfg.x_max = Some(vec![
-        f64::INFINITY,
-        f64::INFINITY,
-        f64::INFINITY,
-        0.02,
-        0.02,
-        0.05,
-    ]);
-    cfg.y_min = Some(vec![-10.0; 3]);
-    cfg.y_max = Some(vec![10.0; 3]);
-    cfg.control_horizon = Some(4);
-    let mut ctrl = Controller::new(exact.model().clone(), cfg).unwrap();
-    const WITH_D: Mode = Mode {
-        u_prev: true,
-        given_model: false,
-        d: Some(&[2.0, -1.0, 0.5, 1.5]),
-    };
-    let warm = replay(&mut ctrl, run, &[], WITH_D, 0, WARM_UP);
-    assert!(warm.is_finite(), "warm-up step failed");
-    let (sum, counts) = count(|| replay(&mut ctrl, run, &[], WITH_D, WARM_UP, steps()));
-    assert!(sum.is_finite(), "a counted step failed ({solver:?})");
-    assert_eq!(
-        counts,
-        Counts {
-            allocs: 0,
-            reallocs: 0,
-            bytes: 0
-        },
-        "{} bounded steps ({solver:?}) allocated; rerun with MPCTUNE_ALLOC_BACKTRACE=1",
-        steps()
-    );
+    let inf = f64::INFINITY;
+    let mut ctrl = disturbed_controller(solver, |cfg| {
+        cfg.x_min = Some(vec![-inf, -inf, -inf, -0.02, -0.02, -0.05]);
+        cfg.x_max = Some(vec![inf, inf, inf, 0.02, 0.02, 0.05]);
+        cfg.y_min = Some(vec![-10.0; 3]);
+        cfg.y_max = Some(vec![10.0; 3]);
+        cfg.control_horizon = Some(4);
+    });
+    assert_counted_steps_allocate_nothing(&mut ctrl, WITH_D, &format!("bounded {solver:?}"));
     // The state bounds did bind on some step (a bound row active, or the soft phase).
+    let run = paper_run();
     let mut bound = false;
     for i in 0..steps() {
         replay(&mut ctrl, run, &[], WITH_D, i, 1);

@@ -135,3 +135,31 @@ def test_bounds_and_control_horizon_match_daqp(solver):
         assert np.abs(u - z[:nu]).max() <= 1e-7 * scale, (k, ctrl.status, u, z[:nu])
     # Both kinds are exercised in numbers.
     assert kinds["ok"] >= 100 and kinds["soft"] >= 30, kinds
+
+
+def test_a_soft_working_set_larger_than_the_inputs_pickles():
+    # In the soft phase every softened bound row may be active at once (25 here, against
+    # N·nu = 10 inputs): the state keeps them all, and a pickled controller restores them and
+    # continues bit-identically.
+    import pickle
+
+    model = mt.LinearModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], 0.1)
+    ctrl = mt.Controller(
+        model,
+        10,
+        0.1,
+        np.eye(1),
+        1e-4 * np.eye(1),
+        u_min=-0.5,
+        u_max=0.5,
+        x_min=[-0.1, -0.3],
+        x_max=[0.1, 0.3],
+    )
+    x = np.array([0.5, 0.6])
+    ctrl.step(x, np.ones(1))
+    assert ctrl.status == "soft"
+    assert len(ctrl.active_constraints) > 10
+    copy = pickle.loads(pickle.dumps(ctrl))
+    assert copy.active_constraints == ctrl.active_constraints
+    for _ in range(3):
+        assert np.array_equal(copy.step(x, np.ones(1)), ctrl.step(x, np.ones(1)))

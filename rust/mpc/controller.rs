@@ -440,7 +440,7 @@ impl Workspace {
             ny * ny,
             n * ny,
             ny,
-            n * nu,
+            n * (d.layout.nu + d.layout.nyb + d.layout.nxb) as f64,
             nd,
             nx,
             nu,
@@ -708,6 +708,13 @@ impl Layout {
     /// Rows per stage.
     fn per_stage(&self) -> usize {
         2 * self.nu + self.nyb + self.nxb
+    }
+
+    /// The most entries a working set holds over horizon `n`: one per input for hard rows,
+    /// plus every bound row in the soft phase (softened rows are always independent), at most
+    /// every row ([`QpWorkspace::new`]'s capacity).
+    fn most_active(&self, n: usize) -> usize {
+        (n * (self.nu + self.nyb + self.nxb)).min(n * self.per_stage())
     }
 
     /// Output or state bounds are given.
@@ -985,7 +992,7 @@ impl<M: Model> Controller<M> {
         check_shape("c", c.as_ref(), ny, nx)?;
         (cfg.qy, cfg.qu, cfg.qf, cfg.qdu) = (qy, qu, qf, qdu);
         let ws = Workspace::new(dims);
-        let state = Self::initial_state(&cfg, nx, nu, ny, nd);
+        let state = Self::initial_state(&cfg, &layout, nx, nu, ny, nd);
         let c_stride = if rows_stride(nx, ny) == PAD { PAD } else { ny };
         let mut c_cols = vec![0.0; c_stride * nx];
         for (out, col) in c_cols.chunks_exact_mut(c_stride).zip(c.col_iter()) {
@@ -1016,6 +1023,7 @@ impl<M: Model> Controller<M> {
 
     fn initial_state(
         cfg: &ControllerConfig,
+        layout: &Layout,
         nx: usize,
         nu: usize,
         ny: usize,
@@ -1035,7 +1043,7 @@ impl<M: Model> Controller<M> {
             prediction_error: vec![0.0; ny],
             status: Status::Ok,
             steps: 0,
-            active: Vec::with_capacity(n * nu + 1),
+            active: Vec::with_capacity(layout.most_active(n)),
             qp_iterations: 0,
             d_prev: vec![0.0; nd],
             x_target: vec![0.0; nx],
@@ -1051,7 +1059,7 @@ impl<M: Model> Controller<M> {
     /// Back to the state right after construction (tuning restarts from `C̃_0 = d₀ I`).
     pub fn reset(&mut self) {
         let (nx, nu, ny, nd) = (self.nx(), self.nu(), self.ny(), self.nd());
-        self.state = Self::initial_state(&self.cfg, nx, nu, ny, nd);
+        self.state = Self::initial_state(&self.cfg, &self.layout, nx, nu, ny, nd);
         self.ab_prev.fill(0.0);
     }
 
@@ -1215,8 +1223,7 @@ impl<M: Model> Controller<M> {
         } else {
             0
         };
-        // The working set holds at most one row per variable (`ε` of the soft phase included).
-        let most = n * nu + usize::from(self.layout.bounds());
+        let most = self.layout.most_active(n);
         if state.active.len() > most
             || state
                 .active

@@ -527,3 +527,48 @@ fn qr_bounded_steps_allocate_nothing() {
 fn riccati_bounded_steps_allocate_nothing() {
     assert_bounded_steps_allocate_nothing(Solver::Riccati);
 }
+
+/// A soft phase with more active rows than inputs (a double integrator far beyond its state
+/// bounds: 25 rows against N·nu = 10), after a first step inside the bounds: the working set
+/// and its export into the state allocate nothing.
+#[test]
+fn a_large_soft_working_set_allocates_nothing() {
+    use mpctune::mpc::controller::{ControllerConfig, Status};
+    use mpctune::mpc::model::LinearModel;
+    let a = Mat::from_fn(2, 2, |i, j| [[1.0, 0.1], [0.0, 1.0]][i][j]);
+    let b = Mat::from_fn(2, 1, |i, _| [0.005, 0.1][i]);
+    let c = Mat::from_fn(1, 2, |_, j| [1.0, 0.0][j]);
+    let model = LinearModel::new(a, b, c).unwrap();
+    let cfg = ControllerConfig {
+        u_min: Some(vec![-0.5]),
+        u_max: Some(vec![0.5]),
+        x_min: Some(vec![-0.1, -0.3]),
+        x_max: Some(vec![0.1, 0.3]),
+        ..ControllerConfig::new(
+            10,
+            0.1,
+            Mat::<f64>::identity(1, 1),
+            Mat::from_fn(1, 1, |_, _| 1e-4),
+        )
+    };
+    let mut ctrl = Controller::new(model, cfg).unwrap();
+    let (x, w) = ([0.5, 0.6], [1.0]);
+    // Warm up at rest, inside the bounds (a small working set): the soft steps come counted.
+    ctrl.step(&[0.0, 0.0], &w, None, None).unwrap();
+    assert_eq!(ctrl.status(), Status::Ok);
+    let (_, counts) = count(|| {
+        for _ in 0..20 {
+            ctrl.step(&x, &w, None, None).unwrap();
+        }
+    });
+    assert_eq!(ctrl.status(), Status::Soft);
+    assert!(ctrl.active_constraints().count() > 10);
+    assert_eq!(
+        counts,
+        Counts {
+            allocs: 0,
+            reallocs: 0,
+            bytes: 0
+        }
+    );
+}

@@ -373,6 +373,14 @@ impl QpWorkspace {
         }
     }
 
+    /// Whether row `r` is an equality (`lo = hi`): in the working set from the start of a
+    /// solve, never dropped, its multiplier free in sign.
+    #[inline]
+    fn is_eq(&self, r: usize) -> bool {
+        let row = &self.rows[r];
+        row.lo == row.hi
+    }
+
     /// Whether a row is violated at `z` (a working-set soft row less its slack) beyond
     /// [`FACTOR_TOL`] relative to `1 + |bound| + ‖a‖₁·max|u*|` (its tolerance scaled by
     /// `FACTOR_TOL / PRIMAL_TOL`).
@@ -677,10 +685,18 @@ impl QpWorkspace {
             self.last.clear();
             return QpStatus::Optimal;
         }
-        // Warm start: last working set, shifted, with zero multipliers (dual feasible).
+        // Equality rows (`lo = hi`: the hold rows, a stage-0 point) first, never dropped: their
+        // multipliers are free in sign (the side is +1 by convention). Then the warm start: the
+        // last working set, shifted, with zero multipliers (dual feasible).
+        for idx in 0..self.live.len() {
+            let r = self.live[idx];
+            if self.is_eq(r) && !self.in_work[r] {
+                self.try_add(f, (r, 1.0));
+            }
+        }
         for e in 0..self.last.len() {
             let (r, s) = self.last[e];
-            if self.rows[r].bound(s).is_finite() && !self.in_work[r] {
+            if self.rows[r].bound(s).is_finite() && !self.in_work[r] && !self.is_eq(r) {
                 self.try_add(f, (r, s));
             }
         }
@@ -699,7 +715,8 @@ impl QpWorkspace {
                     self.normal_dot(e, &self.z_unc) - e.1 * self.rows[e.0].bound(e.1);
             }
             Self::gram_solve(&self.chol, cap, k, &mut self.lam_star);
-            let dual_feasible = self.lam_star[..k].iter().all(|&l| l >= 0.0);
+            let dual_feasible =
+                (0..k).all(|l| self.lam_star[l] >= 0.0 || self.is_eq(self.work[l].0));
             if dual_feasible {
                 self.lam[..k].copy_from_slice(&self.lam_star[..k]);
                 self.primal();
@@ -719,7 +736,7 @@ impl QpWorkspace {
                 let mut block = None;
                 for l in 0..k {
                     let p = -self.dir[l];
-                    if p < 0.0 {
+                    if p < 0.0 && !self.is_eq(self.work[l].0) {
                         let ratio = self.lam[l] / -p;
                         if ratio < t {
                             t = ratio;
@@ -752,7 +769,7 @@ impl QpWorkspace {
                 let mut alpha = 1.0;
                 let mut block = 0;
                 for l in 0..k {
-                    if self.lam_star[l] < 0.0 {
+                    if self.lam_star[l] < 0.0 && !self.is_eq(self.work[l].0) {
                         let ratio = self.lam[l] / (self.lam[l] - self.lam_star[l]);
                         if ratio < alpha {
                             alpha = ratio;
@@ -934,6 +951,10 @@ mod tests {
             } else {
                 hi
             };
+            if r % 7 == 6 {
+                // An equality through the feasible centre (a hold row, a stage-0 point).
+                (row.lo, row.hi) = (v, v);
+            }
         }
     }
 
@@ -968,7 +989,13 @@ mod tests {
                 (v - row.hi - slack[r]).max(row.lo - v - slack[r])
             })
             .fold(0.0f64, f64::max);
-        let neg = qp.multipliers().iter().fold(0.0f64, |m, &l| m.min(l));
+        // Equalities (lo = hi) have multipliers free in sign.
+        let neg = qp
+            .active()
+            .iter()
+            .zip(qp.multipliers())
+            .filter(|((r, _), _)| qp.rows()[*r].lo != qp.rows()[*r].hi)
+            .fold(0.0f64, |m, (_, &l)| m.min(l));
         (stat, viol, neg)
     }
 

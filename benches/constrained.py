@@ -67,8 +67,9 @@ def condensed(a, b, c, x, w, qy, qu):
     return 0.5 * (h + h.T), g
 
 
-class _Quiet:
-    """Send the C library's stdout (OSQP's "Polishing not needed" lines) to /dev/null."""
+class Quiet:
+    """Send the C libraries' stdout (OSQP's "Polishing not needed", TinyMPC's "Solver
+    converged" lines) to /dev/null (also used by ``benches/peers.py``)."""
 
     def __enter__(self):
         sys.stdout.flush()
@@ -76,8 +77,10 @@ class _Quiet:
         null = os.open(os.devnull, os.O_WRONLY)
         os.dup2(null, 1)
         os.close(null)
+        return self
 
     def __exit__(self, *exc):
+        sys.stdout.flush()
         os.dup2(self.saved, 1)
         os.close(self.saved)
 
@@ -210,7 +213,7 @@ def run(horizon, want, reps, phi):
         import osqp
         import scipy.sparse as sp
 
-        quiet = _Quiet()
+        quiet = Quiet()
         quiet.__enter__()
         h_prev, g_prev = condensed(
             a_p,

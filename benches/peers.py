@@ -65,6 +65,7 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import mpctune as mt  # noqa: E402
 import numpy as np  # noqa: E402
+from constrained import Quiet  # noqa: E402  (benches/ is the script's folder)
 from mpctune import plants  # noqa: E402
 
 INF = np.inf
@@ -82,23 +83,6 @@ AGREE = 1e-6
 #: Repetitions of a timed cell stop early after this much time [s] (at least ``MIN_REPS``).
 BUDGET_S = 5.0
 MIN_REPS = 30
-
-
-class _Quiet:
-    """Send the C libraries' stdout (TinyMPC's "Solver converged" lines) to /dev/null."""
-
-    def __enter__(self):
-        sys.stdout.flush()
-        self.saved = os.dup(1)
-        null = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(null, 1)
-        os.close(null)
-        return self
-
-    def __exit__(self, *exc):
-        sys.stdout.flush()
-        os.dup2(self.saved, 1)
-        os.close(self.saved)
 
 
 def median_us(fn, reps, setup=None):
@@ -435,7 +419,7 @@ def run_osqp(qp, reps):
     lo = np.concatenate([qp["lb"], qp["glo"]])
     hi = np.concatenate([qp["ub"], qp["ghi"]])
     solver = osqp.OSQP()
-    with _Quiet():
+    with Quiet():
         solver.setup(
             sp.csc_matrix(np.triu(qp["h"])),
             qp["f"],
@@ -515,7 +499,7 @@ def run_tinympc(p, reps):
         prob.set_x_ref(p["w"])
         return prob
 
-    with _Quiet():
+    with Quiet():
         prob = make()
         sol = prob.solve()
         info = (int(prob._solver.solution.iter), bool(prob._solver.solution.solved))

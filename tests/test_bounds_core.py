@@ -10,13 +10,10 @@ return ``"soft"``, the oracle's first input and its largest violation).
 
 from __future__ import annotations
 
-from ctypes import c_int
-
 import mpctune as mt
 import numpy as np
 import pytest
-
-daqp = pytest.importorskip("daqp")
+from oracles import daqp_solve
 
 CASES = 240
 RHO = 1e4
@@ -38,13 +35,6 @@ def condensed(a, b, n, qy, qu, x0, w, c):
     qb = np.kron(np.eye(n), qy)
     h = gy.T @ qb @ gy + np.kron(np.eye(n), qu)
     return h, gy.T @ qb @ (w.reshape(-1) - fy), g, f @ x0, gy, fy
-
-
-def daqp_qp(h, g, a, lo, hi):
-    """``min ½ zᵀ h z − gᵀz`` s.t. ``lo ≤ a z ≤ hi`` by DAQP: ``(z, flag)``."""
-    sense = np.zeros(len(lo), dtype=c_int)
-    z, _, flag, _ = daqp.solve(h, -g, a, hi, lo, sense)
-    return z, flag
 
 
 def case(k):
@@ -105,7 +95,7 @@ def soft_oracle(h, g, soft, hard_in):
     )
     lo = np.concatenate([-big, np.where(np.isfinite(slo), slo, -1e30), lo_in])
     hi = np.concatenate([np.where(np.isfinite(shi), shi, 1e30), big, hi_in])
-    return daqp_qp(hz, gz, a, lo, hi)
+    return daqp_solve(hz, -gz, a, lo, hi)
 
 
 @pytest.mark.parametrize("solver", ["qr", "riccati"])
@@ -117,8 +107,8 @@ def test_bounds_and_control_horizon_match_daqp(solver):
         u = np.asarray(ctrl.step(x0, w))
         gs, slo, shi = soft
         ain, lo_in, hi_in = hard_in
-        z, flag = daqp_qp(
-            h, g, np.vstack([gs, ain]), np.concatenate([slo, lo_in]), np.concatenate([shi, hi_in])
+        z, flag = daqp_solve(
+            h, -g, np.vstack([gs, ain]), np.concatenate([slo, lo_in]), np.concatenate([shi, hi_in])
         )
         if flag == 1:
             assert ctrl.status == "ok", (k, ctrl.status)

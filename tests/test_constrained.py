@@ -21,7 +21,6 @@ import copy
 import pickle
 import zlib
 
-import daqp
 import mpctune as mt
 import mpctune.reference as ref
 import numpy as np
@@ -31,6 +30,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 from mpctune import scenario as sc
+from oracles import daqp_solve
 
 RTOL_TWIN = 1e-10
 RTOL_QP = 1e-7
@@ -235,19 +235,6 @@ def osqp_solve(h, q, rows, lo, hi):
         verbose=False,
     )
     return solver.solve(raise_error=False)
-
-
-def daqp_solve(h, q, rows, lo, hi):
-    big = 1e30
-    x, _, flag, _ = daqp.solve(
-        np.ascontiguousarray(h),
-        np.ascontiguousarray(q),
-        np.ascontiguousarray(rows),
-        np.ascontiguousarray(np.where(np.isfinite(hi), hi, big)),
-        np.ascontiguousarray(np.where(np.isfinite(lo), lo, -big)),
-        np.zeros(rows.shape[0], dtype=np.intc),
-    )
-    return x, flag
 
 
 @pytest.fixture(scope="module")

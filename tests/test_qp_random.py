@@ -23,9 +23,9 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass, field
 
-import daqp
 import mpctune as mt
 import numpy as np
+import oracles
 import pytest
 
 SOLVERS = ("qr", "riccati")
@@ -237,15 +237,7 @@ def daqp_solve(qp):
     ``1 + |bound|``) is reported as ``-100`` (not solved).
     """
     h, f, rows, upper, lower = qp
-    sense = np.zeros(upper.size, dtype=np.intc)
-    u, _, flag, _ = daqp.solve(
-        np.ascontiguousarray(h),
-        np.ascontiguousarray(f),
-        np.ascontiguousarray(rows.reshape(-1, h.shape[0])),
-        np.ascontiguousarray(upper),
-        np.ascontiguousarray(lower),
-        sense,
-    )
+    u, flag = oracles.daqp_solve(h, f, rows.reshape(-1, h.shape[0]), lower, upper)
     u = np.asarray(u)
     if flag in DAQP_SOLVED:
         val = np.concatenate([u, rows @ u])

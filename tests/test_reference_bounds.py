@@ -19,7 +19,6 @@ import copy
 import pickle
 from typing import Any, NamedTuple
 
-import daqp
 import mpctune.reference as ref
 import numpy as np
 import osqp
@@ -28,6 +27,7 @@ import scipy.linalg
 import scipy.optimize
 import scipy.sparse as sp
 from mpctune import plants
+from oracles import daqp_solve
 
 RTOL_QP = 1e-7
 RHO = ref.SOFT_WEIGHT
@@ -381,20 +381,6 @@ def osqp_solve(h, q, rows, lo, hi):
     res = solver.solve(raise_error=False)
     assert res.info.status == "solved", res.info.status
     return res.x
-
-
-def daqp_solve(h, q, rows, lo, hi):
-    """DAQP 0.11 (dual active set), infinite sides as ±1e30."""
-    big = 1e30
-    x, _, flag, _ = daqp.solve(
-        np.ascontiguousarray(h),
-        np.ascontiguousarray(q),
-        np.ascontiguousarray(rows),
-        np.ascontiguousarray(np.where(np.isfinite(hi), hi, big)),
-        np.ascontiguousarray(np.where(np.isfinite(lo), lo, -big)),
-        np.zeros(rows.shape[0], dtype=np.intc),
-    )
-    return x, flag
 
 
 def soft_qp(cond, rho=RHO):

@@ -97,6 +97,15 @@ struct Counts {
     bytes: usize,
 }
 
+impl Counts {
+    /// Nothing allocated.
+    const NONE: Counts = Counts {
+        allocs: 0,
+        reallocs: 0,
+        bytes: 0,
+    };
+}
+
 /// Leaves the window even if the body panics.
 struct Open;
 impl Drop for Open {
@@ -223,11 +232,7 @@ fn assert_steps_allocate_nothing(solver: Solver, limits: bool, mode: Mode) {
     assert_eq!(ctrl.steps(), (WARM_UP + steps()) as u64);
     assert_eq!(
         counts,
-        Counts {
-            allocs: 0,
-            reallocs: 0,
-            bytes: 0
-        },
+        Counts::NONE,
         "{} steps of the tuned {} controller (limits: {limits}, {mode:?}) allocated; \
          rerun with MPCTUNE_ALLOC_BACKTRACE=1 to see where",
         steps(),
@@ -276,14 +281,7 @@ fn counter_sees_allocations_and_reallocations() {
 fn counter_is_zero_for_an_allocation_free_body() {
     let (s, counts) = count(|| (0..black_box(1000u64)).map(|i| i * i).sum::<u64>());
     black_box(s);
-    assert_eq!(
-        counts,
-        Counts {
-            allocs: 0,
-            reallocs: 0,
-            bytes: 0
-        }
-    );
+    assert_eq!(counts, Counts::NONE);
 }
 
 #[test]
@@ -371,11 +369,7 @@ fn square_root_factor_solve_and_hessian_solve_allocate_nothing() {
         );
         assert_eq!(
             counts,
-            Counts {
-                allocs: 0,
-                reallocs: 0,
-                bytes: 0
-            },
+            Counts::NONE,
             "the square-root solve allocated (terminal {terminal}, rate {rate})"
         );
     }
@@ -406,11 +400,7 @@ fn assert_exact_steps_allocate_nothing(solver: Solver) {
     assert!(sum.is_finite(), "a counted step failed ({solver:?})");
     assert_eq!(
         counts,
-        Counts {
-            allocs: 0,
-            reallocs: 0,
-            bytes: 0
-        },
+        Counts::NONE,
         "{} exactly constrained steps ({solver:?}) allocated; rerun with \
          MPCTUNE_ALLOC_BACKTRACE=1 to see where",
         steps()
@@ -463,11 +453,7 @@ fn assert_counted_steps_allocate_nothing(ctrl: &mut Controller<AnyModel>, mode: 
     assert!(sum.is_finite(), "a counted step failed ({what})");
     assert_eq!(
         counts,
-        Counts {
-            allocs: 0,
-            reallocs: 0,
-            bytes: 0
-        },
+        Counts::NONE,
         "{} {what} steps allocated; rerun with MPCTUNE_ALLOC_BACKTRACE=1",
         steps()
     );
@@ -563,12 +549,5 @@ fn a_large_soft_working_set_allocates_nothing() {
     });
     assert_eq!(ctrl.status(), Status::Soft);
     assert!(ctrl.active_constraints().count() > 10);
-    assert_eq!(
-        counts,
-        Counts {
-            allocs: 0,
-            reallocs: 0,
-            bytes: 0
-        }
-    );
+    assert_eq!(counts, Counts::NONE);
 }
